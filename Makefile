@@ -1,0 +1,33 @@
+# Two commands do all the set-up on a fresh machine: `make demo` and `make test`.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint bench clean samples
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/station demo sample_videos
+
+test: $(STAMP) lint
+	$(BIN)/python -m pytest -n 2 -q
+	@# pytest exits 5 when it collected nothing: that must never pass as green.
+
+lint: $(STAMP)
+	$(BIN)/ruff check station tests bench
+	$(BIN)/mypy
+
+bench: $(STAMP)
+	$(BIN)/python bench/run.py
+
+samples: $(STAMP)
+	$(BIN)/python -m station.synth.make_samples sample_videos
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

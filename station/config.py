@@ -1,0 +1,186 @@
+"""``station.toml``: the one configuration file, validated once.
+
+Every result the station produces carries a snapshot of the config that produced it
+(:func:`snapshot`). Lengths in mm, angles in degrees as typed by a person.
+
+    camera_file = "camera.toml"     # lens intrinsics (station calibrate-camera)
+    set = "before"                   # optional; otherwise the folder name says
+    [robot_marker]  dictionary, id, size_mm, height_mm, forward_mm, left_mm, yaw_deg, quiet_zone_mm
+    [floor]         dictionary, size_mm, z_mm, outlier_mm; [[floor.markers]] id, x_mm, y_mm, yaw_deg
+                    (or corners_mm = [[x, y] x 4], OpenCV's corner order), size_mm per marker
+    [robot]         wheel_diameter_left_mm, wheel_diameter_right_mm, wheel_separation_mm (full b)
+    [protocol]      kind = "straight" | "square_cw" | "square_ccw", length_mm
+    [detector]      corner_refinement = "contour" | "subpix" | "apriltag" | "none"
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from station.errors import ConfigError
+from station.io.records import read_dataclass, to_plain
+from station.io.tomlio import Table, dump_toml, load_toml
+from station.synth.scene import RunKind
+from station.targets import DICTIONARIES, dictionary_size
+
+
+class CornerRefinement(enum.Enum):
+    CONTOUR = "contour"
+    SUBPIX = "subpix"
+    APRILTAG = "apriltag"
+    NONE = "none"
+
+
+@dataclass(frozen=True)
+class RobotMarkerConfig:
+    id: int
+    size_mm: float
+    height_mm: float            # the marker's plane above the floor: not optional (DESIGN §3)
+    dictionary: str = "DICT_4X4_50"
+    forward_mm: float = 0.0     # marker centre relative to the axle midpoint, robot frame
+    left_mm: float = 0.0
+    yaw_deg: float = 0.0        # the marker's "up" relative to the robot's forward axis
+    quiet_zone_mm: float = 10.0
+
+
+@dataclass(frozen=True)
+class FloorMarkerConfig:
+    id: int
+    x_mm: float | None = None
+    y_mm: float | None = None
+    yaw_deg: float = 0.0
+    size_mm: float | None = None
+    corners_mm: tuple[tuple[float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        has_centre = self.x_mm is not None and self.y_mm is not None
+        if bool(self.corners_mm) == has_centre:
+            raise ValueError(f"floor marker {self.id}: give either x_mm and y_mm or corners_mm")
+        if self.corners_mm and len(self.corners_mm) != 4:
+            raise ValueError(f"floor marker {self.id}: corners_mm needs 4 corners")
+
+
+@dataclass(frozen=True)
+class FloorConfig:
+    markers: tuple[FloorMarkerConfig, ...]
+    dictionary: str = "DICT_4X4_50"
+    size_mm: float = 150.0
+    z_mm: float = 0.0            # height of the surveyed plane (the floor)
+    outlier_mm: float = 8.0      # a marker further than this from the others' fit is named
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    wheel_diameter_left_mm: float
+    wheel_diameter_right_mm: float
+    wheel_separation_mm: float   # full distance between the wheels; the paper's l is half of it
+
+
+@dataclass(frozen=True)
+class ProtocolConfig:
+    kind: RunKind = RunKind.STRAIGHT
+    length_mm: float = 1500.0
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    corner_refinement: CornerRefinement = CornerRefinement.CONTOUR
+
+
+@dataclass(frozen=True)
+class StationConfig:
+    camera_file: str
+    robot_marker: RobotMarkerConfig
+    floor: FloorConfig
+    robot: RobotConfig
+    protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    set: str = ""
+    path: Path = field(default=Path("station.toml"), compare=False, metadata={"toml": False})
+
+    @property
+    def camera_path(self) -> Path:
+        p = Path(self.camera_file)
+        return p if p.is_absolute() else self.path.parent / p
+
+    def floor_corners_mm(self) -> dict[int, NDArray[np.float64]]:
+        """Surveyed corners of each floor marker, (4, 3), OpenCV's corner order, floor frame."""
+        out: dict[int, NDArray[np.float64]] = {}
+        z = self.floor.z_mm
+        for m in self.floor.markers:
+            if m.corners_mm:
+                xy = np.asarray(m.corners_mm, dtype=np.float64)
+            else:
+                assert m.x_mm is not None and m.y_mm is not None
+                xy = marker_corners_xy(m.x_mm, m.y_mm, np.radians(m.yaw_deg),
+                                       m.size_mm or self.floor.size_mm)
+            out[m.id] = np.column_stack([xy, np.full(4, z)])
+        return out
+
+
+def marker_corners_xy(x_mm: float, y_mm: float, yaw_rad: float, size_mm: float) -> NDArray[np.float64]:
+    """Corners 0..3 of a marker lying face up, its "up" edge (0 -> 1) toward ``yaw_rad``."""
+    h = size_mm / 2.0
+    fwd_left = np.array([[h, h], [h, -h], [-h, -h], [-h, h]])
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    return np.column_stack([x_mm + c * fwd_left[:, 0] - s * fwd_left[:, 1],
+                            y_mm + s * fwd_left[:, 0] + c * fwd_left[:, 1]])
+
+
+def _check(cfg: StationConfig, path: Path) -> None:
+    for where, name in (("robot_marker", cfg.robot_marker.dictionary), ("floor", cfg.floor.dictionary)):
+        if name not in DICTIONARIES:
+            raise ConfigError(path, f"[{where}.dictionary] unknown ArUco dictionary {name!r}")
+    if not 0 <= cfg.robot_marker.id < dictionary_size(cfg.robot_marker.dictionary):
+        raise ConfigError(
+            path, f"[robot_marker.id] {cfg.robot_marker.id} is not in {cfg.robot_marker.dictionary}"
+        )
+    ids = [m.id for m in cfg.floor.markers]
+    if len(set(ids)) != len(ids):
+        raise ConfigError(path, f"[floor.markers] ids repeat: {sorted(ids)}")
+    if cfg.robot_marker.dictionary == cfg.floor.dictionary and cfg.robot_marker.id in ids:
+        raise ConfigError(path, f"[floor.markers] id {cfg.robot_marker.id} is the robot marker's id")
+    for key in ("size_mm", "height_mm"):
+        if getattr(cfg.robot_marker, key) <= 0:
+            raise ConfigError(path, f"[robot_marker.{key}] must be positive")
+    r = cfg.robot
+    for key in ("wheel_diameter_left_mm", "wheel_diameter_right_mm", "wheel_separation_mm"):
+        if getattr(r, key) <= 0:
+            raise ConfigError(path, f"[robot.{key}] must be positive")
+    if cfg.protocol.length_mm <= 0:
+        raise ConfigError(path, "[protocol.length_mm] must be positive")
+
+
+def load_config(path: Path) -> StationConfig:
+    """Read and validate ``station.toml``; every problem names the file and the key."""
+    root = Table(load_toml(path), path)
+    cfg = read_dataclass(StationConfig, root)
+    cfg = StationConfig(**{**cfg.__dict__, "path": path.resolve()})
+    _check(cfg, path)
+    return cfg
+
+
+def snapshot(cfg: StationConfig) -> dict[str, Any]:
+    """The config as plain data, to store beside every result it produced."""
+    data = to_plain(cfg)
+    data.pop("path", None)
+    return {k: v for k, v in data.items() if v not in (None, "")}
+
+
+def save_config(cfg: StationConfig | dict[str, Any], path: Path, *, header: str = "") -> None:
+    data = snapshot(cfg) if isinstance(cfg, StationConfig) else cfg
+    dump_toml(_drop_none(data), path, header=header)
+
+
+def _drop_none(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _drop_none(x) for k, x in v.items() if x is not None and x != ()}
+    if isinstance(v, list):
+        return [_drop_none(x) for x in v]
+    return v

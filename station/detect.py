@@ -1,0 +1,57 @@
+"""ArUco marker detection (the one place besides the renderer and calibration that uses cv2).
+
+Returns plain arrays: corners in OpenCV's order (0 top-left, 1 top-right, 2 bottom-right,
+3 bottom-left of the printed marker), pixels, float64.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from station.config import CornerRefinement
+from station.targets import get_dictionary
+
+_REFINE = {
+    CornerRefinement.CONTOUR: cv2.aruco.CORNER_REFINE_CONTOUR,
+    CornerRefinement.SUBPIX: cv2.aruco.CORNER_REFINE_SUBPIX,
+    CornerRefinement.APRILTAG: cv2.aruco.CORNER_REFINE_APRILTAG,
+    CornerRefinement.NONE: cv2.aruco.CORNER_REFINE_NONE,
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Detections:
+    ids: NDArray[np.int64]                # (N,)
+    corners_px: NDArray[np.float64]       # (N, 4, 2)
+
+    def get(self, marker_id: int) -> NDArray[np.float64] | None:
+        hit = np.flatnonzero(self.ids == marker_id)
+        return self.corners_px[hit[0]] if hit.size else None
+
+    def as_dict(self) -> dict[int, NDArray[np.float64]]:
+        return {int(i): c for i, c in zip(self.ids, self.corners_px, strict=True)}
+
+
+class MarkerDetector:
+    """Detects the markers of one dictionary in grey images."""
+
+    def __init__(self, dictionary: str, refinement: CornerRefinement = CornerRefinement.CONTOUR,
+                 *, aruco3: bool = False) -> None:
+        params = cv2.aruco.DetectorParameters()
+        params.cornerRefinementMethod = _REFINE[refinement]
+        params.useAruco3Detection = aruco3
+        self.refinement = refinement
+        self._detector = cv2.aruco.ArucoDetector(get_dictionary(dictionary), params)
+
+    def detect(self, gray: NDArray[np.uint8], offset_px: tuple[int, int] = (0, 0)) -> Detections:
+        """Detect in ``gray``; ``offset_px`` (x, y) is added to corners found in a crop."""
+        corners, ids, _ = self._detector.detectMarkers(gray)
+        if ids is None or len(ids) == 0:
+            return Detections(np.zeros(0, np.int64), np.zeros((0, 4, 2)))
+        c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+        c += np.asarray(offset_px, dtype=np.float64)
+        return Detections(np.asarray(ids, dtype=np.int64).ravel(), c)

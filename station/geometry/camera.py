@@ -1,0 +1,201 @@
+"""The pinhole camera with OpenCV's five-coefficient distortion, and its pose on the floor.
+
+Conventions (DESIGN.md §2): floor frame x, y on the floor, z up, millimetres. A camera pose
+maps floor points into the camera frame, ``p_cam = R @ p_floor + t`` (OpenCV's rvec/tvec).
+Pixel centres sit at integer coordinates, as in OpenCV.
+
+The inverse of the distortion has no closed form; :meth:`Intrinsics.undistort` solves it by
+Newton's method to 1e-12 of a normalised unit, where OpenCV's ``undistortPoints`` stops after
+a fixed few iterations and leaves hundredths of a pixel at the corners of a wide lens.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Lens intrinsics. ``dist`` is OpenCV's (k1, k2, p1, p2, k3)."""
+
+    width_px: int
+    height_px: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    dist: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    @property
+    def matrix(self) -> Array:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def dist_array(self) -> Array:
+        return np.asarray(self.dist, dtype=np.float64)
+
+    def distort_normalized(self, xy: Array) -> Array:
+        """(N, 2) ideal normalised coordinates -> (N, 2) distorted normalised coordinates."""
+        k1, k2, p1, p2, k3 = self.dist
+        x, y = xy[..., 0], xy[..., 1]
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        return np.stack([xd, yd], axis=-1)
+
+    def normalized_to_pixels(self, xy: Array) -> Array:
+        d = self.distort_normalized(xy)
+        return np.stack([self.fx * d[..., 0] + self.cx, self.fy * d[..., 1] + self.cy], axis=-1)
+
+    def undistort(self, pixels: Array, *, iterations: int = 30) -> Array:
+        """(N, 2) pixels -> (N, 2) ideal normalised coordinates (exact inverse of the model)."""
+        px = np.asarray(pixels, dtype=np.float64)
+        target = np.stack([(px[..., 0] - self.cx) / self.fx, (px[..., 1] - self.cy) / self.fy], -1)
+        k1, k2, p1, p2, k3 = self.dist
+        xy = target.copy()
+        for _ in range(iterations):
+            x, y = xy[..., 0], xy[..., 1]
+            r2 = x * x + y * y
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d(radial)/d(r2)
+            residual = self.distort_normalized(xy) - target
+            # Jacobian of the distortion, d(xd, yd)/d(x, y).
+            j11 = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
+            j12 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
+            j21 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
+            j22 = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+            det = j11 * j22 - j12 * j21
+            dx = (j22 * residual[..., 0] - j12 * residual[..., 1]) / det
+            dy = (-j21 * residual[..., 0] + j11 * residual[..., 1]) / det
+            xy = xy - np.stack([dx, dy], axis=-1)
+            if float(np.max(np.abs(residual), initial=0.0)) < 1e-13:
+                break
+        return xy
+
+    def scaled(self, width_px: int, height_px: int) -> Intrinsics:
+        """The same lens at another resolution of the same sensor area."""
+        sx, sy = width_px / self.width_px, height_px / self.height_px
+        return Intrinsics(
+            width_px, height_px, self.fx * sx, self.fy * sy,
+            (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, self.dist,
+        )  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class Pose:
+    """A rigid transform from the floor frame into the camera frame."""
+
+    rotation: Array = field(repr=False)
+    translation_mm: Array
+
+    @property
+    def center_mm(self) -> Array:
+        """The camera's optical centre in floor coordinates."""
+        return np.asarray(-self.rotation.T @ self.translation_mm)
+
+    @classmethod
+    def look_at(cls, eye_mm: Array, target_mm: Array, up_hint: Array | None = None) -> Pose:
+        """A camera at ``eye_mm`` whose optical axis passes through ``target_mm``.
+
+        The image's "up" (-y of the camera) points as near to ``up_hint`` (floor frame) as the
+        axis allows; by default floor +y, so that floor +x runs to the right of the image.
+        """
+        eye = np.asarray(eye_mm, dtype=np.float64)
+        z = np.asarray(target_mm, dtype=np.float64) - eye
+        z /= np.linalg.norm(z)
+        up = np.array([0.0, 1.0, 0.0]) if up_hint is None else np.asarray(up_hint, float)
+        y = -(up - z * float(up @ z))
+        if np.linalg.norm(y) < 1e-9:
+            raise ValueError("up_hint is parallel to the optical axis")
+        y /= np.linalg.norm(y)
+        x = np.cross(y, z)
+        rotation = np.stack([x, y, z])
+        return cls(rotation, -rotation @ eye)
+
+    @classmethod
+    def from_rvec_tvec(cls, rvec: Array, tvec: Array) -> Pose:
+        return cls(rodrigues(np.asarray(rvec, float).ravel()), np.asarray(tvec, float).ravel())
+
+    @property
+    def rvec(self) -> Array:
+        return rotation_to_rvec(self.rotation)
+
+
+@dataclass(frozen=True, eq=False)
+class Camera:
+    """A calibrated camera placed in the floor frame."""
+
+    intrinsics: Intrinsics
+    pose: Pose
+
+    def project(self, points_mm: Array) -> Array:
+        """(N, 3) floor points -> (N, 2) pixels. Points behind the camera give NaN."""
+        p = np.asarray(points_mm, dtype=np.float64) @ self.pose.rotation.T + self.pose.translation_mm
+        z = p[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xy = p[..., :2] / z[..., None]
+        xy[z <= 0] = np.nan
+        return self.intrinsics.normalized_to_pixels(xy)
+
+    def rays(self, pixels: Array) -> tuple[Array, Array]:
+        """Pixels -> (origin (3,), unit directions (N, 3)) in the floor frame."""
+        xy = self.intrinsics.undistort(pixels)
+        d_cam = np.concatenate([xy, np.ones_like(xy[..., :1])], axis=-1)
+        d = d_cam @ self.pose.rotation  # R^T applied to row vectors
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        return self.pose.center_mm, d
+
+    def pixels_to_plane(self, pixels: Array, z_mm: float) -> Array:
+        """(N, 2) pixels -> (N, 2) floor x, y where their rays meet the plane z = ``z_mm``.
+
+        Rays that meet the plane behind the camera, or run parallel to it, give NaN.
+        """
+        origin, d = self.rays(pixels)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (z_mm - origin[2]) / d[..., 2]
+        s = np.where(s > 0, s, np.nan)
+        return origin[:2] + s[..., None] * d[..., :2]
+
+    def mm_per_px(self, z_mm: float = 0.0) -> float:
+        """Ground sampling distance at the image centre on the plane z = ``z_mm``."""
+        c = np.array([[self.intrinsics.cx, self.intrinsics.cy], [self.intrinsics.cx + 1, self.intrinsics.cy]])
+        p = self.pixels_to_plane(c, z_mm)
+        return float(np.linalg.norm(p[1] - p[0]))
+
+
+def rodrigues(rvec: Array) -> Array:
+    """Rotation vector -> 3x3 rotation matrix (same as cv2.Rodrigues, without cv2)."""
+    theta = float(np.linalg.norm(rvec))
+    if theta < 1e-15:
+        return np.eye(3)
+    k = np.asarray(rvec, dtype=np.float64) / theta
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.asarray(np.eye(3) + np.sin(theta) * kx + (1.0 - np.cos(theta)) * (kx @ kx))
+
+
+def rotation_to_rvec(rotation: Array) -> Array:
+    """3x3 rotation matrix -> rotation vector."""
+    cos_t = np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0)
+    theta = float(np.arccos(cos_t))
+    if theta < 1e-12:
+        return np.zeros(3)
+    if np.pi - theta < 1e-6:
+        # Near 180 degrees the antisymmetric part vanishes: read the axis off R + I.
+        m = (rotation + np.eye(3)) / 2.0
+        axis = m[int(np.argmax(np.diag(m)))]
+        return np.asarray(theta * axis / np.linalg.norm(axis))
+    r = rotation
+    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    return np.asarray(theta * w / (2.0 * np.sin(theta)))
+
+
+def wrap_angle(angle_rad: Array | float) -> Array:
+    """Wrap to (-pi, pi]."""
+    a = np.asarray(angle_rad, dtype=np.float64)
+    return np.asarray(np.pi - np.mod(np.pi - a, 2.0 * np.pi))

@@ -1,0 +1,68 @@
+"""From a marker's image corners to the robot's pose on the floor.
+
+Corners are mapped onto the plane z = h of the marker (not the floor: DESIGN §3), the marker
+centre is the intersection of the mapped diagonals (immune to a symmetric shrink of the
+square by corner refinement), the heading is the direction of the marker's "up" edge, and the
+axle midpoint follows by subtracting the marker's offset in the robot frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from station.geometry.camera import Camera, wrap_angle
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class MarkerOnPlane:
+    center_mm: tuple[float, float]
+    heading_rad: float          # of the marker's "up" (corner 3->0 and 2->1 directions)
+    side_mm: float              # mean side length on the plane
+    skew: float                 # |diag1| / |diag2| - 1: 0 for a square seen on its plane
+
+
+@dataclass(frozen=True)
+class RobotPose:
+    x_mm: float
+    y_mm: float
+    heading_rad: float
+
+
+def diagonal_intersection(c: Array) -> Array:
+    """Intersection of the diagonals 0-2 and 1-3 of a quadrilateral (4, 2)."""
+    p, r = c[0], c[2] - c[0]
+    q, s = c[1], c[3] - c[1]
+    denom = r[0] * s[1] - r[1] * s[0]
+    if abs(denom) < 1e-12:
+        return np.asarray(c.mean(axis=0))
+    t = ((q[0] - p[0]) * s[1] - (q[1] - p[1]) * s[0]) / denom
+    return np.asarray(p + t * r)
+
+
+def marker_on_plane(camera: Camera, corners_px: Array, z_mm: float) -> MarkerOnPlane:
+    """Map a marker's four image corners to the plane z = ``z_mm``."""
+    c = camera.pixels_to_plane(np.asarray(corners_px, dtype=np.float64).reshape(4, 2), z_mm)
+    centre = diagonal_intersection(c)
+    up = (c[0] + c[1]) - (c[3] + c[2])
+    right = (c[1] + c[2]) - (c[0] + c[3])
+    # Average the two edge directions (up, and right turned left by 90 deg) for a steadier angle.
+    v = up / np.linalg.norm(up) + np.array([-right[1], right[0]]) / np.linalg.norm(right)
+    sides = np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)
+    d1, d2 = np.linalg.norm(c[2] - c[0]), np.linalg.norm(c[3] - c[1])
+    return MarkerOnPlane((float(centre[0]), float(centre[1])), float(np.arctan2(v[1], v[0])),
+                         float(sides.mean()), float(d1 / d2 - 1.0))
+
+
+def robot_pose_from_marker(m: MarkerOnPlane, *, forward_mm: float, left_mm: float,
+                           yaw_rad: float) -> RobotPose:
+    """The axle midpoint and heading, given where the marker sits on the robot."""
+    heading = float(wrap_angle(m.heading_rad - yaw_rad))
+    c, s = np.cos(heading), np.sin(heading)
+    x = m.center_mm[0] - (c * forward_mm - s * left_mm)
+    y = m.center_mm[1] - (s * forward_mm + c * left_mm)
+    return RobotPose(float(x), float(y), heading)

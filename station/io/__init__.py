@@ -1,0 +1,1 @@
+"""File formats: TOML definitions and configs, camera files, videos."""

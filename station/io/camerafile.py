@@ -1,0 +1,59 @@
+"""Camera files: lens intrinsics (``camera.toml``) and the camera's floor pose (``survey.toml``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from station.errors import ConfigError
+from station.geometry.camera import Intrinsics, Pose
+from station.io.tomlio import Table, dump_toml, load_toml
+
+
+def intrinsics_to_dict(k: Intrinsics) -> dict[str, Any]:
+    return {"width_px": k.width_px, "height_px": k.height_px, "fx": k.fx, "fy": k.fy,
+            "cx": k.cx, "cy": k.cy, "dist": list(k.dist)}
+
+
+def read_intrinsics(t: Table) -> Intrinsics:
+    w, h = t.get_int("width_px", min_value=1), t.get_int("height_px", min_value=1)
+    fx, fy = t.get_float("fx", positive=True), t.get_float("fy", positive=True)
+    cx, cy = t.get_float("cx"), t.get_float("cy")
+    dist = t.get_floats("dist", length=5)
+    if not (0 <= cx < w and 0 <= cy < h):
+        raise t.error("cx", f"principal point ({cx}, {cy}) lies outside the {w}x{h} image")
+    t.finish()
+    return Intrinsics(w, h, fx, fy, cx, cy, (dist[0], dist[1], dist[2], dist[3], dist[4]))
+
+
+def save_camera(path: Path, k: Intrinsics, calibration: dict[str, Any] | None = None) -> None:
+    data: dict[str, Any] = {"camera": intrinsics_to_dict(k)}
+    if calibration:
+        data["calibration"] = calibration
+    dump_toml(data, path, header="Lens intrinsics written by station (OpenCV model: k1 k2 p1 p2 k3).")
+
+
+def load_camera(path: Path) -> tuple[Intrinsics, dict[str, Any]]:
+    """Read a camera file; returns the intrinsics and the (unvalidated) calibration report."""
+    root = Table(load_toml(path), path)
+    k = read_intrinsics(root.table("camera"))
+    report = root.raw("calibration", {})
+    if not isinstance(report, dict):
+        raise ConfigError(path, "[calibration] must be a table")
+    root.finish()
+    return k, report
+
+
+def pose_to_dict(pose: Pose) -> dict[str, Any]:
+    return {"rvec": pose.rvec.tolist(), "tvec_mm": pose.translation_mm.tolist(),
+            "center_mm": pose.center_mm.tolist()}
+
+
+def read_pose(t: Table) -> Pose:
+    rvec = t.get_floats("rvec", length=3)
+    tvec = t.get_floats("tvec_mm", length=3)
+    t.get_floats("center_mm", [], length=None)  # derived; written for people, not read back
+    t.finish()
+    return Pose.from_rvec_tvec(np.array(rvec), np.array(tvec))

@@ -1,0 +1,146 @@
+"""Reading and writing video with PyAV: container timestamps, damaged files, H.264 output.
+
+Frames come out as 8-bit grey images with their presentation time in seconds from the
+container (dropped frames show up as gaps, not as a drift of index/fps). A file that stops
+decoding half-way yields the frames before the fault and records where it stopped.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass
+from fractions import Fraction
+from pathlib import Path
+from types import TracebackType
+
+import av
+import numpy as np
+from numpy.typing import NDArray
+
+from station.errors import VideoError
+
+log = logging.getLogger(__name__)
+
+VIDEO_SUFFIXES = (".mp4", ".mkv", ".avi", ".mov", ".ts", ".m4v", ".webm")
+
+
+@dataclass(frozen=True)
+class VideoFrame:
+    index: int          # decode order, 0-based
+    t_s: float          # presentation time from the container
+    gray: NDArray[np.uint8]
+
+
+@dataclass(frozen=True)
+class VideoInfo:
+    path: Path
+    width_px: int
+    height_px: int
+    fps: float
+    frames: int | None  # as the container claims; None when it does not say
+
+
+def probe(path: Path) -> VideoInfo:
+    with _open(path) as container:
+        stream = container.streams.video[0]
+        rate = stream.average_rate or stream.guessed_rate or 0
+        return VideoInfo(path, stream.codec_context.width, stream.codec_context.height,
+                         float(rate), stream.frames or None)
+
+
+def _open(path: Path) -> av.container.InputContainer:
+    if not path.exists():
+        raise VideoError(path, "file not found")
+    if path.is_dir():
+        raise VideoError(path, "is a folder, expected a video file")
+    try:
+        container = av.open(str(path), "r")
+    except (av.FFmpegError, OSError, ValueError) as err:
+        raise VideoError(path, f"cannot be opened as a video ({err})") from err
+    if not container.streams.video:
+        container.close()
+        raise VideoError(path, "holds no video stream")
+    return container
+
+
+class VideoReader:
+    """Iterate a video's frames. After iteration, ``error`` says where decoding stopped, if it did."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.error: str | None = None
+        self.frames_read = 0
+        self._container = _open(path)
+        stream = self._container.streams.video[0]
+        stream.thread_type = "AUTO"
+        self.width_px = stream.codec_context.width
+        self.height_px = stream.codec_context.height
+        rate = stream.average_rate or stream.guessed_rate
+        self.fps = float(rate) if rate else 0.0
+
+    def __enter__(self) -> VideoReader:
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, e: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._container.close()
+
+    def __iter__(self) -> Iterator[VideoFrame]:
+        stream = self._container.streams.video[0]
+        last_t = -np.inf
+        try:
+            for frame in self._container.decode(stream):
+                if frame.pts is not None and frame.time_base is not None:
+                    t = float(frame.pts * frame.time_base)
+                else:  # no timestamps at all: fall back on the nominal rate
+                    t = self.frames_read / self.fps if self.fps else float(self.frames_read)
+                if t <= last_t:
+                    log.warning("%s: frame %d has a timestamp %.4f s not after %.4f s",
+                                self.path, self.frames_read, t, last_t)
+                last_t = t
+                gray = np.asarray(frame.to_ndarray(format="gray"), dtype=np.uint8)
+                yield VideoFrame(self.frames_read, t, gray)
+                self.frames_read += 1
+        except (av.FFmpegError, OSError) as err:
+            self.error = f"decoding stopped after frame {self.frames_read}: {err}"
+            log.warning("%s: %s", self.path, self.error)
+
+
+class VideoWriter:
+    """H.264 (libx264) writer with explicit timestamps, so that dropped frames leave gaps."""
+
+    def __init__(self, path: Path, width_px: int, height_px: int, fps: float, *, crf: int = 20,
+                 preset: str = "medium") -> None:
+        self.path = path
+        self.time_base = Fraction(1, 1000) if abs(fps - round(fps)) > 1e-9 else Fraction(1, round(fps))
+        self.fps = fps
+        self._container = av.open(str(path), "w")
+        self._stream = self._container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1001))
+        self._stream.width, self._stream.height = width_px, height_px
+        self._stream.pix_fmt = "yuv420p"
+        self._stream.time_base = self.time_base
+        self._stream.codec_context.time_base = self.time_base
+        self._stream.options = {"crf": str(crf), "preset": preset}
+
+    def write(self, gray: NDArray[np.uint8], t_s: float) -> None:
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(gray), format="gray")
+        frame.pts = round(t_s / self.time_base)
+        frame.time_base = self.time_base
+        for packet in self._stream.encode(frame):
+            self._container.mux(packet)
+
+    def close(self) -> None:
+        for packet in self._stream.encode(None):
+            self._container.mux(packet)
+        self._container.close()
+
+    def __enter__(self) -> VideoWriter:
+        return self
+
+    def __exit__(self, et: type[BaseException] | None, e: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()

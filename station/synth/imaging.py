@@ -1,0 +1,34 @@
+"""What a real camera adds to the ideal luminance: vignetting, flicker, blur and noise."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from station.synth.scene import ImagingSpec
+
+
+class Sensor:
+    """Turns linear luminance frames (0..1) into 8-bit grey frames."""
+
+    def __init__(self, spec: ImagingSpec, shape: tuple[int, int], *, seed: int) -> None:
+        self.spec = spec
+        h, w = shape
+        yy, xx = np.mgrid[0:h, 0:w]
+        r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
+        self.gain = (1.0 - spec.vignetting * r2).astype(np.float32) * 235.0
+        self.rng = np.random.default_rng(seed)
+        self.flicker_phase = float(self.rng.uniform(0, 2 * np.pi))
+
+    def expose(self, luminance: NDArray[np.float32], t_s: float) -> NDArray[np.uint8]:
+        spec = self.spec
+        # Mains flicker aliased by the frame rate: a slow beat of the overall brightness.
+        flicker = 1.0 + spec.flicker * np.sin(2 * np.pi * 1.7 * t_s + self.flicker_phase)
+        img = luminance * (self.gain * np.float32(flicker))
+        if spec.optics_blur_px > 0:
+            img = cv2.GaussianBlur(img, (0, 0), spec.optics_blur_px)
+        sigma = np.sqrt(spec.noise_sigma**2 + spec.shot_noise**2 * np.clip(img, 0, None))
+        img = img + sigma * self.rng.standard_normal(img.shape, dtype=np.float32)
+        out: NDArray[np.uint8] = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        return out

@@ -1,0 +1,290 @@
+"""Draw frames by casting every sub-pixel ray of an exact OpenCV lens model into the scene.
+
+The scene is the textured floor with its marker sheets, the robot as a box whose top plate
+carries the marker (side walls drawn), an operator's hand and arm during carry-back, and, for
+the calibration clip, a ChArUco board held in the air. Each pixel averages ``s x s`` rays
+(box-filter anti-aliasing), so edges land where the geometry puts them, to a small fraction of
+a pixel: that is what makes the rendered ground truth exact.
+
+Luminance is linear, 0 (ink) to 1 (white paper); :mod:`station.synth.imaging` turns it into
+8-bit frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from station.geometry.camera import Camera
+from station.synth.scene import FloorSpec, RobotSpec
+from station.synth.timeline import RobotState
+from station.targets import CharucoSpec, get_dictionary, marker_cells
+
+F32 = NDArray[np.float32]
+F64 = NDArray[np.float64]
+
+INK = 0.05
+PAPER = 0.88
+WALL_LEVELS = (0.30, 0.36)   # robot side walls facing x / y
+HAND_TOP, HAND_SIDE = 0.63, 0.50
+
+
+class RayGrid:
+    """Sub-pixel ray directions of a camera, computed once (the camera never moves).
+
+    Each pixel casts ``n = s * s`` rays placed as a random Latin hypercube ("n-rooks"): every
+    ray has its own column and row among n, so an edge's coverage is resolved to 1/n of a
+    pixel rather than 1/s, and the residual quantisation differs from pixel to pixel and
+    averages out along an edge. A regular s x s grid biases axis-aligned edges by up to
+    1/(2s) pixel, which is more than the accuracy this renderer must certify.
+    """
+
+    def __init__(self, camera: Camera, supersample: int, *, seed: int = 0) -> None:
+        self.camera = camera
+        self.s = supersample
+        n = supersample * supersample
+        w, h = camera.intrinsics.width_px, camera.intrinsics.height_px
+        rng = np.random.default_rng(seed)
+        self.origin = camera.pose.center_mm
+        dirs = np.empty((h, w, n, 3), dtype=np.float32)
+        us = np.arange(w, dtype=np.float64)
+        ranks = np.arange(n, dtype=np.float64)
+        for row in range(h):  # row by row keeps the float64 temporaries small
+            perm = np.argsort(rng.random((w, n)), axis=1).astype(np.float64)
+            du = (ranks[None, :] + rng.random((w, n))) / n - 0.5
+            dv = (perm + rng.random((w, n))) / n - 0.5
+            px = np.stack([us[:, None] + du, row + dv], axis=-1).reshape(-1, 2)
+            _, d = camera.rays(px)
+            dirs[row] = d.reshape(w, n, 3)
+        self.dirs = dirs
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.dirs.shape[0], self.dirs.shape[1]
+
+
+def _marker_lookup(cells: NDArray[np.bool_], u: F64, v: F64) -> F64:
+    """Cell luminance at marker coordinates u (columns), v (rows) in cell units; NaN outside."""
+    n = cells.shape[0]
+    inside = (u >= 0) & (u < n) & (v >= 0) & (v < n)
+    iu = np.clip(u.astype(np.int64), 0, n - 1)
+    iv = np.clip(v.astype(np.int64), 0, n - 1)
+    lum = np.where(cells[iv, iu], PAPER, INK)
+    return np.where(inside, lum, np.nan)
+
+
+def floor_luminance(x_mm: F64, y_mm: F64, floor: FloorSpec) -> F64:
+    """The floor: a low-contrast concrete-like texture, and white sheets carrying markers."""
+    lum = 0.45 + 0.035 * np.sin(x_mm / 97.0 + 0.3 * np.sin(y_mm / 211.0))
+    lum += 0.03 * np.sin(y_mm / 61.0 + x_mm / 173.0) + 0.02 * np.sin((x_mm - 2.1 * y_mm) / 33.0)
+    half = floor.marker_size_mm / 2.0
+    sheet = half + floor.sheet_margin_mm
+    for m in floor.markers:
+        c, s = np.cos(np.radians(m.yaw_deg)), np.sin(np.radians(m.yaw_deg))
+        dx, dy = x_mm - (m.x_mm + m.bump_mm[0]), y_mm - (m.y_mm + m.bump_mm[1])
+        fwd, left = c * dx + s * dy, -s * dx + c * dy  # marker frame: up = +x rotated by yaw
+        on_sheet = (np.abs(fwd) <= sheet) & (np.abs(left) <= sheet)
+        if not np.any(on_sheet):
+            continue
+        cells = marker_cells(floor.marker_dictionary, m.id)
+        n = cells.shape[0]
+        mk = _marker_lookup(cells, (half - left) / (2 * half) * n, (half - fwd) / (2 * half) * n)
+        lum = np.where(on_sheet, np.where(np.isnan(mk), PAPER, mk), lum)
+    return lum
+
+
+class Background:
+    """The static floor at every sub-pixel ray, and its pixel average."""
+
+    def __init__(self, grid: RayGrid, floor: FloorSpec) -> None:
+        h, w = grid.shape
+        self.sub = np.empty((h, w, grid.s * grid.s), dtype=np.float32)
+        o = grid.origin
+        for row in range(h):
+            d = grid.dirs[row].astype(np.float64)
+            t = -o[2] / d[..., 2]
+            self.sub[row] = floor_luminance(o[0] + t * d[..., 0], o[1] + t * d[..., 1], floor)
+        self.mean = self.sub.mean(axis=2)
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box in the robot frame, and its luminance."""
+
+    lo: tuple[float, float, float]
+    hi: tuple[float, float, float]
+    kind: str  # "robot" or "hand"
+
+
+def robot_boxes(robot: RobotSpec, state: RobotState, *, grip_forward_mm: float) -> list[Box]:
+    """The robot body and, while the operator handles it, the hand and the arm."""
+    half_l, half_w = robot.body_length_mm / 2.0, robot.body_width_mm / 2.0
+    cf, top = robot.body_center_forward_mm, state.lift_mm + robot.height_mm
+    boxes = [Box((cf - half_l, -half_w, state.lift_mm), (cf + half_l, half_w, top), "robot")]
+    if state.hand > 0.0:
+        # The hand comes in from behind the robot: fully out of view at hand == 0.
+        back = (1.0 - state.hand) * 900.0
+        g = grip_forward_mm - back
+        boxes.append(Box((g - 60.0, -55.0, top + 12.0), (g + 60.0, 55.0, top + 55.0), "hand"))
+        boxes.append(Box((g - 700.0, -45.0, top + 40.0), (g - 50.0, 45.0, top + 110.0), "hand"))
+    return boxes
+
+
+def _box_corners(box: Box) -> F64:
+    lo, hi = np.asarray(box.lo), np.asarray(box.hi)
+    idx = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    return np.where(idx == 0, lo, hi)
+
+
+def _roi(camera: Camera, world_pts: F64, shape: tuple[int, int]) -> tuple[int, int, int, int] | None:
+    px = camera.project(world_pts)
+    if np.any(~np.isfinite(px)):
+        return 0, shape[0], 0, shape[1]
+    u0, v0 = np.floor(px.min(axis=0)).astype(int) - 2
+    u1, v1 = np.ceil(px.max(axis=0)).astype(int) + 3
+    u0, v0 = max(u0, 0), max(v0, 0)
+    u1, v1 = min(u1, shape[1]), min(v1, shape[0])
+    if u0 >= u1 or v0 >= v1:
+        return None
+    return v0, v1, u0, u1
+
+
+class RobotPainter:
+    """Paints the robot (and the operator's hand) over the background, with motion blur."""
+
+    def __init__(self, grid: RayGrid, background: Background, robot: RobotSpec,
+                 *, grip_forward_mm: float) -> None:
+        self.grid, self.bg, self.robot = grid, background, robot
+        self.grip = grip_forward_mm
+        self.cells = marker_cells(robot.marker_dictionary, robot.marker_id)
+        get_dictionary(robot.marker_dictionary)
+
+    def _to_world(self, state: RobotState, pts: F64) -> F64:
+        c, s = np.cos(state.heading_rad), np.sin(state.heading_rad)
+        x = state.x_mm + c * pts[:, 0] - s * pts[:, 1]
+        y = state.y_mm + s * pts[:, 0] + c * pts[:, 1]
+        return np.stack([x, y, pts[:, 2]], axis=1)
+
+    def roi(self, states: list[RobotState]) -> tuple[int, int, int, int] | None:
+        pts = [self._to_world(st, _box_corners(b)) for st in states
+               for b in robot_boxes(self.robot, st, grip_forward_mm=self.grip)]
+        return _roi(self.grid.camera, np.concatenate(pts), self.grid.shape)
+
+    def paint(self, frame: F32, states: list[RobotState]) -> None:
+        """Average the scene over ``states`` (sub-exposure instants) inside their ROI."""
+        roi = self.roi(states)
+        if roi is None:
+            return
+        v0, v1, u0, u1 = roi
+        d = self.grid.dirs[v0:v1, u0:u1].astype(np.float64)
+        sub = self.bg.sub[v0:v1, u0:u1].astype(np.float64)
+        acc = np.zeros(sub.shape, dtype=np.float64)
+        for st in states:
+            acc += self._shade(st, d, sub)
+        frame[v0:v1, u0:u1] = (acc / len(states)).mean(axis=2)
+
+    def _shade(self, st: RobotState, d_world: F64, floor_sub: F64) -> F64:
+        c, s = np.cos(st.heading_rad), np.sin(st.heading_rad)
+        rot_t = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> robot
+        o = rot_t @ (self.grid.origin - np.array([st.x_mm, st.y_mm, 0.0]))
+        d = d_world @ rot_t.T
+        best_t = np.full(d.shape[:-1], np.inf)
+        lum = floor_sub.copy()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / d
+        for box in robot_boxes(self.robot, st, grip_forward_mm=self.grip):
+            lo, hi = np.asarray(box.lo), np.asarray(box.hi)
+            with np.errstate(invalid="ignore"):
+                t1, t2 = (lo - o) * inv, (hi - o) * inv
+            tmin, tmax = np.minimum(t1, t2), np.maximum(t1, t2)
+            t_near, t_far = tmin.max(axis=-1), tmax.min(axis=-1)
+            hit = (t_near <= t_far) & (t_near > 0) & (t_near < best_t)
+            if not np.any(hit):
+                continue
+            axis = tmin.argmax(axis=-1)
+            best_t = np.where(hit, t_near, best_t)
+            if box.kind == "hand":
+                shade = np.where(axis == 2, HAND_TOP, HAND_SIDE)
+            else:
+                p = o + t_near[..., None] * d
+                shade = np.where(axis == 2, self._plate(p[..., 0], p[..., 1]),
+                                 np.where(axis == 0, WALL_LEVELS[0], WALL_LEVELS[1]))
+            lum = np.where(hit, shade, lum)
+        return lum
+
+    def _plate(self, fwd: F64, left: F64) -> F64:
+        r = self.robot
+        yaw = np.radians(r.marker_yaw_deg)
+        dx, dy = fwd - r.marker_forward_mm, left - r.marker_left_mm
+        mf = np.cos(yaw) * dx + np.sin(yaw) * dy
+        ml = -np.sin(yaw) * dx + np.cos(yaw) * dy
+        half = r.marker_size_mm / 2.0
+        n = self.cells.shape[0]
+        mk = _marker_lookup(self.cells, (half - ml) / (2 * half) * n, (half - mf) / (2 * half) * n)
+        quiet = half + r.quiet_zone_mm
+        in_quiet = (np.abs(mf) <= quiet) & (np.abs(ml) <= quiet)
+        return np.where(np.isnan(mk), np.where(in_quiet, PAPER, r.plate_level), mk)
+
+
+class BoardPainter:
+    """A ChArUco board held in the air: a textured plane with a white paper margin."""
+
+    def __init__(self, grid: RayGrid, background: Background, spec: CharucoSpec) -> None:
+        self.grid, self.bg, self.spec = grid, background, spec
+        board = spec.board()
+        sq = spec.square_mm
+        self.square_marker = -np.ones((spec.squares_y, spec.squares_x), dtype=np.int64)
+        self.marker_axes: list[tuple[F64, F64, F64]] = []
+        self.cells = [marker_cells(spec.dictionary, int(i)) for i in np.asarray(board.getIds()).ravel()]
+        for k, corners in enumerate(board.getObjPoints()):
+            c = np.asarray(corners, dtype=np.float64).reshape(4, 3)[:, :2]
+            centre = c.mean(axis=0)
+            self.square_marker[int(centre[1] // sq), int(centre[0] // sq)] = k
+            ex, ey = c[1] - c[0], c[3] - c[0]
+            self.marker_axes.append((c[0], ex / (ex @ ex), ey / (ey @ ey)))
+
+    def texture(self, bx: F64, by: F64) -> F64:
+        """Luminance at board coordinates (mm, OpenCV's board frame); NaN off the paper."""
+        spec, sq, m = self.spec, self.spec.square_mm, self.spec.margin_mm
+        w, h = spec.size_mm
+        on_paper = (bx >= -m) & (bx <= w + m) & (by >= -m) & (by <= h + m)
+        i = np.clip((bx // sq).astype(np.int64), 0, spec.squares_x - 1)
+        j = np.clip((by // sq).astype(np.int64), 0, spec.squares_y - 1)
+        in_squares = (bx >= 0) & (bx < w) & (by >= 0) & (by < h)
+        k = np.where(in_squares, self.square_marker[j, i], -2)
+        lum = np.where(k == -1, INK, PAPER)
+        n = self.cells[0].shape[0]
+        for idx in np.unique(k[k >= 0]):
+            sel = k == idx
+            origin, ax, ay = self.marker_axes[int(idx)]
+            px, py = bx[sel] - origin[0], by[sel] - origin[1]
+            u = (px * ax[0] + py * ax[1]) * n
+            v = (px * ay[0] + py * ay[1]) * n
+            mk = _marker_lookup(self.cells[int(idx)], u, v)
+            lum[sel] = np.where(np.isnan(mk), PAPER, mk)
+        return np.where(on_paper, lum, np.nan)
+
+    def paint(self, frame: F32, poses: list[tuple[F64, F64]]) -> None:
+        """``poses``: (R, t) board -> floor for each sub-exposure instant."""
+        spec, m = self.spec, self.spec.margin_mm
+        w, h = spec.size_mm
+        outline = np.array([[-m, -m, 0], [w + m, -m, 0], [w + m, h + m, 0], [-m, h + m, 0]], float)
+        pts = np.concatenate([outline @ r.T + t for r, t in poses])
+        roi = _roi(self.grid.camera, pts, self.grid.shape)
+        if roi is None:
+            return
+        v0, v1, u0, u1 = roi
+        d = self.grid.dirs[v0:v1, u0:u1].astype(np.float64)
+        sub = self.bg.sub[v0:v1, u0:u1].astype(np.float64)
+        acc = np.zeros(sub.shape)
+        for r, t in poses:
+            o_b = r.T @ (self.grid.origin - t)      # camera centre in the board frame
+            d_b = d @ r                               # directions in the board frame
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s = -o_b[2] / d_b[..., 2]
+                bx, by = o_b[0] + s * d_b[..., 0], o_b[1] + s * d_b[..., 1]
+            lum = self.texture(np.where(s > 0, bx, -1e9), np.where(s > 0, by, -1e9))
+            acc += np.where(np.isnan(lum), sub, lum)
+        frame[v0:v1, u0:u1] = (acc / len(poses)).mean(axis=2)

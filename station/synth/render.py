@@ -1,0 +1,245 @@
+"""Render a scene to disk: the session video, the calibration clip, the truth, ``station.toml``.
+
+Layout of ``OUTDIR``::
+
+    session.mp4            the robot's runs and carry-backs
+    calibration/charuco.mp4, calibration/board.toml
+    station.toml           what the lab would have written (camera_file = "camera.toml")
+    truth/truth.json       true camera, actual robot geometry, every run's start and stop pose
+    truth/frames.csv       the axle-midpoint pose at every written frame
+    truth/encoders.csv     cumulative wheel angles at 100 Hz (what the robot's encoders logged)
+    truth/camera_true.toml the true lens, in the format of station calibrate-camera
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from station import __version__
+from station.geometry.camera import Camera, Intrinsics, Pose, rodrigues
+from station.io.camerafile import intrinsics_to_dict, pose_to_dict, save_camera
+from station.io.records import to_plain
+from station.io.tomlio import dump_toml, load_toml
+from station.io.video import VideoWriter
+from station.synth.imaging import Sensor
+from station.synth.raycast import Background, BoardPainter, RayGrid, RobotPainter
+from station.synth.scene import SceneSpec
+from station.synth.timeline import Phase, SessionTrack, build_session
+from station.targets import CharucoSpec, load_board
+
+log = logging.getLogger(__name__)
+Progress = Callable[[int, int], None]
+TARGETS_DIR = Path(__file__).resolve().parents[2] / "calibration_targets"
+
+
+@dataclass(frozen=True)
+class RenderedScene:
+    out_dir: Path
+    video: Path
+    calibration_clip: Path | None
+    frames: int
+    camera: Camera
+
+
+def true_camera(spec: SceneSpec) -> Camera:
+    c = spec.camera
+    k = Intrinsics(c.width_px, c.height_px, c.fx, c.fy, c.cx, c.cy, c.dist)
+    return Camera(k, Pose.look_at(np.array(c.position_mm), np.array(c.look_at_mm)))
+
+
+def resolve_board(name: str, scene_dir: Path | None) -> Path:
+    if name.endswith(".toml"):
+        p = Path(name)
+        return p if p.is_absolute() or scene_dir is None else scene_dir / p
+    return TARGETS_DIR / f"{name}.toml"
+
+
+def render_scene(spec: SceneSpec, out_dir: Path, *, scene_dir: Path | None = None,
+                 progress: Progress | None = None) -> RenderedScene:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "truth").mkdir(exist_ok=True)
+    camera = true_camera(spec)
+    grid = RayGrid(camera, spec.imaging.supersample)
+    background = Background(grid, spec.floor)
+    session = build_session(spec.robot, spec.protocol)
+    video = out_dir / "session.mp4"
+    n = _render_session(spec, camera, grid, background, session, video, out_dir / "truth", progress)
+    clip = None
+    if spec.calibration_clip.enabled:
+        board_path = resolve_board(spec.calibration_clip.board, scene_dir)
+        board = load_board(board_path)
+        (out_dir / "calibration").mkdir(exist_ok=True)
+        dump_toml(load_toml(board_path), out_dir / "calibration" / "board.toml")
+        clip = out_dir / "calibration" / "charuco.mp4"
+        render_calibration_clip(spec, camera, grid, background, board, clip)
+    _write_truth(spec, camera, session, out_dir)
+    _write_station_toml(spec, out_dir / "station.toml")
+    return RenderedScene(out_dir, video, clip, n, camera)
+
+
+def frame_times(duration_s: float, fps: float, drop: tuple[int, ...]) -> list[tuple[int, float]]:
+    n = math.floor(duration_s * fps) + 1
+    dropped = set(drop)
+    return [(k, k / fps) for k in range(n) if k not in dropped]
+
+
+def _render_session(spec: SceneSpec, camera: Camera, grid: RayGrid, background: Background,
+                    session: SessionTrack, video: Path, truth_dir: Path,
+                    progress: Progress | None) -> int:
+    im = spec.imaging
+    painter = RobotPainter(grid, background, spec.robot, grip_forward_mm=20.0)
+    sensor = Sensor(im, grid.shape, seed=im.seed)
+    times = frame_times(session.duration_s, im.fps, im.drop_frames)
+    offsets = (np.arange(im.blur_subframes) + 0.5) / im.blur_subframes - 0.5
+    rows: list[dict[str, Any]] = []
+    run_of = np.full(session.t_s.size, -1)
+    for r in session.runs:
+        run_of[round(r.t_start_s * 1000): round(r.t_stop_s * 1000) + 1] = r.index
+    with VideoWriter(video, camera.intrinsics.width_px, camera.intrinsics.height_px, im.fps,
+                     crf=im.crf) as writer:
+        for i, (k, t) in enumerate(times):
+            states = [session.state_at(t + o * im.exposure_s) for o in offsets]
+            lum = background.mean.copy()
+            painter.paint(lum, states)
+            writer.write(sensor.expose(lum, t), t)
+            st = session.state_at(t)
+            rows.append({"frame": i, "source_frame": k, "t_s": t, "x_mm": st.x_mm, "y_mm": st.y_mm,
+                         "heading_rad": st.heading_rad, "lift_mm": st.lift_mm, "hand": st.hand,
+                         "phase": Phase(st.phase).name.lower(),
+                         "run": int(run_of[min(round(t * 1000), run_of.size - 1)])})
+            if progress:
+                progress(i + 1, len(times))
+    pd.DataFrame(rows).to_csv(truth_dir / "frames.csv", index=False, float_format="%.6f")
+    step = 10  # 1 kHz -> 100 Hz
+    pd.DataFrame({"t_s": session.t_s[::step], "left_rad": session.wheel_left_rad[::step],
+                  "right_rad": session.wheel_right_rad[::step]}).to_csv(
+        truth_dir / "encoders.csv", index=False, float_format="%.6f")
+    return len(times)
+
+
+def board_keyframes(
+    spec: SceneSpec, camera: Camera, board: CharucoSpec
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Board poses (board -> floor) spread over the image, near and far, tilted every way."""
+    clip = spec.calibration_clip
+    rng = np.random.default_rng(clip.seed)
+    k = camera.intrinsics
+    w, h = board.size_mm
+    centre_b = np.array([w / 2, h / 2, 0.0])
+    cam_to_floor = camera.pose.rotation.T
+    poses = []
+    # A jittered grid of image positions, corners included: coverage matters for k1..k3.
+    cols, rows = 6, 4
+    cells = [(i, j) for j in range(rows) for i in range(cols)]
+    order = rng.permutation(len(cells))
+    for n in range(clip.poses):
+        i, j = cells[order[n % len(cells)]]
+        u = (i + 0.5 + rng.uniform(-0.3, 0.3)) / cols * k.width_px
+        v = (j + 0.5 + rng.uniform(-0.3, 0.3)) / rows * k.height_px
+        dist = rng.uniform(clip.distance_min_mm, clip.distance_max_mm)
+        ray = np.append(k.undistort(np.array([[u, v]]))[0], 1.0)
+        pos_cam = ray / np.linalg.norm(ray) * dist
+        tilt = np.radians(clip.tilt_max_deg) * rng.uniform(0.3, 1.0)
+        axis_angle = rng.uniform(0, 2 * np.pi)
+        r_tilt = rodrigues(tilt * np.array([np.cos(axis_angle), np.sin(axis_angle), 0.0]))
+        r_roll = rodrigues(np.array([0.0, 0.0, np.radians(rng.uniform(-30, 30))]))
+        r_b2c = r_tilt @ r_roll   # board axes start aligned with the camera's: facing it
+        t_b2c = pos_cam - r_b2c @ centre_b
+        r_b2f = cam_to_floor @ r_b2c
+        t_b2f = cam_to_floor @ (t_b2c - camera.pose.translation_mm)
+        poses.append((r_b2f, t_b2f))
+    return poses
+
+
+def _interp_pose(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray],
+                 s: float) -> tuple[np.ndarray, np.ndarray]:
+    from station.geometry.camera import rotation_to_rvec
+
+    rel = rotation_to_rvec(b[0] @ a[0].T)
+    return rodrigues(s * rel) @ a[0], (1 - s) * a[1] + s * b[1]
+
+
+def render_calibration_clip(spec: SceneSpec, camera: Camera, grid: RayGrid, background: Background,
+                            board: CharucoSpec, path: Path) -> int:
+    """The operator waves the board: holds each pose a moment (sharp), moves on (blurred)."""
+    clip, im = spec.calibration_clip, spec.imaging
+    keys = board_keyframes(spec, camera, board)
+    painter = BoardPainter(grid, background, board)
+    sensor = Sensor(im, grid.shape, seed=im.seed + 1)
+    period = clip.hold_s + clip.move_s
+    total = period * len(keys)
+    rng = np.random.default_rng(clip.seed + 1)
+
+    def pose_at(t: float) -> tuple[np.ndarray, np.ndarray]:
+        i = min(int(t // period), len(keys) - 1)
+        local = t - i * period
+        a, b = keys[i], keys[min(i + 1, len(keys) - 1)]
+        if local < clip.hold_s:
+            return a
+        s = (local - clip.hold_s) / clip.move_s
+        return _interp_pose(a, b, s * s * (3 - 2 * s))
+
+    n = 0
+    exposure = 1.0 / clip.fps / 2  # a hand-held board under room light: long exposure
+    with VideoWriter(path, camera.intrinsics.width_px, camera.intrinsics.height_px, clip.fps,
+                     crf=im.crf) as writer:
+        for k, t in enumerate(np.arange(0.0, total, 1.0 / clip.fps)):
+            poses = [pose_at(t + o * exposure) for o in np.linspace(-0.5, 0.5, 5)]
+            poses = [(r, tt + rng.normal(0, 0.3, 3)) for r, tt in poses]  # hand tremor
+            lum = background.mean.copy()
+            painter.paint(lum, poses)
+            writer.write(sensor.expose(lum, float(t)), k / clip.fps)
+            n += 1
+    return n
+
+
+def _write_truth(spec: SceneSpec, camera: Camera, session: SessionTrack, out_dir: Path) -> None:
+    def pose(p: Any) -> dict[str, float]:
+        return {"x_mm": p.x_mm, "y_mm": p.y_mm, "heading_rad": p.heading_rad}
+
+    truth = {
+        "station_version": __version__,
+        "camera": {"intrinsics": intrinsics_to_dict(camera.intrinsics), "pose": pose_to_dict(camera.pose)},
+        "robot": to_plain(spec.robot),
+        "runs": [{"index": r.index, "kind": r.kind.value, "t_start_s": r.t_start_s,
+                  "t_stop_s": r.t_stop_s, "start": pose(r.start), "stop": pose(r.stop),
+                  "wheel_left_rad": r.wheel_left_rad, "wheel_right_rad": r.wheel_right_rad}
+                 for r in session.runs],
+        "scene": to_plain(spec),
+    }
+    (out_dir / "truth" / "truth.json").write_text(json.dumps(truth, indent=2), encoding="utf-8")
+    save_camera(out_dir / "truth" / "camera_true.toml", camera.intrinsics,
+                {"source": "true lens of the rendered scene"})
+
+
+def _write_station_toml(spec: SceneSpec, path: Path) -> None:
+    r, f = spec.robot, spec.floor
+    rng = np.random.default_rng(spec.protocol.seed + 100)
+    markers = []
+    for m in f.markers:
+        ex, ey = rng.normal(0.0, f.survey_noise_mm, 2) if f.survey_noise_mm > 0 else (0.0, 0.0)
+        markers.append({"id": m.id, "x_mm": round(m.x_mm + ex, 2), "y_mm": round(m.y_mm + ey, 2),
+                        "yaw_deg": m.yaw_deg})
+    data = {
+        "camera_file": "camera.toml",
+        "robot_marker": {"id": r.marker_id, "dictionary": r.marker_dictionary,
+                         "size_mm": r.marker_size_mm, "height_mm": r.height_mm,
+                         "forward_mm": r.marker_forward_mm, "left_mm": r.marker_left_mm,
+                         "yaw_deg": r.marker_yaw_deg, "quiet_zone_mm": r.quiet_zone_mm},
+        "floor": {"dictionary": f.marker_dictionary, "size_mm": f.marker_size_mm, "markers": markers},
+        "robot": {"wheel_diameter_left_mm": r.nominal_wheel_diameter_mm,
+                  "wheel_diameter_right_mm": r.nominal_wheel_diameter_mm,
+                  "wheel_separation_mm": r.nominal_wheel_separation_mm},
+        "protocol": {"kind": spec.protocol.kind.value, "length_mm": spec.protocol.length_mm},
+    }
+    dump_toml(data, path, header=f"Written by station synth for scene {spec.name!r}:\n"
+                                 "what the lab would have typed in (nominal robot, taped survey).")

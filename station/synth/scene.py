@@ -1,0 +1,154 @@
+"""What a rendered scene is made of. Every length in mm, angle in degrees (as typed), time in s.
+
+A scene file (TOML) has the tables below; each key is optional and defaults to a 720p lab
+camera 2.6 m above the floor, a 100 mm robot marker 225 mm up, and five 1.5 m straight runs
+by a robot whose wheels are about 1 % off nominal.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from station.io.records import read_dataclass
+from station.io.tomlio import Table, load_toml
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    width_px: int = 1280
+    height_px: int = 720
+    fx: float = 915.0
+    fy: float = 915.0
+    cx: float = 643.7
+    cy: float = 356.4
+    dist: tuple[float, float, float, float, float] = (-0.25, 0.08, 0.0006, -0.0004, -0.012)
+    position_mm: tuple[float, float, float] = (750.0, 30.0, 2600.0)
+    look_at_mm: tuple[float, float, float] = (760.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if self.width_px % 2 or self.height_px % 2:
+            raise ValueError("width_px and height_px must be even (H.264 4:2:0)")
+
+
+@dataclass(frozen=True)
+class ImagingSpec:
+    fps: float = 30.0
+    supersample: int = 3          # sub-pixel rays per pixel side
+    exposure_s: float = 0.008     # motion blur integrates over this
+    blur_subframes: int = 3
+    optics_blur_px: float = 0.5   # Gaussian sigma of the lens+sensor PSF
+    noise_sigma: float = 1.5      # read noise, 8-bit levels
+    shot_noise: float = 0.04      # photon noise: sigma = shot_noise * sqrt(level)
+    vignetting: float = 0.25      # relative fall-off at the image corners
+    flicker: float = 0.015        # relative frame-to-frame illumination ripple
+    crf: int = 20                 # H.264 quality (lower is better)
+    drop_frames: tuple[int, ...] = ()  # frame numbers lost by the "recorder"
+    seed: int = 1
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    nominal_wheel_diameter_mm: float = 100.0
+    nominal_wheel_separation_mm: float = 300.0
+    wheel_diameter_left_mm: float = 99.2
+    wheel_diameter_right_mm: float = 100.6
+    wheel_separation_mm: float = 302.0
+    command_left: float = 1.0     # per-wheel command multipliers (an after-calibration set)
+    command_right: float = 1.0
+    slip_noise: float = 0.0       # relative per-wheel speed noise (random walk)
+    speed_mm_s: float = 200.0
+    accel_mm_s2: float = 300.0
+    turn_speed_deg_s: float = 60.0
+    body_length_mm: float = 360.0
+    body_width_mm: float = 340.0
+    body_center_forward_mm: float = 0.0   # the box centre relative to the axle midpoint
+    height_mm: float = 225.0              # top plate = robot marker height
+    marker_id: int = 0
+    marker_dictionary: str = "DICT_4X4_50"
+    marker_size_mm: float = 100.0
+    marker_forward_mm: float = 40.0       # marker centre relative to the axle midpoint
+    marker_left_mm: float = -15.0
+    marker_yaw_deg: float = 0.0
+    quiet_zone_mm: float = 12.0
+    plate_level: float = 0.22             # top plate luminance (0..1); the quiet zone is white
+
+
+class RunKind(enum.Enum):
+    STRAIGHT = "straight"
+    SQUARE_CW = "square_cw"
+    SQUARE_CCW = "square_ccw"
+
+
+@dataclass(frozen=True)
+class ProtocolSpec:
+    kind: RunKind = RunKind.STRAIGHT
+    length_mm: float = 1500.0     # straight length, or the square's side
+    runs: int = 5
+    start_mm: tuple[float, float] = (0.0, 0.0)
+    start_heading_deg: float = 0.0
+    rest_before_s: float = 2.0
+    rest_after_s: float = 2.5
+    carry_speed_mm_s: float = 600.0
+    carry_lift_mm: float = 120.0
+    hand_reach_s: float = 0.6     # the hand comes in this long before the lift, leaves as long after
+    start_jitter_mm: float = 25.0  # where the operator puts it back, scatter
+    start_jitter_deg: float = 2.0
+    seed: int = 7
+
+
+@dataclass(frozen=True)
+class FloorMarkerSpec:
+    id: int
+    x_mm: float
+    y_mm: float
+    yaw_deg: float = 0.0
+    bump_mm: tuple[float, float] = (0.0, 0.0)   # rendered here, surveyed without it
+
+
+def _default_floor_markers() -> tuple[FloorMarkerSpec, ...]:
+    return (
+        FloorMarkerSpec(10, -500.0, 650.0), FloorMarkerSpec(11, 760.0, 700.0, 15.0),
+        FloorMarkerSpec(12, 2000.0, 640.0), FloorMarkerSpec(13, -480.0, -620.0, -10.0),
+        FloorMarkerSpec(14, 760.0, -700.0), FloorMarkerSpec(15, 2020.0, -630.0, 30.0),
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class FloorSpec:
+    marker_dictionary: str = "DICT_4X4_50"
+    marker_size_mm: float = 150.0
+    sheet_margin_mm: float = 25.0
+    markers: tuple[FloorMarkerSpec, ...] = field(default_factory=_default_floor_markers)
+    survey_noise_mm: float = 0.0  # tape-measure scatter in the positions written to station.toml
+
+
+@dataclass(frozen=True)
+class CalibrationClipSpec:
+    enabled: bool = True
+    board: str = "charuco_a3"     # a file in calibration_targets/ or a path
+    poses: int = 28
+    hold_s: float = 0.6
+    move_s: float = 0.5
+    fps: float = 10.0
+    distance_min_mm: float = 900.0
+    distance_max_mm: float = 1700.0
+    tilt_max_deg: float = 40.0
+    seed: int = 3
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    name: str = "session"
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    imaging: ImagingSpec = field(default_factory=ImagingSpec)
+    robot: RobotSpec = field(default_factory=RobotSpec)
+    protocol: ProtocolSpec = field(default_factory=ProtocolSpec)
+    floor: FloorSpec = field(default_factory=FloorSpec)
+    calibration_clip: CalibrationClipSpec = field(default_factory=CalibrationClipSpec)
+
+
+def load_scene(path: Path) -> SceneSpec:
+    """Read and validate a scene file."""
+    return read_dataclass(SceneSpec, Table(load_toml(path), path))

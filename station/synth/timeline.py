@@ -1,0 +1,196 @@
+"""A recording session laid out in time: rest, run, rest, carry-back, rest, run, ...
+
+The carry-back is what a real operator does: a hand reaches over the robot, lifts it above its
+marker height, carries it back (sideways and backwards, faster than it drives), sets it down a
+little off the previous start pose, and the hand withdraws.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from station.synth.kinematics import (
+    Motion,
+    Straight,
+    WheelGeometry,
+    commanded_wheel_angles,
+    drive,
+    square_program,
+)  # fmt: skip
+from station.synth.scene import ProtocolSpec, RobotSpec, RunKind
+
+Array = NDArray[np.float64]
+DT_S = 1e-3
+
+
+class Phase(enum.IntEnum):
+    REST = 0
+    RUN = 1
+    CARRY = 2
+
+
+@dataclass(frozen=True)
+class PoseMM:
+    x_mm: float
+    y_mm: float
+    heading_rad: float
+
+
+@dataclass(frozen=True)
+class RunTruth:
+    index: int
+    kind: RunKind
+    t_start_s: float
+    t_stop_s: float
+    start: PoseMM
+    stop: PoseMM
+    wheel_left_rad: float   # encoder angle turned during the run
+    wheel_right_rad: float
+
+
+@dataclass(frozen=True)
+class RobotState:
+    x_mm: float
+    y_mm: float
+    heading_rad: float
+    lift_mm: float
+    hand: float        # 0: no hand in view; 1: gripping; between: reaching in or out
+    phase: Phase
+
+
+@dataclass(frozen=True, eq=False)
+class SessionTrack:
+    t_s: Array
+    x_mm: Array
+    y_mm: Array
+    heading_rad: Array
+    lift_mm: Array
+    hand: Array
+    phase: NDArray[np.int8]
+    wheel_left_rad: Array
+    wheel_right_rad: Array
+    runs: tuple[RunTruth, ...]
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1])
+
+    def state_at(self, t_s: float) -> RobotState:
+        i = int(np.clip(round(t_s / DT_S), 0, self.t_s.size - 1))
+        return RobotState(
+            float(self.x_mm[i]), float(self.y_mm[i]), float(self.heading_rad[i]),
+            float(self.lift_mm[i]), float(self.hand[i]), Phase(int(self.phase[i])),
+        )  # fmt: skip
+
+
+def _smoothstep(n: int) -> Array:
+    s = np.linspace(0.0, 1.0, n)
+    return s * s * (3.0 - 2.0 * s)
+
+
+class _Builder:
+    def __init__(self, start: PoseMM) -> None:
+        self.cols: dict[str, list[Array]] = {k: [] for k in
+                                             ("x", "y", "h", "lift", "hand", "phase", "wl", "wr")}
+        self.pose = start
+        self.wheels = (0.0, 0.0)
+
+    @property
+    def n(self) -> int:
+        return sum(a.size for a in self.cols["x"])
+
+    def add(self, x: Array, y: Array, h: Array, lift: Array, hand: Array, phase: Phase,
+            wl: Array | None = None, wr: Array | None = None) -> None:
+        n = x.size
+        self.cols["x"].append(x)
+        self.cols["y"].append(y)
+        self.cols["h"].append(h)
+        self.cols["lift"].append(lift)
+        self.cols["hand"].append(hand)
+        self.cols["phase"].append(np.full(n, int(phase), dtype=np.int8))
+        self.cols["wl"].append(wl if wl is not None else np.full(n, self.wheels[0]))
+        self.cols["wr"].append(wr if wr is not None else np.full(n, self.wheels[1]))
+        self.pose = PoseMM(float(x[-1]), float(y[-1]), float(h[-1]))
+        self.wheels = (float(self.cols["wl"][-1][-1]), float(self.cols["wr"][-1][-1]))
+
+    def rest(self, duration_s: float, hand: Array | None = None) -> None:
+        n = max(1, round(duration_s / DT_S))
+        p = self.pose
+        self.add(np.full(n, p.x_mm), np.full(n, p.y_mm), np.full(n, p.heading_rad),
+                 np.zeros(n), hand if hand is not None else np.zeros(n), Phase.REST)
+
+
+def build_session(robot: RobotSpec, protocol: ProtocolSpec) -> SessionTrack:
+    """Lay out ``protocol.runs`` runs with rests and carry-backs; return the dense track."""
+    rng = np.random.default_rng(protocol.seed)
+    nominal = WheelGeometry(robot.nominal_wheel_diameter_mm, robot.nominal_wheel_diameter_mm,
+                            robot.nominal_wheel_separation_mm)
+    actual = WheelGeometry(robot.wheel_diameter_left_mm, robot.wheel_diameter_right_mm,
+                           robot.wheel_separation_mm)
+    if protocol.kind is RunKind.STRAIGHT:
+        program: list[Motion] = [Straight(protocol.length_mm)]
+    else:
+        program = square_program(protocol.length_mm, protocol.kind is RunKind.SQUARE_CW)
+    cmd_l, cmd_r = commanded_wheel_angles(
+        program, nominal, speed_mm_s=robot.speed_mm_s, accel_mm_s2=robot.accel_mm_s2,
+        turn_speed_rad_s=np.radians(robot.turn_speed_deg_s), pause_s=0.5, dt=DT_S,
+    )  # fmt: skip
+    home = PoseMM(*protocol.start_mm, np.radians(protocol.start_heading_deg))
+    b = _Builder(home)
+    runs: list[RunTruth] = []
+    n_reach = max(2, round(protocol.hand_reach_s / DT_S))
+    for index in range(protocol.runs):
+        b.rest(protocol.rest_before_s)
+        start, t_start, w0 = b.pose, b.n * DT_S, b.wheels
+        track = drive(cmd_l, cmd_r, actual, start=(start.x_mm, start.y_mm, start.heading_rad),
+                      t0_s=t_start, dt=DT_S, command_left=robot.command_left,
+                      command_right=robot.command_right, slip_noise=robot.slip_noise, rng=rng)
+        n = track.t_s.size
+        b.add(track.x_mm[1:], track.y_mm[1:], track.heading_rad[1:], np.zeros(n - 1),
+              np.zeros(n - 1), Phase.RUN, w0[0] + track.wheel_left_rad[1:],
+              w0[1] + track.wheel_right_rad[1:])
+        runs.append(RunTruth(index, protocol.kind, t_start, b.n * DT_S, start, b.pose,
+                             b.wheels[0] - w0[0], b.wheels[1] - w0[1]))
+        b.rest(protocol.rest_after_s)
+        if index == protocol.runs - 1:
+            break
+        # Carry-back: reach in, lift, move, lower, withdraw.
+        b.rest(protocol.hand_reach_s, hand=_smoothstep(n_reach))
+        target = PoseMM(
+            home.x_mm + rng.uniform(-1, 1) * protocol.start_jitter_mm,
+            home.y_mm + rng.uniform(-1, 1) * protocol.start_jitter_mm,
+            home.heading_rad + np.radians(rng.uniform(-1, 1) * protocol.start_jitter_deg),
+        )  # fmt: skip
+        _carry(b, target, protocol)
+        b.rest(protocol.hand_reach_s, hand=_smoothstep(n_reach)[::-1].copy())
+    cols = {k: np.concatenate(v).astype(np.float64) for k, v in b.cols.items()}
+    t = (DT_S * np.arange(cols["x"].size)).astype(np.float64)
+    return SessionTrack(t, cols["x"], cols["y"], cols["h"], cols["lift"], cols["hand"],
+                        cols["phase"].astype(np.int8), cols["wl"], cols["wr"], tuple(runs))
+
+
+def _carry(b: _Builder, target: PoseMM, protocol: ProtocolSpec) -> None:
+    p = b.pose
+    lift = protocol.carry_lift_mm
+    n_lift = round(0.5 / DT_S)
+    up = _smoothstep(n_lift) * lift
+    b.add(np.full(n_lift, p.x_mm), np.full(n_lift, p.y_mm), np.full(n_lift, p.heading_rad),
+          up, np.ones(n_lift), Phase.CARRY)
+    dist = float(np.hypot(target.x_mm - p.x_mm, target.y_mm - p.y_mm))
+    n_move = max(round(1.0 / DT_S), round(dist / protocol.carry_speed_mm_s / DT_S))
+    s = _smoothstep(n_move)
+    # The operator's path bows sideways and the robot sways a little in the hand.
+    bow = 120.0 * np.sin(np.pi * s)
+    dx, dy = target.x_mm - p.x_mm, target.y_mm - p.y_mm
+    nx, ny = (-dy / dist, dx / dist) if dist > 0 else (0.0, 1.0)
+    dh = float(np.angle(np.exp(1j * (target.heading_rad - p.heading_rad))))
+    sway = np.radians(6.0) * np.sin(2 * np.pi * s)
+    b.add(p.x_mm + s * dx + bow * nx, p.y_mm + s * dy + bow * ny,
+          p.heading_rad + s * dh + sway, lift + 15.0 * np.sin(np.pi * s), np.ones(n_move),
+          Phase.CARRY)
+    b.add(np.full(n_lift, target.x_mm), np.full(n_lift, target.y_mm),
+          np.full(n_lift, target.heading_rad), up[::-1].copy(), np.ones(n_lift), Phase.CARRY)
