@@ -49,7 +49,8 @@ def _intersect(l1: tuple[Array, Array], l2: tuple[Array, Array]) -> Array | None
 
 def refine_marker_corners(
     gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
-    samples_per_side: int = 24, search_px: float = 2.5,
+    samples_per_side: int = 24, search_px: float = 2.5, quiet_zone_px: float | None = None,
+    min_contrast: float = 20.0,
 ) -> Array | None:
     """Refined (4, 2) corners, or None when an edge cannot be located (occlusion, blur)."""
     c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
@@ -58,8 +59,10 @@ def refine_marker_corners(
     if side_px < 8:
         return None
     # Scan a little more than half a border cell inwards and outwards (cells are side/6 or less).
-    reach = min(search_px, 0.4 * side_px / 6.0 + 1.0)
-    offsets = np.linspace(-reach, reach, int(np.ceil(reach * 8)) * 2 + 1)
+    reach_in = min(search_px, 0.4 * side_px / 6.0 + 1.0)
+    # Outwards the white quiet zone may be thin with a dark plate beyond: stay inside it.
+    reach_out = reach_in if quiet_zone_px is None else min(reach_in, max(quiet_zone_px - 0.8, 1.2))
+    offsets = np.linspace(-reach_in, reach_out, int(np.ceil((reach_in + reach_out) * 8)) + 1)
     ts = np.linspace(0.12, 0.88, samples_per_side)
     lines = []
     for i in range(4):
@@ -74,18 +77,18 @@ def refine_marker_corners(
         prof = _bilinear(gray, xs, ys)  # (samples, offsets): dark inside -> bright outside
         lo, hi = prof[:, :3].mean(axis=1), prof[:, -3:].mean(axis=1)
         contrast = hi - lo
-        level = 0.5 * (lo + hi)
-        edge = []
-        for k in range(samples_per_side):
-            if contrast[k] < 20:  # no step here: occluded or washed out
-                continue
-            above = np.flatnonzero(prof[k] >= level[k])
-            if above.size == 0 or above[0] == 0:
-                continue
-            j = above[0]
-            f = (level[k] - prof[k, j - 1]) / (prof[k, j] - prof[k, j - 1])
-            s = offsets[j - 1] + f * (offsets[j] - offsets[j - 1])
-            edge.append(pts[k] + s * normal)
+        ok = contrast >= min_contrast  # no step here: occluded or washed out
+        if np.count_nonzero(ok) < samples_per_side // 2:
+            return None
+        # Area estimator: the edge sits where a sharp step of the same area would. Pixel
+        # integration and any blur preserve area, so this holds for box-filtered and blurred
+        # edges alike; a mid-level crossing read off interpolated pixels is off by up to
+        # ~0.08 px depending on the edge's sub-pixel phase.
+        norm = (prof[ok] - lo[ok, None]) / contrast[ok, None]
+        dark = 1.0 - norm
+        area = np.sum(0.5 * (dark[:, 1:] + dark[:, :-1]) * np.diff(offsets)[None, :], axis=1)
+        s = offsets[0] + area
+        edge = pts[ok] + s[:, None] * normal[None, :]
         if len(edge) < samples_per_side // 2:
             return None
         ideal = intrinsics.undistort(np.asarray(edge))

@@ -199,3 +199,19 @@ def wrap_angle(angle_rad: Array | float) -> Array:
     """Wrap to (-pi, pi]."""
     a = np.asarray(angle_rad, dtype=np.float64)
     return np.asarray(np.pi - np.mod(np.pi - a, 2.0 * np.pi))
+
+
+def plane_mapping_error(estimate: Camera, truth: Camera, z_mm: float, *, step_px: int = 16,
+                        margin: float = 0.0) -> Array:
+    """How far ``estimate`` maps pixels on the plane z = ``z_mm`` from where ``truth`` does.
+
+    Returns the distances (mm) over a grid of pixels covering the image, less ``margin`` (a
+    fraction of the width and height) at each side.
+    """
+    k = truth.intrinsics
+    mu, mv = max(margin * k.width_px, 4.0), max(margin * k.height_px, 4.0)
+    us = np.arange(mu, k.width_px - mu + 1, step_px, dtype=np.float64)
+    vs = np.arange(mv, k.height_px - mv + 1, step_px, dtype=np.float64)
+    px = np.stack(np.meshgrid(us, vs), axis=-1).reshape(-1, 2)
+    return np.asarray(np.linalg.norm(estimate.pixels_to_plane(px, z_mm) - truth.pixels_to_plane(px, z_mm),
+                                     axis=1))

@@ -22,6 +22,8 @@ T = TypeVar("T")
 def read_dataclass(cls: type[T], table: Table) -> T:
     """Build ``cls`` from ``table``; fields absent from the table keep their defaults."""
     hints = typing.get_type_hints(cls)
+    table.check_known(f.name for f in dataclasses.fields(cls)  # type: ignore[arg-type]
+                      if f.init and f.metadata.get("toml") is not False)
     values: dict[str, Any] = {}
     for f in dataclasses.fields(cls):  # type: ignore[arg-type]
         if not f.init or f.metadata.get("toml") is False:

@@ -7,9 +7,10 @@ than a silently ignored setting.
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -160,7 +161,15 @@ class Table:
 
     def finish(self) -> None:
         """Raise on keys that were never read: they are typos or settings we do not know."""
-        unknown = sorted(set(self._data) - self._used)
+        self.check_known(self._used)
+
+    def check_known(self, known: Iterable[str]) -> None:
+        """Raise on keys outside ``known``, suggesting the nearest known key for a typo."""
+        known = set(known)
+        unknown = sorted(set(self._data) - known)
         if unknown:
-            names = ", ".join(self._key(k) for k in unknown)
-            raise ConfigError(self._path, f"unknown key(s): {names}")
+            names = []
+            for k in unknown:
+                near = difflib.get_close_matches(k, sorted(known), n=1)
+                names.append(self._key(k) + (f" (did you mean {near[0]}?)" if near else ""))
+            raise ConfigError(self._path, f"unknown key(s): {', '.join(names)}")

@@ -178,40 +178,56 @@ class RobotPainter:
         if roi is None:
             return
         v0, v1, u0, u1 = roi
-        d = self.grid.dirs[v0:v1, u0:u1].astype(np.float64)
-        sub = self.bg.sub[v0:v1, u0:u1].astype(np.float64)
-        acc = np.zeros(sub.shape, dtype=np.float64)
-        for st in states:
-            acc += self._shade(st, d, sub)
+        sub = self.bg.sub[v0:v1, u0:u1]
+        acc = np.zeros(sub.shape, dtype=np.float32)
+        distinct = list(dict.fromkeys(states))  # at rest every sub-exposure instant is the same
+        for st in distinct:
+            acc += self._shade(st, roi) * np.float32(states.count(st))
         frame[v0:v1, u0:u1] = (acc / len(states)).mean(axis=2)
 
-    def _shade(self, st: RobotState, d_world: F64, floor_sub: F64) -> F64:
+    def _shade(self, st: RobotState, roi: tuple[int, int, int, int]) -> F32:
+        v0, v1, u0, u1 = roi
+        lum = self.bg.sub[v0:v1, u0:u1].copy()
+        best_t = np.full(lum.shape, np.inf, dtype=np.float32)
         c, s = np.cos(st.heading_rad), np.sin(st.heading_rad)
         rot_t = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> robot
-        o = rot_t @ (self.grid.origin - np.array([st.x_mm, st.y_mm, 0.0]))
-        d = d_world @ rot_t.T
-        best_t = np.full(d.shape[:-1], np.inf)
-        lum = floor_sub.copy()
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / d
+        o = (rot_t @ (self.grid.origin - np.array([st.x_mm, st.y_mm, 0.0]))).astype(np.float32)
         for box in robot_boxes(self.robot, st, grip_forward_mm=self.grip):
-            lo, hi = np.asarray(box.lo), np.asarray(box.hi)
-            with np.errstate(invalid="ignore"):
-                t1, t2 = (lo - o) * inv, (hi - o) * inv
-            tmin, tmax = np.minimum(t1, t2), np.maximum(t1, t2)
-            t_near, t_far = tmin.max(axis=-1), tmax.min(axis=-1)
-            hit = (t_near <= t_far) & (t_near > 0) & (t_near < best_t)
+            # Each box is cast only inside its own projected outline: the arm is long.
+            box_roi = _roi(self.grid.camera, self._to_world(st, _box_corners(box)), self.grid.shape)
+            if box_roi is None:
+                continue
+            bv0, bv1 = max(box_roi[0], v0), min(box_roi[1], v1)
+            bu0, bu1 = max(box_roi[2], u0), min(box_roi[3], u1)
+            if bv0 >= bv1 or bu0 >= bu1:
+                continue
+            win = (slice(bv0 - v0, bv1 - v0), slice(bu0 - u0, bu1 - u0))
+            d = self.grid.dirs[bv0:bv1, bu0:bu1] @ rot_t.T.astype(np.float32)
+            # Slab test, one axis at a time (reductions over a length-3 axis are slow in numpy).
+            t_near = np.full(d.shape[:-1], -np.inf, dtype=np.float32)
+            t_far = np.full(d.shape[:-1], np.inf, dtype=np.float32)
+            axis = np.zeros(d.shape[:-1], dtype=np.int8)
+            for k in range(3):
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    inv = np.float32(1.0) / d[..., k]
+                    t1 = (np.float32(box.lo[k]) - o[k]) * inv
+                    t2 = (np.float32(box.hi[k]) - o[k]) * inv
+                lo_t, hi_t = np.minimum(t1, t2), np.maximum(t1, t2)
+                axis[lo_t > t_near] = k
+                np.maximum(t_near, lo_t, out=t_near)
+                np.minimum(t_far, hi_t, out=t_far)
+            hit = (t_near <= t_far) & (t_near > 0) & (t_near < best_t[win])
             if not np.any(hit):
                 continue
-            axis = tmin.argmax(axis=-1)
-            best_t = np.where(hit, t_near, best_t)
+            best_t[win] = np.where(hit, t_near, best_t[win])
             if box.kind == "hand":
                 shade = np.where(axis == 2, HAND_TOP, HAND_SIDE)
             else:
-                p = o + t_near[..., None] * d
+                # Plate coordinates in float64: they carry the sub-pixel geometry.
+                p = o.astype(np.float64) + t_near[..., None].astype(np.float64) * d
                 shade = np.where(axis == 2, self._plate(p[..., 0], p[..., 1]),
                                  np.where(axis == 0, WALL_LEVELS[0], WALL_LEVELS[1]))
-            lum = np.where(hit, shade, lum)
+            lum[win] = np.where(hit, shade, lum[win])
         return lum
 
     def _plate(self, fwd: F64, left: F64) -> F64:
@@ -236,14 +252,18 @@ class BoardPainter:
         board = spec.board()
         sq = spec.square_mm
         self.square_marker = -np.ones((spec.squares_y, spec.squares_x), dtype=np.int64)
-        self.marker_axes: list[tuple[F64, F64, F64]] = []
-        self.cells = [marker_cells(spec.dictionary, int(i)) for i in np.asarray(board.getIds()).ravel()]
+        ids = np.asarray(board.getIds()).ravel()
+        self.cells = np.stack([marker_cells(spec.dictionary, int(i)) for i in ids])  # (K, n, n)
+        origins, ax_u, ax_v = [], [], []
         for k, corners in enumerate(board.getObjPoints()):
             c = np.asarray(corners, dtype=np.float64).reshape(4, 3)[:, :2]
             centre = c.mean(axis=0)
             self.square_marker[int(centre[1] // sq), int(centre[0] // sq)] = k
             ex, ey = c[1] - c[0], c[3] - c[0]
-            self.marker_axes.append((c[0], ex / (ex @ ex), ey / (ey @ ey)))
+            origins.append(c[0])
+            ax_u.append(ex / (ex @ ex))
+            ax_v.append(ey / (ey @ ey))
+        self.origins, self.ax_u, self.ax_v = np.array(origins), np.array(ax_u), np.array(ax_v)
 
     def texture(self, bx: F64, by: F64) -> F64:
         """Luminance at board coordinates (mm, OpenCV's board frame); NaN off the paper."""
@@ -255,15 +275,17 @@ class BoardPainter:
         in_squares = (bx >= 0) & (bx < w) & (by >= 0) & (by < h)
         k = np.where(in_squares, self.square_marker[j, i], -2)
         lum = np.where(k == -1, INK, PAPER)
-        n = self.cells[0].shape[0]
-        for idx in np.unique(k[k >= 0]):
-            sel = k == idx
-            origin, ax, ay = self.marker_axes[int(idx)]
-            px, py = bx[sel] - origin[0], by[sel] - origin[1]
-            u = (px * ax[0] + py * ax[1]) * n
-            v = (px * ay[0] + py * ay[1]) * n
-            mk = _marker_lookup(self.cells[int(idx)], u, v)
-            lum[sel] = np.where(np.isnan(mk), PAPER, mk)
+        # Every ray in a white square reads its own marker's cells, all markers at once.
+        sel = k >= 0
+        ks = k[sel]
+        n = self.cells.shape[1]
+        px, py = bx[sel] - self.origins[ks, 0], by[sel] - self.origins[ks, 1]
+        u = (px * self.ax_u[ks, 0] + py * self.ax_u[ks, 1]) * n
+        v = (px * self.ax_v[ks, 0] + py * self.ax_v[ks, 1]) * n
+        inside = (u >= 0) & (u < n) & (v >= 0) & (v < n)
+        iu = np.clip(u.astype(np.int64), 0, n - 1)
+        iv = np.clip(v.astype(np.int64), 0, n - 1)
+        lum[sel] = np.where(inside & ~self.cells[ks, iv, iu], INK, PAPER)
         return np.where(on_paper, lum, np.nan)
 
     def paint(self, frame: F32, poses: list[tuple[F64, F64]]) -> None:
@@ -276,15 +298,17 @@ class BoardPainter:
         if roi is None:
             return
         v0, v1, u0, u1 = roi
-        d = self.grid.dirs[v0:v1, u0:u1].astype(np.float64)
-        sub = self.bg.sub[v0:v1, u0:u1].astype(np.float64)
-        acc = np.zeros(sub.shape)
+        d = self.grid.dirs[v0:v1, u0:u1]
+        sub = self.bg.sub[v0:v1, u0:u1]
+        acc = np.zeros(sub.shape, dtype=np.float32)
         for r, t in poses:
-            o_b = r.T @ (self.grid.origin - t)      # camera centre in the board frame
-            d_b = d @ r                               # directions in the board frame
+            o_b = r.T @ (self.grid.origin - t)          # camera centre in the board frame
+            d_b = d @ r.astype(np.float32)               # directions in the board frame
             with np.errstate(divide="ignore", invalid="ignore"):
-                s = -o_b[2] / d_b[..., 2]
-                bx, by = o_b[0] + s * d_b[..., 0], o_b[1] + s * d_b[..., 1]
-            lum = self.texture(np.where(s > 0, bx, -1e9), np.where(s > 0, by, -1e9))
-            acc += np.where(np.isnan(lum), sub, lum)
+                s = np.float32(-o_b[2]) / d_b[..., 2]
+            front = s > 0
+            bx = np.where(front, o_b[0] + s * d_b[..., 0], -1e9).astype(np.float64)
+            by = np.where(front, o_b[1] + s * d_b[..., 1], -1e9).astype(np.float64)
+            lum = self.texture(bx, by)
+            acc += np.where(np.isnan(lum), sub, lum).astype(np.float32)
         frame[v0:v1, u0:u1] = (acc / len(poses)).mean(axis=2)

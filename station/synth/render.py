@@ -25,10 +25,11 @@ import numpy as np
 import pandas as pd
 
 from station import __version__
+from station.errors import InputFileError
 from station.geometry.camera import Camera, Intrinsics, Pose, rodrigues
-from station.io.camerafile import intrinsics_to_dict, pose_to_dict, save_camera
+from station.io.camerafile import intrinsics_to_dict, pose_to_dict, read_intrinsics, save_camera
 from station.io.records import to_plain
-from station.io.tomlio import dump_toml, load_toml
+from station.io.tomlio import Table, dump_toml, load_toml
 from station.io.video import VideoWriter
 from station.synth.imaging import Sensor
 from station.synth.raycast import Background, BoardPainter, RayGrid, RobotPainter
@@ -48,6 +49,24 @@ class RenderedScene:
     calibration_clip: Path | None
     frames: int
     camera: Camera
+
+
+def load_rendered(out_dir: Path) -> RenderedScene:
+    """A scene rendered earlier, with its true camera read back from the truth file."""
+    path = out_dir / "truth" / "truth.json"
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise InputFileError(path, "not found: is this a folder written by station synth?") from err
+    except json.JSONDecodeError as err:
+        raise InputFileError(path, f"not valid JSON ({err})") from err
+    k = read_intrinsics(Table(data["camera"]["intrinsics"], path, "camera.intrinsics"))
+    pose = data["camera"]["pose"]
+    camera = Camera(k, Pose.from_rvec_tvec(np.array(pose["rvec"]), np.array(pose["tvec_mm"])))
+    clip = out_dir / "calibration" / "charuco.mp4"
+    with (out_dir / "truth" / "frames.csv").open(encoding="utf-8") as fh:
+        frames = sum(1 for _ in fh) - 1
+    return RenderedScene(out_dir, out_dir / "session.mp4", clip if clip.exists() else None, frames, camera)
 
 
 def true_camera(spec: SceneSpec) -> Camera:
@@ -80,6 +99,9 @@ def render_scene(spec: SceneSpec, out_dir: Path, *, scene_dir: Path | None = Non
         (out_dir / "calibration").mkdir(exist_ok=True)
         dump_toml(load_toml(board_path), out_dir / "calibration" / "board.toml")
         clip = out_dir / "calibration" / "charuco.mp4"
+        if spec.imaging.clip_supersample != spec.imaging.supersample:
+            grid = RayGrid(camera, spec.imaging.clip_supersample, seed=1)
+            background = Background(grid, spec.floor)
         render_calibration_clip(spec, camera, grid, background, board, clip)
     _write_truth(spec, camera, session, out_dir)
     _write_station_toml(spec, out_dir / "station.toml")
@@ -137,14 +159,21 @@ def board_keyframes(
     centre_b = np.array([w / 2, h / 2, 0.0])
     cam_to_floor = camera.pose.rotation.T
     poses = []
-    # A jittered grid of image positions, corners included: coverage matters for k1..k3.
+    # First the image's corners and edges (half the board may hang outside: ChArUco copes),
+    # where the distortion is strongest and a lens fitted without views there extrapolates;
+    # then a jittered grid over the rest of the image.
+    rim = [(0.03, 0.05), (0.97, 0.05), (0.03, 0.95), (0.97, 0.95),
+           (0.5, 0.04), (0.5, 0.96), (0.02, 0.5), (0.98, 0.5)]
     cols, rows = 6, 4
     cells = [(i, j) for j in range(rows) for i in range(cols)]
     order = rng.permutation(len(cells))
     for n in range(clip.poses):
-        i, j = cells[order[n % len(cells)]]
-        u = (i + 0.5 + rng.uniform(-0.3, 0.3)) / cols * k.width_px
-        v = (j + 0.5 + rng.uniform(-0.3, 0.3)) / rows * k.height_px
+        if n < len(rim):
+            u, v = rim[n][0] * k.width_px, rim[n][1] * k.height_px
+        else:
+            i, j = cells[order[(n - len(rim)) % len(cells)]]
+            u = (i + 0.5 + rng.uniform(-0.3, 0.3)) / cols * k.width_px
+            v = (j + 0.5 + rng.uniform(-0.3, 0.3)) / rows * k.height_px
         dist = rng.uniform(clip.distance_min_mm, clip.distance_max_mm)
         ray = np.append(k.undistort(np.array([[u, v]]))[0], 1.0)
         pos_cam = ray / np.linalg.norm(ray) * dist
@@ -193,8 +222,12 @@ def render_calibration_clip(spec: SceneSpec, camera: Camera, grid: RayGrid, back
     with VideoWriter(path, camera.intrinsics.width_px, camera.intrinsics.height_px, clip.fps,
                      crf=im.crf) as writer:
         for k, t in enumerate(np.arange(0.0, total, 1.0 / clip.fps)):
-            poses = [pose_at(t + o * exposure) for o in np.linspace(-0.5, 0.5, 5)]
-            poses = [(r, tt + rng.normal(0, 0.3, 3)) for r, tt in poses]  # hand tremor
+            local = t % period
+            held = local - exposure / 2 >= 0 and local + exposure / 2 <= clip.hold_s
+            # Held: one pose for the whole exposure; moving: three instants blur it.
+            instants = [0.0] if held else [-1 / 3, 0.0, 1 / 3]
+            tremor = rng.normal(0, 0.3, 3)  # the hand is never quite still
+            poses = [(r, tt + tremor) for r, tt in (pose_at(t + o * exposure) for o in instants)]
             lum = background.mean.copy()
             painter.paint(lum, poses)
             writer.write(sensor.expose(lum, float(t)), k / clip.fps)

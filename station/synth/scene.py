@@ -36,6 +36,7 @@ class CameraSpec:
 class ImagingSpec:
     fps: float = 30.0
     supersample: int = 3          # sub-pixel rays per pixel side
+    clip_supersample: int = 2     # the ChArUco clip: saddle corners need fewer rays
     exposure_s: float = 0.008     # motion blur integrates over this
     blur_subframes: int = 3
     optics_blur_px: float = 0.5   # Gaussian sigma of the lens+sensor PSF
@@ -128,13 +129,13 @@ class FloorSpec:
 class CalibrationClipSpec:
     enabled: bool = True
     board: str = "charuco_a3"     # a file in calibration_targets/ or a path
-    poses: int = 28
+    poses: int = 48
     hold_s: float = 0.6
     move_s: float = 0.5
     fps: float = 10.0
-    distance_min_mm: float = 900.0
-    distance_max_mm: float = 1700.0
-    tilt_max_deg: float = 40.0
+    distance_min_mm: float = 600.0   # held up toward the ceiling camera: close views pin the lens down
+    distance_max_mm: float = 1200.0
+    tilt_max_deg: float = 50.0
     seed: int = 3
 
 

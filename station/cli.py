@@ -1,0 +1,214 @@
+"""The ``station`` command line: argument parsing and printing, nothing else.
+
+Every command returns an exit code; bad input or config prints one ``ERROR:`` line naming
+the file and the problem and exits with 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from station import __version__
+from station.errors import InputFileError, StationError
+
+log = logging.getLogger("station")
+EXIT_BAD_INPUT = 2
+
+
+def find_config(start: Path, explicit: Path | None) -> Path:
+    """``--config`` if given, else ``station.toml`` in ``start`` or a folder above it."""
+    if explicit is not None:
+        return explicit
+    here = start if start.is_dir() else start.parent
+    for folder in (here.resolve(), *here.resolve().parents):
+        candidate = folder / "station.toml"
+        if candidate.is_file():
+            return candidate
+    raise InputFileError(start, "no station.toml here or in a folder above; give one with --config")
+
+
+def _print_json(data: Any) -> None:
+    print(json.dumps(data, indent=2))
+
+
+# --- commands ---------------------------------------------------------------------------------
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    from station.synth.render import render_scene
+    from station.synth.scene import SceneSpec, load_scene
+
+    spec = load_scene(args.scene) if args.scene is not None else SceneSpec()
+    bar = _progress("rendering", args.quiet)
+    result = render_scene(spec, args.out, scene_dir=args.scene.parent if args.scene else None,
+                          progress=bar)
+    _close(bar)
+    print(f"wrote {result.frames} frames to {result.video}")
+    if result.calibration_clip:
+        print(f"wrote calibration clip {result.calibration_clip}")
+    print(f"truth in {args.out / 'truth'}; the lab's config in {args.out / 'station.toml'}")
+    return 0
+
+
+def cmd_targets(args: argparse.Namespace) -> int:
+    from station.sheets import render_sheets
+
+    written = render_sheets(args.defs, args.out)
+    for p in written:
+        print(p)
+    return 0
+
+
+def cmd_calibrate_camera(args: argparse.Namespace) -> int:
+    from station.pipeline import calibrate_camera
+    from station.targets import load_board
+
+    board = load_board(args.board)
+    cal = calibrate_camera(args.source, board, args.out, max_views=args.max_views,
+                           min_views=args.min_views, min_coverage=args.min_coverage)
+    k = cal.intrinsics
+    if args.json:
+        _print_json({"width_px": k.width_px, "height_px": k.height_px, "fx": k.fx, "fy": k.fy,
+                     "cx": k.cx, "cy": k.cy, "dist": list(k.dist), **cal.report()})
+        return 0
+    print(f"lens calibrated from {len(cal.views)} of {cal.candidates} views showing the board")
+    print(f"  fx {k.fx:.2f}  fy {k.fy:.2f}  cx {k.cx:.2f}  cy {k.cy:.2f} px  ({k.width_px}x{k.height_px})")
+    print("  k1 {:+.5f}  k2 {:+.5f}  p1 {:+.6f}  p2 {:+.6f}  k3 {:+.5f}".format(*k.dist))
+    worst = max(cal.views, key=lambda v: v.rms_px)
+    print(f"  reprojection RMS {cal.rms_px:.3f} px (worst view {worst.source}: {worst.rms_px:.3f} px); "
+          f"corners cover {cal.coverage:.0%} of the image")
+    if cal.dropped:
+        print(f"  dropped views: {', '.join(cal.dropped)}")
+    if args.out:
+        print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_survey(args: argparse.Namespace) -> int:
+    from station.config import load_config
+    from station.io.camerafile import load_camera
+    from station.pipeline import survey
+
+    cfg = load_config(find_config(args.source, args.config))
+    intrinsics = load_camera(args.camera)[0] if args.camera else None
+    result = survey(cfg, args.source, intrinsics=intrinsics, frames=args.frames, out=args.out)
+    if args.json:
+        _print_json(result.report())
+        return 0
+    print_survey(result)
+    if args.out:
+        print(f"wrote {args.out}")
+    return 0
+
+
+def print_survey(result: Any) -> None:
+    c = result.camera.pose.center_mm
+    print(f"camera pose solved from {sum(m.used for m in result.markers)} floor markers over "
+          f"{result.frames} frames: centre ({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f}) mm, "
+          f"{result.camera.mm_per_px(0.0):.3f} mm/px on the floor")
+    print(f"  residual RMS {result.rms_mm:.3f} mm, {result.rms_px:.3f} px")
+    print("  marker  frames  residual_mm  residual_px")
+    for m in result.markers:
+        note = "" if m.used else "   <- disagrees with the others: left out, check its position"
+        print(f"  {m.id:6d}  {m.frames:6d}  {m.residual_mm:11.3f}  {m.residual_px:11.3f}{note}")
+    if result.missing:
+        print(f"  not seen: {', '.join(map(str, result.missing))}")
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from station.demo import run_demo
+
+    return run_demo(args.folder, args.out)
+
+
+# --- plumbing ---------------------------------------------------------------------------------
+
+def _progress(label: str, quiet: bool) -> Callable[[int, int], None] | None:
+    if quiet or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    bar = tqdm(desc=label, unit="frame", leave=False)
+
+    def update(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    update.bar = bar  # type: ignore[attr-defined]
+    return update
+
+
+def _close(progress: Callable[[int, int], None] | None) -> None:
+    if progress is not None:
+        progress.bar.close()  # type: ignore[attr-defined]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="station", description=__doc__.splitlines()[0] if __doc__ else "")
+    p.add_argument("--version", action="version", version=f"station {__version__}")
+    p.add_argument("-v", "--verbose", action="store_true", help="log what the station decides")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("synth", help="render a scene with exact ground truth (videos, truth, station.toml)")
+    s.add_argument("scene", type=Path, nargs="?", help="scene file (TOML); default: the default lab scene")
+    s.add_argument("out", type=Path, help="output folder")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=cmd_synth)
+
+    s = sub.add_parser("targets", help="printable PDF/PNG sheets of the markers and boards, at true scale")
+    s.add_argument("--out", type=Path, required=True, help="output folder")
+    s.add_argument("--defs", type=Path, default=None,
+                   help="a target file or a folder of them (default: calibration_targets/)")
+    s.set_defaults(func=cmd_targets)
+
+    s = sub.add_parser("calibrate-camera", help="calibrate the lens from a ChArUco video or image folder")
+    s.add_argument("source", type=Path, help="video file, or folder of images")
+    s.add_argument("--board", type=Path, required=True, help="ChArUco board definition (TOML)")
+    s.add_argument("--out", type=Path, help="camera file to write (TOML)")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.add_argument("--max-views", type=int, default=150, help="views to calibrate from (default 150)")
+    s.add_argument("--min-views", type=int, default=4, help="refuse with fewer views (default 4)")
+    s.add_argument("--min-coverage", type=float, default=0.25,
+                   help="refuse when corners cover less of the image, 0..1 (default 0.25)")
+    s.set_defaults(func=cmd_calibrate_camera)
+
+    s = sub.add_parser("survey", help="solve the camera's floor pose from the surveyed floor markers")
+    s.add_argument("source", type=Path, help="video or image of the floor markers")
+    s.add_argument("--config", type=Path, help="station.toml (default: found beside SOURCE or above)")
+    s.add_argument("--camera", type=Path, help="camera file (default: the config's camera_file)")
+    s.add_argument("--frames", type=int, default=30, help="frames to use from a video (default 30)")
+    s.add_argument("--out", type=Path, help="survey file to write (TOML)")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.set_defaults(func=cmd_survey)
+
+    s = sub.add_parser("demo", help="the main job on the bundled sample videos")
+    s.add_argument("folder", type=Path, nargs="?", default=Path("sample_videos"))
+    s.add_argument("--out", type=Path, default=Path("out/demo"), help="where results go (default out/demo)")
+    s.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(levelname)s: %(message)s")
+    try:
+        code: int = args.func(args)
+    except StationError as err:
+        print(f"ERROR: {err}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

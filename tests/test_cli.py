@@ -1,0 +1,115 @@
+"""The command line: real commands on small inputs, and one clear line for bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from station.cli import main
+from station.synth.render import RenderedScene
+
+TARGETS = Path(__file__).resolve().parents[1] / "calibration_targets"
+
+
+def _bad(capsys: pytest.CaptureFixture[str], argv: list[str], *needles: str) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("ERROR: "), err
+    for n in needles:
+        assert n in err[0]
+
+
+def test_help_lists_the_commands() -> None:
+    out = subprocess.run([sys.executable, "-m", "station.cli", "--help"], capture_output=True, text=True,
+                         check=True).stdout
+    for cmd in ("synth", "targets", "calibrate-camera", "survey", "demo"):
+        assert cmd in out
+    version = subprocess.run([sys.executable, "-m", "station.cli", "--version"], capture_output=True,
+                             text=True, check=True).stdout
+    assert version.startswith("station ")
+
+
+def test_missing_source(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    board = str(TARGETS / "charuco_a3.toml")
+    _bad(capsys, ["calibrate-camera", str(tmp_path / "nope.mp4"), "--board", board], "nope.mp4", "not found")
+
+
+def test_video_that_does_not_decode(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    bad = tmp_path / "broken.mp4"
+    bad.write_bytes(b"\x00\x01garbage" * 500)
+    _bad(capsys, ["calibrate-camera", str(bad), "--board", str(TARGETS / "charuco_a3.toml")],
+         "broken.mp4", "cannot be opened as a video")
+
+
+def test_impossible_board(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    board = tmp_path / "board.toml"
+    board.write_text("[board]\nsquares_x = 5\nsquares_y = 7\nsquare_mm = 20\nmarker_mm = 25\n"
+                     "dictionary = 'DICT_4X4_50'\n")
+    _bad(capsys, ["calibrate-camera", str(tmp_path), "--board", str(board)], "board.toml", "smaller than")
+
+
+def test_survey_prints_residuals_and_json(scene: RenderedScene, capsys: pytest.CaptureFixture[str],
+                                          tmp_path: Path) -> None:
+    camera = scene.out_dir / "truth" / "camera_true.toml"
+    assert main(["survey", str(scene.video), "--camera", str(camera), "--frames", "3",
+                 "--out", str(tmp_path / "survey.toml")]) == 0
+    out = capsys.readouterr().out
+    assert "residual RMS" in out and (tmp_path / "survey.toml").exists()
+    assert main(["survey", str(scene.video), "--camera", str(camera), "--frames", "3", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["outliers"] == [] and len(report["markers"]) == 6 and report["rms_mm"] < 0.3
+
+
+def test_survey_with_too_few_visible_markers(scene: RenderedScene, capsys: pytest.CaptureFixture[str],
+                                             tmp_path: Path) -> None:
+    text = (scene.out_dir / "station.toml").read_text()
+    for old, new in (("id = 10,", "id = 20,"), ("id = 11,", "id = 21,"), ("id = 12,", "id = 22,"),
+                     ("id = 13,", "id = 23,"), ("id = 14,", "id = 24,")):
+        text = text.replace(old, new)
+    cfg = tmp_path / "station.toml"
+    cfg.write_text(text)
+    _bad(capsys, ["survey", str(scene.video), "--config", str(cfg), "--frames", "2",
+                  "--camera", str(scene.out_dir / "truth" / "camera_true.toml")],
+         "session.mp4", "1 floor marker(s) visible [15]", "at least 2")
+
+
+def test_camera_file_for_another_image_size(scene: RenderedScene, capsys: pytest.CaptureFixture[str],
+                                            tmp_path: Path) -> None:
+    camera = tmp_path / "camera.toml"
+    text = (scene.out_dir / "truth" / "camera_true.toml").read_text()
+    camera.write_text(text.replace("width_px = 1280", "width_px = 1920").replace("height_px = 720",
+                                                                                  "height_px = 1080"))
+    _bad(capsys, ["survey", str(scene.video), "--camera", str(camera), "--frames", "1",
+                  "--config", str(scene.out_dir / "station.toml")], "1920x1080", "1280x720")
+
+
+def test_targets_command(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert main(["targets", "--out", str(tmp_path), "--defs", str(TARGETS / "robot_marker.toml")]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["robot_marker_id0.pdf", "robot_marker_id0.png"]
+    _bad(capsys, ["targets", "--out", str(tmp_path), "--defs", str(tmp_path / "none")], "none", "not found")
+
+
+def test_synth_renders_a_tiny_scene(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    scene = tmp_path / "tiny.toml"
+    scene.write_text(
+        "name = 'tiny'\n[camera]\nwidth_px = 320\nheight_px = 180\nfx = 229\nfy = 229\ncx = 160\ncy = 90\n"
+        "[imaging]\nfps = 10\nsupersample = 2\nblur_subframes = 1\n"
+        "[protocol]\nruns = 1\nlength_mm = 200\nrest_before_s = 0.3\nrest_after_s = 0.3\n"
+        "[calibration_clip]\nenabled = false\n")
+    out = tmp_path / "out"
+    assert main(["synth", str(scene), str(out), "--quiet"]) == 0
+    assert "frames" in capsys.readouterr().out
+    for name in ("session.mp4", "station.toml", "truth/truth.json", "truth/frames.csv", "truth/encoders.csv"):
+        assert (out / name).exists(), name
+    _bad(capsys, ["synth", str(scene.with_name("missing.toml")), str(out)], "missing.toml", "not found")
+
+
+def test_demo_names_what_is_missing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    shutil.rmtree(tmp_path, ignore_errors=True)
+    tmp_path.mkdir()
+    _bad(capsys, ["demo", str(tmp_path), "--out", str(tmp_path / "o")], "station.toml", "missing")

@@ -1,0 +1,94 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from station.config import CornerRefinement, load_config, marker_corners_xy, snapshot
+from station.errors import ConfigError, InputFileError
+from station.synth.scene import RunKind, load_scene
+
+GOOD = """
+camera_file = "camera.toml"
+set = "before"
+
+[robot_marker]
+id = 0
+size_mm = 100
+height_mm = 225
+
+[floor]
+markers = [
+  { id = 10, x_mm = 0, y_mm = 0 },
+  { id = 11, corners_mm = [[500, 0], [500, -150], [350, -150], [350, 0]] },
+]
+
+[robot]
+wheel_diameter_left_mm = 100
+wheel_diameter_right_mm = 100
+wheel_separation_mm = 300
+
+[detector]
+corner_refinement = "subpix"
+"""
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "station.toml"
+    p.write_text(text)
+    return p
+
+
+def test_good_config_loads_with_defaults(tmp_path: Path) -> None:
+    cfg = load_config(_write(tmp_path, GOOD))
+    assert cfg.protocol.kind is RunKind.STRAIGHT and cfg.protocol.length_mm == 1500.0
+    assert cfg.detector.corner_refinement is CornerRefinement.SUBPIX
+    assert cfg.camera_path == tmp_path.resolve() / "camera.toml"
+    assert cfg.set == "before"
+    snap = snapshot(cfg)
+    assert snap["robot_marker"]["height_mm"] == 225.0 and "path" not in snap
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    (("height_mm = 225", "heigth_mm = 225"), r"unknown key\(s\): robot_marker.heigth_mm"),
+    (("size_mm = 100\n", ""), r"missing required field \[robot_marker.size_mm\]"),
+    (('"subpix"', '"best"'), r"\[detector.corner_refinement\] expected one of contour, subpix"),
+    (("wheel_separation_mm = 300", 'wheel_separation_mm = "300"'), r"expected a number, got '300'"),
+    (("wheel_separation_mm = 300", "wheel_separation_mm = -300"),
+     r"\[robot.wheel_separation_mm\] must be positive"),
+    (("{ id = 10, x_mm = 0, y_mm = 0 }", "{ id = 10, x_mm = 0 }"), "give either x_mm and y_mm or corners_mm"),
+    (("id = 11,", "id = 10,"), r"ids repeat"),
+    (("id = 0\n", "id = 10\n"), "is the robot marker's id"),
+])
+def test_bad_config_names_the_file_and_key(tmp_path: Path, change: tuple[str, str], message: str) -> None:
+    path = _write(tmp_path, GOOD.replace(*change, 1))
+    with pytest.raises(ConfigError, match=message) as info:
+        load_config(path)
+    assert str(path) in str(info.value)
+
+
+def test_missing_and_broken_files(tmp_path: Path) -> None:
+    with pytest.raises(InputFileError, match="file not found"):
+        load_config(tmp_path / "nope.toml")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(_write(tmp_path, "camera_file = \n"))
+
+
+def test_marker_corners_follow_opencv_order_with_up_toward_yaw() -> None:
+    c = marker_corners_xy(0.0, 0.0, np.pi / 2, 100.0)
+    up = (c[0] + c[1]) / 2 - (c[3] + c[2]) / 2
+    assert np.allclose(up / np.linalg.norm(up), [0.0, 1.0])
+    # Seen from above, 0 -> 1 -> 2 -> 3 runs clockwise (OpenCV's order in the image).
+    area = 0.5 * sum(c[i, 0] * c[(i + 1) % 4, 1] - c[(i + 1) % 4, 0] * c[i, 1] for i in range(4))
+    assert area < 0
+
+
+def test_scene_file_errors_name_the_key(tmp_path: Path) -> None:
+    p = tmp_path / "scene.toml"
+    p.write_text("[robot]\nwheel_diameter_left_mm = 99\nwheels = 2\n")
+    with pytest.raises(ConfigError, match=r"unknown key\(s\): robot.wheels"):
+        load_scene(p)
+    p.write_text("[camera]\nwidth_px = 641\n")
+    with pytest.raises(ConfigError, match="must be even"):
+        load_scene(p)

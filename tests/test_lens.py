@@ -1,0 +1,82 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from helpers import true_camera
+
+from station.calib.lens import CharucoFinder, calibrate_from_frames
+from station.errors import CalibrationError
+from station.frames import iter_source
+from station.pipeline import calibrate_camera
+from station.synth.render import RenderedScene
+from station.targets import CharucoSpec, load_board
+
+TUTORIAL_BOARD = CharucoSpec(5, 7, 40.0, 20.0, "DICT_6X6_250")
+
+
+def _tutorial_images(real: Path, names: list[str]) -> list[tuple[str, np.ndarray]]:
+    folder = real / "opencv_contrib_aruco" / "images"
+    return [(n, cv2.imread(str(folder / n), cv2.IMREAD_GRAYSCALE)) for n in names]
+
+
+def test_rendered_clip_recovers_the_true_lens(scene: RenderedScene, tmp_path: Path) -> None:
+    assert scene.calibration_clip is not None
+    board = load_board(scene.out_dir / "calibration" / "board.toml")
+    cal = calibrate_camera(scene.calibration_clip, board, tmp_path / "camera.toml")
+    k, t = cal.intrinsics, true_camera(scene.out_dir).intrinsics
+    assert k.fx == pytest.approx(t.fx, rel=5e-3)
+    assert k.fy == pytest.approx(t.fy, rel=5e-3)
+    assert abs(k.cx - t.cx) < 3.0 and abs(k.cy - t.cy) < 3.0
+    assert k.dist[0] == pytest.approx(t.dist[0], abs=0.02)
+    assert cal.rms_px < 0.5
+    # It chose views rather than taking every frame.
+    assert len(cal.views) < cal.candidates
+    assert (tmp_path / "camera.toml").read_text().count("per_view_rms_px") == 1
+
+
+def test_real_tutorial_photos_land_near_the_reference(real_data: Path) -> None:
+    images = _tutorial_images(real_data, [f"img_0{i}.jpg" for i in range(4)])
+    cal = calibrate_from_frames(images, TUTORIAL_BOARD, consecutive=False, min_coverage=0.25)
+    k = cal.intrinsics
+    # Reference: samples/tutorial_camera_charuco.yml (fx 452.5, fy 456.8, cx 317.7, cy 277.8).
+    assert k.fx == pytest.approx(452.51, rel=0.02)
+    assert k.fy == pytest.approx(456.77, rel=0.02)
+    assert abs(k.cx - 317.70) < 6 and abs(k.cy - 277.75) < 6
+    assert cal.rms_px < 0.5
+
+
+def test_real_photo_with_occlusion_still_gives_corners(real_data: Path) -> None:
+    finder = CharucoFinder(TUTORIAL_BOARD)
+    (_, full), (_, occluded) = _tutorial_images(real_data, ["choriginal.jpg", "chocclusion_original.jpg"])
+    full_view, occ_view = finder.find(full, "full"), finder.find(occluded, "occluded")
+    assert full_view is not None and full_view.ids.size == 24
+    assert occ_view is not None and 12 <= occ_view.ids.size < 24
+
+
+def test_too_few_views_is_refused(real_data: Path) -> None:
+    images = _tutorial_images(real_data, ["img_00.jpg", "img_01.jpg"])
+    with pytest.raises(CalibrationError, match=r"found in 2 usable view\(s\); at least 4"):
+        calibrate_from_frames(images, TUTORIAL_BOARD, consecutive=False, source="two.jpg")
+
+
+def test_poor_coverage_is_refused(real_data: Path) -> None:
+    images = _tutorial_images(real_data, [f"img_0{i}.jpg" for i in range(4)])
+    with pytest.raises(CalibrationError, match=r"cover .* of the image"):
+        calibrate_from_frames(images, TUTORIAL_BOARD, consecutive=False, min_coverage=0.9)
+
+
+def test_wrong_board_is_not_found(scene: RenderedScene) -> None:
+    assert scene.calibration_clip is not None
+    wrong = CharucoSpec(5, 7, 40.0, 20.0, "DICT_6X6_250")
+    frames = iter_source(scene.calibration_clip, max_frames=20)
+    with pytest.raises(CalibrationError, match="was not found in any image"):
+        calibrate_from_frames(frames, wrong, consecutive=True, source="clip")
+
+
+def test_views_that_do_not_pin_the_lens_down_are_refused(real_data: Path) -> None:
+    images = _tutorial_images(real_data, [f"img_0{i}.jpg" for i in range(3)])
+    with pytest.raises(CalibrationError, match="do not pin the lens down: standard deviation"):
+        calibrate_from_frames(images, TUTORIAL_BOARD, consecutive=False, min_views=3, min_coverage=0.2)

@@ -1,0 +1,43 @@
+from __future__ import annotations
+
+import numpy as np
+
+from station.config import CornerRefinement, marker_corners_xy
+from station.detect import MarkerDetector
+from station.geometry.camera import Camera
+from station.refine import refine_marker_corners
+from station.synth.raycast import Background, RayGrid
+from station.synth.render import true_camera
+from station.synth.scene import SceneSpec
+
+
+def test_edge_refinement_beats_opencv_on_a_wide_lens() -> None:
+    spec = SceneSpec()
+    cam: Camera = true_camera(spec)
+    img = np.clip(Background(RayGrid(cam, 3), spec.floor).mean * 235, 0, 255).astype(np.uint8)
+    errors: dict[str, list[float]] = {"opencv": [], "refined": []}
+    det = MarkerDetector(spec.floor.marker_dictionary, CornerRefinement.SUBPIX)
+    found = det.detect(img)
+    for m in spec.floor.markers:
+        xy = marker_corners_xy(m.x_mm, m.y_mm, np.radians(m.yaw_deg), spec.floor.marker_size_mm)
+        truth = cam.project(np.column_stack([xy, np.zeros(4)]))
+        c = found.get(m.id)
+        assert c is not None
+        refined = refine_marker_corners(img, c, cam.intrinsics)
+        assert refined is not None
+        errors["opencv"].append(float(np.abs(c - truth).max()))
+        errors["refined"].append(float(np.abs(refined - truth).max()))
+    assert max(errors["refined"]) < 0.1
+    assert max(errors["opencv"]) > 2 * max(errors["refined"])
+
+
+def test_refinement_gives_up_on_an_occluded_edge() -> None:
+    spec = SceneSpec()
+    cam = true_camera(spec)
+    img = np.clip(Background(RayGrid(cam, 2), spec.floor).mean * 235, 0, 255).astype(np.uint8)
+    c = MarkerDetector(spec.floor.marker_dictionary).detect(img).get(12)
+    assert c is not None
+    x0, y0 = c.min(axis=0).astype(int)
+    x1, y1 = c.max(axis=0).astype(int)
+    img[y0 - 5: y1 + 5, (x0 + x1) // 2: x1 + 6] = 150  # a hand over the right half
+    assert refine_marker_corners(img, c, cam.intrinsics) is None

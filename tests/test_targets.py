@@ -1,0 +1,63 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from station.calib.lens import CharucoFinder
+from station.errors import ConfigError
+from station.sheets import render_sheets
+from station.targets import CharucoSpec, MarkerSet, get_dictionary, load_board, load_target, marker_cells
+
+TARGETS = Path(__file__).resolve().parents[1] / "calibration_targets"
+
+
+def test_bundled_targets_load() -> None:
+    kinds = {p.stem: type(load_target(p)) for p in TARGETS.glob("*.toml")}
+    assert kinds == {"charuco_a3": CharucoSpec, "robot_marker": MarkerSet, "floor_markers": MarkerSet}
+
+
+@pytest.mark.parametrize(("body", "message"), [
+    ("squares_x = 7\nsquares_y = 5\nsquare_mm = 40\nmarker_mm = 45\ndictionary = 'DICT_4X4_50'",
+     "must be smaller than its square"),
+    ("squares_x = 7\nsquares_y = 5\nsquare_mm = 40\nmarker_mm = 30\ndictionary = 'DICT_9X9'",
+     "unknown ArUco dictionary 'DICT_9X9'"),
+    ("squares_x = 11\nsquares_y = 11\nsquare_mm = 40\nmarker_mm = 30\ndictionary = 'DICT_4X4_50'",
+     "has 50 markers; a 11x11 board needs 60"),
+    ("squares_x = 2\nsquares_y = 5\nsquare_mm = 40\nmarker_mm = 30\ndictionary = 'DICT_4X4_50'",
+     r"\[board.squares_x\] expected at least 3"),
+    ("squares_x = 7\nsquares_y = 5\nsquare_mm = -40\nmarker_mm = 30\ndictionary = 'DICT_4X4_50'",
+     "expected a positive number"),
+])
+def test_impossible_boards_are_refused(tmp_path: Path, body: str, message: str) -> None:
+    p = tmp_path / "board.toml"
+    p.write_text("[board]\n" + body + "\n")
+    with pytest.raises(ConfigError, match=message):
+        load_board(p)
+
+
+def test_marker_cells_are_what_the_detector_decodes() -> None:
+    cells = marker_cells("DICT_4X4_50", 7)
+    img = np.kron(np.where(cells, 255, 0).astype(np.uint8), np.ones((20, 20), np.uint8))
+    img = cv2.copyMakeBorder(img, 40, 40, 40, 40, cv2.BORDER_CONSTANT, value=255)
+    corners, ids, _ = cv2.aruco.ArucoDetector(get_dictionary("DICT_4X4_50")).detectMarkers(img)
+    assert ids is not None and ids.ravel().tolist() == [7]
+    # Corner 0 is the top-left of the cell grid.
+    assert np.allclose(np.asarray(corners[0]).reshape(4, 2)[0], [40, 40], atol=1.0)
+
+
+def test_sheets_print_at_true_scale(tmp_path: Path) -> None:
+    written = render_sheets(TARGETS, tmp_path)
+    assert {p.suffix for p in written} == {".pdf", ".png"}
+    board = load_board(TARGETS / "charuco_a3.toml")
+    png = cv2.imread(str(tmp_path / "charuco_a3.png"), cv2.IMREAD_GRAYSCALE)
+    assert png.shape == (3507, 4960)  # A3 landscape at 300 dpi: fits on the paper named
+    view = CharucoFinder(board).find(png, "sheet")
+    assert view is not None and view.ids.size == board.n_corners
+    obj = board.corner_points_mm()[view.ids, :2]
+    px_per_mm = np.median(np.linalg.norm(np.diff(view.corners_px, axis=0), axis=1)
+                          / np.linalg.norm(np.diff(obj, axis=0), axis=1))
+    assert px_per_mm == pytest.approx(300 / 25.4, rel=2e-3)
+    assert (tmp_path / "robot_marker_id0.pdf").read_bytes().startswith(b"%PDF")
