@@ -27,7 +27,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/run.py
 
 samples: $(STAMP)
-	$(BIN)/python -m station.synth.make_samples sample_videos
+	$(BIN)/station synth sample_videos/scene.toml sample_videos
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

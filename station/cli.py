@@ -120,6 +120,89 @@ def print_survey(result: Any) -> None:
         print(f"  not seen: {', '.join(map(str, result.missing))}")
 
 
+def cmd_analyze(args: argparse.Namespace) -> int:
+    import pandas as pd
+
+    from station import __version__
+    from station.analyze import analyze_video, find_videos, set_name_for
+    from station.config import load_config, snapshot
+    from station.io.camerafile import load_camera
+    from station.io.runlog import RunLog, file_sha256
+    from station.results import db_rows, flat_run, rejected_rows, run_rows, video_record, write_tum
+
+    videos = find_videos(args.path)
+    cfg = load_config(find_config(args.path, args.config))
+    intrinsics, _ = load_camera(args.camera if args.camera else cfg.camera_path)
+    db_path = args.db or (args.path if args.path.is_dir() else args.path.parent) / "station.db"
+    runs: list[dict[str, Any]] = []
+    rejected: list[dict[str, Any]] = []
+    frames = seen = 0
+    problems: list[str] = []
+    with RunLog(db_path) as runlog:
+        config_id = runlog.add_config(snapshot(cfg))
+        session = runlog.start_session(" ".join(sys.argv[1:]) or "analyze", config_id, __version__)
+        for video in videos:
+            bar = _progress(video.name, args.json)
+            try:
+                result = analyze_video(video, cfg, intrinsics, set_name=args.set or set_name_for(
+                    video, args.path, cfg), progress=bar)
+            except StationError as err:
+                if len(videos) == 1:
+                    raise
+                problems.append(str(err))  # the other videos still count
+                continue
+            finally:
+                _close(bar)
+            db_runs, db_rejected = db_rows(result)
+            runlog.store_video(video_record(result, file_sha256(video)), db_runs, db_rejected,
+                               session_id=session, config_id=config_id)
+            runs += run_rows(result)
+            rejected += rejected_rows(result)
+            frames += result.frames
+            seen += result.frames_with_marker
+            if result.decode_error:
+                problems.append(f"{video}: {result.decode_error}; the runs before that are kept")
+            if result.frames_with_marker == 0:
+                rm = cfg.robot_marker
+                problems.append(f"{video}: robot marker {rm.id} ({rm.dictionary}) not seen in any of "
+                                f"{result.frames} frames")
+            if args.tum:
+                write_tum(result, args.tum)
+    if args.csv:
+        pd.DataFrame([flat_run(r) for r in runs]).to_csv(args.csv, index=False)
+    if frames and seen == 0:
+        raise StationError(f"robot marker {cfg.robot_marker.id} ({cfg.robot_marker.dictionary}, "
+                           f"{cfg.robot_marker.size_mm:g} mm) not seen in any of {frames} frames of "
+                           f"{len(videos)} video(s): check [robot_marker] in {cfg.path}")
+    if args.json:
+        _print_json({"runs": runs, "rejected": rejected, "frames": frames, "frames_with_marker": seen})
+    else:
+        print_runs(runs, rejected, frames, seen, db_path)
+    for p in problems:
+        print(f"WARNING: {p}", file=sys.stderr)
+    return 0 if frames else EXIT_BAD_INPUT
+
+
+def print_runs(runs: list[dict[str, Any]], rejected: list[dict[str, Any]], frames: int, seen: int,
+               db_path: Path) -> None:
+    print(f"{len(runs)} run(s); marker seen in {seen} of {frames} frames; run log {db_path}")
+    if runs:
+        print(f"  {'set':8s} {'video':20s} {'#':>2s} {'t_start':>8s} {'t_stop':>8s} {'x_e mm':>8s} "
+              f"{'y_e mm':>8s} {'radial':>8s} {'dtheta':>8s} {'chord':>8s} {'sigma':>6s}")
+    for r in runs:
+        chord = "" if r["chord_deg"] is None else f"{r['chord_deg']:+8.3f}"
+        print(f"  {r['set'][:8]:8s} {Path(r['video']).name[:20]:20s} {r['index']:2d} {r['t_start_s']:8.2f} "
+              f"{r['t_stop_s']:8.2f} {r['x_e_mm']:+8.2f} {r['y_e_mm']:+8.2f} {r['radial_mm']:8.2f} "
+              f"{r['dtheta_deg']:+8.3f} {chord:>8s} {r['sigma_mm']:6.3f}")
+    if not runs:
+        print("  no run found")
+    for j in rejected:
+        span = f"{j['t_start_s']:.2f}-{j['t_stop_s']:.2f} s"
+        print(f"  not a run: {Path(j['video']).name} {span}: {j['reason']}")
+    if runs:
+        print("  (angles in degrees; dtheta from the marker's heading, chord = 2 atan2(y_s, x_s))")
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from station.demo import run_demo
 
@@ -186,6 +269,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, help="survey file to write (TOML)")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.set_defaults(func=cmd_survey)
+
+    s = sub.add_parser("analyze", help="track the robot marker and measure every run in videos")
+    s.add_argument("path", type=Path, help="a video, or a folder of them (searched recursively)")
+    s.add_argument("--config", type=Path, help="station.toml (default: found in PATH or above)")
+    s.add_argument("--camera", type=Path, help="camera file (default: the config's camera_file)")
+    s.add_argument("--set", help="the set these videos belong to (default: config, or folder name)")
+    s.add_argument("--db", type=Path, help="run log (default: station.db beside PATH)")
+    s.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    s.add_argument("--csv", type=Path, help="write the runs table as CSV")
+    s.add_argument("--tum", type=Path, help="write each video's track in the TUM format into this folder")
+    s.set_defaults(func=cmd_analyze)
 
     s = sub.add_parser("demo", help="the main job on the bundled sample videos")
     s.add_argument("folder", type=Path, nargs="?", default=Path("sample_videos"))

@@ -11,6 +11,7 @@ Every result the station produces carries a snapshot of the config that produced
     [robot]         wheel_diameter_left_mm, wheel_diameter_right_mm, wheel_separation_mm (full b)
     [protocol]      kind = "straight" | "square_cw" | "square_ccw", length_mm
     [detector]      corner_refinement = "contour" | "subpix" | "apriltag" | "none"
+    [analysis]      window_s, rest_speed_mm_s, min_rest_s, max_gap_s, lift_mm, ... (station.segment)
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from numpy.typing import NDArray
 from station.errors import ConfigError
 from station.io.records import read_dataclass, to_plain
 from station.io.tomlio import Table, dump_toml, load_toml
+from station.segment import SegmentParams
 from station.synth.scene import RunKind
 from station.targets import DICTIONARIES, dictionary_size
 
@@ -95,12 +97,15 @@ class DetectorConfig:
 
 @dataclass(frozen=True)
 class StationConfig:
+    """The whole of ``station.toml``; ``[analysis]`` holds :class:`SegmentParams`."""
+
     camera_file: str
     robot_marker: RobotMarkerConfig
     floor: FloorConfig
     robot: RobotConfig
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
+    analysis: SegmentParams = field(default_factory=SegmentParams)
     set: str = ""
     path: Path = field(default=Path("station.toml"), compare=False, metadata={"toml": False})
 

@@ -7,14 +7,20 @@ Writes into ``out/demo`` (never into the sample folder).
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
 
-from station.config import load_config
+from station import __version__
+from station.analyze import analyze_video
+from station.cli import print_runs
+from station.config import load_config, snapshot
 from station.errors import InputFileError
 from station.geometry.camera import plane_mapping_error
+from station.io.runlog import RunLog, file_sha256
 from station.pipeline import calibrate_camera, survey
+from station.results import db_rows, rejected_rows, run_rows, video_record
 from station.synth.render import load_rendered
 from station.targets import load_board
 
@@ -64,5 +70,30 @@ def run_demo(folder: Path, out: Path | None = None) -> int:
         print(f"   pixel -> robot-marker plane (z = {h:g} mm) across the image: "
               f"max {err.max():.2f} mm, RMS {np.sqrt(np.mean(err**2)):.2f} mm with the calibrated lens; "
               f"max {err_true.max():.2f} mm with the true lens")
-    print(f"wrote {out / 'camera.toml'} and {out / 'survey.toml'}")
+    print(f"== 4. runs in {video} (calibrated lens)")
+    analysis = analyze_video(video, cfg, k, set_name=cfg.set or folder.name)
+    rows = run_rows(analysis)
+    print_runs(rows, rejected_rows(analysis), analysis.frames, analysis.frames_with_marker,
+               out / "station.db")
+    with RunLog(out / "station.db") as log:
+        cid = log.add_config(snapshot(cfg))
+        session = log.start_session("demo", cid, __version__)
+        db_runs, db_rejected = db_rows(analysis)
+        log.store_video(video_record(analysis, file_sha256(video)), db_runs, db_rejected,
+                        session_id=session, config_id=cid)
+    if truth_file.exists():
+        truth = json.loads(truth_file.read_text(encoding="utf-8"))["runs"]
+        if len(truth) == len(analysis.runs):
+            d_pos, d_th = [], []
+            for r, t in zip(analysis.runs, truth, strict=True):
+                for end in ("start", "stop"):
+                    got, want = getattr(r, end), t[end]
+                    d_pos.append(np.hypot(got.x_mm - want["x_mm"], got.y_mm - want["y_mm"]))
+                d_th.append(np.degrees(r.dtheta_rad - (t["stop"]["heading_rad"] - t["start"]["heading_rad"])))
+            print(f"   against truth: {len(truth)} of {len(truth)} runs found; start/stop positions "
+                  f"RMS {np.sqrt(np.mean(np.square(d_pos))):.2f} mm (max {max(d_pos):.2f}); heading change "
+                  f"max error {max(abs(x) for x in d_th):.3f} deg")
+        else:
+            print(f"   against truth: {len(analysis.runs)} runs found, the truth has {len(truth)}")
+    print(f"wrote {out / 'camera.toml'}, {out / 'survey.toml'} and {out / 'station.db'}")
     return 0

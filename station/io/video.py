@@ -78,6 +78,12 @@ class VideoReader:
         self.height_px = stream.codec_context.height
         rate = stream.average_rate or stream.guessed_rate
         self.fps = float(rate) if rate else 0.0
+        if stream.duration is not None and stream.time_base is not None:
+            self.duration_s = float(stream.duration * stream.time_base)
+        elif self._container.duration is not None:
+            self.duration_s = self._container.duration / 1e6  # microseconds (FFmpeg's AV_TIME_BASE)
+        else:
+            self.duration_s = 0.0
 
     def __enter__(self) -> VideoReader:
         return self
@@ -107,6 +113,13 @@ class VideoReader:
                 self.frames_read += 1
         except (av.FFmpegError, OSError) as err:
             self.error = f"decoding stopped after frame {self.frames_read}: {err}"
+            log.warning("%s: %s", self.path, self.error)
+            return
+        # A cut file can simply end early: compare with the duration its header declares.
+        frame_s = 1.0 / self.fps if self.fps else 0.1
+        if self.duration_s and np.isfinite(last_t) and last_t < self.duration_s - 2.5 * frame_s:
+            self.error = (f"decoding stopped at {last_t:.2f} s of the {self.duration_s:.2f} s the file "
+                          f"declares, after frame {self.frames_read} (truncated file?)")
             log.warning("%s: %s", self.path, self.error)
 
 

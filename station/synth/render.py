@@ -264,6 +264,7 @@ def _write_station_toml(spec: SceneSpec, path: Path) -> None:
                         "yaw_deg": m.yaw_deg})
     data = {
         "camera_file": "camera.toml",
+        "set": spec.name,
         "robot_marker": {"id": r.marker_id, "dictionary": r.marker_dictionary,
                          "size_mm": r.marker_size_mm, "height_mm": r.height_mm,
                          "forward_mm": r.marker_forward_mm, "left_mm": r.marker_left_mm,

@@ -1,0 +1,152 @@
+"""``station analyze``: videos in, measured runs out.
+
+For each video: solve the camera's floor pose from its own first frames (a camera can be
+bumped between sessions), track the robot marker in every frame while another thread decodes
+ahead, extract runs and rejected motions, and measure each run. Nothing here prints.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from station.calib.survey import SurveyResult
+from station.config import StationConfig
+from station.detect import MarkerDetector
+from station.errors import InputFileError, VideoError
+from station.geometry.camera import Intrinsics
+from station.io.video import VIDEO_SUFFIXES, VideoFrame, VideoReader
+from station.measure import RunResult, measure_run
+from station.pipeline import survey
+from station.segment import Motion, Track, extract_motions
+from station.track import MarkerTracker, Observation
+
+log = logging.getLogger(__name__)
+Progress = Callable[[int, int], None]
+
+
+@dataclass(frozen=True, eq=False)
+class VideoAnalysis:
+    path: Path
+    set_name: str
+    survey: SurveyResult
+    observations: list[Observation]
+    motions: list[Motion]
+    runs: list[RunResult]
+    decode_error: str | None
+
+    @property
+    def frames(self) -> int:
+        return len(self.observations)
+
+    @property
+    def frames_with_marker(self) -> int:
+        return sum(o.seen for o in self.observations)
+
+    @property
+    def rejected(self) -> list[Motion]:
+        return [m for m in self.motions if not m.is_run]
+
+
+def find_videos(path: Path) -> list[Path]:
+    """A video, or every video below a folder (recursively), sorted."""
+    if not path.exists():
+        raise InputFileError(path, "not found")
+    if path.is_file():
+        if path.suffix.lower() not in VIDEO_SUFFIXES:
+            raise InputFileError(path, f"not a video file (expected {', '.join(VIDEO_SUFFIXES)})")
+        return [path]
+    videos = sorted(p for p in path.rglob("*") if p.suffix.lower() in VIDEO_SUFFIXES and p.is_file()
+                    and "calibration" not in p.relative_to(path).parts)
+    if not videos:
+        raise InputFileError(path, "holds no videos")
+    return videos
+
+
+def set_name_for(video: Path, root: Path, cfg: StationConfig) -> str:
+    """The config's set, else the video's folder below ``root`` (e.g. before/), else the root's name."""
+    if cfg.set:
+        return cfg.set
+    if root.is_dir() and video.parent != root:
+        return video.parent.relative_to(root).parts[0]
+    return (root if root.is_dir() else video.parent).resolve().name
+
+
+def _read_ahead(reader: VideoReader, depth: int = 16) -> Iterator[VideoFrame]:
+    """Decode in a thread (PyAV and OpenCV release the GIL) while the caller tracks."""
+    q: queue.Queue[VideoFrame | BaseException | None] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def work() -> None:
+        try:
+            for f in reader:
+                while not stop.is_set():
+                    try:
+                        q.put(f, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(None)
+        except BaseException as err:  # handed to the consumer, re-raised there
+            q.put(err)
+
+    thread = threading.Thread(target=work, name="decode", daemon=True)
+    thread.start()
+    try:
+        while (item := q.get()) is not None:
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+
+
+def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_survey: SurveyResult, *,
+                progress: Progress | None = None) -> tuple[list[Observation], str | None]:
+    tracker = MarkerTracker(
+        camera_survey.camera, cfg.robot_marker,
+        MarkerDetector(cfg.robot_marker.dictionary, cfg.detector.corner_refinement),
+        max_speed_mm_s=cfg.analysis.max_drive_speed_mm_s,
+    )  # fmt: skip
+    obs: list[Observation] = []
+    with VideoReader(path) as reader:
+        if (reader.width_px, reader.height_px) != (intrinsics.width_px, intrinsics.height_px):
+            size = f"{reader.width_px}x{reader.height_px}"
+            raise InputFileError(cfg.camera_path, f"the camera file is for {intrinsics.width_px}x"
+                                 f"{intrinsics.height_px} images but {path} is {size}")
+        total = int(reader.fps * reader.duration_s) if reader.duration_s else 0
+        for f in _read_ahead(reader):
+            obs.append(tracker.observe(f.index, f.t_s, f.gray))
+            if progress is not None and f.index % 30 == 0:
+                progress(f.index + 1, max(total, f.index + 1))
+        return obs, reader.error
+
+
+def to_track(obs: list[Observation], camera_height_above_marker_mm: float) -> Track:
+    ratio = np.array([o.size_ratio for o in obs])
+    return Track(np.array([o.t_s for o in obs]), np.array([o.x_mm for o in obs]),
+                 np.array([o.y_mm for o in obs]), np.array([o.heading_rad for o in obs]),
+                 camera_height_above_marker_mm * (1.0 - 1.0 / ratio))
+
+
+def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set_name: str,
+                  progress: Progress | None = None) -> VideoAnalysis:
+    result = survey(cfg, path, intrinsics=intrinsics)
+    obs, error = track_video(path, cfg, intrinsics, result, progress=progress)
+    if not obs:
+        raise VideoError(path, error or "no frames could be decoded")
+    height = float(result.camera.pose.center_mm[2]) - cfg.robot_marker.height_mm
+    motions = extract_motions(to_track(obs, height), cfg.analysis)
+    runs = [measure_run(cfg.protocol.kind, m.start, m.stop, m.t_start_s, m.t_stop_s,
+                        length_mm=cfg.protocol.length_mm, survey_sigma_mm=result.rms_mm)
+            for m in motions if m.is_run and m.start is not None and m.stop is not None]
+    return VideoAnalysis(path, set_name, result, obs, motions, runs, error)

@@ -1,0 +1,202 @@
+"""The run log: a SQLite file of sessions, videos, runs, rejected motions and config snapshots.
+
+One DDL constant and a schema-version table; a log written by a newer station is refused
+rather than half-understood. Videos are keyed by their content hash, so re-analysing the same
+video replaces its runs instead of adding them again.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sqlite3
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from station.errors import InputFileError
+
+SCHEMA_VERSION = 1
+
+DDL = """
+CREATE TABLE schema_version (version INTEGER NOT NULL);
+CREATE TABLE configs (
+    id INTEGER PRIMARY KEY,
+    sha256 TEXT NOT NULL UNIQUE,
+    snapshot TEXT NOT NULL               -- JSON of the validated station.toml
+);
+CREATE TABLE sessions (
+    id INTEGER PRIMARY KEY,
+    started_utc TEXT NOT NULL,
+    station_version TEXT NOT NULL,
+    command TEXT NOT NULL,
+    config_id INTEGER REFERENCES configs(id)
+);
+CREATE TABLE videos (
+    id INTEGER PRIMARY KEY,
+    sha256 TEXT NOT NULL UNIQUE,
+    path TEXT NOT NULL,
+    set_name TEXT NOT NULL,
+    frames INTEGER NOT NULL,
+    frames_with_marker INTEGER NOT NULL,
+    decode_error TEXT,
+    survey_rms_mm REAL,
+    session_id INTEGER NOT NULL REFERENCES sessions(id),
+    config_id INTEGER NOT NULL REFERENCES configs(id),
+    analysed_utc TEXT NOT NULL
+);
+CREATE TABLE runs (
+    id INTEGER PRIMARY KEY,
+    video_id INTEGER NOT NULL REFERENCES videos(id) ON DELETE CASCADE,
+    idx INTEGER NOT NULL,
+    kind TEXT NOT NULL,
+    t_start_s REAL NOT NULL, t_stop_s REAL NOT NULL,
+    start_x_mm REAL NOT NULL, start_y_mm REAL NOT NULL, start_heading_rad REAL NOT NULL,
+    stop_x_mm REAL NOT NULL, stop_y_mm REAL NOT NULL, stop_heading_rad REAL NOT NULL,
+    x_s_mm REAL NOT NULL, y_s_mm REAL NOT NULL,
+    x_e_mm REAL NOT NULL, y_e_mm REAL NOT NULL, radial_mm REAL NOT NULL,
+    dtheta_rad REAL NOT NULL, chord_rad REAL, turned_rad REAL,
+    sigma_mm REAL NOT NULL,
+    UNIQUE (video_id, idx)
+);
+CREATE TABLE rejected (
+    id INTEGER PRIMARY KEY,
+    video_id INTEGER NOT NULL REFERENCES videos(id) ON DELETE CASCADE,
+    t_start_s REAL NOT NULL, t_stop_s REAL NOT NULL,
+    reason TEXT NOT NULL
+);
+CREATE INDEX runs_by_video ON runs(video_id);
+"""
+
+RUN_COLUMNS = ("idx", "kind", "t_start_s", "t_stop_s", "start_x_mm", "start_y_mm", "start_heading_rad",
+               "stop_x_mm", "stop_y_mm", "stop_heading_rad", "x_s_mm", "y_s_mm", "x_e_mm", "y_e_mm",
+               "radial_mm", "dtheta_rad", "chord_rad", "turned_rad", "sigma_mm")
+
+
+def file_sha256(path: Path, *, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        while block := fh.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class VideoRecord:
+    sha256: str
+    path: str
+    set_name: str
+    frames: int
+    frames_with_marker: int
+    decode_error: str | None
+    survey_rms_mm: float | None
+
+
+class RunLog:
+    """An open run log. Use as a context manager; every write is one transaction."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        new = not path.exists()
+        try:
+            self._db = sqlite3.connect(path)
+        except sqlite3.Error as err:
+            raise InputFileError(path, f"cannot open the run log ({err})") from err
+        self._db.execute("PRAGMA foreign_keys = ON")
+        try:
+            if new:
+                with self._db:
+                    self._db.executescript(DDL)
+                    self._db.execute("INSERT INTO schema_version VALUES (?)", (SCHEMA_VERSION,))
+            else:
+                self._check_schema()
+        except BaseException:
+            self._db.close()
+            raise
+
+    def _check_schema(self) -> None:
+        try:
+            row = self._db.execute("SELECT version FROM schema_version").fetchone()
+        except sqlite3.DatabaseError as err:
+            raise InputFileError(self.path, f"not a station run log ({err})") from err
+        if row is None:
+            raise InputFileError(self.path, "run log has no schema version")
+        if row[0] > SCHEMA_VERSION:
+            raise InputFileError(self.path, f"run log written by a newer station (schema {row[0]}; "
+                                 f"this station reads up to {SCHEMA_VERSION}): upgrade station")
+
+    def close(self) -> None:
+        self._db.close()
+
+    def __enter__(self) -> RunLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @contextmanager
+    def _tx(self) -> Iterator[sqlite3.Connection]:
+        with self._db:
+            yield self._db
+
+    def add_config(self, snapshot: Mapping[str, Any]) -> int:
+        text = json.dumps(snapshot, sort_keys=True)
+        digest = hashlib.sha256(text.encode()).hexdigest()
+        with self._tx() as db:
+            db.execute("INSERT OR IGNORE INTO configs (sha256, snapshot) VALUES (?, ?)", (digest, text))
+            row = db.execute("SELECT id FROM configs WHERE sha256 = ?", (digest,)).fetchone()
+        return int(row[0])
+
+    def start_session(self, command: str, config_id: int, version: str) -> int:
+        with self._tx() as db:
+            cur = db.execute("INSERT INTO sessions (started_utc, station_version, command, config_id) "
+                             "VALUES (?, ?, ?, ?)", (_now(), version, command, config_id))
+        return int(cur.lastrowid or 0)
+
+    def store_video(self, video: VideoRecord, runs: list[Mapping[str, Any]],
+                    rejected: list[tuple[float, float, str]], *, session_id: int, config_id: int) -> int:
+        """Insert or replace a video's results, all in one transaction."""
+        with self._tx() as db:
+            row = db.execute("SELECT id FROM videos WHERE sha256 = ?", (video.sha256,)).fetchone()
+            values = (video.path, video.set_name, video.frames, video.frames_with_marker, video.decode_error,
+                      video.survey_rms_mm, session_id, config_id, _now())
+            if row is None:
+                cur = db.execute(
+                    "INSERT INTO videos (sha256, path, set_name, frames, frames_with_marker, decode_error, "
+                    "survey_rms_mm, session_id, config_id, analysed_utc) VALUES (?,?,?,?,?,?,?,?,?,?)",
+                    (video.sha256, *values))
+                vid = int(cur.lastrowid or 0)
+            else:
+                vid = int(row[0])
+                db.execute("DELETE FROM runs WHERE video_id = ?", (vid,))
+                db.execute("DELETE FROM rejected WHERE video_id = ?", (vid,))
+                db.execute("UPDATE videos SET path=?, set_name=?, frames=?, frames_with_marker=?, "
+                           "decode_error=?, survey_rms_mm=?, session_id=?, config_id=?, analysed_utc=? "
+                           "WHERE id=?", (*values, vid))
+            cols = ", ".join(RUN_COLUMNS)
+            marks = ", ".join("?" for _ in RUN_COLUMNS)
+            db.executemany(f"INSERT INTO runs (video_id, {cols}) VALUES (?, {marks})",
+                           [(vid, *(r[c] for c in RUN_COLUMNS)) for r in runs])
+            db.executemany("INSERT INTO rejected (video_id, t_start_s, t_stop_s, reason) VALUES (?,?,?,?)",
+                           [(vid, *rej) for rej in rejected])
+        return vid
+
+    def runs(self, set_name: str | None = None) -> list[dict[str, Any]]:
+        sql = ("SELECT v.path AS video, v.set_name AS set_name, r.* FROM runs r "
+               "JOIN videos v ON v.id = r.video_id"
+               + (" WHERE v.set_name = ?" if set_name is not None else "") + " ORDER BY v.path, r.idx")
+        cur = self._db.execute(sql, (set_name,) if set_name is not None else ())
+        names = [d[0] for d in cur.description]
+        return [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
+
+    def count(self, table: str) -> int:
+        if table not in {"runs", "rejected", "videos", "sessions", "configs"}:
+            raise ValueError(table)
+        return int(self._db.execute(f"SELECT COUNT(*) FROM {table}").fetchone()[0])
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")

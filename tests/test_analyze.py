@@ -1,0 +1,118 @@
+"""``station analyze`` on the shared rendered scene: runs against truth, outputs, bad input."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from station.analyze import VideoAnalysis, analyze_video
+from station.cli import main
+from station.config import load_config
+from station.io.video import VideoReader, VideoWriter
+from station.synth.render import RenderedScene
+
+
+@pytest.fixture(scope="module")
+def analysis(scene: RenderedScene) -> VideoAnalysis:
+    cfg = load_config(scene.out_dir / "station.toml")
+    return analyze_video(scene.video, cfg, scene.camera.intrinsics, set_name="before")
+
+
+def test_every_run_is_found_and_no_carry_counts(analysis: VideoAnalysis, scene: RenderedScene) -> None:
+    truth = json.loads((scene.out_dir / "truth" / "truth.json").read_text())["runs"]
+    assert len(analysis.runs) == len(truth) == 2
+    assert len(analysis.rejected) == 1 and analysis.rejected[0].reason.startswith("carry-back")
+    for r, t in zip(analysis.runs, truth, strict=True):
+        for end in ("start", "stop"):
+            got, want = getattr(r, end), t[end]
+            assert np.hypot(got.x_mm - want["x_mm"], got.y_mm - want["y_mm"]) < 0.5
+        true_dtheta = np.degrees(t["stop"]["heading_rad"] - t["start"]["heading_rad"])
+        assert abs(np.degrees(r.dtheta_rad) - true_dtheta) < 0.1
+        assert abs(np.degrees(r.chord_rad) - true_dtheta) < 0.15  # 400 mm runs: a short chord
+        assert t["t_start_s"] - 1.0 < r.t_start_s < t["t_start_s"] + 0.2
+
+
+def test_analyze_json_csv_tum_and_run_log(scene: RenderedScene, tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    db, csv, tum = tmp_path / "log.db", tmp_path / "runs.csv", tmp_path / "tum"
+    camera = str(scene.out_dir / "truth" / "camera_true.toml")
+    argv = ["analyze", str(scene.video), "--camera", camera, "--db", str(db), "--json",
+            "--csv", str(csv), "--tum", str(tum)]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) == {"runs", "rejected", "frames", "frames_with_marker"}
+    run = out["runs"][0]
+    assert set(run) >= {"video", "set", "index", "kind", "t_start_s", "t_stop_s", "start", "stop", "x_e_mm",
+                        "y_e_mm", "dtheta_deg", "radial_mm", "sigma_mm"}
+    assert set(run["start"]) == {"x_mm", "y_mm", "heading_deg"} and run["set"] == "test"
+    assert out["frames"] == scene.frames and 0 < out["frames_with_marker"] < out["frames"]
+    assert len(csv.read_text().splitlines()) == 3
+    line = (tum / "session.tum").read_text().splitlines()[1].split()
+    assert len(line) == 8 and abs(float(line[1])) < 0.1  # metres
+    # Analysing the same video again replaces its runs.
+    assert main(argv) == 0
+    capsys.readouterr()
+    with sqlite3.connect(db) as con:
+        assert con.execute("SELECT COUNT(*) FROM runs").fetchone()[0] == 2
+        assert con.execute("SELECT COUNT(*) FROM videos").fetchone()[0] == 1
+        assert con.execute("SELECT COUNT(*) FROM sessions").fetchone()[0] == 2
+        assert con.execute("SELECT COUNT(*) FROM configs").fetchone()[0] == 1
+
+
+def test_a_video_that_stops_half_way_keeps_the_runs_before(scene: RenderedScene, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    cut = tmp_path / "cut.mkv"
+    truth = json.loads((scene.out_dir / "truth" / "truth.json").read_text())["runs"]
+    with VideoReader(scene.video) as r, VideoWriter(cut, r.width_px, r.height_px, r.fps, crf=18) as w:
+        for f in r:
+            w.write(f.gray, f.t_s)
+    data = cut.read_bytes()
+    # Keep what covers the first run and its rest; the cut lands in the second run.
+    keep = int(len(data) * (truth[1]["t_start_s"] + 1.0) / (truth[-1]["t_stop_s"] + 1.5))
+    cut.write_bytes(data[:keep])
+    argv = ["analyze", str(cut), "--camera", str(scene.out_dir / "truth" / "camera_true.toml"),
+            "--config", str(scene.out_dir / "station.toml"), "--db", str(tmp_path / "l.db"), "--json"]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    assert len(json.loads(captured.out)["runs"]) == 1
+    assert "WARNING" in captured.err and "cut.mkv" in captured.err
+
+
+def test_config_with_an_unknown_key(scene: RenderedScene, tmp_path: Path,
+                                    capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "station.toml"
+    cfg.write_text((scene.out_dir / "station.toml").read_text().replace("[robot]\n", "[robot]\nwheels = 2\n"))
+    assert main(["analyze", str(scene.video), "--config", str(cfg)]) == 2
+    err = capsys.readouterr().err
+    assert "unknown key(s): robot.wheels" in err and str(cfg) in err
+
+
+def test_marker_never_seen(scene: RenderedScene, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    short = tmp_path / "short.mkv"
+    with VideoReader(scene.video) as r, VideoWriter(short, r.width_px, r.height_px, r.fps) as w:
+        for f in r:
+            if f.index >= 10:
+                break
+            w.write(f.gray, f.t_s)
+    cfg = tmp_path / "station.toml"
+    cfg.write_text((scene.out_dir / "station.toml").read_text().replace("[robot_marker]\nid = 0",
+                                                                         "[robot_marker]\nid = 7"))
+    assert main(["analyze", str(short), "--config", str(cfg), "--db", str(tmp_path / "l.db"),
+                 "--camera", str(scene.out_dir / "truth" / "camera_true.toml")]) == 2
+    assert "robot marker 7 (DICT_4X4_50, 100 mm) not seen in any of 10 frames" in capsys.readouterr().err
+
+
+def test_run_log_from_a_newer_station(tmp_path: Path, scene: RenderedScene,
+                                      capsys: pytest.CaptureFixture[str]) -> None:
+    db = tmp_path / "new.db"
+    with sqlite3.connect(db) as con:
+        con.execute("CREATE TABLE schema_version (version INTEGER NOT NULL)")
+        con.execute("INSERT INTO schema_version VALUES (99)")
+    con.close()
+    assert main(["analyze", str(scene.video), "--db", str(db),
+                 "--camera", str(scene.out_dir / "truth" / "camera_true.toml")]) == 2
+    assert "newer station (schema 99" in capsys.readouterr().err

@@ -1,0 +1,82 @@
+"""Run extraction on synthetic tracks whose answer is known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from station.segment import SegmentParams, Track, extract_motions
+
+NOISE_MM = 0.05
+
+
+def _track(pieces: list[tuple[float, str, float]], *, fps: float = 30.0, seed: int = 0) -> Track:
+    """pieces: (duration_s, what, value): rest; drive at value mm/s along x; lift to value mm;
+    side at value mm/s along y; lost for the duration."""
+    rng = np.random.default_rng(seed)
+    t, x, y, lift = [], [], [], []
+    pos = np.zeros(2)
+    now = 0.0
+    for duration, what, value in pieces:
+        n = round(duration * fps)
+        for _ in range(n):
+            now += 1 / fps
+            step = value / fps
+            if what == "drive":
+                pos = pos + np.array([step, 0.0])
+            elif what == "side":
+                pos = pos + np.array([0.0, step])
+            t.append(now)
+            lost = what == "lost"
+            x.append(np.nan if lost else pos[0] + rng.normal(0, NOISE_MM))
+            y.append(np.nan if lost else pos[1] + rng.normal(0, NOISE_MM))
+            lift.append(value if what == "lift" else rng.normal(0, 0.5))
+    heading = np.where(np.isnan(x), np.nan, rng.normal(0, 1e-4, len(x)))
+    return Track(np.array(t), np.array(x), np.array(y), heading, np.array(lift))
+
+
+@pytest.mark.parametrize(("speed_mm_s", "fps"), [(2.0, 30.0), (2.0, 10.0), (200.0, 30.0), (2000.0, 30.0)])
+def test_a_run_is_found_from_the_seed_robot_speed_to_2_m_s(speed_mm_s: float, fps: float) -> None:
+    duration = 150.0 if speed_mm_s < 10 else 0.75
+    tr = _track([(3.0, "rest", 0), (duration, "drive", speed_mm_s), (3.0, "rest", 0)], fps=fps)
+    length = round(duration * fps) * speed_mm_s / fps
+    motions = extract_motions(tr, SegmentParams())
+    assert len(motions) == 1 and motions[0].is_run, motions
+    m = motions[0]
+    assert m.start is not None and m.stop is not None
+    assert m.stop.x_mm - m.start.x_mm == pytest.approx(length, abs=0.1)
+    assert m.start.sigma_mm < 0.02
+    assert 2.0 < m.t_start_s < 3.6
+
+
+def test_rest_with_noise_is_not_motion() -> None:
+    tr = _track([(20.0, "rest", 0)])
+    assert extract_motions(tr, SegmentParams()) == []
+
+
+@pytest.mark.parametrize(("middle", "reason"), [
+    ([(0.5, "lift", 80.0), (2.0, "lost", 0), (0.5, "lift", 80.0)], "carry-back: lifted"),
+    ([(2.0, "side", 150.0)], "carry-back: moved sideways"),
+    ([(1.0, "drive", 3000.0)], "faster than a drive"),
+    ([(2.0, "drive", 200.0), (1.0, "lost", 0), (2.0, "drive", 200.0)], "marker lost mid-run for 1.0 s"),
+    ([(3.0, "lost", 0)], "carry-back: marker hidden"),
+])
+def test_motions_that_are_not_runs_say_why(middle: list[tuple[float, str, float]], reason: str) -> None:
+    tr = _track([(3.0, "rest", 0), *middle, (3.0, "rest", 0)])
+    motions = extract_motions(tr, SegmentParams())
+    assert len(motions) == 1 and not motions[0].is_run
+    assert reason in motions[0].reason
+
+
+def test_too_short_a_rest_is_not_a_run() -> None:
+    tr = _track([(3.0, "rest", 0), (2.0, "drive", 200.0), (2.0, "rest", 0), (2.0, "drive", 200.0),
+                 (3.0, "rest", 0)])
+    assert [m.is_run for m in extract_motions(tr, SegmentParams())] == [True, True]
+    motions = extract_motions(tr, SegmentParams(min_rest_s=1.5))
+    assert [m.is_run for m in motions] == [False, False]
+    assert all("too short" in m.reason for m in motions)
+
+
+def test_params_are_checked() -> None:
+    with pytest.raises(ValueError, match="window_s must be positive"):
+        SegmentParams(window_s=0)
