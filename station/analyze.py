@@ -8,9 +8,7 @@ ahead, extract runs and rejected motions, and measure each run. Nothing here pri
 from __future__ import annotations
 
 import logging
-import queue
-import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,7 +19,7 @@ from station.config import StationConfig
 from station.detect import MarkerDetector
 from station.errors import InputFileError, VideoError
 from station.geometry.camera import Intrinsics
-from station.io.video import VIDEO_SUFFIXES, VideoFrame, VideoReader
+from station.io.video import VIDEO_SUFFIXES, VideoReader, read_ahead
 from station.measure import RunResult, measure_run
 from station.pipeline import survey
 from station.segment import Motion, Track, extract_motions
@@ -78,38 +76,6 @@ def set_name_for(video: Path, root: Path, cfg: StationConfig) -> str:
     return (root if root.is_dir() else video.parent).resolve().name
 
 
-def _read_ahead(reader: VideoReader, depth: int = 16) -> Iterator[VideoFrame]:
-    """Decode in a thread (PyAV and OpenCV release the GIL) while the caller tracks."""
-    q: queue.Queue[VideoFrame | BaseException | None] = queue.Queue(maxsize=depth)
-    stop = threading.Event()
-
-    def work() -> None:
-        try:
-            for f in reader:
-                while not stop.is_set():
-                    try:
-                        q.put(f, timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
-                    return
-            q.put(None)
-        except BaseException as err:  # handed to the consumer, re-raised there
-            q.put(err)
-
-    thread = threading.Thread(target=work, name="decode", daemon=True)
-    thread.start()
-    try:
-        while (item := q.get()) is not None:
-            if isinstance(item, BaseException):
-                raise item
-            yield item
-    finally:
-        stop.set()
-        thread.join(timeout=5)
-
-
 def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_survey: SurveyResult, *,
                 progress: Progress | None = None) -> tuple[list[Observation], str | None]:
     tracker = MarkerTracker(
@@ -124,7 +90,7 @@ def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_s
             raise InputFileError(cfg.camera_path, f"the camera file is for {intrinsics.width_px}x"
                                  f"{intrinsics.height_px} images but {path} is {size}")
         total = int(reader.fps * reader.duration_s) if reader.duration_s else 0
-        for f in _read_ahead(reader):
+        for f in read_ahead(reader):
             obs.append(tracker.observe(f.index, f.t_s, f.gray))
             if progress is not None and f.index % 30 == 0:
                 progress(f.index + 1, max(total, f.index + 1))

@@ -40,12 +40,25 @@ class MarkerDetector:
     """Detects the markers of one dictionary in grey images."""
 
     def __init__(self, dictionary: str, refinement: CornerRefinement = CornerRefinement.CONTOUR,
-                 *, aruco3: bool = False) -> None:
+                 *, aruco3: bool = False, threshold_window_px: int | None = None) -> None:
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = _REFINE[refinement]
         params.useAruco3Detection = aruco3
+        if threshold_window_px is not None:
+            # One adaptive-threshold pass at a window that suits the marker's cells, instead of
+            # OpenCV's three (3, 13, 23 px): for a marker whose size in pixels is known.
+            w = max(3, threshold_window_px | 1)
+            params.adaptiveThreshWinSizeMin = w
+            params.adaptiveThreshWinSizeMax = w
+        self.dictionary = dictionary
         self.refinement = refinement
         self._detector = cv2.aruco.ArucoDetector(get_dictionary(dictionary), params)
+
+    def tuned_for(self, marker_px: float) -> MarkerDetector:
+        """A detector for windows round a marker of about ``marker_px`` pixels a side."""
+        cells = get_dictionary(self.dictionary).markerSize + 2
+        return MarkerDetector(self.dictionary, self.refinement,
+                              threshold_window_px=round(2.5 * marker_px / cells))
 
     def detect(self, gray: NDArray[np.uint8], offset_px: tuple[int, int] = (0, 0)) -> Detections:
         """Detect in ``gray``; ``offset_px`` (x, y) is added to corners found in a crop."""

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from station.geometry.camera import Intrinsics
 
 Array = NDArray[np.float64]
+_NEXT = np.array([1, 2, 3, 0])
 
 
 def _bilinear(img: NDArray[np.uint8], x: Array, y: Array) -> Array:
@@ -31,11 +32,15 @@ def _bilinear(img: NDArray[np.uint8], x: Array, y: Array) -> Array:
     return np.asarray(a * (1 - fy) + b * fy, dtype=np.float64)
 
 
-def _fit_line(p: Array) -> tuple[Array, Array]:
-    """Total-least-squares line through points (N, 2): (point, unit direction)."""
-    c = p.mean(axis=0)
-    _, _, vt = np.linalg.svd(p - c)
-    return c, vt[0]
+def _fit_lines(p: Array) -> tuple[Array, Array]:
+    """Total-least-squares lines through each of K point sets (K, N, 2): points and unit directions."""
+    c = p.mean(axis=1)
+    d = p - c[:, None, :]
+    sxx, syy = np.sum(d[..., 0] ** 2, axis=1), np.sum(d[..., 1] ** 2, axis=1)
+    sxy = np.sum(d[..., 0] * d[..., 1], axis=1)
+    # Principal axis of the 2x2 scatter matrix, in closed form.
+    angle = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    return c, np.stack([np.cos(angle), np.sin(angle)], axis=-1)
 
 
 def _intersect(l1: tuple[Array, Array], l2: tuple[Array, Array]) -> Array | None:
@@ -49,57 +54,69 @@ def _intersect(l1: tuple[Array, Array], l2: tuple[Array, Array]) -> Array | None
 
 def refine_marker_corners(
     gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
-    samples_per_side: int = 24, search_px: float = 2.5, quiet_zone_px: float | None = None,
+    samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_px: float | None = None,
     min_contrast: float = 20.0,
 ) -> Array | None:
     """Refined (4, 2) corners, or None when an edge cannot be located (occlusion, blur)."""
+    found = refine_marker_corners_ideal(gray, corners_px, intrinsics, samples_per_side=samples_per_side,
+                                        search_px=search_px, quiet_zone_px=quiet_zone_px,
+                                        min_contrast=min_contrast)
+    return None if found is None else found[0]
+
+
+def refine_marker_corners_ideal(
+    gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
+    samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_px: float | None = None,
+    min_contrast: float = 20.0,
+) -> tuple[Array, Array] | None:
+    """Refined corners as (pixels (4, 2), ideal normalised coordinates (4, 2)), or None."""
     c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
     centre = c.mean(axis=0)
-    side_px = float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
+    nxt = c[_NEXT]
+    along = nxt - c                                           # side i runs from corner i to i + 1
+    length = np.hypot(along[:, 0], along[:, 1])
+    side_px = float(length.mean())
     if side_px < 8:
         return None
     # Scan a little more than half a border cell inwards and outwards (cells are side/6 or less).
     reach_in = min(search_px, 0.4 * side_px / 6.0 + 1.0)
     # Outwards the white quiet zone may be thin with a dark plate beyond: stay inside it.
     reach_out = reach_in if quiet_zone_px is None else min(reach_in, max(quiet_zone_px - 0.8, 1.2))
-    offsets = np.linspace(-reach_in, reach_out, int(np.ceil((reach_in + reach_out) * 8)) + 1)
+    offsets = np.linspace(-reach_in, reach_out, int(np.ceil((reach_in + reach_out) * 6)) + 1)
     ts = np.linspace(0.12, 0.88, samples_per_side)
-    lines = []
-    for i in range(4):
-        a, b = c[i], c[(i + 1) % 4]
-        along = b - a
-        normal = np.array([along[1], -along[0]]) / np.linalg.norm(along)
-        if normal @ (a + b - 2 * centre) < 0:  # make it point outwards
-            normal = -normal
-        pts = a[None, :] + ts[:, None] * along[None, :]
-        xs = pts[:, None, 0] + offsets[None, :] * normal[0]
-        ys = pts[:, None, 1] + offsets[None, :] * normal[1]
-        prof = _bilinear(gray, xs, ys)  # (samples, offsets): dark inside -> bright outside
-        lo, hi = prof[:, :3].mean(axis=1), prof[:, -3:].mean(axis=1)
-        contrast = hi - lo
-        ok = contrast >= min_contrast  # no step here: occluded or washed out
-        if np.count_nonzero(ok) < samples_per_side // 2:
-            return None
-        # Area estimator: the edge sits where a sharp step of the same area would. Pixel
-        # integration and any blur preserve area, so this holds for box-filtered and blurred
-        # edges alike; a mid-level crossing read off interpolated pixels is off by up to
-        # ~0.08 px depending on the edge's sub-pixel phase.
-        norm = (prof[ok] - lo[ok, None]) / contrast[ok, None]
-        dark = 1.0 - norm
-        area = np.sum(0.5 * (dark[:, 1:] + dark[:, :-1]) * np.diff(offsets)[None, :], axis=1)
-        s = offsets[0] + area
-        edge = pts[ok] + s[:, None] * normal[None, :]
-        if len(edge) < samples_per_side // 2:
-            return None
-        ideal = intrinsics.undistort(np.asarray(edge))
-        lines.append(_fit_line(ideal))
+    normal = np.stack([along[:, 1], -along[:, 0]], axis=1) / length[:, None]
+    outward = np.einsum("ij,ij->i", normal, (c + nxt) / 2 - centre) < 0
+    normal[outward] *= -1.0
+    pts = c[:, None, :] + ts[None, :, None] * along[:, None, :]             # (4, S, 2)
+    xs = pts[..., 0, None] + offsets * normal[:, None, None, 0]             # (4, S, O)
+    ys = pts[..., 1, None] + offsets * normal[:, None, None, 1]
+    prof = _bilinear(gray, xs, ys)  # dark inside -> bright outside
+    lo, hi = prof[..., :3].mean(axis=-1), prof[..., -3:].mean(axis=-1)
+    contrast = hi - lo
+    ok = contrast >= min_contrast  # no step here: occluded or washed out
+    if np.any(ok.sum(axis=1) < samples_per_side // 2):
+        return None
+    # Area estimator: the edge sits where a sharp step of the same area would. Pixel
+    # integration and any blur preserve area, so this holds for box-filtered and blurred
+    # edges alike; a mid-level crossing read off interpolated pixels is off by up to
+    # ~0.08 px depending on the edge's sub-pixel phase.
+    dark = 1.0 - (prof - lo[..., None]) / np.where(ok, contrast, 1.0)[..., None]
+    area = np.sum(0.5 * (dark[..., 1:] + dark[..., :-1]) * np.diff(offsets), axis=-1)
+    edge = pts + (offsets[0] + area)[..., None] * normal[:, None, :]        # (4, S, 2)
+    ideal = intrinsics.undistort(edge.reshape(-1, 2)).reshape(4, samples_per_side, 2)
+    # A side's unusable samples are replaced by the mean of its good ones: that changes neither
+    # the centroid nor the scatter matrix, so the line is fitted to the good samples alone.
+    good_mean = (ideal * ok[..., None]).sum(axis=1) / ok.sum(axis=1)[:, None]
+    centres, dirs = _fit_lines(np.where(ok[..., None], ideal, good_mean[:, None, :]))
     out = []
-    for i in range(4):
-        p = _intersect(lines[(i - 1) % 4], lines[i])
+    for i in range(4):  # corner i lies on sides i - 1 and i
+        p = _intersect((centres[i - 1], dirs[i - 1]), (centres[i], dirs[i]))
         if p is None:
             return None
         out.append(p)
-    refined = intrinsics.normalized_to_pixels(np.asarray(out))
-    if np.max(np.linalg.norm(refined - c, axis=1)) > 0.25 * side_px:
+    ideal_corners = np.asarray(out)
+    refined = intrinsics.normalized_to_pixels(ideal_corners)
+    moved = refined - c
+    if np.max(np.hypot(moved[:, 0], moved[:, 1])) > 0.25 * side_px:
         return None  # a wild fit is worse than the detector's own corners
-    return refined
+    return refined, ideal_corners

@@ -58,25 +58,27 @@ class Intrinsics:
         px = np.asarray(pixels, dtype=np.float64)
         target = np.stack([(px[..., 0] - self.cx) / self.fx, (px[..., 1] - self.cy) / self.fy], -1)
         k1, k2, p1, p2, k3 = self.dist
-        xy = target.copy()
+        tx, ty = target[..., 0], target[..., 1]
+        r2 = tx * tx + ty * ty  # first-order inverse as the start: one Newton step fewer
+        start = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        x, y = tx / start, ty / start
         for _ in range(iterations):
-            x, y = xy[..., 0], xy[..., 1]
-            r2 = x * x + y * y
+            xx, yy, xy2 = x * x, y * y, 2.0 * x * y
+            r2 = xx + yy
             radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
             dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d(radial)/d(r2)
-            residual = self.distort_normalized(xy) - target
-            # Jacobian of the distortion, d(xd, yd)/d(x, y).
-            j11 = radial + 2.0 * x * x * dradial + 2.0 * p1 * y + 6.0 * p2 * x
-            j12 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
-            j21 = 2.0 * x * y * dradial + 2.0 * p1 * x + 2.0 * p2 * y
-            j22 = radial + 2.0 * y * y * dradial + 6.0 * p1 * y + 2.0 * p2 * x
-            det = j11 * j22 - j12 * j21
-            dx = (j22 * residual[..., 0] - j12 * residual[..., 1]) / det
-            dy = (-j21 * residual[..., 0] + j11 * residual[..., 1]) / det
-            xy = xy - np.stack([dx, dy], axis=-1)
-            if float(np.max(np.abs(residual), initial=0.0)) < 1e-13:
+            ex = x * radial + p1 * xy2 + p2 * (r2 + 2.0 * xx) - tx
+            ey = y * radial + p1 * (r2 + 2.0 * yy) + p2 * xy2 - ty
+            # Jacobian of the distortion, d(xd, yd)/d(x, y); it is symmetric.
+            j11 = radial + 2.0 * xx * dradial + 2.0 * p1 * y + 6.0 * p2 * x
+            j12 = xy2 * dradial + 2.0 * p1 * x + 2.0 * p2 * y
+            j22 = radial + 2.0 * yy * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+            det = j11 * j22 - j12 * j12
+            x = x - (j22 * ex - j12 * ey) / det
+            y = y - (j11 * ey - j12 * ex) / det
+            if max(float(np.max(np.abs(ex), initial=0.0)), float(np.max(np.abs(ey), initial=0.0))) < 1e-13:
                 break
-        return xy
+        return np.stack([x, y], axis=-1)
 
     def scaled(self, width_px: int, height_px: int) -> Intrinsics:
         """The same lens at another resolution of the same sensor area."""
@@ -156,7 +158,13 @@ class Camera:
 
         Rays that meet the plane behind the camera, or run parallel to it, give NaN.
         """
-        origin, d = self.rays(pixels)
+        return self.normalized_to_plane(self.intrinsics.undistort(pixels), z_mm)
+
+    def normalized_to_plane(self, xy: Array, z_mm: float) -> Array:
+        """Like :meth:`pixels_to_plane`, from ideal normalised coordinates (already undistorted)."""
+        d_cam = np.concatenate([xy, np.ones_like(xy[..., :1])], axis=-1)
+        d = d_cam @ self.pose.rotation
+        origin = self.pose.center_mm
         with np.errstate(divide="ignore", invalid="ignore"):
             s = (z_mm - origin[2]) / d[..., 2]
         s = np.where(s > 0, s, np.nan)

@@ -44,9 +44,16 @@ def diagonal_intersection(c: Array) -> Array:
     return np.asarray(p + t * r)
 
 
-def marker_on_plane(camera: Camera, corners_px: Array, z_mm: float) -> MarkerOnPlane:
-    """Map a marker's four image corners to the plane z = ``z_mm``."""
-    c = camera.pixels_to_plane(np.asarray(corners_px, dtype=np.float64).reshape(4, 2), z_mm)
+def marker_on_plane(camera: Camera, corners_px: Array, z_mm: float, *,
+                    ideal: Array | None = None) -> MarkerOnPlane:
+    """Map a marker's four image corners to the plane z = ``z_mm``.
+
+    ``ideal``: the same corners already undistorted (normalised coordinates), if at hand.
+    """
+    if ideal is not None:
+        c = camera.normalized_to_plane(np.asarray(ideal, dtype=np.float64).reshape(4, 2), z_mm)
+    else:
+        c = camera.pixels_to_plane(np.asarray(corners_px, dtype=np.float64).reshape(4, 2), z_mm)
     centre = diagonal_intersection(c)
     up = (c[0] + c[1]) - (c[3] + c[2])
     right = (c[1] + c[2]) - (c[0] + c[3])

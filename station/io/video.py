@@ -8,6 +8,8 @@ decoding half-way yields the frames before the fault and records where it stoppe
 from __future__ import annotations
 
 import logging
+import queue
+import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
@@ -64,6 +66,24 @@ def _open(path: Path) -> av.container.InputContainer:
     return container
 
 
+_PLANAR_YUV = {"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "nv12", "gray"}
+
+
+def _luma(frame: av.VideoFrame) -> NDArray[np.uint8]:
+    """The frame's brightness as an 8-bit image.
+
+    For planar YUV the Y plane is that image already: a view of the decoder's buffer, with no
+    colour conversion (which costs as much as the decoding). Its range may be 16..235 rather
+    than 0..255; every consumer here judges edges relative to local contrast.
+    """
+    if frame.format.name in _PLANAR_YUV:
+        plane = frame.planes[0]
+        rows: NDArray[np.uint8] = np.frombuffer(memoryview(plane), dtype=np.uint8).reshape(
+            plane.height, plane.line_size)
+        return rows[:, : plane.width]
+    return np.asarray(frame.to_ndarray(format="gray"), dtype=np.uint8)
+
+
 class VideoReader:
     """Iterate a video's frames. After iteration, ``error`` says where decoding stopped, if it did."""
 
@@ -108,7 +128,7 @@ class VideoReader:
                     log.warning("%s: frame %d has a timestamp %.4f s not after %.4f s",
                                 self.path, self.frames_read, t, last_t)
                 last_t = t
-                gray = np.asarray(frame.to_ndarray(format="gray"), dtype=np.uint8)
+                gray = _luma(frame)
                 yield VideoFrame(self.frames_read, t, gray)
                 self.frames_read += 1
         except (av.FFmpegError, OSError) as err:
@@ -121,6 +141,42 @@ class VideoReader:
             self.error = (f"decoding stopped at {last_t:.2f} s of the {self.duration_s:.2f} s the file "
                           f"declares, after frame {self.frames_read} (truncated file?)")
             log.warning("%s: %s", self.path, self.error)
+
+
+def read_ahead(reader: VideoReader, depth: int = 16) -> Iterator[VideoFrame]:
+    """Decode in a thread while the caller works on earlier frames.
+
+    FFmpeg decodes without the interpreter lock; a child process instead (shared-memory
+    frames) was measured slower here, its copies and queues costing more than the lock.
+    """
+    q: queue.Queue[VideoFrame | BaseException | None] = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+
+    def work() -> None:
+        try:
+            for f in reader:
+                while not stop.is_set():
+                    try:
+                        q.put(f, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(None)
+        except BaseException as err:  # handed to the consumer, raised there
+            q.put(err)
+
+    thread = threading.Thread(target=work, name=f"decode {reader.path.name}", daemon=True)
+    thread.start()
+    try:
+        while (item := q.get()) is not None:
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        thread.join(timeout=5)
 
 
 class VideoWriter:
