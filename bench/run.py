@@ -21,12 +21,14 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "bench"))
 
+import analysis
 from helpers import measured_poses
 
 from station.calib.lens import calibrate_from_frames
 from station.calib.survey import solve_survey
-from station.config import CornerRefinement, load_config, marker_corners_xy
+from station.config import CornerRefinement, FloorMarkerConfig, load_config, marker_corners_xy
 from station.detect import MarkerDetector
 from station.geometry.camera import Intrinsics, plane_mapping_error
 from station.io.video import VideoReader
@@ -114,18 +116,24 @@ def lens(scene_dir: Path) -> Intrinsics | None:
     return cal.intrinsics if cal else None
 
 
-def survey_error(scene_dir: Path, calibrated: Intrinsics | None) -> None:
+def survey_error(scene_dir: Path, calibrated: Intrinsics | None, spec: SceneSpec) -> None:
     section("floor survey: pixel -> robot-marker plane vs truth, across the image (mm)")
     sc = load_rendered(scene_dir)
-    cfg = load_config(scene_dir / "station.toml")
-    h = cfg.robot_marker.height_mm
-    for name, k in (("true lens", sc.camera.intrinsics), ("calibrated lens", calibrated)):
+    taped = load_config(scene_dir / "station.toml")
+    # The same config with the floor markers where they truly are: the instrument alone,
+    # without the tape measure's scatter that the sample's station.toml carries.
+    exact = replace(taped, floor=replace(taped.floor, markers=tuple(
+        FloorMarkerConfig(m.id, m.x_mm, m.y_mm, m.yaw_deg) for m in spec.floor.markers)))
+    h = taped.robot_marker.height_mm
+    for name, k, cfg in (("true lens, exact", sc.camera.intrinsics, exact),
+                         ("true lens, taped", sc.camera.intrinsics, taped),
+                         ("calibrated, taped", calibrated, taped)):
         if k is None:
             continue
         res = survey(cfg, sc.video, intrinsics=k)
         e = plane_mapping_error(res.camera, sc.camera, h)
         c = plane_mapping_error(res.camera, sc.camera, h, margin=0.1)
-        print(f"  {name:16s} RMS {np.sqrt(np.mean(e**2)):.3f}  max {e.max():.3f}  central-80% max {c.max():.3f}"
+        print(f"  {name:18s} RMS {np.sqrt(np.mean(e**2)):.3f}  max {e.max():.3f}  central-80% max {c.max():.3f}"
               f"   survey residual {res.rms_mm:.3f} mm   (targets: max 0.5 true, 1.5 calibrated)")
 
 
@@ -175,8 +183,9 @@ def main() -> None:
     renderer(scene_dir, spec)
     refinements(scene_dir, spec)
     k = lens(scene_dir)
-    survey_error(scene_dir, k)
+    survey_error(scene_dir, k, spec)
     lens_spread(spec)
+    analysis.run(scene_dir, k)
 
 
 if __name__ == "__main__":
