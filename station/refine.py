@@ -19,6 +19,7 @@ from station.geometry.camera import Intrinsics
 
 Array = NDArray[np.float64]
 _NEXT = np.array([1, 2, 3, 0])
+_PREV = np.array([3, 0, 1, 2])
 
 
 def _bilinear(img: NDArray[np.uint8], x: Array, y: Array) -> Array:
@@ -41,15 +42,6 @@ def _fit_lines(p: Array) -> tuple[Array, Array]:
     # Principal axis of the 2x2 scatter matrix, in closed form.
     angle = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
     return c, np.stack([np.cos(angle), np.sin(angle)], axis=-1)
-
-
-def _intersect(l1: tuple[Array, Array], l2: tuple[Array, Array]) -> Array | None:
-    (p, r), (q, s) = l1, l2
-    denom = r[0] * s[1] - r[1] * s[0]
-    if abs(denom) < 1e-9:
-        return None
-    t = ((q[0] - p[0]) * s[1] - (q[1] - p[1]) * s[0]) / denom
-    return np.asarray(p + t * r)
 
 
 def refine_marker_corners(
@@ -108,13 +100,14 @@ def refine_marker_corners_ideal(
     # the centroid nor the scatter matrix, so the line is fitted to the good samples alone.
     good_mean = (ideal * ok[..., None]).sum(axis=1) / ok.sum(axis=1)[:, None]
     centres, dirs = _fit_lines(np.where(ok[..., None], ideal, good_mean[:, None, :]))
-    out = []
-    for i in range(4):  # corner i lies on sides i - 1 and i
-        p = _intersect((centres[i - 1], dirs[i - 1]), (centres[i], dirs[i]))
-        if p is None:
-            return None
-        out.append(p)
-    ideal_corners = np.asarray(out)
+    # Corner i lies on sides i - 1 and i: intersect all four pairs of lines at once.
+    p, r = centres[_PREV], dirs[_PREV]
+    q, s = centres, dirs
+    denom = r[:, 0] * s[:, 1] - r[:, 1] * s[:, 0]
+    if np.min(np.abs(denom)) < 1e-9:
+        return None
+    t = ((q[:, 0] - p[:, 0]) * s[:, 1] - (q[:, 1] - p[:, 1]) * s[:, 0]) / denom
+    ideal_corners = p + t[:, None] * r
     refined = intrinsics.normalized_to_pixels(ideal_corners)
     moved = refined - c
     if np.max(np.hypot(moved[:, 0], moved[:, 1])) > 0.25 * side_px:
