@@ -116,3 +116,29 @@ def test_run_log_from_a_newer_station(tmp_path: Path, scene: RenderedScene,
     assert main(["analyze", str(scene.video), "--db", str(db),
                  "--camera", str(scene.out_dir / "truth" / "camera_true.toml")]) == 2
     assert "newer station (schema 99" in capsys.readouterr().err
+
+
+def test_a_umbmark_square_is_one_run_with_its_return_error(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from station.synth.render import render_scene
+    from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RunKind, SceneSpec
+
+    spec = replace(SceneSpec(name="square"), imaging=replace(ImagingSpec(), fps=15.0, blur_subframes=1),
+                   protocol=replace(ProtocolSpec(), kind=RunKind.SQUARE_CCW, length_mm=400.0, runs=1,
+                                    start_mm=(500.0, -250.0), rest_before_s=1.5, rest_after_s=1.5),
+                   calibration_clip=replace(CalibrationClipSpec(), enabled=False))
+    scene = render_scene(spec, tmp_path / "square")
+    cfg = load_config(scene.out_dir / "station.toml")
+    assert cfg.protocol.kind is RunKind.SQUARE_CCW
+    a = analyze_video(scene.video, cfg, scene.camera.intrinsics, set_name="square")
+    truth = json.loads((scene.out_dir / "truth" / "truth.json").read_text())["runs"][0]
+    assert len(a.runs) == 1 and not a.rejected, [m.reason for m in a.motions]
+    r = a.runs[0]
+    # Return error: stop minus start in the frame of the first leg (start heading).
+    s, e = truth["start"], truth["stop"]
+    c, sn = np.cos(s["heading_rad"]), np.sin(s["heading_rad"])
+    dx, dy = e["x_mm"] - s["x_mm"], e["y_mm"] - s["y_mm"]
+    assert r.x_e_mm == pytest.approx(c * dx + sn * dy, abs=0.5)
+    assert r.y_e_mm == pytest.approx(-sn * dx + c * dy, abs=0.5)
+    assert np.hypot(r.x_e_mm, r.y_e_mm) > 3.0  # the wheels are off: the square does not close
