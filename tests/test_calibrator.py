@@ -1,0 +1,110 @@
+"""The calibrator against DESIGN.md's worked example and closed loops on the kinematic model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from station.calibrator import LambdaSource, calibrate_straight, improvement_index, multipliers, umbmark
+from station.synth.kinematics import (
+    Motion,
+    Straight,
+    WheelGeometry,
+    commanded_wheel_angles,
+    drive,
+    square_program,
+)  # fmt: skip
+
+NOMINAL = WheelGeometry(100.0, 100.0, 300.0)
+
+
+def test_umbmark_worked_example() -> None:
+    # DESIGN.md section 4: published square-path data, L = 1.7 m, b = 0.2 m.
+    u = umbmark(np.array([[-15.660, -28.324]]), np.array([[-56.212, 74.701]]), side_mm=1700.0,
+                separation_mm=200.0)
+    assert math.degrees(u.alpha_rad) == pytest.approx(0.6056, abs=1e-4)
+    assert math.degrees(u.beta_rad) == pytest.approx(-0.3417, abs=1e-4)
+    assert u.radius_mm / 1000 == pytest.approx(-285.07, abs=0.01)
+    assert u.e_d == pytest.approx(0.999299, abs=1e-6)
+    assert u.e_b == pytest.approx(1.006774, abs=1e-6)
+    assert u.c_left == pytest.approx(1.000351, abs=1e-6)
+    assert u.c_right == pytest.approx(0.999649, abs=1e-6)
+    assert u.e_max_syst_mm == pytest.approx(93.5, abs=0.05)
+
+
+def _run(program: list[Motion], actual: WheelGeometry, planned: WheelGeometry = NOMINAL,
+         c_left: float = 1.0, c_right: float = 1.0) -> tuple[float, float, float, float, float]:
+    wl, wr = commanded_wheel_angles(program, planned, speed_mm_s=200.0, accel_mm_s2=300.0,
+                                    turn_speed_rad_s=1.0, pause_s=0.3, dt=1e-3)
+    t = drive(wl, wr, actual, start=(0.0, 0.0, 0.0), t0_s=0.0, dt=1e-3, command_left=c_left,
+              command_right=c_right)
+    return (float(t.x_mm[-1]), float(t.y_mm[-1]), float(t.heading_rad[-1]),
+            float(t.wheel_left_rad[-1]), float(t.wheel_right_rad[-1]))
+
+
+def _straight_set(actual: WheelGeometry, c_left: float = 1.0, c_right: float = 1.0,
+                  length: float = 1500.0) -> tuple[np.ndarray, ...]:
+    x, y, th, wl, _ = _run([Straight(length)], actual, c_left=c_left, c_right=c_right)
+    # Five identical runs of a noise-free model, with a little measurement scatter.
+    rng = np.random.default_rng(1)
+    xs, ys = x + rng.normal(0, 0.1, 5), y + rng.normal(0, 0.1, 5)
+    return length - xs, ys, th + rng.normal(0, 1e-3, 5), 2 * np.arctan2(ys, xs), np.full(5, wl)
+
+
+@pytest.mark.parametrize("actual", [WheelGeometry(99.3, 100.5, 300.0), WheelGeometry(100.8, 99.5, 300.0),
+                                    WheelGeometry(98.6, 99.9, 300.0)])
+def test_seed_factors_close_the_loop(actual: WheelGeometry) -> None:
+    x_e, y_e, dth, chord, _ = _straight_set(actual)
+    cal = calibrate_straight(x_e, y_e, dth, chord, length_mm=1500.0, d_left_mm=100.0, d_right_mm=100.0,
+                             separation_mm=300.0)
+    assert cal.lambda_used is LambdaSource.CHORD  # far more precise here
+    assert cal.f_lat.value == pytest.approx(actual.right_diameter_mm / actual.left_diameter_mm, rel=2e-3)
+    x_a, y_a, *_ = _straight_set(actual, cal.c_left.value, cal.c_right.value)
+    improvement = improvement_index(np.hypot(x_e, y_e), np.hypot(x_a, y_a))
+    assert improvement > 90.0
+    lo, hi = cal.f_lat.ci95
+    assert lo <= cal.f_lat.value <= hi
+    assert cal.wheel_diameter_left_mm == pytest.approx(100.0 / cal.c_left.value)
+
+
+def test_full_wheelbase_for_l_is_the_papers_trap() -> None:
+    actual = WheelGeometry(99.3, 100.5, 300.0)
+    x_e, y_e, dth, chord, _ = _straight_set(actual)
+    wrong = calibrate_straight(x_e, y_e, dth, chord, length_mm=1500.0, d_left_mm=100.0, d_right_mm=100.0,
+                               separation_mm=600.0)  # b passed where l = b / 2 belongs... twice over
+    x_a, y_a, *_ = _straight_set(actual, wrong.c_left.value, wrong.c_right.value)
+    assert improvement_index(np.hypot(x_e, y_e), np.hypot(x_a, y_a)) < 10.0
+
+
+def test_multipliers_preserve_the_mean_speed() -> None:
+    c_l, c_r = multipliers(1.01, 1.0)
+    assert (c_l + c_r) / 2 == pytest.approx(1.0)
+    assert c_l / c_r == pytest.approx(1.01)
+
+
+def test_too_few_runs_is_an_error() -> None:
+    one = np.array([1.0])
+    with pytest.raises(ValueError, match="at least 2 runs; this set has 1"):
+        calibrate_straight(one, one, one, one, length_mm=1500, d_left_mm=100, d_right_mm=100,
+                           separation_mm=300)
+
+
+def test_umbmark_recovers_wheel_ratio_and_wheelbase_from_squares() -> None:
+    actual = WheelGeometry(99.6, 100.4, 303.0)
+    side = 1000.0
+
+    def eps(clockwise: bool, planned: WheelGeometry = NOMINAL) -> np.ndarray:
+        x, y, *_ = _run(square_program(side, clockwise), actual, planned)
+        return np.array([[x, y]] * 5)  # first leg along +x from the origin: the frame is the floor's
+
+    u = umbmark(eps(True), eps(False), side_mm=side, separation_mm=300.0)
+    assert u.e_d == pytest.approx(100.4 / 99.6, abs=1e-3)
+    assert u.e_b == pytest.approx(303.0 / 300.0, abs=1e-3)
+    # B&F correct the geometry the robot plans with: diameters c_L D, c_R D and wheelbase E_b b.
+    assert 100.0 * u.c_left == pytest.approx(99.6, abs=0.05)
+    corrected = WheelGeometry(100.0 * u.c_left, 100.0 * u.c_right, u.wheel_separation_mm)
+    after = umbmark(eps(True, corrected), eps(False, corrected), side_mm=side,
+                    separation_mm=corrected.separation_mm)
+    assert after.e_max_syst_mm < u.e_max_syst_mm / 10  # the paper claims at least tenfold
