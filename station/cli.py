@@ -203,6 +203,17 @@ def print_runs(runs: list[dict[str, Any]], rejected: list[dict[str, Any]], frame
         print("  (angles in degrees; dtheta from the marker's heading, chord = 2 atan2(y_s, x_s))")
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from station.calibrate_set import calibrate_set, summary_lines, to_json
+
+    result = calibrate_set(args.db, args.set)
+    if args.json:
+        _print_json(to_json(result))
+    else:
+        print("\n".join(summary_lines(result)))
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace) -> int:
     from station.demo import run_demo
 
@@ -280,6 +291,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--csv", type=Path, help="write the runs table as CSV")
     s.add_argument("--tum", type=Path, help="write each video's track in the TUM format into this folder")
     s.set_defaults(func=cmd_analyze)
+
+    s = sub.add_parser("calibrate", help="the seed paper's F_lat, F_lon and wheel multipliers for a set")
+    s.add_argument("set", help="the set's name in the run log (e.g. before)")
+    s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.set_defaults(func=cmd_calibrate)
 
     s = sub.add_parser("demo", help="the main job on the bundled sample videos")
     s.add_argument("folder", type=Path, nargs="?", default=Path("sample_videos"))

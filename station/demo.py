@@ -14,6 +14,7 @@ import numpy as np
 
 from station import __version__
 from station.analyze import analyze_video
+from station.calibrate_set import calibrate_set, summary_lines
 from station.cli import print_runs
 from station.config import load_config, snapshot
 from station.errors import InputFileError
@@ -95,5 +96,9 @@ def run_demo(folder: Path, out: Path | None = None) -> int:
                   f"max error {max(abs(x) for x in d_th):.3f} deg")
         else:
             print(f"   against truth: {len(analysis.runs)} runs found, the truth has {len(truth)}")
+    print(f"== 5. odometry calibration from set {analysis.set_name!r} (seed paper, l = b/2)")
+    factors = calibrate_set(out / "station.db", analysis.set_name)
+    for line in summary_lines(factors):
+        print("   " + line)
     print(f"wrote {out / 'camera.toml'}, {out / 'survey.toml'} and {out / 'station.db'}")
     return 0

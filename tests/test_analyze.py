@@ -142,3 +142,21 @@ def test_a_umbmark_square_is_one_run_with_its_return_error(tmp_path: Path) -> No
     assert r.x_e_mm == pytest.approx(c * dx + sn * dy, abs=0.5)
     assert r.y_e_mm == pytest.approx(-sn * dx + c * dy, abs=0.5)
     assert np.hypot(r.x_e_mm, r.y_e_mm) > 3.0  # the wheels are off: the square does not close
+
+
+def test_calibrate_a_set_from_the_run_log(scene: RenderedScene, tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    db = tmp_path / "log.db"
+    camera = str(scene.out_dir / "truth" / "camera_true.toml")
+    assert main(["analyze", str(scene.video), "--camera", camera, "--db", str(db), "--json"]) == 0
+    capsys.readouterr()
+    assert main(["calibrate", "test", "--db", str(db), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    truth = json.loads((scene.out_dir / "truth" / "truth.json").read_text())["robot"]
+    assert out["n"] == 2 and out["nominal"]["wheel_separation_mm"] == 300.0
+    # F_lat is the left-to-right speed ratio that drives straight: about D_R / D_L.
+    ratio = truth["wheel_diameter_right_mm"] / truth["wheel_diameter_left_mm"]
+    assert out["f_lat"]["value"] == pytest.approx(ratio, abs=1e-3)
+    assert out["lambda_deg"]["used"] in ("heading", "chord")
+    assert main(["calibrate", "after", "--db", str(db)]) == 2
+    assert "set 'after' has no runs (sets in this log: test)" in capsys.readouterr().err

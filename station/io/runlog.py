@@ -192,6 +192,21 @@ class RunLog:
         names = [d[0] for d in cur.description]
         return [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
 
+    def set_runs(self, set_name: str) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+        """The runs of a set, and the distinct config snapshots that produced them."""
+        cur = self._db.execute(
+            "SELECT v.path AS video, v.config_id AS config_id, r.* FROM runs r "
+            "JOIN videos v ON v.id = r.video_id WHERE v.set_name = ? ORDER BY v.path, r.idx", (set_name,))
+        names = [d[0] for d in cur.description]
+        runs = [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
+        ids = sorted({r["config_id"] for r in runs})
+        sql = "SELECT snapshot FROM configs WHERE id = ?"
+        configs = [json.loads(self._db.execute(sql, (i,)).fetchone()[0]) for i in ids]
+        return runs, configs
+
+    def sets(self) -> list[str]:
+        return [r[0] for r in self._db.execute("SELECT DISTINCT set_name FROM videos ORDER BY set_name")]
+
     def count(self, table: str) -> int:
         if table not in {"runs", "rejected", "videos", "sessions", "configs"}:
             raise ValueError(table)
