@@ -174,7 +174,7 @@ def extract_motions(track: Track, p: SegmentParams) -> list[Motion]:
     """Every motion between rests, each a run or rejected with its reason."""
     state, speed, lateral = classify(track, p)
     t = track.t_s
-    rests = [(a, b) for a, b in _runs_of(state == State.REST)]
+    rests = _runs_of(state == State.REST)
     # Rests separated by nothing but a short loss of the marker are one rest.
     merged: list[tuple[int, int]] = []
     for a, b in rests:
