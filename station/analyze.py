@@ -105,8 +105,10 @@ def to_track(obs: list[Observation], camera_height_above_marker_mm: float) -> Tr
 
 
 def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set_name: str,
-                  progress: Progress | None = None) -> VideoAnalysis:
-    result = survey(cfg, path, intrinsics=intrinsics)
+                  progress: Progress | None = None,
+                  camera_survey: SurveyResult | None = None) -> VideoAnalysis:
+    """Analyse one video; ``camera_survey``: its floor survey, if the caller solved it already."""
+    result = camera_survey or survey(cfg, path, intrinsics=intrinsics)
     obs, error = track_video(path, cfg, intrinsics, result, progress=progress)
     if not obs:
         raise VideoError(path, error or "no frames could be decoded")

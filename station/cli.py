@@ -127,8 +127,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from station.analyze import analyze_video, find_videos, set_name_for
     from station.config import load_config, snapshot
     from station.io.camerafile import load_camera
-    from station.io.runlog import RunLog, file_sha256
-    from station.results import db_rows, flat_run, rejected_rows, run_rows, video_record, write_tum
+    from station.io.runlog import RunLog
+    from station.results import flat_run, record, rejected_rows, run_rows, write_tum
 
     videos = find_videos(args.path)
     cfg = load_config(find_config(args.path, args.config))
@@ -153,9 +153,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
                 continue
             finally:
                 _close(bar)
-            db_runs, db_rejected = db_rows(result)
-            runlog.store_video(video_record(result, file_sha256(video)), db_runs, db_rejected,
-                               session_id=session, config_id=config_id)
+            record(runlog, result, session_id=session, config_id=config_id)
             runs += run_rows(result)
             rejected += rejected_rows(result)
             frames += result.frames

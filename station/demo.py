@@ -19,9 +19,9 @@ from station.cli import print_runs
 from station.config import load_config, snapshot
 from station.errors import InputFileError
 from station.geometry.camera import plane_mapping_error
-from station.io.runlog import RunLog, file_sha256
+from station.io.runlog import RunLog
 from station.pipeline import calibrate_camera, survey
-from station.results import db_rows, rejected_rows, run_rows, video_record
+from station.results import record, rejected_rows, run_rows
 from station.synth.render import load_rendered
 from station.targets import load_board
 
@@ -72,16 +72,13 @@ def run_demo(folder: Path, out: Path | None = None) -> int:
               f"max {err.max():.2f} mm, RMS {np.sqrt(np.mean(err**2)):.2f} mm with the calibrated lens; "
               f"max {err_true.max():.2f} mm with the true lens")
     print(f"== 4. runs in {video} (calibrated lens)")
-    analysis = analyze_video(video, cfg, k, set_name=cfg.set or folder.name)
+    analysis = analyze_video(video, cfg, k, set_name=cfg.set or folder.name, camera_survey=result)
     rows = run_rows(analysis)
     print_runs(rows, rejected_rows(analysis), analysis.frames, analysis.frames_with_marker,
                out / "station.db")
     with RunLog(out / "station.db") as log:
         cid = log.add_config(snapshot(cfg))
-        session = log.start_session("demo", cid, __version__)
-        db_runs, db_rejected = db_rows(analysis)
-        log.store_video(video_record(analysis, file_sha256(video)), db_runs, db_rejected,
-                        session_id=session, config_id=cid)
+        record(log, analysis, session_id=log.start_session("demo", cid, __version__), config_id=cid)
     if truth_file.exists():
         truth = json.loads(truth_file.read_text(encoding="utf-8"))["runs"]
         if len(truth) == len(analysis.runs):

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from station.analyze import VideoAnalysis
-from station.io.runlog import VideoRecord
+from station.io.runlog import RunLog, VideoRecord, file_sha256
 from station.measure import RunResult
 
 
@@ -67,6 +67,13 @@ def db_rows(a: VideoAnalysis) -> tuple[list[Mapping[str, Any]], list[tuple[float
 def video_record(a: VideoAnalysis, sha256: str) -> VideoRecord:
     return VideoRecord(sha256, str(a.path), a.set_name, a.frames, a.frames_with_marker, a.decode_error,
                        a.survey.rms_mm)
+
+
+def record(log: RunLog, a: VideoAnalysis, *, session_id: int, config_id: int) -> int:
+    """Store one video's analysis in the run log (replacing an earlier analysis of it)."""
+    runs, rejected = db_rows(a)
+    return log.store_video(video_record(a, file_sha256(a.path)), runs, rejected, session_id=session_id,
+                           config_id=config_id)
 
 
 def write_tum(a: VideoAnalysis, folder: Path) -> Path:
