@@ -28,6 +28,8 @@ bench: $(STAMP)
 
 samples: $(STAMP)
 	$(BIN)/station synth sample_videos/scene.toml sample_videos
+	$(BIN)/station calibrate-camera sample_videos/calibration/charuco.mp4 \
+		--board sample_videos/calibration/board.toml --out sample_videos/camera.toml
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -57,7 +57,7 @@ class MarkerTracker:
 
     def __init__(self, camera: Camera, marker: RobotMarkerConfig, detector: MarkerDetector, *,
                  max_speed_mm_s: float = 2500.0, full_search_every_s: float = 2.0,
-                 lost_search_every_s: float = 0.5, verify_every: int = 5) -> None:
+                 lost_search_every_s: float = 0.25, verify_every: int = 5) -> None:
         self.camera = camera
         self.marker = marker
         self.detector = detector
