@@ -7,7 +7,6 @@ ahead, extract runs and rejected motions, and measure each run. Nothing here pri
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +24,6 @@ from station.pipeline import survey
 from station.segment import Motion, Track, extract_motions
 from station.track import MarkerTracker, Observation
 
-log = logging.getLogger(__name__)
 Progress = Callable[[int, int], None]
 
 

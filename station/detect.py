@@ -40,10 +40,9 @@ class MarkerDetector:
     """Detects the markers of one dictionary in grey images."""
 
     def __init__(self, dictionary: str, refinement: CornerRefinement = CornerRefinement.CONTOUR,
-                 *, aruco3: bool = False, threshold_window_px: int | None = None) -> None:
+                 *, threshold_window_px: int | None = None) -> None:
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = _REFINE[refinement]
-        params.useAruco3Detection = aruco3
         if threshold_window_px is not None:
             # One adaptive-threshold pass at a window that suits the marker's cells, instead of
             # OpenCV's three (3, 13, 23 px): for a marker whose size in pixels is known.

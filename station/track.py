@@ -56,13 +56,12 @@ class MarkerTracker:
     """Tracks one robot marker through a stream of grey frames."""
 
     def __init__(self, camera: Camera, marker: RobotMarkerConfig, detector: MarkerDetector, *,
-                 max_speed_mm_s: float = 2500.0, full_search_every_s: float = 2.0,
-                 lost_search_every_s: float = 0.25, verify_every: int = 5) -> None:
+                 max_speed_mm_s: float = 2500.0, lost_search_every_s: float = 0.25,
+                 verify_every: int = 5) -> None:
         self.camera = camera
         self.marker = marker
         self.detector = detector
         self.max_speed = max_speed_mm_s
-        self.full_every = full_search_every_s
         # While a hand hides the marker a full-frame search on every frame would cost more than
         # decoding; searching a few times a second finds it again within a rest's first frames.
         self.lost_every = lost_search_every_s
@@ -107,15 +106,13 @@ class MarkerTracker:
         return x0, y0, x1, y1
 
     def _find(self, gray: NDArray[np.uint8], t_s: float) -> NDArray[np.float64] | None:
-        # A periodic full search only matters while the marker is not being followed.
-        periodic = self._last_px is None and t_s - self._last_full_t >= self.full_every
-        win = None if periodic else self._window(gray.shape, t_s)
+        win = self._window(gray.shape, t_s)
         if win is not None:
             x0, y0, x1, y1 = win
             c = self.window_detector.detect(gray[y0:y1, x0:x1], (x0, y0)).get(self.marker.id)
             if c is not None:
                 return c
-        if not periodic and t_s - self._last_full_t < self.lost_every:
+        if t_s - self._last_full_t < self.lost_every:
             return None
         self._last_full_t = t_s
         self.full_searches += 1

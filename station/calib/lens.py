@@ -11,7 +11,7 @@ calibration repeated.
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import cv2
@@ -222,7 +222,7 @@ def calibrate(views: list[BoardView], width_px: int, height_px: int, spec: Charu
 def calibrate_from_frames(
     frames: Iterable[tuple[str, NDArray[np.uint8]]], spec: CharucoSpec, *, consecutive: bool,
     max_views: int = 150, max_motion_px: float = 1.0, min_views: int = 4, min_coverage: float = 0.3,
-    source: str = "", on_view: Callable[[int], None] | None = None,
+    source: str = "",
 ) -> LensCalibration:
     finder = CharucoFinder(spec)
     views, shape = views_from_frames(finder, frames, consecutive=consecutive)

@@ -85,10 +85,7 @@ def _read_field(table: Table, f: dataclasses.Field[Any], hint: Any) -> Any:
             ):
                 raise table.error(f.name, f"expected a list of whole numbers, got {raw!r}")
             return tuple(raw)
-        default = f.default if f.default is not dataclasses.MISSING else None
-        fixed = len(default) if isinstance(default, tuple) and args[-1] is not Ellipsis else None
-        if args[-1] is not Ellipsis:
-            fixed = len(args)
+        fixed = None if args[-1] is Ellipsis else len(args)  # tuple[float, float] has a fixed length
         return tuple(table.get_floats(f.name, length=fixed))
     raise TypeError(f"read_dataclass cannot read a field of type {hint!r}")  # a bug, not input
 
