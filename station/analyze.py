@@ -18,8 +18,10 @@ from station.config import StationConfig
 from station.detect import MarkerDetector
 from station.errors import InputFileError, VideoError
 from station.geometry.camera import Intrinsics
+from station.io.encoders import read_encoder_log
 from station.io.video import VIDEO_SUFFIXES, VideoReader, read_ahead
 from station.measure import RunResult, measure_run
+from station.odometry import EncoderLog, odometry_run
 from station.pipeline import survey
 from station.segment import Motion, Track, extract_motions
 from station.track import MarkerTracker, Observation
@@ -36,6 +38,7 @@ class VideoAnalysis:
     motions: list[Motion]
     runs: list[RunResult]
     decode_error: str | None
+    notes: tuple[str, ...] = ()   # what a user should know about this video's results
 
     @property
     def frames(self) -> int:
@@ -106,13 +109,38 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
                   progress: Progress | None = None,
                   camera_survey: SurveyResult | None = None) -> VideoAnalysis:
     """Analyse one video; ``camera_survey``: its floor survey, if the caller solved it already."""
+    encoders = encoder_log(path, cfg)   # a bad log fails before the video is decoded
     result = camera_survey or survey(cfg, path, intrinsics=intrinsics)
     obs, error = track_video(path, cfg, intrinsics, result, progress=progress)
     if not obs:
         raise VideoError(path, error or "no frames could be decoded")
     height = float(result.camera.pose.center_mm[2]) - cfg.robot_marker.height_mm
     motions = extract_motions(to_track(obs, height), cfg.analysis)
-    runs = [measure_run(cfg.protocol.kind, m.start, m.stop, m.t_start_s, m.t_stop_s,
-                        length_mm=cfg.protocol.length_mm, survey_sigma_mm=result.rms_mm)
-            for m in motions if m.is_run and m.start is not None and m.stop is not None]
-    return VideoAnalysis(path, set_name, result, obs, motions, runs, error)
+    r = cfg.robot
+    runs, notes = [], []
+    for m in motions:
+        if not (m.is_run and m.start is not None and m.stop is not None):
+            continue
+        odo = None if encoders is None else odometry_run(
+            encoders, m.start, m.stop, d_left_mm=r.wheel_diameter_left_mm,
+            d_right_mm=r.wheel_diameter_right_mm, separation_mm=r.wheel_separation_mm)
+        if encoders is not None and odo is None:
+            notes.append(f"the encoder log does not cover the run at {m.t_start_s:.1f}-{m.t_stop_s:.1f} s: "
+                         "it has no wheel rotations or odometry")
+        runs.append(measure_run(cfg.protocol.kind, m.start, m.stop, m.t_start_s, m.t_stop_s,
+                                length_mm=cfg.protocol.length_mm, survey_sigma_mm=result.rms_mm,
+                                odometry=odo))
+    return VideoAnalysis(path, set_name, result, obs, motions, runs, error, tuple(notes))
+
+
+def encoder_log(video: Path, cfg: StationConfig) -> EncoderLog | None:
+    """The robot's wheel log beside ``video``, when ``[encoders]`` asks for one."""
+    enc = cfg.encoders
+    if enc is None:
+        return None
+    file = enc.log_for(video)
+    if not file.exists():
+        raise InputFileError(file, f"no encoder log for {video.name} ([encoders] in {cfg.path.name} asks for "
+                             f"<video stem>{enc.suffix} beside each video)")
+    return read_encoder_log(file, unit=enc.unit, ticks_per_rev=enc.ticks_per_rev,
+                            time_offset_s=enc.time_offset_s, max_gap_s=enc.max_gap_s)

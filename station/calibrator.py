@@ -42,6 +42,34 @@ class Estimate:
     ci95: tuple[float, float]   # bootstrap percentile interval over the runs
 
 
+class Method(enum.Enum):
+    SEED = "seed"          # the seed paper's F_lat, F_lon: per-wheel speed command multipliers
+    UMBMARK = "umbmark"    # Borenstein & Feng: corrected wheel diameters and wheelbase for odometry
+
+
+@dataclass(frozen=True)
+class AppliedCalibration:
+    """The calibration a robot ran with during a set: ``[applied_calibration]`` in station.toml.
+
+    ``c_left``, ``c_right`` are what the robot applied: speed command multipliers for the seed
+    method, diameter factors in the odometry for UMBmark.
+    """
+
+    from_set: str
+    date: str
+    c_left: float
+    c_right: float
+    method: Method = Method.SEED
+    f_lat: float | None = None
+    f_lon: float | None = None
+    wheel_separation_mm: float | None = None   # UMBmark's corrected b
+
+    def __post_init__(self) -> None:
+        for name in ("c_left", "c_right"):
+            if not 0.5 < getattr(self, name) < 2.0:
+                raise ValueError(f"{name} = {getattr(self, name)} is not a plausible wheel factor (0.5 to 2)")
+
+
 @dataclass(frozen=True)
 class StraightCalibration:
     n: int
@@ -158,8 +186,3 @@ def umbmark(eps_cw_mm: Array, eps_ccw_mm: Array, *, side_mm: float, separation_m
                    float(radius), float(e_d), float(e_b), float(e_b * separation_mm),
                    float(2.0 / (e_d + 1.0)), float(2.0 / (1.0 / e_d + 1.0)))
 
-
-def improvement_index(radial_before_mm: Array, radial_after_mm: Array) -> float:
-    """The seed paper's eq. (7): (mean dr_before - mean dr_after) / mean dr_before, in %."""
-    b, a = float(np.mean(radial_before_mm)), float(np.mean(radial_after_mm))
-    return (b - a) / b * 100.0

@@ -44,6 +44,12 @@ def cmd_synth(args: argparse.Namespace) -> int:
     from station.synth.scene import SceneSpec, load_scene
 
     spec = load_scene(args.scene) if args.scene is not None else SceneSpec()
+    if args.apply is not None:
+        import dataclasses
+
+        from station.config import load_applied_calibration
+
+        spec = dataclasses.replace(spec, applied_calibration=load_applied_calibration(args.apply))
     bar = _progress("rendering", args.quiet)
     result = render_scene(spec, args.out, scene_dir=args.scene.parent if args.scene else None,
                           progress=bar)
@@ -158,6 +164,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             rejected += rejected_rows(result)
             frames += result.frames
             seen += result.frames_with_marker
+            problems += [f"{video}: {note}" for note in result.notes]
             if result.decode_error:
                 problems.append(f"{video}: {result.decode_error}; the runs before that are kept")
             if result.frames_with_marker == 0:
@@ -202,13 +209,35 @@ def print_runs(runs: list[dict[str, Any]], rejected: list[dict[str, Any]], frame
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from station.calibrate_set import calibrate_set, summary_lines, to_json
+    from station.io.records import to_plain
+    from station.io.tomlio import dump_toml
+    from station.sets import applied_calibration, calibrate_set, calibration_json
+    from station.summaries import calibration_lines
 
-    result = calibrate_set(args.db, args.set)
+    result = calibrate_set(args.db, tuple(args.set))
     if args.json:
-        _print_json(to_json(result))
+        _print_json(calibration_json(result))
     else:
-        print("\n".join(summary_lines(result)))
+        print("\n".join(calibration_lines(result)))
+    if args.toml:
+        table = {k: v for k, v in to_plain(applied_calibration(result)).items() if v is not None}
+        dump_toml({"applied_calibration": table}, args.toml, header=(
+            f"The calibration from set {result.set_runs.label!r}, for the robot to run with. Append this\n"
+            "table to the after set's station.toml, so that its results say what the robot ran with."))
+        if not args.json:
+            print(f"wrote {args.toml} (append it to the after set's station.toml)")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from station.sets import compare_sets, comparison_json
+    from station.summaries import comparison_lines
+
+    result = compare_sets(args.db, args.before, args.after)
+    if args.json:
+        _print_json(comparison_json(result))
+    else:
+        print("\n".join(comparison_lines(result)))
     return 0
 
 
@@ -251,6 +280,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("scene", type=Path, nargs="?", help="scene file (TOML); default: the default lab scene")
     s.add_argument("out", type=Path, help="output folder")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--apply", type=Path, help="an after set: the robot runs with the [applied_calibration] "
+                   "in this file (station calibrate --toml writes it)")
     s.set_defaults(func=cmd_synth)
 
     s = sub.add_parser("targets", help="printable PDF/PNG sheets of the markers and boards, at true scale")
@@ -290,11 +321,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--tum", type=Path, help="write each video's track in the TUM format into this folder")
     s.set_defaults(func=cmd_analyze)
 
-    s = sub.add_parser("calibrate", help="the seed paper's F_lat, F_lon and wheel multipliers for a set")
-    s.add_argument("set", help="the set's name in the run log (e.g. before)")
+    s = sub.add_parser("calibrate", help="odometry factors of a set: the seed paper's (straight runs) or "
+                       "UMBmark (CW and CCW squares)")
+    s.add_argument("set", nargs="+", help="the set's name in the run log (e.g. before); several are pooled "
+                   "(e.g. the CW and CCW squares)")
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.add_argument("--toml", type=Path, help="write the [applied_calibration] table for the after set")
     s.set_defaults(func=cmd_calibrate)
+
+    s = sub.add_parser("compare", help="before against after: improvement index (eq. 7) and its tests")
+    s.add_argument("before", help="the before set's name")
+    s.add_argument("after", help="the after set's name")
+    s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.set_defaults(func=cmd_compare)
 
     s = sub.add_parser("demo", help="the main job on the bundled sample videos")
     s.add_argument("folder", type=Path, nargs="?", default=Path("sample_videos"))

@@ -12,6 +12,10 @@ Every result the station produces carries a snapshot of the config that produced
     [protocol]      kind = "straight" | "square_cw" | "square_ccw", length_mm
     [detector]      corner_refinement = "contour" | "subpix" | "apriltag" | "none"
     [analysis]      window_s, rest_speed_mm_s, min_rest_s, max_gap_s, lift_mm, ... (station.segment)
+    [encoders]      optional: the robot's wheel log beside each video, <video stem><suffix>;
+                    suffix, unit = "rad" | "deg" | "ticks", ticks_per_rev, time_offset_s, max_gap_s
+    [applied_calibration]  an after set: the calibration the robot ran with (station calibrate
+                    --toml writes it): from_set, date, method, c_left, c_right, f_lat, f_lon
 """
 
 from __future__ import annotations
@@ -24,7 +28,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from station.calibrator import AppliedCalibration
 from station.errors import ConfigError
+from station.io.encoders import AngleUnit
 from station.io.records import read_dataclass, to_plain
 from station.io.tomlio import Table, dump_toml, load_toml
 from station.segment import SegmentParams
@@ -96,6 +102,18 @@ class DetectorConfig:
 
 
 @dataclass(frozen=True)
+class EncoderConfig:
+    suffix: str = ".encoders.csv"
+    unit: AngleUnit = AngleUnit.RAD
+    ticks_per_rev: float | None = None
+    time_offset_s: float = 0.0      # video time = log time + offset
+    max_gap_s: float = 0.25
+
+    def log_for(self, video: Path) -> Path:
+        return video.with_name(video.stem + self.suffix)
+
+
+@dataclass(frozen=True)
 class StationConfig:
     """The whole of ``station.toml``; ``[analysis]`` holds :class:`SegmentParams`."""
 
@@ -106,6 +124,8 @@ class StationConfig:
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     analysis: SegmentParams = field(default_factory=SegmentParams)
+    encoders: EncoderConfig | None = None
+    applied_calibration: AppliedCalibration | None = None
     set: str = ""
     path: Path = field(default=Path("station.toml"), compare=False, metadata={"toml": False})
 
@@ -160,6 +180,9 @@ def _check(cfg: StationConfig, path: Path) -> None:
             raise ConfigError(path, f"[robot.{key}] must be positive")
     if cfg.protocol.length_mm <= 0:
         raise ConfigError(path, "[protocol.length_mm] must be positive")
+    enc = cfg.encoders
+    if enc is not None and enc.unit is AngleUnit.TICKS and not (enc.ticks_per_rev and enc.ticks_per_rev > 0):
+        raise ConfigError(path, "[encoders.ticks_per_rev] must be given and positive when unit = \"ticks\"")
 
 
 def load_config(path: Path) -> StationConfig:
@@ -169,6 +192,13 @@ def load_config(path: Path) -> StationConfig:
     cfg = StationConfig(**{**cfg.__dict__, "path": path.resolve()})
     _check(cfg, path)
     return cfg
+
+
+def load_applied_calibration(path: Path) -> AppliedCalibration:
+    """The ``[applied_calibration]`` table of a file (what ``station calibrate --toml`` writes)."""
+    root = Table(load_toml(path), path)
+    table = root.table("applied_calibration")
+    return read_dataclass(AppliedCalibration, table)
 
 
 def snapshot(cfg: StationConfig) -> dict[str, Any]:

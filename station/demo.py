@@ -14,7 +14,6 @@ import numpy as np
 
 from station import __version__
 from station.analyze import analyze_video
-from station.calibrate_set import calibrate_set, summary_lines
 from station.cli import print_runs
 from station.config import load_config, snapshot
 from station.errors import InputFileError
@@ -22,6 +21,8 @@ from station.geometry.camera import plane_mapping_error
 from station.io.runlog import RunLog
 from station.pipeline import calibrate_camera, survey
 from station.results import record, rejected_rows, run_rows
+from station.sets import calibrate_set
+from station.summaries import calibration_lines
 from station.synth.render import load_rendered
 from station.targets import load_board
 
@@ -95,7 +96,7 @@ def run_demo(folder: Path, out: Path | None = None) -> int:
             print(f"   against truth: {len(analysis.runs)} runs found, the truth has {len(truth)}")
     print(f"== 5. odometry calibration from set {analysis.set_name!r} (seed paper, l = b/2)")
     factors = calibrate_set(out / "station.db", analysis.set_name)
-    for line in summary_lines(factors):
+    for line in calibration_lines(factors):
         print("   " + line)
     print(f"wrote {out / 'camera.toml'}, {out / 'survey.toml'} and {out / 'station.db'}")
     return 0

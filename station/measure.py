@@ -5,8 +5,9 @@ straight run of commanded length L: x_e = L - x_s (positive: fell short), y_e = 
 (positive: ended left of the path), radial error sqrt(x_e^2 + y_e^2), heading change
 lambda = theta_stop - theta_start wrapped to (-pi, pi], and the chord angle 2 atan2(y_s, x_s),
 about ten times more precise for a constant-curvature error. For a UMBmark square the
-return-position error is the stop point minus the start point in the same frame (the frame
-of the first leg), since the robot closed the square on its own odometry.
+return-position error is the camera's stop point minus the odometry's, in the same frame (the
+frame of the first leg); without an encoder log the odometry's stop point is the start point,
+since the robot closed the square on its own odometry.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 from station.geometry.camera import wrap_angle
+from station.odometry import OdometryRun
 from station.segment import RestPose
 from station.synth.scene import RunKind
 
@@ -33,6 +35,7 @@ class RunResult:
     x_e_mm: float             # straight: L - x_s; square: return error along the first leg
     y_e_mm: float             # straight: y_s; square: return error to the left of the first leg
     sigma_mm: float           # standard uncertainty of the stop point relative to the start
+    odometry: OdometryRun | None = None   # the robot's own account, from its encoder log
 
     @property
     def radial_mm(self) -> float:
@@ -46,14 +49,18 @@ def in_run_frame(start: RestPose, stop: RestPose) -> tuple[float, float]:
 
 
 def measure_run(kind: RunKind, start: RestPose, stop: RestPose, t_start_s: float, t_stop_s: float, *,
-                length_mm: float, survey_sigma_mm: float = 0.0) -> RunResult:
+                length_mm: float, survey_sigma_mm: float = 0.0,
+                odometry: OdometryRun | None = None) -> RunResult:
     """Errors of one run; ``survey_sigma_mm`` is the survey's residual, common to both ends."""
     x_s, y_s = in_run_frame(start, stop)
     dtheta = float(wrap_angle(stop.heading_rad - start.heading_rad))
     chord = 2.0 * math.atan2(y_s, x_s) if kind is RunKind.STRAIGHT else float("nan")
     if kind is RunKind.STRAIGHT:
         x_e, y_e = length_mm - x_s, y_s
+    elif odometry is not None:
+        x_e, y_e = x_s - odometry.x_s_mm, y_s - odometry.y_s_mm
     else:
         x_e, y_e = x_s, y_s
     sigma = math.sqrt(start.sigma_mm**2 + stop.sigma_mm**2 + survey_sigma_mm**2)
-    return RunResult(kind, t_start_s, t_stop_s, start, stop, x_s, y_s, dtheta, chord, x_e, y_e, sigma)
+    return RunResult(kind, t_start_s, t_stop_s, start, stop, x_s, y_s, dtheta, chord, x_e, y_e, sigma,
+                     odometry)

@@ -59,6 +59,10 @@ def db_rows(a: VideoAnalysis) -> tuple[list[Mapping[str, Any]], list[tuple[float
             "radial_mm": r.radial_mm, "dtheta_rad": r.dtheta_rad,
             "chord_rad": None if math.isnan(r.chord_rad) else r.chord_rad,
             "turned_rad": None, "sigma_mm": r.sigma_mm,
+            **({} if r.odometry is None else {
+                "theta_left_rad": r.odometry.theta_left_rad, "theta_right_rad": r.odometry.theta_right_rad,
+                "odo_x_s_mm": r.odometry.x_s_mm, "odo_y_s_mm": r.odometry.y_s_mm,
+                "odo_dtheta_rad": r.odometry.dtheta_rad}),
         })
     rejected = [(m.t_start_s, m.t_stop_s, m.reason) for m in a.rejected]
     return runs, rejected

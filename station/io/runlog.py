@@ -1,8 +1,10 @@
 """The run log: a SQLite file of sessions, videos, runs, rejected motions and config snapshots.
 
 One DDL constant and a schema-version table; a log written by a newer station is refused
-rather than half-understood. Videos are keyed by their content hash, so re-analysing the same
-video replaces its runs instead of adding them again.
+rather than half-understood, an older one is migrated in place. Sources (videos, and CSV files
+of runs imported from another instrument) are keyed by their content hash, so re-analysing the
+same video replaces its runs instead of adding them again. Calibrations and comparisons are
+stored with the result JSON they printed.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import Any
 
 from station.errors import InputFileError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 DDL = """
 CREATE TABLE schema_version (version INTEGER NOT NULL);
@@ -44,6 +46,7 @@ CREATE TABLE videos (
     frames_with_marker INTEGER NOT NULL,
     decode_error TEXT,
     survey_rms_mm REAL,
+    source TEXT NOT NULL DEFAULT 'video',   -- video | import
     session_id INTEGER NOT NULL REFERENCES sessions(id),
     config_id INTEGER NOT NULL REFERENCES configs(id),
     analysed_utc TEXT NOT NULL
@@ -60,6 +63,8 @@ CREATE TABLE runs (
     x_e_mm REAL NOT NULL, y_e_mm REAL NOT NULL, radial_mm REAL NOT NULL,
     dtheta_rad REAL NOT NULL, chord_rad REAL, turned_rad REAL,
     sigma_mm REAL NOT NULL,
+    theta_left_rad REAL, theta_right_rad REAL,               -- wheel rotations, from an encoder log
+    odo_x_s_mm REAL, odo_y_s_mm REAL, odo_dtheta_rad REAL,   -- the robot's own odometry, run frame
     UNIQUE (video_id, idx)
 );
 CREATE TABLE rejected (
@@ -69,11 +74,36 @@ CREATE TABLE rejected (
     reason TEXT NOT NULL
 );
 CREATE INDEX runs_by_video ON runs(video_id);
+CREATE TABLE calibrations (
+    id INTEGER PRIMARY KEY,
+    set_name TEXT NOT NULL,
+    method TEXT NOT NULL,
+    created_utc TEXT NOT NULL,
+    result TEXT NOT NULL                 -- JSON, as `station calibrate --json` prints it
+);
+CREATE TABLE comparisons (
+    id INTEGER PRIMARY KEY,
+    before_set TEXT NOT NULL,
+    after_set TEXT NOT NULL,
+    created_utc TEXT NOT NULL,
+    result TEXT NOT NULL                 -- JSON, as `station compare --json` prints it
+);
 """
+
+# Statements that bring a log of version k - 1 to version k.
+MIGRATIONS: dict[int, tuple[str, ...]] = {
+    2: (
+        "ALTER TABLE videos ADD COLUMN source TEXT NOT NULL DEFAULT 'video'",
+        *(f"ALTER TABLE runs ADD COLUMN {c} REAL" for c in
+          ("theta_left_rad", "theta_right_rad", "odo_x_s_mm", "odo_y_s_mm", "odo_dtheta_rad")),
+        *(stmt for stmt in DDL[DDL.index("CREATE TABLE calibrations"):].split(";") if stmt.strip()),
+    ),
+}
 
 RUN_COLUMNS = ("idx", "kind", "t_start_s", "t_stop_s", "start_x_mm", "start_y_mm", "start_heading_rad",
                "stop_x_mm", "stop_y_mm", "stop_heading_rad", "x_s_mm", "y_s_mm", "x_e_mm", "y_e_mm",
                "radial_mm", "dtheta_rad", "chord_rad", "turned_rad", "sigma_mm")
+OPTIONAL_RUN_COLUMNS = ("theta_left_rad", "theta_right_rad", "odo_x_s_mm", "odo_y_s_mm", "odo_dtheta_rad")
 
 
 def file_sha256(path: Path, *, chunk: int = 1 << 20) -> str:
@@ -93,6 +123,7 @@ class VideoRecord:
     frames_with_marker: int
     decode_error: str | None
     survey_rms_mm: float | None
+    source: str = "video"
 
 
 class RunLog:
@@ -127,6 +158,22 @@ class RunLog:
         if row[0] > SCHEMA_VERSION:
             raise InputFileError(self.path, f"run log written by a newer station (schema {row[0]}; "
                                  f"this station reads up to {SCHEMA_VERSION}): upgrade station")
+        if row[0] < SCHEMA_VERSION:
+            self._migrate(int(row[0]))
+
+    def _migrate(self, version: int) -> None:
+        # One explicit transaction (sqlite3 would autocommit each ALTER): a failed migration
+        # leaves the log as it was.
+        self._db.execute("BEGIN")
+        try:
+            for v in range(version + 1, SCHEMA_VERSION + 1):
+                for statement in MIGRATIONS[v]:
+                    self._db.execute(statement)
+            self._db.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION,))
+        except BaseException:
+            self._db.rollback()
+            raise
+        self._db.commit()
 
     def close(self) -> None:
         self._db.close()
@@ -162,11 +209,12 @@ class RunLog:
         with self._tx() as db:
             row = db.execute("SELECT id FROM videos WHERE sha256 = ?", (video.sha256,)).fetchone()
             values = (video.path, video.set_name, video.frames, video.frames_with_marker, video.decode_error,
-                      video.survey_rms_mm, session_id, config_id, _now())
+                      video.survey_rms_mm, video.source, session_id, config_id, _now())
             if row is None:
                 cur = db.execute(
                     "INSERT INTO videos (sha256, path, set_name, frames, frames_with_marker, decode_error, "
-                    "survey_rms_mm, session_id, config_id, analysed_utc) VALUES (?,?,?,?,?,?,?,?,?,?)",
+                    "survey_rms_mm, source, session_id, config_id, analysed_utc) "
+                    "VALUES (?,?,?,?,?,?,?,?,?,?,?)",
                     (video.sha256, *values))
                 vid = int(cur.lastrowid or 0)
             else:
@@ -174,12 +222,13 @@ class RunLog:
                 db.execute("DELETE FROM runs WHERE video_id = ?", (vid,))
                 db.execute("DELETE FROM rejected WHERE video_id = ?", (vid,))
                 db.execute("UPDATE videos SET path=?, set_name=?, frames=?, frames_with_marker=?, "
-                           "decode_error=?, survey_rms_mm=?, session_id=?, config_id=?, analysed_utc=? "
-                           "WHERE id=?", (*values, vid))
-            cols = ", ".join(RUN_COLUMNS)
-            marks = ", ".join("?" for _ in RUN_COLUMNS)
-            db.executemany(f"INSERT INTO runs (video_id, {cols}) VALUES (?, {marks})",
-                           [(vid, *(r[c] for c in RUN_COLUMNS)) for r in runs])
+                           "decode_error=?, survey_rms_mm=?, source=?, session_id=?, config_id=?, "
+                           "analysed_utc=? WHERE id=?", (*values, vid))
+            columns = RUN_COLUMNS + OPTIONAL_RUN_COLUMNS
+            marks = ", ".join("?" for _ in columns)
+            db.executemany(f"INSERT INTO runs (video_id, {', '.join(columns)}) VALUES (?, {marks})",
+                           [(vid, *(r[c] for c in RUN_COLUMNS), *(r.get(c) for c in OPTIONAL_RUN_COLUMNS))
+                            for r in runs])
             db.executemany("INSERT INTO rejected (video_id, t_start_s, t_stop_s, reason) VALUES (?,?,?,?)",
                            [(vid, *rej) for rej in rejected])
         return vid
@@ -204,11 +253,36 @@ class RunLog:
         configs = [json.loads(self._db.execute(sql, (i,)).fetchone()[0]) for i in ids]
         return runs, configs
 
+    def store_result(self, table: str, keys: Mapping[str, str], result: Mapping[str, Any]) -> int:
+        """Keep a calibration or comparison beside the runs it came from."""
+        if table not in {"calibrations", "comparisons"}:
+            raise ValueError(table)
+        cols = [*keys, "created_utc", "result"]
+        with self._tx() as db:
+            marks = ", ".join("?" for _ in cols)
+            cur = db.execute(f"INSERT INTO {table} ({', '.join(cols)}) VALUES ({marks})",
+                             (*keys.values(), _now(), json.dumps(result, sort_keys=True)))
+        return int(cur.lastrowid or 0)
+
+    def results(self, table: str, **where: str) -> list[dict[str, Any]]:
+        """Stored calibrations or comparisons, oldest first, each with its parsed ``result``."""
+        if table not in {"calibrations", "comparisons"} or not set(where) <= {"set_name", "before_set",
+                                                                             "after_set", "method"}:
+            raise ValueError(table)
+        sql = f"SELECT * FROM {table}" + ("".join(
+            f" {'WHERE' if i == 0 else 'AND'} {k} = ?" for i, k in enumerate(where))) + " ORDER BY id"
+        cur = self._db.execute(sql, tuple(where.values()))
+        names = [d[0] for d in cur.description]
+        rows = [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
+        for r in rows:
+            r["result"] = json.loads(r["result"])
+        return rows
+
     def sets(self) -> list[str]:
         return [r[0] for r in self._db.execute("SELECT DISTINCT set_name FROM videos ORDER BY set_name")]
 
     def count(self, table: str) -> int:
-        if table not in {"runs", "rejected", "videos", "sessions", "configs"}:
+        if table not in {"runs", "rejected", "videos", "sessions", "configs", "calibrations", "comparisons"}:
             raise ValueError(table)
         return int(self._db.execute(f"SELECT COUNT(*) FROM {table}").fetchone()[0])
 

@@ -8,6 +8,7 @@ Layout of ``OUTDIR``::
     truth/truth.json       true camera, actual robot geometry, every run's start and stop pose
     truth/frames.csv       the axle-midpoint pose at every written frame
     truth/encoders.csv     cumulative wheel angles at 100 Hz (what the robot's encoders logged)
+    session.encoders.csv   the same in whole ticks, when the scene's robot logs its encoders
     truth/camera_true.toml the true lens, in the format of station calibrate-camera
 """
 
@@ -89,7 +90,7 @@ def render_scene(spec: SceneSpec, out_dir: Path, *, scene_dir: Path | None = Non
     camera = true_camera(spec)
     grid = RayGrid(camera, spec.imaging.supersample)
     background = Background(grid, spec.floor)
-    session = build_session(spec.robot, spec.protocol)
+    session = build_session(spec.robot, spec.protocol, spec.applied_calibration)
     video = out_dir / "session.mp4"
     n = _render_session(spec, camera, grid, background, session, video, out_dir / "truth", progress)
     clip = None
@@ -145,6 +146,14 @@ def _render_session(spec: SceneSpec, camera: Camera, grid: RayGrid, background: 
     pd.DataFrame({"t_s": session.t_s[::step], "left_rad": session.wheel_left_rad[::step],
                   "right_rad": session.wheel_right_rad[::step]}).to_csv(
         truth_dir / "encoders.csv", index=False, float_format="%.6f")
+    ticks = spec.robot.encoder_ticks_per_rev
+    if ticks > 0:   # what the robot itself logs: whole ticks
+        scale = ticks / (2.0 * math.pi)
+        left, right = (np.floor(w[::step] * scale).astype(np.int64)
+                       for w in (session.wheel_left_rad, session.wheel_right_rad))
+        log = pd.DataFrame({"t_s": np.round(session.t_s[::step], 3), "left_ticks": left,
+                            "right_ticks": right})
+        log.to_csv(video.with_name(video.stem + ".encoders.csv"), index=False)
     return len(times)
 
 
@@ -220,7 +229,7 @@ def render_calibration_clip(spec: SceneSpec, camera: Camera, grid: RayGrid, back
     n = 0
     exposure = 1.0 / clip.fps / 2  # a hand-held board under room light: long exposure
     with VideoWriter(path, camera.intrinsics.width_px, camera.intrinsics.height_px, clip.fps,
-                     crf=im.crf) as writer:
+                     crf=im.crf if im.clip_crf is None else im.clip_crf) as writer:
         for k, t in enumerate(np.arange(0.0, total, 1.0 / clip.fps)):
             local = t % period
             held = local - exposure / 2 >= 0 and local + exposure / 2 <= clip.hold_s
@@ -275,5 +284,10 @@ def _write_station_toml(spec: SceneSpec, path: Path) -> None:
                   "wheel_separation_mm": r.nominal_wheel_separation_mm},
         "protocol": {"kind": spec.protocol.kind.value, "length_mm": spec.protocol.length_mm},
     }
+    if r.encoder_ticks_per_rev > 0:
+        data["encoders"] = {"unit": "ticks", "ticks_per_rev": r.encoder_ticks_per_rev}
+    if spec.applied_calibration is not None:
+        data["applied_calibration"] = {k: v for k, v in to_plain(spec.applied_calibration).items()
+                                       if v is not None}
     dump_toml(data, path, header=f"Written by station synth for scene {spec.name!r}:\n"
                                  "what the lab would have typed in (nominal robot, taped survey).")

@@ -11,6 +11,7 @@ import enum
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from station.calibrator import AppliedCalibration
 from station.io.records import read_dataclass
 from station.io.tomlio import Table, load_toml
 
@@ -45,6 +46,7 @@ class ImagingSpec:
     vignetting: float = 0.25      # relative fall-off at the image corners
     flicker: float = 0.015        # relative frame-to-frame illumination ripple
     crf: int = 20                 # H.264 quality (lower is better)
+    clip_crf: int | None = None   # the ChArUco clip's (default: crf)
     drop_frames: tuple[int, ...] = ()  # frame numbers lost by the "recorder"
     seed: int = 1
 
@@ -56,8 +58,9 @@ class RobotSpec:
     wheel_diameter_left_mm: float = 99.2
     wheel_diameter_right_mm: float = 100.6
     wheel_separation_mm: float = 302.0
-    command_left: float = 1.0     # per-wheel command multipliers (an after-calibration set)
+    command_left: float = 1.0     # per-wheel command multipliers (or: SceneSpec.applied_calibration)
     command_right: float = 1.0
+    encoder_ticks_per_rev: int = 0  # > 0: the robot logs its wheels (session.encoders.csv, in ticks)
     slip_noise: float = 0.0       # relative per-wheel speed noise (random walk)
     speed_mm_s: float = 200.0
     accel_mm_s2: float = 300.0
@@ -148,6 +151,12 @@ class SceneSpec:
     protocol: ProtocolSpec = field(default_factory=ProtocolSpec)
     floor: FloorSpec = field(default_factory=FloorSpec)
     calibration_clip: CalibrationClipSpec = field(default_factory=CalibrationClipSpec)
+    applied_calibration: AppliedCalibration | None = None   # an after set: what the robot runs with
+
+    def __post_init__(self) -> None:
+        commands = (self.robot.command_left, self.robot.command_right)
+        if self.applied_calibration is not None and commands != (1.0, 1.0):
+            raise ValueError("give either [applied_calibration] or robot.command_left/right, not both")
 
 
 def load_scene(path: Path) -> SceneSpec:

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from station.calibrator import AppliedCalibration, Method
 from station.synth.kinematics import (
     Motion,
     Straight,
@@ -124,11 +125,22 @@ class _Builder:
                  np.zeros(n), hand if hand is not None else np.zeros(n), Phase.REST)
 
 
-def build_session(robot: RobotSpec, protocol: ProtocolSpec) -> SessionTrack:
-    """Lay out ``protocol.runs`` runs with rests and carry-backs; return the dense track."""
+def build_session(robot: RobotSpec, protocol: ProtocolSpec,
+                  applied: AppliedCalibration | None = None) -> SessionTrack:
+    """Lay out ``protocol.runs`` runs with rests and carry-backs; return the dense track.
+
+    ``applied``: the calibration the robot runs with. The seed method's c_L, c_R scale the wheel
+    commands; UMBmark's correct the geometry the robot plans its motions with.
+    """
     rng = np.random.default_rng(protocol.seed)
-    nominal = WheelGeometry(robot.nominal_wheel_diameter_mm, robot.nominal_wheel_diameter_mm,
-                            robot.nominal_wheel_separation_mm)
+    d_nom, b_nom = robot.nominal_wheel_diameter_mm, robot.nominal_wheel_separation_mm
+    command_left, command_right = robot.command_left, robot.command_right
+    nominal = WheelGeometry(d_nom, d_nom, b_nom)
+    if applied is not None and applied.method is Method.SEED:
+        command_left, command_right = applied.c_left, applied.c_right
+    elif applied is not None:
+        nominal = WheelGeometry(applied.c_left * d_nom, applied.c_right * d_nom,
+                                applied.wheel_separation_mm or b_nom)
     actual = WheelGeometry(robot.wheel_diameter_left_mm, robot.wheel_diameter_right_mm,
                            robot.wheel_separation_mm)
     if protocol.kind is RunKind.STRAIGHT:
@@ -147,8 +159,8 @@ def build_session(robot: RobotSpec, protocol: ProtocolSpec) -> SessionTrack:
         b.rest(protocol.rest_before_s)
         start, t_start, w0 = b.pose, b.n * DT_S, b.wheels
         track = drive(cmd_l, cmd_r, actual, start=(start.x_mm, start.y_mm, start.heading_rad),
-                      t0_s=t_start, dt=DT_S, command_left=robot.command_left,
-                      command_right=robot.command_right, slip_noise=robot.slip_noise, rng=rng)
+                      t0_s=t_start, dt=DT_S, command_left=command_left,
+                      command_right=command_right, slip_noise=robot.slip_noise, rng=rng)
         n = track.t_s.size
         b.add(track.x_mm[1:], track.y_mm[1:], track.heading_rad[1:], np.zeros(n - 1),
               np.zeros(n - 1), Phase.RUN, w0[0] + track.wheel_left_rad[1:],

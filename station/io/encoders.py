@@ -1,0 +1,67 @@
+"""Reading a robot's encoder log: CSV of time and left and right wheel angle or ticks.
+
+    t_s,left,right            (a header row; any names; the first three columns are used)
+    0.00,0,0
+    0.01,12,12
+
+Angles in ``rad``, ``deg`` or ``ticks`` (with ticks per revolution), increasing when the wheel
+drives forward. Time must increase and have no gap longer than ``max_gap_s``: a gap or a step
+back in time is an error naming the row, never silently interpolated across.
+"""
+
+from __future__ import annotations
+
+import csv
+import enum
+import math
+from pathlib import Path
+
+import numpy as np
+
+from station.errors import InputFileError
+from station.odometry import EncoderLog
+
+
+class AngleUnit(enum.Enum):
+    RAD = "rad"
+    DEG = "deg"
+    TICKS = "ticks"
+
+
+def read_encoder_log(path: Path, *, unit: AngleUnit = AngleUnit.RAD, ticks_per_rev: float | None = None,
+                     time_offset_s: float = 0.0, max_gap_s: float = 0.25) -> EncoderLog:
+    """The log on the video's clock: video time = log time + ``time_offset_s``."""
+    if unit is AngleUnit.TICKS and not (ticks_per_rev and ticks_per_rev > 0):
+        raise InputFileError(path, "encoder log in ticks needs a positive ticks_per_rev in [encoders]")
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except OSError as err:
+        raise InputFileError(path, f"cannot read the encoder log ({err.strerror})") from err
+    if len(rows) < 3:
+        raise InputFileError(path, "encoder log needs a header row and at least two samples")
+    values = []
+    for line, row in enumerate(rows[1:], start=2):
+        if not row or not "".join(row).strip():
+            continue
+        try:
+            values.append([float(v) for v in row[:3]])
+        except ValueError:
+            raise InputFileError(path, f"line {line}: expected three numbers (time, left, right), "
+                                 f"got {row[:3]}") from None
+        if len(values[-1]) < 3 or not all(math.isfinite(v) for v in values[-1]):
+            raise InputFileError(path, f"line {line}: expected three finite numbers, got {row}")
+    data = np.asarray(values, dtype=np.float64)
+    t = data[:, 0]
+    dt = np.diff(t)
+    if (dt <= 0).any():
+        i = int(np.argmax(dt <= 0))
+        raise InputFileError(path, f"time does not increase at data row {i + 2} ({t[i]:.4f} s then "
+                             f"{t[i + 1]:.4f} s); the log must be in time order without repeats")
+    if (dt > max_gap_s).any():
+        i = int(np.argmax(dt > max_gap_s))
+        raise InputFileError(path, f"gap of {dt[i]:.3f} s after {t[i]:.3f} s (data row {i + 2}); "
+                             f"at most {max_gap_s:g} s allowed, the wheels' motion in a gap is unknown")
+    scale = {AngleUnit.RAD: 1.0, AngleUnit.DEG: math.pi / 180.0,
+             AngleUnit.TICKS: 2.0 * math.pi / (ticks_per_rev or 1.0)}[unit]
+    return EncoderLog(t + time_offset_s, data[:, 1] * scale, data[:, 2] * scale)
