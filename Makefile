@@ -26,10 +26,17 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/run.py
 
+# The bundled sample videos, rendered in a closed loop: the before set, its lens clip, the
+# station's calibration of it, then the after set with the robot running on those factors.
+SAMPLES := sample_videos
 samples: $(STAMP)
-	$(BIN)/station synth sample_videos/scene.toml sample_videos
-	$(BIN)/station calibrate-camera sample_videos/calibration/charuco.mp4 \
-		--board sample_videos/calibration/board.toml --out sample_videos/camera.toml
+	rm -rf out/samples && mkdir -p out/samples
+	$(BIN)/station synth $(SAMPLES)/before/scene.toml $(SAMPLES)/before --quiet
+	$(BIN)/station calibrate-camera $(SAMPLES)/calibration/charuco.mp4 \
+		--board $(SAMPLES)/calibration/board.toml --out $(SAMPLES)/camera.toml
+	$(BIN)/station analyze $(SAMPLES)/before --db out/samples/station.db
+	$(BIN)/station calibrate before --db out/samples/station.db --toml out/samples/applied.toml
+	$(BIN)/station synth $(SAMPLES)/after/scene.toml $(SAMPLES)/after --quiet --apply out/samples/applied.toml
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

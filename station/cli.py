@@ -137,21 +137,26 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from station.results import flat_run, record, rejected_rows, run_rows, write_tum
 
     videos = find_videos(args.path)
-    cfg = load_config(find_config(args.path, args.config))
-    intrinsics, _ = load_camera(args.camera if args.camera else cfg.camera_path)
+    # Each video is measured with the station.toml nearest to it (before/ and after/ differ in
+    # what the robot ran with); all are read and checked before any video is decoded.
+    config_of = {v: find_config(v, args.config) for v in videos}
+    configs = {p: load_config(p) for p in sorted(set(config_of.values()))}
+    lenses = {p: load_camera(args.camera if args.camera else c.camera_path)[0] for p, c in configs.items()}
     db_path = args.db or (args.path if args.path.is_dir() else args.path.parent) / "station.db"
     runs: list[dict[str, Any]] = []
     rejected: list[dict[str, Any]] = []
     frames = seen = 0
     problems: list[str] = []
     with RunLog(db_path) as runlog:
-        config_id = runlog.add_config(snapshot(cfg))
-        session = runlog.start_session(" ".join(sys.argv[1:]) or "analyze", config_id, __version__)
+        config_ids = {p: runlog.add_config(snapshot(c)) for p, c in configs.items()}
+        session = runlog.start_session(" ".join(sys.argv[1:]) or "analyze", config_ids[config_of[videos[0]]],
+                                       __version__)
         for video in videos:
+            cfg, config_id = configs[config_of[video]], config_ids[config_of[video]]
             bar = _progress(video.name, args.json)
             try:
-                result = analyze_video(video, cfg, intrinsics, set_name=args.set or set_name_for(
-                    video, args.path, cfg), progress=bar)
+                set_name = args.set or set_name_for(video, args.path, cfg)
+                result = analyze_video(video, cfg, lenses[config_of[video]], set_name=set_name, progress=bar)
             except StationError as err:
                 if len(videos) == 1:
                     raise
@@ -176,9 +181,10 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     if args.csv:
         pd.DataFrame([flat_run(r) for r in runs]).to_csv(args.csv, index=False)
     if frames and seen == 0:
-        raise StationError(f"robot marker {cfg.robot_marker.id} ({cfg.robot_marker.dictionary}, "
-                           f"{cfg.robot_marker.size_mm:g} mm) not seen in any of {frames} frames of "
-                           f"{len(videos)} video(s): check [robot_marker] in {cfg.path}")
+        rm = next(iter(configs.values())).robot_marker
+        raise StationError(f"robot marker {rm.id} ({rm.dictionary}, {rm.size_mm:g} mm) not seen in any of "
+                           f"{frames} frames of {len(videos)} video(s): check [robot_marker] in "
+                           f"{', '.join(map(str, configs))}")
     if args.json:
         _print_json({"runs": runs, "rejected": rejected, "frames": frames, "frames_with_marker": seen})
     else:
@@ -238,6 +244,33 @@ def cmd_compare(args: argparse.Namespace) -> int:
         _print_json(comparison_json(result))
     else:
         print("\n".join(comparison_lines(result)))
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from station.importer import import_runs, load_import_config
+    from station.io.runlog import RunLog
+
+    cfg = load_import_config(find_config(args.csv, args.config))
+    set_name = args.set or cfg.set
+    if not set_name:
+        raise StationError(f"{args.csv}: name the set the runs belong to (--set, or set = in station.toml)")
+    db = args.db or args.csv.parent / "station.db"
+    with RunLog(db) as log:
+        runs = import_runs(log, args.csv, cfg, set_name, " ".join(sys.argv[1:]) or "import")
+    kinds = sorted({r.kind.value for r in runs})
+    print(f"imported {len(runs)} run(s) ({', '.join(kinds)}) from {args.csv} into set {set_name!r} of {db}")
+    for i, r in enumerate(runs):
+        print(f"  {i:2d} {r.kind.value:10s} x_e {r.x_e_mm:+8.2f}  y_e {r.y_e_mm:+8.2f}  "
+              f"radial {r.radial_mm:7.2f} mm")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from station.report import write_report
+
+    page = write_report(args.db, args.before, args.after, args.out)
+    print(f"wrote {page} (figures and CSV tables beside it)")
     return 0
 
 
@@ -336,6 +369,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.set_defaults(func=cmd_compare)
+
+    s = sub.add_parser("import", help="runs measured by another instrument (CSV of true start and stop "
+                       "poses), into a set")
+    s.add_argument("csv", type=Path, help="one row per run (columns: see station/importer.py or the README)")
+    s.add_argument("--set", help="the set's name (default: set = in station.toml)")
+    s.add_argument("--config", type=Path,
+                   help="station.toml with [robot] (default: found beside CSV or above)")
+    s.add_argument("--db", type=Path, help="run log (default: station.db beside CSV)")
+    s.set_defaults(func=cmd_import)
+
+    s = sub.add_parser("report", help="HTML page, PNG figures and CSV tables of a set or a before/after pair")
+    s.add_argument("before", help="the (before) set")
+    s.add_argument("after", nargs="?", help="the after set, to compare against")
+    s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
+    s.add_argument("--out", type=Path, required=True, help="folder to write the report into")
+    s.set_defaults(func=cmd_report)
 
     s = sub.add_parser("demo", help="the main job on the bundled sample videos")
     s.add_argument("folder", type=Path, nargs="?", default=Path("sample_videos"))

@@ -42,8 +42,8 @@ class EncoderLog:
 
 @dataclass(frozen=True)
 class OdometryRun:
-    theta_left_rad: float
-    theta_right_rad: float
+    theta_left_rad: float | None      # None: an instrument that reported the pose but not the wheels
+    theta_right_rad: float | None
     x_s_mm: float            # the odometry's stop point in the run frame (x along the start heading)
     y_s_mm: float
     dtheta_rad: float

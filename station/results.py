@@ -49,23 +49,29 @@ def flat_run(row: dict[str, Any]) -> dict[str, Any]:
 
 
 def db_rows(a: VideoAnalysis) -> tuple[list[Mapping[str, Any]], list[tuple[float, float, str]]]:
-    runs: list[Mapping[str, Any]] = []
-    for i, r in enumerate(a.runs):
-        runs.append({
-            "idx": i, "kind": r.kind.value, "t_start_s": r.t_start_s, "t_stop_s": r.t_stop_s,
-            "start_x_mm": r.start.x_mm, "start_y_mm": r.start.y_mm, "start_heading_rad": r.start.heading_rad,
-            "stop_x_mm": r.stop.x_mm, "stop_y_mm": r.stop.y_mm, "stop_heading_rad": r.stop.heading_rad,
-            "x_s_mm": r.x_s_mm, "y_s_mm": r.y_s_mm, "x_e_mm": r.x_e_mm, "y_e_mm": r.y_e_mm,
-            "radial_mm": r.radial_mm, "dtheta_rad": r.dtheta_rad,
-            "chord_rad": None if math.isnan(r.chord_rad) else r.chord_rad,
-            "turned_rad": None, "sigma_mm": r.sigma_mm,
-            **({} if r.odometry is None else {
-                "theta_left_rad": r.odometry.theta_left_rad, "theta_right_rad": r.odometry.theta_right_rad,
-                "odo_x_s_mm": r.odometry.x_s_mm, "odo_y_s_mm": r.odometry.y_s_mm,
-                "odo_dtheta_rad": r.odometry.dtheta_rad}),
-        })
     rejected = [(m.t_start_s, m.t_stop_s, m.reason) for m in a.rejected]
-    return runs, rejected
+    return [db_row(i, r) for i, r in enumerate(a.runs)], rejected
+
+
+def db_row(i: int, r: RunResult) -> dict[str, Any]:
+    """One run as the run log stores it."""
+    return {
+        "idx": i, "kind": r.kind.value, "t_start_s": r.t_start_s, "t_stop_s": r.t_stop_s,
+        "start_x_mm": r.start.x_mm, "start_y_mm": r.start.y_mm, "start_heading_rad": r.start.heading_rad,
+        "stop_x_mm": r.stop.x_mm, "stop_y_mm": r.stop.y_mm, "stop_heading_rad": r.stop.heading_rad,
+        "x_s_mm": r.x_s_mm, "y_s_mm": r.y_s_mm, "x_e_mm": r.x_e_mm, "y_e_mm": r.y_e_mm,
+        "radial_mm": r.radial_mm, "dtheta_rad": r.dtheta_rad,
+        "chord_rad": None if math.isnan(r.chord_rad) else r.chord_rad,
+        "turned_rad": None, "sigma_mm": r.sigma_mm,
+        **({} if r.odometry is None else {
+            "theta_left_rad": r.odometry.theta_left_rad, "theta_right_rad": r.odometry.theta_right_rad,
+            "odo_x_s_mm": _finite(r.odometry.x_s_mm), "odo_y_s_mm": _finite(r.odometry.y_s_mm),
+            "odo_dtheta_rad": _finite(r.odometry.dtheta_rad)}),
+    }
+
+
+def _finite(value: float) -> float | None:
+    return value if math.isfinite(value) else None
 
 
 def video_record(a: VideoAnalysis, sha256: str) -> VideoRecord:

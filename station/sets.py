@@ -115,7 +115,7 @@ def _applied(snapshot: dict[str, Any]) -> AppliedCalibration | None:
                                                     "applied_calibration"))
 
 
-def calibrate_set(db: Path, names: str | tuple[str, ...]) -> SetCalibration:
+def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True) -> SetCalibration:
     """The seed paper's factors for straight runs, UMBmark for CW and CCW squares; stored in the log."""
     sr = load_set(db, (names,) if isinstance(names, str) else names)
     warnings: list[str] = []
@@ -131,6 +131,8 @@ def calibrate_set(db: Path, names: str | tuple[str, ...]) -> SetCalibration:
     theta = "encoders" if _has_encoders(sr) else "commanded"
     result = SetCalibration(sr, Method.SEED if straight else Method.UMBMARK, straight, umb, theta,
                             tuple(warnings))
+    if not store:
+        return result
     with RunLog(db) as log:
         log.store_result("calibrations", {"set_name": sr.label, "method": result.method.value},
                          calibration_json(result))
@@ -161,9 +163,10 @@ def _umbmark(sr: SetRuns, warnings: list[str]) -> UMBmark:
     for k, e in eps.items():
         if 0 < len(e) < 5:
             warnings.append(f"{len(e)} {k} run(s); UMBmark asks for 5 in each direction")
-    if not _has_encoders(sr):
-        warnings.append("no odometry end poses (encoder log): the return error is the camera's stop minus "
-                        "start, right for a robot that closed the square on its own odometry")
+    if not all(r["odo_x_s_mm"] is not None for r in sr.runs):
+        warnings.append("not every run has an odometry end pose (encoder log): those runs' return error is "
+                        "the stop minus the start, right for a robot that closed the square on its own "
+                        "odometry")
     return umbmark(eps["square_cw"], eps["square_ccw"], side_mm=sr.length_mm, separation_mm=sr.separation_mm)
 
 
@@ -223,7 +226,7 @@ def applied_calibration(sc: SetCalibration, date: dt.date | None = None) -> Appl
                               wheel_separation_mm=sc.umbmark.wheel_separation_mm)
 
 
-def compare_sets(db: Path, before: str, after: str) -> SetComparison:
+def compare_sets(db: Path, before: str, after: str, *, store: bool = True) -> SetComparison:
     """Eq. (6)-(7) and the tests on two sets; stored in the run log."""
     b, a = load_set(db, (before,)), load_set(db, (after,))
     if (b.kind, b.length_mm) != (a.kind, a.length_mm):
@@ -243,6 +246,8 @@ def compare_sets(db: Path, before: str, after: str) -> SetComparison:
     except ValueError as err:
         raise StationError(f"{db}: {before!r} against {after!r}: {err}") from err
     result = SetComparison(b, a, cmp, tuple(warnings))
+    if not store:
+        return result
     with RunLog(db) as log:
         log.store_result("comparisons", {"before_set": before, "after_set": after}, comparison_json(result))
     return result

@@ -1,20 +1,26 @@
-"""Test helpers: reading a rendered scene's truth and measuring poses with the true camera."""
+"""Test helpers: a rendered scene's truth, poses measured with the true camera, sets in a run log."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from station.calibrator import StraightCalibration, calibrate_straight
 from station.config import CornerRefinement
 from station.detect import MarkerDetector
 from station.geometry.camera import Camera
 from station.geometry.marker import marker_on_plane, robot_pose_from_marker
+from station.io.runlog import RunLog, VideoRecord
 from station.io.video import VideoReader
+from station.measure import measure_run
 from station.refine import refine_marker_corners
+from station.segment import RestPose
 from station.synth.render import load_rendered
-from station.synth.scene import RobotSpec
+from station.synth.scene import RobotSpec, RunKind
 
 
 def true_camera(out_dir: Path) -> Camera:
@@ -43,3 +49,49 @@ def measured_poses(out_dir: Path, camera: Camera, robot: RobotSpec) -> pd.DataFr
                          "dth_deg": np.degrees(p.heading_rad - t.heading_rad), "side_mm": m.side_mm,
                          "x_true": t.x_mm})
     return pd.DataFrame(rows)
+
+
+ROBOT = {"wheel_diameter_left_mm": 100.0, "wheel_diameter_right_mm": 100.0, "wheel_separation_mm": 300.0}
+
+
+def store_set(db: Path, set_name: str, errors: list[tuple[float, float]], *, kind: str = "straight",
+           applied: dict[str, Any] | None = None, length_mm: float = 1500.0, source: str = "v",
+           robot: dict[str, float] = ROBOT) -> None:
+    """A set of runs with the given end-point errors, stored in the run log as one source."""
+    snapshot: dict[str, Any] = {"robot": robot, "protocol": {"kind": kind, "length_mm": length_mm}}
+    if applied is not None:
+        snapshot["applied_calibration"] = applied
+    runs = []
+    for i, (x_e, y_e) in enumerate(errors):
+        x_s = length_mm - x_e if kind == "straight" else x_e
+        runs.append({"idx": i, "kind": kind, "t_start_s": 10.0 * i, "t_stop_s": 10.0 * i + 8,
+                     "start_x_mm": 0.0, "start_y_mm": 0.0, "start_heading_rad": 0.0, "stop_x_mm": x_s,
+                     "stop_y_mm": y_e, "stop_heading_rad": 2 * math.atan2(y_e, x_s), "x_s_mm": x_s,
+                     "y_s_mm": y_e, "x_e_mm": x_e, "y_e_mm": y_e, "radial_mm": math.hypot(x_e, y_e),
+                     "dtheta_rad": 2 * math.atan2(y_e, x_s), "chord_rad": 2 * math.atan2(y_e, x_s),
+                     "turned_rad": None, "sigma_mm": 0.4})
+    with RunLog(db) as log:
+        cid = log.add_config(snapshot)
+        sid = log.start_session("test", cid, "0")
+        log.store_video(VideoRecord(f"{set_name}-{source}", f"{set_name}/{source}.mp4", set_name, 100, 100,
+                                    None, 0.3), runs, [], session_id=sid, config_id=cid)
+
+
+def truth_calibration(out_dir: Path) -> StraightCalibration:
+    """The seed paper's factors computed from a rendered set's TRUE start and stop poses."""
+    import json
+
+    truth = json.loads((out_dir / "truth" / "truth.json").read_text(encoding="utf-8"))
+    nominal, length = truth["scene"]["robot"], truth["scene"]["protocol"]["length_mm"]
+    runs = []
+    for t in truth["runs"]:
+        start, stop = (RestPose(t[e]["x_mm"], t[e]["y_mm"], t[e]["heading_rad"], 0.0, 0.0, 1, 0.0, 0.0)
+                       for e in ("start", "stop"))
+        runs.append(measure_run(RunKind.STRAIGHT, start, stop, 0.0, 1.0, length_mm=length))
+    d, b = nominal["nominal_wheel_diameter_mm"], nominal["nominal_wheel_separation_mm"]
+    return calibrate_straight(
+        np.array([r.x_e_mm for r in runs]), np.array([r.y_e_mm for r in runs]),
+        np.array([r.dtheta_rad for r in runs]), np.array([r.chord_rad for r in runs]), length_mm=length,
+        d_left_mm=d, d_right_mm=d, separation_mm=b,
+        theta_left_rad=np.array([t["wheel_left_rad"] for t in truth["runs"]]), bootstrap=10,
+    )  # fmt: skip

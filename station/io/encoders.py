@@ -40,10 +40,11 @@ def read_encoder_log(path: Path, *, unit: AngleUnit = AngleUnit.RAD, ticks_per_r
         raise InputFileError(path, f"cannot read the encoder log ({err.strerror})") from err
     if len(rows) < 3:
         raise InputFileError(path, "encoder log needs a header row and at least two samples")
-    values = []
+    values, lines = [], []
     for line, row in enumerate(rows[1:], start=2):
         if not row or not "".join(row).strip():
             continue
+        lines.append(line)
         try:
             values.append([float(v) for v in row[:3]])
         except ValueError:
@@ -56,11 +57,11 @@ def read_encoder_log(path: Path, *, unit: AngleUnit = AngleUnit.RAD, ticks_per_r
     dt = np.diff(t)
     if (dt <= 0).any():
         i = int(np.argmax(dt <= 0))
-        raise InputFileError(path, f"time does not increase at data row {i + 2} ({t[i]:.4f} s then "
+        raise InputFileError(path, f"time does not increase at line {lines[i + 1]} ({t[i]:.4f} s then "
                              f"{t[i + 1]:.4f} s); the log must be in time order without repeats")
     if (dt > max_gap_s).any():
         i = int(np.argmax(dt > max_gap_s))
-        raise InputFileError(path, f"gap of {dt[i]:.3f} s after {t[i]:.3f} s (data row {i + 2}); "
+        raise InputFileError(path, f"gap of {dt[i]:.3f} s after {t[i]:.3f} s (line {lines[i + 1]}); "
                              f"at most {max_gap_s:g} s allowed, the wheels' motion in a gap is unknown")
     scale = {AngleUnit.RAD: 1.0, AngleUnit.DEG: math.pi / 180.0,
              AngleUnit.TICKS: 2.0 * math.pi / (ticks_per_rev or 1.0)}[unit]

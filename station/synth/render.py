@@ -64,7 +64,7 @@ def load_rendered(out_dir: Path) -> RenderedScene:
     k = read_intrinsics(Table(data["camera"]["intrinsics"], path, "camera.intrinsics"))
     pose = data["camera"]["pose"]
     camera = Camera(k, Pose.from_rvec_tvec(np.array(pose["rvec"]), np.array(pose["tvec_mm"])))
-    clip = out_dir / "calibration" / "charuco.mp4"
+    clip = out_dir / data["scene"]["calibration_clip"].get("folder", "calibration") / "charuco.mp4"
     with (out_dir / "truth" / "frames.csv").open(encoding="utf-8") as fh:
         frames = sum(1 for _ in fh) - 1
     return RenderedScene(out_dir, out_dir / "session.mp4", clip if clip.exists() else None, frames, camera)
@@ -97,9 +97,10 @@ def render_scene(spec: SceneSpec, out_dir: Path, *, scene_dir: Path | None = Non
     if spec.calibration_clip.enabled:
         board_path = resolve_board(spec.calibration_clip.board, scene_dir)
         board = load_board(board_path)
-        (out_dir / "calibration").mkdir(exist_ok=True)
-        dump_toml(load_toml(board_path), out_dir / "calibration" / "board.toml")
-        clip = out_dir / "calibration" / "charuco.mp4"
+        folder = out_dir / spec.calibration_clip.folder
+        folder.mkdir(parents=True, exist_ok=True)
+        dump_toml(load_toml(board_path), folder / "board.toml")
+        clip = folder / "charuco.mp4"
         if spec.imaging.clip_supersample != spec.imaging.supersample:
             grid = RayGrid(camera, spec.imaging.clip_supersample, seed=1)
             background = Background(grid, spec.floor)
@@ -265,14 +266,14 @@ def _write_truth(spec: SceneSpec, camera: Camera, session: SessionTrack, out_dir
 
 def _write_station_toml(spec: SceneSpec, path: Path) -> None:
     r, f = spec.robot, spec.floor
-    rng = np.random.default_rng(spec.protocol.seed + 100)
+    rng = np.random.default_rng(f.survey_seed)
     markers = []
     for m in f.markers:
         ex, ey = rng.normal(0.0, f.survey_noise_mm, 2) if f.survey_noise_mm > 0 else (0.0, 0.0)
         markers.append({"id": m.id, "x_mm": round(m.x_mm + ex, 2), "y_mm": round(m.y_mm + ey, 2),
                         "yaw_deg": m.yaw_deg})
     data = {
-        "camera_file": "camera.toml",
+        "camera_file": spec.camera_file,
         "set": spec.name,
         "robot_marker": {"id": r.marker_id, "dictionary": r.marker_dictionary,
                          "size_mm": r.marker_size_mm, "height_mm": r.height_mm,

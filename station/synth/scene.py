@@ -126,11 +126,13 @@ class FloorSpec:
     sheet_margin_mm: float = 25.0
     markers: tuple[FloorMarkerSpec, ...] = field(default_factory=_default_floor_markers)
     survey_noise_mm: float = 0.0  # tape-measure scatter in the positions written to station.toml
+    survey_seed: int = 107        # one lab, one survey: sessions of a floor share it
 
 
 @dataclass(frozen=True)
 class CalibrationClipSpec:
     enabled: bool = True
+    folder: str = "calibration"   # where the clip and its board.toml go, relative to the output folder
     board: str = "charuco_a3"     # a file in calibration_targets/ or a path
     poses: int = 48
     hold_s: float = 0.6
@@ -145,6 +147,7 @@ class CalibrationClipSpec:
 @dataclass(frozen=True)
 class SceneSpec:
     name: str = "session"
+    camera_file: str = "camera.toml"   # what the lab's station.toml names as its lens file
     camera: CameraSpec = field(default_factory=CameraSpec)
     imaging: ImagingSpec = field(default_factory=ImagingSpec)
     robot: RobotSpec = field(default_factory=RobotSpec)

@@ -1,0 +1,58 @@
+"""Closed-loop acceptance on a small rendered scene, through the command line as a lab runs it.
+
+Render a before set with wheels about 1 % off, let the station measure and calibrate it,
+render the after set with the robot applying the station's c_L and c_R, measure and compare.
+The factors must match the ones computed from the true poses, and the after set must be
+much better. (`make bench` runs the same loop on five 1.5 m runs.)
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from helpers import truth_calibration
+
+from station.cli import main
+from station.io.records import to_plain
+from station.io.tomlio import dump_toml
+from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
+
+
+def _scene(name: str, seed: int) -> SceneSpec:
+    return replace(
+        SceneSpec(name=name),
+        imaging=replace(ImagingSpec(), fps=15.0, seed=seed),
+        robot=replace(RobotSpec(), encoder_ticks_per_rev=2048),
+        protocol=replace(ProtocolSpec(), runs=3, length_mm=1000.0, rest_before_s=1.2, rest_after_s=1.5,
+                         hand_reach_s=0.5, seed=seed),
+        calibration_clip=replace(CalibrationClipSpec(), enabled=False),
+    )
+
+
+def test_the_station_closes_the_loop(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    db = str(tmp_path / "station.db")
+    for name, seed in (("before", 11), ("after", 12)):
+        scene_file = tmp_path / f"{name}.toml"
+        dump_toml(to_plain(_scene(name, seed)), scene_file)
+        extra = ["--apply", str(tmp_path / "applied.toml")] if name == "after" else []
+        assert main(["synth", str(scene_file), str(tmp_path / name), "--quiet", *extra]) == 0
+        capsys.readouterr()
+        camera = str(tmp_path / name / "truth" / "camera_true.toml")
+        assert main(["analyze", str(tmp_path / name), "--camera", camera, "--db", db, "--json"]) == 0
+        found = json.loads(capsys.readouterr().out)
+        assert len(found["runs"]) == 3, found["rejected"]
+        if name == "before":
+            applied = str(tmp_path / "applied.toml")
+            assert main(["calibrate", "before", "--db", db, "--json", "--toml", applied]) == 0
+            measured = json.loads(capsys.readouterr().out)
+    assert main(["compare", "before", "after", "--db", db, "--json"]) == 0
+    cmp = json.loads(capsys.readouterr().out)
+    truth = truth_calibration(tmp_path / "before")
+    assert measured["theta_source"] == "encoders"
+    assert measured["f_lat"]["value"] == pytest.approx(truth.f_lat.value, abs=4e-4)
+    assert measured["f_lon"]["value"] == pytest.approx(truth.f_lon.value, abs=4e-4)
+    assert cmp["improvement_pct"] >= 85.0, cmp
+    assert cmp["warnings"] == [] and cmp["after"]["applied_calibration"]["from_set"] == "before"
