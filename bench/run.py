@@ -2,7 +2,7 @@
 
     make bench            (or: .venv/bin/python bench/run.py [SCENE_DIR])
 
-SCENE_DIR defaults to sample_videos/ (rendered by `make samples`). Prints, for the
+SCENE_DIR defaults to sample_videos/before/ (rendered by `make samples`). Prints, for the
 foundation: the renderer checked against its own truth, corner refinements compared,
 the lens calibration against truth and against the real reference photos, the floor
 survey's mapping error on the robot-marker plane, and the spread of lens calibrations
@@ -24,6 +24,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "bench"))
 
 import analysis
+import closed_loop
 from helpers import measured_poses
 
 from station.calib.lens import calibrate_from_frames
@@ -98,7 +99,7 @@ def lens(scene_dir: Path) -> Intrinsics | None:
     cal = None
     if sc.calibration_clip is not None:
         t0 = time.perf_counter()
-        cal = calibrate_camera(sc.calibration_clip, load_board(scene_dir / "calibration" / "board.toml"), None)
+        cal = calibrate_camera(sc.calibration_clip, load_board(sc.calibration_clip.parent / "board.toml"), None)
         k, t = cal.intrinsics, sc.camera.intrinsics
         print(f"  rendered clip: {len(cal.views)} of {cal.candidates} views, RMS {cal.rms_px:.3f} px, "
               f"{time.perf_counter() - t0:.1f} s")
@@ -175,7 +176,7 @@ def lens_spread(spec: SceneSpec, seeds: int = 10) -> None:
 
 
 def main() -> None:
-    scene_dir = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / "sample_videos"
+    scene_dir = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / "sample_videos" / "before"
     if not (scene_dir / "truth" / "truth.json").exists():
         raise SystemExit(f"{scene_dir} holds no rendered scene: run `make samples` first")
     spec = load_scene(scene_dir / "scene.toml") if (scene_dir / "scene.toml").exists() else SceneSpec()
@@ -186,6 +187,7 @@ def main() -> None:
     survey_error(scene_dir, k, spec)
     lens_spread(spec)
     analysis.run(scene_dir, k)
+    closed_loop.run()
 
 
 if __name__ == "__main__":

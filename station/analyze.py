@@ -17,16 +17,19 @@ from station.calib.survey import SurveyResult
 from station.config import StationConfig
 from station.detect import MarkerDetector
 from station.errors import InputFileError, VideoError
+from station.frames import iter_source
 from station.geometry.camera import Intrinsics
+from station.io import detcache
 from station.io.encoders import read_encoder_log
 from station.io.video import VIDEO_SUFFIXES, VideoReader, read_ahead
 from station.measure import RunResult, measure_run
 from station.odometry import EncoderLog, odometry_run
-from station.pipeline import survey
+from station.pipeline import floor_detections, solve_floor
 from station.segment import Motion, Track, extract_motions
-from station.track import MarkerTracker, Observation
+from station.track import MarkerTracker, Miss, Observation, missing, observation_from_corners
 
 Progress = Callable[[int, int], None]
+SURVEY_FRAMES = 30   # the first frames of a video, in which the floor markers are found
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,12 +109,27 @@ def to_track(obs: list[Observation], camera_height_above_marker_mm: float) -> Tr
 
 
 def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set_name: str,
-                  progress: Progress | None = None,
-                  camera_survey: SurveyResult | None = None) -> VideoAnalysis:
-    """Analyse one video; ``camera_survey``: its floor survey, if the caller solved it already."""
+                  progress: Progress | None = None, camera_survey: SurveyResult | None = None,
+                  cache: Path | None = None) -> VideoAnalysis:
+    """Analyse one video; ``camera_survey``: its floor survey, if the caller solved it already.
+
+    ``cache``: a detection cache file (station.io.detcache); read when it is there, written when not.
+    """
     encoders = encoder_log(path, cfg)   # a bad log fails before the video is decoded
-    result = camera_survey or survey(cfg, path, intrinsics=intrinsics)
-    obs, error = track_video(path, cfg, intrinsics, result, progress=progress)
+    cached = detcache.load(cache) if cache is not None else None
+    if cached is not None:
+        if cached.size_px != (intrinsics.width_px, intrinsics.height_px):
+            raise InputFileError(cfg.camera_path, f"the camera file is for {intrinsics.width_px}x"
+                                 f"{intrinsics.height_px} images but {path} is {cached.size_px[0]}x"
+                                 f"{cached.size_px[1]}")
+        result = camera_survey or solve_floor(cfg, intrinsics, cached.floor, path)
+        obs, error = replay(cached, result, cfg), cached.decode_error
+    else:
+        floor = list(floor_detections(iter_source(path, max_frames=SURVEY_FRAMES), cfg, intrinsics))
+        result = camera_survey or solve_floor(cfg, intrinsics, floor, path)
+        obs, error = track_video(path, cfg, intrinsics, result, progress=progress)
+        if cache is not None and obs:
+            detcache.save(cache, obs, floor, error, (intrinsics.width_px, intrinsics.height_px))
     if not obs:
         raise VideoError(path, error or "no frames could be decoded")
     height = float(result.camera.pose.center_mm[2]) - cfg.robot_marker.height_mm
@@ -131,6 +149,15 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
                                 length_mm=cfg.protocol.length_mm, survey_sigma_mm=result.rms_mm,
                                 odometry=odo))
     return VideoAnalysis(path, set_name, result, obs, motions, runs, error, tuple(notes))
+
+
+def replay(cached: detcache.CachedDetections, camera_survey: SurveyResult,
+           cfg: StationConfig) -> list[Observation]:
+    """Observations from cached corners, mapped with this survey's camera."""
+    camera = camera_survey.camera
+    return [observation_from_corners(camera, cfg.robot_marker, int(f), float(t), c) if miss is Miss.NONE
+            else missing(int(f), float(t), miss)
+            for f, t, c, miss in zip(cached.frame, cached.t_s, cached.corners_px, cached.miss, strict=True)]
 
 
 def encoder_log(video: Path, cfg: StationConfig) -> EncoderLog | None:

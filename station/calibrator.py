@@ -125,12 +125,16 @@ def multipliers(f_lat: float, f_lon: float) -> tuple[float, float]:
 
 def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_rad: Array, *,
                        length_mm: float, d_left_mm: float, d_right_mm: float, separation_mm: float,
-                       theta_left_rad: Array | None = None, lambda_source: LambdaSource | None = None,
-                       bootstrap: int = 2000, seed: int = 0) -> StraightCalibration:
+                       theta_left_rad: Array | None = None, sigma_mm: Array | None = None,
+                       lambda_source: LambdaSource | None = None, bootstrap: int = 2000,
+                       seed: int = 0) -> StraightCalibration:
     """The seed paper's calibration from N >= 2 straight runs (arrays of length N).
 
     ``theta_left_rad``: the left wheel's rotation in each run (encoder log); by default the
-    commanded L / (D_L / 2).
+    commanded L / (D_L / 2). ``sigma_mm``: each run's standard uncertainty of its stop point.
+    The bootstrap resamples the runs (run-to-run scatter) and, in each replicate, moves every
+    stop point by its own uncertainty: the survey's share of it is common to all runs, so
+    resampling alone would not see it.
     """
     x_e, y_e = np.asarray(x_e_mm, float), np.asarray(y_e_mm, float)
     n = x_e.size
@@ -142,17 +146,27 @@ def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_ra
     source = lambda_source or (LambdaSource.CHORD if _mean_se(lam_c)[1] <= _mean_se(lam_h)[1]
                                else LambdaSource.HEADING)
     lam = lam_c if source is LambdaSource.CHORD else lam_h
+    sigma = np.zeros(n) if sigma_mm is None else np.asarray(sigma_mm, float)
+    zero = np.zeros(n)
 
-    def factors(idx: NDArray[np.int64]) -> tuple[float, float, float, float]:
-        fl, fo = seed_factors(float(lam[idx].mean()), float(x_e[idx].mean()), float(y_e[idx].mean()),
-                              length_mm=length_mm, d_left_mm=d_left_mm, d_right_mm=d_right_mm,
-                              separation_mm=separation_mm, theta_left_rad=float(th_l[idx].mean()))
+    def factors(idx: NDArray[np.int64], ex: Array = zero,
+                ey: Array = zero) -> tuple[float, float, float, float]:
+        # A lateral shift of the stop point by ey turns the chord by 2 ey / L.
+        dlam = 2.0 * ey / length_mm if source is LambdaSource.CHORD else zero
+        fl, fo = seed_factors(float((lam[idx] + dlam).mean()), float((x_e[idx] + ex).mean()),
+                              float((y_e[idx] + ey).mean()), length_mm=length_mm, d_left_mm=d_left_mm,
+                              d_right_mm=d_right_mm, separation_mm=separation_mm,
+                              theta_left_rad=float(th_l[idx].mean()))
         cl, cr = multipliers(fl, fo)
         return fl, fo, cl, cr
 
     point = factors(np.arange(n))
     rng = np.random.default_rng(seed)
-    boot = np.array([factors(rng.integers(0, n, n)) for _ in range(bootstrap)])
+    replicates = []
+    for _ in range(bootstrap):
+        idx = rng.integers(0, n, n)
+        replicates.append(factors(idx, rng.normal(0.0, sigma[idx]), rng.normal(0.0, sigma[idx])))
+    boot = np.array(replicates)
 
     def est(i: int) -> Estimate:
         lo, hi = np.percentile(boot[:, i], [2.5, 97.5])

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -73,11 +73,17 @@ def survey(cfg: StationConfig, source: Path, *, intrinsics: Intrinsics | None = 
     if intrinsics is None:
         intrinsics, _ = load_camera(cfg.camera_path)
     detections = floor_detections(iter_source(source, max_frames=frames), cfg, intrinsics)
-    result = solve_survey(intrinsics, cfg.floor_corners_mm(), detections,
-                          outlier_mm=cfg.floor.outlier_mm, z_mm=cfg.floor.z_mm, source=str(source))
+    result = solve_floor(cfg, intrinsics, detections, source)
     if out is not None:
         write_survey(out, result, cfg, source)
     return result
+
+
+def solve_floor(cfg: StationConfig, intrinsics: Intrinsics,
+                detections: Iterable[dict[int, NDArray[np.float64]]], source: Path) -> SurveyResult:
+    """The camera's pose from floor-marker detections (pixels) and the surveyed positions."""
+    return solve_survey(intrinsics, cfg.floor_corners_mm(), detections, outlier_mm=cfg.floor.outlier_mm,
+                        z_mm=cfg.floor.z_mm, source=str(source))
 
 
 def write_survey(path: Path, result: SurveyResult, cfg: StationConfig, source: Path) -> None:

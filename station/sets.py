@@ -155,6 +155,7 @@ def _straight(sr: SetRuns, warnings: list[str]) -> StraightCalibration:
         np.array([r["chord_rad"] if r["chord_rad"] is not None else math.nan for r in sr.runs]),
         length_mm=sr.length_mm, d_left_mm=sr.d_left_mm, d_right_mm=sr.d_right_mm,
         separation_mm=sr.separation_mm, theta_left_rad=theta,
+        sigma_mm=np.array([r["sigma_mm"] for r in sr.runs]),
     )  # fmt: skip
 
 

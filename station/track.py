@@ -9,7 +9,7 @@ there is none. A frame without the marker is an expected value, counted, never r
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,6 +41,7 @@ class Observation:
     size_ratio: float           # side on the plane z = h over the printed side: > 1 when lifted
     skew: float                 # diagonal ratio - 1: nonzero when the marker is not flat at z = h
     miss: Miss = Miss.NONE
+    corners_px: NDArray[np.float64] | None = field(default=None, compare=False, repr=False)  # refined
 
     @property
     def seen(self) -> bool:
@@ -168,8 +169,15 @@ class MarkerTracker:
                 ideal: NDArray[np.float64]) -> Observation:
         self._update_motion(refined, t_s)
         self._refined_px = refined
-        m = marker_on_plane(self.camera, refined, self.marker.height_mm, ideal=ideal)
-        pose = robot_pose_from_marker(m, forward_mm=self.marker.forward_mm, left_mm=self.marker.left_mm,
-                                      yaw_rad=np.radians(self.marker.yaw_deg))
-        return Observation(frame, t_s, pose.x_mm, pose.y_mm, pose.heading_rad, m.center_mm[0],
-                           m.center_mm[1], m.side_mm / self.marker.size_mm, m.skew)
+        return observation_from_corners(self.camera, self.marker, frame, t_s, refined, ideal)
+
+
+def observation_from_corners(camera: Camera, marker: RobotMarkerConfig, frame: int, t_s: float,
+                             refined: NDArray[np.float64],
+                             ideal: NDArray[np.float64] | None = None) -> Observation:
+    """The robot's pose from the marker's refined corners (pixels; ideal: undistorted, if known)."""
+    m = marker_on_plane(camera, refined, marker.height_mm, ideal=ideal)
+    pose = robot_pose_from_marker(m, forward_mm=marker.forward_mm, left_mm=marker.left_mm,
+                                  yaw_rad=np.radians(marker.yaw_deg))
+    return Observation(frame, t_s, pose.x_mm, pose.y_mm, pose.heading_rad, m.center_mm[0], m.center_mm[1],
+                       m.side_mm / marker.size_mm, m.skew, corners_px=refined)

@@ -109,3 +109,17 @@ def test_umbmark_recovers_wheel_ratio_and_wheelbase_from_squares() -> None:
     after = umbmark(eps(True, corrected), eps(False, corrected), side_mm=side,
                     separation_mm=corrected.separation_mm)
     assert after.e_max_syst_mm < u.e_max_syst_mm / 10  # the paper claims at least tenfold
+
+
+def test_the_intervals_carry_each_runs_own_uncertainty() -> None:
+    # Five runs that agree to the micrometre, measured with 2 mm of uncertainty each: the
+    # run-to-run scatter alone would claim an absurdly tight F_lon.
+    x_e, y_e, dth, chord, _ = _straight_set(WheelGeometry(99.3, 100.5, 300.0))
+    x_e, y_e = np.full(5, x_e.mean()), np.full(5, y_e.mean())
+    kwargs = {"length_mm": 1500.0, "d_left_mm": 100.0, "d_right_mm": 100.0, "separation_mm": 300.0}
+    tight = calibrate_straight(x_e, y_e, dth, chord, **kwargs)
+    honest = calibrate_straight(x_e, y_e, dth, chord, sigma_mm=np.full(5, 2.0), **kwargs)
+    assert tight.f_lon.std_error < 1e-9
+    # 2 mm on each of 5 runs: about 2 / sqrt(5) mm on the mean x_e, i.e. 6e-4 of F_lon over 1.5 m.
+    assert honest.f_lon.std_error == pytest.approx(2.0 / math.sqrt(5) / 1500.0, rel=0.2)
+    assert honest.f_lon.value == tight.f_lon.value

@@ -112,4 +112,5 @@ def test_synth_renders_a_tiny_scene(tmp_path: Path, capsys: pytest.CaptureFixtur
 def test_demo_names_what_is_missing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     shutil.rmtree(tmp_path, ignore_errors=True)
     tmp_path.mkdir()
-    _bad(capsys, ["demo", str(tmp_path), "--out", str(tmp_path / "o")], "station.toml", "missing")
+    _bad(capsys, ["demo", str(tmp_path), "--out", str(tmp_path / "o")], "calibration/charuco.mp4", "missing",
+         "make samples")

@@ -1,0 +1,118 @@
+"""Closed-loop acceptance on full scenes: calibrate a robot, let it run with the factors, compare.
+
+Seed paper: five 1.5 m straight runs by a robot whose wheels are about 1 % off; the station's
+F_lat, F_lon against the ones computed from the true poses (target 2e-4), and the improvement
+index of the after set (target 90 %). UMBmark: CW and CCW squares, before and after applying
+B&F's corrected diameters and wheelbase (target: E_max,syst down at least tenfold). Everything
+goes through the command line, as a lab runs it; scenes are cached in out/bench/.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+from dataclasses import replace
+from pathlib import Path
+
+from analysis import CACHE
+from helpers import truth_calibration
+
+from station.cli import main
+from station.io.records import to_plain
+from station.io.tomlio import dump_toml
+from station.synth.scene import ImagingSpec, ProtocolSpec, RobotSpec, RunKind, SceneSpec
+
+
+def _cli(*args: str) -> str:
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = main(list(args))
+    if code != 0:
+        raise SystemExit(f"station {' '.join(args)} failed ({code})")
+    return out.getvalue()
+
+
+def _factors(applied: Path) -> list[str]:
+    return [line for line in applied.read_text().splitlines() if not line.startswith("date")]
+
+
+def _render(spec: SceneSpec, folder: Path, applied: Path | None = None) -> None:
+    """Render once; an after set again whenever the factors it should run with changed."""
+    done = folder / "complete"
+    if done.exists() and (applied is None or done.read_text().splitlines() == _factors(applied)):
+        return
+    print(f"  rendering {folder} ...", flush=True)
+    scene = folder.with_suffix(".toml")
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    dump_toml(to_plain(spec), scene)
+    _cli("synth", str(scene), str(folder), "--quiet", *(["--apply", str(applied)] if applied else []))
+    done.write_text("\n".join(_factors(applied)) if applied else "")
+
+
+def _analyse(folder: Path, db: Path) -> dict:
+    return json.loads(_cli("analyze", str(folder), "--db", str(db), "--json",
+                           "--camera", str(folder / "truth" / "camera_true.toml")))
+
+
+def seed_loop() -> None:
+    print("\n== closed loop, seed paper: 5 x 1.5 m before, the station's c_L, c_R applied after")
+    root = CACHE / "loop_seed"
+    base = replace(SceneSpec(), calibration_clip=replace(SceneSpec().calibration_clip, enabled=False),
+                   robot=replace(RobotSpec(), encoder_ticks_per_rev=2048))
+    db = root / "station.db"
+    db.unlink(missing_ok=True)
+    _render(replace(base, name="before"), root / "before")
+    found = _analyse(root / "before", db)
+    applied = root / "applied.toml"
+    cal = json.loads(_cli("calibrate", "before", "--db", str(db), "--json", "--toml", str(applied)))
+    _render(replace(base, name="after", imaging=replace(ImagingSpec(), seed=2),
+                    protocol=replace(ProtocolSpec(), seed=8)), root / "after", applied)
+    after = _analyse(root / "after", db)
+    cmp = json.loads(_cli("compare", "before", "after", "--db", str(db), "--json"))
+    truth = truth_calibration(root / "before")
+    for name, est in (("F_lat", truth.f_lat), ("F_lon", truth.f_lon)):
+        got = cal[name.lower()]["value"]
+        print(f"  {name}: station {got:.6f}, from the true poses {est.value:.6f}, difference "
+              f"{got - est.value:+.6f} (target within 2e-4)")
+    print(f"  runs found: before {len(found['runs'])}/5, after {len(after['runs'])}/5; lambda from the "
+          f"{cal['lambda_deg']['used']}, wheel rotations from {cal['theta_source']}")
+    print(f"  mean radial error {cmp['before']['mean_radial_mm']:.2f} -> {cmp['after']['mean_radial_mm']:.2f} mm; "
+          f"improvement index {cmp['improvement_pct']:.1f} % (95 % {cmp['improvement_ci95'][0]:.1f} to "
+          f"{cmp['improvement_ci95'][1]:.1f}; target 90 %, the seed paper reports 83 %); "
+          f"Mann-Whitney p {cmp['mann_whitney_p']:.4f}")
+
+
+def umbmark_loop(side_mm: float = 800.0, runs: int = 3) -> None:
+    print(f"\n== closed loop, UMBmark: {runs} CW and {runs} CCW squares of {side_mm:g} mm, before and after")
+    root = CACHE / "loop_umbmark"
+    db = root / "station.db"
+    db.unlink(missing_ok=True)
+    base = replace(SceneSpec(), calibration_clip=replace(SceneSpec().calibration_clip, enabled=False),
+                   imaging=replace(ImagingSpec(), fps=15.0),
+                   robot=replace(RobotSpec(), wheel_diameter_left_mm=99.5, wheel_diameter_right_mm=100.5,
+                                 wheel_separation_mm=304.0))
+    results = {}
+    applied = root / "applied.toml"
+    for phase in ("before", "after"):
+        for kind in (RunKind.SQUARE_CW, RunKind.SQUARE_CCW):
+            folder = root / phase / kind.value
+            spec = replace(base, name=f"{phase}_{kind.value}",
+                           protocol=replace(ProtocolSpec(), kind=kind, length_mm=side_mm, runs=runs,
+                                            start_mm=(400.0, -350.0 if kind is RunKind.SQUARE_CCW else 450.0),
+                                            start_jitter_mm=10.0))
+            _render(spec, folder, applied if phase == "after" else None)
+            _analyse(folder, db)
+        sets = [f"{phase}_{k.value}" for k in (RunKind.SQUARE_CW, RunKind.SQUARE_CCW)]
+        results[phase] = json.loads(_cli("calibrate", *sets, "--db", str(db), "--json",
+                                         *(["--toml", str(applied)] if phase == "before" else [])))
+    b, a = results["before"]["umbmark"], results["after"]["umbmark"]
+    print(f"  before: E_d {b['e_d']:.5f} (true {100.5 / 99.5:.5f}), E_b {b['e_b']:.5f} (true {304 / 300:.5f}), "
+          f"E_max,syst {b['e_max_syst_mm']:.2f} mm")
+    print(f"  after:  E_max,syst {a['e_max_syst_mm']:.2f} mm: reduced {b['e_max_syst_mm'] / a['e_max_syst_mm']:.1f}-fold "
+          "(B&F claim at least tenfold)")
+
+
+def run() -> None:
+    seed_loop()
+    umbmark_loop()

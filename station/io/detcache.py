@@ -1,0 +1,82 @@
+"""Per-frame detections cached on disk, so that re-analysis need not decode a video again.
+
+What is kept is what the image alone decides: for every frame its time and the robot
+marker's refined corners in pixels (or why there are none), and the floor markers' refined
+corners in the frames the survey uses. A new lens, floor survey, marker offset or segmentation
+threshold is then applied to these without decoding. The key is the video's content hash and
+the settings that change what is detected (marker dictionary, id, size and quiet zone, corner
+refinement, tracker speed limit, floor markers, the station's version). A new lens re-maps the
+cached corners; it does not refit their edges, which moves a corner by far less than its noise.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from station import __version__
+from station.config import StationConfig
+from station.track import Miss, Observation
+
+FORMAT = 1
+
+
+@dataclass(frozen=True)
+class CachedDetections:
+    frame: NDArray[np.int64]
+    t_s: NDArray[np.float64]
+    corners_px: NDArray[np.float64]              # (n, 4, 2), NaN where the marker was not seen
+    miss: list[Miss]
+    floor: list[dict[int, NDArray[np.float64]]]  # per survey frame: marker id -> (4, 2) pixels
+    decode_error: str | None
+    size_px: tuple[int, int]                     # the video's width and height
+
+
+def cache_key(video_sha256: str, cfg: StationConfig, survey_frames: int) -> str:
+    rm, f = cfg.robot_marker, cfg.floor
+    settings: dict[str, Any] = {
+        "format": FORMAT, "station": __version__, "video": video_sha256, "survey_frames": survey_frames,
+        "marker": [rm.dictionary, rm.id, rm.size_mm, rm.quiet_zone_mm],
+        "refinement": cfg.detector.corner_refinement.value,
+        "max_speed": cfg.analysis.max_drive_speed_mm_s,
+        "floor": [f.dictionary, sorted(m.id for m in f.markers)],
+    }
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:24]
+
+
+def save(path: Path, observations: list[Observation], floor: list[dict[int, NDArray[np.float64]]],
+         decode_error: str | None, size_px: tuple[int, int]) -> None:
+    corners = np.full((len(observations), 4, 2), np.nan)
+    for i, o in enumerate(observations):
+        if o.corners_px is not None:
+            corners[i] = o.corners_px
+    floor_json = json.dumps([{str(k): v.tolist() for k, v in d.items()} for d in floor])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".part")
+    with tmp.open("wb") as fh:   # written whole, then renamed: a killed batch leaves no half cache
+        np.savez_compressed(fh, frame=np.array([o.frame for o in observations], dtype=np.int64),
+                            t_s=np.array([o.t_s for o in observations]), corners_px=corners,
+                            miss=np.array([o.miss.value for o in observations]),
+                            floor=np.array(floor_json), decode_error=np.array(decode_error or ""),
+                            size_px=np.array(size_px, dtype=np.int64))
+    tmp.replace(path)
+
+
+def load(path: Path) -> CachedDetections | None:
+    """The cached detections, or None when there are none (or they cannot be read)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            floor = [{int(k): np.asarray(v, dtype=np.float64) for k, v in d.items()}
+                     for d in json.loads(str(z["floor"]))]
+            error = str(z["decode_error"]) or None
+            return CachedDetections(z["frame"].astype(np.int64), z["t_s"].astype(np.float64),
+                                    z["corners_px"].astype(np.float64), [Miss(m) for m in z["miss"].tolist()],
+                                    floor, error, (int(z["size_px"][0]), int(z["size_px"][1])))
+    except (OSError, KeyError, ValueError):
+        return None
