@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -266,6 +267,42 @@ def cmd_import(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_batch(args: argparse.Namespace) -> int:
+    from station.batch import plan, report_json, run_batch
+
+    items, problems, db = plan(args.archive, args.config, find_config, args.db)
+    if not items and not problems:
+        raise StationError(f"{args.archive}: no videos to re-analyse")
+    cache = None if args.no_cache else (args.cache or db.parent / ".station-cache")
+    bar = _progress("batch", args.json)
+    try:
+        report = run_batch(items, db, camera=args.camera, cache_dir=cache, jobs=args.jobs,
+                           command=" ".join(sys.argv[1:]) or "batch", progress=bar, problems=problems)
+    finally:
+        _close(bar)
+    if args.json:
+        _print_json(report_json(report))
+        return 0 if not report.failed else EXIT_BAD_INPUT
+    print(f"re-analysed {report.analysed} of {report.items} video(s) into {db} in {report.seconds:.1f} s "
+          f"({report.from_cache} from cached detections, {report.resumed_skipped} already done by an "
+          f"interrupted batch)")
+    moved = [d for d in report.run_deltas if max(abs(d.d_x_e_mm), abs(d.d_y_e_mm)) >= 0.005]
+    if report.run_deltas:
+        print(f"  against the previous analysis: {len(moved)} of {len(report.run_deltas)} runs changed by "
+              "0.005 mm or more")
+    for d in moved:
+        print(f"    {Path(d.video).name} run {d.index}: x_e {d.d_x_e_mm:+.3f} mm, y_e {d.d_y_e_mm:+.3f} mm")
+    for video, old, new in report.run_count_changes:
+        print(f"    {Path(video).name}: {old} runs before, {new} now")
+    for name, factors in report.factor_deltas.items():
+        parts = [f"{k} {'-' if b is None else f'{b:.6f}'} -> {'-' if a is None else f'{a:.6f}'}"
+                 for k, (b, a) in factors.items()]
+        print(f"  set {name!r}: {', '.join(parts)}")
+    for video, error in report.failed:
+        print(f"WARNING: {video}: {error}", file=sys.stderr)
+    return 0 if not report.failed else EXIT_BAD_INPUT
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from station.report import write_report
 
@@ -378,6 +415,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="station.toml with [robot] (default: found beside CSV or above)")
     s.add_argument("--db", type=Path, help="run log (default: station.db beside CSV)")
     s.set_defaults(func=cmd_import)
+
+    s = sub.add_parser("batch", help="re-analyse archived sessions (a folder or a run log) with the current "
+                       "or a new config, in parallel, resumably")
+    s.add_argument("archive", type=Path, help="a folder of sessions, or a run log (.db) whose videos to redo")
+    s.add_argument("--config", type=Path, help="station.toml for every video (default: each video's own)")
+    s.add_argument("--camera", type=Path, help="camera file for every video (e.g. a better lens calibration)")
+    s.add_argument("--db", type=Path, help="run log to write (default: the archive's)")
+    s.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2)), help="worker processes")
+    s.add_argument("--cache", type=Path,
+                   help="detection cache folder (default: .station-cache beside the log)")
+    s.add_argument("--no-cache", action="store_true", help="decode every video again")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.set_defaults(func=cmd_batch)
 
     s = sub.add_parser("report", help="HTML page, PNG figures and CSV tables of a set or a before/after pair")
     s.add_argument("before", help="the (before) set")

@@ -88,6 +88,19 @@ CREATE TABLE comparisons (
     created_utc TEXT NOT NULL,
     result TEXT NOT NULL                 -- JSON, as `station compare --json` prints it
 );
+CREATE TABLE batches (
+    id INTEGER PRIMARY KEY,
+    key TEXT NOT NULL,                   -- the videos and configs it re-analyses
+    started_utc TEXT NOT NULL,
+    finished_utc TEXT
+);
+CREATE TABLE batch_items (
+    batch_id INTEGER NOT NULL REFERENCES batches(id) ON DELETE CASCADE,
+    sha256 TEXT NOT NULL,
+    done_utc TEXT,
+    error TEXT,
+    PRIMARY KEY (batch_id, sha256)
+);
 """
 
 # Statements that bring a log of version k - 1 to version k.
@@ -277,6 +290,42 @@ class RunLog:
         for r in rows:
             r["result"] = json.loads(r["result"])
         return rows
+
+    def open_batch(self, key: str, items: list[str]) -> tuple[int, set[str]]:
+        """The unfinished batch with this key (and the items it has done), or a new one."""
+        row = self._db.execute("SELECT id FROM batches WHERE key = ? AND finished_utc IS NULL "
+                               "ORDER BY id DESC", (key,)).fetchone()
+        if row is not None:
+            done = {r[0] for r in self._db.execute(
+                "SELECT sha256 FROM batch_items WHERE batch_id = ? AND done_utc IS NOT NULL", (row[0],))}
+            return int(row[0]), done
+        with self._tx() as db:
+            cur = db.execute("INSERT INTO batches (key, started_utc) VALUES (?, ?)", (key, _now()))
+            bid = int(cur.lastrowid or 0)
+            db.executemany("INSERT OR IGNORE INTO batch_items (batch_id, sha256) VALUES (?, ?)",
+                           [(bid, s) for s in items])
+        return bid, set()
+
+    def batch_item_done(self, batch_id: int, sha256: str, error: str | None = None) -> None:
+        with self._tx() as db:
+            db.execute("UPDATE batch_items SET done_utc = ?, error = ? WHERE batch_id = ? AND sha256 = ?",
+                       (_now(), error, batch_id, sha256))
+
+    def finish_batch(self, batch_id: int) -> None:
+        with self._tx() as db:
+            db.execute("UPDATE batches SET finished_utc = ? WHERE id = ?", (_now(), batch_id))
+
+    def videos(self) -> list[dict[str, Any]]:
+        """Every analysed video (not imports), with its set and the config it was analysed with."""
+        cur = self._db.execute("SELECT v.sha256, v.path, v.set_name, c.snapshot FROM videos v JOIN configs c "
+                               "ON c.id = v.config_id WHERE v.source = 'video' ORDER BY v.path")
+        return [{"sha256": s, "path": p, "set_name": n, "config": json.loads(c)} for s, p, n, c in cur]
+
+    def runs_of(self, sha256: str) -> list[dict[str, Any]]:
+        cur = self._db.execute("SELECT r.* FROM runs r JOIN videos v ON v.id = r.video_id WHERE v.sha256 = ? "
+                               "ORDER BY r.idx", (sha256,))
+        names = [d[0] for d in cur.description]
+        return [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
 
     def sets(self) -> list[str]:
         return [r[0] for r in self._db.execute("SELECT DISTINCT set_name FROM videos ORDER BY set_name")]
