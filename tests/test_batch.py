@@ -22,7 +22,8 @@ def archive(scene: RenderedScene, tmp_path: Path) -> Path:
     (root / "before").mkdir(parents=True)
     shutil.copy(scene.out_dir / "station.toml", root / "station.toml")
     lens = scene.out_dir / "truth" / "camera_true.toml"
-    text = (root / "station.toml").read_text().replace('camera_file = "camera.toml"', f'camera_file = "{lens}"')
+    text = (root / "station.toml").read_text()
+    text = text.replace('camera_file = "camera.toml"', f'camera_file = "{lens}"')
     (root / "station.toml").write_text(text.replace('set = "test"\n', ""))
     shutil.copy(scene.video, root / "before" / "a.mp4")
     with VideoReader(scene.video) as r, VideoWriter(root / "before" / "b.mkv", r.width_px, r.height_px, r.fps,
