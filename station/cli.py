@@ -303,6 +303,87 @@ def cmd_batch(args: argparse.Namespace) -> int:
     return 0 if not report.failed else EXIT_BAD_INPUT
 
 
+def cmd_live(args: argparse.Namespace) -> int:
+    import math
+    import uuid
+
+    from station import __version__
+    from station.analyze import VideoAnalysis
+    from station.config import load_config, snapshot
+    from station.io.camerafile import load_camera
+    from station.io.runlog import RunLog, file_sha256
+    from station.live import Capture, LiveAnalysis, Source
+    from station.measure import RunResult
+    from station.results import db_rows, rejected_rows, run_rows, video_record
+
+    source = Source.parse(args.source)
+    cfg = load_config(find_config(Path.cwd(), args.config))
+    intrinsics, _ = load_camera(args.camera or cfg.camera_path)
+    set_name = args.set or cfg.set or "live"
+    record_dir = None if args.no_record else args.record
+    provisional = f"live:{uuid.uuid4()}"   # the log's key until the recording is closed and hashed
+    tty = sys.stdout.isatty()
+    with RunLog(args.db) as runlog:
+        config_id = runlog.add_config(snapshot(cfg))
+        session = runlog.start_session(" ".join(sys.argv[1:]) or "live", config_id, __version__)
+
+    def say(text: str) -> None:
+        print(("\n" if tty else "") + f"  {text}", flush=True)
+
+    def store(result: VideoAnalysis, key: str, replaces: str | None = None) -> None:
+        rows, rejected = db_rows(result)
+        with RunLog(args.db) as log:
+            if replaces is not None:
+                log.delete_video(replaces)
+            log.store_video(video_record(result, key), rows, rejected, session_id=session,
+                            config_id=config_id)
+
+    def announce(i: int, r: RunResult) -> None:
+        say(f"run {i} ended at {r.t_stop_s:.1f} s: x_e {r.x_e_mm:+.2f} mm, y_e {r.y_e_mm:+.2f} mm, radial "
+            f"{r.radial_mm:.2f} mm, heading change {math.degrees(r.dtheta_rad):+.3f} deg")
+        partial = analysis.so_far(Path(args.source), set_name)
+        if partial is not None:   # the log holds every run the moment it ends
+            store(partial, provisional)
+
+    capture = Capture(source, record_dir, realtime=args.realtime, reconnects=args.reconnects, on_message=say)
+    analysis = LiveAnalysis(cfg, intrinsics, on_run=announce)
+    print(f"live from {source.url} ({source.kind.value}); recording to {record_dir or 'nowhere'}; "
+          f"run log {args.db}; Ctrl-C ends the session", flush=True)
+    if cfg.encoders is not None:
+        print("  (encoder logs are not read live: station analyze the recording with its log beside it)")
+    capture.start()
+    last_status, interrupted = -1.0, False
+    try:
+        while (frame := capture.frames.get()) is not None:
+            analysis.add(frame)
+            if tty and frame.t_s - last_status >= 0.5:
+                last_status, s = frame.t_s, analysis.state
+                print(f"\r  t {s.t_s:7.1f} s | marker {'seen' if s.seen else 'LOST'} | "
+                      f"{'moving' if s.moving else 'at rest'} | runs {len(s.runs)} | "
+                      f"dropped {capture.stats.dropped}   ", end="", flush=True)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        capture.stop()
+        capture.join(timeout=10.0)
+    stats = capture.stats
+    recording = stats.segments[0] if stats.segments else None
+    final = analysis.finish(recording or Path(args.source), set_name, stats.error)
+    if final is not None:
+        store(final, file_sha256(recording) if recording is not None else provisional, replaces=provisional)
+    print(("\n" if tty else "") + f"{'interrupted' if interrupted else 'ended'}: {stats.frames} frames "
+          f"received, {stats.dropped} dropped by a busy analysis, {stats.reconnects} reconnect(s)")
+    for p in stats.segments:
+        print(f"  recording: {p}")
+    if final is not None:
+        print_runs(run_rows(final), rejected_rows(final), final.frames, final.frames_with_marker, args.db)
+    if stats.error and final is None:
+        raise StationError(stats.error)
+    if stats.error:
+        print(f"WARNING: {stats.error}; the runs measured before are kept", file=sys.stderr)
+    return 0 if final is not None or interrupted else EXIT_BAD_INPUT
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from station.report import write_report
 
@@ -415,6 +496,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="station.toml with [robot] (default: found beside CSV or above)")
     s.add_argument("--db", type=Path, help="run log (default: station.db beside CSV)")
     s.set_defaults(func=cmd_import)
+
+    s = sub.add_parser("live", help="measure runs live: a camera, a network stream, or a file in real time")
+    s.add_argument("--source", required=True,
+                   help="camera index or device, stream URL (rtsp/udp/tcp/http), or a video file")
+    s.add_argument("--realtime", action="store_true",
+                   help="play a file at its own frame rate (rehearsal, tests)")
+    s.add_argument("--record", type=Path, default=Path("recordings"),
+                   help="folder for the raw recording (default recordings/)")
+    s.add_argument("--no-record", action="store_true", help="do not record the stream")
+    s.add_argument("--config", type=Path, help="station.toml (default: in this folder or above)")
+    s.add_argument("--camera", type=Path, help="camera file (default: the config's camera_file)")
+    s.add_argument("--set", help="the set these runs belong to (default: the config's, else 'live')")
+    s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
+    s.add_argument("--reconnects", type=int, default=3,
+                   help="times to reopen a stream that drops (default 3)")
+    s.set_defaults(func=cmd_live)
 
     s = sub.add_parser("batch", help="re-analyse archived sessions (a folder or a run log) with the current "
                        "or a new config, in parallel, resumably")

@@ -246,6 +246,11 @@ class RunLog:
                            [(vid, *rej) for rej in rejected])
         return vid
 
+    def delete_video(self, sha256: str) -> None:
+        """Forget a source and its runs (a live session's provisional record, once it has its file)."""
+        with self._tx() as db:
+            db.execute("DELETE FROM videos WHERE sha256 = ?", (sha256,))
+
     def runs(self, set_name: str | None = None) -> list[dict[str, Any]]:
         sql = ("SELECT v.path AS video, v.set_name AS set_name, r.* FROM runs r "
                "JOIN videos v ON v.id = r.video_id"

@@ -69,7 +69,7 @@ def _open(path: Path) -> av.container.InputContainer:
 _PLANAR_YUV = {"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "nv12", "gray"}
 
 
-def _luma(frame: av.VideoFrame) -> NDArray[np.uint8]:
+def luma(frame: av.VideoFrame) -> NDArray[np.uint8]:
     """The frame's brightness as an 8-bit image.
 
     For planar YUV the Y plane is that image already: a view of the decoder's buffer, with no
@@ -128,7 +128,7 @@ class VideoReader:
                     log.warning("%s: frame %d has a timestamp %.4f s not after %.4f s",
                                 self.path, self.frames_read, t, last_t)
                 last_t = t
-                gray = _luma(frame)
+                gray = luma(frame)
                 yield VideoFrame(self.frames_read, t, gray)
                 self.frames_read += 1
         except (av.FFmpegError, OSError) as err:

@@ -1,0 +1,141 @@
+"""``station live``: a file at real time, a stream over loopback, Ctrl-C, drops, an unreachable stream."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from station.cli import main
+from station.live import Capture, Source
+from station.synth.render import RenderedScene
+
+
+def _config(scene: RenderedScene, folder: Path) -> Path:
+    lens = scene.out_dir / "truth" / "camera_true.toml"
+    text = (scene.out_dir / "station.toml").read_text()
+    cfg = folder / "station.toml"
+    cfg.write_text(text.replace('camera_file = "camera.toml"', f'camera_file = "{lens}"'))
+    return cfg
+
+
+def _analyze(scene: RenderedScene, cfg: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+             video: Path | None = None) -> list[dict[str, float]]:
+    assert main(["analyze", str(video or scene.video), "--config", str(cfg), "--db", str(tmp_path / "a.db"),
+                 "--json"]) == 0
+    return json.loads(capsys.readouterr().out)["runs"]
+
+
+def _live_runs(db: Path) -> list[tuple[float, float]]:
+    import sqlite3
+
+    with sqlite3.connect(db) as con:
+        rows = con.execute("SELECT x_e_mm, y_e_mm FROM runs ORDER BY idx").fetchall()
+        sources = con.execute("SELECT COUNT(*) FROM videos").fetchone()[0]
+    con.close()
+    assert sources == 1   # the provisional record was replaced by the recording's
+    return rows
+
+
+def _same_runs(live: list[tuple[float, float]], analysed: list[dict[str, float]]) -> None:
+    assert len(live) == len(analysed) == 2
+    for (x, y), a in zip(live, analysed, strict=True):
+        assert x == pytest.approx(a["x_e_mm"], abs=0.01) and y == pytest.approx(a["y_e_mm"], abs=0.01)
+
+
+def test_a_file_at_real_time_gives_the_runs_analyze_finds(scene: RenderedScene, tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = _config(scene, tmp_path)
+    analysed = _analyze(scene, cfg, tmp_path, capsys)
+    t0 = time.monotonic()
+    argv = ["live", "--source", str(scene.video), "--realtime", "--config", str(cfg), "--db",
+            str(tmp_path / "live.db"), "--record", str(tmp_path / "rec")]
+    assert main(argv) == 0
+    elapsed = time.monotonic() - t0
+    out = capsys.readouterr().out
+    duration = analysed[-1]["t_stop_s"]
+    assert elapsed > duration   # played at its own pace
+    assert "run 0 ended at" in out and "run 1 ended at" in out and " 0 dropped" in out
+    _same_runs(_live_runs(tmp_path / "live.db"), analysed)
+    # The recording is the stream itself: analysing it gives the same runs again.
+    (recording,) = (tmp_path / "rec").glob("*.mkv")
+    again = _analyze(scene, cfg, tmp_path, capsys, recording)
+    _same_runs([(r["x_e_mm"], r["y_e_mm"]) for r in again], analysed)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_a_stream_over_loopback(scene: RenderedScene, tmp_path: Path,
+                                capsys: pytest.CaptureFixture[str]) -> None:
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    cfg = _config(scene, tmp_path)
+    analysed = _analyze(scene, cfg, tmp_path, capsys)
+    port = _free_port()
+    sender = subprocess.Popen([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-re",
+                               "-i", str(scene.video), "-c", "copy", "-f", "mpegts",
+                               f"tcp://127.0.0.1:{port}?listen=1"])
+    try:
+        time.sleep(0.5)
+        argv = ["live", "--source", f"tcp://127.0.0.1:{port}", "--config", str(cfg), "--db",
+                str(tmp_path / "live.db"), "--record", str(tmp_path / "rec"), "--reconnects", "0"]
+        assert main(argv) == 0
+    finally:
+        sender.wait(timeout=60)
+    captured = capsys.readouterr()
+    assert "dropped" in captured.err   # the sender ended: the stream dropped, and no reconnect was allowed
+    _same_runs(_live_runs(tmp_path / "live.db"), analysed)
+
+
+def test_ctrl_c_closes_the_recording_and_the_log(scene: RenderedScene, tmp_path: Path) -> None:
+    cfg = _config(scene, tmp_path)
+    proc = subprocess.Popen([sys.executable, "-m", "station.cli", "live", "--source", str(scene.video),
+                             "--realtime", "--config", str(cfg), "--db", str(tmp_path / "live.db"),
+                             "--record", str(tmp_path / "rec")], stdout=subprocess.PIPE, text=True,
+                            cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+    time.sleep(6.0)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0, out
+    assert "interrupted:" in out
+    (recording,) = (tmp_path / "rec").glob("*.mkv")
+    from station.io.video import VideoReader
+
+    with VideoReader(recording) as r:
+        assert sum(1 for _ in r) > 30 and r.error is None
+
+
+def test_a_busy_consumer_drops_frames_and_counts_them(scene: RenderedScene) -> None:
+    capture = Capture(Source.parse(str(scene.video)), None, realtime=True, queue_s=0.0)
+    capture.start()
+    time.sleep(2.0)   # nobody takes frames
+    capture.stop()
+    capture.join(timeout=10)
+    assert capture.stats.dropped > 10
+    assert capture.stats.frames >= capture.stats.dropped + capture.frames.qsize() - 1
+
+
+def test_an_unreachable_stream_is_a_clear_error(scene: RenderedScene, tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = _config(scene, tmp_path)
+    argv = ["live", "--source", f"tcp://127.0.0.1:{_free_port()}", "--config", str(cfg), "--db",
+            str(tmp_path / "live.db"), "--no-record", "--reconnects", "0"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("ERROR:") and "cannot open tcp://127.0.0.1" in err
+
+
+def test_sources_are_told_apart() -> None:
+    assert Source.parse("0").url == "/dev/video0" and Source.parse("0").format == "v4l2"
+    assert Source.parse("rtsp://cam/stream").kind.value == "network"
+    assert Source.parse("session.mp4").kind.value == "file"
