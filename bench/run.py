@@ -24,6 +24,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "bench"))
 
 import analysis
+import batch
 import closed_loop
 from helpers import measured_poses
 
@@ -188,6 +189,7 @@ def main() -> None:
     lens_spread(spec)
     analysis.run(scene_dir, k)
     closed_loop.run()
+    batch.run(scene_dir.parent, scene_dir / "truth" / "camera_true.toml")
 
 
 if __name__ == "__main__":

@@ -146,8 +146,10 @@ class RunLog:
         self.path = path
         new = not path.exists()
         try:
+            if new:
+                path.parent.mkdir(parents=True, exist_ok=True)
             self._db = sqlite3.connect(path)
-        except sqlite3.Error as err:
+        except (sqlite3.Error, OSError) as err:
             raise InputFileError(path, f"cannot open the run log ({err})") from err
         self._db.execute("PRAGMA foreign_keys = ON")
         try:
