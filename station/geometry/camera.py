@@ -12,11 +12,20 @@ a fixed few iterations and leaves hundredths of a pixel at the corners of a wide
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+
+
+def _pairs(x: NDArray[Any], y: NDArray[Any]) -> Array:
+    """(..., 2) from two equal-shaped arrays: np.stack's Python overhead is per frame here."""
+    out = np.empty((*np.shape(x), 2))
+    out[..., 0], out[..., 1] = x, y
+    return out
 
 
 @dataclass(frozen=True)
@@ -47,28 +56,36 @@ class Intrinsics:
         radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
         xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
         yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        return np.stack([xd, yd], axis=-1)
+        return _pairs(xd, yd)
 
     def normalized_to_pixels(self, xy: Array) -> Array:
-        d = self.distort_normalized(xy)
-        return np.stack([self.fx * d[..., 0] + self.cx, self.fy * d[..., 1] + self.cy], axis=-1)
+        return self.distort_normalized(xy) * (self.fx, self.fy) + (self.cx, self.cy)
 
     def undistort(self, pixels: Array, *, iterations: int = 30) -> Array:
         """(N, 2) pixels -> (N, 2) ideal normalised coordinates (exact inverse of the model)."""
         px = np.asarray(pixels, dtype=np.float64)
-        target = np.stack([(px[..., 0] - self.cx) / self.fx, (px[..., 1] - self.cy) / self.fy], -1)
+        target = (px - (self.cx, self.cy)) / (self.fx, self.fy)
         k1, k2, p1, p2, k3 = self.dist
         tx, ty = target[..., 0], target[..., 1]
-        r2 = tx * tx + ty * ty  # first-order inverse as the start: one Newton step fewer
-        start = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        x, y = tx / start, ty / start
+        # The start: a dozen of OpenCV's fixed-point steps (microseconds, in C++), within about
+        # 1e-4 px even in a wide lens's corners. Newton then converges in one or two steps.
+        flat = px.reshape(-1, 1, 2)
+        start = cv2.undistortPoints(flat, self.matrix, self.dist_array,
+                                    criteria=(cv2.TERM_CRITERIA_COUNT, 12, 0.0)).reshape(px.shape)
+        x, y = start[..., 0], start[..., 1]
+        if not np.all(np.isfinite(start)):   # the fixed point can run away far outside the image
+            r2 = tx * tx + ty * ty
+            first = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            x, y = tx / first, ty / first
         for _ in range(iterations):
             xx, yy, xy2 = x * x, y * y, 2.0 * x * y
             r2 = xx + yy
             radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-            dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d(radial)/d(r2)
             ex = x * radial + p1 * xy2 + p2 * (r2 + 2.0 * xx) - tx
             ey = y * radial + p1 * (r2 + 2.0 * yy) + p2 * xy2 - ty
+            if max(float(np.max(np.abs(ex), initial=0.0)), float(np.max(np.abs(ey), initial=0.0))) < 1e-14:
+                break
+            dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d(radial)/d(r2)
             # Jacobian of the distortion, d(xd, yd)/d(x, y); it is symmetric.
             j11 = radial + 2.0 * xx * dradial + 2.0 * p1 * y + 6.0 * p2 * x
             j12 = xy2 * dradial + 2.0 * p1 * x + 2.0 * p2 * y
@@ -76,9 +93,7 @@ class Intrinsics:
             det = j11 * j22 - j12 * j12
             x = x - (j22 * ex - j12 * ey) / det
             y = y - (j11 * ey - j12 * ex) / det
-            if max(float(np.max(np.abs(ex), initial=0.0)), float(np.max(np.abs(ey), initial=0.0))) < 1e-13:
-                break
-        return np.stack([x, y], axis=-1)
+        return _pairs(x, y)
 
     def scaled(self, width_px: int, height_px: int) -> Intrinsics:
         """The same lens at another resolution of the same sensor area."""

@@ -8,6 +8,7 @@ axle midpoint follows by subtracting the marker's offset in the robot frame.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,14 +56,18 @@ def marker_on_plane(camera: Camera, corners_px: Array, z_mm: float, *,
     else:
         c = camera.pixels_to_plane(np.asarray(corners_px, dtype=np.float64).reshape(4, 2), z_mm)
     centre = diagonal_intersection(c)
-    up = (c[0] + c[1]) - (c[3] + c[2])
-    right = (c[1] + c[2]) - (c[0] + c[3])
+    # Four points: plain floats are several times faster than numpy calls on (4, 2) arrays, and
+    # this runs for every frame.
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = c.tolist()
+    ux, uy = (x0 + x1) - (x3 + x2), (y0 + y1) - (y3 + y2)
+    rx, ry = (x1 + x2) - (x0 + x3), (y1 + y2) - (y0 + y3)
     # Average the two edge directions (up, and right turned left by 90 deg) for a steadier angle.
-    v = up / np.linalg.norm(up) + np.array([-right[1], right[0]]) / np.linalg.norm(right)
-    sides = np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)
-    d1, d2 = np.linalg.norm(c[2] - c[0]), np.linalg.norm(c[3] - c[1])
-    return MarkerOnPlane((float(centre[0]), float(centre[1])), float(np.arctan2(v[1], v[0])),
-                         float(sides.mean()), float(d1 / d2 - 1.0))
+    nu, nr = math.hypot(ux, uy), math.hypot(rx, ry)
+    vx, vy = ux / nu - ry / nr, uy / nu + rx / nr
+    side = (math.hypot(x1 - x0, y1 - y0) + math.hypot(x2 - x1, y2 - y1) + math.hypot(x3 - x2, y3 - y2)
+            + math.hypot(x0 - x3, y0 - y3)) / 4.0
+    d1, d2 = math.hypot(x2 - x0, y2 - y0), math.hypot(x3 - x1, y3 - y1)
+    return MarkerOnPlane((float(centre[0]), float(centre[1])), math.atan2(vy, vx), side, d1 / d2 - 1.0)
 
 
 def robot_pose_from_marker(m: MarkerOnPlane, *, forward_mm: float, left_mm: float,
