@@ -82,7 +82,7 @@ def accuracy(scene_dir: Path, intrinsics: Intrinsics | None, label: str) -> None
           f"heading change max err {max(dth):.3f} deg (chord {max(chord):.3f}); {a.frames / dt:.0f} fps")
 
 
-def throughput(scene_dir: Path, repeats: int = 3) -> None:
+def throughput(scene_dir: Path, repeats: int = 5) -> None:
     sc = load_rendered(scene_dir)
     cfg = load_config(scene_dir / "station.toml")
     k = sc.camera.intrinsics

@@ -117,7 +117,9 @@ class MarkerTracker:
             return None
         self._last_full_t = t_s
         self.full_searches += 1
-        return self.detector.detect(gray).get(self.marker.id)
+        # The marker's size in pixels is known, so one adaptive-threshold pass suits it anywhere
+        # in the image (a third less time than OpenCV's three).
+        return self.window_detector.detect(gray).get(self.marker.id)
 
     def _follow(self, gray: NDArray[np.uint8], t_s: float) -> tuple[NDArray[np.float64],
                                                                       NDArray[np.float64]] | None:

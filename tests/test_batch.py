@@ -92,3 +92,16 @@ def test_a_corrupt_video_is_listed_and_the_good_ones_are_kept(archive: Path,
     assert "re-analysed 2 of 3 video(s)" in captured.out
     assert "WARNING:" in captured.err and "c.mp4" in captured.err
     assert len(_runs(archive / "station.db")) == 4
+
+
+def test_a_run_log_is_an_archive_too(archive: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["batch", str(archive), "--jobs", "1", "--json"]) == 0
+    capsys.readouterr()
+    db = archive / "station.db"
+    assert main(["batch", str(db), "--jobs", "1", "--json"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["videos"] == 2 and again["from_cache"] == 2 and again["failed"] == []
+    assert all(abs(d["d_x_e_mm"]) < 1e-9 for d in again["run_deltas"])   # same config: same numbers
+    (archive / "before" / "b.mkv").unlink()   # an archived video that has gone
+    assert main(["batch", str(db), "--jobs", "1"]) == 2
+    assert "b.mkv: archived video not found" in capsys.readouterr().err

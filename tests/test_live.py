@@ -139,3 +139,35 @@ def test_sources_are_told_apart() -> None:
     assert Source.parse("0").url == "/dev/video0" and Source.parse("0").format == "v4l2"
     assert Source.parse("rtsp://cam/stream").kind.value == "network"
     assert Source.parse("session.mp4").kind.value == "file"
+
+
+def test_a_stream_that_drops_is_reopened(scene: RenderedScene, tmp_path: Path) -> None:
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    from station.io.video import VideoReader, VideoWriter
+
+    clip = tmp_path / "clip.mp4"   # 3 s are enough: the stream, not the runs, is under test here
+    with VideoReader(scene.video) as r, VideoWriter(clip, r.width_px, r.height_px, r.fps) as w:
+        for f in r:
+            if f.t_s > 3.0:
+                break
+            w.write(f.gray, f.t_s)
+    cfg = _config(scene, tmp_path)
+    port = _free_port()
+
+    def send() -> subprocess.Popen[bytes]:
+        return subprocess.Popen([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-re",
+                                 "-i", str(clip), "-c", "copy", "-f", "mpegts", f"tcp://127.0.0.1:{port}?listen=1"])
+
+    first = send()
+    time.sleep(0.5)
+    live = subprocess.Popen([sys.executable, "-m", "station.cli", "live", "--source", f"tcp://127.0.0.1:{port}",
+                             "--config", str(cfg), "--db", str(tmp_path / "live.db"), "--record",
+                             str(tmp_path / "rec"), "--reconnects", "3"], stdout=subprocess.PIPE, text=True,
+                            cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+    first.wait(timeout=60)
+    second = send()   # the sender comes back on the same port
+    second.wait(timeout=60)
+    out, _ = live.communicate(timeout=60)
+    assert "dropped; reconnecting (1 of 3)" in out
+    assert "1 reconnect(s)" in out or "2 reconnect(s)" in out
+    assert len(list((tmp_path / "rec").glob("*.mkv"))) >= 2   # one recording segment per connection
