@@ -76,8 +76,9 @@ def plan(archive: Path, config: Path | None, find_config: Callable[[Path, Path |
         videos = []
         for v in known:
             path = Path(v["path"])
-            if not path.is_absolute():
-                path = Path.cwd() / path
+            if not path.is_absolute():   # written by an older station: relative to where it ran
+                path = next((p for p in (Path.cwd() / path, archive.parent / path) if p.exists()),
+                            Path.cwd() / path)
             if path.exists():
                 videos.append((path, v["set_name"]))
             else:

@@ -75,8 +75,9 @@ def _finite(value: float) -> float | None:
 
 
 def video_record(a: VideoAnalysis, sha256: str) -> VideoRecord:
-    return VideoRecord(sha256, str(a.path), a.set_name, a.frames, a.frames_with_marker, a.decode_error,
-                       a.survey.rms_mm)
+    # Absolute, so that a batch re-analysis finds the video from wherever it is started.
+    return VideoRecord(sha256, str(a.path.resolve()), a.set_name, a.frames, a.frames_with_marker,
+                       a.decode_error, a.survey.rms_mm)
 
 
 def record(log: RunLog, a: VideoAnalysis, *, session_id: int, config_id: int) -> int:
