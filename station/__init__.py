@@ -7,6 +7,6 @@ Pure geometry lives in :mod:`station.geometry`; lens calibration and the floor s
 
 from __future__ import annotations
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = ["__version__"]

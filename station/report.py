@@ -94,6 +94,8 @@ def _stop_points(sets: list[tuple[str, Any]], cmp: SetComparison | None, path: P
         outline = _ellipse(pts)
         if outline is not None:
             ax.plot(outline[:, 0], outline[:, 1], color=colour, lw=1.0, ls="--")
+    if len(sets) == 2:
+        _zoom(ax, sets[0][1], sets[1][1])
     if cmp is not None:
         c = cmp.comparison
         text = (f"mean radial error  BF {c.before.mean_radial_mm:.1f} mm  ->  "
@@ -112,6 +114,31 @@ def _stop_points(sets: list[tuple[str, Any]], cmp: SetComparison | None, path: P
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def _zoom(ax: Any, before: Any, after: Any) -> None:
+    """An inset on the after set when it is too small to read at the before set's scale."""
+    x_e, y_e = after.errors()
+    pts = np.column_stack([-x_e, y_e])
+    extent = float(np.max(np.abs(pts))) if len(pts) else 0.0
+    scale = float(np.max(np.hypot(*before.errors()))) if before.runs else 0.0
+    if extent == 0.0 or extent > scale / 8:
+        return
+    inset = ax.inset_axes([0.62, 0.40, 0.36, 0.36])
+    colour = COLOURS["after"]
+    inset.plot(0, 0, marker="+", ms=12, mew=2, color="k")
+    inset.plot(pts[:, 0], pts[:, 1], "s", color=colour, ms=6, mfc="none", mew=1.4)
+    inset.plot(*pts.mean(axis=0), marker="X", ms=9, color=colour)
+    outline = _ellipse(pts)
+    if outline is not None:
+        inset.plot(outline[:, 0], outline[:, 1], color=colour, lw=1.0, ls="--")
+    reach = 1.3 * max(extent, float(np.max(np.abs(outline))) if outline is not None else extent)
+    inset.set_xlim(-reach, reach)
+    inset.set_ylim(-reach, reach)
+    inset.set_aspect("equal")
+    inset.set_title("AF, zoomed (mm)", fontsize=8)
+    inset.tick_params(labelsize=7)
+    inset.grid(True, color="0.92")
 
 
 def _radial(sets: list[tuple[str, Any]], path: Path) -> Path:
