@@ -422,7 +422,10 @@ def _close(progress: Callable[[int, int], None] | None) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="station", description=__doc__.splitlines()[0] if __doc__ else "")
+    p = argparse.ArgumentParser(prog="station", description=(
+        "Vision-based ground truth for odometry calibration: an overhead camera measures a wheeled "
+        "robot's test runs to fractions of a millimetre, and the station computes its corrective "
+        "factors (the seed paper's F_lat, F_lon, and UMBmark)."))
     p.add_argument("--version", action="version", version=f"station {__version__}")
     p.add_argument("-v", "--verbose", action="store_true", help="log what the station decides")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
