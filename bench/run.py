@@ -36,7 +36,14 @@ from station.geometry.camera import Intrinsics, plane_mapping_error
 from station.io.video import VideoReader
 from station.pipeline import calibrate_camera, survey
 from station.refine import refine_marker_corners
-from station.synth.render import board_keyframes, load_rendered
+from station.synth.raycast import Background, RayGrid
+from station.synth.render import (
+    board_keyframes,
+    load_rendered,
+    render_calibration_clip,
+    resolve_board,
+    true_camera,
+)
 from station.synth.scene import CalibrationClipSpec, SceneSpec, load_scene
 from station.targets import CharucoSpec, load_board
 
@@ -94,19 +101,44 @@ def refinements(scene_dir: Path, spec: SceneSpec) -> None:
                   f"{np.abs(e).max():7.3f} {dt:10.2f}")
 
 
-def lens(scene_dir: Path) -> Intrinsics | None:
+def bench_clip(spec: SceneSpec, scene_dir: Path) -> Path:
+    """The sample scene's lens clip at the session's own quality (crf 20), rendered once.
+
+    The bundled clip is encoded harder (crf 26) to keep sample_videos/ under 20 MB; the
+    station's accuracy with a calibrated lens is measured on a clip as a lab would record it.
+    """
+    out = analysis.CACHE / "clip" / "charuco.mp4"
+    if not out.exists():
+        print(f"  rendering the lens clip at crf {spec.imaging.crf} into {out} (once) ...", flush=True)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        camera = true_camera(spec)
+        grid = RayGrid(camera, spec.imaging.clip_supersample, seed=1)
+        board = load_board(resolve_board(spec.calibration_clip.board, scene_dir))
+        part = out.with_suffix(".part.mp4")
+        render_calibration_clip(replace(spec, imaging=replace(spec.imaging, clip_crf=None)), camera, grid,
+                                Background(grid, spec.floor), board, part)
+        part.rename(out)
+    return out
+
+
+def lens(scene_dir: Path, spec: SceneSpec) -> Intrinsics | None:
     section("lens calibration")
     sc = load_rendered(scene_dir)
     cal = None
-    if sc.calibration_clip is not None:
+    clips = [("bundled clip", sc.calibration_clip)] if sc.calibration_clip is not None else []
+    clips.append((f"clip at crf {spec.imaging.crf}", bench_clip(spec, scene_dir)))
+    for label, clip in clips:
+        if clip is None:
+            continue
         t0 = time.perf_counter()
-        cal = calibrate_camera(sc.calibration_clip, load_board(sc.calibration_clip.parent / "board.toml"), None)
+        cal = calibrate_camera(clip, load_board(resolve_board(spec.calibration_clip.board, scene_dir)), None)
         k, t = cal.intrinsics, sc.camera.intrinsics
-        print(f"  rendered clip: {len(cal.views)} of {cal.candidates} views, RMS {cal.rms_px:.3f} px, "
+        print(f"  {label}: {len(cal.views)} of {cal.candidates} views, RMS {cal.rms_px:.3f} px, "
               f"{time.perf_counter() - t0:.1f} s")
         print(f"    fx {(k.fx / t.fx - 1) * 100:+.3f} %  fy {(k.fy / t.fy - 1) * 100:+.3f} %  (target 0.5 %); "
               f"principal point ({k.cx - t.cx:+.2f}, {k.cy - t.cy:+.2f}) px (target 3 px); "
               f"k1 {k.dist[0]:+.4f} vs {t.dist[0]:+.4f}")
+    # The rest of the bench uses the last: the clip at the session's quality.
     if REAL.is_dir():
         board = CharucoSpec(5, 7, 40.0, 20.0, "DICT_6X6_250")
         imgs = [(f"img_0{i}", cv2.imread(str(REAL / "images" / f"img_0{i}.jpg"), 0)) for i in range(4)]
@@ -184,7 +216,7 @@ def main() -> None:
     print(f"benchmarks on {scene_dir}")
     renderer(scene_dir, spec)
     refinements(scene_dir, spec)
-    k = lens(scene_dir)
+    k = lens(scene_dir, spec)
     survey_error(scene_dir, k, spec)
     lens_spread(spec)
     analysis.run(scene_dir, k)
