@@ -24,12 +24,11 @@ from station.io.encoders import read_encoder_log
 from station.io.video import VIDEO_SUFFIXES, VideoReader, read_ahead
 from station.measure import RunResult, measure_run
 from station.odometry import EncoderLog, odometry_run
-from station.pipeline import floor_detections, solve_floor
+from station.pipeline import SURVEY_FRAMES, floor_detections, solve_floor
 from station.segment import Motion, Track, extract_motions
 from station.track import MarkerTracker, Miss, Observation, missing, observation_from_corners
 
 Progress = Callable[[int, int], None]
-SURVEY_FRAMES = 30   # the first frames of a video, in which the floor markers are found
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,7 +124,9 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
         result = camera_survey or solve_floor(cfg, intrinsics, cached.floor, path)
         obs, error = replay(cached, result, cfg), cached.decode_error
     else:
-        floor = list(floor_detections(iter_source(path, max_frames=SURVEY_FRAMES), cfg, intrinsics))
+        # The floor markers are needed to solve the camera, or to be cached.
+        floor = [] if camera_survey is not None and cache is None else list(
+            floor_detections(iter_source(path, max_frames=SURVEY_FRAMES), cfg, intrinsics))
         result = camera_survey or solve_floor(cfg, intrinsics, floor, path)
         obs, error = track_video(path, cfg, intrinsics, result, progress=progress)
         if cache is not None and obs:

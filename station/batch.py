@@ -27,6 +27,7 @@ from station.geometry.camera import Intrinsics
 from station.io import detcache
 from station.io.camerafile import load_camera
 from station.io.runlog import RunLog, file_sha256
+from station.pipeline import SURVEY_FRAMES
 from station.results import record
 from station.sets import calibrate_set
 
@@ -154,7 +155,7 @@ def run_batch(items: list[BatchItem], db: Path, *, camera: Path | None = None, c
     def cache_for(it: BatchItem) -> Path | None:
         if cache_dir is None:
             return None
-        return cache_dir / f"{detcache.cache_key(it.sha256, configs[it.config], 30)}.npz"
+        return cache_dir / f"{detcache.cache_key(it.sha256, configs[it.config], SURVEY_FRAMES)}.npz"
 
     def finished(it: BatchItem, analysis: VideoAnalysis | None, error: str | None, hit: bool) -> None:
         with RunLog(db) as log:

@@ -35,11 +35,9 @@ from station.errors import InputFileError, StationError
 from station.geometry.camera import Intrinsics
 from station.io.video import luma
 from station.measure import RunResult, measure_run
-from station.pipeline import floor_detections, solve_floor
+from station.pipeline import SURVEY_FRAMES, floor_detections, solve_floor
 from station.segment import Motion, extract_motions
 from station.track import MarkerTracker, Observation
-
-SURVEY_FRAMES = 30
 
 
 class SourceKind(enum.Enum):

@@ -67,8 +67,11 @@ def floor_detections(frames: Iterator[tuple[str, NDArray[np.uint8]]], cfg: Stati
         yield found
 
 
+SURVEY_FRAMES = 30   # the first frames of a video, in which the floor markers are found
+
+
 def survey(cfg: StationConfig, source: Path, *, intrinsics: Intrinsics | None = None,
-           frames: int = 30, out: Path | None = None) -> SurveyResult:
+           frames: int = SURVEY_FRAMES, out: Path | None = None) -> SurveyResult:
     """Solve the camera pose from the floor markers seen in ``source`` (first ``frames`` frames)."""
     if intrinsics is None:
         intrinsics, _ = load_camera(cfg.camera_path)

@@ -69,12 +69,17 @@ def _ellipse(points: np.ndarray, k: float = 2.0) -> np.ndarray | None:
     return outline
 
 
-def _stop_points(sets: list[tuple[str, Any]], cmp: SetComparison | None, path: Path) -> Path:
+def _pyplot() -> Any:
     import matplotlib
 
-    matplotlib.use("Agg")
+    matplotlib.use("Agg")   # files only: no display, no GUI toolkit
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _stop_points(sets: list[tuple[str, Any]], cmp: SetComparison | None, path: Path) -> Path:
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 6.0), dpi=120)
     ax.axhline(0.0, color="0.8", lw=0.8)
     ax.axvline(0.0, color="0.8", lw=0.8)
@@ -142,11 +147,7 @@ def _zoom(ax: Any, before: Any, after: Any) -> None:
 
 
 def _radial(sets: list[tuple[str, Any]], path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 3.6), dpi=120)
     width = 0.8 / len(sets)
     for j, (tag, sr) in enumerate(sets):
