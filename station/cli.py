@@ -305,73 +305,41 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 def cmd_live(args: argparse.Namespace) -> int:
     import math
-    import uuid
 
-    from station import __version__
-    from station.analyze import VideoAnalysis
-    from station.config import load_config, snapshot
+    from station.config import load_config
     from station.io.camerafile import load_camera
-    from station.io.runlog import RunLog, file_sha256
-    from station.live import Capture, LiveAnalysis, Source
+    from station.live import CaptureStats, LiveState, Source, run_live
     from station.measure import RunResult
-    from station.results import db_rows, rejected_rows, run_rows, video_record
+    from station.results import rejected_rows, run_rows
 
     source = Source.parse(args.source)
     cfg = load_config(find_config(Path.cwd(), args.config))
     intrinsics, _ = load_camera(args.camera or cfg.camera_path)
-    set_name = args.set or cfg.set or "live"
     record_dir = None if args.no_record else args.record
-    provisional = f"live:{uuid.uuid4()}"   # the log's key until the recording is closed and hashed
     tty = sys.stdout.isatty()
-    with RunLog(args.db) as runlog:
-        config_id = runlog.add_config(snapshot(cfg))
-        session = runlog.start_session(" ".join(sys.argv[1:]) or "live", config_id, __version__)
 
     def say(text: str) -> None:
         print(("\n" if tty else "") + f"  {text}", flush=True)
 
-    def store(result: VideoAnalysis, key: str, replaces: str | None = None) -> None:
-        rows, rejected = db_rows(result)
-        with RunLog(args.db) as log:
-            if replaces is not None:
-                log.delete_video(replaces)
-            log.store_video(video_record(result, key), rows, rejected, session_id=session,
-                            config_id=config_id)
-
     def announce(i: int, r: RunResult) -> None:
         say(f"run {i} ended at {r.t_stop_s:.1f} s: x_e {r.x_e_mm:+.2f} mm, y_e {r.y_e_mm:+.2f} mm, radial "
             f"{r.radial_mm:.2f} mm, heading change {math.degrees(r.dtheta_rad):+.3f} deg")
-        partial = analysis.so_far(Path(args.source), set_name)
-        if partial is not None:   # the log holds every run the moment it ends
-            store(partial, provisional)
 
-    capture = Capture(source, record_dir, realtime=args.realtime, reconnects=args.reconnects, on_message=say)
-    analysis = LiveAnalysis(cfg, intrinsics, on_run=announce)
+    def status(s: LiveState, stats: CaptureStats) -> None:
+        print(f"\r  t {s.t_s:7.1f} s | marker {'seen' if s.seen else 'LOST'} | "
+              f"{'moving' if s.moving else 'at rest'} | runs {len(s.runs)} | dropped {stats.dropped}   ",
+              end="", flush=True)
+
     print(f"live from {source.url} ({source.kind.value}); recording to {record_dir or 'nowhere'}; "
           f"run log {args.db}; Ctrl-C ends the session", flush=True)
     if cfg.encoders is not None:
         print("  (encoder logs are not read live: station analyze the recording with its log beside it)")
-    capture.start()
-    last_status, interrupted = -1.0, False
-    try:
-        while (frame := capture.frames.get()) is not None:
-            analysis.add(frame)
-            if tty and frame.t_s - last_status >= 0.5:
-                last_status, s = frame.t_s, analysis.state
-                print(f"\r  t {s.t_s:7.1f} s | marker {'seen' if s.seen else 'LOST'} | "
-                      f"{'moving' if s.moving else 'at rest'} | runs {len(s.runs)} | "
-                      f"dropped {capture.stats.dropped}   ", end="", flush=True)
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        capture.stop()
-        capture.join(timeout=10.0)
-    stats = capture.stats
-    recording = stats.segments[0] if stats.segments else None
-    final = analysis.finish(recording or Path(args.source), set_name, stats.error)
-    if final is not None:
-        store(final, file_sha256(recording) if recording is not None else provisional, replaces=provisional)
-    print(("\n" if tty else "") + f"{'interrupted' if interrupted else 'ended'}: {stats.frames} frames "
+    out = run_live(source, cfg, intrinsics, db=args.db, set_name=args.set or cfg.set or "live",
+                   record_dir=record_dir, realtime=args.realtime, reconnects=args.reconnects,
+                   command=" ".join(sys.argv[1:]) or "live", on_run=announce, on_message=say,
+                   on_status=status if tty else None)
+    stats, final = out.stats, out.analysis
+    print(("\n" if tty else "") + f"{'interrupted' if out.interrupted else 'ended'}: {stats.frames} frames "
           f"received, {stats.dropped} dropped by a busy analysis, {stats.reconnects} reconnect(s)")
     for p in stats.segments:
         print(f"  recording: {p}")
@@ -381,7 +349,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         raise StationError(stats.error)
     if stats.error:
         print(f"WARNING: {stats.error}; the runs measured before are kept", file=sys.stderr)
-    return 0 if final is not None or interrupted else EXIT_BAD_INPUT
+    return 0 if final is not None or out.interrupted else EXIT_BAD_INPUT
 
 
 def cmd_report(args: argparse.Namespace) -> int:

@@ -18,6 +18,7 @@ import enum
 import queue
 import threading
 import time
+import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,15 +28,18 @@ import av
 import numpy as np
 from numpy.typing import NDArray
 
+from station import __version__
 from station.analyze import VideoAnalysis, to_track
 from station.calib.survey import SurveyResult
-from station.config import StationConfig
+from station.config import StationConfig, snapshot
 from station.detect import MarkerDetector
 from station.errors import InputFileError, StationError
 from station.geometry.camera import Intrinsics
+from station.io.runlog import RunLog, file_sha256
 from station.io.video import luma
 from station.measure import RunResult, measure_run
 from station.pipeline import SURVEY_FRAMES, floor_detections, solve_floor
+from station.results import db_rows, video_record
 from station.segment import Motion, extract_motions
 from station.track import MarkerTracker, Observation
 
@@ -294,3 +298,57 @@ class LiveAnalysis:
             return None
         runs = self._segment(final=True)
         return VideoAnalysis(path, set_name, self.survey, self.observations, self._motions, runs, error)
+
+
+@dataclass(frozen=True)
+class LiveOutcome:
+    analysis: VideoAnalysis | None     # None when no frame was analysed
+    stats: CaptureStats
+    interrupted: bool
+
+
+def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: Path, set_name: str,
+             record_dir: Path | None, realtime: bool, reconnects: int, command: str,
+             on_run: Callable[[int, RunResult], None], on_message: Callable[[str], None],
+             on_status: Callable[[LiveState, CaptureStats], None] | None = None) -> LiveOutcome:
+    """One live session into the run log ``db``: every run is stored the moment it is reported,
+    under a provisional key, and at the end the whole session under the recording's hash."""
+    provisional = f"live:{uuid.uuid4()}"
+    with RunLog(db) as log:
+        config_id = log.add_config(snapshot(cfg))
+        session = log.start_session(command, config_id, __version__)
+
+    def store(result: VideoAnalysis, key: str, replaces: str | None = None) -> None:
+        rows, rejected = db_rows(result)
+        with RunLog(db) as log:
+            if replaces is not None:
+                log.delete_video(replaces)
+            log.store_video(video_record(result, key), rows, rejected, session_id=session,
+                            config_id=config_id)
+
+    def reported(i: int, run: RunResult) -> None:
+        on_run(i, run)
+        partial = analysis.so_far(Path(source.url), set_name)
+        if partial is not None:
+            store(partial, provisional)
+
+    capture = Capture(source, record_dir, realtime=realtime, reconnects=reconnects, on_message=on_message)
+    analysis = LiveAnalysis(cfg, intrinsics, on_run=reported)
+    capture.start()
+    last_status, interrupted = -1.0, False
+    try:
+        while (frame := capture.frames.get()) is not None:
+            analysis.add(frame)
+            if on_status is not None and frame.t_s - last_status >= 0.5:
+                last_status = frame.t_s
+                on_status(analysis.state, capture.stats)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        capture.stop()
+        capture.join(timeout=10.0)
+    recording = capture.stats.segments[0] if capture.stats.segments else None
+    final = analysis.finish(recording or Path(source.url), set_name, capture.stats.error)
+    if final is not None:
+        store(final, file_sha256(recording) if recording is not None else provisional, replaces=provisional)
+    return LiveOutcome(final, capture.stats, interrupted)
