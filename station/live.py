@@ -80,7 +80,6 @@ class CaptureStats:
     reconnects: int = 0
     segments: list[Path] = field(default_factory=list)
     error: str | None = None
-    ended: bool = False
 
 
 class Capture(threading.Thread):
@@ -139,7 +138,6 @@ class Capture(threading.Thread):
                 offset_s = last_t + 1.0 / 30.0
                 time.sleep(self.retry_s)
         finally:
-            self.stats.ended = True
             while True:   # the end mark is always delivered (the consumer blocks on it), if need be
                 try:      # in place of the oldest frame
                     self.frames.put_nowait(None)
