@@ -219,12 +219,14 @@ def applied_calibration(sc: SetCalibration, date: dt.date | None = None) -> Appl
     if applied is not None:   # calibrating an after set: the robot needs the totals
         c_l, c_r = applied.c_left * c_l, applied.c_right * c_r
     day = (date or dt.datetime.now(dt.UTC).date()).isoformat()
+    # Six decimals, as a person types them into firmware: 1e-6 of 1.5 m is 1.5 um.
+    c_l, c_r = round(c_l, 6), round(c_r, 6)
     if sc.straight is not None:
-        return AppliedCalibration(sc.set_runs.label, day, c_l, c_r, Method.SEED, sc.straight.f_lat.value,
-                                  sc.straight.f_lon.value)
+        return AppliedCalibration(sc.set_runs.label, day, c_l, c_r, Method.SEED,
+                                  round(sc.straight.f_lat.value, 6), round(sc.straight.f_lon.value, 6))
     assert sc.umbmark is not None
     return AppliedCalibration(sc.set_runs.label, day, c_l, c_r, Method.UMBMARK,
-                              wheel_separation_mm=sc.umbmark.wheel_separation_mm)
+                              wheel_separation_mm=round(sc.umbmark.wheel_separation_mm, 3))
 
 
 def compare_sets(db: Path, before: str, after: str, *, store: bool = True) -> SetComparison:
