@@ -90,9 +90,12 @@ def plan(archive: Path, config: Path | None, find_config: Callable[[Path, Path |
         videos = [(v, "") for v in find_videos(archive)]
         root = archive
     items = []
+    configs: dict[Path, StationConfig] = {}   # each station.toml read once, however many videos
     for video, logged_set in videos:
         cfg_path = find_config(video, config).resolve()
-        cfg = load_config(cfg_path)
+        if cfg_path not in configs:
+            configs[cfg_path] = load_config(cfg_path)
+        cfg = configs[cfg_path]
         name = logged_set or set_name_for(video, root if root is not None else video.parent, cfg)
         items.append(BatchItem(video.resolve(), file_sha256(video), cfg_path, name))
     return items, problems, db

@@ -20,7 +20,6 @@ import numpy as np
 import pandas as pd
 
 from station import __version__
-from station.calibrator import Estimate
 from station.io.runlog import RunLog
 from station.sets import (
     SetCalibration,
@@ -30,6 +29,7 @@ from station.sets import (
     compare_sets,
     comparison_json,
 )  # fmt: skip
+from station.summaries import estimate_text
 
 COLOURS = {"before": "#c0392b", "after": "#1f5fa8"}
 
@@ -78,6 +78,12 @@ def _pyplot() -> Any:
     return plt
 
 
+def _plotted(sr: Any) -> np.ndarray:
+    """Stop points relative to the commanded end point: along the path (-x_e), and to its left."""
+    x_e, y_e = sr.errors()
+    return np.column_stack([-x_e, y_e])
+
+
 def _stop_points(sets: list[tuple[str, Any]], cmp: SetComparison | None, path: Path) -> Path:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7.5, 6.0), dpi=120)
@@ -86,9 +92,7 @@ def _stop_points(sets: list[tuple[str, Any]], cmp: SetComparison | None, path: P
     ax.plot(0, 0, marker="+", ms=16, mew=2, color="k", ls="none", label="commanded end point")
     for tag, sr in sets:
         colour = COLOURS["before" if tag == "BF" else "after"]
-        x_e, y_e = sr.errors()
-        # In the run frame relative to the commanded end point: along the path, and to its left.
-        pts = np.column_stack([-x_e, y_e])
+        pts = _plotted(sr)
         marker = "o" if tag == "BF" else "s"
         ax.plot(pts[:, 0], pts[:, 1], marker, color=colour, ms=7, mfc="none", mew=1.6,
                 label=f"{tag}: set {sr.label!r}, {len(pts)} runs")
@@ -123,8 +127,7 @@ def _stop_points(sets: list[tuple[str, Any]], cmp: SetComparison | None, path: P
 
 def _zoom(ax: Any, before: Any, after: Any) -> None:
     """An inset on the after set when it is too small to read at the before set's scale."""
-    x_e, y_e = after.errors()
-    pts = np.column_stack([-x_e, y_e])
+    pts = _plotted(after)
     extent = float(np.max(np.abs(pts))) if len(pts) else 0.0
     scale = float(np.max(np.hypot(*before.errors()))) if before.runs else 0.0
     if extent == 0.0 or extent > scale / 8:
@@ -217,10 +220,6 @@ def _comparison_table(cmp: SetComparison) -> pd.DataFrame:
     ])  # fmt: skip
 
 
-def _ci(est: Estimate) -> str:
-    return f"{est.value:.5f} (95 % {est.ci95[0]:.5f} to {est.ci95[1]:.5f})"
-
-
 def _img(path: Path, alt: str) -> str:
     data = base64.b64encode(path.read_bytes()).decode("ascii")
     return f'<figure><img src="data:image/png;base64,{data}" alt="{html.escape(alt)}"><figcaption>' \
@@ -246,7 +245,7 @@ def _html(cal: SetCalibration, cmp: SetComparison | None, figures: list[Path],
     summary = []
     if cal.straight is not None:
         s = cal.straight
-        summary.append(f"<b>F_lat</b> {_ci(s.f_lat)}, <b>F_lon</b> {_ci(s.f_lon)}; "
+        summary.append(f"<b>F_lat</b> {estimate_text(s.f_lat)}, <b>F_lon</b> {estimate_text(s.f_lon)}; "
                        f"wheel multipliers c_L {s.c_left.value:.5f}, c_R {s.c_right.value:.5f}")
     if cal.umbmark is not None:
         u = cal.umbmark

@@ -9,7 +9,8 @@ from station.calibrator import Estimate
 from station.sets import SetCalibration, SetComparison
 
 
-def _est(e: Estimate, digits: int = 5) -> str:
+def estimate_text(e: Estimate, digits: int = 5) -> str:
+    """A value with its bootstrap 95 % interval."""
     return f"{e.value:.{digits}f} (95 % {e.ci95[0]:.{digits}f} to {e.ci95[1]:.{digits}f})"
 
 
@@ -25,8 +26,8 @@ def calibration_lines(sc: SetCalibration) -> list[str]:
             f"  lambda {math.degrees(lam.value):+.4f} deg from the {c.lambda_used.value} "
             f"(heading {math.degrees(h.value):+.4f} +- {math.degrees(h.std_error):.4f}, "
             f"chord {math.degrees(ch.value):+.4f} +- {math.degrees(ch.std_error):.4f})",
-            f"  F_lat {_est(c.f_lat)}   F_lon {_est(c.f_lon)}",
-            f"  wheel command multipliers: c_L {_est(c.c_left)}   c_R {_est(c.c_right)}",
+            f"  F_lat {estimate_text(c.f_lat)}   F_lon {estimate_text(c.f_lon)}",
+            f"  wheel command multipliers: c_L {estimate_text(c.c_left)}   c_R {estimate_text(c.c_right)}",
             f"  corrected wheel diameters: left {c.wheel_diameter_left_mm:.3f} mm, "
             f"right {c.wheel_diameter_right_mm:.3f} mm",
         ]
