@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from station.analyze import analyze_video, track_video
-from station.config import load_config
-from station.geometry.camera import Intrinsics
+from station.app.analyze import analyze_video, track_video
+from station.app.survey import survey
+from station.core.camera import Intrinsics
+from station.io.config import load_config
 from station.io.video import VideoReader
-from station.pipeline import survey
 from station.synth.render import load_rendered, render_scene
 from station.synth.scene import CameraSpec, ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
 

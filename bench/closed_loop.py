@@ -19,9 +19,10 @@ from analysis import CACHE
 from helpers import truth_calibration
 
 from station.cli import main
+from station.core.measure import RunKind
 from station.io.records import to_plain
 from station.io.tomlio import dump_toml
-from station.synth.scene import ImagingSpec, ProtocolSpec, RobotSpec, RunKind, SceneSpec
+from station.synth.scene import ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
 
 
 def _cli(*args: str) -> str:

@@ -28,14 +28,13 @@ import batch
 import closed_loop
 from helpers import measured_poses
 
-from station.calib.lens import calibrate_from_frames
-from station.calib.survey import solve_survey
-from station.config import CornerRefinement, FloorMarkerConfig, load_config, marker_corners_xy
-from station.detect import MarkerDetector
-from station.geometry.camera import Intrinsics, plane_mapping_error
+from station.app.lens import calibrate_camera
+from station.app.survey import survey
+from station.core.camera import Intrinsics, plane_mapping_error
+from station.core.marker import marker_corners_xy
+from station.io.config import FloorMarkerConfig, load_config
+from station.io.targetfile import load_board
 from station.io.video import VideoReader
-from station.pipeline import calibrate_camera, survey
-from station.refine import refine_marker_corners
 from station.synth.raycast import Background, RayGrid
 from station.synth.render import (
     board_keyframes,
@@ -45,7 +44,11 @@ from station.synth.render import (
     true_camera,
 )
 from station.synth.scene import CalibrationClipSpec, SceneSpec, load_scene
-from station.targets import CharucoSpec, load_board
+from station.vision.detect import CornerRefinement, MarkerDetector
+from station.vision.lens import calibrate_from_frames
+from station.vision.refine import refine_marker_corners
+from station.vision.survey import solve_survey
+from station.vision.targets import CharucoSpec
 
 REAL = ROOT.parent / "shared" / "real_data" / "opencv_contrib_aruco"
 

@@ -9,18 +9,17 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from station.calibrator import StraightCalibration, calibrate_straight
-from station.config import CornerRefinement
-from station.detect import MarkerDetector
-from station.geometry.camera import Camera
-from station.geometry.marker import marker_on_plane, robot_pose_from_marker
+from station.core.calibrator import StraightCalibration, calibrate_straight
+from station.core.camera import Camera
+from station.core.marker import marker_on_plane, robot_pose_from_marker
+from station.core.measure import RunKind, measure_run
+from station.core.segment import RestPose
 from station.io.runlog import RunLog, VideoRecord
 from station.io.video import VideoReader
-from station.measure import measure_run
-from station.refine import refine_marker_corners
-from station.segment import RestPose
 from station.synth.render import load_rendered
-from station.synth.scene import RobotSpec, RunKind
+from station.synth.scene import RobotSpec
+from station.vision.detect import CornerRefinement, MarkerDetector
+from station.vision.refine import refine_marker_corners
 
 
 def true_camera(out_dir: Path) -> Camera:

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from station.analyze import VideoAnalysis, analyze_video
+from station.app.analyze import VideoAnalysis, analyze_video
 from station.cli import main
-from station.config import load_config
+from station.io.config import load_config
 from station.io.video import VideoReader, VideoWriter
 from station.synth.render import RenderedScene
 
@@ -121,8 +121,9 @@ def test_run_log_from_a_newer_station(tmp_path: Path, scene: RenderedScene,
 def test_a_umbmark_square_is_one_run_with_its_return_error(tmp_path: Path) -> None:
     from dataclasses import replace
 
+    from station.core.measure import RunKind
     from station.synth.render import render_scene
-    from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RunKind, SceneSpec
+    from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, SceneSpec
 
     spec = replace(SceneSpec(name="square"), imaging=replace(ImagingSpec(), fps=15.0, blur_subframes=1),
                    protocol=replace(ProtocolSpec(), kind=RunKind.SQUARE_CCW, length_mm=400.0, runs=1,

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from station.batch import plan, run_batch
-from station.cli import find_config, main
+from station.app.batch import plan, run_batch
+from station.cli import main
 from station.io.video import VideoReader, VideoWriter
 from station.synth.render import RenderedScene
 
@@ -65,8 +65,8 @@ def test_a_new_lens_is_applied_from_the_cache(archive: Path, scene: RenderedScen
 
 
 def test_a_killed_batch_resumes_and_counts_nothing_twice(archive: Path) -> None:
-    items, problems, db = plan(archive, None, find_config, None)
-    assert problems == [] and len(items) == 2
+    items, db = plan(archive)
+    assert items.problems == () and len(items.videos) == 2
     calls = []
 
     def die_after_one(done: int, total: int) -> None:

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from station.calibrator import LambdaSource, calibrate_straight, multipliers, umbmark
-from station.compare import improvement_index
+from station.core.calibrator import LambdaSource, calibrate_straight, multipliers, umbmark
+from station.core.compare import improvement_index
 from station.synth.kinematics import (
     Motion,
     Straight,

@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from station.geometry.camera import Camera, Intrinsics, Pose, rodrigues, rotation_to_rvec, wrap_angle
+from station.core.camera import Camera, Intrinsics, Pose, rodrigues, rotation_to_rvec, wrap_angle
 
 WIDE = Intrinsics(1280, 720, 900.0, 905.0, 645.3, 355.2, (-0.32, 0.12, 0.001, -0.0005, -0.02))
 

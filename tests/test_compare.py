@@ -10,7 +10,7 @@ import pytest
 from helpers import ROBOT, store_set
 
 from station.cli import main
-from station.compare import compare, improvement_index
+from station.core.compare import compare, improvement_index
 from station.io.runlog import RunLog
 
 
@@ -51,7 +51,7 @@ def test_calibrate_then_compare_through_the_cli(tmp_path: Path, capsys: pytest.C
     text = (tmp_path / "applied.toml").read_text()
     assert "[applied_calibration]" in text and 'from_set = "before"' in text
     capsys.readouterr()
-    from station.config import load_applied_calibration
+    from station.io.config import load_applied_calibration
 
     applied = load_applied_calibration(tmp_path / "applied.toml")
     store_set(db, "after", AFTER, applied={

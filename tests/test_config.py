@@ -5,9 +5,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from station.config import CornerRefinement, load_config, marker_corners_xy, snapshot
+from station.core.marker import marker_corners_xy
+from station.core.measure import RunKind
 from station.errors import ConfigError, InputFileError
-from station.synth.scene import RunKind, load_scene
+from station.io.config import load_config, snapshot
+from station.synth.scene import load_scene
+from station.vision.detect import CornerRefinement
 
 GOOD = """
 camera_file = "camera.toml"

@@ -7,12 +7,13 @@ import numpy as np
 import pytest
 from helpers import true_camera
 
-from station.calib.lens import CharucoFinder, calibrate_from_frames
+from station.app.lens import calibrate_camera
 from station.errors import CalibrationError
-from station.frames import iter_source
-from station.pipeline import calibrate_camera
+from station.io.frames import iter_source
+from station.io.targetfile import load_board
 from station.synth.render import RenderedScene
-from station.targets import CharucoSpec, load_board
+from station.vision.lens import CharucoFinder, calibrate_from_frames
+from station.vision.targets import CharucoSpec
 
 TUTORIAL_BOARD = CharucoSpec(5, 7, 40.0, 20.0, "DICT_6X6_250")
 

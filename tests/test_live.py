@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from station.cli import main
-from station.live import Capture, Source
+from station.io.stream import Capture, Source
 from station.synth.render import RenderedScene
 
 

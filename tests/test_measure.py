@@ -4,9 +4,8 @@ import math
 
 import pytest
 
-from station.measure import measure_run
-from station.segment import RestPose
-from station.synth.scene import RunKind
+from station.core.measure import RunKind, measure_run
+from station.core.segment import RestPose
 
 
 def _pose(x: float, y: float, heading_deg: float, sigma: float = 0.1) -> RestPose:

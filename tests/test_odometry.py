@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from station.core.odometry import EncoderLog, dead_reckon, odometry_run
+from station.core.segment import RestPose
 from station.errors import InputFileError
 from station.io.encoders import AngleUnit, read_encoder_log
-from station.odometry import EncoderLog, dead_reckon, odometry_run
-from station.segment import RestPose
 from station.synth.kinematics import WheelGeometry, drive
 
 

@@ -2,13 +2,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from station.config import CornerRefinement, marker_corners_xy
-from station.detect import MarkerDetector
-from station.geometry.camera import Camera
-from station.refine import refine_marker_corners
+from station.core.camera import Camera
+from station.core.marker import marker_corners_xy
 from station.synth.raycast import Background, RayGrid
 from station.synth.render import true_camera
 from station.synth.scene import SceneSpec
+from station.vision.detect import CornerRefinement, MarkerDetector
+from station.vision.refine import refine_marker_corners
 
 
 def test_edge_refinement_beats_opencv_on_a_wide_lens() -> None:

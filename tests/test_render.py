@@ -9,13 +9,14 @@ import pandas as pd
 import pytest
 from helpers import measured_poses, true_camera
 
-from station.config import CornerRefinement, load_config, marker_corners_xy
-from station.detect import MarkerDetector
+from station.core.marker import marker_corners_xy
+from station.io.config import load_config
 from station.io.video import VideoReader, probe
-from station.refine import refine_marker_corners
 from station.synth.raycast import INK, PAPER, Background, RayGrid
 from station.synth.render import RenderedScene
 from station.synth.scene import SceneSpec
+from station.vision.detect import CornerRefinement, MarkerDetector
+from station.vision.refine import refine_marker_corners
 
 
 @pytest.fixture(scope="module")

@@ -11,8 +11,8 @@ import pandas as pd
 import pytest
 from helpers import store_set
 
+from station.app.report import COLOURS
 from station.cli import main
-from station.report import COLOURS
 
 BEFORE = [(9.0, 44.0), (10.5, 46.0), (10.0, 43.5), (9.5, 45.5), (11.0, 44.8)]
 AFTER = [(1.0, -2.0), (-0.5, 1.5), (0.8, 2.2), (-1.2, -0.4), (0.3, 0.9)]

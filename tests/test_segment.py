@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from station.segment import SegmentParams, Track, extract_motions
+from station.core.segment import SegmentParams, Track, extract_motions
 
 NOISE_MM = 0.05
 

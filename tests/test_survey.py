@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 from helpers import true_camera
 
-from station.calib.survey import solve_survey
-from station.config import FloorMarkerConfig, load_config
+from station.app.lens import calibrate_camera
+from station.app.survey import survey
+from station.core.camera import plane_mapping_error
 from station.errors import SurveyError
-from station.geometry.camera import plane_mapping_error
-from station.pipeline import calibrate_camera, survey
+from station.io.config import FloorMarkerConfig, load_config
+from station.io.targetfile import load_board
 from station.synth.render import RenderedScene
-from station.targets import load_board
+from station.vision.survey import solve_survey
 
 
 def test_true_lens_maps_the_marker_plane_within_half_a_millimetre(scene: RenderedScene) -> None:

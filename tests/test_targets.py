@@ -6,10 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
-from station.calib.lens import CharucoFinder
+from station.app.sheets import render_sheets
 from station.errors import ConfigError
-from station.sheets import render_sheets
-from station.targets import CharucoSpec, MarkerSet, get_dictionary, load_board, load_target, marker_cells
+from station.io.targetfile import load_board, load_target
+from station.vision.lens import CharucoFinder
+from station.vision.targets import CharucoSpec, MarkerSet, get_dictionary, marker_cells
 
 TARGETS = Path(__file__).resolve().parents[1] / "calibration_targets"
 

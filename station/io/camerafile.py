@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
+from station.core.camera import Intrinsics, Pose
 from station.errors import ConfigError
-from station.geometry.camera import Intrinsics, Pose
 from station.io.tomlio import Table, dump_toml, load_toml
 
 

@@ -3,26 +3,21 @@
 What is kept is what the image alone decides: for every frame its time and the robot
 marker's refined corners in pixels (or why there are none), and the floor markers' refined
 corners in the frames the survey uses. A new lens, floor survey, marker offset or segmentation
-threshold is then applied to these without decoding. The key is the video's content hash and
-the settings that change what is detected (marker dictionary, id, size and quiet zone, corner
-refinement, tracker speed limit, floor markers, the station's version). A new lens re-maps the
-cached corners; it does not refit their edges, which moves a corner by far less than its noise.
+threshold is then applied to these without decoding (the file's key, what decides whether a
+cache still holds: :func:`station.app.steps.cache_file`). A new lens re-maps the cached
+corners; it does not refit their edges, which moves a corner by far less than its noise.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from station import __version__
-from station.config import StationConfig
-from station.track import Miss, Observation
+from station.vision.track import Miss, Observation
 
 FORMAT = 1
 
@@ -36,18 +31,6 @@ class CachedDetections:
     floor: list[dict[int, NDArray[np.float64]]]  # per survey frame: marker id -> (4, 2) pixels
     decode_error: str | None
     size_px: tuple[int, int]                     # the video's width and height
-
-
-def cache_key(video_sha256: str, cfg: StationConfig, survey_frames: int) -> str:
-    rm, f = cfg.robot_marker, cfg.floor
-    settings: dict[str, Any] = {
-        "format": FORMAT, "station": __version__, "video": video_sha256, "survey_frames": survey_frames,
-        "marker": [rm.dictionary, rm.id, rm.size_mm, rm.quiet_zone_mm],
-        "refinement": cfg.detector.corner_refinement.value,
-        "max_speed": cfg.analysis.max_drive_speed_mm_s,
-        "floor": [f.dictionary, sorted(m.id for m in f.markers)],
-    }
-    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:24]
 
 
 def save(path: Path, observations: list[Observation], floor: list[dict[int, NDArray[np.float64]]],

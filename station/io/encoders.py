@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from station.core.odometry import EncoderLog
 from station.errors import InputFileError
-from station.odometry import EncoderLog
 
 
 class AngleUnit(enum.Enum):

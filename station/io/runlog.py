@@ -12,12 +12,12 @@ from __future__ import annotations
 import hashlib
 import json
 import sqlite3
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, NotRequired, TypedDict, cast
 
 from station.errors import InputFileError
 
@@ -119,6 +119,45 @@ RUN_COLUMNS = ("idx", "kind", "t_start_s", "t_stop_s", "start_x_mm", "start_y_mm
 OPTIONAL_RUN_COLUMNS = ("theta_left_rad", "theta_right_rad", "odo_x_s_mm", "odo_y_s_mm", "odo_dtheta_rad")
 
 
+class RunRow(TypedDict):
+    """One run as the run log stores it: floor frame and run frame, mm and rad (see DESIGN §2)."""
+
+    idx: int
+    kind: str
+    t_start_s: float
+    t_stop_s: float
+    start_x_mm: float
+    start_y_mm: float
+    start_heading_rad: float
+    stop_x_mm: float
+    stop_y_mm: float
+    stop_heading_rad: float
+    x_s_mm: float
+    y_s_mm: float
+    x_e_mm: float
+    y_e_mm: float
+    radial_mm: float
+    dtheta_rad: float
+    chord_rad: float | None
+    turned_rad: float | None
+    sigma_mm: float
+    theta_left_rad: NotRequired[float | None]     # from an encoder log, when there is one
+    theta_right_rad: NotRequired[float | None]
+    odo_x_s_mm: NotRequired[float | None]
+    odo_y_s_mm: NotRequired[float | None]
+    odo_dtheta_rad: NotRequired[float | None]
+
+
+class StoredRun(RunRow):
+    """A run read back from the log, with the source it came from."""
+
+    id: int
+    video_id: int
+    video: str                       # the source's path
+    set_name: NotRequired[str]
+    config_id: NotRequired[int]
+
+
 def file_sha256(path: Path, *, chunk: int = 1 << 20) -> str:
     h = hashlib.sha256()
     with path.open("rb") as fh:
@@ -218,7 +257,7 @@ class RunLog:
                              "VALUES (?, ?, ?, ?)", (_now(), version, command, config_id))
         return int(cur.lastrowid or 0)
 
-    def store_video(self, video: VideoRecord, runs: list[Mapping[str, Any]],
+    def store_video(self, video: VideoRecord, runs: Sequence[RunRow],
                     rejected: list[tuple[float, float, str]], *, session_id: int, config_id: int) -> int:
         """Insert or replace a video's results, all in one transaction."""
         with self._tx() as db:
@@ -242,8 +281,8 @@ class RunLog:
             columns = RUN_COLUMNS + OPTIONAL_RUN_COLUMNS
             marks = ", ".join("?" for _ in columns)
             db.executemany(f"INSERT INTO runs (video_id, {', '.join(columns)}) VALUES (?, {marks})",
-                           [(vid, *(r[c] for c in RUN_COLUMNS), *(r.get(c) for c in OPTIONAL_RUN_COLUMNS))
-                            for r in runs])
+                           [(vid, *(_cells(r, RUN_COLUMNS, required=True)),
+                             *_cells(r, OPTIONAL_RUN_COLUMNS, required=False)) for r in runs])
             db.executemany("INSERT INTO rejected (video_id, t_start_s, t_stop_s, reason) VALUES (?,?,?,?)",
                            [(vid, *rej) for rej in rejected])
         return vid
@@ -253,21 +292,21 @@ class RunLog:
         with self._tx() as db:
             db.execute("DELETE FROM videos WHERE sha256 = ?", (sha256,))
 
-    def runs(self, set_name: str | None = None) -> list[dict[str, Any]]:
+    def runs(self, set_name: str | None = None) -> list[StoredRun]:
         sql = ("SELECT v.path AS video, v.set_name AS set_name, r.* FROM runs r "
                "JOIN videos v ON v.id = r.video_id"
                + (" WHERE v.set_name = ?" if set_name is not None else "") + " ORDER BY v.path, r.idx")
         cur = self._db.execute(sql, (set_name,) if set_name is not None else ())
         names = [d[0] for d in cur.description]
-        return [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
+        return [cast(StoredRun, dict(zip(names, row, strict=True))) for row in cur.fetchall()]
 
-    def set_runs(self, set_name: str) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    def set_runs(self, set_name: str) -> tuple[list[StoredRun], list[dict[str, Any]]]:
         """The runs of a set, and the distinct config snapshots that produced them."""
         cur = self._db.execute(
             "SELECT v.path AS video, v.config_id AS config_id, r.* FROM runs r "
             "JOIN videos v ON v.id = r.video_id WHERE v.set_name = ? ORDER BY v.path, r.idx", (set_name,))
         names = [d[0] for d in cur.description]
-        runs = [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
+        runs = [cast(StoredRun, dict(zip(names, row, strict=True))) for row in cur.fetchall()]
         ids = sorted({r["config_id"] for r in runs})
         sql = "SELECT snapshot FROM configs WHERE id = ?"
         configs = [json.loads(self._db.execute(sql, (i,)).fetchone()[0]) for i in ids]
@@ -328,11 +367,11 @@ class RunLog:
                                "ON c.id = v.config_id WHERE v.source = 'video' ORDER BY v.path")
         return [{"sha256": s, "path": p, "set_name": n, "config": json.loads(c)} for s, p, n, c in cur]
 
-    def runs_of(self, sha256: str) -> list[dict[str, Any]]:
+    def runs_of(self, sha256: str) -> list[StoredRun]:
         cur = self._db.execute("SELECT r.* FROM runs r JOIN videos v ON v.id = r.video_id WHERE v.sha256 = ? "
                                "ORDER BY r.idx", (sha256,))
         names = [d[0] for d in cur.description]
-        return [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
+        return [cast(StoredRun, dict(zip(names, row, strict=True))) for row in cur.fetchall()]
 
     def sets(self) -> list[str]:
         return [r[0] for r in self._db.execute("SELECT DISTINCT set_name FROM videos ORDER BY set_name")]
@@ -341,6 +380,10 @@ class RunLog:
         if table not in {"runs", "rejected", "videos", "sessions", "configs", "calibrations", "comparisons"}:
             raise ValueError(table)
         return int(self._db.execute(f"SELECT COUNT(*) FROM {table}").fetchone()[0])
+
+
+def _cells(row: Mapping[str, Any], columns: tuple[str, ...], *, required: bool) -> list[Any]:
+    return [row[c] if required else row.get(c) for c in columns]
 
 
 def _now() -> str:

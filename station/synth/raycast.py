@@ -17,10 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from station.geometry.camera import Camera
+from station.core.camera import Camera
 from station.synth.scene import FloorSpec, RobotSpec
 from station.synth.timeline import RobotState
-from station.targets import CharucoSpec, get_dictionary, marker_cells
+from station.vision.targets import CharucoSpec, get_dictionary, marker_cells
 
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]

@@ -26,17 +26,18 @@ import numpy as np
 import pandas as pd
 
 from station import __version__
+from station.core.camera import Camera, Intrinsics, Pose, rodrigues
 from station.errors import InputFileError
-from station.geometry.camera import Camera, Intrinsics, Pose, rodrigues
 from station.io.camerafile import intrinsics_to_dict, pose_to_dict, read_intrinsics, save_camera
 from station.io.records import to_plain
+from station.io.targetfile import load_board
 from station.io.tomlio import Table, dump_toml, load_toml
 from station.io.video import VideoWriter
 from station.synth.imaging import Sensor
 from station.synth.raycast import Background, BoardPainter, RayGrid, RobotPainter
 from station.synth.scene import SceneSpec
 from station.synth.timeline import Phase, SessionTrack, build_session
-from station.targets import CharucoSpec, load_board
+from station.vision.targets import CharucoSpec
 
 log = logging.getLogger(__name__)
 Progress = Callable[[int, int], None]
@@ -201,7 +202,7 @@ def board_keyframes(
 
 def _interp_pose(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray],
                  s: float) -> tuple[np.ndarray, np.ndarray]:
-    from station.geometry.camera import rotation_to_rvec
+    from station.core.camera import rotation_to_rvec
 
     rel = rotation_to_rvec(b[0] @ a[0].T)
     return rodrigues(s * rel) @ a[0], (1 - s) * a[1] + s * b[1]

@@ -7,11 +7,11 @@ by a robot whose wheels are about 1 % off nominal.
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from station.calibrator import AppliedCalibration
+from station.core.calibrator import AppliedCalibration
+from station.core.measure import RunKind
 from station.io.records import read_dataclass
 from station.io.tomlio import Table, load_toml
 
@@ -77,12 +77,6 @@ class RobotSpec:
     marker_yaw_deg: float = 0.0
     quiet_zone_mm: float = 12.0
     plate_level: float = 0.22             # top plate luminance (0..1); the quiet zone is white
-
-
-class RunKind(enum.Enum):
-    STRAIGHT = "straight"
-    SQUARE_CW = "square_cw"
-    SQUARE_CCW = "square_ccw"
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from station.calibrator import AppliedCalibration, Method
+from station.core.calibrator import AppliedCalibration, Method
+from station.core.measure import RunKind
 from station.synth.kinematics import (
     Motion,
     Straight,
@@ -22,7 +23,7 @@ from station.synth.kinematics import (
     drive,
     square_program,
 )  # fmt: skip
-from station.synth.scene import ProtocolSpec, RobotSpec, RunKind
+from station.synth.scene import ProtocolSpec, RobotSpec
 
 Array = NDArray[np.float64]
 DT_S = 1e-3

@@ -1,0 +1,185 @@
+"""``station analyze``: videos in, measured runs out.
+
+For each video: solve the camera's floor pose from its own first frames (a camera can be
+bumped between sessions), track the robot marker in every frame while another thread decodes
+ahead, extract runs and rejected motions, and measure each run. Nothing here prints.
+
+How a frame becomes a run: decoded grey frame -> :class:`~station.vision.track.MarkerTracker`
+(window search, edge refinement, mapping onto the marker's plane) -> an Observation ->
+the pose Track -> rest/motion segmentation (:mod:`station.core.segment`) -> Motions, judged
+run or not -> :func:`~station.core.measure.measure_run` for each run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Protocol
+
+from station.app.session import SessionPlan
+from station.app.steps import (
+    SURVEY_FRAMES,
+    check_frame_size,
+    encoder_log,
+    floor_detections,
+    runs_from_motions,
+    solve_floor,
+    track_of,
+    tracker_for,
+)
+from station.app.store import SessionWriter
+from station.core.camera import Intrinsics
+from station.core.measure import RunResult
+from station.core.segment import Motion, extract_motions
+from station.errors import StationError, VideoError
+from station.io import detcache
+from station.io.config import StationConfig
+from station.io.frames import iter_source
+from station.io.video import VideoReader, read_ahead
+from station.vision.survey import SurveyResult
+from station.vision.track import Miss, Observation, missing, observation_from_corners
+
+
+class Progress(Protocol):
+    """A progress display: told frames done out of a total, closed at the end."""
+
+    def __call__(self, done: int, total: int) -> None: ...
+
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True, eq=False)
+class VideoAnalysis:
+    path: Path
+    set_name: str
+    survey: SurveyResult
+    observations: list[Observation]
+    motions: list[Motion]
+    runs: list[RunResult]
+    decode_error: str | None
+    notes: tuple[str, ...] = ()   # what a user should know about this video's results
+
+    @property
+    def frames(self) -> int:
+        return len(self.observations)
+
+    @property
+    def frames_with_marker(self) -> int:
+        return sum(o.seen for o in self.observations)
+
+    @property
+    def rejected(self) -> list[Motion]:
+        return [m for m in self.motions if not m.is_run]
+
+
+def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_survey: SurveyResult, *,
+                progress: Progress | None = None) -> tuple[list[Observation], str | None]:
+    """Every frame's observation, and the decoder's error if the file stopped decoding early."""
+    tracker = tracker_for(cfg, camera_survey.camera)
+    obs: list[Observation] = []
+    with VideoReader(path) as reader:
+        check_frame_size(reader.width_px, reader.height_px, intrinsics, cfg.camera_path, str(path))
+        total = int(reader.fps * reader.duration_s) if reader.duration_s else 0
+        for f in read_ahead(reader):
+            obs.append(tracker.observe(f.index, f.t_s, f.gray))
+            if progress is not None and f.index % 30 == 0:
+                progress(f.index + 1, max(total, f.index + 1))
+        return obs, reader.error
+
+
+def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set_name: str,
+                  progress: Progress | None = None, camera_survey: SurveyResult | None = None,
+                  cache: Path | None = None) -> VideoAnalysis:
+    """Analyse one video; ``camera_survey``: its floor survey, if the caller solved it already.
+
+    ``cache``: a detection cache file (:mod:`station.io.detcache`); read when it is there,
+    written when not. Raises :class:`InputFileError` for a bad encoder log or a lens for another
+    image size, :class:`SurveyError` when the floor markers do not give the camera's pose, and
+    :class:`VideoError` when no frame decodes. A marker never seen is not an error: the analysis
+    has no runs, and ``frames_with_marker`` says why.
+    """
+    encoders = encoder_log(path, cfg)   # a bad log fails before the video is decoded
+    cached = detcache.load(cache) if cache is not None else None
+    if cached is not None:
+        check_frame_size(*cached.size_px, intrinsics, cfg.camera_path, str(path))
+        result = camera_survey or solve_floor(cfg, intrinsics, cached.floor, path)
+        obs, error = replay(cached, result, cfg), cached.decode_error
+    else:
+        # The floor markers are needed to solve the camera, or to be cached.
+        floor = [] if camera_survey is not None and cache is None else list(
+            floor_detections(iter_source(path, max_frames=SURVEY_FRAMES), cfg, intrinsics))
+        result = camera_survey or solve_floor(cfg, intrinsics, floor, path)
+        obs, error = track_video(path, cfg, intrinsics, result, progress=progress)
+        if cache is not None and obs:
+            detcache.save(cache, obs, floor, error, (intrinsics.width_px, intrinsics.height_px))
+    if not obs:
+        raise VideoError(path, error or "no frames could be decoded")
+    motions = extract_motions(track_of(obs, result, cfg), cfg.analysis)
+    runs, notes = runs_from_motions(motions, cfg, result, encoders)
+    return VideoAnalysis(path, set_name, result, obs, motions, runs, error, tuple(notes))
+
+
+def replay(cached: detcache.CachedDetections, camera_survey: SurveyResult,
+           cfg: StationConfig) -> list[Observation]:
+    """Observations from cached corners, mapped with this survey's camera."""
+    camera = camera_survey.camera
+    return [observation_from_corners(camera, cfg.robot_marker, int(f), float(t), c) if miss is Miss.NONE
+            else missing(int(f), float(t), miss)
+            for f, t, c, miss in zip(cached.frame, cached.t_s, cached.corners_px, cached.miss, strict=True)]
+
+
+@dataclass
+class SessionAnalysis:
+    """What ``station analyze`` measured in a folder; ``problems``: warnings for the user."""
+
+    analyses: list[VideoAnalysis] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def frames(self) -> int:
+        return sum(a.frames for a in self.analyses)
+
+    @property
+    def frames_with_marker(self) -> int:
+        return sum(a.frames_with_marker for a in self.analyses)
+
+
+def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
+                 progress_for: Callable[[str], Progress | None] = lambda _: None) -> SessionAnalysis:
+    """Analyse every video of ``plan`` into the run log ``db`` as one session.
+
+    A video that fails is a problem of the session when there are others (they still count);
+    a single video's failure is raised. Raises :class:`StationError` when the robot marker was
+    seen in none of the frames (after storing what was analysed).
+    """
+    writer = SessionWriter(db, plan.snapshots(), command)
+    out = SessionAnalysis()
+    for item in plan.videos:
+        cfg = plan.config_of(item)
+        bar = progress_for(item.video.name)
+        try:
+            result = analyze_video(item.video, cfg, plan.lens_of(item), set_name=item.set_name, progress=bar)
+        except StationError as err:
+            if len(plan.videos) == 1:
+                raise
+            out.problems.append(str(err))
+            continue
+        finally:
+            if bar is not None:
+                bar.close()
+        writer.store(result, config=item.config, key=item.sha256)
+        out.analyses.append(result)
+        out.problems.extend(f"{item.video}: {note}" for note in result.notes)
+        if result.decode_error:
+            out.problems.append(f"{item.video}: {result.decode_error}; the runs before that are kept")
+        if result.frames_with_marker == 0:
+            rm = cfg.robot_marker
+            out.problems.append(f"{item.video}: robot marker {rm.id} ({rm.dictionary}) not seen in any of "
+                                f"{result.frames} frames")
+    if out.frames and out.frames_with_marker == 0:
+        rm = next(iter(plan.configs.values())).robot_marker
+        raise StationError(f"robot marker {rm.id} ({rm.dictionary}, {rm.size_mm:g} mm) not seen in any of "
+                           f"{out.frames} frames of {len(plan.videos)} video(s): check [robot_marker] in "
+                           f"{', '.join(map(str, plan.configs))}")
+    return out

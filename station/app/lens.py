@@ -1,0 +1,34 @@
+"""``station calibrate-camera``: the lens from a ChArUco clip or a folder of photos."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from pathlib import Path
+
+from station import __version__
+from station.io.camerafile import save_camera
+from station.io.frames import is_video, iter_source
+from station.io.video import probe
+from station.vision.lens import LensCalibration, calibrate_from_frames
+from station.vision.targets import CharucoSpec
+
+CLIP_FRAMES = 600   # a long clip holds thousands of near-identical frames: look at about this many
+
+
+def calibrate_camera(source: Path, board: CharucoSpec, out: Path | None, *, max_views: int = 150,
+                     min_views: int = 4, min_coverage: float = 0.3) -> LensCalibration:
+    """Calibrate the lens from a video or a folder of images; write the camera file ``out`` if given.
+
+    Raises :class:`CalibrationError` when the views are too few, cover too little of the image,
+    or do not pin the focal length down; :class:`InputFileError` for an unreadable source.
+    """
+    video = source.is_file() and is_video(source)
+    stride = max(1, (probe(source).frames or 0) // CLIP_FRAMES) if video else 1
+    frames = iter_source(source, stride=stride)
+    cal = calibrate_from_frames(frames, board, consecutive=video and stride <= 2, max_views=max_views,
+                                min_views=min_views, min_coverage=min_coverage, source=str(source))
+    if out is not None:
+        report = {"source": str(source), "board": board.name, "station_version": __version__,
+                  "date": datetime.now(UTC).isoformat(timespec="seconds"), **cal.report()}
+        save_camera(out, cal.intrinsics, report)
+    return cal

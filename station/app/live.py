@@ -1,0 +1,168 @@
+"""``station live``: the analyze pipeline on a camera, a network stream, or a file played in real time.
+
+Frames come from :class:`station.io.stream.Capture`, which never waits for the analysis (a
+busy analysis drops frames, counted, never falls behind in time). The analysis side tracks
+every frame it gets, re-segments the track twice a second and reports each run once its stop
+rest is long enough to average; the run log always holds the runs so far, and at the end the
+whole track is segmented once more, exactly as ``station analyze`` would.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from station.app.analyze import VideoAnalysis
+from station.app.steps import (
+    SURVEY_FRAMES,
+    check_frame_size,
+    floor_detections,
+    runs_from_motions,
+    solve_floor,
+    track_of,
+    tracker_for,
+)
+from station.app.store import SessionWriter
+from station.core.camera import Intrinsics
+from station.core.measure import RunResult
+from station.core.segment import Motion, extract_motions
+from station.io.config import StationConfig, snapshot
+from station.io.runlog import file_sha256
+from station.io.stream import Capture, CaptureStats, Frame, Source
+from station.vision.survey import SurveyResult
+from station.vision.track import MarkerTracker, Observation
+
+
+@dataclass
+class LiveState:
+    t_s: float = 0.0
+    seen: bool = False
+    moving: bool = False
+    runs: list[RunResult] = field(default_factory=list)
+
+
+class LiveAnalysis:
+    """Frames in, runs out as they end. ``on_run`` is called once per run, when it is reported."""
+
+    def __init__(self, cfg: StationConfig, intrinsics: Intrinsics, *, announce_rest_s: float = 1.5,
+                 on_run: Callable[[int, RunResult], None] = lambda i, r: None) -> None:
+        self.cfg, self.intrinsics = cfg, intrinsics
+        self.announce_rest_s = max(announce_rest_s, cfg.analysis.min_rest_s + cfg.analysis.settle_s)
+        self.on_run = on_run
+        self.survey: SurveyResult | None = None
+        self.tracker: MarkerTracker | None = None
+        self.observations: list[Observation] = []
+        self.state = LiveState()
+        self._pending: list[Frame] = []
+        self._last_segment_t = -1e9
+        self._announced = 0
+        self._motions: list[Motion] = []
+
+    def add(self, frame: Frame) -> None:
+        check_frame_size(frame.gray.shape[1], frame.gray.shape[0], self.intrinsics, self.cfg.camera_path,
+                         "the stream")
+        if self.tracker is None:
+            self._pending.append(frame)
+            if len(self._pending) < SURVEY_FRAMES:
+                return
+            self._start()
+            return
+        self._observe(frame)
+
+    def _start(self) -> None:
+        frames = [(f"live frame at {f.t_s:.2f} s", f.gray) for f in self._pending]
+        self.survey = solve_floor(self.cfg, self.intrinsics, floor_detections(iter(frames), self.cfg,
+                                                                               self.intrinsics), Path("live"))
+        self.tracker = tracker_for(self.cfg, self.survey.camera)
+        pending, self._pending = self._pending, []
+        for f in pending:
+            self._observe(f)
+
+    def _observe(self, frame: Frame) -> None:
+        assert self.tracker is not None
+        o = self.tracker.observe(len(self.observations), frame.t_s, frame.gray)
+        self.observations.append(o)
+        self.state.t_s, self.state.seen = frame.t_s, o.seen
+        if frame.t_s - self._last_segment_t >= 0.5:
+            self._last_segment_t = frame.t_s
+            self._segment(final=False)
+
+    def _segment(self, *, final: bool) -> list[RunResult]:
+        if self.survey is None or len(self.observations) < 3:
+            return []
+        motions = extract_motions(track_of(self.observations, self.survey, self.cfg), self.cfg.analysis)
+        # A run is reported once its stop pose has been averaged over long enough.
+        settled = None if final else self.observations[-1].t_s - self.announce_rest_s
+        runs, _ = runs_from_motions(motions, self.cfg, self.survey, settled_by_s=settled)
+        self.state.moving = bool(motions) and motions[-1].stop is None
+        self.state.runs = runs
+        while self._announced < len(runs):
+            self.on_run(self._announced, runs[self._announced])
+            self._announced += 1
+        self._motions = motions
+        return runs
+
+    def so_far(self, path: Path, set_name: str) -> VideoAnalysis | None:
+        """The runs reported so far, without segmenting again."""
+        if self.survey is None:
+            return None
+        return VideoAnalysis(path, set_name, self.survey, self.observations, self._motions, self.state.runs,
+                             None)
+
+    def finish(self, path: Path, set_name: str, error: str | None) -> VideoAnalysis | None:
+        """The whole track segmented once more, as station analyze does; None if nothing was seen."""
+        if self.tracker is None and self._pending:
+            self._start()
+        if self.survey is None:
+            return None
+        runs = self._segment(final=True)
+        return VideoAnalysis(path, set_name, self.survey, self.observations, self._motions, runs, error)
+
+
+@dataclass(frozen=True)
+class LiveOutcome:
+    analysis: VideoAnalysis | None     # None when no frame was analysed
+    stats: CaptureStats
+    interrupted: bool
+
+
+def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: Path, set_name: str,
+             record_dir: Path | None, realtime: bool, reconnects: int, command: str,
+             on_run: Callable[[int, RunResult], None], on_message: Callable[[str], None],
+             on_status: Callable[[LiveState, CaptureStats], None] | None = None) -> LiveOutcome:
+    """One live session into the run log ``db``: every run is stored the moment it is reported,
+    under a provisional key, and at the end the whole session under the recording's hash."""
+    provisional = f"live:{uuid.uuid4()}"
+    writer = SessionWriter(db, {cfg.path: snapshot(cfg)}, command)
+
+    def store(result: VideoAnalysis, key: str, replaces: str | None = None) -> None:
+        writer.store(result, config=cfg.path, key=key, replaces=replaces)
+
+    def reported(i: int, run: RunResult) -> None:
+        on_run(i, run)
+        partial = analysis.so_far(Path(source.url), set_name)
+        if partial is not None:
+            store(partial, provisional)
+
+    capture = Capture(source, record_dir, realtime=realtime, reconnects=reconnects, on_message=on_message)
+    analysis = LiveAnalysis(cfg, intrinsics, on_run=reported)
+    capture.start()
+    last_status, interrupted = -1.0, False
+    try:
+        while (frame := capture.frames.get()) is not None:
+            analysis.add(frame)
+            if on_status is not None and frame.t_s - last_status >= 0.5:
+                last_status = frame.t_s
+                on_status(analysis.state, capture.stats)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        capture.stop()
+        capture.join(timeout=10.0)
+    recording = capture.stats.segments[0] if capture.stats.segments else None
+    final = analysis.finish(recording or Path(source.url), set_name, capture.stats.error)
+    if final is not None:
+        store(final, file_sha256(recording) if recording is not None else provisional, replaces=provisional)
+    return LiveOutcome(final, capture.stats, interrupted)

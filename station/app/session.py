@@ -1,0 +1,117 @@
+"""What a command is about to measure: the videos, each with its config, lens and set.
+
+``analyze`` and ``batch`` share one plan. Every station.toml and camera file is read and
+checked once, before any video is decoded, so a typo fails in a second instead of after an
+hour of decoding; each video is measured with the station.toml nearest to it (``before/`` and
+``after/`` differ in what the robot ran with).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from station.core.camera import Intrinsics
+from station.errors import InputFileError
+from station.io.camerafile import load_camera
+from station.io.config import StationConfig, find_config, load_config, snapshot
+from station.io.runlog import RunLog, file_sha256
+from station.io.video import VIDEO_SUFFIXES
+
+
+@dataclass(frozen=True)
+class VideoPlan:
+    video: Path       # absolute
+    sha256: str       # the video's content: its key in the run log
+    config: Path      # the station.toml it is measured with (absolute)
+    set_name: str
+
+
+@dataclass(frozen=True)
+class SessionPlan:
+    """The videos to measure; ``problems``: (video, why) for entries that cannot be measured."""
+
+    videos: tuple[VideoPlan, ...]
+    configs: Mapping[Path, StationConfig]
+    lenses: Mapping[Path, Intrinsics]          # by config: its camera file, or the one given
+    lens_files: Mapping[Path, Path]
+    problems: tuple[tuple[str, str], ...] = ()
+
+    def config_of(self, v: VideoPlan) -> StationConfig:
+        return self.configs[v.config]
+
+    def lens_of(self, v: VideoPlan) -> Intrinsics:
+        return self.lenses[v.config]
+
+    def snapshots(self) -> dict[Path, dict[str, Any]]:
+        return {p: snapshot(c) for p, c in self.configs.items()}
+
+
+def find_videos(path: Path) -> list[Path]:
+    """A video, or every video below a folder (recursively, outside ``calibration/``), sorted.
+
+    Raises :class:`InputFileError` for a missing path, a file that is not a video, or a folder
+    without videos.
+    """
+    if not path.exists():
+        raise InputFileError(path, "not found")
+    if path.is_file():
+        if path.suffix.lower() not in VIDEO_SUFFIXES:
+            raise InputFileError(path, f"not a video file (expected {', '.join(VIDEO_SUFFIXES)})")
+        return [path]
+    videos = sorted(p for p in path.rglob("*") if p.suffix.lower() in VIDEO_SUFFIXES and p.is_file()
+                    and "calibration" not in p.relative_to(path).parts)
+    if not videos:
+        raise InputFileError(path, "holds no videos")
+    return videos
+
+
+def set_name_for(video: Path, root: Path, cfg: StationConfig) -> str:
+    """The config's set, else the video's folder below ``root`` (e.g. before/), else the root's name."""
+    if cfg.set:
+        return cfg.set
+    if root.is_dir() and video.parent != root:
+        return video.parent.relative_to(root).parts[0]
+    return (root if root.is_dir() else video.parent).resolve().name
+
+
+def plan_folder(path: Path, *, config: Path | None = None, camera: Path | None = None,
+                set_name: str | None = None) -> SessionPlan:
+    """The videos of a video file or a folder, each with the station.toml nearest to it."""
+    videos = find_videos(path)
+    return _plan([(v, set_name or "") for v in videos], path, config=config, camera=camera)
+
+
+def plan_archive(db: Path, *, config: Path | None = None, camera: Path | None = None) -> SessionPlan:
+    """The videos a run log has analysed, in their logged sets; videos that have gone are problems."""
+    with RunLog(db) as log:
+        known = log.videos()
+    videos, problems = [], []
+    for v in known:
+        path = Path(v["path"])
+        if not path.is_absolute():   # written by an older station: relative to where it ran
+            path = next((p for p in (Path.cwd() / path, db.parent / path) if p.exists()), Path.cwd() / path)
+        if path.exists():
+            videos.append((path, v["set_name"]))
+        else:
+            problems.append((str(path), "archived video not found (moved or deleted?)"))
+    plan = _plan(videos, None, config=config, camera=camera)
+    return SessionPlan(plan.videos, plan.configs, plan.lenses, plan.lens_files, tuple(problems))
+
+
+def _plan(videos: list[tuple[Path, str]], root: Path | None, *, config: Path | None,
+          camera: Path | None) -> SessionPlan:
+    configs: dict[Path, StationConfig] = {}
+    items = []
+    for video, named_set in videos:
+        cfg_path = find_config(video, config).resolve()
+        if cfg_path not in configs:
+            configs[cfg_path] = load_config(cfg_path)
+        cfg = configs[cfg_path]
+        name = named_set or set_name_for(video, root if root is not None else video.parent, cfg)
+        items.append(VideoPlan(video.resolve(), file_sha256(video), cfg_path, name))
+    lens_files = {p: camera or c.camera_path for p, c in configs.items()}
+    lenses = {p: load_camera(f)[0] for p, f in lens_files.items()}
+    return SessionPlan(tuple(items), configs, lenses, lens_files)

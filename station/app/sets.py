@@ -1,0 +1,297 @@
+"""Sets of runs in the run log: ``station calibrate`` and ``station compare``.
+
+Reads runs and the config snapshots that produced them, calls the pure calibrator and
+comparison, stores what it found beside the runs, and hands back values; nothing prints.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from station.core.calibrator import (
+    AppliedCalibration,
+    Estimate,
+    Method,
+    StraightCalibration,
+    UMBmark,
+    calibrate_straight,
+    umbmark,
+)
+from station.core.compare import Comparison, compare
+from station.errors import InputFileError, StationError
+from station.io.records import read_dataclass, to_plain
+from station.io.runlog import RunLog, StoredRun
+from station.io.tomlio import Table
+
+SQUARES = {"square_cw", "square_ccw"}
+
+
+@dataclass(frozen=True)
+class SetRuns:
+    """The runs of one or more sets, and the robot and protocol they were measured with."""
+
+    names: tuple[str, ...]
+    runs: list[StoredRun]
+    kind: str                       # "straight", or "square" for CW and CCW squares together
+    d_left_mm: float
+    d_right_mm: float
+    separation_mm: float
+    length_mm: float
+    applied: AppliedCalibration | None
+    configs: dict[str, list[dict[str, Any]]]   # by set: the config snapshots its runs were measured with
+
+    @property
+    def label(self) -> str:
+        return "+".join(self.names)
+
+    def errors(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([r["x_e_mm"] for r in self.runs]), np.array([r["y_e_mm"] for r in self.runs])
+
+
+@dataclass(frozen=True)
+class SetCalibration:
+    set_runs: SetRuns
+    method: Method
+    straight: StraightCalibration | None
+    umbmark: UMBmark | None
+    theta_source: str               # "encoders" or "commanded"
+    warnings: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class SetComparison:
+    before: SetRuns
+    after: SetRuns
+    comparison: Comparison
+    warnings: tuple[str, ...]
+
+
+def load_set(db: Path, names: tuple[str, ...]) -> SetRuns:
+    """The runs of the named sets; refuses mixed protocols and mixed robots with a reason."""
+    if not db.exists():
+        raise InputFileError(db, "run log not found (station analyze or station import writes it)")
+    runs: list[StoredRun] = []
+    by_set: dict[str, list[dict[str, Any]]] = {}
+    with RunLog(db) as log:
+        for name in names:
+            r, c = log.set_runs(name)
+            if not r:
+                raise StationError(f"{db}: set {name!r} has no runs (sets in this log: "
+                                   f"{', '.join(log.sets()) or 'none'})")
+            runs += r
+            by_set[name] = c
+    configs = [c for snaps in by_set.values() for c in snaps]
+    label = "+".join(names)
+    kinds = sorted({r["kind"] for r in runs})
+    if kinds == ["straight"]:
+        kind = "straight"
+    elif set(kinds) <= SQUARES:
+        kind = "square"
+    else:
+        raise StationError(f"{db}: set {label!r} mixes protocols ({', '.join(kinds)}); a calibration takes "
+                           "straight runs of one length, or UMBmark squares")
+    geometry = {(c["robot"]["wheel_diameter_left_mm"], c["robot"]["wheel_diameter_right_mm"],
+                 c["robot"]["wheel_separation_mm"], c.get("protocol", {}).get("length_mm", 1500.0))
+                for c in configs}
+    if len(geometry) != 1:
+        raise StationError(f"{db}: the runs of set {label!r} were measured with different robots or "
+                           f"lengths ({sorted(geometry)}); re-analyse them with one config")
+    applied = {_applied(c) for c in configs}
+    if len(applied) != 1:
+        raise StationError(f"{db}: the runs of set {label!r} ran with different calibrations; a set is "
+                           "one robot in one state")
+    d_l, d_r, b, length = next(iter(geometry))
+    return SetRuns(names, runs, kind, d_l, d_r, b, length, next(iter(applied)), by_set)
+
+
+def _applied(snapshot: dict[str, Any]) -> AppliedCalibration | None:
+    data = snapshot.get("applied_calibration")
+    if data is None:
+        return None
+    return read_dataclass(AppliedCalibration, Table(data, Path("run log config snapshot"),
+                                                    "applied_calibration"))
+
+
+def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True) -> SetCalibration:
+    """The seed paper's factors for straight runs, UMBmark for CW and CCW squares; stored in the log."""
+    sr = load_set(db, (names,) if isinstance(names, str) else names)
+    warnings: list[str] = []
+    if sr.applied is not None:
+        warnings.append(f"set {sr.label!r} ran with a calibration already (from set {sr.applied.from_set!r}, "
+                        f"{sr.applied.date}): these factors are relative to it; the JSON's 'compounded' "
+                        "gives the totals")
+    try:
+        straight = _straight(sr, warnings) if sr.kind == "straight" else None
+        umb = _umbmark(sr, warnings) if sr.kind == "square" else None
+    except ValueError as err:
+        raise StationError(f"{db}: set {sr.label!r}: {err}") from err
+    theta = "encoders" if _has_encoders(sr) else "commanded"
+    result = SetCalibration(sr, Method.SEED if straight else Method.UMBMARK, straight, umb, theta,
+                            tuple(warnings))
+    if not store:
+        return result
+    with RunLog(db) as log:
+        log.store_result("calibrations", {"set_name": sr.label, "method": result.method.value},
+                         calibration_json(result))
+    return result
+
+
+def _has_encoders(sr: SetRuns) -> bool:
+    return all(r["theta_left_rad"] is not None for r in sr.runs)
+
+
+def _straight(sr: SetRuns, warnings: list[str]) -> StraightCalibration:
+    theta = None
+    if _has_encoders(sr):
+        theta = np.array([r["theta_left_rad"] for r in sr.runs])
+    elif any(r["theta_left_rad"] is not None for r in sr.runs):
+        warnings.append("only some runs have encoder wheel rotations; all use the commanded L / (D/2)")
+    x_e, y_e = sr.errors()
+    return calibrate_straight(
+        x_e, y_e, np.array([r["dtheta_rad"] for r in sr.runs]),
+        np.array([r["chord_rad"] if r["chord_rad"] is not None else math.nan for r in sr.runs]),
+        length_mm=sr.length_mm, d_left_mm=sr.d_left_mm, d_right_mm=sr.d_right_mm,
+        separation_mm=sr.separation_mm, theta_left_rad=theta,
+        sigma_mm=np.array([r["sigma_mm"] for r in sr.runs]),
+    )  # fmt: skip
+
+
+def _umbmark(sr: SetRuns, warnings: list[str]) -> UMBmark:
+    eps = {k: np.array([[r["x_e_mm"], r["y_e_mm"]] for r in sr.runs if r["kind"] == k]) for k in SQUARES}
+    for k, e in eps.items():
+        if 0 < len(e) < 5:
+            warnings.append(f"{len(e)} {k} run(s); UMBmark asks for 5 in each direction")
+    if not all(r["odo_x_s_mm"] is not None for r in sr.runs):
+        warnings.append("not every run has an odometry end pose (encoder log): those runs' return error is "
+                        "the stop minus the start, right for a robot that closed the square on its own "
+                        "odometry")
+    return umbmark(eps["square_cw"], eps["square_ccw"], side_mm=sr.length_mm, separation_mm=sr.separation_mm)
+
+
+def calibration_json(sc: SetCalibration) -> dict[str, Any]:
+    sr = sc.set_runs
+    out: dict[str, Any] = {
+        "set": sr.label, "method": sc.method.value, "n": len(sr.runs), "length_mm": sr.length_mm,
+        "nominal": {"wheel_diameter_left_mm": sr.d_left_mm, "wheel_diameter_right_mm": sr.d_right_mm,
+                    "wheel_separation_mm": sr.separation_mm},
+        "theta_source": sc.theta_source, "warnings": list(sc.warnings),
+        "applied_calibration": None if sr.applied is None else to_plain(sr.applied),
+        "runs": [{"video": r["video"], "index": r["idx"], "kind": r["kind"], "x_e_mm": r["x_e_mm"],
+                  "y_e_mm": r["y_e_mm"]} for r in sr.runs],
+    }
+    if sc.straight is not None:
+        c = sc.straight
+        est = {f.key: f.json() for f in factor_table(sc)}
+        out |= {
+            "lambda_deg": {"heading": est["lambda_heading_deg"], "chord": est["lambda_chord_deg"],
+                           "used": c.lambda_used.value},
+            "f_lat": est["F_lat"], "f_lon": est["F_lon"], "c_left": est["c_L"], "c_right": est["c_R"],
+            "corrected_wheel_diameter_mm": {"left": c.wheel_diameter_left_mm,
+                                            "right": c.wheel_diameter_right_mm},
+        }
+    if sc.umbmark is not None:
+        out["umbmark"] = to_plain(sc.umbmark) | {"alpha_deg": math.degrees(sc.umbmark.alpha_rad),
+                                                 "beta_deg": math.degrees(sc.umbmark.beta_rad)}
+    if sr.applied is not None:
+        c_l, c_r = factors_of(sc)
+        out["compounded"] = {"c_left": sr.applied.c_left * c_l, "c_right": sr.applied.c_right * c_r}
+    return out
+
+
+@dataclass(frozen=True)
+class Factor:
+    """One figure of a calibration, with its interval where the method gives one."""
+
+    key: str          # as the report's factors.csv names it
+    estimate: Estimate
+
+    def json(self) -> dict[str, Any]:
+        e = self.estimate
+        return {"value": e.value, "std_error": e.std_error, "ci95": [e.ci95[0], e.ci95[1]]}
+
+
+def factor_table(sc: SetCalibration) -> list[Factor]:
+    """Every figure of a calibration: the seed's lambda (deg), F_lat, F_lon, c_L, c_R; UMBmark's."""
+    rows: list[Factor] = []
+    if sc.straight is not None:
+        s, deg = sc.straight, math.degrees(1.0)
+        rows += [Factor("lambda_heading_deg", s.lambda_heading.scaled(deg)),
+                 Factor("lambda_chord_deg", s.lambda_chord.scaled(deg)), Factor("F_lat", s.f_lat),
+                 Factor("F_lon", s.f_lon), Factor("c_L", s.c_left), Factor("c_R", s.c_right)]
+    if sc.umbmark is not None:
+        nan = math.nan
+        rows += [Factor(name, Estimate(getattr(sc.umbmark, name), nan, (nan, nan)))
+                 for name in ("e_max_syst_mm", "alpha_rad", "beta_rad", "e_d", "e_b", "wheel_separation_mm",
+                              "c_left", "c_right")]
+    return rows
+
+
+def factors_of(sc: SetCalibration) -> tuple[float, float]:
+    if sc.straight is not None:
+        return sc.straight.c_left.value, sc.straight.c_right.value
+    assert sc.umbmark is not None
+    return sc.umbmark.c_left, sc.umbmark.c_right
+
+
+def applied_calibration(sc: SetCalibration, date: dt.date | None = None) -> AppliedCalibration:
+    """What the after set's station.toml records: the factors the robot will run with."""
+    c_l, c_r = factors_of(sc)
+    applied = sc.set_runs.applied
+    if applied is not None:   # calibrating an after set: the robot needs the totals
+        c_l, c_r = applied.c_left * c_l, applied.c_right * c_r
+    day = (date or dt.datetime.now(dt.UTC).date()).isoformat()
+    # Six decimals, as a person types them into firmware: 1e-6 of 1.5 m is 1.5 um.
+    c_l, c_r = round(c_l, 6), round(c_r, 6)
+    if sc.straight is not None:
+        return AppliedCalibration(sc.set_runs.label, day, c_l, c_r, Method.SEED,
+                                  round(sc.straight.f_lat.value, 6), round(sc.straight.f_lon.value, 6))
+    assert sc.umbmark is not None
+    return AppliedCalibration(sc.set_runs.label, day, c_l, c_r, Method.UMBMARK,
+                              wheel_separation_mm=round(sc.umbmark.wheel_separation_mm, 3))
+
+
+def compare_sets(db: Path, before: str, after: str, *, store: bool = True) -> SetComparison:
+    """Eq. (6)-(7) and the tests on two sets; stored in the run log."""
+    b, a = load_set(db, (before,)), load_set(db, (after,))
+    if (b.kind, b.length_mm) != (a.kind, a.length_mm):
+        raise StationError(f"{db}: sets {before!r} ({b.kind}, {b.length_mm:g} mm) and {after!r} ({a.kind}, "
+                           f"{a.length_mm:g} mm) ran different protocols; they cannot be compared")
+    warnings = []
+    if a.applied is None:
+        warnings.append(f"set {after!r} records no calibration ([applied_calibration] in its station.toml): "
+                        "nothing says what the robot ran with")
+    elif a.applied.from_set != before:
+        warnings.append(f"set {after!r} ran with the calibration from set {a.applied.from_set!r}, "
+                        f"not from {before!r}")
+    if b.applied is not None and a.applied is not None and b.applied == a.applied:
+        warnings.append(f"sets {before!r} and {after!r} ran with the same calibration")
+    try:
+        cmp = compare(*b.errors(), *a.errors())
+    except ValueError as err:
+        raise StationError(f"{db}: {before!r} against {after!r}: {err}") from err
+    result = SetComparison(b, a, cmp, tuple(warnings))
+    if not store:
+        return result
+    with RunLog(db) as log:
+        log.store_result("comparisons", {"before_set": before, "after_set": after}, comparison_json(result))
+    return result
+
+
+def comparison_json(sc: SetComparison) -> dict[str, Any]:
+    c = sc.comparison
+
+    def side(sr: SetRuns, summary: Any) -> dict[str, Any]:
+        return {"set": sr.label, **to_plain(summary),
+                "applied_calibration": None if sr.applied is None else to_plain(sr.applied),
+                "radial_mm": [math.hypot(r["x_e_mm"], r["y_e_mm"]) for r in sr.runs]}
+
+    return {"before": side(sc.before, c.before), "after": side(sc.after, c.after),
+            "improvement_pct": c.improvement_pct, "improvement_ci95": list(c.improvement_ci95),
+            "welch_p": c.welch_p, "mann_whitney_p": c.mann_whitney_p, "significant": c.significant,
+            "verdict": c.verdict, "warnings": list(sc.warnings)}

@@ -1,0 +1,139 @@
+"""Printable target sheets at exact physical scale: PDF (vector) and PNG (300 dpi).
+
+Each sheet carries a 100 mm scale bar and says what is on it (dictionary, ids, sizes), so a
+lab can print at 100 % ("actual size") and check the print with a ruler before trusting it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+
+from station.errors import InputFileError
+from station.io.targetfile import load_target
+from station.vision.targets import CharucoSpec, MarkerSet, marker_cells
+
+ISO_A_MM = [(841.0, 1189.0), (594.0, 841.0), (420.0, 594.0), (297.0, 420.0), (210.0, 297.0)]
+MARGIN_MM = 12.0
+TEXT_MM = 30.0     # room below the target for the text and the scale bar
+TARGETS_DIR = Path(__file__).resolve().parents[1] / "calibration_targets"
+
+
+def paper_for(width_mm: float, height_mm: float) -> tuple[str, float, float]:
+    """The smallest ISO A sheet (either orientation) that holds the content."""
+    for i, (w, h) in reversed(list(enumerate(ISO_A_MM))):
+        for pw, ph in ((w, h), (h, w)):
+            if width_mm + 2 * MARGIN_MM <= pw and height_mm + 2 * MARGIN_MM + TEXT_MM <= ph:
+                return f"A{i}", pw, ph
+    raise ValueError(f"a {width_mm:.0f} x {height_mm:.0f} mm target is larger than A0")
+
+
+def _cells(ax: Axes, cells: np.ndarray, x0: float, top: float, cell_mm: float) -> None:
+    for row, col in zip(*np.nonzero(~cells), strict=True):
+        ax.add_patch(Rectangle((x0 + col * cell_mm, top - (row + 1) * cell_mm), cell_mm, cell_mm,
+                               facecolor="black", edgecolor="none", linewidth=0, antialiased=False))
+
+
+def _page(paper: tuple[str, float, float]) -> tuple[Figure, Axes]:
+    _, w, h = paper
+    fig = plt.figure(figsize=(w / 25.4, h / 25.4))
+    ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
+    ax.set_xlim(0, w)
+    ax.set_ylim(0, h)
+    ax.set_aspect("equal")
+    ax.axis("off")
+    return fig, ax
+
+
+def _scale_bar(ax: Axes, x0: float, y0: float) -> None:
+    ax.add_patch(Rectangle((x0, y0), 100.0, 1.0, facecolor="black", edgecolor="none"))
+    for mm in range(0, 101, 10):
+        tick = 4.0 if mm % 50 == 0 else 2.5
+        ax.add_patch(Rectangle((x0 + mm - 0.15, y0), 0.3, tick, facecolor="black", edgecolor="none"))
+    ax.text(x0 + 103, y0, "100 mm: check with a ruler", fontsize=7, va="bottom")
+
+
+def _save(fig: Figure, out: Path, stem: str) -> list[Path]:
+    paths = [out / f"{stem}.pdf", out / f"{stem}.png"]
+    fig.savefig(paths[0])
+    fig.savefig(paths[1], dpi=300)
+    plt.close(fig)
+    return paths
+
+
+def marker_sheets(spec: MarkerSet, out: Path) -> list[Path]:
+    written: list[Path] = []
+    sheet_mm = spec.size_mm + 2 * spec.quiet_zone_mm
+    paper = paper_for(sheet_mm, sheet_mm)
+    for marker_id in spec.ids:
+        fig, ax = _page(paper)
+        _, w, h = paper
+        x0 = (w - spec.size_mm) / 2
+        top = h - MARGIN_MM - spec.quiet_zone_mm
+        cells = marker_cells(spec.dictionary, marker_id)
+        _cells(ax, cells, x0, top, spec.size_mm / cells.shape[0])
+        # A thin grey cut line round the quiet zone.
+        ax.add_patch(Rectangle((x0 - spec.quiet_zone_mm, top - spec.size_mm - spec.quiet_zone_mm),
+                               sheet_mm, sheet_mm, fill=False, edgecolor="0.6", linewidth=0.3,
+                               linestyle=(0, (4, 4))))
+        y_text = top - spec.size_mm - spec.quiet_zone_mm - 7
+        ax.text(MARGIN_MM, y_text, f"{spec.name}: ArUco {spec.dictionary} id {marker_id}", fontsize=10,
+                va="top")
+        ax.text(MARGIN_MM, y_text - 6, f"marker {spec.size_mm:g} mm across the black border; white "
+                f"quiet zone {spec.quiet_zone_mm:g} mm. Print at 100 % ({paper[0]}). The top edge "
+                "(corners 0-1) faces the robot's forward.", fontsize=6.5, va="top")
+        _scale_bar(ax, MARGIN_MM, y_text - 18)
+        written += _save(fig, out, f"{spec.name}_id{marker_id}")
+    return written
+
+
+def board_sheet(spec: CharucoSpec, out: Path) -> list[Path]:
+    bw, bh = spec.size_mm
+    paper = paper_for(bw + 2 * spec.margin_mm, bh + 2 * spec.margin_mm)
+    fig, ax = _page(paper)
+    _, w, h = paper
+    x0, top = (w - bw) / 2, h - MARGIN_MM - spec.margin_mm
+    board = spec.board()
+    sq = spec.square_mm
+    has_marker = np.zeros((spec.squares_y, spec.squares_x), dtype=bool)
+    for corners, marker_id in zip(board.getObjPoints(), np.asarray(board.getIds()).ravel(), strict=True):
+        c = np.asarray(corners, dtype=np.float64).reshape(4, 3)[:, :2]
+        centre = c.mean(axis=0)
+        has_marker[int(centre[1] // sq), int(centre[0] // sq)] = True
+        cells = marker_cells(spec.dictionary, int(marker_id))
+        _cells(ax, cells, x0 + c[0, 0], top - c[0, 1], spec.marker_mm / cells.shape[0])
+    for j, i in zip(*np.nonzero(~has_marker), strict=True):
+        ax.add_patch(Rectangle((x0 + i * sq, top - (j + 1) * sq), sq, sq, facecolor="black",
+                               edgecolor="none", linewidth=0, antialiased=False))
+    y_text = top - bh - spec.margin_mm - 7
+    ax.text(MARGIN_MM, y_text, f"{spec.name}: ChArUco {spec.squares_x} x {spec.squares_y} squares, "
+            f"{spec.dictionary}", fontsize=10, va="top")
+    ax.text(MARGIN_MM, y_text - 6, f"squares {sq:g} mm, markers {spec.marker_mm:g} mm"
+            f"{', legacy pattern' if spec.legacy_pattern else ''}. Print at 100 % ({paper[0]}), "
+            "glue flat to a rigid board.", fontsize=6.5, va="top")
+    _scale_bar(ax, MARGIN_MM, y_text - 18)
+    return _save(fig, out, spec.name)
+
+
+def render_sheets(defs: Path | None, out: Path) -> list[Path]:
+    """Sheets for one target file or every ``*.toml`` in a folder (default: calibration_targets)."""
+    source = defs if defs is not None else TARGETS_DIR
+    if not source.exists():
+        raise InputFileError(source, "not found")
+    files = sorted(source.glob("*.toml")) if source.is_dir() else [source]
+    if not files:
+        raise InputFileError(source, "holds no target definitions (*.toml)")
+    out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    for f in files:
+        spec = load_target(f)
+        written += board_sheet(spec, out) if isinstance(spec, CharucoSpec) else marker_sheets(spec, out)
+    return written

@@ -1,0 +1,150 @@
+"""The steps every use case composes: the floor survey from frames, the tracker, the track,
+runs from motions, and the checks that go with them.
+
+``analyze``, ``batch`` and ``live`` all measure a video the same way; each step lives here once
+so that a change to it (a new check, a new source of evidence) reaches all three.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from station import __version__
+from station.core.camera import Camera, Intrinsics
+from station.core.measure import RunResult, measure_run
+from station.core.odometry import EncoderLog, odometry_run
+from station.core.segment import Motion, Track
+from station.errors import InputFileError
+from station.io import detcache
+from station.io.config import StationConfig
+from station.io.encoders import read_encoder_log
+from station.vision.detect import MarkerDetector
+from station.vision.refine import refine_marker_corners
+from station.vision.survey import SurveyResult, solve_survey
+from station.vision.track import MarkerTracker, Observation
+
+SURVEY_FRAMES = 30   # the first frames of a video, in which the floor markers are found
+
+
+def check_frame_size(width_px: int, height_px: int, intrinsics: Intrinsics, camera_file: Path,
+                     what: str) -> None:
+    """Raise :class:`InputFileError` naming ``camera_file`` when ``what``'s frames are another size."""
+    if (width_px, height_px) != (intrinsics.width_px, intrinsics.height_px):
+        raise InputFileError(camera_file, f"the camera file is for {intrinsics.width_px}x"
+                             f"{intrinsics.height_px} images but {what} is {width_px}x{height_px}")
+
+
+def floor_detections(frames: Iterable[tuple[str, NDArray[np.uint8]]], cfg: StationConfig,
+                     intrinsics: Intrinsics) -> Iterator[dict[int, NDArray[np.float64]]]:
+    """Edge-refined corners of the floor markers in each frame.
+
+    ``frames``: (label, grey image) pairs. Yields, per frame, marker id -> (4, 2) pixels in
+    OpenCV's corner order (the detector's corners where the edges could not be fitted).
+    Raises :class:`InputFileError` when a frame is not the camera file's size.
+    """
+    detector = MarkerDetector(cfg.floor.dictionary, cfg.detector.corner_refinement)
+    wanted = {m.id for m in cfg.floor.markers}
+    for label, gray in frames:
+        check_frame_size(gray.shape[1], gray.shape[0], intrinsics, cfg.camera_path, label)
+        found: dict[int, NDArray[np.float64]] = {}
+        for mid, c in detector.detect(gray).as_dict().items():
+            if mid not in wanted:
+                continue
+            refined = refine_marker_corners(gray, c, intrinsics)
+            found[mid] = refined if refined is not None else c
+        yield found
+
+
+def solve_floor(cfg: StationConfig, intrinsics: Intrinsics,
+                detections: Iterable[dict[int, NDArray[np.float64]]], source: Path) -> SurveyResult:
+    """The camera's pose from floor-marker detections (pixels) and the surveyed positions.
+
+    Raises :class:`SurveyError` when fewer than two surveyed markers are seen.
+    """
+    return solve_survey(intrinsics, cfg.floor_corners_mm(), detections, outlier_mm=cfg.floor.outlier_mm,
+                        z_mm=cfg.floor.z_mm, source=str(source))
+
+
+def tracker_for(cfg: StationConfig, camera: Camera) -> MarkerTracker:
+    """The robot-marker tracker for this config, mapping with ``camera``."""
+    rm = cfg.robot_marker
+    return MarkerTracker(camera, rm, MarkerDetector(rm.dictionary, cfg.detector.corner_refinement),
+                         max_speed_mm_s=cfg.analysis.max_drive_speed_mm_s)
+
+
+def track_of(observations: list[Observation], survey: SurveyResult, cfg: StationConfig) -> Track:
+    """The pose track of ``observations``; a marker that looks larger than printed is lifted."""
+    height_mm = float(survey.camera.pose.center_mm[2]) - cfg.robot_marker.height_mm
+    ratio = np.array([o.size_ratio for o in observations])
+    return Track(np.array([o.t_s for o in observations]), np.array([o.x_mm for o in observations]),
+                 np.array([o.y_mm for o in observations]), np.array([o.heading_rad for o in observations]),
+                 height_mm * (1.0 - 1.0 / ratio))
+
+
+def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyResult,
+                      encoders: EncoderLog | None = None, *,
+                      settled_by_s: float | None = None) -> tuple[list[RunResult], list[str]]:
+    """Measure every motion that is a run; (runs, notes for the user).
+
+    ``settled_by_s``: only runs whose stop rest began before this time (a live session reports a
+    run once its stop pose has been averaged over long enough); None takes every run.
+    """
+    r = cfg.robot
+    runs: list[RunResult] = []
+    notes: list[str] = []
+    for m in motions:
+        if not (m.is_run and m.start is not None and m.stop is not None):
+            continue
+        if settled_by_s is not None and m.stop.t_from_s > settled_by_s:
+            continue
+        odo = None if encoders is None else odometry_run(
+            encoders, m.start, m.stop, d_left_mm=r.wheel_diameter_left_mm,
+            d_right_mm=r.wheel_diameter_right_mm, separation_mm=r.wheel_separation_mm)
+        if encoders is not None and odo is None:
+            notes.append(f"the encoder log does not cover the run at {m.t_start_s:.1f}-{m.t_stop_s:.1f} s: "
+                         "it has no wheel rotations or odometry")
+        runs.append(measure_run(cfg.protocol.kind, m.start, m.stop, m.t_start_s, m.t_stop_s,
+                                length_mm=cfg.protocol.length_mm, survey_sigma_mm=survey.rms_mm,
+                                odometry=odo))
+    return runs, notes
+
+
+def encoder_log(video: Path, cfg: StationConfig) -> EncoderLog | None:
+    """The robot's wheel log beside ``video``, when ``[encoders]`` asks for one.
+
+    Raises :class:`InputFileError` when the log is missing or unreadable (named by line).
+    """
+    enc = cfg.encoders
+    if enc is None:
+        return None
+    file = enc.log_for(video)
+    if not file.exists():
+        raise InputFileError(file, f"no encoder log for {video.name} ([encoders] in {cfg.path.name} asks for "
+                             f"<video stem>{enc.suffix} beside each video)")
+    return read_encoder_log(file, unit=enc.unit, ticks_per_rev=enc.ticks_per_rev,
+                            time_offset_s=enc.time_offset_s, max_gap_s=enc.max_gap_s)
+
+
+def cache_file(cache_dir: Path, video_sha256: str, cfg: StationConfig) -> Path:
+    """Where a video's detections are cached: keyed by its content and what changes a detection.
+
+    The key holds the settings the image alone decides with (marker dictionary, id, size and
+    quiet zone, corner refinement, tracker speed limit, floor markers, the station's version);
+    a new lens, survey or threshold re-uses the cache.
+    """
+    rm, f = cfg.robot_marker, cfg.floor
+    settings: dict[str, Any] = {
+        "format": detcache.FORMAT, "station": __version__, "video": video_sha256,
+        "survey_frames": SURVEY_FRAMES, "marker": [rm.dictionary, rm.id, rm.size_mm, rm.quiet_zone_mm],
+        "refinement": cfg.detector.corner_refinement.value, "max_speed": cfg.analysis.max_drive_speed_mm_s,
+        "floor": [f.dictionary, sorted(m.id for m in f.markers)],
+    }
+    key = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:24]
+    return cache_dir / f"{key}.npz"

@@ -1,0 +1,87 @@
+"""The one writer of results into the run log: configs, the session, each source's runs.
+
+``analyze``, ``batch``, ``live``, ``import`` and the demo all store through
+:class:`SessionWriter`, so every run in the log has its session (the command that measured it,
+the station's version) and the config snapshot that produced it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from station import __version__
+from station.core.measure import RunResult
+from station.io.runlog import RunLog, RunRow, VideoRecord, file_sha256
+
+if TYPE_CHECKING:   # analyze stores through this module; the type is all it needs from there
+    from station.app.analyze import VideoAnalysis
+
+
+class SessionWriter:
+    """Opens a session in the run log ``db`` and stores sources into it, one transaction each.
+
+    ``snapshots``: the config snapshots this session measures with, keyed by config file; the
+    first is the session's own. The log is opened for each write and closed again, so a batch's
+    workers or a live capture never hold it.
+    """
+
+    def __init__(self, db: Path, snapshots: Mapping[Path, Mapping[str, Any]], command: str) -> None:
+        if not snapshots:
+            raise ValueError("a session needs the config it measures with")
+        self.db = db
+        with RunLog(db) as log:
+            self.config_ids = {p: log.add_config(s) for p, s in snapshots.items()}
+            self.session_id = log.start_session(command, next(iter(self.config_ids.values())), __version__)
+
+    def store(self, analysis: VideoAnalysis, *, config: Path, key: str | None = None,
+              replaces: str | None = None) -> int:
+        """Store one video's analysis under ``key`` (default: the file's content hash).
+
+        An earlier analysis under the same key is replaced; ``replaces``: another key to forget
+        in the same breath (a live session's provisional record, once it has its recording).
+        """
+        rejected = [(m.t_start_s, m.t_stop_s, m.reason) for m in analysis.rejected]
+        record = video_record(analysis, key or file_sha256(analysis.path))
+        return self.store_runs(record, analysis.runs, rejected, config=config, replaces=replaces)
+
+    def store_runs(self, record: VideoRecord, runs: Sequence[RunResult],
+                   rejected: Sequence[tuple[float, float, str]], *, config: Path,
+                   replaces: str | None = None) -> int:
+        """Store any source's runs (a video, an imported CSV); returns its id in the log."""
+        with RunLog(self.db) as log:
+            if replaces is not None:
+                log.delete_video(replaces)
+            return log.store_video(record, [db_row(i, r) for i, r in enumerate(runs)], list(rejected),
+                                   session_id=self.session_id, config_id=self.config_ids[config])
+
+
+def db_row(i: int, r: RunResult) -> RunRow:
+    """Run ``i`` of a source as the run log stores it."""
+    row: RunRow = {
+        "idx": i, "kind": r.kind.value, "t_start_s": r.t_start_s, "t_stop_s": r.t_stop_s,
+        "start_x_mm": r.start.x_mm, "start_y_mm": r.start.y_mm, "start_heading_rad": r.start.heading_rad,
+        "stop_x_mm": r.stop.x_mm, "stop_y_mm": r.stop.y_mm, "stop_heading_rad": r.stop.heading_rad,
+        "x_s_mm": r.x_s_mm, "y_s_mm": r.y_s_mm, "x_e_mm": r.x_e_mm, "y_e_mm": r.y_e_mm,
+        "radial_mm": r.radial_mm, "dtheta_rad": r.dtheta_rad,
+        "chord_rad": None if math.isnan(r.chord_rad) else r.chord_rad,
+        "turned_rad": None, "sigma_mm": r.sigma_mm,
+    }
+    if r.odometry is not None:
+        o = r.odometry
+        row |= {"theta_left_rad": o.theta_left_rad, "theta_right_rad": o.theta_right_rad,
+                "odo_x_s_mm": _finite(o.x_s_mm), "odo_y_s_mm": _finite(o.y_s_mm),
+                "odo_dtheta_rad": _finite(o.dtheta_rad)}
+    return row
+
+
+def _finite(value: float | None) -> float | None:
+    return value if value is not None and math.isfinite(value) else None
+
+
+def video_record(a: VideoAnalysis, sha256: str) -> VideoRecord:
+    # Absolute, so that a batch re-analysis finds the video from wherever it is started.
+    return VideoRecord(sha256, str(a.path.resolve()), a.set_name, a.frames, a.frames_with_marker,
+                       a.decode_error, a.survey.rms_mm)

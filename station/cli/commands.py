@@ -1,0 +1,304 @@
+"""One function per command: parse nothing, decide nothing, call the use case and print.
+
+Every command returns an exit code; a :class:`StationError` is printed by :func:`station.cli.main`
+as one ``ERROR:`` line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from station.errors import StationError
+
+EXIT_BAD_INPUT = 2
+
+
+def _print_json(data: Any) -> None:
+    print(json.dumps(data, indent=2))
+
+
+def _print(lines: list[str]) -> None:
+    print("\n".join(lines))
+
+
+def _command(args: argparse.Namespace) -> str:
+    """What the run log records as the session's command: the arguments ``main`` was given."""
+    return " ".join(args.argv) or args.command
+
+
+class _Bar:
+    """A tqdm bar behind the :class:`station.app.analyze.Progress` protocol."""
+
+    def __init__(self, label: str, unit: str) -> None:
+        from tqdm import tqdm
+
+        self._bar = tqdm(desc=label, unit=unit, leave=False)
+
+    def __call__(self, done: int, total: int) -> None:
+        self._bar.total = total
+        self._bar.n = done
+        self._bar.refresh()
+
+    def close(self) -> None:
+        self._bar.close()
+
+
+def _progress(label: str, quiet: bool, unit: str = "frame") -> _Bar | None:
+    if quiet or not sys.stderr.isatty():
+        return None
+    return _Bar(label, unit)
+
+
+def cmd_synth(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from station.io.config import load_applied_calibration
+    from station.synth.render import render_scene
+    from station.synth.scene import SceneSpec, load_scene
+
+    spec = load_scene(args.scene) if args.scene is not None else SceneSpec()
+    if args.apply is not None:
+        spec = dataclasses.replace(spec, applied_calibration=load_applied_calibration(args.apply))
+    bar = _progress("rendering", args.quiet)
+    try:
+        result = render_scene(spec, args.out, scene_dir=args.scene.parent if args.scene else None,
+                              progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    print(f"wrote {result.frames} frames to {result.video}")
+    if result.calibration_clip:
+        print(f"wrote calibration clip {result.calibration_clip}")
+    print(f"truth in {args.out / 'truth'}; the lab's config in {args.out / 'station.toml'}")
+    return 0
+
+
+def cmd_targets(args: argparse.Namespace) -> int:
+    from station.app.sheets import render_sheets
+
+    for p in render_sheets(args.defs, args.out):
+        print(p)
+    return 0
+
+
+def cmd_calibrate_camera(args: argparse.Namespace) -> int:
+    from station.app.lens import calibrate_camera
+    from station.cli.text import lens_lines
+    from station.io.targetfile import load_board
+
+    cal = calibrate_camera(args.source, load_board(args.board), args.out, max_views=args.max_views,
+                           min_views=args.min_views, min_coverage=args.min_coverage)
+    k = cal.intrinsics
+    if args.json:
+        _print_json({"width_px": k.width_px, "height_px": k.height_px, "fx": k.fx, "fy": k.fy,
+                     "cx": k.cx, "cy": k.cy, "dist": list(k.dist), **cal.report()})
+        return 0
+    _print(lens_lines(cal))
+    if args.out:
+        print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_survey(args: argparse.Namespace) -> int:
+    from station.app.survey import survey
+    from station.cli.text import survey_lines
+    from station.io.camerafile import load_camera
+    from station.io.config import find_config, load_config
+
+    cfg = load_config(find_config(args.source, args.config))
+    intrinsics = load_camera(args.camera)[0] if args.camera else None
+    result = survey(cfg, args.source, intrinsics=intrinsics, frames=args.frames, out=args.out)
+    if args.json:
+        _print_json(result.report())
+        return 0
+    _print(survey_lines(result))
+    if args.out:
+        print(f"wrote {args.out}")
+    return 0
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    import pandas as pd
+
+    from station.app.analyze import analyze_plan
+    from station.app.rows import flat_run, rejected_rows, run_rows
+    from station.app.session import plan_folder
+    from station.cli.text import runs_lines
+    from station.io.tum import write_tum
+
+    plan = plan_folder(args.path, config=args.config, camera=args.camera, set_name=args.set)
+    db_path = args.db or (args.path if args.path.is_dir() else args.path.parent) / "station.db"
+    result = analyze_plan(plan, db_path, command=_command(args),
+                          progress_for=lambda label: _progress(label, args.json))
+    runs = [row for a in result.analyses for row in run_rows(a)]
+    rejected = [row for a in result.analyses for row in rejected_rows(a)]
+    if args.tum:
+        for a in result.analyses:
+            write_tum(a.observations, args.tum / f"{a.path.stem}.tum", source=str(a.path))
+    if args.csv:
+        pd.DataFrame([flat_run(r) for r in runs]).to_csv(args.csv, index=False)
+    if args.json:
+        _print_json({"runs": runs, "rejected": rejected, "frames": result.frames,
+                     "frames_with_marker": result.frames_with_marker})
+    else:
+        _print(runs_lines(runs, rejected, result.frames, result.frames_with_marker, db_path))
+    for p in result.problems:
+        print(f"WARNING: {p}", file=sys.stderr)
+    return 0 if result.frames else EXIT_BAD_INPUT
+
+
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    from station.app.sets import applied_calibration, calibrate_set, calibration_json
+    from station.cli.text import calibration_lines
+    from station.io.records import to_plain
+    from station.io.tomlio import dump_toml
+
+    result = calibrate_set(args.db, tuple(args.set))
+    if args.json:
+        _print_json(calibration_json(result))
+    else:
+        _print(calibration_lines(result))
+    if args.toml:
+        table = {k: v for k, v in to_plain(applied_calibration(result)).items() if v is not None}
+        dump_toml({"applied_calibration": table}, args.toml, header=(
+            f"The calibration from set {result.set_runs.label!r}, for the robot to run with. Append this\n"
+            "table to the after set's station.toml, so that its results say what the robot ran with."))
+        if not args.json:
+            print(f"wrote {args.toml} (append it to the after set's station.toml)")
+    return 0
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from station.app.sets import compare_sets, comparison_json
+    from station.cli.text import comparison_lines
+
+    result = compare_sets(args.db, args.before, args.after)
+    if args.json:
+        _print_json(comparison_json(result))
+    else:
+        _print(comparison_lines(result))
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    from station.app.importer import import_runs, load_import_config
+    from station.io.config import find_config
+
+    config_path = find_config(args.csv, args.config)
+    cfg = load_import_config(config_path)
+    set_name = args.set or cfg.set
+    if not set_name:
+        raise StationError(f"{args.csv}: name the set the runs belong to (--set, or set = in station.toml)")
+    db = args.db or args.csv.parent / "station.db"
+    runs = import_runs(db, args.csv, cfg, set_name, _command(args), config_path)
+    kinds = sorted({r.kind.value for r in runs})
+    print(f"imported {len(runs)} run(s) ({', '.join(kinds)}) from {args.csv} into set {set_name!r} of {db}")
+    for i, r in enumerate(runs):
+        print(f"  {i:2d} {r.kind.value:10s} x_e {r.x_e_mm:+8.2f}  y_e {r.y_e_mm:+8.2f}  "
+              f"radial {r.radial_mm:7.2f} mm")
+    return 0
+
+
+def cmd_batch(args: argparse.Namespace) -> int:
+    from station.app.batch import plan, report_json, run_batch
+
+    session, db = plan(args.archive, config=args.config, camera=args.camera, db=args.db)
+    if not session.videos and not session.problems:
+        raise StationError(f"{args.archive}: no videos to re-analyse")
+    cache = None if args.no_cache else (args.cache or db.parent / ".station-cache")
+    bar = _progress("batch", args.json, unit="video")
+    try:
+        report = run_batch(session, db, cache_dir=cache, jobs=args.jobs, command=_command(args), progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    if args.json:
+        _print_json(report_json(report))
+        return 0 if not report.failed else EXIT_BAD_INPUT
+    print(f"re-analysed {report.analysed} of {report.items} video(s) into {db} in {report.seconds:.1f} s "
+          f"({report.from_cache} from cached detections, {report.resumed_skipped} already done by an "
+          f"interrupted batch)")
+    moved = [d for d in report.run_deltas if max(abs(d.d_x_e_mm), abs(d.d_y_e_mm)) >= 0.005]
+    if report.run_deltas:
+        print(f"  against the previous analysis: {len(moved)} of {len(report.run_deltas)} runs changed by "
+              "0.005 mm or more")
+    for d in moved:
+        print(f"    {Path(d.video).name} run {d.index}: x_e {d.d_x_e_mm:+.3f} mm, y_e {d.d_y_e_mm:+.3f} mm")
+    for video, old, new in report.run_count_changes:
+        print(f"    {Path(video).name}: {old} runs before, {new} now")
+    for name, factors in report.factor_deltas.items():
+        parts = [f"{k} {'-' if b is None else f'{b:.6f}'} -> {'-' if a is None else f'{a:.6f}'}"
+                 for k, (b, a) in factors.items()]
+        print(f"  set {name!r}: {', '.join(parts)}")
+    for video, error in report.failed:
+        print(f"WARNING: {video}: {error}", file=sys.stderr)
+    return 0 if not report.failed else EXIT_BAD_INPUT
+
+
+def cmd_live(args: argparse.Namespace) -> int:
+    from station.app.live import LiveState, run_live
+    from station.app.rows import rejected_rows, run_rows
+    from station.cli.text import runs_lines
+    from station.core.measure import RunResult
+    from station.io.camerafile import load_camera
+    from station.io.config import find_config, load_config
+    from station.io.stream import CaptureStats, Source
+
+    source = Source.parse(args.source)
+    cfg = load_config(find_config(Path.cwd(), args.config))
+    intrinsics, _ = load_camera(args.camera or cfg.camera_path)
+    record_dir = None if args.no_record else args.record
+    tty = sys.stdout.isatty()
+
+    def say(text: str) -> None:
+        print(("\n" if tty else "") + f"  {text}", flush=True)
+
+    def announce(i: int, r: RunResult) -> None:
+        say(f"run {i} ended at {r.t_stop_s:.1f} s: x_e {r.x_e_mm:+.2f} mm, y_e {r.y_e_mm:+.2f} mm, radial "
+            f"{r.radial_mm:.2f} mm, heading change {math.degrees(r.dtheta_rad):+.3f} deg")
+
+    def status(s: LiveState, stats: CaptureStats) -> None:
+        print(f"\r  t {s.t_s:7.1f} s | marker {'seen' if s.seen else 'LOST'} | "
+              f"{'moving' if s.moving else 'at rest'} | runs {len(s.runs)} | dropped {stats.dropped}   ",
+              end="", flush=True)
+
+    print(f"live from {source.url} ({source.kind.value}); recording to {record_dir or 'nowhere'}; "
+          f"run log {args.db}; Ctrl-C ends the session", flush=True)
+    if cfg.encoders is not None:
+        print("  (encoder logs are not read live: station analyze the recording with its log beside it)")
+    out = run_live(source, cfg, intrinsics, db=args.db, set_name=args.set or cfg.set or "live",
+                   record_dir=record_dir, realtime=args.realtime, reconnects=args.reconnects,
+                   command=_command(args), on_run=announce, on_message=say,
+                   on_status=status if tty else None)
+    stats, final = out.stats, out.analysis
+    print(("\n" if tty else "") + f"{'interrupted' if out.interrupted else 'ended'}: {stats.frames} frames "
+          f"received, {stats.dropped} dropped by a busy analysis, {stats.reconnects} reconnect(s)")
+    for p in stats.segments:
+        print(f"  recording: {p}")
+    if final is not None:
+        _print(runs_lines(run_rows(final), rejected_rows(final), final.frames, final.frames_with_marker,
+                          args.db))
+    if stats.error and final is None:
+        raise StationError(stats.error)
+    if stats.error:
+        print(f"WARNING: {stats.error}; the runs measured before are kept", file=sys.stderr)
+    return 0 if final is not None or out.interrupted else EXIT_BAD_INPUT
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from station.app.report import write_report
+
+    page = write_report(args.db, args.before, args.after, args.out)
+    print(f"wrote {page} (figures and CSV tables beside it)")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from station.cli.demo import run_demo
+
+    return run_demo(args.folder, args.out)

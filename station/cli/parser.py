@@ -1,0 +1,132 @@
+"""The ``station`` argument parser: every command, its arguments and their help."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from station import __version__
+from station.cli import commands
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="station", description=(
+        "Vision-based ground truth for odometry calibration: an overhead camera measures a wheeled "
+        "robot's test runs to fractions of a millimetre, and the station computes its corrective "
+        "factors (the seed paper's F_lat, F_lon, and UMBmark)."))
+    p.add_argument("--version", action="version", version=f"station {__version__}")
+    p.add_argument("-v", "--verbose", action="store_true", help="log what the station decides")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("synth", help="render a scene with exact ground truth (videos, truth, station.toml)")
+    s.add_argument("scene", type=Path, nargs="?", help="scene file (TOML); default: the default lab scene")
+    s.add_argument("out", type=Path, help="output folder")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.add_argument("--apply", type=Path, help="an after set: the robot runs with the [applied_calibration] "
+                   "in this file (station calibrate --toml writes it)")
+    s.set_defaults(func=commands.cmd_synth)
+
+    s = sub.add_parser("targets", help="printable PDF/PNG sheets of the markers and boards, at true scale")
+    s.add_argument("--out", type=Path, required=True, help="output folder")
+    s.add_argument("--defs", type=Path, default=None,
+                   help="a target file or a folder of them (default: calibration_targets/)")
+    s.set_defaults(func=commands.cmd_targets)
+
+    s = sub.add_parser("calibrate-camera", help="calibrate the lens from a ChArUco video or image folder")
+    s.add_argument("source", type=Path, help="video file, or folder of images")
+    s.add_argument("--board", type=Path, required=True, help="ChArUco board definition (TOML)")
+    s.add_argument("--out", type=Path, help="camera file to write (TOML)")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.add_argument("--max-views", type=int, default=150, help="views to calibrate from (default 150)")
+    s.add_argument("--min-views", type=int, default=4, help="refuse with fewer views (default 4)")
+    s.add_argument("--min-coverage", type=float, default=0.25,
+                   help="refuse when corners cover less of the image, 0..1 (default 0.25)")
+    s.set_defaults(func=commands.cmd_calibrate_camera)
+
+    s = sub.add_parser("survey", help="solve the camera's floor pose from the surveyed floor markers")
+    s.add_argument("source", type=Path, help="video or image of the floor markers")
+    s.add_argument("--config", type=Path, help="station.toml (default: found beside SOURCE or above)")
+    s.add_argument("--camera", type=Path, help="camera file (default: the config's camera_file)")
+    s.add_argument("--frames", type=int, default=30, help="frames to use from a video (default 30)")
+    s.add_argument("--out", type=Path, help="survey file to write (TOML)")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.set_defaults(func=commands.cmd_survey)
+
+    s = sub.add_parser("analyze", help="track the robot marker and measure every run in videos")
+    s.add_argument("path", type=Path, help="a video, or a folder of them (searched recursively)")
+    s.add_argument("--config", type=Path, help="station.toml (default: found in PATH or above)")
+    s.add_argument("--camera", type=Path, help="camera file (default: the config's camera_file)")
+    s.add_argument("--set", help="the set these videos belong to (default: config, or folder name)")
+    s.add_argument("--db", type=Path, help="run log (default: station.db beside PATH)")
+    s.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    s.add_argument("--csv", type=Path, help="write the runs table as CSV")
+    s.add_argument("--tum", type=Path, help="write each video's track in the TUM format into this folder")
+    s.set_defaults(func=commands.cmd_analyze)
+
+    s = sub.add_parser("calibrate", help="odometry factors of a set: the seed paper's (straight runs) or "
+                       "UMBmark (CW and CCW squares)")
+    s.add_argument("set", nargs="+", help="the set's name in the run log (e.g. before); several are pooled "
+                   "(e.g. the CW and CCW squares)")
+    s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.add_argument("--toml", type=Path, help="write the [applied_calibration] table for the after set")
+    s.set_defaults(func=commands.cmd_calibrate)
+
+    s = sub.add_parser("compare", help="before against after: improvement index (eq. 7) and its tests")
+    s.add_argument("before", help="the before set's name")
+    s.add_argument("after", help="the after set's name")
+    s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.set_defaults(func=commands.cmd_compare)
+
+    s = sub.add_parser("import", help="runs measured by another instrument (CSV of true start and stop "
+                       "poses), into a set")
+    s.add_argument("csv", type=Path, help="one row per run (columns: see station/importer.py or the README)")
+    s.add_argument("--set", help="the set's name (default: set = in station.toml)")
+    s.add_argument("--config", type=Path,
+                   help="station.toml with [robot] (default: found beside CSV or above)")
+    s.add_argument("--db", type=Path, help="run log (default: station.db beside CSV)")
+    s.set_defaults(func=commands.cmd_import)
+
+    s = sub.add_parser("live", help="measure runs live: a camera, a network stream, or a file in real time")
+    s.add_argument("--source", required=True,
+                   help="camera index or device, stream URL (rtsp/udp/tcp/http), or a video file")
+    s.add_argument("--realtime", action="store_true",
+                   help="play a file at its own frame rate (rehearsal, tests)")
+    s.add_argument("--record", type=Path, default=Path("recordings"),
+                   help="folder for the raw recording (default recordings/)")
+    s.add_argument("--no-record", action="store_true", help="do not record the stream")
+    s.add_argument("--config", type=Path, help="station.toml (default: in this folder or above)")
+    s.add_argument("--camera", type=Path, help="camera file (default: the config's camera_file)")
+    s.add_argument("--set", help="the set these runs belong to (default: the config's, else 'live')")
+    s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
+    s.add_argument("--reconnects", type=int, default=3,
+                   help="times to reopen a stream that drops (default 3)")
+    s.set_defaults(func=commands.cmd_live)
+
+    s = sub.add_parser("batch", help="re-analyse archived sessions (a folder or a run log) with the current "
+                       "or a new config, in parallel, resumably")
+    s.add_argument("archive", type=Path, help="a folder of sessions, or a run log (.db) whose videos to redo")
+    s.add_argument("--config", type=Path, help="station.toml for every video (default: each video's own)")
+    s.add_argument("--camera", type=Path, help="camera file for every video (e.g. a better lens calibration)")
+    s.add_argument("--db", type=Path, help="run log to write (default: the archive's)")
+    s.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2)), help="worker processes")
+    s.add_argument("--cache", type=Path,
+                   help="detection cache folder (default: .station-cache beside the log)")
+    s.add_argument("--no-cache", action="store_true", help="decode every video again")
+    s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.set_defaults(func=commands.cmd_batch)
+
+    s = sub.add_parser("report", help="HTML page, PNG figures and CSV tables of a set or a before/after pair")
+    s.add_argument("before", help="the (before) set")
+    s.add_argument("after", nargs="?", help="the after set, to compare against")
+    s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
+    s.add_argument("--out", type=Path, required=True, help="folder to write the report into")
+    s.set_defaults(func=commands.cmd_report)
+
+    s = sub.add_parser("demo", help="the main job on the bundled sample videos")
+    s.add_argument("folder", type=Path, nargs="?", default=Path("sample_videos"))
+    s.add_argument("--out", type=Path, default=Path("out/demo"), help="where results go (default out/demo)")
+    s.set_defaults(func=commands.cmd_demo)
+    return p

@@ -1,0 +1,114 @@
+"""What the station measured, as the lines a person reads in a terminal.
+
+Each renderer returns lines; the commands print them (the demo indents them under its steps).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from station.app.rows import RejectedJson, RunJson
+from station.app.sets import SetCalibration, SetComparison
+from station.vision.lens import LensCalibration
+from station.vision.survey import SurveyResult
+
+
+def lens_lines(cal: LensCalibration) -> list[str]:
+    k = cal.intrinsics
+    worst = max(cal.views, key=lambda v: v.rms_px)
+    lines = [f"lens calibrated from {len(cal.views)} of {cal.candidates} views showing the board",
+             f"  fx {k.fx:.2f}  fy {k.fy:.2f}  cx {k.cx:.2f}  cy {k.cy:.2f} px  ({k.width_px}x{k.height_px})",
+             "  k1 {:+.5f}  k2 {:+.5f}  p1 {:+.6f}  p2 {:+.6f}  k3 {:+.5f}".format(*k.dist),
+             f"  reprojection RMS {cal.rms_px:.3f} px (worst view {worst.source}: {worst.rms_px:.3f} px); "
+             f"corners cover {cal.coverage:.0%} of the image"]
+    if cal.dropped:
+        lines.append(f"  dropped views: {', '.join(cal.dropped)}")
+    return lines
+
+
+def survey_lines(result: SurveyResult) -> list[str]:
+    c = result.camera.pose.center_mm
+    lines = [f"camera pose solved from {sum(m.used for m in result.markers)} floor markers over "
+             f"{result.frames} frames: centre ({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f}) mm, "
+             f"{result.camera.mm_per_px(0.0):.3f} mm/px on the floor",
+             f"  residual RMS {result.rms_mm:.3f} mm, {result.rms_px:.3f} px",
+             "  marker  frames  residual_mm  residual_px"]
+    for m in result.markers:
+        note = "" if m.used else "   <- disagrees with the others: left out, check its position"
+        lines.append(f"  {m.id:6d}  {m.frames:6d}  {m.residual_mm:11.3f}  {m.residual_px:11.3f}{note}")
+    if result.missing:
+        lines.append(f"  not seen: {', '.join(map(str, result.missing))}")
+    return lines
+
+
+def runs_lines(runs: Sequence[RunJson], rejected: Sequence[RejectedJson], frames: int, seen: int,
+               db_path: Path) -> list[str]:
+    lines = [f"{len(runs)} run(s); marker seen in {seen} of {frames} frames; run log {db_path}"]
+    if runs:
+        lines.append(f"  {'set':8s} {'video':20s} {'#':>2s} {'t_start':>8s} {'t_stop':>8s} {'x_e mm':>8s} "
+                     f"{'y_e mm':>8s} {'radial':>8s} {'dtheta':>8s} {'chord':>8s} {'sigma':>6s}")
+    for r in runs:
+        chord = "" if r["chord_deg"] is None else f"{r['chord_deg']:+8.3f}"
+        lines.append(f"  {r['set'][:8]:8s} {Path(r['video']).name[:20]:20s} {r['index']:2d} "
+                     f"{r['t_start_s']:8.2f} {r['t_stop_s']:8.2f} {r['x_e_mm']:+8.2f} {r['y_e_mm']:+8.2f} "
+                     f"{r['radial_mm']:8.2f} {r['dtheta_deg']:+8.3f} {chord:>8s} {r['sigma_mm']:6.3f}")
+    if not runs:
+        lines.append("  no run found")
+    for j in rejected:
+        span = f"{j['t_start_s']:.2f}-{j['t_stop_s']:.2f} s"
+        lines.append(f"  not a run: {Path(j['video']).name} {span}: {j['reason']}")
+    if runs:
+        lines.append("  (angles in degrees; dtheta from the marker's heading, chord = 2 atan2(y_s, x_s))")
+    return lines
+
+
+def calibration_lines(sc: SetCalibration) -> list[str]:
+    sr = sc.set_runs
+    lines: list[str] = []
+    if sc.straight is not None:
+        c = sc.straight
+        lam = c.lambda_chord if c.lambda_used.value == "chord" else c.lambda_heading
+        h, ch = c.lambda_heading, c.lambda_chord
+        lines += [
+            f"set {sr.label!r}: {c.n} straight runs of {c.length_mm:g} mm; wheel rotations {sc.theta_source}",
+            f"  lambda {math.degrees(lam.value):+.4f} deg from the {c.lambda_used.value} "
+            f"(heading {math.degrees(h.value):+.4f} +- {math.degrees(h.std_error):.4f}, "
+            f"chord {math.degrees(ch.value):+.4f} +- {math.degrees(ch.std_error):.4f})",
+            f"  F_lat {c.f_lat.text()}   F_lon {c.f_lon.text()}",
+            f"  wheel command multipliers: c_L {c.c_left.text()}   c_R {c.c_right.text()}",
+            f"  corrected wheel diameters: left {c.wheel_diameter_left_mm:.3f} mm, "
+            f"right {c.wheel_diameter_right_mm:.3f} mm",
+        ]
+    if sc.umbmark is not None:
+        u = sc.umbmark
+        lines += [
+            f"set {sr.label!r}: UMBmark, {u.n_cw} CW and {u.n_ccw} CCW squares of {sr.length_mm:g} mm",
+            f"  centres of gravity: CW ({u.x_cg_cw_mm:+.2f}, {u.y_cg_cw_mm:+.2f}) mm, "
+            f"CCW ({u.x_cg_ccw_mm:+.2f}, {u.y_cg_ccw_mm:+.2f}) mm; E_max,syst {u.e_max_syst_mm:.2f} mm",
+            f"  alpha {math.degrees(u.alpha_rad):+.4f} deg   beta {math.degrees(u.beta_rad):+.4f} deg",
+            f"  E_d = D_R/D_L {u.e_d:.6f}   E_b {u.e_b:.6f}: wheelbase {u.wheel_separation_mm:.2f} mm",
+            f"  odometry diameter factors: c_L {u.c_left:.6f}   c_R {u.c_right:.6f}",
+        ]
+    return lines + [f"  WARNING: {w}" for w in sc.warnings]
+
+
+def comparison_lines(sc: SetComparison) -> list[str]:
+    c = sc.comparison
+
+    def side(name: str, s: Any) -> str:
+        return (f"  {name:7s} {s.n} runs: radial error {s.mean_radial_mm:7.2f} mm mean, "
+                f"{s.sd_radial_mm:6.2f} SD; x_e {s.mean_x_e_mm:+7.2f}, y_e {s.mean_y_e_mm:+7.2f} mm mean")
+
+    lines = [f"before {sc.before.label!r} against after {sc.after.label!r}",
+             side("before", c.before), side("after", c.after),
+             f"  mean error improvement index {c.improvement_pct:.1f} % "
+             f"(bootstrap 95 % {c.improvement_ci95[0]:.1f} to {c.improvement_ci95[1]:.1f} %)",
+             f"  {c.verdict}; Welch's t-test p = {c.welch_p:.3g}"]
+    if sc.after.applied is not None:
+        a = sc.after.applied
+        lines.append(f"  the after set ran with c_L {a.c_left:.5f}, c_R {a.c_right:.5f} "
+                     f"({a.method.value}, from set {a.from_set!r}, {a.date})")
+    return lines + [f"  WARNING: {w}" for w in sc.warnings]

@@ -1,0 +1,74 @@
+"""What a run measured: end-point errors in the run frame (DESIGN.md section 2). Pure.
+
+Run frame: origin at the start pose, x along the start heading, y to the left. For a
+straight run of commanded length L: x_e = L - x_s (positive: fell short), y_e = y_s
+(positive: ended left of the path), radial error sqrt(x_e^2 + y_e^2), heading change
+lambda = theta_stop - theta_start wrapped to (-pi, pi], and the chord angle 2 atan2(y_s, x_s),
+about ten times more precise for a constant-curvature error. For a UMBmark square the
+return-position error is the camera's stop point minus the odometry's, in the same frame (the
+frame of the first leg); without an encoder log the odometry's stop point is the start point,
+since the robot closed the square on its own odometry.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from station.core.camera import wrap_angle
+from station.core.odometry import OdometryRun
+from station.core.segment import RestPose
+
+
+class RunKind(enum.Enum):
+    """What a test run was programmed to drive (the config's ``[protocol] kind``)."""
+
+    STRAIGHT = "straight"
+    SQUARE_CW = "square_cw"
+    SQUARE_CCW = "square_ccw"
+
+
+@dataclass(frozen=True)
+class RunResult:
+    kind: RunKind
+    t_start_s: float
+    t_stop_s: float
+    start: RestPose
+    stop: RestPose
+    x_s_mm: float
+    y_s_mm: float
+    dtheta_rad: float
+    chord_rad: float          # 2 atan2(y_s, x_s); meaningful for straight runs
+    x_e_mm: float             # straight: L - x_s; square: return error along the first leg
+    y_e_mm: float             # straight: y_s; square: return error to the left of the first leg
+    sigma_mm: float           # standard uncertainty of the stop point relative to the start
+    odometry: OdometryRun | None = None   # the robot's own account, from its encoder log
+
+    @property
+    def radial_mm(self) -> float:
+        return math.hypot(self.x_e_mm, self.y_e_mm)
+
+
+def in_run_frame(start: RestPose, stop: RestPose) -> tuple[float, float]:
+    dx, dy = stop.x_mm - start.x_mm, stop.y_mm - start.y_mm
+    c, s = math.cos(start.heading_rad), math.sin(start.heading_rad)
+    return c * dx + s * dy, -s * dx + c * dy
+
+
+def measure_run(kind: RunKind, start: RestPose, stop: RestPose, t_start_s: float, t_stop_s: float, *,
+                length_mm: float, survey_sigma_mm: float = 0.0,
+                odometry: OdometryRun | None = None) -> RunResult:
+    """Errors of one run; ``survey_sigma_mm`` is the survey's residual, common to both ends."""
+    x_s, y_s = in_run_frame(start, stop)
+    dtheta = float(wrap_angle(stop.heading_rad - start.heading_rad))
+    chord = 2.0 * math.atan2(y_s, x_s) if kind is RunKind.STRAIGHT else float("nan")
+    if kind is RunKind.STRAIGHT:
+        x_e, y_e = length_mm - x_s, y_s
+    elif odometry is not None:
+        x_e, y_e = x_s - odometry.x_s_mm, y_s - odometry.y_s_mm
+    else:
+        x_e, y_e = x_s, y_s
+    sigma = math.sqrt(start.sigma_mm**2 + stop.sigma_mm**2 + survey_sigma_mm**2)
+    return RunResult(kind, t_start_s, t_stop_s, start, stop, x_s, y_s, dtheta, chord, x_e, y_e, sigma,
+                     odometry)

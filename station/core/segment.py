@@ -1,0 +1,247 @@
+"""From a pose track to test runs: rest and motion, runs, and motions that are not runs.
+
+Rest and motion are decided over a time window, never frame to frame: the seed's robot moves
+0.06 mm a frame, below the per-frame noise. Over a window of ``window_s`` a local straight-line
+fit gives the velocity; a robot is at rest when that speed is below ``rest_speed_mm_s`` (and
+the heading rate below ``rest_turn_deg_s``), and the robot is visible and not lifted.
+
+A run is rest, motion, rest. A motion is not a run, and is reported with the reason, when the
+marker was lifted above its height (a carry: the apparent marker grows), moved sideways (a
+differential drive cannot), moved faster than ``max_drive_speed_mm_s``, or was lost for more
+than ``max_gap_s``; or when a rest around it was shorter than ``min_rest_s``. A rest is
+counted over the frames classified at rest, which is about ``window_s`` shorter than the
+robot's stop when motion lies on both sides.
+
+Pure: arrays in, values out.
+"""
+
+from __future__ import annotations
+
+import enum
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from station.core.camera import wrap_angle
+
+Array = NDArray[np.float64]
+
+
+class State(enum.IntEnum):
+    LOST = 0
+    REST = 1
+    MOTION = 2
+    LIFTED = 3
+
+
+@dataclass(frozen=True)
+class SegmentParams:
+    window_s: float = 1.0
+    rest_speed_mm_s: float = 0.5
+    rest_turn_deg_s: float = 0.3
+    min_rest_s: float = 0.5           # frames classified at rest (beyond the window) on each side
+    max_gap_s: float = 0.5
+    lift_mm: float = 12.0             # apparent lift above the marker's height that means "carried"
+    lateral_ratio: float = 0.25       # sideways speed / speed above which it is not driving
+    lateral_min_mm_s: float = 15.0
+    max_drive_speed_mm_s: float = 2500.0
+    min_travel_mm: float = 5.0        # less net motion than this is a nudge, not a run
+    settle_s: float = 0.3             # left out of each end of a rest when averaging
+
+    def __post_init__(self) -> None:
+        for name in ("window_s", "rest_speed_mm_s", "min_rest_s", "lift_mm"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive")
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """Per-frame observations of one video; NaN where the marker was not seen."""
+
+    t_s: Array
+    x_mm: Array
+    y_mm: Array
+    heading_rad: Array
+    lift_mm: Array            # height above the marker plane implied by the apparent size
+
+    @property
+    def seen(self) -> NDArray[np.bool_]:
+        return np.isfinite(self.x_mm)
+
+
+@dataclass(frozen=True)
+class RestPose:
+    x_mm: float
+    y_mm: float
+    heading_rad: float
+    sigma_mm: float           # standard uncertainty of the mean position (scatter only)
+    sigma_heading_rad: float
+    frames: int
+    t_from_s: float
+    t_to_s: float
+
+
+@dataclass(frozen=True)
+class Motion:
+    """A stretch between two rests: a run, or rejected with a reason."""
+
+    t_start_s: float
+    t_stop_s: float
+    start: RestPose | None
+    stop: RestPose | None
+    turned_rad: float          # unwrapped heading change through the motion
+    reason: str = ""           # empty for a run
+
+    @property
+    def is_run(self) -> bool:
+        return not self.reason
+
+
+def local_velocity(t: Array, v: Array, window_s: float) -> tuple[Array, Array]:
+    """Slope of a straight-line fit over a centred window at each sample, and its sample count.
+
+    NaN samples are left out of the fits; slope is NaN where fewer than 3 samples remain.
+    """
+    ok = np.isfinite(v)
+    tt, vv = np.where(ok, t, 0.0), np.where(ok, v, 0.0)
+    n_c = np.concatenate([[0], np.cumsum(ok)])
+    s_t = np.concatenate([[0.0], np.cumsum(tt)])
+    s_v = np.concatenate([[0.0], np.cumsum(vv)])
+    s_tt = np.concatenate([[0.0], np.cumsum(tt * tt)])
+    s_tv = np.concatenate([[0.0], np.cumsum(tt * vv)])
+    lo = np.searchsorted(t, t - window_s / 2, side="left")
+    hi = np.searchsorted(t, t + window_s / 2, side="right")
+    n = n_c[hi] - n_c[lo]
+    st, sv = s_t[hi] - s_t[lo], s_v[hi] - s_v[lo]
+    stt, stv = s_tt[hi] - s_tt[lo], s_tv[hi] - s_tv[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        denom = n * stt - st * st
+        slope = (n * stv - st * sv) / denom
+    slope = np.where((n >= 3) & (denom > 0), slope, np.nan)
+    return slope, n
+
+
+def classify(track: Track, p: SegmentParams) -> tuple[NDArray[np.int8], Array, Array]:
+    """Per-frame state, speed (mm/s) and sideways speed (mm/s)."""
+    t = track.t_s
+    vx, _ = local_velocity(t, track.x_mm, p.window_s)
+    vy, _ = local_velocity(t, track.y_mm, p.window_s)
+    heading = track.heading_rad.copy()
+    seen = track.seen
+    heading[seen] = np.unwrap(heading[seen])
+    w, _ = local_velocity(t, heading, p.window_s)
+    speed = np.hypot(vx, vy)
+    c, s = np.cos(track.heading_rad), np.sin(track.heading_rad)
+    lateral = np.abs(-s * vx + c * vy)
+    state = np.full(t.size, State.MOTION, dtype=np.int8)
+    at_rest = (speed < p.rest_speed_mm_s) & (np.abs(w) < np.radians(p.rest_turn_deg_s))
+    state[at_rest] = State.REST
+    state[~seen | ~np.isfinite(speed)] = State.LOST
+    state[seen & (track.lift_mm > p.lift_mm)] = State.LIFTED
+    return state, speed, lateral
+
+
+def _runs_of(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
+    """(start, stop) index pairs, stop exclusive, of the True stretches of ``mask``."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
+
+
+def rest_pose(track: Track, i0: int, i1: int, settle_s: float) -> RestPose:
+    """Robust average over frames [i0, i1), less ``settle_s`` at each end."""
+    t = track.t_s
+    sel = np.arange(i0, i1)
+    inner = sel[(t[sel] >= t[i0] + settle_s) & (t[sel] <= t[i1 - 1] - settle_s)]
+    sel = inner if inner.size >= 5 else sel
+    sel = sel[track.seen[sel]]
+    x, y, h = track.x_mm[sel], track.y_mm[sel], track.heading_rad[sel]
+    mx, my = float(np.median(x)), float(np.median(y))
+    # Median absolute deviation, scaled to a standard deviation, keeps a stray frame out.
+    sx = 1.4826 * float(np.median(np.abs(x - mx)))
+    sy = 1.4826 * float(np.median(np.abs(y - my)))
+    mh = float(np.angle(np.mean(np.exp(1j * h))))
+    dh = wrap_angle(h - mh)
+    sh = 1.4826 * float(np.median(np.abs(dh)))
+    n = sel.size
+    heading = float(wrap_angle(mh + float(np.median(dh))))
+    return RestPose(mx, my, heading, float(np.hypot(sx, sy) / np.sqrt(n)), sh / np.sqrt(n), int(n),
+                    float(t[sel[0]]), float(t[sel[-1]]))
+
+
+def extract_motions(track: Track, p: SegmentParams) -> list[Motion]:
+    """Every motion between rests, each a run or rejected with its reason."""
+    state, speed, lateral = classify(track, p)
+    t = track.t_s
+    rests = _runs_of(state == State.REST)
+    # Rests separated by nothing but a short loss of the marker are one rest.
+    merged: list[tuple[int, int]] = []
+    for a, b in rests:
+        between = state[merged[-1][1]:a] if merged else state[:0]
+        if merged and t[a] - t[merged[-1][1] - 1] <= p.max_gap_s and not np.any(
+                (between == State.MOTION) | (between == State.LIFTED)):
+            merged[-1] = (merged[-1][0], b)
+        else:
+            merged.append((a, b))
+    motions: list[Motion] = []
+    for (a0, a1), (b0, b1) in itertools.pairwise(merged):
+        motions.append(_judge(track, p, state, speed, lateral, (a0, a1), (b0, b1)))
+    return motions
+
+
+def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array, lateral: Array,
+           rest_a: tuple[int, int], rest_b: tuple[int, int]) -> Motion:
+    t = track.t_s
+    a0, a1 = rest_a
+    b0, b1 = rest_b
+    m0, m1 = a1, b0               # the motion: frames after rest A up to rest B
+    start = rest_pose(track, a0, a1, p.settle_s)
+    stop = rest_pose(track, b0, b1, p.settle_s)
+    seen = track.seen[m0:m1]
+    heading = track.heading_rad[a0:b1].copy()
+    ok = np.isfinite(heading)
+    heading[ok] = np.unwrap(heading[ok])
+    turned = float(heading[ok][-1] - heading[ok][0]) if ok.sum() >= 2 else float("nan")
+    motion = Motion(float(t[a1 - 1]), float(t[b0]), start, stop, turned)
+
+    def reject(reason: str) -> Motion:
+        return Motion(motion.t_start_s, motion.t_stop_s, start, stop, turned, reason)
+
+    st = state[m0:m1]
+    if np.any(st == State.LIFTED):
+        top = float(np.nanmax(track.lift_mm[m0:m1]))
+        return reject(f"carry-back: lifted about {top:.0f} mm above the marker's height")
+    longest = longest_gap_s(t, track.seen, a1 - 1, b0)
+    moving = st == State.MOTION
+    if moving.any():
+        v, lat = speed[m0:m1][moving], lateral[m0:m1][moving]
+        if np.nanmax(v) > p.max_drive_speed_mm_s:
+            return reject(f"carry-back: moved at {np.nanmax(v):.0f} mm/s, faster than a drive "
+                          f"({p.max_drive_speed_mm_s:.0f} mm/s)")
+        side = lat > np.maximum(p.lateral_min_mm_s, p.lateral_ratio * v)
+        if np.count_nonzero(side) * _dt(t) > p.window_s / 2:
+            return reject(f"carry-back: moved sideways at up to {np.nanmax(lat):.0f} mm/s "
+                          "(a differential drive cannot)")
+    if longest > p.max_gap_s:
+        share = 1.0 - float(seen.mean()) if seen.size else 1.0
+        if share > 0.5:
+            return reject(f"carry-back: marker hidden for {longest:.1f} s (a hand over the robot?)")
+        return reject(f"marker lost mid-run for {longest:.1f} s (at most {p.max_gap_s:g} s)")
+    if np.hypot(stop.x_mm - start.x_mm, stop.y_mm - start.y_mm) < p.min_travel_mm and abs(turned) < 0.05:
+        return reject(f"no net motion (under {p.min_travel_mm:g} mm): a nudge, not a run")
+    for name, (i0, i1) in (("before", rest_a), ("after", rest_b)):
+        dur = float(t[i1 - 1] - t[i0])
+        if dur < p.min_rest_s:
+            return reject(f"rest {name} the run too short ({dur:.1f} s, at least {p.min_rest_s:g} s)")
+    return motion
+
+
+def longest_gap_s(t: Array, seen: NDArray[np.bool_], i0: int, i1: int) -> float:
+    """Longest time without the marker between frames i0 and i1 (both seen), in seconds."""
+    idx = np.flatnonzero(seen[i0:i1 + 1]) + i0
+    return float(np.max(np.diff(t[idx]))) if idx.size >= 2 else float(t[i1] - t[i0])
+
+
+def _dt(t: Array) -> float:
+    return float(np.median(np.diff(t))) if t.size > 1 else 0.0

@@ -1,0 +1,209 @@
+"""``station.toml``: the one configuration file, validated once.
+
+Every result the station produces carries a snapshot of the config that produced it
+(:func:`snapshot`). Lengths in mm, angles in degrees as typed by a person.
+
+    camera_file = "camera.toml"     # lens intrinsics (station calibrate-camera)
+    set = "before"                   # optional; otherwise the folder name says
+    [robot_marker]  dictionary, id, size_mm, height_mm, forward_mm, left_mm, yaw_deg, quiet_zone_mm
+    [floor]         dictionary, size_mm, z_mm, outlier_mm; [[floor.markers]] id, x_mm, y_mm, yaw_deg
+                    (or corners_mm = [[x, y] x 4], OpenCV's corner order), size_mm per marker
+    [robot]         wheel_diameter_left_mm, wheel_diameter_right_mm, wheel_separation_mm (full b)
+    [protocol]      kind = "straight" | "square_cw" | "square_ccw", length_mm
+    [detector]      corner_refinement = "contour" | "subpix" | "apriltag" | "none"
+    [analysis]      window_s, rest_speed_mm_s, min_rest_s, max_gap_s, lift_mm, ... (station.core.segment)
+    [encoders]      optional: the robot's wheel log beside each video, <video stem><suffix>;
+                    suffix, unit = "rad" | "deg" | "ticks", ticks_per_rev, time_offset_s, max_gap_s
+    [applied_calibration]  an after set: the calibration the robot ran with (station calibrate
+                    --toml writes it): from_set, date, method, c_left, c_right, f_lat, f_lon
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from station.core.calibrator import AppliedCalibration
+from station.core.marker import RobotMarker, marker_corners_xy
+from station.core.measure import RunKind
+from station.core.segment import SegmentParams
+from station.errors import ConfigError, InputFileError
+from station.io.encoders import AngleUnit
+from station.io.records import read_dataclass, to_plain
+from station.io.tomlio import Table, dump_toml, load_toml
+from station.vision.detect import CornerRefinement
+from station.vision.targets import DICTIONARIES, dictionary_size
+
+
+@dataclass(frozen=True)
+class FloorMarkerConfig:
+    id: int
+    x_mm: float | None = None
+    y_mm: float | None = None
+    yaw_deg: float = 0.0
+    size_mm: float | None = None
+    corners_mm: tuple[tuple[float, float], ...] = ()
+
+    def __post_init__(self) -> None:
+        has_centre = self.x_mm is not None and self.y_mm is not None
+        if bool(self.corners_mm) == has_centre:
+            raise ValueError(f"floor marker {self.id}: give either x_mm and y_mm or corners_mm")
+        if self.corners_mm and len(self.corners_mm) != 4:
+            raise ValueError(f"floor marker {self.id}: corners_mm needs 4 corners")
+
+
+@dataclass(frozen=True)
+class FloorConfig:
+    markers: tuple[FloorMarkerConfig, ...]
+    dictionary: str = "DICT_4X4_50"
+    size_mm: float = 150.0
+    z_mm: float = 0.0            # height of the surveyed plane (the floor)
+    outlier_mm: float = 8.0      # a marker further than this from the others' fit is named
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    wheel_diameter_left_mm: float
+    wheel_diameter_right_mm: float
+    wheel_separation_mm: float   # full distance between the wheels; the paper's l is half of it
+
+
+@dataclass(frozen=True)
+class ProtocolConfig:
+    kind: RunKind = RunKind.STRAIGHT
+    length_mm: float = 1500.0
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    corner_refinement: CornerRefinement = CornerRefinement.CONTOUR
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    suffix: str = ".encoders.csv"
+    unit: AngleUnit = AngleUnit.RAD
+    ticks_per_rev: float | None = None
+    time_offset_s: float = 0.0      # video time = log time + offset
+    max_gap_s: float = 0.25
+
+    def log_for(self, video: Path) -> Path:
+        return video.with_name(video.stem + self.suffix)
+
+
+@dataclass(frozen=True)
+class StationConfig:
+    """The whole of ``station.toml``; ``[analysis]`` holds :class:`SegmentParams`."""
+
+    camera_file: str
+    robot_marker: RobotMarker
+    floor: FloorConfig
+    robot: RobotConfig
+    protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    analysis: SegmentParams = field(default_factory=SegmentParams)
+    encoders: EncoderConfig | None = None
+    applied_calibration: AppliedCalibration | None = None
+    set: str = ""
+    path: Path = field(default=Path("station.toml"), compare=False, metadata={"toml": False})
+
+    @property
+    def camera_path(self) -> Path:
+        p = Path(self.camera_file)
+        return p if p.is_absolute() else self.path.parent / p
+
+    def floor_corners_mm(self) -> dict[int, NDArray[np.float64]]:
+        """Surveyed corners of each floor marker, (4, 3), OpenCV's corner order, floor frame."""
+        out: dict[int, NDArray[np.float64]] = {}
+        z = self.floor.z_mm
+        for m in self.floor.markers:
+            if m.corners_mm:
+                xy = np.asarray(m.corners_mm, dtype=np.float64)
+            else:
+                assert m.x_mm is not None and m.y_mm is not None
+                xy = marker_corners_xy(m.x_mm, m.y_mm, np.radians(m.yaw_deg),
+                                       m.size_mm or self.floor.size_mm)
+            out[m.id] = np.column_stack([xy, np.full(4, z)])
+        return out
+
+
+def _check(cfg: StationConfig, path: Path) -> None:
+    for where, name in (("robot_marker", cfg.robot_marker.dictionary), ("floor", cfg.floor.dictionary)):
+        if name not in DICTIONARIES:
+            raise ConfigError(path, f"[{where}.dictionary] unknown ArUco dictionary {name!r}")
+    if not 0 <= cfg.robot_marker.id < dictionary_size(cfg.robot_marker.dictionary):
+        raise ConfigError(
+            path, f"[robot_marker.id] {cfg.robot_marker.id} is not in {cfg.robot_marker.dictionary}"
+        )
+    ids = [m.id for m in cfg.floor.markers]
+    if len(set(ids)) != len(ids):
+        raise ConfigError(path, f"[floor.markers] ids repeat: {sorted(ids)}")
+    if cfg.robot_marker.dictionary == cfg.floor.dictionary and cfg.robot_marker.id in ids:
+        raise ConfigError(path, f"[floor.markers] id {cfg.robot_marker.id} is the robot marker's id")
+    for key in ("size_mm", "height_mm"):
+        if getattr(cfg.robot_marker, key) <= 0:
+            raise ConfigError(path, f"[robot_marker.{key}] must be positive")
+    r = cfg.robot
+    for key in ("wheel_diameter_left_mm", "wheel_diameter_right_mm", "wheel_separation_mm"):
+        if getattr(r, key) <= 0:
+            raise ConfigError(path, f"[robot.{key}] must be positive")
+    if cfg.protocol.length_mm <= 0:
+        raise ConfigError(path, "[protocol.length_mm] must be positive")
+    enc = cfg.encoders
+    if enc is not None and enc.unit is AngleUnit.TICKS and not (enc.ticks_per_rev and enc.ticks_per_rev > 0):
+        raise ConfigError(path, "[encoders.ticks_per_rev] must be given and positive when unit = \"ticks\"")
+
+
+def load_config(path: Path) -> StationConfig:
+    """Read and validate ``station.toml``; every problem names the file and the key."""
+    root = Table(load_toml(path), path)
+    cfg = read_dataclass(StationConfig, root)
+    cfg = StationConfig(**{**cfg.__dict__, "path": path.resolve()})
+    _check(cfg, path)
+    return cfg
+
+
+def load_applied_calibration(path: Path) -> AppliedCalibration:
+    """The ``[applied_calibration]`` table of a file (what ``station calibrate --toml`` writes)."""
+    root = Table(load_toml(path), path)
+    table = root.table("applied_calibration")
+    return read_dataclass(AppliedCalibration, table)
+
+
+def snapshot(cfg: StationConfig) -> dict[str, Any]:
+    """The config as plain data, to store beside every result it produced."""
+    data = to_plain(cfg)
+    data.pop("path", None)
+    return {k: v for k, v in data.items() if v not in (None, "")}
+
+
+def save_config(cfg: StationConfig | dict[str, Any], path: Path, *, header: str = "") -> None:
+    data = snapshot(cfg) if isinstance(cfg, StationConfig) else cfg
+    dump_toml(_drop_none(data), path, header=header)
+
+
+def _drop_none(v: Any) -> Any:
+    if isinstance(v, dict):
+        return {k: _drop_none(x) for k, x in v.items() if x is not None and x != ()}
+    if isinstance(v, list):
+        return [_drop_none(x) for x in v]
+    return v
+
+
+def find_config(start: Path, explicit: Path | None = None) -> Path:
+    """``explicit`` if given, else ``station.toml`` in ``start`` (a file's folder) or a folder above.
+
+    Raises :class:`InputFileError` when there is none.
+    """
+    if explicit is not None:
+        return explicit
+    here = start if start.is_dir() else start.parent
+    for folder in (here.resolve(), *here.resolve().parents):
+        candidate = folder / "station.toml"
+        if candidate.is_file():
+            return candidate
+    raise InputFileError(start, "no station.toml here or in a folder above; give one with --config")

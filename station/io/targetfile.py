@@ -1,0 +1,83 @@
+"""Target definition files: ArUco marker sets and ChArUco boards (see ``calibration_targets/``).
+
+A file holds a ``[board]`` (ChArUco) or a ``[markers]`` table; every key is checked against
+what OpenCV's dictionaries can decode, and a mistake names the file and the key.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from station.errors import ConfigError
+from station.io.tomlio import Table, load_toml
+from station.vision.targets import DICTIONARIES, CharucoSpec, MarkerSet, dictionary_size
+
+
+def _dictionary_name(t: Table, key: str = "dictionary") -> str:
+    name = t.get_str(key)
+    if name not in DICTIONARIES:
+        raise t.error(key, f"unknown ArUco dictionary {name!r}; expected one of cv2.aruco's DICT_* names")
+    return name
+
+
+def read_marker_set(t: Table, *, name: str = "markers") -> MarkerSet:
+    dictionary = _dictionary_name(t)
+    size = t.get_float("size_mm", positive=True)
+    raw_ids = t.raw("ids")
+    if not isinstance(raw_ids, list) or not raw_ids or not all(
+        isinstance(i, int) and not isinstance(i, bool) for i in raw_ids
+    ):
+        raise t.error("ids", f"expected a non-empty list of marker ids, got {raw_ids!r}")
+    limit = dictionary_size(dictionary)
+    bad = [i for i in raw_ids if not 0 <= i < limit]
+    if bad:
+        raise t.error("ids", f"ids {bad} are outside {dictionary} (0..{limit - 1})")
+    if len(set(raw_ids)) != len(raw_ids):
+        raise t.error("ids", "ids repeat")
+    quiet = t.get_float("quiet_zone_mm", 10.0, min_value=0.0)
+    t.finish()
+    return MarkerSet(dictionary, size, tuple(raw_ids), quiet, name)
+
+
+def read_charuco(t: Table, *, name: str = "charuco") -> CharucoSpec:
+    sx, sy = t.get_int("squares_x", min_value=3), t.get_int("squares_y", min_value=3)
+    square = t.get_float("square_mm", positive=True)
+    marker = t.get_float("marker_mm", positive=True)
+    if marker >= square:
+        raise t.error("marker_mm", f"a marker ({marker} mm) must be smaller than its square ({square} mm)")
+    if marker < 0.3 * square:
+        raise t.error("marker_mm", f"a {marker} mm marker in a {square} mm square is too small to decode")
+    dictionary = _dictionary_name(t)
+    spec = CharucoSpec(
+        sx, sy, square, marker, dictionary,
+        t.get_bool("legacy_pattern", False), t.get_float("margin_mm", 10.0, min_value=0.0), name,
+    )  # fmt: skip
+    if spec.n_markers > dictionary_size(dictionary):
+        raise t.error("dictionary", f"{dictionary} has {dictionary_size(dictionary)} markers; "
+                      f"a {sx}x{sy} board needs {spec.n_markers}")
+    t.finish()
+    return spec
+
+
+def load_target(path: Path) -> MarkerSet | CharucoSpec:
+    """Read a target definition file: a ``[board]`` (ChArUco) or a ``[markers]`` table."""
+    root = Table(load_toml(path), path)
+    name = path.stem
+    if "board" in root:
+        board = root.table("board")
+        kind = board.get_str("kind", "charuco", choices=("charuco",))
+        del kind
+        spec: MarkerSet | CharucoSpec = read_charuco(board, name=name)
+    elif "markers" in root:
+        spec = read_marker_set(root.table("markers"), name=name)
+    else:
+        raise ConfigError(path, "expected a [board] or a [markers] table")
+    root.finish()
+    return spec
+
+
+def load_board(path: Path) -> CharucoSpec:
+    spec = load_target(path)
+    if not isinstance(spec, CharucoSpec):
+        raise ConfigError(path, "expected a ChArUco [board] definition, found [markers]")
+    return spec

@@ -1,0 +1,79 @@
+"""ArUco marker detection (the one place besides the renderer and calibration that uses cv2).
+
+Returns plain arrays: corners in OpenCV's order (0 top-left, 1 top-right, 2 bottom-right,
+3 bottom-left of the printed marker), pixels, float64.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from station.vision.targets import get_dictionary
+
+
+class CornerRefinement(enum.Enum):
+    """How detected corners are refined (``[detector] corner_refinement``)."""
+
+    CONTOUR = "contour"
+    SUBPIX = "subpix"
+    APRILTAG = "apriltag"
+    NONE = "none"
+
+
+_REFINE = {
+    CornerRefinement.CONTOUR: cv2.aruco.CORNER_REFINE_CONTOUR,
+    CornerRefinement.SUBPIX: cv2.aruco.CORNER_REFINE_SUBPIX,
+    CornerRefinement.APRILTAG: cv2.aruco.CORNER_REFINE_APRILTAG,
+    CornerRefinement.NONE: cv2.aruco.CORNER_REFINE_NONE,
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Detections:
+    ids: NDArray[np.int64]                # (N,)
+    corners_px: NDArray[np.float64]       # (N, 4, 2)
+
+    def get(self, marker_id: int) -> NDArray[np.float64] | None:
+        hit = np.flatnonzero(self.ids == marker_id)
+        return self.corners_px[hit[0]] if hit.size else None
+
+    def as_dict(self) -> dict[int, NDArray[np.float64]]:
+        return {int(i): c for i, c in zip(self.ids, self.corners_px, strict=True)}
+
+
+class MarkerDetector:
+    """Detects the markers of one dictionary in grey images."""
+
+    def __init__(self, dictionary: str, refinement: CornerRefinement = CornerRefinement.CONTOUR,
+                 *, threshold_window_px: int | None = None) -> None:
+        params = cv2.aruco.DetectorParameters()
+        params.cornerRefinementMethod = _REFINE[refinement]
+        if threshold_window_px is not None:
+            # One adaptive-threshold pass at a window that suits the marker's cells, instead of
+            # OpenCV's three (3, 13, 23 px): for a marker whose size in pixels is known.
+            w = max(3, threshold_window_px | 1)
+            params.adaptiveThreshWinSizeMin = w
+            params.adaptiveThreshWinSizeMax = w
+        self.dictionary = dictionary
+        self.refinement = refinement
+        self._detector = cv2.aruco.ArucoDetector(get_dictionary(dictionary), params)
+
+    def tuned_for(self, marker_px: float) -> MarkerDetector:
+        """A detector for windows round a marker of about ``marker_px`` pixels a side."""
+        cells = get_dictionary(self.dictionary).markerSize + 2
+        return MarkerDetector(self.dictionary, self.refinement,
+                              threshold_window_px=round(2.5 * marker_px / cells))
+
+    def detect(self, gray: NDArray[np.uint8], offset_px: tuple[int, int] = (0, 0)) -> Detections:
+        """Detect in ``gray``; ``offset_px`` (x, y) is added to corners found in a crop."""
+        corners, ids, _ = self._detector.detectMarkers(gray)
+        if ids is None or len(ids) == 0:
+            return Detections(np.zeros(0, np.int64), np.zeros((0, 4, 2)))
+        c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
+        c += np.asarray(offset_px, dtype=np.float64)
+        return Detections(np.asarray(ids, dtype=np.int64).ravel(), c)

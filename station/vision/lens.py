@@ -1,0 +1,238 @@
+"""Lens calibration from a ChArUco board: detection, choice of views, OpenCV's calibration.
+
+From a video the operator waves the board; most frames are either near-duplicates of a held
+pose or blurred by motion. Views are chosen (not every frame): a frame qualifies when its
+corners moved less than ``max_motion_px`` since the previous frame (sharp), and among those a
+farthest-point selection over image position, apparent size and tilt picks up to
+``max_views`` varied views. Views whose reprojection error stands out are dropped and the
+calibration repeated.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from station.core.camera import Intrinsics
+from station.errors import CalibrationError
+from station.vision.targets import CharucoSpec
+
+log = logging.getLogger(__name__)
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class BoardView:
+    """One image's ChArUco corners."""
+
+    source: str               # file name, or "frame N" of a video
+    ids: NDArray[np.int64]    # (N,) ChArUco corner ids
+    corners_px: Array         # (N, 2)
+    motion_px: float = 0.0    # median corner motion since the previous frame (videos)
+
+    def features(self, width_px: int, height_px: int, spec: CharucoSpec) -> Array:
+        """Where the board is, how big, and how tilted: the axes of view diversity."""
+        c = self.corners_px
+        centre = c.mean(axis=0) / np.array([width_px, height_px])
+        obj = spec.corner_points_mm()[self.ids, :2]
+        h, _ = cv2.findHomography(obj, c)
+        if h is None:
+            return np.array([*centre, 0.0, 0.0, 0.0])
+        h = h / h[2, 2]
+        scale = np.sqrt(abs(np.linalg.det(h[:2, :2])))
+        diag = np.hypot(width_px, height_px)
+        # Perspective terms, in units of the board's size, measure the tilt.
+        w_mm = max(spec.size_mm)
+        return np.array([*centre, np.log(scale * w_mm / diag), h[2, 0] * w_mm, h[2, 1] * w_mm])
+
+
+@dataclass(frozen=True)
+class ViewResult:
+    source: str
+    corners: int
+    rms_px: float
+
+
+@dataclass(frozen=True)
+class LensCalibration:
+    intrinsics: Intrinsics
+    rms_px: float
+    views: tuple[ViewResult, ...]
+    coverage: float                     # fraction of image cells holding a used corner
+    candidates: int                     # frames or images that showed the board
+    dropped: tuple[str, ...] = field(default=())
+    # OpenCV's standard deviations of fx, fy, cx, cy, k1, k2, p1, p2, k3.
+    std_devs: tuple[float, ...] = field(default=())
+
+    def report(self) -> dict[str, object]:
+        return {
+            "rms_px": round(self.rms_px, 4), "views": len(self.views),
+            "corners": sum(v.corners for v in self.views), "coverage": round(self.coverage, 3),
+            "candidates": self.candidates,
+            "per_view_rms_px": [round(v.rms_px, 4) for v in self.views],
+            "view_sources": [v.source for v in self.views], "dropped_views": list(self.dropped),
+            "std_dev": dict(zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"),
+                                [round(s, 6) for s in self.std_devs], strict=False)),
+        }
+
+
+class CharucoFinder:
+    """Finds ChArUco corners in grey images."""
+
+    def __init__(self, spec: CharucoSpec, *, min_corners: int = 6) -> None:
+        self.spec = spec
+        self.min_corners = min_corners
+        params = cv2.aruco.CharucoParameters()
+        det_params = cv2.aruco.DetectorParameters()
+        self._detector = cv2.aruco.CharucoDetector(spec.board(), params, det_params)
+
+    def find(self, gray: NDArray[np.uint8], source: str) -> BoardView | None:
+        corners, ids, _, _ = self._detector.detectBoard(gray)
+        if ids is None or len(ids) < self.min_corners:
+            return None
+        # CharucoDetector already refines the saddle points; a second cornerSubPix pass with a
+        # 5x5 window made the real-photo calibration worse (RMS 0.19 -> 0.22 px), measured.
+        c = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+        return BoardView(source, np.asarray(ids, dtype=np.int64).ravel(), c)
+
+
+def _median_motion(prev: BoardView | None, view: BoardView) -> float:
+    if prev is None:
+        return np.inf
+    common, ia, ib = np.intersect1d(prev.ids, view.ids, return_indices=True)
+    if common.size < 4:
+        return np.inf
+    return float(np.median(np.linalg.norm(prev.corners_px[ia] - view.corners_px[ib], axis=1)))
+
+
+def views_from_frames(finder: CharucoFinder, frames: Iterable[tuple[str, NDArray[np.uint8]]],
+                      *, consecutive: bool) -> tuple[list[BoardView], tuple[int, int] | None]:
+    """Board views of every frame that shows the board; ``consecutive``: frames of one video."""
+    views: list[BoardView] = []
+    prev: BoardView | None = None
+    shape: tuple[int, int] | None = None
+    for source, gray in frames:
+        if shape is None:
+            shape = gray.shape[1], gray.shape[0]
+        elif (gray.shape[1], gray.shape[0]) != shape:
+            raise CalibrationError(f"{source}: image size {gray.shape[1]}x{gray.shape[0]} differs from "
+                                   f"the first image's {shape[0]}x{shape[1]}; one camera at a time")
+        view = finder.find(gray, source)
+        if view is not None and consecutive:
+            view = BoardView(view.source, view.ids, view.corners_px, _median_motion(prev, view))
+        prev = view
+        if view is not None:
+            views.append(view)
+    return views, shape
+
+
+def select_views(views: list[BoardView], width_px: int, height_px: int, spec: CharucoSpec, *,
+                 max_views: int, max_motion_px: float | None) -> list[BoardView]:
+    """Sharp views first, then a farthest-point choice of varied ones."""
+    pool = views
+    if max_motion_px is not None:
+        sharp = [v for v in views if v.motion_px <= max_motion_px]
+        pool = sharp if len(sharp) >= 4 else views
+    if len(pool) <= max_views:
+        return pool
+    feats = np.array([v.features(width_px, height_px, spec) for v in pool])
+    feats = (feats - feats.mean(axis=0)) / (feats.std(axis=0) + 1e-9)
+    counts = np.array([v.ids.size for v in pool], dtype=float)
+    chosen = [int(np.argmax(counts))]
+    dist = np.linalg.norm(feats - feats[chosen[0]], axis=1)
+    while len(chosen) < max_views:
+        # Prefer far-away views, with a nudge toward views that show more corners.
+        score = dist * (0.5 + 0.5 * counts / counts.max())
+        score[chosen] = -1
+        nxt = int(np.argmax(score))
+        chosen.append(nxt)
+        dist = np.minimum(dist, np.linalg.norm(feats - feats[nxt], axis=1))
+    return [pool[i] for i in sorted(chosen)]
+
+
+def coverage(views: list[BoardView], width_px: int, height_px: int, cells: int = 10) -> float:
+    """Fraction of a cells x cells grid over the image that holds at least one corner."""
+    grid = np.zeros((cells, cells), dtype=bool)
+    for v in views:
+        ix = np.clip((v.corners_px[:, 0] / width_px * cells).astype(int), 0, cells - 1)
+        iy = np.clip((v.corners_px[:, 1] / height_px * cells).astype(int), 0, cells - 1)
+        grid[iy, ix] = True
+    return float(grid.mean())
+
+
+def calibrate(views: list[BoardView], width_px: int, height_px: int, spec: CharucoSpec, *,
+              candidates: int, min_views: int = 4, min_coverage: float = 0.3,
+              outlier_factor: float = 3.0, max_focal_sd: float = 0.05, max_pp_sd: float = 0.05,
+              source: str = "") -> LensCalibration:
+    """Calibrate the lens; refuse (CalibrationError) when the result could not be trusted."""
+    where = f"{source}: " if source else ""
+    if len(views) < min_views:
+        raise CalibrationError(
+            f"{where}the board ({spec.squares_x}x{spec.squares_y} squares, {spec.dictionary}) was found "
+            f"in {len(views)} usable view(s); at least {min_views} are needed. Show the board at more "
+            "positions and tilts, or check the board file.")
+    cov = coverage(views, width_px, height_px)
+    if cov < min_coverage:
+        raise CalibrationError(
+            f"{where}the board's corners cover {cov:.0%} of the image; at least {min_coverage:.0%} is "
+            "needed to pin down the lens distortion. Move the board into the corners of the image.")
+    obj_all = spec.corner_points_mm().astype(np.float32)
+    dropped: list[str] = []
+    current = list(views)
+    while True:
+        obj = [obj_all[v.ids] for v in current]
+        img = [v.corners_px.astype(np.float32) for v in current]
+        rms, k, dist, rvecs, tvecs, sd_intr, *_ = cv2.calibrateCameraExtended(
+            obj, img, (width_px, height_px), np.eye(3), np.zeros(5))
+        per_view = []
+        for o, i, r, t in zip(obj, img, rvecs, tvecs, strict=True):
+            proj, _ = cv2.projectPoints(o, r, t, k, dist)
+            per_view.append(float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - i) ** 2, axis=1)))))
+        errs = np.array(per_view)
+        worst = int(np.argmax(errs))
+        limit = outlier_factor * max(float(np.median(errs)), 0.05)
+        if errs[worst] <= limit or len(current) <= min_views:
+            break
+        log.info("dropping view %s: reprojection %.3f px > %.3f px", current[worst].source,
+                 errs[worst], limit)
+        dropped.append(f"{current[worst].source} ({errs[worst]:.2f} px)")
+        current.pop(worst)
+    sd = np.asarray(sd_intr, dtype=np.float64).ravel()
+    focal_sd = float(max(sd[0] / k[0, 0], sd[1] / k[1, 1]))
+    pp_sd_px = float(max(sd[2], sd[3]))
+    if not np.all(np.isfinite(sd[:9])) or focal_sd > max_focal_sd or pp_sd_px > max_pp_sd * np.hypot(
+            width_px, height_px):
+        raise CalibrationError(
+            f"{where}the {len(current)} views do not pin the lens down: standard deviation of the focal "
+            f"length {focal_sd:.1%} (at most {max_focal_sd:.0%}), of the principal point {pp_sd_px:.1f} px. "
+            "Show the board at more positions, nearer, and tilted in every direction.")
+    d = np.asarray(dist, dtype=np.float64).ravel()[:5]
+    intr = Intrinsics(width_px, height_px, float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
+                      (float(d[0]), float(d[1]), float(d[2]), float(d[3]), float(d[4])))
+    results = tuple(ViewResult(v.source, int(v.ids.size), e) for v, e in zip(current, errs, strict=True))
+    return LensCalibration(intr, float(rms), results, coverage(current, width_px, height_px),
+                           candidates, tuple(dropped), tuple(float(x) for x in sd[:9]))
+
+
+def calibrate_from_frames(
+    frames: Iterable[tuple[str, NDArray[np.uint8]]], spec: CharucoSpec, *, consecutive: bool,
+    max_views: int = 150, max_motion_px: float = 1.0, min_views: int = 4, min_coverage: float = 0.3,
+    source: str = "",
+) -> LensCalibration:
+    finder = CharucoFinder(spec)
+    views, shape = views_from_frames(finder, frames, consecutive=consecutive)
+    if shape is None:
+        raise CalibrationError(f"{source}: no images to calibrate from")
+    if not views:
+        raise CalibrationError(
+            f"{source}: the board ({spec.squares_x}x{spec.squares_y} squares of {spec.square_mm:g} mm, "
+            f"{spec.marker_mm:g} mm markers, {spec.dictionary}) was not found in any image")
+    chosen = select_views(views, shape[0], shape[1], spec, max_views=max_views,
+                          max_motion_px=max_motion_px if consecutive else None)
+    return calibrate(chosen, shape[0], shape[1], spec, candidates=len(views), min_views=min_views,
+                     min_coverage=min_coverage, source=source)

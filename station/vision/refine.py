@@ -1,0 +1,137 @@
+"""Lens-aware refinement of a square marker's corners from its four edges.
+
+OpenCV refines corners in the distorted image, where a wide lens bends a marker's straight
+edges into arcs, and its SUBPIX/contour methods carry a bias of 0.1 to 0.5 px (DESIGN §3,
+measured on rendered frames). Here each edge is located at sub-pixel precision where it
+crosses the mid-level between the black border and the white quiet zone, the edge points are
+undistorted, a straight line is fitted to each side in the ideal (pinhole) image, and the
+corners are the lines' intersections, distorted back to pixels. The mid-level crossing of a
+step blurred by any symmetric point-spread function sits on the true edge, so a symmetric
+blur does not shrink the square.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+from numpy.typing import NDArray
+
+from station.core.camera import Intrinsics
+
+Array = NDArray[np.float64]
+_NEXT = np.array([1, 2, 3, 0])
+_PREV = np.array([3, 0, 1, 2])
+
+
+def _bilinear(img: NDArray[np.uint8], x: Array, y: Array) -> Array:
+    # Flat takes instead of 2-D fancy indexing: half the time, the same numbers.
+    h, w = img.shape
+    x = np.clip(x, 0, w - 1.001)
+    y = np.clip(y, 0, h - 1.001)
+    x0, y0 = x.astype(np.intp), y.astype(np.intp)   # non-negative after the clip: truncation is floor
+    fx, fy = x - x0, y - y0
+    i = y0 * w + x0
+    flat = img.ravel()
+    a, b = flat.take(i).astype(np.float64), flat.take(i + 1).astype(np.float64)
+    c, d = flat.take(i + w).astype(np.float64), flat.take(i + w + 1).astype(np.float64)
+    top = a + (b - a) * fx
+    return np.asarray(top + (c + (d - c) * fx - top) * fy, dtype=np.float64)
+
+
+@functools.lru_cache(maxsize=64)
+def _grid(reach_in: float, reach_out: float, samples: int) -> tuple[Array, Array, Array]:
+    """Offsets across an edge (6 a pixel), positions along it, half the offsets' steps.
+
+    The same for most frames, so they are made once."""
+    offsets = np.linspace(-reach_in, reach_out, int(np.ceil((reach_in + reach_out) * 6)) + 1)
+    ts = np.linspace(0.12, 0.88, samples)
+    half_steps = 0.5 * np.diff(offsets)
+    for a in (offsets, ts, half_steps):
+        a.flags.writeable = False
+    return offsets, ts, half_steps
+
+
+def _fit_lines(p: Array) -> tuple[Array, Array]:
+    """Total-least-squares lines through each of K point sets (K, N, 2): points and unit directions."""
+    c = p.sum(axis=1) / p.shape[1]
+    d = p - c[:, None, :]
+    sxx, syy = np.sum(d[..., 0] ** 2, axis=1), np.sum(d[..., 1] ** 2, axis=1)
+    sxy = np.sum(d[..., 0] * d[..., 1], axis=1)
+    # Principal axis of the 2x2 scatter matrix, in closed form.
+    angle = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    directions = np.empty((len(angle), 2))
+    directions[:, 0], directions[:, 1] = np.cos(angle), np.sin(angle)
+    return c, directions
+
+
+def refine_marker_corners(
+    gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
+    samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_px: float | None = None,
+    min_contrast: float = 20.0,
+) -> Array | None:
+    """Refined (4, 2) corners, or None when an edge cannot be located (occlusion, blur)."""
+    found = refine_marker_corners_ideal(gray, corners_px, intrinsics, samples_per_side=samples_per_side,
+                                        search_px=search_px, quiet_zone_px=quiet_zone_px,
+                                        min_contrast=min_contrast)
+    return None if found is None else found[0]
+
+
+def refine_marker_corners_ideal(
+    gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
+    samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_px: float | None = None,
+    min_contrast: float = 20.0,
+) -> tuple[Array, Array] | None:
+    """Refined corners as (pixels (4, 2), ideal normalised coordinates (4, 2)), or None."""
+    # Sums over fixed counts instead of .mean(): numpy's mean costs microseconds per call in
+    # Python overhead, and this runs for every frame.
+    c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
+    centre = c.sum(axis=0) / 4.0
+    nxt = c[_NEXT]
+    along = nxt - c                                           # side i runs from corner i to i + 1
+    length = np.hypot(along[:, 0], along[:, 1])
+    side_px = float(length.sum()) / 4.0
+    if side_px < 8:
+        return None
+    # Scan a little more than half a border cell inwards and outwards (cells are side/6 or less).
+    reach_in = min(search_px, 0.4 * side_px / 6.0 + 1.0)
+    # Outwards the white quiet zone may be thin with a dark plate beyond: stay inside it.
+    reach_out = reach_in if quiet_zone_px is None else min(reach_in, max(quiet_zone_px - 0.8, 1.2))
+    offsets, ts, half_steps = _grid(reach_in, reach_out, samples_per_side)
+    normal = along[:, ::-1] * (1.0, -1.0) / length[:, None]     # (dy, -dx) / length
+    outward = np.einsum("ij,ij->i", normal, (c + nxt) / 2 - centre) < 0
+    normal[outward] *= -1.0
+    pts = c[:, None, :] + ts[None, :, None] * along[:, None, :]             # (4, S, 2)
+    xs = pts[..., 0, None] + offsets * normal[:, None, None, 0]             # (4, S, O)
+    ys = pts[..., 1, None] + offsets * normal[:, None, None, 1]
+    prof = _bilinear(gray, xs, ys)  # dark inside -> bright outside
+    lo, hi = prof[..., :3].sum(axis=-1) / 3.0, prof[..., -3:].sum(axis=-1) / 3.0
+    contrast = hi - lo
+    ok = contrast >= min_contrast  # no step here: occluded or washed out
+    if np.any(ok.sum(axis=1) < samples_per_side // 2):
+        return None
+    # Area estimator: the edge sits where a sharp step of the same area would. Pixel
+    # integration and any blur preserve area, so this holds for box-filtered and blurred
+    # edges alike; a mid-level crossing read off interpolated pixels is off by up to
+    # ~0.08 px depending on the edge's sub-pixel phase.
+    dark = 1.0 - (prof - lo[..., None]) / np.where(ok, contrast, 1.0)[..., None]
+    area = ((dark[..., 1:] + dark[..., :-1]) * half_steps).sum(axis=-1)   # trapezoid rule
+    edge = pts + (offsets[0] + area)[..., None] * normal[:, None, :]        # (4, S, 2)
+    ideal = intrinsics.undistort(edge.reshape(-1, 2)).reshape(4, samples_per_side, 2)
+    # A side's unusable samples are replaced by the mean of its good ones: that changes neither
+    # the centroid nor the scatter matrix, so the line is fitted to the good samples alone.
+    good_mean = (ideal * ok[..., None]).sum(axis=1) / ok.sum(axis=1)[:, None]
+    centres, dirs = _fit_lines(np.where(ok[..., None], ideal, good_mean[:, None, :]))
+    # Corner i lies on sides i - 1 and i: intersect all four pairs of lines at once.
+    p, r = centres[_PREV], dirs[_PREV]
+    q, s = centres, dirs
+    denom = r[:, 0] * s[:, 1] - r[:, 1] * s[:, 0]
+    if np.min(np.abs(denom)) < 1e-9:
+        return None
+    t = ((q[:, 0] - p[:, 0]) * s[:, 1] - (q[:, 1] - p[:, 1]) * s[:, 0]) / denom
+    ideal_corners = p + t[:, None] * r
+    refined = intrinsics.normalized_to_pixels(ideal_corners)
+    moved = refined - c
+    if np.max(np.hypot(moved[:, 0], moved[:, 1])) > 0.25 * side_px:
+        return None  # a wild fit is worse than the detector's own corners
+    return refined, ideal_corners

@@ -1,0 +1,143 @@
+"""The floor survey: the camera's pose in the floor frame from floor markers of known position.
+
+All corners of all visible markers enter one PnP solve (SQPnP, then Levenberg-Marquardt) in
+ideal normalised coordinates, undistorted exactly by our own lens model. Corners are the
+median over the frames given, so a person walking past does not matter. A marker whose
+surveyed position disagrees with the fit of the others by more than ``outlier_mm`` (a typo, a
+marker bumped after the tape measure) is named and left out, never silently fitted.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from station.core.camera import Camera, Intrinsics, Pose
+from station.errors import SurveyError
+
+log = logging.getLogger(__name__)
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class MarkerResidual:
+    id: int
+    used: bool                  # False: named as an outlier and left out of the fit
+    residual_mm: float          # mean corner distance on the floor, detected vs surveyed
+    residual_px: float          # mean corner distance in the image, projected vs detected
+    frames: int                 # frames in which it was seen
+
+
+@dataclass(frozen=True, eq=False)
+class SurveyResult:
+    camera: Camera
+    markers: tuple[MarkerResidual, ...]
+    missing: tuple[int, ...]     # surveyed but never seen
+    rms_mm: float                # over the corners of the markers used
+    rms_px: float
+    frames: int
+
+    @property
+    def outliers(self) -> tuple[int, ...]:
+        return tuple(m.id for m in self.markers if not m.used)
+
+    def report(self) -> dict[str, object]:
+        return {
+            "frames": self.frames, "rms_mm": round(self.rms_mm, 3), "rms_px": round(self.rms_px, 3),
+            "camera_height_mm": round(float(self.camera.pose.center_mm[2]), 1),
+            "mm_per_px_floor": round(self.camera.mm_per_px(0.0), 4),
+            "outliers": list(self.outliers), "missing": list(self.missing),
+            "markers": [{"id": m.id, "used": m.used, "residual_mm": round(m.residual_mm, 3),
+                         "residual_px": round(m.residual_px, 3), "frames": m.frames}
+                        for m in self.markers],
+        }
+
+
+def median_corners(detections: Iterable[Mapping[int, Array]], wanted: Iterable[int]) -> tuple[
+        dict[int, Array], dict[int, int], int]:
+    """Per marker id: the median (4, 2) corners over the frames that saw it, and the count."""
+    wanted = set(wanted)
+    stacks: dict[int, list[Array]] = {}
+    n = 0
+    for frame in detections:
+        n += 1
+        for mid, c in frame.items():
+            if mid in wanted:
+                stacks.setdefault(mid, []).append(np.asarray(c, dtype=np.float64).reshape(4, 2))
+    med = {mid: np.median(np.stack(v), axis=0) for mid, v in stacks.items()}
+    return med, {mid: len(v) for mid, v in stacks.items()}, n
+
+
+def _solve(intrinsics: Intrinsics, world: Array, pixels: Array) -> Pose:
+    ideal = intrinsics.undistort(pixels)
+    eye, zero = np.eye(3), np.zeros(5)
+    ok, rvec, tvec = cv2.solvePnP(world, ideal, eye, zero, flags=cv2.SOLVEPNP_SQPNP)
+    if not ok:
+        raise SurveyError("the camera pose could not be solved from the floor markers")
+    rvec, tvec = cv2.solvePnPRefineLM(world, ideal, eye, zero, rvec, tvec)
+    pose = Pose.from_rvec_tvec(np.asarray(rvec, dtype=np.float64), np.asarray(tvec, dtype=np.float64))
+    if pose.center_mm[2] <= 0:
+        raise SurveyError("the solved camera sits below the floor: are the floor markers' positions "
+                          "mirrored (x and y swapped) in the config?")
+    return pose
+
+
+def _residuals(camera: Camera, world: Array, pixels: Array, z_mm: float) -> tuple[float, float]:
+    on_floor = camera.pixels_to_plane(pixels, z_mm)
+    mm = float(np.mean(np.linalg.norm(on_floor - world[:, :2], axis=1)))
+    px = float(np.mean(np.linalg.norm(camera.project(world) - pixels, axis=1)))
+    return mm, px
+
+
+def solve_survey(intrinsics: Intrinsics, surveyed: Mapping[int, Array],
+                 detections: Iterable[Mapping[int, Array]], *, outlier_mm: float,
+                 z_mm: float = 0.0, source: str = "") -> SurveyResult:
+    """Solve the camera pose; ``surveyed`` maps marker id -> (4, 3) corners in the floor frame."""
+    where = f"{source}: " if source else ""
+    corners, counts, n_frames = median_corners(detections, surveyed)
+    seen = sorted(corners)
+    missing = tuple(sorted(set(surveyed) - set(seen)))
+    if len(seen) < 2:
+        raise SurveyError(
+            f"{where}{len(seen)} floor marker(s) visible {seen} of the {len(surveyed)} surveyed "
+            f"{sorted(surveyed)}; at least 2 are needed to solve the camera pose")
+    used = list(seen)
+    excluded: list[int] = []
+    while True:
+        world = np.concatenate([surveyed[m] for m in used])
+        pixels = np.concatenate([corners[m] for m in used])
+        pose = _solve(intrinsics, world, pixels)
+        if len(used) < 3:
+            break
+        # Leave-one-out: how far is each marker from where the others put the floor?
+        loo = {}
+        for m in used:
+            rest = [k for k in used if k != m]
+            cam = Camera(intrinsics, _solve(intrinsics, np.concatenate([surveyed[k] for k in rest]),
+                                            np.concatenate([corners[k] for k in rest])))
+            loo[m] = _residuals(cam, surveyed[m], corners[m], z_mm)[0]
+        worst = max(loo, key=lambda k: loo[k])
+        if loo[worst] <= outlier_mm:
+            break
+        log.warning("%sfloor marker %d is %.1f mm from where the other markers put it; left out",
+                    where, worst, loo[worst])
+        excluded.append(worst)
+        used.remove(worst)
+    camera = Camera(intrinsics, pose)
+    results = []
+    sq_mm, sq_px = [], []
+    for m in seen:
+        on_floor = camera.pixels_to_plane(corners[m], z_mm)
+        d_mm = np.linalg.norm(on_floor - surveyed[m][:, :2], axis=1)
+        d_px = np.linalg.norm(camera.project(surveyed[m]) - corners[m], axis=1)
+        if m in used:
+            sq_mm += list(d_mm**2)
+            sq_px += list(d_px**2)
+        results.append(MarkerResidual(m, m in used, float(d_mm.mean()), float(d_px.mean()), counts[m]))
+    return SurveyResult(camera, tuple(results), missing, float(np.sqrt(np.mean(sq_mm))),
+                        float(np.sqrt(np.mean(sq_px))), n_frames)

@@ -1,0 +1,184 @@
+"""Per-frame tracking of the robot marker: detection, refinement, mapping to the floor.
+
+The marker is searched in a window around where it was last seen (sized from the fastest
+motion the station accepts), with a full-frame search when it is lost and at intervals.
+Each frame gives an :class:`Observation`: the axle-midpoint pose on the floor, or the reason
+there is none. A frame without the marker is an expected value, counted, never raised.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from station.core.camera import Camera
+from station.core.marker import RobotMarker, marker_on_plane, robot_pose_from_marker
+from station.vision.detect import MarkerDetector
+from station.vision.refine import refine_marker_corners_ideal
+
+
+class Miss(enum.Enum):
+    NONE = ""
+    NOT_FOUND = "marker not found"
+    EDGES = "marker edges not located"   # partly occluded, or blurred beyond use
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One frame. Poses in the floor frame, mm and rad; NaN when the marker was not seen."""
+
+    frame: int
+    t_s: float
+    x_mm: float
+    y_mm: float
+    heading_rad: float
+    marker_x_mm: float          # the marker centre (not the axle midpoint)
+    marker_y_mm: float
+    size_ratio: float           # side on the plane z = h over the printed side: > 1 when lifted
+    skew: float                 # diagonal ratio - 1: nonzero when the marker is not flat at z = h
+    miss: Miss = Miss.NONE
+    corners_px: NDArray[np.float64] | None = field(default=None, compare=False, repr=False)  # refined
+
+    @property
+    def seen(self) -> bool:
+        return self.miss is Miss.NONE
+
+
+def missing(frame: int, t_s: float, why: Miss) -> Observation:
+    nan = float("nan")
+    return Observation(frame, t_s, nan, nan, nan, nan, nan, nan, nan, why)
+
+
+class MarkerTracker:
+    """Tracks one robot marker through a stream of grey frames."""
+
+    def __init__(self, camera: Camera, marker: RobotMarker, detector: MarkerDetector, *,
+                 max_speed_mm_s: float = 2500.0, lost_search_every_s: float = 0.25,
+                 verify_every: int = 5) -> None:
+        self.camera = camera
+        self.marker = marker
+        self.detector = detector
+        self.max_speed = max_speed_mm_s
+        # While a hand hides the marker a full-frame search on every frame would cost more than
+        # decoding; searching a few times a second finds it again within a rest's first frames.
+        self.lost_every = lost_search_every_s
+        self._last_px: NDArray[np.float64] | None = None   # last corners
+        self._last_t = -np.inf
+        self._velocity_px_s = np.zeros(2)                   # of the corners, from the last two sightings
+        self._last_full_t = -np.inf
+        mm_px = camera.mm_per_px(marker.height_mm)
+        self.mm_px = mm_px
+        self.marker_px = marker.size_mm / mm_px
+        self.quiet_px = marker.quiet_zone_mm / mm_px
+        self.full_searches = 0
+        self.window_detector = detector.tuned_for(self.marker_px)
+        # Between detections the marker is followed by refining its predicted corners; the
+        # detector, which checks the marker's identity, runs every ``verify_every`` frames.
+        self.verify_every = verify_every
+        self._since_detection = 0
+        self._refined_px: NDArray[np.float64] | None = None
+
+    def _window(self, shape: tuple[int, int], t_s: float) -> tuple[int, int, int, int] | None:
+        """A search window round the corners predicted at constant velocity.
+
+        Its margin covers a change of speed of half the current speed (or a start from rest at
+        a brisk 1 m/s^2), a turn of the marker, and the quiet zone the detector needs to see.
+        """
+        if self._last_px is None:
+            return None
+        dt = max(t_s - self._last_t, 1e-3)
+        if dt > 0.5:
+            return None
+        mm_px = self.mm_px
+        predicted = self._last_px + self._velocity_px_s * dt
+        surprise = 0.5 * float(np.linalg.norm(self._velocity_px_s)) * dt + 0.5 * 1000.0 * dt * dt / mm_px
+        reach = surprise + 0.25 * self.marker_px + self.quiet_px + 6
+        lo = predicted.min(axis=0) - reach
+        hi = predicted.max(axis=0) + reach
+        h, w = shape
+        x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
+        x1, y1 = min(int(hi[0]) + 1, w), min(int(hi[1]) + 1, h)
+        if x1 - x0 < 16 or y1 - y0 < 16:
+            return None
+        return x0, y0, x1, y1
+
+    def _find(self, gray: NDArray[np.uint8], t_s: float) -> NDArray[np.float64] | None:
+        win = self._window(gray.shape, t_s)
+        if win is not None:
+            x0, y0, x1, y1 = win
+            c = self.window_detector.detect(gray[y0:y1, x0:x1], (x0, y0)).get(self.marker.id)
+            if c is not None:
+                return c
+        if t_s - self._last_full_t < self.lost_every:
+            return None
+        self._last_full_t = t_s
+        self.full_searches += 1
+        # The marker's size in pixels is known, so one adaptive-threshold pass suits it anywhere
+        # in the image (a third less time than OpenCV's three).
+        return self.window_detector.detect(gray).get(self.marker.id)
+
+    def _follow(self, gray: NDArray[np.uint8], t_s: float) -> tuple[NDArray[np.float64],
+                                                                      NDArray[np.float64]] | None:
+        """Refine the corners predicted from the last refined ones; None if that is not safe."""
+        if self._refined_px is None or self._since_detection >= self.verify_every:
+            return None
+        dt = t_s - self._last_t
+        if not 0 < dt <= 0.2:
+            return None
+        predicted = self._refined_px + self._velocity_px_s * dt
+        found = refine_marker_corners_ideal(gray, predicted, self.camera.intrinsics,
+                                            quiet_zone_px=self.quiet_px)
+        if found is None:
+            return None
+        refined, ideal = found
+        # The edge search reaches about 2.5 px: a larger correction means the prediction was off.
+        if np.max(np.linalg.norm(refined - predicted, axis=1)) > 1.5:
+            return None
+        return refined, ideal
+
+    def observe(self, frame: int, t_s: float, gray: NDArray[np.uint8]) -> Observation:
+        followed = self._follow(gray, t_s)
+        if followed is not None:
+            self._since_detection += 1
+            return self._accept(frame, t_s, *followed)
+        corners = self._find(gray, t_s)
+        self._since_detection = 0
+        if corners is None:
+            self._refined_px = None
+            self._last_px = None if t_s - self._last_t > 1.0 else self._last_px
+            return missing(frame, t_s, Miss.NOT_FOUND)
+        found = refine_marker_corners_ideal(gray, corners, self.camera.intrinsics,
+                                            quiet_zone_px=self.quiet_px)
+        if found is None:
+            self._refined_px = None
+            self._update_motion(corners, t_s)
+            return missing(frame, t_s, Miss.EDGES)
+        refined, ideal = found
+        return self._accept(frame, t_s, refined, ideal)
+
+    def _update_motion(self, corners: NDArray[np.float64], t_s: float) -> None:
+        if self._last_px is not None and 0 < t_s - self._last_t <= 0.5:
+            self._velocity_px_s = (corners - self._last_px).mean(axis=0) / (t_s - self._last_t)
+        else:
+            self._velocity_px_s = np.zeros(2)
+        self._last_px, self._last_t = corners, t_s
+
+    def _accept(self, frame: int, t_s: float, refined: NDArray[np.float64],
+                ideal: NDArray[np.float64]) -> Observation:
+        self._update_motion(refined, t_s)
+        self._refined_px = refined
+        return observation_from_corners(self.camera, self.marker, frame, t_s, refined, ideal)
+
+
+def observation_from_corners(camera: Camera, marker: RobotMarker, frame: int, t_s: float,
+                             refined: NDArray[np.float64],
+                             ideal: NDArray[np.float64] | None = None) -> Observation:
+    """The robot's pose from the marker's refined corners (pixels; ideal: undistorted, if known)."""
+    m = marker_on_plane(camera, refined, marker.height_mm, ideal=ideal)
+    pose = robot_pose_from_marker(m, forward_mm=marker.forward_mm, left_mm=marker.left_mm,
+                                  yaw_rad=np.radians(marker.yaw_deg))
+    return Observation(frame, t_s, pose.x_mm, pose.y_mm, pose.heading_rad, m.center_mm[0], m.center_mm[1],
+                       m.side_mm / marker.size_mm, m.skew, corners_px=refined)
