@@ -22,6 +22,7 @@ test: $(STAMP) lint
 lint: $(STAMP)
 	$(BIN)/ruff check station tests bench
 	$(BIN)/mypy
+	$(BIN)/lint-imports --no-cache --quiet   # the layering of docs/architecture.md
 
 bench: $(STAMP)
 	$(BIN)/python bench/run.py

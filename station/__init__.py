@@ -1,8 +1,9 @@
 """station: a vision-based ground-truth measurement station for wheeled-robot odometry.
 
-Pure geometry lives in :mod:`station.geometry`; lens calibration and the floor survey in
-:mod:`station.calib`; the scene renderer in :mod:`station.synth`; file formats in
-:mod:`station.io`; the command line in :mod:`station.cli`.
+Layers, lowest first (docs/architecture.md): :mod:`station.core` is pure maths (camera model,
+runs, calibrator), :mod:`station.vision` turns images into geometry, :mod:`station.io` reads and
+writes files, :mod:`station.app` holds the use cases and :mod:`station.cli` the command line.
+:mod:`station.synth`, the scene renderer, is used by tests, the bench and the demo only.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ import pytest
 from station.core.calibrator import LambdaSource, calibrate_straight, multipliers, umbmark
 from station.core.compare import improvement_index
 from station.synth.kinematics import (
-    Motion,
+    Manoeuvre,
     Straight,
     WheelGeometry,
     commanded_wheel_angles,
@@ -35,7 +35,7 @@ def test_umbmark_worked_example() -> None:
     assert u.e_max_syst_mm == pytest.approx(93.5, abs=0.05)
 
 
-def _run(program: list[Motion], actual: WheelGeometry, planned: WheelGeometry = NOMINAL,
+def _run(program: list[Manoeuvre], actual: WheelGeometry, planned: WheelGeometry = NOMINAL,
          c_left: float = 1.0, c_right: float = 1.0) -> tuple[float, float, float, float, float]:
     wl, wr = commanded_wheel_angles(program, planned, speed_mm_s=200.0, accel_mm_s2=300.0,
                                     turn_speed_rad_s=1.0, pause_s=0.3, dt=1e-3)

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from matplotlib.figure import Figure
 
 from station import __version__
 from station.app.sets import (
@@ -67,15 +68,6 @@ def _ellipse(points: np.ndarray, k: float = 2.0) -> np.ndarray | None:
     return outline
 
 
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")   # files only: no display, no GUI toolkit
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _plotted(sr: Any) -> np.ndarray:
     """Stop points relative to the commanded end point: along the path (-x_e), and to its left."""
     x_e, y_e = sr.errors()
@@ -83,8 +75,8 @@ def _plotted(sr: Any) -> np.ndarray:
 
 
 def _stop_points(sets: list[tuple[str, Any]], cmp: SetComparison | None, path: Path) -> Path:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7.5, 6.0), dpi=120)
+    fig = Figure(figsize=(7.5, 6.0), dpi=120)   # no pyplot: no global backend, nothing to close
+    ax = fig.subplots()
     ax.axhline(0.0, color="0.8", lw=0.8)
     ax.axvline(0.0, color="0.8", lw=0.8)
     ax.plot(0, 0, marker="+", ms=16, mew=2, color="k", ls="none", label="commanded end point")
@@ -119,7 +111,6 @@ def _stop_points(sets: list[tuple[str, Any]], cmp: SetComparison | None, path: P
     ax.grid(True, color="0.92")
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)
     return path
 
 
@@ -148,8 +139,8 @@ def _zoom(ax: Any, before: Any, after: Any) -> None:
 
 
 def _radial(sets: list[tuple[str, Any]], path: Path) -> Path:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7.5, 3.6), dpi=120)
+    fig = Figure(figsize=(7.5, 3.6), dpi=120)
+    ax = fig.subplots()
     width = 0.8 / len(sets)
     for j, (tag, sr) in enumerate(sets):
         r = np.hypot(*sr.errors())
@@ -166,7 +157,6 @@ def _radial(sets: list[tuple[str, Any]], path: Path) -> Path:
     ax.grid(True, axis="y", color="0.92")
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)
     return path
 
 

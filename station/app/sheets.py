@@ -8,10 +8,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
@@ -24,7 +20,7 @@ from station.vision.targets import CharucoSpec, MarkerSet, marker_cells
 ISO_A_MM = [(841.0, 1189.0), (594.0, 841.0), (420.0, 594.0), (297.0, 420.0), (210.0, 297.0)]
 MARGIN_MM = 12.0
 TEXT_MM = 30.0     # room below the target for the text and the scale bar
-TARGETS_DIR = Path(__file__).resolve().parents[1] / "calibration_targets"
+TARGETS_DIR = Path(__file__).resolve().parents[2] / "calibration_targets"
 
 
 def paper_for(width_mm: float, height_mm: float) -> tuple[str, float, float]:
@@ -44,7 +40,7 @@ def _cells(ax: Axes, cells: np.ndarray, x0: float, top: float, cell_mm: float) -
 
 def _page(paper: tuple[str, float, float]) -> tuple[Figure, Axes]:
     _, w, h = paper
-    fig = plt.figure(figsize=(w / 25.4, h / 25.4))
+    fig = Figure(figsize=(w / 25.4, h / 25.4))   # no pyplot: no global backend, nothing to close
     ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
     ax.set_xlim(0, w)
     ax.set_ylim(0, h)
@@ -65,7 +61,6 @@ def _save(fig: Figure, out: Path, stem: str) -> list[Path]:
     paths = [out / f"{stem}.pdf", out / f"{stem}.png"]
     fig.savefig(paths[0])
     fig.savefig(paths[1], dpi=300)
-    plt.close(fig)
     return paths
 
 

@@ -1,1 +1,2 @@
-"""File formats: TOML definitions and configs, camera files, videos."""
+"""Files and streams: station.toml, camera and target files, videos and live streams, encoder
+logs, the run log, the detection cache, TUM tracks. Values in, values out; no measuring."""

@@ -32,11 +32,11 @@ class Pivot:
     angle_rad: float  # counter-clockwise positive, turning on the spot
 
 
-Motion = Straight | Pivot
+Manoeuvre = Straight | Pivot
 
 
 @dataclass(frozen=True, eq=False)
-class Track:
+class DriveTrack:
     """Dense samples of a drive: time, axle-midpoint pose, cumulative wheel angles."""
 
     t_s: Array
@@ -73,7 +73,7 @@ def trapezoid(distance: float, v_max: float, a_max: float, dt: float) -> Array:
 
 
 def commanded_wheel_angles(
-    program: list[Motion], nominal: WheelGeometry, *, speed_mm_s: float, accel_mm_s2: float,
+    program: list[Manoeuvre], nominal: WheelGeometry, *, speed_mm_s: float, accel_mm_s2: float,
     turn_speed_rad_s: float, pause_s: float, dt: float,
 ) -> tuple[Array, Array]:
     """Cumulative wheel angles (rad) the controller commands, planned on nominal geometry."""
@@ -104,7 +104,7 @@ def drive(
     start: tuple[float, float, float], t0_s: float, dt: float,
     command_left: float = 1.0, command_right: float = 1.0,
     slip_noise: float = 0.0, rng: np.random.Generator | None = None,
-) -> Track:
+) -> DriveTrack:
     """Integrate the pose of a robot whose wheels turn by the commanded angles times multipliers."""
     phi_l = np.asarray(wheel_left_rad) * command_left
     phi_r = np.asarray(wheel_right_rad) * command_right
@@ -126,14 +126,14 @@ def drive(
     y = start[1] + np.concatenate([[0.0], np.cumsum(chord * np.sin(mid))])
     t = t0_s + dt * np.arange(heading.size)
     f8 = np.float64
-    return Track(t.astype(f8), x.astype(f8), y.astype(f8), heading.astype(f8), phi_l.astype(f8),
+    return DriveTrack(t.astype(f8), x.astype(f8), y.astype(f8), heading.astype(f8), phi_l.astype(f8),
                  phi_r.astype(f8))
 
 
-def square_program(side_mm: float, clockwise: bool) -> list[Motion]:
+def square_program(side_mm: float, clockwise: bool) -> list[Manoeuvre]:
     """UMBmark: four legs, a 90 degree pivot after each of the first three and after the fourth."""
     turn = -np.pi / 2 if clockwise else np.pi / 2
-    program: list[Motion] = []
+    program: list[Manoeuvre] = []
     for _ in range(4):
         program += [Straight(side_mm), Pivot(turn)]
     return program

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from station.core.calibrator import AppliedCalibration, Method
 from station.core.measure import RunKind
 from station.synth.kinematics import (
-    Motion,
+    Manoeuvre,
     Straight,
     WheelGeometry,
     commanded_wheel_angles,
@@ -145,7 +145,7 @@ def build_session(robot: RobotSpec, protocol: ProtocolSpec,
     actual = WheelGeometry(robot.wheel_diameter_left_mm, robot.wheel_diameter_right_mm,
                            robot.wheel_separation_mm)
     if protocol.kind is RunKind.STRAIGHT:
-        program: list[Motion] = [Straight(protocol.length_mm)]
+        program: list[Manoeuvre] = [Straight(protocol.length_mm)]
     else:
         program = square_program(protocol.length_mm, protocol.kind is RunKind.SQUARE_CW)
     cmd_l, cmd_r = commanded_wheel_angles(
