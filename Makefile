@@ -16,13 +16,15 @@ demo: $(STAMP)
 	$(BIN)/station demo sample_videos
 
 test: $(STAMP) lint
-	$(BIN)/python -m pytest -n 2 -q
+	@# Three workers on two cores: the live tests wait on the clock (real-time playback) while a
+	@# third worker keeps both cores busy.
+	$(BIN)/python -m pytest -n 3 -q
 	@# pytest exits 5 when it collected nothing: that must never pass as green.
 
 lint: $(STAMP)
 	$(BIN)/ruff check station tests bench
 	$(BIN)/mypy
-	$(BIN)/lint-imports --no-cache --quiet   # the layering of docs/architecture.md
+	$(BIN)/lint-imports --no-cache --no-logo   # the layering of docs/architecture.md
 
 bench: $(STAMP)
 	$(BIN)/python bench/run.py

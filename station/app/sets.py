@@ -7,6 +7,7 @@ comparison, stores what it found beside the runs, and hands back values; nothing
 from __future__ import annotations
 
 import datetime as dt
+import enum
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,13 +33,27 @@ from station.io.tomlio import Table
 SQUARES = {"square_cw", "square_ccw"}
 
 
+class SetKind(enum.Enum):
+    """What a set's runs can calibrate: the seed paper's straight runs, or UMBmark's squares."""
+
+    STRAIGHT = "straight"
+    SQUARE = "square"        # CW and CCW squares together
+
+
+class ThetaSource(enum.Enum):
+    """Where eq. (4)'s wheel rotations came from."""
+
+    ENCODERS = "encoders"    # the robot's encoder log, run by run
+    COMMANDED = "commanded"  # L / (D/2): what the robot was told to turn
+
+
 @dataclass(frozen=True)
 class SetRuns:
     """The runs of one or more sets, and the robot and protocol they were measured with."""
 
     names: tuple[str, ...]
     runs: list[StoredRun]
-    kind: str                       # "straight", or "square" for CW and CCW squares together
+    kind: SetKind
     d_left_mm: float
     d_right_mm: float
     separation_mm: float
@@ -60,7 +75,7 @@ class SetCalibration:
     method: Method
     straight: StraightCalibration | None
     umbmark: UMBmark | None
-    theta_source: str               # "encoders" or "commanded"
+    theta_source: ThetaSource
     warnings: tuple[str, ...]
 
 
@@ -90,9 +105,9 @@ def load_set(db: Path, names: tuple[str, ...]) -> SetRuns:
     label = "+".join(names)
     kinds = sorted({r["kind"] for r in runs})
     if kinds == ["straight"]:
-        kind = "straight"
+        kind = SetKind.STRAIGHT
     elif set(kinds) <= SQUARES:
-        kind = "square"
+        kind = SetKind.SQUARE
     else:
         raise StationError(f"{db}: set {label!r} mixes protocols ({', '.join(kinds)}); a calibration takes "
                            "straight runs of one length, or UMBmark squares")
@@ -127,11 +142,11 @@ def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True)
                         f"{sr.applied.date}): these factors are relative to it; the JSON's 'compounded' "
                         "gives the totals")
     try:
-        straight = _straight(sr, warnings) if sr.kind == "straight" else None
-        umb = _umbmark(sr, warnings) if sr.kind == "square" else None
+        straight = _straight(sr, warnings) if sr.kind is SetKind.STRAIGHT else None
+        umb = _umbmark(sr, warnings) if sr.kind is SetKind.SQUARE else None
     except ValueError as err:
         raise StationError(f"{db}: set {sr.label!r}: {err}") from err
-    theta = "encoders" if _has_encoders(sr) else "commanded"
+    theta = ThetaSource.ENCODERS if _has_encoders(sr) else ThetaSource.COMMANDED
     result = SetCalibration(sr, Method.SEED if straight else Method.UMBMARK, straight, umb, theta,
                             tuple(warnings))
     if not store:
@@ -180,7 +195,7 @@ def calibration_json(sc: SetCalibration) -> dict[str, Any]:
         "set": sr.label, "method": sc.method.value, "n": len(sr.runs), "length_mm": sr.length_mm,
         "nominal": {"wheel_diameter_left_mm": sr.d_left_mm, "wheel_diameter_right_mm": sr.d_right_mm,
                     "wheel_separation_mm": sr.separation_mm},
-        "theta_source": sc.theta_source, "warnings": list(sc.warnings),
+        "theta_source": sc.theta_source.value, "warnings": list(sc.warnings),
         "applied_calibration": None if sr.applied is None else to_plain(sr.applied),
         "runs": [{"video": r["video"], "index": r["idx"], "kind": r["kind"], "x_e_mm": r["x_e_mm"],
                   "y_e_mm": r["y_e_mm"]} for r in sr.runs],
@@ -260,8 +275,9 @@ def compare_sets(db: Path, before: str, after: str, *, store: bool = True) -> Se
     """Eq. (6)-(7) and the tests on two sets; stored in the run log."""
     b, a = load_set(db, (before,)), load_set(db, (after,))
     if (b.kind, b.length_mm) != (a.kind, a.length_mm):
-        raise StationError(f"{db}: sets {before!r} ({b.kind}, {b.length_mm:g} mm) and {after!r} ({a.kind}, "
-                           f"{a.length_mm:g} mm) ran different protocols; they cannot be compared")
+        raise StationError(f"{db}: sets {before!r} ({b.kind.value}, {b.length_mm:g} mm) and {after!r} "
+                           f"({a.kind.value}, {a.length_mm:g} mm) ran different protocols; they cannot be "
+                           "compared")
     warnings = []
     if a.applied is None:
         warnings.append(f"set {after!r} records no calibration ([applied_calibration] in its station.toml): "

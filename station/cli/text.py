@@ -73,7 +73,8 @@ def calibration_lines(sc: SetCalibration) -> list[str]:
         lam = c.lambda_chord if c.lambda_used.value == "chord" else c.lambda_heading
         h, ch = c.lambda_heading, c.lambda_chord
         lines += [
-            f"set {sr.label!r}: {c.n} straight runs of {c.length_mm:g} mm; wheel rotations {sc.theta_source}",
+            f"set {sr.label!r}: {c.n} straight runs of {c.length_mm:g} mm; "
+            f"wheel rotations {sc.theta_source.value}",
             f"  lambda {math.degrees(lam.value):+.4f} deg from the {c.lambda_used.value} "
             f"(heading {math.degrees(h.value):+.4f} +- {math.degrees(h.std_error):.4f}, "
             f"chord {math.degrees(ch.value):+.4f} +- {math.degrees(ch.std_error):.4f})",

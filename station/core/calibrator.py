@@ -31,12 +31,16 @@ Array = NDArray[np.float64]
 
 
 class LambdaSource(enum.Enum):
+    """Which measurement of the heading change lambda entered eq. (4)."""
+
     HEADING = "heading"   # the marker's heading change
     CHORD = "chord"       # 2 atan2(y_s, x_s): about ten times more precise on a long straight run
 
 
 @dataclass(frozen=True)
 class Estimate:
+    """A value with its standard error and bootstrap 95 % interval, in the value's own unit."""
+
     value: float
     std_error: float
     ci95: tuple[float, float]   # bootstrap percentile interval over the runs
@@ -52,6 +56,8 @@ class Estimate:
 
 
 class Method(enum.Enum):
+    """How a calibration was computed, and so what its c_L, c_R mean."""
+
     SEED = "seed"          # the seed paper's F_lat, F_lon: per-wheel speed command multipliers
     UMBMARK = "umbmark"    # Borenstein & Feng: corrected wheel diameters and wheelbase for odometry
 
@@ -81,6 +87,14 @@ class AppliedCalibration:
 
 @dataclass(frozen=True)
 class StraightCalibration:
+    """The seed paper's eq. (4)-(5) from a set of straight runs, with intervals.
+
+    ``f_lat``: the left-to-right wheel speed ratio that drives straight; ``f_lon``: the common
+    scale that drives the commanded length; ``c_left``, ``c_right``: the mean-preserving
+    per-wheel command multipliers; ``lambda_used`` says whether the heading or the chord gave
+    lambda.
+    """
+
     n: int
     length_mm: float
     lambda_heading: Estimate
@@ -96,6 +110,11 @@ class StraightCalibration:
 
 @dataclass(frozen=True)
 class UMBmark:
+    """Borenstein & Feng's UMBmark from CW and CCW squares: centres of gravity (mm), alpha and
+    beta (rad), E_d = D_R/D_L, E_b, the corrected wheelbase (mm) and the odometry's diameter
+    factors c_L, c_R.
+    """
+
     n_cw: int
     n_ccw: int
     x_cg_cw_mm: float

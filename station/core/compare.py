@@ -23,6 +23,8 @@ SIGNIFICANCE = 0.05
 
 @dataclass(frozen=True)
 class SetSummary:
+    """One set's end-point errors summarised: n, mean and SD of the radial error, mean x_e, y_e (mm)."""
+
     n: int
     mean_radial_mm: float
     sd_radial_mm: float
@@ -44,6 +46,10 @@ def _sd(a: NDArray[np.float64]) -> float:
 
 @dataclass(frozen=True)
 class Comparison:
+    """Before against after: eq. (7)'s improvement index (%) with its bootstrap interval, and
+    one-sided Welch and exact Mann-Whitney p-values for "after is smaller".
+    """
+
     before: SetSummary
     after: SetSummary
     improvement_pct: float                  # eq. (7)

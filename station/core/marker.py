@@ -36,6 +36,8 @@ class RobotMarker:
 
 @dataclass(frozen=True)
 class MarkerOnPlane:
+    """A marker's corners mapped onto its own plane z = h: centre mm, heading rad, side mm, skew."""
+
     center_mm: tuple[float, float]
     heading_rad: float          # of the marker's "up" (corner 3->0 and 2->1 directions)
     side_mm: float              # mean side length on the plane
@@ -44,6 +46,8 @@ class MarkerOnPlane:
 
 @dataclass(frozen=True)
 class RobotPose:
+    """The axle midpoint on the floor (mm) and the robot's heading (rad, CCW from floor +x)."""
+
     x_mm: float
     y_mm: float
     heading_rad: float

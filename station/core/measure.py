@@ -31,6 +31,10 @@ class RunKind(enum.Enum):
 
 @dataclass(frozen=True)
 class RunResult:
+    """One measured run. Poses in the floor frame; ``x_s``, ``y_s`` the stop point in the run frame
+    (origin at the start pose, x along the start heading, y to the left), mm; angles in rad.
+    """
+
     kind: RunKind
     t_start_s: float
     t_stop_s: float
@@ -51,6 +55,7 @@ class RunResult:
 
 
 def in_run_frame(start: RestPose, stop: RestPose) -> tuple[float, float]:
+    """The stop point in the run frame of ``start``: (x_s, y_s) in mm, x along the start heading."""
     dx, dy = stop.x_mm - start.x_mm, stop.y_mm - start.y_mm
     c, s = math.cos(start.heading_rad), math.sin(start.heading_rad)
     return c * dx + s * dy, -s * dx + c * dy

@@ -42,6 +42,10 @@ class EncoderLog:
 
 @dataclass(frozen=True)
 class OdometryRun:
+    """The robot's own account of a run: wheel rotations (rad) and its dead-reckoned stop point in
+    the run frame (mm, rad); NaN where the instrument did not report it.
+    """
+
     theta_left_rad: float | None      # None: an instrument that reported the pose but not the wheels
     theta_right_rad: float | None
     x_s_mm: float            # the odometry's stop point in the run frame (x along the start heading)

@@ -30,6 +30,8 @@ Array = NDArray[np.float64]
 
 
 class State(enum.IntEnum):
+    """What a frame is, judged over the time window round it."""
+
     LOST = 0
     REST = 1
     MOTION = 2
@@ -38,6 +40,13 @@ class State(enum.IntEnum):
 
 @dataclass(frozen=True)
 class SegmentParams:
+    """The ``[analysis]`` thresholds, in physical units: mm, mm/s, deg/s, s.
+
+    Rest and motion are decided over ``window_s``; a motion is a run only when it starts and
+    ends in rests of ``min_rest_s``, stays within ``max_gap_s`` of lost frames, is never lifted
+    more than ``lift_mm``, and drives forward rather than sideways (``lateral_ratio``).
+    """
+
     window_s: float = 1.0
     rest_speed_mm_s: float = 0.5
     rest_turn_deg_s: float = 0.3
@@ -73,6 +82,12 @@ class Track:
 
 @dataclass(frozen=True)
 class RestPose:
+    """The pose averaged over a rest (the median of its frames after ``settle_s`` at each end).
+
+    mm and rad in the floor frame; ``sigma_mm`` is the standard uncertainty of the mean
+    position from the frames' scatter (a median absolute deviation), not the survey's.
+    """
+
     x_mm: float
     y_mm: float
     heading_rad: float

@@ -18,6 +18,7 @@ def intrinsics_to_dict(k: Intrinsics) -> dict[str, Any]:
 
 
 def read_intrinsics(t: Table) -> Intrinsics:
+    """The ``[camera]`` table: size (px), fx, fy, cx, cy (px) and OpenCV's five distortion coefficients."""
     w, h = t.get_int("width_px", min_value=1), t.get_int("height_px", min_value=1)
     fx, fy = t.get_float("fx", positive=True), t.get_float("fy", positive=True)
     cx, cy = t.get_float("cx"), t.get_float("cy")
@@ -29,6 +30,7 @@ def read_intrinsics(t: Table) -> Intrinsics:
 
 
 def save_camera(path: Path, k: Intrinsics, calibration: dict[str, Any] | None = None) -> None:
+    """Write a camera file: the intrinsics and, beside them, how they were obtained."""
     data: dict[str, Any] = {"camera": intrinsics_to_dict(k)}
     if calibration:
         data["calibration"] = calibration
@@ -52,6 +54,7 @@ def pose_to_dict(pose: Pose) -> dict[str, Any]:
 
 
 def read_pose(t: Table) -> Pose:
+    """A camera pose from ``rvec`` and ``tvec_mm`` (OpenCV's world-to-camera convention)."""
     rvec = t.get_floats("rvec", length=3)
     tvec = t.get_floats("tvec_mm", length=3)
     t.get_floats("center_mm", [], length=None)  # derived; written for people, not read back

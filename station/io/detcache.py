@@ -11,6 +11,7 @@ corners; it does not refit their edges, which moves a corner by far less than it
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +25,8 @@ FORMAT = 1
 
 @dataclass(frozen=True)
 class CachedDetections:
+    """A video's cached detections (see the module docstring)."""
+
     frame: NDArray[np.int64]
     t_s: NDArray[np.float64]
     corners_px: NDArray[np.float64]              # (n, 4, 2), NaN where the marker was not seen
@@ -35,6 +38,7 @@ class CachedDetections:
 
 def save(path: Path, observations: list[Observation], floor: list[dict[int, NDArray[np.float64]]],
          decode_error: str | None, size_px: tuple[int, int]) -> None:
+    """Cache the robot marker's corners of every frame and the floor markers' of the survey frames."""
     corners = np.full((len(observations), 4, 2), np.nan)
     for i, o in enumerate(observations):
         if o.corners_px is not None:
@@ -54,12 +58,13 @@ def save(path: Path, observations: list[Observation], floor: list[dict[int, NDAr
 def load(path: Path) -> CachedDetections | None:
     """The cached detections, or None when there are none (or they cannot be read)."""
     try:
-        with np.load(path, allow_pickle=False) as z:
+        # Opened here, not by np.load, which leaves the file open when the zip is damaged.
+        with path.open("rb") as fh, np.load(fh, allow_pickle=False) as z:
             floor = [{int(k): np.asarray(v, dtype=np.float64) for k, v in d.items()}
                      for d in json.loads(str(z["floor"]))]
             error = str(z["decode_error"]) or None
             return CachedDetections(z["frame"].astype(np.int64), z["t_s"].astype(np.float64),
                                     z["corners_px"].astype(np.float64), [Miss(m) for m in z["miss"].tolist()],
                                     floor, error, (int(z["size_px"][0]), int(z["size_px"][1])))
-    except (OSError, KeyError, ValueError):
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile):   # a damaged cache is a miss
         return None

@@ -16,10 +16,12 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
 
 def is_video(path: Path) -> bool:
+    """Whether ``path`` has a video file's suffix."""
     return path.suffix.lower() in VIDEO_SUFFIXES
 
 
 def read_image(path: Path) -> NDArray[np.uint8]:
+    """An image file as a grey (H, W) uint8 array; InputFileError when it cannot be read."""
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if img is None:
         raise InputFileError(path, "cannot be read as an image")
@@ -27,6 +29,7 @@ def read_image(path: Path) -> NDArray[np.uint8]:
 
 
 def image_files(folder: Path) -> list[Path]:
+    """The image files of a folder, sorted by name."""
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
 
 

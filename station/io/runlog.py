@@ -158,7 +158,17 @@ class StoredRun(RunRow):
     config_id: NotRequired[int]
 
 
+class ArchivedVideo(TypedDict):
+    """A video the log has analysed: its content hash, path, set and the config it was measured with."""
+
+    sha256: str
+    path: str
+    set_name: str
+    config: dict[str, Any]
+
+
 def file_sha256(path: Path, *, chunk: int = 1 << 20) -> str:
+    """The file's SHA-256 (hex): the key of a source in the run log and the detection cache."""
     h = hashlib.sha256()
     with path.open("rb") as fh:
         while block := fh.read(chunk):
@@ -168,6 +178,8 @@ def file_sha256(path: Path, *, chunk: int = 1 << 20) -> str:
 
 @dataclass(frozen=True)
 class VideoRecord:
+    """What the run log keeps of a source besides its runs."""
+
     sha256: str
     path: str
     set_name: str
@@ -244,6 +256,7 @@ class RunLog:
             yield self._db
 
     def add_config(self, snapshot: Mapping[str, Any]) -> int:
+        """Store a config snapshot once (by its content); its id."""
         text = json.dumps(snapshot, sort_keys=True)
         digest = hashlib.sha256(text.encode()).hexdigest()
         with self._tx() as db:
@@ -252,6 +265,7 @@ class RunLog:
         return int(row[0])
 
     def start_session(self, command: str, config_id: int, version: str) -> int:
+        """A new session (one command's run), its id."""
         with self._tx() as db:
             cur = db.execute("INSERT INTO sessions (started_utc, station_version, command, config_id) "
                              "VALUES (?, ?, ?, ?)", (_now(), version, command, config_id))
@@ -293,6 +307,7 @@ class RunLog:
             db.execute("DELETE FROM videos WHERE sha256 = ?", (sha256,))
 
     def runs(self, set_name: str | None = None) -> list[StoredRun]:
+        """Every run (of one set, if given), ordered by source and index."""
         sql = ("SELECT v.path AS video, v.set_name AS set_name, r.* FROM runs r "
                "JOIN videos v ON v.id = r.video_id"
                + (" WHERE v.set_name = ?" if set_name is not None else "") + " ORDER BY v.path, r.idx")
@@ -361,22 +376,25 @@ class RunLog:
         with self._tx() as db:
             db.execute("UPDATE batches SET finished_utc = ? WHERE id = ?", (_now(), batch_id))
 
-    def videos(self) -> list[dict[str, Any]]:
+    def videos(self) -> list[ArchivedVideo]:
         """Every analysed video (not imports), with its set and the config it was analysed with."""
         cur = self._db.execute("SELECT v.sha256, v.path, v.set_name, c.snapshot FROM videos v JOIN configs c "
                                "ON c.id = v.config_id WHERE v.source = 'video' ORDER BY v.path")
-        return [{"sha256": s, "path": p, "set_name": n, "config": json.loads(c)} for s, p, n, c in cur]
+        return [ArchivedVideo(sha256=s, path=p, set_name=n, config=json.loads(c)) for s, p, n, c in cur]
 
     def runs_of(self, sha256: str) -> list[StoredRun]:
+        """The runs of one source, by its content hash."""
         cur = self._db.execute("SELECT r.* FROM runs r JOIN videos v ON v.id = r.video_id WHERE v.sha256 = ? "
                                "ORDER BY r.idx", (sha256,))
         names = [d[0] for d in cur.description]
         return [cast(StoredRun, dict(zip(names, row, strict=True))) for row in cur.fetchall()]
 
     def sets(self) -> list[str]:
+        """The set names in the log."""
         return [r[0] for r in self._db.execute("SELECT DISTINCT set_name FROM videos ORDER BY set_name")]
 
     def count(self, table: str) -> int:
+        """The number of rows of one table (for tests and reports)."""
         if table not in {"runs", "rejected", "videos", "sessions", "configs", "calibrations", "comparisons"}:
             raise ValueError(table)
         return int(self._db.execute(f"SELECT COUNT(*) FROM {table}").fetchone()[0])

@@ -29,6 +29,8 @@ from station.io.video import luma
 
 
 class SourceKind(enum.Enum):
+    """What ``station live --source`` points at."""
+
     DEVICE = "device"     # a camera: index or device path
     NETWORK = "network"   # rtsp://, udp://, tcp://, http(s)://, ...
     FILE = "file"         # a recording, for rehearsal and tests
@@ -36,12 +38,15 @@ class SourceKind(enum.Enum):
 
 @dataclass(frozen=True)
 class Source:
+    """A live source as FFmpeg opens it: URL or device path, and the demuxer to use if any."""
+
     url: str
     kind: SourceKind
     format: str | None = None
 
     @classmethod
     def parse(cls, text: str) -> Source:
+        """A camera index (``0``), a device (``/dev/video2``), a URL (``rtsp://...``) or a file."""
         if text.isdigit():
             return cls(f"/dev/video{text}", SourceKind.DEVICE, "v4l2")
         if "://" in text:
@@ -53,12 +58,16 @@ class Source:
 
 @dataclass
 class Frame:
+    """A frame from the capture: its time on the session's clock (s) and its grey image."""
+
     t_s: float
     gray: NDArray[np.uint8]
 
 
 @dataclass
 class CaptureStats:
+    """What the capture saw: frames received and dropped, reconnects, recording segments, error."""
+
     frames: int = 0
     dropped: int = 0
     reconnects: int = 0

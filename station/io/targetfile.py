@@ -21,6 +21,7 @@ def _dictionary_name(t: Table, key: str = "dictionary") -> str:
 
 
 def read_marker_set(t: Table, *, name: str = "markers") -> MarkerSet:
+    """A ``[markers]`` table: dictionary, size_mm, ids (each within the dictionary), quiet_zone_mm."""
     dictionary = _dictionary_name(t)
     size = t.get_float("size_mm", positive=True)
     raw_ids = t.raw("ids")
@@ -40,6 +41,7 @@ def read_marker_set(t: Table, *, name: str = "markers") -> MarkerSet:
 
 
 def read_charuco(t: Table, *, name: str = "charuco") -> CharucoSpec:
+    """A ``[board]`` table: squares, square_mm, marker_mm, dictionary; checked to be decodable."""
     sx, sy = t.get_int("squares_x", min_value=3), t.get_int("squares_y", min_value=3)
     square = t.get_float("square_mm", positive=True)
     marker = t.get_float("marker_mm", positive=True)
@@ -77,6 +79,7 @@ def load_target(path: Path) -> MarkerSet | CharucoSpec:
 
 
 def load_board(path: Path) -> CharucoSpec:
+    """A ChArUco board definition file; ConfigError when it holds markers or is malformed."""
     spec = load_target(path)
     if not isinstance(spec, CharucoSpec):
         raise ConfigError(path, "expected a ChArUco [board] definition, found [markers]")

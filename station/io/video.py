@@ -29,6 +29,8 @@ VIDEO_SUFFIXES = (".mp4", ".mkv", ".avi", ".mov", ".ts", ".m4v", ".webm")
 
 @dataclass(frozen=True)
 class VideoFrame:
+    """One decoded frame: its index, presentation time (s from the first frame) and grey image."""
+
     index: int          # decode order, 0-based
     t_s: float          # presentation time from the container
     gray: NDArray[np.uint8]
@@ -36,6 +38,8 @@ class VideoFrame:
 
 @dataclass(frozen=True)
 class VideoInfo:
+    """What a container says of its video stream: size (px), frame rate, frame count if known."""
+
     path: Path
     width_px: int
     height_px: int
@@ -44,6 +48,10 @@ class VideoInfo:
 
 
 def probe(path: Path) -> VideoInfo:
+    """The video stream's size, rate and frame count, without decoding.
+
+    Raises :class:`VideoError` naming the file when it is missing, a folder, or not a video.
+    """
     with _open(path) as container:
         stream = container.streams.video[0]
         rate = stream.average_rate or stream.guessed_rate or 0

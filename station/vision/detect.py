@@ -35,14 +35,18 @@ _REFINE = {
 
 @dataclass(frozen=True, eq=False)
 class Detections:
+    """The markers found in one image: ``ids`` (N,), ``corners_px`` (N, 4, 2) in OpenCV's order."""
+
     ids: NDArray[np.int64]                # (N,)
     corners_px: NDArray[np.float64]       # (N, 4, 2)
 
     def get(self, marker_id: int) -> NDArray[np.float64] | None:
+        """Corners (4, 2) px of ``marker_id``, or None when it was not found."""
         hit = np.flatnonzero(self.ids == marker_id)
         return self.corners_px[hit[0]] if hit.size else None
 
     def as_dict(self) -> dict[int, NDArray[np.float64]]:
+        """Marker id -> corners (4, 2) px."""
         return {int(i): c for i, c in zip(self.ids, self.corners_px, strict=True)}
 
 

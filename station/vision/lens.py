@@ -53,6 +53,8 @@ class BoardView:
 
 @dataclass(frozen=True)
 class ViewResult:
+    """One board view used for the calibration: where it came from, its corners, its RMS (px)."""
+
     source: str
     corners: int
     rms_px: float
@@ -60,6 +62,8 @@ class ViewResult:
 
 @dataclass(frozen=True)
 class LensCalibration:
+    """The lens, the views it was fitted to, their reprojection RMS (px) and coverage (0..1)."""
+
     intrinsics: Intrinsics
     rms_px: float
     views: tuple[ViewResult, ...]
@@ -70,6 +74,7 @@ class LensCalibration:
     std_devs: tuple[float, ...] = field(default=())
 
     def report(self) -> dict[str, object]:
+        """The calibration's figures for the camera file and ``--json``."""
         return {
             "rms_px": round(self.rms_px, 4), "views": len(self.views),
             "corners": sum(v.corners for v in self.views), "coverage": round(self.coverage, 3),
@@ -92,6 +97,8 @@ class CharucoFinder:
         self._detector = cv2.aruco.CharucoDetector(spec.board(), params, det_params)
 
     def find(self, gray: NDArray[np.uint8], source: str) -> BoardView | None:
+        """The board's inner corners in a grey image (ids (N,), corners (N, 2) px), or None when
+        fewer than ``min_corners`` are found."""
         corners, ids, _, _ = self._detector.detectBoard(gray)
         if ids is None or len(ids) < self.min_corners:
             return None
@@ -224,6 +231,14 @@ def calibrate_from_frames(
     max_views: int = 150, max_motion_px: float = 1.0, min_views: int = 4, min_coverage: float = 0.3,
     source: str = "",
 ) -> LensCalibration:
+    """Calibrate the lens from (label, grey image) frames showing the ChArUco ``board``.
+
+    Near-duplicate views of one held pose are left out (``consecutive``: the frames are a
+    video's, in order); at most ``max_views`` are kept, spread over the image. Raises
+    :class:`CalibrationError` for fewer than ``min_views`` views, corners covering less than
+    ``min_coverage`` of the image, or a focal length OpenCV cannot pin down (its standard
+    deviation above 5 %).
+    """
     finder = CharucoFinder(spec)
     views, shape = views_from_frames(finder, frames, consecutive=consecutive)
     if shape is None:

@@ -26,6 +26,8 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class MarkerResidual:
+    """One floor marker's fit: frames seen, residual (mm on the floor, px), used or left out."""
+
     id: int
     used: bool                  # False: named as an outlier and left out of the fit
     residual_mm: float          # mean corner distance on the floor, detected vs surveyed
@@ -35,6 +37,8 @@ class MarkerResidual:
 
 @dataclass(frozen=True, eq=False)
 class SurveyResult:
+    """The camera's pose in the floor frame from the floor survey, with its residuals."""
+
     camera: Camera
     markers: tuple[MarkerResidual, ...]
     missing: tuple[int, ...]     # surveyed but never seen
@@ -47,6 +51,7 @@ class SurveyResult:
         return tuple(m.id for m in self.markers if not m.used)
 
     def report(self) -> dict[str, object]:
+        """The survey's figures for the survey file and ``--json``."""
         return {
             "frames": self.frames, "rms_mm": round(self.rms_mm, 3), "rms_px": round(self.rms_px, 3),
             "camera_height_mm": round(float(self.camera.pose.center_mm[2]), 1),

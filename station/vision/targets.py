@@ -23,11 +23,13 @@ DICTIONARIES: dict[str, int] = {
 
 
 def dictionary_size(name: str) -> int:
+    """How many markers OpenCV's dictionary ``name`` holds."""
     return int(get_dictionary(name).bytesList.shape[0])
 
 
 @cache
 def get_dictionary(name: str) -> cv2.aruco.Dictionary:
+    """OpenCV's predefined ArUco dictionary ``name`` (a ``DICT_*`` name); KeyError when unknown."""
     if name not in DICTIONARIES:
         raise KeyError(name)
     return cv2.aruco.getPredefinedDictionary(DICTIONARIES[name])

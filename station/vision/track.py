@@ -21,6 +21,8 @@ from station.vision.refine import refine_marker_corners_ideal
 
 
 class Miss(enum.Enum):
+    """Why a frame has no observation: an expected value, counted, never raised."""
+
     NONE = ""
     NOT_FOUND = "marker not found"
     EDGES = "marker edges not located"   # partly occluded, or blurred beyond use
@@ -48,6 +50,7 @@ class Observation:
 
 
 def missing(frame: int, t_s: float, why: Miss) -> Observation:
+    """The observation of a frame without the marker: NaN pose, and why."""
     nan = float("nan")
     return Observation(frame, t_s, nan, nan, nan, nan, nan, nan, nan, why)
 
@@ -140,6 +143,11 @@ class MarkerTracker:
         return refined, ideal
 
     def observe(self, frame: int, t_s: float, gray: NDArray[np.uint8]) -> Observation:
+        """Track the marker in one grey frame (H, W uint8) at time ``t_s``.
+
+        Returns the axle-midpoint pose in the floor frame, or an observation whose ``miss`` says
+        why there is none; never raises for a frame without the marker.
+        """
         followed = self._follow(gray, t_s)
         if followed is not None:
             self._since_detection += 1

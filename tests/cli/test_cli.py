@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sqlite3
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +14,7 @@ import pytest
 from station.cli import main
 from station.synth.render import RenderedScene
 
-TARGETS = Path(__file__).resolve().parents[1] / "calibration_targets"
+TARGETS = Path(__file__).resolve().parents[2] / "calibration_targets"
 
 
 def _bad(capsys: pytest.CaptureFixture[str], argv: list[str], *needles: str) -> None:
@@ -114,3 +115,27 @@ def test_demo_names_what_is_missing(tmp_path: Path, capsys: pytest.CaptureFixtur
     tmp_path.mkdir()
     _bad(capsys, ["demo", str(tmp_path), "--out", str(tmp_path / "o")], "calibration/charuco.mp4", "missing",
          "make samples")
+
+
+def test_targets_without_defs_are_the_bundled_ones() -> None:
+    from station.app.sheets import TARGETS_DIR
+
+    assert TARGETS_DIR == TARGETS and sorted(TARGETS_DIR.glob("*.toml"))
+
+
+def test_the_run_log_records_the_command_it_was_given(tmp_path: Path) -> None:
+    from helpers import store_set
+
+    db = tmp_path / "log.db"
+    store_set(db, "before", [(1.0, 2.0), (1.5, 2.5)])
+    csv = tmp_path / "runs.csv"
+    csv.write_text("protocol,start_x_mm,start_y_mm,start_heading_deg,stop_x_mm,stop_y_mm,stop_heading_deg\n"
+                   "straight,0,0,0,1490,3,0.1\nstraight,0,0,0,1492,2,0.1\n")
+    (tmp_path / "station.toml").write_text("[robot]\nwheel_diameter_left_mm = 100.0\n"
+                                           "wheel_diameter_right_mm = 100.0\nwheel_separation_mm = 300.0\n")
+    argv = ["import", str(csv), "--set", "mocap", "--db", str(db)]
+    assert main(argv) == 0
+    with sqlite3.connect(db) as con:
+        commands = [r[0] for r in con.execute("SELECT command FROM sessions ORDER BY id")]
+    con.close()
+    assert commands[-1] == " ".join(argv)

@@ -102,7 +102,7 @@ def test_ctrl_c_closes_the_recording_and_the_log(scene: RenderedScene, tmp_path:
     proc = subprocess.Popen([sys.executable, "-m", "station.cli", "live", "--source", str(scene.video),
                              "--realtime", "--config", str(cfg), "--db", str(tmp_path / "live.db"),
                              "--record", str(tmp_path / "rec")], stdout=subprocess.PIPE, text=True,
-                            cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+                            cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[2])})
     time.sleep(6.0)
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
@@ -163,7 +163,7 @@ def test_a_stream_that_drops_is_reopened(scene: RenderedScene, tmp_path: Path) -
     live = subprocess.Popen([sys.executable, "-m", "station.cli", "live", "--source", f"tcp://127.0.0.1:{port}",
                              "--config", str(cfg), "--db", str(tmp_path / "live.db"), "--record",
                              str(tmp_path / "rec"), "--reconnects", "3"], stdout=subprocess.PIPE, text=True,
-                            cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])})
+                            cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[2])})
     first.wait(timeout=60)
     second = send()   # the sender comes back on the same port
     second.wait(timeout=60)

@@ -7,13 +7,12 @@ import numpy as np
 import pytest
 from helpers import true_camera
 
-from station.app.lens import calibrate_camera
 from station.app.survey import survey
 from station.core.camera import plane_mapping_error
 from station.errors import SurveyError
 from station.io.config import FloorMarkerConfig, load_config
-from station.io.targetfile import load_board
 from station.synth.render import RenderedScene
+from station.vision.lens import LensCalibration
 from station.vision.survey import solve_survey
 
 
@@ -27,11 +26,11 @@ def test_true_lens_maps_the_marker_plane_within_half_a_millimetre(scene: Rendere
     assert err.max() < 0.5
 
 
-def test_calibrated_lens_maps_the_marker_plane_within_1_5_mm(scene: RenderedScene, tmp_path: Path) -> None:
-    assert scene.calibration_clip is not None
+def test_calibrated_lens_maps_the_marker_plane_within_1_5_mm(scene: RenderedScene,
+                                                             scene_lens: tuple[LensCalibration, Path],
+                                                             tmp_path: Path) -> None:
     cfg = load_config(scene.out_dir / "station.toml")
-    board = load_board(scene.out_dir / "calibration" / "board.toml")
-    cal = calibrate_camera(scene.calibration_clip, board, None)
+    cal, _ = scene_lens
     result = survey(cfg, scene.video, intrinsics=cal.intrinsics, out=tmp_path / "survey.toml")
     truth = true_camera(scene.out_dir)
     err = plane_mapping_error(result.camera, truth, cfg.robot_marker.height_mm)

@@ -1,4 +1,4 @@
-"""Before/after comparison (eq. 6-7 and its tests), and sets read from the run log."""
+"""Sets in the run log: ``station calibrate`` and ``station compare`` on stored runs."""
 
 from __future__ import annotations
 
@@ -9,36 +9,10 @@ import numpy as np
 import pytest
 from helpers import ROBOT, store_set
 
+from station.app.sets import SetKind, calibrate_set, factor_table, load_set
 from station.cli import main
-from station.core.compare import compare, improvement_index
+from station.errors import StationError
 from station.io.runlog import RunLog
-
-
-def test_improvement_index_is_eq_7() -> None:
-    assert improvement_index([40.0, 60.0], [4.0, 6.0]) == pytest.approx(90.0)
-    assert improvement_index([10.0], [20.0]) == pytest.approx(-100.0)
-
-
-def test_a_clear_improvement_is_real_and_noise_is_not() -> None:
-    rng = np.random.default_rng(3)
-    bx, by = 10 + rng.normal(0, 1, 5), 45 + rng.normal(0, 2, 5)
-    ax, ay = rng.normal(0, 1.5, 5), rng.normal(0, 1.5, 5)
-    c = compare(bx, by, ax, ay)
-    assert c.improvement_pct == pytest.approx(improvement_index(np.hypot(bx, by), np.hypot(ax, ay)))
-    assert c.improvement_ci95[0] <= c.improvement_pct <= c.improvement_ci95[1]
-    assert c.improvement_ci95[0] > 80.0
-    # Five against five, all after below all before: the exact one-sided U test gives 1/252.
-    assert c.mann_whitney_p == pytest.approx(1 / 252) and c.significant and "real" in c.verdict
-    assert c.before.n == 5 and c.before.mean_y_e_mm == pytest.approx(by.mean())
-    # Two draws of the same robot: no improvement is claimed.
-    same = compare(bx, by, 10 + rng.normal(0, 1, 5), 45 + rng.normal(0, 2, 5))
-    assert not same.significant and "NOT established" in same.verdict
-
-
-def test_a_comparison_needs_two_runs_a_side() -> None:
-    with pytest.raises(ValueError, match="after set has 1 run"):
-        compare([1.0, 2.0], [0.0, 0.0], [1.0], [0.0])
-
 
 BEFORE = [(9.0, 44.0), (10.5, 46.0), (10.0, 43.5), (9.5, 45.5), (11.0, 44.8)]
 AFTER = [(1.0, -2.0), (-0.5, 1.5), (0.8, 2.2), (-1.2, -0.4), (0.3, 0.9)]
@@ -123,3 +97,27 @@ def test_umbmark_from_cw_and_ccw_sets(tmp_path: Path, capsys: pytest.CaptureFixt
     assert out["umbmark"]["e_d"] == pytest.approx(0.999299, abs=1e-6)
     assert out["umbmark"]["e_b"] == pytest.approx(1.006774, abs=1e-6)
     assert any("not every run has an odometry end pose" in w for w in out["warnings"])
+
+
+def test_a_set_keeps_its_config_snapshots_and_refuses_mixed_robots(tmp_path: Path) -> None:
+    db = tmp_path / "log.db"
+    store_set(db, "before", BEFORE)
+    sr = load_set(db, ("before",))
+    assert len(sr.runs) == 5 and sr.kind is SetKind.STRAIGHT and sr.length_mm == 1500.0
+    assert sr.configs["before"][0]["robot"] == ROBOT
+    store_set(db, "before", AFTER, robot=dict(ROBOT, wheel_separation_mm=310.0), source="other")
+    with pytest.raises(StationError, match="measured with different robots or lengths"):
+        load_set(db, ("before",))
+
+
+def test_the_factor_table_names_every_figure_once(tmp_path: Path) -> None:
+    db = tmp_path / "log.db"
+    store_set(db, "before", BEFORE)
+    cal = calibrate_set(db, "before", store=False)
+    table = factor_table(cal)
+    assert [f.key for f in table] == ["lambda_heading_deg", "lambda_chord_deg", "F_lat", "F_lon", "c_L",
+                                      "c_R"]
+    assert cal.straight is not None and table[2].estimate == cal.straight.f_lat
+    assert table[0].estimate.value == pytest.approx(np.degrees(cal.straight.lambda_heading.value))
+    with RunLog(db) as log:
+        assert log.count("calibrations") == 0   # store=False keeps the log as it was

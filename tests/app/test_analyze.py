@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import Render
 
 from station.app.analyze import VideoAnalysis, analyze_video
 from station.cli import main
@@ -118,18 +119,18 @@ def test_run_log_from_a_newer_station(tmp_path: Path, scene: RenderedScene,
     assert "newer station (schema 99" in capsys.readouterr().err
 
 
-def test_a_umbmark_square_is_one_run_with_its_return_error(tmp_path: Path) -> None:
+@pytest.mark.slow
+def test_a_umbmark_square_is_one_run_with_its_return_error(rendered: Render) -> None:
     from dataclasses import replace
 
     from station.core.measure import RunKind
-    from station.synth.render import render_scene
     from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, SceneSpec
 
     spec = replace(SceneSpec(name="square"), imaging=replace(ImagingSpec(), fps=15.0, blur_subframes=1),
                    protocol=replace(ProtocolSpec(), kind=RunKind.SQUARE_CCW, length_mm=400.0, runs=1,
                                     start_mm=(500.0, -250.0), rest_before_s=1.5, rest_after_s=1.5),
                    calibration_clip=replace(CalibrationClipSpec(), enabled=False))
-    scene = render_scene(spec, tmp_path / "square")
+    scene = rendered(spec)
     cfg = load_config(scene.out_dir / "station.toml")
     assert cfg.protocol.kind is RunKind.SQUARE_CCW
     a = analyze_video(scene.video, cfg, scene.camera.intrinsics, set_name="square")

@@ -7,12 +7,10 @@ import numpy as np
 import pytest
 from helpers import true_camera
 
-from station.app.lens import calibrate_camera
 from station.errors import CalibrationError
 from station.io.frames import iter_source
-from station.io.targetfile import load_board
 from station.synth.render import RenderedScene
-from station.vision.lens import CharucoFinder, calibrate_from_frames
+from station.vision.lens import CharucoFinder, LensCalibration, calibrate_from_frames
 from station.vision.targets import CharucoSpec
 
 TUTORIAL_BOARD = CharucoSpec(5, 7, 40.0, 20.0, "DICT_6X6_250")
@@ -23,10 +21,9 @@ def _tutorial_images(real: Path, names: list[str]) -> list[tuple[str, np.ndarray
     return [(n, cv2.imread(str(folder / n), cv2.IMREAD_GRAYSCALE)) for n in names]
 
 
-def test_rendered_clip_recovers_the_true_lens(scene: RenderedScene, tmp_path: Path) -> None:
-    assert scene.calibration_clip is not None
-    board = load_board(scene.out_dir / "calibration" / "board.toml")
-    cal = calibrate_camera(scene.calibration_clip, board, tmp_path / "camera.toml")
+def test_rendered_clip_recovers_the_true_lens(scene: RenderedScene,
+                                              scene_lens: tuple[LensCalibration, Path]) -> None:
+    cal, camera_file = scene_lens
     k, t = cal.intrinsics, true_camera(scene.out_dir).intrinsics
     assert k.fx == pytest.approx(t.fx, rel=5e-3)
     assert k.fy == pytest.approx(t.fy, rel=5e-3)
@@ -35,7 +32,7 @@ def test_rendered_clip_recovers_the_true_lens(scene: RenderedScene, tmp_path: Pa
     assert cal.rms_px < 0.5
     # It chose views rather than taking every frame.
     assert len(cal.views) < cal.candidates
-    assert (tmp_path / "camera.toml").read_text().count("per_view_rms_px") == 1
+    assert camera_file.read_text().count("per_view_rms_px") == 1
 
 
 def test_real_tutorial_photos_land_near_the_reference(real_data: Path) -> None:

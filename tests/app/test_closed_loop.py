@@ -13,11 +13,11 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from conftest import Render
 from helpers import truth_calibration
 
 from station.cli import main
-from station.io.records import to_plain
-from station.io.tomlio import dump_toml
+from station.io.config import load_applied_calibration
 from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
 
 
@@ -32,16 +32,18 @@ def _scene(name: str, seed: int) -> SceneSpec:
     )
 
 
-def test_the_station_closes_the_loop(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.slow
+def test_the_station_closes_the_loop(rendered: Render, tmp_path: Path,
+                                     capsys: pytest.CaptureFixture[str]) -> None:
     db = str(tmp_path / "station.db")
+    folders = {}
     for name, seed in (("before", 11), ("after", 12)):
-        scene_file = tmp_path / f"{name}.toml"
-        dump_toml(to_plain(_scene(name, seed)), scene_file)
-        extra = ["--apply", str(tmp_path / "applied.toml")] if name == "after" else []
-        assert main(["synth", str(scene_file), str(tmp_path / name), "--quiet", *extra]) == 0
-        capsys.readouterr()
-        camera = str(tmp_path / name / "truth" / "camera_true.toml")
-        assert main(["analyze", str(tmp_path / name), "--camera", camera, "--db", db, "--json"]) == 0
+        spec = _scene(name, seed)
+        if name == "after":   # what `station synth --apply applied.toml` renders
+            spec = replace(spec, applied_calibration=load_applied_calibration(tmp_path / "applied.toml"))
+        folders[name] = rendered(spec).out_dir
+        camera = str(folders[name] / "truth" / "camera_true.toml")
+        assert main(["analyze", str(folders[name]), "--camera", camera, "--db", db, "--json"]) == 0
         found = json.loads(capsys.readouterr().out)
         assert len(found["runs"]) == 3, found["rejected"]
         if name == "before":
@@ -50,7 +52,7 @@ def test_the_station_closes_the_loop(tmp_path: Path, capsys: pytest.CaptureFixtu
             measured = json.loads(capsys.readouterr().out)
     assert main(["compare", "before", "after", "--db", db, "--json"]) == 0
     cmp = json.loads(capsys.readouterr().out)
-    truth = truth_calibration(tmp_path / "before")
+    truth = truth_calibration(folders["before"])
     assert measured["theta_source"] == "encoders"
     assert measured["f_lat"]["value"] == pytest.approx(truth.f_lat.value, abs=4e-4)
     assert measured["f_lon"]["value"] == pytest.approx(truth.f_lon.value, abs=4e-4)

@@ -15,10 +15,10 @@ from station.io.video import VideoReader, VideoWriter
 from station.synth.render import RenderedScene
 
 
-@pytest.fixture
-def archive(scene: RenderedScene, tmp_path: Path) -> Path:
+@pytest.fixture(scope="module")
+def archive_made(scene: RenderedScene, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Two sessions of one set: the rendered video, and a re-encoded copy (other content, same runs)."""
-    root = tmp_path / "archive"
+    root = tmp_path_factory.mktemp("archive") / "archive"
     (root / "before").mkdir(parents=True)
     shutil.copy(scene.out_dir / "station.toml", root / "station.toml")
     lens = scene.out_dir / "truth" / "camera_true.toml"
@@ -31,6 +31,12 @@ def archive(scene: RenderedScene, tmp_path: Path) -> Path:
         for f in r:
             w.write(f.gray, f.t_s)
     return root
+
+
+@pytest.fixture
+def archive(archive_made: Path, tmp_path: Path) -> Path:
+    """A fresh copy of the archive for each test (batches write their log and cache into it)."""
+    return Path(shutil.copytree(archive_made, tmp_path / "archive"))
 
 
 def _runs(db: Path) -> list[tuple[str, int, float, float]]:

@@ -12,7 +12,7 @@ from station.io.targetfile import load_board, load_target
 from station.vision.lens import CharucoFinder
 from station.vision.targets import CharucoSpec, MarkerSet, get_dictionary, marker_cells
 
-TARGETS = Path(__file__).resolve().parents[1] / "calibration_targets"
+TARGETS = Path(__file__).resolve().parents[2] / "calibration_targets"
 
 
 def test_bundled_targets_load() -> None:
