@@ -51,6 +51,12 @@ class Progress(Protocol):
 
 @dataclass(frozen=True, eq=False)
 class VideoAnalysis:
+    """One video measured: its survey, every frame's observation, the motions and the runs.
+
+    ``decode_error``: why decoding stopped early (the runs before it are kept); ``notes``: what
+    the user should know about these results (an encoder log that does not cover a run).
+    """
+
     path: Path
     set_name: str
     survey: SurveyResult

@@ -34,6 +34,8 @@ Progress = Callable[[int, int], None]
 
 @dataclass(frozen=True)
 class RunDelta:
+    """How far a re-analysis moved one run's end-point errors (mm)."""
+
     video: str
     index: int
     d_x_e_mm: float
@@ -42,6 +44,10 @@ class RunDelta:
 
 @dataclass
 class BatchReport:
+    """What a batch did: videos analysed, from the cache, skipped as already done, failed; and
+    how the runs and each set's factors moved against the previous analysis.
+    """
+
     db: Path
     items: int
     analysed: int = 0
@@ -159,6 +165,7 @@ def run_batch(p: SessionPlan, db: Path, *, cache_dir: Path | None = None, jobs: 
 
 
 def report_json(r: BatchReport) -> dict[str, Any]:
+    """The batch report as ``station batch --json`` prints it."""
     return {"db": str(r.db), "videos": r.items, "analysed": r.analysed, "resumed_skipped": r.resumed_skipped,
             "from_cache": r.from_cache, "failed": [{"video": v, "error": e} for v, e in r.failed],
             "run_deltas": [d.__dict__ for d in r.run_deltas],

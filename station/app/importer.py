@@ -53,12 +53,14 @@ class ImportConfig:
 
 
 def load_import_config(path: Path) -> ImportConfig:
+    """The ``[robot]``, ``[protocol]``, ``[applied_calibration]`` and ``set`` of a station.toml."""
     data = load_toml(path)
     keys = ("robot", "protocol", "applied_calibration", "set")
     return read_dataclass(ImportConfig, Table({k: data[k] for k in keys if k in data}, path))
 
 
 def import_snapshot(cfg: ImportConfig) -> dict[str, Any]:
+    """The config snapshot stored with imported runs (marked ``source = "import"``)."""
     data = {k: v for k, v in to_plain(cfg).items() if v not in (None, "")}
     return data | {"source": "import"}
 

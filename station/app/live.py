@@ -37,6 +37,8 @@ from station.vision.track import MarkerTracker, Observation
 
 @dataclass
 class LiveState:
+    """What the live view shows: the time, whether the marker is seen, moving or at rest, the runs."""
+
     t_s: float = 0.0
     seen: bool = False
     moving: bool = False
@@ -61,6 +63,11 @@ class LiveAnalysis:
         self._motions: list[Motion] = []
 
     def add(self, frame: Frame) -> None:
+        """Analyse one frame; the first ``SURVEY_FRAMES`` are kept to solve the camera's pose first.
+
+        Raises :class:`InputFileError` naming the camera file when the stream's frames are another
+        size, and :class:`SurveyError` when the floor markers do not give the pose.
+        """
         check_frame_size(frame.gray.shape[1], frame.gray.shape[0], self.intrinsics, self.cfg.camera_path,
                          "the stream")
         if self.tracker is None:
@@ -123,6 +130,10 @@ class LiveAnalysis:
 
 @dataclass(frozen=True)
 class LiveOutcome:
+    """How a live session ended: its final analysis (None when no frame was analysed), the
+    capture's statistics, and whether Ctrl-C ended it.
+    """
+
     analysis: VideoAnalysis | None     # None when no frame was analysed
     stats: CaptureStats
     interrupted: bool

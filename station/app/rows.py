@@ -14,12 +14,16 @@ from station.core.measure import RunResult
 
 
 class PoseRow(TypedDict):
+    """A floor-frame pose: mm and degrees."""
+
     x_mm: float
     y_mm: float
     heading_deg: float
 
 
 class RunJson(TypedDict):
+    """One run of ``station analyze --json``."""
+
     video: str
     set: str
     index: int
@@ -37,6 +41,8 @@ class RunJson(TypedDict):
 
 
 class RejectedJson(TypedDict):
+    """One motion that was not a run, with the reason."""
+
     video: str
     t_start_s: float
     t_stop_s: float

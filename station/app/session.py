@@ -23,6 +23,8 @@ from station.io.video import VIDEO_SUFFIXES
 
 @dataclass(frozen=True)
 class VideoPlan:
+    """One video to measure, with its key in the run log, its config and its set."""
+
     video: Path       # absolute
     sha256: str       # the video's content: its key in the run log
     config: Path      # the station.toml it is measured with (absolute)
@@ -40,12 +42,15 @@ class SessionPlan:
     problems: tuple[tuple[str, str], ...] = ()
 
     def config_of(self, v: VideoPlan) -> StationConfig:
+        """The config ``v`` is measured with."""
         return self.configs[v.config]
 
     def lens_of(self, v: VideoPlan) -> Intrinsics:
+        """The lens ``v`` is measured with."""
         return self.lenses[v.config]
 
     def snapshots(self) -> dict[Path, dict[str, Any]]:
+        """Each config as the run log stores it beside the runs it produced."""
         return {p: snapshot(c) for p, c in self.configs.items()}
 
 

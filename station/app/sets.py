@@ -66,11 +66,16 @@ class SetRuns:
         return "+".join(self.names)
 
     def errors(self) -> tuple[np.ndarray, np.ndarray]:
+        """The runs' (x_e, y_e), mm, each an (N,) array."""
         return np.array([r["x_e_mm"] for r in self.runs]), np.array([r["y_e_mm"] for r in self.runs])
 
 
 @dataclass(frozen=True)
 class SetCalibration:
+    """A set's calibration: the seed paper's (straight runs) or UMBmark's (squares), and the
+    warnings a person must read before using it.
+    """
+
     set_runs: SetRuns
     method: Method
     straight: StraightCalibration | None
@@ -81,6 +86,8 @@ class SetCalibration:
 
 @dataclass(frozen=True)
 class SetComparison:
+    """Two sets compared by eq. (6)-(7), with the warnings about what was compared."""
+
     before: SetRuns
     after: SetRuns
     comparison: Comparison
@@ -190,6 +197,7 @@ def _umbmark(sr: SetRuns, warnings: list[str]) -> UMBmark:
 
 
 def calibration_json(sc: SetCalibration) -> dict[str, Any]:
+    """The calibration as ``station calibrate --json`` prints it and the run log stores it."""
     sr = sc.set_runs
     out: dict[str, Any] = {
         "set": sr.label, "method": sc.method.value, "n": len(sr.runs), "length_mm": sr.length_mm,
@@ -227,6 +235,7 @@ class Factor:
     estimate: Estimate
 
     def json(self) -> dict[str, Any]:
+        """The estimate as JSON: value, std_error, ci95."""
         e = self.estimate
         return {"value": e.value, "std_error": e.std_error, "ci95": [e.ci95[0], e.ci95[1]]}
 
@@ -248,6 +257,7 @@ def factor_table(sc: SetCalibration) -> list[Factor]:
 
 
 def factors_of(sc: SetCalibration) -> tuple[float, float]:
+    """The wheel multipliers (c_L, c_R) the calibration gives, whichever method it used."""
     if sc.straight is not None:
         return sc.straight.c_left.value, sc.straight.c_right.value
     assert sc.umbmark is not None
@@ -300,6 +310,7 @@ def compare_sets(db: Path, before: str, after: str, *, store: bool = True) -> Se
 
 
 def comparison_json(sc: SetComparison) -> dict[str, Any]:
+    """The comparison as ``station compare --json`` prints it and the run log stores it."""
     c = sc.comparison
 
     def side(sr: SetRuns, summary: Any) -> dict[str, Any]:

@@ -65,6 +65,7 @@ def _save(fig: Figure, out: Path, stem: str) -> list[Path]:
 
 
 def marker_sheets(spec: MarkerSet, out: Path) -> list[Path]:
+    """One sheet per marker of ``spec``, at true size; the PDF and PNG paths written."""
     written: list[Path] = []
     sheet_mm = spec.size_mm + 2 * spec.quiet_zone_mm
     paper = paper_for(sheet_mm, sheet_mm)
@@ -91,6 +92,7 @@ def marker_sheets(spec: MarkerSet, out: Path) -> list[Path]:
 
 
 def board_sheet(spec: CharucoSpec, out: Path) -> list[Path]:
+    """The ChArUco board on one sheet, at true size; the PDF and PNG paths written."""
     bw, bh = spec.size_mm
     paper = paper_for(bw + 2 * spec.margin_mm, bh + 2 * spec.margin_mm)
     fig, ax = _page(paper)

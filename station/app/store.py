@@ -83,5 +83,6 @@ def _finite(value: float | None) -> float | None:
 
 def video_record(a: VideoAnalysis, sha256: str) -> VideoRecord:
     # Absolute, so that a batch re-analysis finds the video from wherever it is started.
+    """What the run log keeps of a video besides its runs, under the key ``sha256``."""
     return VideoRecord(sha256, str(a.path.resolve()), a.set_name, a.frames, a.frames_with_marker,
                        a.decode_error, a.survey.rms_mm)

@@ -36,6 +36,7 @@ def _pct(a: float, b: float) -> str:
 
 
 def run_demo(folder: Path, out: Path | None = None) -> int:
+    """Run the main job on the sample folder, printing each step; results go to ``out``."""
     out = out or Path("out") / "demo"
     out.mkdir(parents=True, exist_ok=True)
     clip = folder / "calibration" / "charuco.mp4"

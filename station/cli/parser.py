@@ -11,6 +11,7 @@ from station.cli import commands
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``station`` parser; each command's ``func`` is its function in :mod:`station.cli.commands`."""
     p = argparse.ArgumentParser(prog="station", description=(
         "Vision-based ground truth for odometry calibration: an overhead camera measures a wheeled "
         "robot's test runs to fractions of a millimetre, and the station computes its corrective "

@@ -17,6 +17,7 @@ from station.vision.survey import SurveyResult
 
 
 def lens_lines(cal: LensCalibration) -> list[str]:
+    """The lens calibration: intrinsics, distortion, reprojection RMS, coverage, views dropped."""
     k = cal.intrinsics
     worst = max(cal.views, key=lambda v: v.rms_px)
     lines = [f"lens calibrated from {len(cal.views)} of {cal.candidates} views showing the board",
@@ -30,6 +31,7 @@ def lens_lines(cal: LensCalibration) -> list[str]:
 
 
 def survey_lines(result: SurveyResult) -> list[str]:
+    """The floor survey: the camera's centre, mm per pixel, and each marker's residual."""
     c = result.camera.pose.center_mm
     lines = [f"camera pose solved from {sum(m.used for m in result.markers)} floor markers over "
              f"{result.frames} frames: centre ({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f}) mm, "
@@ -46,6 +48,7 @@ def survey_lines(result: SurveyResult) -> list[str]:
 
 def runs_lines(runs: Sequence[RunJson], rejected: Sequence[RejectedJson], frames: int, seen: int,
                db_path: Path) -> list[str]:
+    """The runs table, and each motion that was not a run with its reason."""
     lines = [f"{len(runs)} run(s); marker seen in {seen} of {frames} frames; run log {db_path}"]
     if runs:
         lines.append(f"  {'set':8s} {'video':20s} {'#':>2s} {'t_start':>8s} {'t_stop':>8s} {'x_e mm':>8s} "
@@ -66,6 +69,7 @@ def runs_lines(runs: Sequence[RunJson], rejected: Sequence[RejectedJson], frames
 
 
 def calibration_lines(sc: SetCalibration) -> list[str]:
+    """The factors with their intervals, and the warnings."""
     sr = sc.set_runs
     lines: list[str] = []
     if sc.straight is not None:
@@ -97,6 +101,7 @@ def calibration_lines(sc: SetCalibration) -> list[str]:
 
 
 def comparison_lines(sc: SetComparison) -> list[str]:
+    """Before against after: the sets' radial errors, the improvement index and its tests."""
     c = sc.comparison
 
     def side(name: str, s: Any) -> str:

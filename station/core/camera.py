@@ -59,6 +59,7 @@ class Intrinsics:
         return _pairs(xd, yd)
 
     def normalized_to_pixels(self, xy: Array) -> Array:
+        """Undistorted normalised image coordinates (N, 2) to distorted pixels (N, 2)."""
         return self.distort_normalized(xy) * (self.fx, self.fy) + (self.cx, self.cy)
 
     def undistort(self, pixels: Array, *, iterations: int = 30) -> Array:
@@ -137,6 +138,7 @@ class Pose:
 
     @classmethod
     def from_rvec_tvec(cls, rvec: Array, tvec: Array) -> Pose:
+        """A pose from OpenCV's world-to-camera rotation vector and translation (mm)."""
         return cls(rodrigues(np.asarray(rvec, float).ravel()), np.asarray(tvec, float).ravel())
 
     @property

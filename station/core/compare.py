@@ -35,6 +35,7 @@ class SetSummary:
 
     @classmethod
     def of(cls, x_e_mm: ArrayLike, y_e_mm: ArrayLike) -> SetSummary:
+        """The summary of one set's (x_e, y_e) errors, mm."""
         x, y = np.asarray(x_e_mm, float), np.asarray(y_e_mm, float)
         r = np.hypot(x, y)
         return cls(int(x.size), float(r.mean()), _sd(r), float(x.mean()), float(y.mean()), _sd(x), _sd(y))

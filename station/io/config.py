@@ -41,6 +41,8 @@ from station.vision.targets import DICTIONARIES, dictionary_size
 
 @dataclass(frozen=True)
 class FloorMarkerConfig:
+    """One surveyed floor marker: its centre (mm) and yaw (deg), or its four corners (mm)."""
+
     id: int
     x_mm: float | None = None
     y_mm: float | None = None
@@ -58,6 +60,10 @@ class FloorMarkerConfig:
 
 @dataclass(frozen=True)
 class FloorConfig:
+    """``[floor]``: the floor markers' dictionary and size (mm), the surveyed plane's height and
+    the distance (mm) beyond which a marker's position is named as disagreeing.
+    """
+
     markers: tuple[FloorMarkerConfig, ...]
     dictionary: str = "DICT_4X4_50"
     size_mm: float = 150.0
@@ -67,6 +73,8 @@ class FloorConfig:
 
 @dataclass(frozen=True)
 class RobotConfig:
+    """``[robot]``: the nominal wheel diameters and the FULL wheel separation b (mm)."""
+
     wheel_diameter_left_mm: float
     wheel_diameter_right_mm: float
     wheel_separation_mm: float   # full distance between the wheels; the paper's l is half of it
@@ -74,17 +82,23 @@ class RobotConfig:
 
 @dataclass(frozen=True)
 class ProtocolConfig:
+    """``[protocol]``: what each run drives, and its commanded length L (mm)."""
+
     kind: RunKind = RunKind.STRAIGHT
     length_mm: float = 1500.0
 
 
 @dataclass(frozen=True)
 class DetectorConfig:
+    """``[detector]``: the corner refinement of the ArUco detector."""
+
     corner_refinement: CornerRefinement = CornerRefinement.CONTOUR
 
 
 @dataclass(frozen=True)
 class EncoderConfig:
+    """``[encoders]``: the robot's wheel log beside each video, and how to read it."""
+
     suffix: str = ".encoders.csv"
     unit: AngleUnit = AngleUnit.RAD
     ticks_per_rev: float | None = None
@@ -92,6 +106,7 @@ class EncoderConfig:
     max_gap_s: float = 0.25
 
     def log_for(self, video: Path) -> Path:
+        """The encoder log of ``video``: ``<video stem><suffix>`` beside it."""
         return video.with_name(video.stem + self.suffix)
 
 
@@ -182,6 +197,7 @@ def snapshot(cfg: StationConfig) -> dict[str, Any]:
 
 
 def save_config(cfg: StationConfig | dict[str, Any], path: Path, *, header: str = "") -> None:
+    """Write a config (or its snapshot) as a station.toml."""
     data = snapshot(cfg) if isinstance(cfg, StationConfig) else cfg
     dump_toml(_drop_none(data), path, header=header)
 

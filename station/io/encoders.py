@@ -23,6 +23,8 @@ from station.errors import InputFileError
 
 
 class AngleUnit(enum.Enum):
+    """The unit of an encoder log's wheel columns."""
+
     RAD = "rad"
     DEG = "deg"
     TICKS = "ticks"

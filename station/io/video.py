@@ -204,6 +204,7 @@ class VideoWriter:
         self._stream.options = {"crf": str(crf), "preset": preset}
 
     def write(self, gray: NDArray[np.uint8], t_s: float) -> None:
+        """Append a grey frame (H, W uint8) at presentation time ``t_s``; gaps stay gaps."""
         frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(gray), format="gray")
         frame.pts = round(t_s / self.time_base)
         frame.time_base = self.time_base
