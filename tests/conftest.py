@@ -33,6 +33,9 @@ REAL_DATA = Path(__file__).resolve().parents[2] / "shared" / "real_data"
 RENDERER_SOURCES = sorted((Path(__file__).resolve().parents[1] / "station" / "synth").glob("*.py"))
 
 Render = Callable[[SceneSpec], RenderedScene]
+# The tests' scenes are encoded as a camera's fast encoder would (a third of libx264's medium
+# time); the samples and the bench keep medium.
+TEST_PRESET = "veryfast"
 
 
 def small_scene() -> SceneSpec:
@@ -40,7 +43,7 @@ def small_scene() -> SceneSpec:
     base = SceneSpec(name="test")
     return replace(
         base,
-        imaging=replace(ImagingSpec(), fps=15.0),
+        imaging=replace(ImagingSpec(), fps=15.0, preset=TEST_PRESET),
         protocol=replace(ProtocolSpec(), runs=2, length_mm=400.0, rest_before_s=1.0, rest_after_s=1.2,
                          hand_reach_s=0.5),
         calibration_clip=replace(CalibrationClipSpec(), poses=36, hold_s=0.4, move_s=0.3),

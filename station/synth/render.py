@@ -130,7 +130,7 @@ def _render_session(spec: SceneSpec, camera: Camera, grid: RayGrid, background: 
     for r in session.runs:
         run_of[round(r.t_start_s * 1000): round(r.t_stop_s * 1000) + 1] = r.index
     with VideoWriter(video, camera.intrinsics.width_px, camera.intrinsics.height_px, im.fps,
-                     crf=im.crf) as writer:
+                     crf=im.crf, preset=im.preset) as writer:
         for i, (k, t) in enumerate(times):
             states = [session.state_at(t + o * im.exposure_s) for o in offsets]
             lum = background.mean.copy()
@@ -231,7 +231,7 @@ def render_calibration_clip(spec: SceneSpec, camera: Camera, grid: RayGrid, back
     n = 0
     exposure = 1.0 / clip.fps / 2  # a hand-held board under room light: long exposure
     with VideoWriter(path, camera.intrinsics.width_px, camera.intrinsics.height_px, clip.fps,
-                     crf=im.crf if im.clip_crf is None else im.clip_crf) as writer:
+                     crf=im.crf if im.clip_crf is None else im.clip_crf, preset=im.preset) as writer:
         for k, t in enumerate(np.arange(0.0, total, 1.0 / clip.fps)):
             local = t % period
             held = local - exposure / 2 >= 0 and local + exposure / 2 <= clip.hold_s

@@ -33,6 +33,10 @@ class CameraSpec:
             raise ValueError("width_px and height_px must be even (H.264 4:2:0)")
 
 
+X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow", "slower",
+                "veryslow")
+
+
 @dataclass(frozen=True)
 class ImagingSpec:
     fps: float = 30.0
@@ -47,8 +51,13 @@ class ImagingSpec:
     flicker: float = 0.015        # relative frame-to-frame illumination ripple
     crf: int = 20                 # H.264 quality (lower is better)
     clip_crf: int | None = None   # the ChArUco clip's (default: crf)
+    preset: str = "medium"        # libx264's speed/compression trade-off (a camera's encoder is fast)
     drop_frames: tuple[int, ...] = ()  # frame numbers lost by the "recorder"
     seed: int = 1
+
+    def __post_init__(self) -> None:
+        if self.preset not in X264_PRESETS:
+            raise ValueError(f"preset {self.preset!r} is not one of libx264's: {', '.join(X264_PRESETS)}")
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import Render
+from conftest import TEST_PRESET, Render
 
 from station.app.analyze import VideoAnalysis, analyze_video
 from station.cli import main
@@ -126,7 +126,8 @@ def test_a_umbmark_square_is_one_run_with_its_return_error(rendered: Render) -> 
     from station.core.measure import RunKind
     from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, SceneSpec
 
-    spec = replace(SceneSpec(name="square"), imaging=replace(ImagingSpec(), fps=15.0, blur_subframes=1),
+    imaging = replace(ImagingSpec(), fps=15.0, blur_subframes=1, preset=TEST_PRESET)
+    spec = replace(SceneSpec(name="square"), imaging=imaging,
                    protocol=replace(ProtocolSpec(), kind=RunKind.SQUARE_CCW, length_mm=400.0, runs=1,
                                     start_mm=(500.0, -250.0), rest_before_s=1.5, rest_after_s=1.5),
                    calibration_clip=replace(CalibrationClipSpec(), enabled=False))

@@ -13,7 +13,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
-from conftest import Render
+from conftest import TEST_PRESET, Render
 from helpers import truth_calibration
 
 from station.cli import main
@@ -24,7 +24,7 @@ from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, 
 def _scene(name: str, seed: int) -> SceneSpec:
     return replace(
         SceneSpec(name=name),
-        imaging=replace(ImagingSpec(), fps=15.0, seed=seed),
+        imaging=replace(ImagingSpec(), fps=15.0, seed=seed, preset=TEST_PRESET),
         robot=replace(RobotSpec(), encoder_ticks_per_rev=2048),
         protocol=replace(ProtocolSpec(), runs=3, length_mm=1000.0, rest_before_s=1.2, rest_after_s=1.5,
                          hand_reach_s=0.5, seed=seed),
