@@ -1,0 +1,122 @@
+"""Session self-calibration on synthetic evidence with a known answer.
+
+A lens calibrated from a board held near the image centre is biased (fx 1.5 % low, the
+principal point 9 px off); the session's floor markers and the robot marker's rests on a second
+plane must bring it back, and the reported uncertainty must cover what is left.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+
+from station.core.bundle import BoardView, Evidence, FloorMarkerSeen, RestSeen, refine
+from station.core.camera import Camera, Intrinsics, Pose, plane_mapping_error
+from station.core.marker import marker_corners_xy
+
+TRUE = Camera(Intrinsics(1280, 720, 915.0, 915.0, 643.7, 356.4, (-0.25, 0.08, 0.0006, -0.0004, -0.012)),
+              Pose.look_at(np.array([100.0, -150.0, 2600.0]), np.array([0.0, 0.0, 0.0])))
+HEIGHT, SIZE = 225.0, 100.0
+
+
+def _lazy_lens() -> Intrinsics:
+    k = TRUE.intrinsics
+    return replace(k, fx=k.fx * 0.985, fy=k.fy * 0.986, cx=k.cx + 8.0, cy=k.cy - 4.0,
+                   dist=(-0.235, *k.dist[1:]))
+
+
+def _pnp(k: Intrinsics, obj: np.ndarray, px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    ok, rvec, tvec = cv2.solvePnP(obj, px, k.matrix, k.dist_array, flags=cv2.SOLVEPNP_SQPNP)
+    assert ok
+    return rvec.ravel(), tvec.ravel()
+
+
+def _evidence(rng: np.random.Generator, k: Intrinsics, *, rests: bool = True, noise_px: float = 0.15,
+              tape_mm: float = 0.3) -> tuple[Evidence, Camera]:
+    # Eight floor markers across the floor, surveyed to tape accuracy.
+    floor, obj, img = [], [], []
+    for i, (x, y) in enumerate((x, y) for x in (-1300.0, -450.0, 450.0, 1300.0) for y in (-650.0, 650.0)):
+        true_xy = marker_corners_xy(x, y, 0.1 * i, 150.0)
+        typed = true_xy + rng.normal(0, tape_mm, 2)
+        px = TRUE.project(np.column_stack([true_xy, np.zeros(4)])) + rng.normal(0, noise_px / 5, (4, 2))
+        floor.append(FloorMarkerSeen(i, np.column_stack([typed, np.zeros(4)]), px, 25))
+        obj.append(np.column_stack([typed, np.zeros(4)]))
+        img.append(px)
+    rvec, tvec = _pnp(k, np.concatenate(obj), np.concatenate(img))
+    start = Camera(k, Pose.from_rvec_tvec(rvec, tvec))
+    # The robot's rests along its runs, on the plane z = h.
+    seen = []
+    for x in np.linspace(-1100.0, 1100.0, 12):
+        for y in (-250.0, 250.0):
+            corners = marker_corners_xy(x, y, rng.uniform(-0.3, 0.3), SIZE)
+            px = TRUE.project(np.column_stack([corners, np.full(4, HEIGHT)]))
+            seen.append(RestSeen(px + rng.normal(0, noise_px / 6, (4, 2)), 40))
+    # Six views of a board held near the image centre, barely tilted: the lazy clip.
+    grid = np.array([[i * 30.0, j * 30.0, 0.0] for j in range(6) for i in range(9)])
+    views = []
+    for _ in range(6):
+        rot = Pose.look_at(np.array([0.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])).rotation
+        tilt = cv2.Rodrigues(rng.normal(0, 0.15, 3))[0]
+        r_board = tilt @ rot.T @ rot   # near fronto-parallel
+        t_board = np.array([rng.uniform(-80, 80) - 120, rng.uniform(-60, 60) - 75, rng.uniform(700, 900)])
+        cam_pts = grid @ r_board.T + t_board
+        px = Camera(TRUE.intrinsics, Pose(np.eye(3), np.zeros(3))).project(cam_pts)
+        px += rng.normal(0, noise_px, px.shape)
+        views.append(BoardView(grid, px, *_pnp(k, grid, px)))
+    ev = Evidence(tuple(views), tuple(floor), tuple(seen) if rests else (), SIZE, HEIGHT,
+                  floor_sigma_mm=tape_mm)
+    return ev, start
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_session_brings_a_lazy_lens_back(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    ev, start = _evidence(rng, _lazy_lens())
+    before = plane_mapping_error(start, TRUE, HEIGHT, margin=0.1)
+    result = refine(ev, start)
+    k, t = result.camera.intrinsics, TRUE.intrinsics
+    after = plane_mapping_error(result.camera, TRUE, HEIGHT, margin=0.1)
+    rms_before, rms_after = np.sqrt(np.mean(before**2)), np.sqrt(np.mean(after**2))
+    assert rms_before > 2.0            # the lazy lens is millimetres off
+    # What is left is mostly the camera's lateral position, which the lazy views' principal
+    # point leaves loose (each rest has its own pose, so rests cannot pin it): the uncertainty
+    # reported says so (next test).
+    assert rms_after < 1.0 and rms_after < rms_before / 2, (k, rms_after)
+    assert k.fx == pytest.approx(t.fx, rel=3e-3) and k.fy == pytest.approx(t.fy, rel=3e-3)
+    assert abs(k.cx - t.cx) < 3.0 and abs(k.cy - t.cy) < 3.0
+    assert set(result.n) == {"board", "floor", "rest"}
+    assert result.sigma_px["board"] == pytest.approx(0.15, rel=0.3)   # each source's noise, estimated
+
+
+def test_the_reported_mapping_uncertainty_covers_the_error() -> None:
+    inside, total = 0, 0
+    for seed in range(4):
+        rng = np.random.default_rng(100 + seed)
+        ev, start = _evidence(rng, _lazy_lens())
+        result = refine(ev, start)
+        us, vs = np.meshgrid(np.arange(200.0, 1080.0, 80.0), np.arange(120.0, 600.0, 80.0))
+        px = np.column_stack([us.ravel(), vs.ravel()])
+        got, want = result.camera.pixels_to_plane(px, HEIGHT), TRUE.pixels_to_plane(px, HEIGHT)
+        err = np.linalg.norm(got - want, axis=1)
+        sigma = result.mapping_sigma_mm(px, HEIGHT)
+        assert np.all(sigma > 0) and np.all(sigma < 2.0)
+        inside += int(np.sum(err <= 2 * sigma))
+        total += err.size
+    assert inside / total >= 0.9, inside / total
+
+
+def test_a_second_plane_pins_the_focal_length_down() -> None:
+    rng = np.random.default_rng(7)
+    ev, start = _evidence(rng, _lazy_lens())
+    with_rests = refine(ev, start)
+    floor_only = refine(replace(ev, rests=()), start)
+    assert with_rests.std("fx") < floor_only.std("fx")
+
+
+def test_too_little_evidence_is_refused() -> None:
+    ev = Evidence(floor=(FloorMarkerSeen(0, np.zeros((4, 3)), np.zeros((4, 2)), 1),))
+    with pytest.raises(ValueError, match="equations for"):
+        refine(ev, TRUE)
