@@ -12,11 +12,13 @@ run or not -> :func:`~station.core.measure.measure_run` for each run.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
+from station.app.selfcal import LensSource, SessionLens, refined_survey, remap, self_calibrate
 from station.app.session import SessionPlan
 from station.app.steps import (
     SURVEY_FRAMES,
@@ -32,9 +34,9 @@ from station.app.store import SessionWriter
 from station.core.camera import Intrinsics
 from station.core.measure import RunResult
 from station.core.segment import Motion, extract_motions
-from station.errors import StationError, VideoError
+from station.errors import CalibrationError, StationError, VideoError
 from station.io import detcache
-from station.io.config import StationConfig
+from station.io.config import LensRefinement, StationConfig
 from station.io.frames import iter_source
 from station.io.video import VideoReader, read_ahead
 from station.vision.survey import SurveyResult
@@ -65,6 +67,7 @@ class VideoAnalysis:
     runs: list[RunResult]
     decode_error: str | None
     notes: tuple[str, ...] = ()   # what a user should know about this video's results
+    lens: SessionLens | None = None   # the camera it was measured with, and what the session said of it
 
     @property
     def frames(self) -> int:
@@ -96,25 +99,30 @@ def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_s
 
 def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set_name: str,
                   progress: Progress | None = None, camera_survey: SurveyResult | None = None,
-                  cache: Path | None = None) -> VideoAnalysis:
+                  cache: Path | None = None, lens_source: LensSource | None = None) -> VideoAnalysis:
     """Analyse one video; ``camera_survey``: its floor survey, if the caller solved it already.
 
     ``cache``: a detection cache file (:mod:`station.io.detcache`); read when it is there,
-    written when not. Raises :class:`InputFileError` for a bad encoder log or a lens for another
-    image size, :class:`SurveyError` when the floor markers do not give the camera's pose, and
-    :class:`VideoError` when no frame decodes. A marker never seen is not an error: the analysis
-    has no runs, and ``frames_with_marker`` says why.
+    written when not. ``lens_source``: what the camera file offers the session's
+    self-calibration (its board views, or its stated uncertainty; :mod:`station.app.selfcal`).
+    Raises :class:`InputFileError` for a bad encoder log or a lens for another image size,
+    :class:`SurveyError` when the floor markers do not give the camera's pose,
+    :class:`CalibrationError` when the expected mapping error over the working area is above
+    ``[lens] max_sigma_mm``, and :class:`VideoError` when no frame decodes. A marker never seen
+    is not an error: the analysis has no runs, and ``frames_with_marker`` says why.
     """
     encoders = encoder_log(path, cfg)   # a bad log fails before the video is decoded
     cached = detcache.load(cache) if cache is not None else None
     if cached is not None:
         check_frame_size(*cached.size_px, intrinsics, cfg.camera_path, str(path))
-        result = camera_survey or solve_floor(cfg, intrinsics, cached.floor, path)
+        floor = cached.floor
+        result = camera_survey or solve_floor(cfg, intrinsics, floor, path)
         obs, error = replay(cached, result, cfg), cached.decode_error
     else:
-        # The floor markers are needed to solve the camera, or to be cached.
-        floor = [] if camera_survey is not None and cache is None else list(
-            floor_detections(iter_source(path, max_frames=SURVEY_FRAMES), cfg, intrinsics))
+        # The floor markers are needed to solve the camera, to refine the lens, or to be cached.
+        needed = camera_survey is None or cache is not None or cfg.lens.refine is LensRefinement.SESSION
+        floor = list(floor_detections(iter_source(path, max_frames=SURVEY_FRAMES), cfg, intrinsics)) \
+            if needed else []
         result = camera_survey or solve_floor(cfg, intrinsics, floor, path)
         obs, error = track_video(path, cfg, intrinsics, result, progress=progress)
         if cache is not None and obs:
@@ -122,8 +130,38 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
     if not obs:
         raise VideoError(path, error or "no frames could be decoded")
     motions = extract_motions(track_of(obs, result, cfg), cfg.analysis)
-    runs, notes = runs_from_motions(motions, cfg, result, encoders)
-    return VideoAnalysis(path, set_name, result, obs, motions, runs, error, tuple(notes))
+    lens = self_calibrate(cfg, result, floor, obs, motions, lens_source or LensSource())
+    lens_sigma = 0.0
+    if lens.refined:
+        if lens.working_sigma_mm > cfg.lens.max_sigma_mm:
+            raise CalibrationError(
+                f"{path}: the lens and the session's evidence leave {lens.working_sigma_mm:.2f} mm of "
+                f"expected mapping error where the robot rested ([lens] max_sigma_mm = "
+                f"{cfg.lens.max_sigma_mm:g} in {cfg.path}); film the board again, nearer and in the part "
+                "of the image the robot drives through, or survey more floor markers there")
+        result = refined_survey(result, lens)
+        obs = remap(obs, lens.camera, cfg)
+        motions = extract_motions(track_of(obs, result, cfg), cfg.analysis)
+        lens_sigma = lens.working_sigma_mm
+    runs, notes = runs_from_motions(motions, cfg, result, encoders, lens_sigma_mm=lens_sigma)
+    notes += _lens_notes(lens)
+    return VideoAnalysis(path, set_name, result, obs, motions, runs, error, tuple(notes), lens)
+
+
+def _lens_notes(lens: SessionLens) -> list[str]:
+    """A warning when the session moved the lens by more than the lens's own uncertainty allows."""
+    b = lens.bundle
+    if b is None:
+        return []
+    k, k0 = lens.camera.intrinsics, lens.start.intrinsics
+    moved_pp = math.hypot(k.cx - k0.cx, k.cy - k0.cy)
+    if abs(k.fx - k0.fx) <= 2 * b.std("fx") and moved_pp <= 2 * math.hypot(b.std("cx"), b.std("cy")):
+        return []
+    return [f"the session's own evidence moved the lens: fx {lens.focal_change:+.2%} "
+            f"(+- {b.std('fx') / k.fx:.2%}), principal point ({k.cx - k0.cx:+.1f}, {k.cy - k0.cy:+.1f}) px; "
+            f"measured with the refined lens (expected mapping error {lens.working_sigma_mm:.2f} mm where "
+            "the robot rested). The camera file alone would have been off: calibrate the lens again with the "
+            "board in more places"]
 
 
 def replay(cached: detcache.CachedDetections, camera_survey: SurveyResult,
@@ -165,7 +203,8 @@ def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
         cfg = plan.config_of(item)
         bar = progress_for(item.video.name)
         try:
-            result = analyze_video(item.video, cfg, plan.lens_of(item), set_name=item.set_name, progress=bar)
+            result = analyze_video(item.video, cfg, plan.lens_of(item), set_name=item.set_name, progress=bar,
+                                   lens_source=plan.lens_source_of(item))
         except StationError as err:
             if len(plan.videos) == 1:
                 raise

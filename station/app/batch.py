@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from station.app.analyze import VideoAnalysis, analyze_video
+from station.app.selfcal import LensSource
 from station.app.session import SessionPlan, VideoPlan, plan_archive, plan_folder
 from station.app.sets import calibrate_set
 from station.app.steps import cache_file
@@ -71,12 +72,13 @@ def plan(archive: Path, *, config: Path | None = None, camera: Path | None = Non
     return plan_folder(archive, config=config, camera=camera), db or folder / "station.db"
 
 
-def _analyse(item: VideoPlan, cfg: StationConfig, intrinsics: Intrinsics,
+def _analyse(item: VideoPlan, cfg: StationConfig, intrinsics: Intrinsics, source: LensSource,
              cache: Path | None) -> tuple[VideoAnalysis | None, str | None, bool]:
     """One video in a worker: (analysis, error, came from the cache)."""
     hit = cache is not None and cache.exists()
     try:
-        return analyze_video(item.video, cfg, intrinsics, set_name=item.set_name, cache=cache), None, hit
+        return analyze_video(item.video, cfg, intrinsics, set_name=item.set_name, cache=cache,
+                             lens_source=source), None, hit
     except StationError as err:
         return None, str(err), hit
 
@@ -138,10 +140,11 @@ def run_batch(p: SessionPlan, db: Path, *, cache_dir: Path | None = None, jobs: 
 
     if jobs <= 1:
         for it in todo:
-            finished(it, *_analyse(it, p.config_of(it), p.lens_of(it), cache_for(it)))
+            finished(it, *_analyse(it, p.config_of(it), p.lens_of(it), p.lens_source_of(it), cache_for(it)))
     else:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(_analyse, it, p.config_of(it), p.lens_of(it), cache_for(it)): it
+            futures = {pool.submit(_analyse, it, p.config_of(it), p.lens_of(it), p.lens_source_of(it),
+                                   cache_for(it)): it
                        for it in todo}
             for fut in as_completed(futures):
                 finished(futures[fut], *fut.result())

@@ -6,7 +6,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from station import __version__
-from station.io.camerafile import save_camera
+from station.io.camerafile import save_camera, save_views
 from station.io.frames import is_video, iter_source
 from station.io.video import probe
 from station.vision.lens import LensCalibration, calibrate_from_frames
@@ -19,8 +19,10 @@ def calibrate_camera(source: Path, board: CharucoSpec, out: Path | None, *, max_
                      min_views: int = 4, min_coverage: float = 0.3) -> LensCalibration:
     """Calibrate the lens from a video or a folder of images; write the camera file ``out`` if given.
 
-    Raises :class:`CalibrationError` when the views are too few, cover too little of the image,
-    or do not pin the focal length down; :class:`InputFileError` for an unreadable source.
+    Writes the board views beside it too (``camera.views.npz``), for the sessions to refit.
+    Raises :class:`CalibrationError` when the views are too few or do not pin the focal length
+    down; too little coverage is a warning of the result. :class:`InputFileError` for an
+    unreadable source.
     """
     video = source.is_file() and is_video(source)
     stride = max(1, (probe(source).frames or 0) // CLIP_FRAMES) if video else 1
@@ -31,4 +33,5 @@ def calibrate_camera(source: Path, board: CharucoSpec, out: Path | None, *, max_
         report = {"source": str(source), "board": board.name, "station_version": __version__,
                   "date": datetime.now(UTC).isoformat(timespec="seconds"), **cal.report()}
         save_camera(out, cal.intrinsics, report)
+        save_views(out, cal.fitted_views)   # a session refits them with its own evidence
     return cal

@@ -9,10 +9,11 @@ hour of decoding; each video is measured with the station.toml nearest to it (``
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from station.app.selfcal import LensSource
 from station.core.camera import Intrinsics
 from station.errors import InputFileError
 from station.io.camerafile import load_camera
@@ -39,6 +40,7 @@ class SessionPlan:
     configs: Mapping[Path, StationConfig]
     lenses: Mapping[Path, Intrinsics]          # by config: its camera file, or the one given
     lens_files: Mapping[Path, Path]
+    lens_sources: Mapping[Path, LensSource]    # what each camera file offers the self-calibration
     problems: tuple[tuple[str, str], ...] = ()
 
     def config_of(self, v: VideoPlan) -> StationConfig:
@@ -48,6 +50,10 @@ class SessionPlan:
     def lens_of(self, v: VideoPlan) -> Intrinsics:
         """The lens ``v`` is measured with."""
         return self.lenses[v.config]
+
+    def lens_source_of(self, v: VideoPlan) -> LensSource:
+        """The board views or stated uncertainty of ``v``'s camera file."""
+        return self.lens_sources[v.config]
 
     def snapshots(self) -> dict[Path, dict[str, Any]]:
         """Each config as the run log stores it beside the runs it produced."""
@@ -103,7 +109,7 @@ def plan_archive(db: Path, *, config: Path | None = None, camera: Path | None = 
         else:
             problems.append((str(path), "archived video not found (moved or deleted?)"))
     plan = _plan(videos, None, config=config, camera=camera)
-    return SessionPlan(plan.videos, plan.configs, plan.lenses, plan.lens_files, tuple(problems))
+    return replace(plan, problems=tuple(problems))
 
 
 def _plan(videos: list[tuple[Path, str]], root: Path | None, *, config: Path | None,
@@ -119,4 +125,5 @@ def _plan(videos: list[tuple[Path, str]], root: Path | None, *, config: Path | N
         items.append(VideoPlan(video.resolve(), file_sha256(video), cfg_path, name))
     lens_files = {p: camera or c.camera_path for p, c in configs.items()}
     lenses = {p: load_camera(f)[0] for p, f in lens_files.items()}
-    return SessionPlan(tuple(items), configs, lenses, lens_files)
+    sources = {p: LensSource.read(f) for p, f in lens_files.items()}
+    return SessionPlan(tuple(items), configs, lenses, lens_files, sources)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -89,12 +90,14 @@ def track_of(observations: list[Observation], survey: SurveyResult, cfg: Station
 
 
 def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyResult,
-                      encoders: EncoderLog | None = None, *,
-                      settled_by_s: float | None = None) -> tuple[list[RunResult], list[str]]:
+                      encoders: EncoderLog | None = None, *, settled_by_s: float | None = None,
+                      lens_sigma_mm: float = 0.0) -> tuple[list[RunResult], list[str]]:
     """Measure every motion that is a run; (runs, notes for the user).
 
     ``settled_by_s``: only runs whose stop rest began before this time (a live session reports a
     run once its stop pose has been averaged over long enough); None takes every run.
+    ``lens_sigma_mm``: the lens's expected mapping error, added to each run's uncertainty with
+    the survey's residual.
     """
     r = cfg.robot
     runs: list[RunResult] = []
@@ -111,7 +114,8 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
             notes.append(f"the encoder log does not cover the run at {m.t_start_s:.1f}-{m.t_stop_s:.1f} s: "
                          "it has no wheel rotations or odometry")
         runs.append(measure_run(cfg.protocol.kind, m.start, m.stop, m.t_start_s, m.t_stop_s,
-                                length_mm=cfg.protocol.length_mm, survey_sigma_mm=survey.rms_mm,
+                                length_mm=cfg.protocol.length_mm,
+                                survey_sigma_mm=math.hypot(survey.rms_mm, lens_sigma_mm),
                                 odometry=odo))
     return runs, notes
 

@@ -7,6 +7,7 @@ the station's version) and the config snapshot that produced it.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -84,5 +85,6 @@ def _finite(value: float | None) -> float | None:
 def video_record(a: VideoAnalysis, sha256: str) -> VideoRecord:
     # Absolute, so that a batch re-analysis finds the video from wherever it is started.
     """What the run log keeps of a video besides its runs, under the key ``sha256``."""
+    lens = None if a.lens is None else json.dumps(a.lens.as_json(), sort_keys=True)
     return VideoRecord(sha256, str(a.path.resolve()), a.set_name, a.frames, a.frames_with_marker,
-                       a.decode_error, a.survey.rms_mm)
+                       a.decode_error, a.survey.rms_mm, lens=lens)

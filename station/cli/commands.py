@@ -128,7 +128,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from station.app.analyze import analyze_plan
     from station.app.rows import flat_run, rejected_rows, run_rows
     from station.app.session import plan_folder
-    from station.cli.text import runs_lines
+    from station.cli.text import runs_lines, session_lens_lines
     from station.io.tum import write_tum
 
     plan = plan_folder(args.path, config=args.config, camera=args.camera, set_name=args.set)
@@ -142,11 +142,14 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             write_tum(a.observations, args.tum / f"{a.path.stem}.tum", source=str(a.path))
     if args.csv:
         pd.DataFrame([flat_run(r) for r in runs]).to_csv(args.csv, index=False)
+    lenses = [{"video": str(a.path), **a.lens.as_json()} for a in result.analyses if a.lens is not None]
     if args.json:
         _print_json({"runs": runs, "rejected": rejected, "frames": result.frames,
-                     "frames_with_marker": result.frames_with_marker})
+                     "frames_with_marker": result.frames_with_marker, "lenses": lenses})
     else:
         _print(runs_lines(runs, rejected, result.frames, result.frames_with_marker, db_path))
+        for a in result.analyses:
+            _print(session_lens_lines(a.lens, a.path.name))
     for p in result.problems:
         print(f"WARNING: {p}", file=sys.stderr)
     return 0 if result.frames else EXIT_BAD_INPUT

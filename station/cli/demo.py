@@ -19,10 +19,11 @@ from station.app.analyze import VideoAnalysis, analyze_video
 from station.app.lens import calibrate_camera
 from station.app.report import write_report
 from station.app.rows import rejected_rows, run_rows
+from station.app.selfcal import LensSource
 from station.app.sets import calibrate_set, compare_sets, factors_of
 from station.app.store import SessionWriter
 from station.app.survey import survey
-from station.cli.text import calibration_lines, comparison_lines, runs_lines
+from station.cli.text import calibration_lines, comparison_lines, runs_lines, session_lens_lines
 from station.core.camera import Intrinsics, plane_mapping_error
 from station.errors import InputFileError
 from station.io.config import StationConfig, load_config, snapshot
@@ -78,7 +79,8 @@ def run_demo(folder: Path, out: Path | None = None) -> int:
               f"max {err_true.max():.2f} mm with the true lens")
 
     print(f"== 4. runs of the before set in {video} (calibrated lens)")
-    _analyse(before, cfg, k, db, camera_survey=result)
+    source = LensSource.read(out / "camera.toml")
+    _analyse(before, cfg, k, db, source, camera_survey=result)
     print("== 5. odometry calibration from set 'before' (seed paper, l = b/2)")
     factors = calibrate_set(db, "before")
     for line in calibration_lines(factors):
@@ -99,7 +101,7 @@ def run_demo(folder: Path, out: Path | None = None) -> int:
         print(f"   the robot ran with c_L {applied.c_left:.5f}, c_R {applied.c_right:.5f} "
               f"(from set {applied.from_set!r}, {applied.date}); this demo computed "
               f"c_L {factors_of(factors)[0]:.5f}, c_R {factors_of(factors)[1]:.5f}")
-    _analyse(after, cfg_after, k, db)
+    _analyse(after, cfg_after, k, db, source)
     print("== 7. before against after (eq. 6-7)")
     comparison = compare_sets(db, "before", "after")
     for line in comparison_lines(comparison):
@@ -114,13 +116,16 @@ def _truth(folder: Path, key: str) -> Any:
     return json.loads(path.read_text(encoding="utf-8"))[key] if path.exists() else None
 
 
-def _analyse(folder: Path, cfg: StationConfig, k: Intrinsics, db: Path,
+def _analyse(folder: Path, cfg: StationConfig, k: Intrinsics, db: Path, source: LensSource,
              camera_survey: SurveyResult | None = None) -> VideoAnalysis:
     """Analyse a set's session video into the run log; print its runs, and the truth when rendered."""
     video = folder / "session.mp4"
-    analysis = analyze_video(video, cfg, k, set_name=cfg.set or folder.name, camera_survey=camera_survey)
+    analysis = analyze_video(video, cfg, k, set_name=cfg.set or folder.name, camera_survey=camera_survey,
+                             lens_source=source)
     print("\n".join(runs_lines(run_rows(analysis), rejected_rows(analysis), analysis.frames,
-                               analysis.frames_with_marker, db)))
+                               analysis.frames_with_marker, db) + session_lens_lines(analysis.lens)))
+    for note in analysis.notes:
+        print(f"   note: {note}")
     SessionWriter(db, {cfg.path: snapshot(cfg)}, "demo").store(analysis, config=cfg.path)
     truth = _truth(folder, "runs")
     if truth is None:

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from station.app.rows import RejectedJson, RunJson
+from station.app.selfcal import SessionLens
 from station.app.sets import SetCalibration, SetComparison
 from station.vision.lens import LensCalibration
 from station.vision.survey import SurveyResult
@@ -27,7 +28,21 @@ def lens_lines(cal: LensCalibration) -> list[str]:
              f"corners cover {cal.coverage:.0%} of the image"]
     if cal.dropped:
         lines.append(f"  dropped views: {', '.join(cal.dropped)}")
-    return lines
+    return lines + [f"  WARNING: {w}" for w in cal.warnings]
+
+
+def session_lens_lines(lens: SessionLens | None, name: str = "") -> list[str]:
+    """How the session's own evidence bore on the lens it was measured with."""
+    if lens is None:
+        return []
+    where = f" ({name})" if name else ""
+    if not lens.refined:
+        return [f"  lens{where}: the camera file's, as it is ({lens.note})"]
+    k, k0 = lens.camera.intrinsics, lens.start.intrinsics
+    used = ", ".join(f"{n} {c}" for n, c in lens.corners.items() if c)
+    return [f"  lens{where}: refined with the session's evidence (corners: {used}): "
+            f"fx {lens.focal_change:+.2%}, principal point ({k.cx - k0.cx:+.1f}, {k.cy - k0.cy:+.1f}) px; "
+            f"expected mapping error {lens.working_sigma_mm:.2f} mm where the robot rested"]
 
 
 def survey_lines(result: SurveyResult) -> list[str]:

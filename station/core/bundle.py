@@ -1,26 +1,29 @@
-"""Session self-calibration: one sparse bundle adjustment over all the evidence a session holds. Pure.
+"""Session self-calibration: one bundle adjustment over all the evidence a session holds. Pure.
 
 The lens from a board clip waved in a hurry can be biased well beyond what its own statistics
-say (views of one hold are not independent; a board kept near the image centre says little
-about the focal length and the distortion at the edges). A session holds more evidence about
-its lens, in the part of the image where the robot drives:
+say (views of one hold are not independent; a board kept near the image centre says nothing of
+the distortion where it never went: a lazy clip's k3 came out +0.37 against a true -0.012). A
+session holds more evidence about its lens, in the part of the image where the robot drives:
 
 - ChArUco views (the clip's board corners, each view its own board pose);
-- the floor markers' corners, on z = 0 at positions the lab surveyed (each marker may sit off
-  its surveyed place by the survey's stated uncertainty, a prior in mm);
-- the robot marker's corners at every rest: a square of known size on the plane z = h, each
-  rest its own pose (x, y, yaw) on that plane.
+- the floor markers' corners, on z = 0 at the positions the lab surveyed: each marker may sit
+  off its surveyed place (dx, dy, yaw) by the survey's stated uncertainty, a prior in mm;
+- the robot marker's corners at every rest: a square on the plane z = h, each rest its own pose
+  (x, y, yaw) on that plane.
 
-Two planes of known separation break the ambiguity between the focal length and the camera's
-height that one plane leaves: the apparent scale is f / Z on the floor and f / (Z - h) on the
-marker's plane. The maths, the unknowns and what each source can and cannot pin down are in
-docs/self_calibration.md.
+Corner refinement shrinks every marker a little and symmetrically (0.05 % was seen), and a
+printed marker's size is known only as well as a ruler measures it. Read as exact, either
+would be read as the camera's height (an error in the apparent size on the second plane is
+amplified Z / h times), so the floor markers share one size factor and the robot marker
+another, each with a prior of ``marker_size_sigma``. The second plane then bounds the
+focal-length/height trade-off without trusting the print beyond what it is.
 
-Unknowns: the intrinsics (fx, fy, cx, cy, k1, k2, p1, p2 and, when asked, k3), the camera's
-pose in the floor frame, a pose per board view, an offset (dx, dy, dyaw) per floor marker, and a
-pose per rest. Each source's pixel noise is estimated from its own residuals (the fit is
-repeated with the new weights), so that no source is trusted beyond what it shows. The
-covariance of the intrinsics and the camera pose gives the expected mapping error in mm.
+A rest's or a survey's corners are medians over many frames, but one observation each: what
+the frames share (refinement bias, H.264's correlated noise) does not average away. Each
+source's pixel noise is estimated from its own residuals (the fit is repeated with the new
+weights), never below the edge refinement's measured accuracy. The covariance of the
+intrinsics and the camera pose gives the expected mapping error in mm. The maths, the unknowns
+and what each source can and cannot pin down: docs/self_calibration.md.
 """
 
 from __future__ import annotations
@@ -30,7 +33,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.optimize
 import scipy.sparse
 from numpy.typing import NDArray
 
@@ -39,6 +41,10 @@ from station.core.marker import marker_corners_xy, marker_on_plane
 
 Array = NDArray[np.float64]
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+# No corner is trusted beyond the edge refinement's own accuracy on rendered corners with known
+# positions (0.03 px RMS, station.vision.refine): a source that fits better than that is not
+# thereby better known, and must not take all the weight.
+CORNER_FLOOR_PX = 0.03
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,6 +89,13 @@ class Evidence:
     marker_size_mm: float = 0.0          # the robot marker's printed side
     marker_height_mm: float = 0.0        # its plane above the floor
     floor_sigma_mm: float = 0.5          # how far a floor marker may sit from its surveyed place
+    # How well the robot marker's printed size is known, relative (a ruler on 100 mm: 0.2 %). Its
+    # apparent size on a second plane would pin the camera's height down, but an error in it is
+    # amplified Z / h times: the fit gets a size factor with this prior rather than the size.
+    marker_size_sigma: float = 0.002
+    # The lens as it came, with its standard deviations (fx, fy, cx, cy, k1, k2, p1, p2, k3): a
+    # prior for when the board views are not at hand. None: no prior (the views carry the lens).
+    lens_sigma: tuple[float, ...] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,6 +159,18 @@ def _vector_camera(x: Array, like: Camera, names: tuple[str, ...]) -> Camera:
     return Camera(intr, Pose(rodrigues(pose[:3]), pose[3:].copy()))
 
 
+def _rodrigues_many(rvecs: Array) -> Array:
+    """(V, 3) rotation vectors -> (V, 3, 3) matrices, as :func:`rodrigues` one by one."""
+    theta = np.linalg.norm(rvecs, axis=1)
+    safe = np.where(theta < 1e-15, 1.0, theta)
+    k = rvecs / safe[:, None]
+    kx = np.zeros((len(rvecs), 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx[:, 1, 0], kx[:, 2, 0], kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s, c = np.sin(theta)[:, None, None], (1.0 - np.cos(theta))[:, None, None]
+    return np.asarray(np.eye(3) + s * kx + c * (kx @ kx))
+
+
 def _project(k: Array, rotation: Array, t: Array, points: Array) -> Array:
     """(N, 3) points -> (N, 2) pixels with intrinsics vector ``k`` (all nine)."""
     p = points @ rotation.T + t
@@ -159,7 +184,13 @@ def _project(k: Array, rotation: Array, t: Array, points: Array) -> Array:
 
 
 class _Problem:
-    """The parameter vector's layout, the residuals and their sparsity."""
+    """The parameter vector's layout, the residuals and their sparsity.
+
+    Layout: free intrinsics | camera pose (rvec, tvec) | 6 a board view | (dx, dy) a floor
+    marker | (x, y, yaw) a rest | the robot marker's size factor (when there are rests).
+    Rows: 2 a board corner | 2 a floor marker's centre, 2 its prior | 8 a rest's corners |
+    1 the size factor's prior | 1 a free intrinsic's prior (without board views).
+    """
 
     def __init__(self, ev: Evidence, start: Camera, free: tuple[str, ...]) -> None:
         self.ev, self.start, self.free = ev, start, free
@@ -171,14 +202,23 @@ class _Problem:
         self.i_views = n_k + 6
         self.i_floor = self.i_views + 6 * len(ev.views)
         self.i_rests = self.i_floor + 3 * len(ev.floor)
-        self.n_params = self.i_rests + 3 * len(ev.rests)
-        self.sigma = {"board": 0.3, "floor": 0.3, "rest": 0.15}
-        half = ev.marker_size_mm / 2.0
-        self._square = np.array([[half, half], [half, -half], [-half, -half], [-half, half]])
-        self._floor_centres = [m.corners_mm[:, :2].mean(axis=0) for m in ev.floor]
+        self.i_scale = self.i_rests + 3 * len(ev.rests)
+        self.i_floor_scale = self.i_scale + (1 if ev.rests else 0)
+        self.n_params = self.i_floor_scale + (1 if ev.floor else 0)
+        self.sigma = {"board": 0.3, "floor": 0.1, "rest": 0.05}
+        self.prior_sigma = None if ev.lens_sigma is None else np.maximum(
+            np.asarray(ev.lens_sigma, dtype=np.float64)[self.k_index], 1e-9)
+        # All board corners in one array, each with its view's index: one projection for all.
+        self._board_pts = np.concatenate([v.points_mm for v in ev.views]) if ev.views else np.zeros((0, 3))
+        self._board_px = np.concatenate([v.pixels for v in ev.views]) if ev.views else np.zeros((0, 2))
+        self._board_view = np.concatenate([np.full(v.points_mm.shape[0], j) for j, v in enumerate(ev.views)]
+                                          or [np.zeros(0, int)])
+        # Corner refinement shrinks every marker a little, symmetrically (0.05 % was seen), which
+        # the fit would read as the camera's height: the floor markers share a size factor.
+        self._floor_centres = [f.corners_mm[:, :2].mean(axis=0) for f in ev.floor]
         # Half a side (from the diagonal): turns a yaw offset into mm at the corners.
-        self._floor_half = [float(np.linalg.norm(m.corners_mm[0, :2] - m.corners_mm[2, :2])) / 2.8284271
-                            for m in ev.floor]
+        self._floor_half = [float(np.linalg.norm(f.corners_mm[0, :2] - f.corners_mm[2, :2])) / 2.8284271
+                            for f in ev.floor]
 
     def x0(self) -> Array:
         x = np.zeros(self.n_params)
@@ -191,6 +231,10 @@ class _Problem:
         for r, rest in enumerate(self.ev.rests):
             m = marker_on_plane(self.start, rest.pixels, h)
             x[self.i_rests + 3 * r: self.i_rests + 3 * r + 3] = [*m.center_mm, m.heading_rad]
+        if self.ev.rests:
+            x[self.i_scale] = 1.0
+        if self.ev.floor:
+            x[self.i_floor_scale] = 1.0
         return x
 
     def intrinsics(self, x: Array) -> Array:
@@ -205,76 +249,101 @@ class _Problem:
         dx, dy, dyaw = x[self.i_floor + 3 * m: self.i_floor + 3 * m + 3]
         c, s = math.cos(dyaw), math.sin(dyaw)
         centre = self._floor_centres[m]
-        rel = self.ev.floor[m].corners_mm[:, :2] - centre
+        rel = (self.ev.floor[m].corners_mm[:, :2] - centre) * x[self.i_floor_scale]
         xy = centre + np.array([dx, dy]) + rel @ np.array([[c, s], [-s, c]])
         return np.column_stack([xy, self.ev.floor[m].corners_mm[:, 2]])
 
     def rest_corners(self, x: Array, r: int) -> Array:
         cx, cy, yaw = x[self.i_rests + 3 * r: self.i_rests + 3 * r + 3]
-        xy = marker_corners_xy(cx, cy, yaw, self.ev.marker_size_mm)
+        xy = marker_corners_xy(cx, cy, yaw, self.ev.marker_size_mm * x[self.i_scale])
         return np.column_stack([xy, np.full(4, self.ev.marker_height_mm)])
 
-    def residuals(self, x: Array) -> Array:
+    def board_residuals(self, x: Array, k: Array) -> Array:
+        """(N, 2) px: every board corner's projection minus its detection."""
+        if not self.ev.views:
+            return np.zeros((0, 2))
+        poses = x[self.i_views: self.i_floor].reshape(-1, 6)
+        rot = _rodrigues_many(poses[:, :3])[self._board_view]
+        cam = np.einsum("nij,nj->ni", rot, self._board_pts) + poses[self._board_view, 3:]
+        return _project(k, np.eye(3), np.zeros(3), cam) - self._board_px
+
+    def _parts(self, x: Array) -> tuple[Array, list[Array], list[Array]]:
+        """Unweighted pixel residuals: board (N, 2), floor centres [(2,)], rest corners [(4, 2)]."""
         k = self.intrinsics(x)
         rc = rodrigues(x[self.i_pose: self.i_pose + 3])
         tc = x[self.i_pose + 3: self.i_views]
-        out = []
+        floor = [_project(k, rc, tc, self.floor_corners(x, m)) - f.pixels
+                 for m, f in enumerate(self.ev.floor)]
+        rests = [_project(k, rc, tc, self.rest_corners(x, r)) - rest.pixels
+                 for r, rest in enumerate(self.ev.rests)]
+        return self.board_residuals(x, k), floor, rests
+
+    def residuals(self, x: Array) -> Array:
+        board, floor, rests = self._parts(x)
         sb, sf, sr = self.sigma["board"], self.sigma["floor"], self.sigma["rest"]
-        for j, v in enumerate(self.ev.views):
-            p = x[self.i_views + 6 * j: self.i_views + 6 * j + 6]
-            out.append(((_project(k, rodrigues(p[:3]), p[3:], v.points_mm) - v.pixels) / sb).ravel())
+        out = [(board / sb).ravel()]
         prior = self.ev.floor_sigma_mm
-        for m, f in enumerate(self.ev.floor):
-            w = math.sqrt(f.frames)
-            out.append(((_project(k, rc, tc, self.floor_corners(x, m)) - f.pixels) * (w / sf)).ravel())
+        # A median over a rest's frames is one observation, not n: its error is mostly what the
+        # frames share (corner-refinement bias, H.264's correlated noise), which averaging keeps.
+        # Its noise is the scatter of the medians about the fit, estimated round by round.
+        for m in range(len(self.ev.floor)):
+            out.append((floor[m] / sf).ravel())
             dx, dy, dyaw = x[self.i_floor + 3 * m: self.i_floor + 3 * m + 3]
             out.append(np.array([dx, dy, dyaw * self._floor_half[m]]) / prior)
-        for r, rest in enumerate(self.ev.rests):
-            w = math.sqrt(rest.frames)
-            out.append(((_project(k, rc, tc, self.rest_corners(x, r)) - rest.pixels) * (w / sr)).ravel())
-        return np.concatenate(out) if out else np.zeros(0)
+        for r in range(len(self.ev.rests)):
+            out.append((rests[r] / sr).ravel())
+        if self.ev.rests:
+            out.append(np.array([(x[self.i_scale] - 1.0) / self.ev.marker_size_sigma]))
+        if self.ev.floor:
+            out.append(np.array([(x[self.i_floor_scale] - 1.0) / self.ev.marker_size_sigma]))
+        if self.prior_sigma is not None:
+            out.append((x[: self.i_pose] - self.k_all[self.k_index]) / self.prior_sigma)
+        return np.concatenate(out)
 
     def sparsity(self) -> scipy.sparse.lil_matrix:
-        # Rows: 2 a board corner; 8 a floor marker's corners and 3 its prior; 8 a rest's corners.
-        rows = (sum(v.points_mm.shape[0] * 2 for v in self.ev.views) + 11 * len(self.ev.floor)
-                + 8 * len(self.ev.rests))
+        nk = self.i_pose
+        rows = (2 * self._board_pts.shape[0] + 11 * len(self.ev.floor) + 8 * len(self.ev.rests)
+                + (1 if self.ev.rests else 0) + (1 if self.ev.floor else 0)
+                + (0 if self.prior_sigma is None else nk))
         s = scipy.sparse.lil_matrix((rows, self.n_params), dtype=np.int8)
-        row, nk = 0, self.i_pose
+        row = 0
         for j, v in enumerate(self.ev.views):
             n = v.points_mm.shape[0] * 2
             s[row: row + n, :nk] = 1
             s[row: row + n, self.i_views + 6 * j: self.i_views + 6 * j + 6] = 1
             row += n
         for m in range(len(self.ev.floor)):
+            cols = slice(self.i_floor + 3 * m, self.i_floor + 3 * m + 3)
             s[row: row + 8, : self.i_views] = 1
-            s[row: row + 8, self.i_floor + 3 * m: self.i_floor + 3 * m + 3] = 1
-            s[row + 8: row + 11, self.i_floor + 3 * m: self.i_floor + 3 * m + 3] = 1
+            s[row: row + 11, cols] = 1
+            s[row: row + 8, self.i_floor_scale] = 1
             row += 11
         for r in range(len(self.ev.rests)):
             s[row: row + 8, : self.i_views] = 1
             s[row: row + 8, self.i_rests + 3 * r: self.i_rests + 3 * r + 3] = 1
+            s[row: row + 8, self.i_scale] = 1
             row += 8
+        if self.ev.rests:
+            s[row, self.i_scale] = 1
+            row += 1
+        if self.ev.floor:
+            s[row, self.i_floor_scale] = 1
+            row += 1
+        if self.prior_sigma is not None:
+            for i in range(nk):
+                s[row + i, i] = 1
         return s
 
     def raw_rms(self, x: Array) -> tuple[dict[str, float], dict[str, int]]:
-        """Each source's unweighted residual RMS (px, per frame-median corner) and corner count."""
-        k = self.intrinsics(x)
-        rc = rodrigues(x[self.i_pose: self.i_pose + 3])
-        tc = x[self.i_pose + 3: self.i_views]
-        res: dict[str, list[Array]] = {"board": [], "floor": [], "rest": []}
-        for j, v in enumerate(self.ev.views):
-            p = x[self.i_views + 6 * j: self.i_views + 6 * j + 6]
-            res["board"].append(_project(k, rodrigues(p[:3]), p[3:], v.points_mm) - v.pixels)
-        for m, f in enumerate(self.ev.floor):
-            res["floor"].append((_project(k, rc, tc, self.floor_corners(x, m)) - f.pixels)
-                                * math.sqrt(f.frames))
-        for r, rest in enumerate(self.ev.rests):
-            res["rest"].append((_project(k, rc, tc, self.rest_corners(x, r)) - rest.pixels)
-                               * math.sqrt(rest.frames))
+        """Each source's residual RMS (px) and its count of points (board and rest corners,
+        floor-marker centres)."""
+        board, floor, rests = self._parts(x)
+        res: dict[str, list[Array]] = {"board": [board] if self.ev.views else [], "floor": floor,
+                                       "rest": rests}
         rms, n = {}, {}
         for name, parts in res.items():
             if parts:
-                d = np.concatenate(parts).ravel()
+                d = np.concatenate([np.ravel(q) for q in parts])
                 rms[name] = float(np.sqrt(np.mean(d * d)))
                 n[name] = d.size // 2
         return rms, n
@@ -296,11 +365,10 @@ def _column_groups(sparsity: scipy.sparse.csc_matrix) -> list[list[int]]:
 
 
 def _jacobian(fun: Callable[[Array], Array], x: Array, groups: list[list[int]],
-              sparsity: scipy.sparse.lil_matrix) -> Array:
-    """Central differences, one pair of evaluations per column group; dense, since the problem is
-    small enough (a few hundred unknowns) for the exact trust-region solve that converges fast."""
-    mask = sparsity.toarray().astype(bool)
-    jac = np.zeros(mask.shape)
+              rows_of: list[NDArray[np.int32]], shape: tuple[int, int]) -> Array:
+    """Central differences, one pair of evaluations per column group (columns that share no
+    row); dense, since the problem is small enough (a few hundred unknowns) for a direct solve."""
+    jac = np.zeros(shape)
     for cols in groups:
         h = 1e-6 * np.maximum(np.abs(x[cols]), 1.0)
         up, down = x.copy(), x.copy()
@@ -308,18 +376,63 @@ def _jacobian(fun: Callable[[Array], Array], x: Array, groups: list[list[int]],
         down[cols] -= h
         diff = fun(up) - fun(down)
         for c, hc in zip(cols, h, strict=True):
-            rows = mask[:, c]
+            rows = rows_of[c]
             jac[rows, c] = diff[rows] / (2 * hc)
     return jac
 
 
-def refine(evidence: Evidence, start: Camera, *, free: tuple[str, ...] = INTRINSIC_NAMES[:8],
+@dataclass(frozen=True, eq=False)
+class _Solution:
+    x: Array
+    fun: Array
+    jac: Array
+
+
+def _levenberg_marquardt(fun: Callable[[Array], Array], x0: Array, jac: Callable[[Array], Array], *,
+                         max_iter: int = 50, tol: float = 1e-10) -> _Solution:
+    """Levenberg-Marquardt on the normal equations, scaled by the Jacobian's column norms.
+
+    scipy's solvers spend their time factorising the whole Jacobian at every step (an SVD of a
+    clip's 5000 x 400 took a second, MINPACK's QR longer); the 400 x 400 normal equations take
+    milliseconds, and for a problem this well scaled they lose nothing that matters.
+    """
+    x = x0.copy()
+    r = fun(x)
+    cost = float(r @ r)
+    lam = 1e-3
+    j = jac(x)
+    for _ in range(max_iter):
+        jtj, g = j.T @ j, j.T @ r
+        d = np.maximum(np.diag(jtj), 1e-12)
+        while True:
+            try:
+                step = -np.linalg.solve(jtj + lam * np.diag(d), g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            r_new = fun(x + step)
+            new = float(r_new @ r_new)
+            if new < cost:
+                break
+            lam *= 10.0
+            if lam > 1e12:
+                return _Solution(x, r, j)
+        x, r = x + step, r_new
+        converged = cost - new <= tol * cost or float(np.max(np.abs(step) / (np.abs(x) + 1e-9))) < tol
+        cost, lam = new, max(lam / 10.0, 1e-9)
+        j = jac(x)
+        if converged:
+            break
+    return _Solution(x, r, j)
+
+
+def refine(evidence: Evidence, start: Camera, *, free: tuple[str, ...] = INTRINSIC_NAMES,
            rounds: int = 3) -> BundleResult:
     """Refine the lens and the camera pose from ``evidence``, starting from ``start``.
 
-    ``free``: the intrinsics to refine (default all but k3, which the evidence of one session
-    rarely pins down). The fit is repeated ``rounds`` times, each time with every source weighted
-    by the pixel noise its residuals showed in the round before. Raises ValueError when the
+    ``free``: the intrinsics to refine (default all nine). The fit is repeated ``rounds`` times,
+    each time with every source weighted by the pixel noise its residuals showed in the round
+    before. Raises ValueError when the
     evidence cannot determine the free parameters (fewer equations than unknowns).
     """
     if evidence.rests and evidence.marker_size_mm <= 0:
@@ -330,19 +443,19 @@ def refine(evidence: Evidence, start: Camera, *, free: tuple[str, ...] = INTRINS
         raise ValueError(f"{sparsity.shape[0]} equations for {problem.n_params} unknowns")
     x = problem.x0()
     sol = None
-    groups = _column_groups(sparsity.tocsc())
+    csc = sparsity.tocsc()
+    groups = _column_groups(csc)
+    rows_of = [csc.indices[csc.indptr[c]: csc.indptr[c + 1]] for c in range(csc.shape[1])]
     for _ in range(max(1, rounds)):
-        sol = scipy.optimize.least_squares(
-            problem.residuals, x, jac=lambda v: _jacobian(problem.residuals, v, groups, sparsity),
-            method="trf", tr_solver="exact", x_scale="jac", xtol=1e-10, ftol=1e-10, max_nfev=100)
+        sol = _levenberg_marquardt(problem.residuals, x,
+                                   lambda v: _jacobian(problem.residuals, v, groups, rows_of, csc.shape))
         x = sol.x
         raw, _ = problem.raw_rms(x)
-        # Degrees of freedom are shared; the residual RMS is close enough to each source's noise,
-        # with a floor so that a source that fits (nearly) exactly does not take all the weight.
-        problem.sigma = {k: max(v, 0.02) for k, v in raw.items()} | {
+        # Degrees of freedom are shared; the residual RMS is close enough to each source's noise.
+        problem.sigma = {k: max(v, CORNER_FLOOR_PX) for k, v in raw.items()} | {
             k: problem.sigma[k] for k in problem.sigma if k not in raw}
     assert sol is not None
-    jac = np.asarray(sol.jac)
+    jac = sol.jac
     jtj = jac.T @ jac
     dof = max(jac.shape[0] - jac.shape[1], 1)
     scale = float(np.sum(sol.fun**2)) / dof

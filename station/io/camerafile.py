@@ -1,4 +1,6 @@
-"""Camera files: lens intrinsics (``camera.toml``) and the camera's floor pose (``survey.toml``)."""
+"""Camera files: lens intrinsics (``camera.toml``), the board views they were fitted to
+(``camera.views.npz`` beside it, which a session's self-calibration uses again), and the
+camera's floor pose (``survey.toml``)."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from station.core.bundle import BoardView
 from station.core.camera import Intrinsics, Pose
 from station.errors import ConfigError
 from station.io.tomlio import Table, dump_toml, load_toml
@@ -60,3 +63,39 @@ def read_pose(t: Table) -> Pose:
     t.get_floats("center_mm", [], length=None)  # derived; written for people, not read back
     t.finish()
     return Pose.from_rvec_tvec(np.array(rvec), np.array(tvec))
+
+
+def views_file(camera_file: Path) -> Path:
+    """Where the board views of a camera file are kept: ``camera.views.npz`` beside ``camera.toml``."""
+    return camera_file.with_suffix(".views.npz")
+
+
+def save_views(camera_file: Path, views: tuple[BoardView, ...]) -> Path:
+    """Keep the board views a lens was fitted to, so that a session can fit them again."""
+    path = views_file(camera_file)
+    arrays: dict[str, np.ndarray] = {"count": np.array(len(views))}
+    for i, v in enumerate(views):
+        arrays |= {f"points_{i}": v.points_mm, f"pixels_{i}": v.pixels, f"rvec_{i}": np.ravel(v.rvec),
+                   f"tvec_{i}": np.ravel(v.tvec_mm)}
+    tmp = path.with_name(path.name + ".part")
+    with tmp.open("wb") as fh:
+        np.savez_compressed(fh, allow_pickle=False, **arrays)
+    tmp.replace(path)
+    return path
+
+
+def load_views(camera_file: Path) -> tuple[BoardView, ...]:
+    """The board views kept beside a camera file; none when there is no such file.
+
+    Raises :class:`ConfigError` naming the file when it is there but cannot be read.
+    """
+    path = views_file(camera_file)
+    if not path.exists():
+        return ()
+    try:
+        with path.open("rb") as fh, np.load(fh, allow_pickle=False) as z:
+            return tuple(BoardView(z[f"points_{i}"].astype(np.float64), z[f"pixels_{i}"].astype(np.float64),
+                                   z[f"rvec_{i}"].astype(np.float64), z[f"tvec_{i}"].astype(np.float64))
+                         for i in range(int(z["count"])))
+    except (OSError, KeyError, ValueError, EOFError) as err:
+        raise ConfigError(path, f"cannot read the board views ({err}); calibrate the lens again") from err

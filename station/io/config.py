@@ -6,11 +6,14 @@ Every result the station produces carries a snapshot of the config that produced
     camera_file = "camera.toml"     # lens intrinsics (station calibrate-camera)
     set = "before"                   # optional; otherwise the folder name says
     [robot_marker]  dictionary, id, size_mm, height_mm, forward_mm, left_mm, yaw_deg, quiet_zone_mm
-    [floor]         dictionary, size_mm, z_mm, outlier_mm; [[floor.markers]] id, x_mm, y_mm, yaw_deg
+    [floor]         dictionary, size_mm, z_mm, outlier_mm, position_sigma_mm (the tape's
+                    uncertainty); [[floor.markers]] id, x_mm, y_mm, yaw_deg
                     (or corners_mm = [[x, y] x 4], OpenCV's corner order), size_mm per marker
     [robot]         wheel_diameter_left_mm, wheel_diameter_right_mm, wheel_separation_mm (full b)
     [protocol]      kind = "straight" | "square_cw" | "square_ccw", length_mm
     [detector]      corner_refinement = "contour" | "subpix" | "apriltag" | "none"
+    [lens]          refine = "session" | "off" (refine the lens with the session's own evidence),
+                    max_sigma_mm (refuse a video whose mapping uncertainty is above it)
     [analysis]      window_s, rest_speed_mm_s, min_rest_s, max_gap_s, lift_mm, ... (station.core.segment)
     [encoders]      optional: the robot's wheel log beside each video, <video stem><suffix>;
                     suffix, unit = "rad" | "deg" | "ticks", ticks_per_rev, time_offset_s, max_gap_s
@@ -20,6 +23,7 @@ Every result the station produces carries a snapshot of the config that produced
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -69,6 +73,7 @@ class FloorConfig:
     size_mm: float = 150.0
     z_mm: float = 0.0            # height of the surveyed plane (the floor)
     outlier_mm: float = 8.0      # a marker further than this from the others' fit is named
+    position_sigma_mm: float = 0.5   # how well each marker's position was measured (a tape: 0.3-1)
 
 
 @dataclass(frozen=True)
@@ -93,6 +98,22 @@ class DetectorConfig:
     """``[detector]``: the corner refinement of the ArUco detector."""
 
     corner_refinement: CornerRefinement = CornerRefinement.CONTOUR
+
+
+class LensRefinement(enum.Enum):
+    """Whether each session refines the lens with its own evidence (core.bundle)."""
+
+    SESSION = "session"   # board views, floor markers and rests in one bundle adjustment
+    OFF = "off"           # the camera file's lens as it is
+
+
+@dataclass(frozen=True)
+class LensConfig:
+    """``[lens]``: the session's self-calibration, and the mapping uncertainty it must reach."""
+
+    refine: LensRefinement = LensRefinement.SESSION
+    max_sigma_mm: float = 1.0     # refuse a video whose expected mapping error over its
+                                  # working area (1 sigma, marker plane) is above this
 
 
 @dataclass(frozen=True)
@@ -120,6 +141,7 @@ class StationConfig:
     robot: RobotConfig
     protocol: ProtocolConfig = field(default_factory=ProtocolConfig)
     detector: DetectorConfig = field(default_factory=DetectorConfig)
+    lens: LensConfig = field(default_factory=LensConfig)
     analysis: SegmentParams = field(default_factory=SegmentParams)
     encoders: EncoderConfig | None = None
     applied_calibration: AppliedCalibration | None = None
@@ -166,6 +188,10 @@ def _check(cfg: StationConfig, path: Path) -> None:
     for key in ("wheel_diameter_left_mm", "wheel_diameter_right_mm", "wheel_separation_mm"):
         if getattr(r, key) <= 0:
             raise ConfigError(path, f"[robot.{key}] must be positive")
+    if cfg.floor.position_sigma_mm <= 0:
+        raise ConfigError(path, "[floor.position_sigma_mm] must be positive (how well the tape measured)")
+    if cfg.lens.max_sigma_mm <= 0:
+        raise ConfigError(path, "[lens.max_sigma_mm] must be positive")
     if cfg.protocol.length_mm <= 0:
         raise ConfigError(path, "[protocol.length_mm] must be positive")
     enc = cfg.encoders

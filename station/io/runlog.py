@@ -21,7 +21,7 @@ from typing import Any, NotRequired, TypedDict, cast
 
 from station.errors import InputFileError
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 DDL = """
 CREATE TABLE schema_version (version INTEGER NOT NULL);
@@ -47,6 +47,7 @@ CREATE TABLE videos (
     decode_error TEXT,
     survey_rms_mm REAL,
     source TEXT NOT NULL DEFAULT 'video',   -- video | import
+    lens TEXT,                               -- JSON: the camera it was measured with (self-calibration)
     session_id INTEGER NOT NULL REFERENCES sessions(id),
     config_id INTEGER NOT NULL REFERENCES configs(id),
     analysed_utc TEXT NOT NULL
@@ -111,6 +112,7 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
           ("theta_left_rad", "theta_right_rad", "odo_x_s_mm", "odo_y_s_mm", "odo_dtheta_rad")),
         *(stmt for stmt in DDL[DDL.index("CREATE TABLE calibrations"):].split(";") if stmt.strip()),
     ),
+    3: ("ALTER TABLE videos ADD COLUMN lens TEXT",),
 }
 
 RUN_COLUMNS = ("idx", "kind", "t_start_s", "t_stop_s", "start_x_mm", "start_y_mm", "start_heading_rad",
@@ -188,6 +190,7 @@ class VideoRecord:
     decode_error: str | None
     survey_rms_mm: float | None
     source: str = "video"
+    lens: str | None = None     # JSON of the camera the video was measured with, and how it was refined
 
 
 class RunLog:
@@ -277,12 +280,12 @@ class RunLog:
         with self._tx() as db:
             row = db.execute("SELECT id FROM videos WHERE sha256 = ?", (video.sha256,)).fetchone()
             values = (video.path, video.set_name, video.frames, video.frames_with_marker, video.decode_error,
-                      video.survey_rms_mm, video.source, session_id, config_id, _now())
+                      video.survey_rms_mm, video.source, video.lens, session_id, config_id, _now())
             if row is None:
                 cur = db.execute(
                     "INSERT INTO videos (sha256, path, set_name, frames, frames_with_marker, decode_error, "
-                    "survey_rms_mm, source, session_id, config_id, analysed_utc) "
-                    "VALUES (?,?,?,?,?,?,?,?,?,?,?)",
+                    "survey_rms_mm, source, lens, session_id, config_id, analysed_utc) "
+                    "VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
                     (video.sha256, *values))
                 vid = int(cur.lastrowid or 0)
             else:
@@ -290,7 +293,7 @@ class RunLog:
                 db.execute("DELETE FROM runs WHERE video_id = ?", (vid,))
                 db.execute("DELETE FROM rejected WHERE video_id = ?", (vid,))
                 db.execute("UPDATE videos SET path=?, set_name=?, frames=?, frames_with_marker=?, "
-                           "decode_error=?, survey_rms_mm=?, source=?, session_id=?, config_id=?, "
+                           "decode_error=?, survey_rms_mm=?, source=?, lens=?, session_id=?, config_id=?, "
                            "analysed_utc=? WHERE id=?", (*values, vid))
             columns = RUN_COLUMNS + OPTIONAL_RUN_COLUMNS
             marks = ", ".join("?" for _ in columns)
@@ -388,6 +391,11 @@ class RunLog:
                                "ORDER BY r.idx", (sha256,))
         names = [d[0] for d in cur.description]
         return [cast(StoredRun, dict(zip(names, row, strict=True))) for row in cur.fetchall()]
+
+    def lens_of(self, sha256: str) -> dict[str, Any] | None:
+        """The camera a source was measured with (its self-calibration), when one was stored."""
+        row = self._db.execute("SELECT lens FROM videos WHERE sha256 = ?", (sha256,)).fetchone()
+        return None if row is None or row[0] is None else dict(json.loads(row[0]))
 
     def sets(self) -> list[str]:
         """The set names in the log."""

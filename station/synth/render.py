@@ -178,13 +178,16 @@ def board_keyframes(
     cols, rows = 6, 4
     cells = [(i, j) for j in range(rows) for i in range(cols)]
     order = rng.permutation(len(cells))
+    careful = clip.region >= 1.0
     for n in range(clip.poses):
-        if n < len(rim):
+        if careful and n < len(rim):
             u, v = rim[n][0] * k.width_px, rim[n][1] * k.height_px
         else:
-            i, j = cells[order[(n - len(rim)) % len(cells)]]
-            u = (i + 0.5 + rng.uniform(-0.3, 0.3)) / cols * k.width_px
-            v = (j + 0.5 + rng.uniform(-0.3, 0.3)) / rows * k.height_px
+            i, j = cells[order[(n - (len(rim) if careful else 0)) % len(cells)]]
+            fu = (i + 0.5 + rng.uniform(-0.3, 0.3)) / cols
+            fv = (j + 0.5 + rng.uniform(-0.3, 0.3)) / rows
+            a = min(clip.region, 1.0)
+            u, v = (0.5 + (fu - 0.5) * a) * k.width_px, (0.5 + (fv - 0.5) * a) * k.height_px
         dist = rng.uniform(clip.distance_min_mm, clip.distance_max_mm)
         ray = np.append(k.undistort(np.array([[u, v]]))[0], 1.0)
         pos_cam = ray / np.linalg.norm(ray) * dist

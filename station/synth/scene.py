@@ -144,6 +144,9 @@ class CalibrationClipSpec:
     distance_min_mm: float = 600.0   # held up toward the ceiling camera: close views pin the lens down
     distance_max_mm: float = 1200.0
     tilt_max_deg: float = 50.0
+    # The central fraction of the image the board's centre stays in: 1.0 is a careful clip that
+    # reaches the corners and edges first; 0.33 the board only in the central third (a lazy one).
+    region: float = 1.0
     seed: int = 3
 
 

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from station.core.bundle import BoardView as FittedView
 from station.core.camera import Intrinsics
 from station.errors import CalibrationError
 from station.vision.targets import CharucoSpec
@@ -72,6 +73,9 @@ class LensCalibration:
     dropped: tuple[str, ...] = field(default=())
     # OpenCV's standard deviations of fx, fy, cx, cy, k1, k2, p1, p2, k3.
     std_devs: tuple[float, ...] = field(default=())
+    # The views used, with their board poses: a session's self-calibration fits them again.
+    fitted_views: tuple[FittedView, ...] = field(default=(), repr=False)
+    warnings: tuple[str, ...] = field(default=())
 
     def report(self) -> dict[str, object]:
         """The calibration's figures for the camera file and ``--json``."""
@@ -83,6 +87,7 @@ class LensCalibration:
             "view_sources": [v.source for v in self.views], "dropped_views": list(self.dropped),
             "std_dev": dict(zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"),
                                 [round(s, 6) for s in self.std_devs], strict=False)),
+            "warnings": list(self.warnings),
         }
 
 
@@ -176,7 +181,10 @@ def calibrate(views: list[BoardView], width_px: int, height_px: int, spec: Charu
               candidates: int, min_views: int = 4, min_coverage: float = 0.3,
               outlier_factor: float = 3.0, max_focal_sd: float = 0.05, max_pp_sd: float = 0.05,
               source: str = "") -> LensCalibration:
-    """Calibrate the lens; refuse (CalibrationError) when the result could not be trusted."""
+    """Calibrate the lens; refuse (CalibrationError) when the result could not be trusted.
+
+    Poor coverage is a warning of the result, not a refusal: a session can make up for it.
+    """
     where = f"{source}: " if source else ""
     if len(views) < min_views:
         raise CalibrationError(
@@ -184,10 +192,13 @@ def calibrate(views: list[BoardView], width_px: int, height_px: int, spec: Charu
             f"in {len(views)} usable view(s); at least {min_views} are needed. Show the board at more "
             "positions and tilts, or check the board file.")
     cov = coverage(views, width_px, height_px)
+    warnings = []
     if cov < min_coverage:
-        raise CalibrationError(
-            f"{where}the board's corners cover {cov:.0%} of the image; at least {min_coverage:.0%} is "
-            "needed to pin down the lens distortion. Move the board into the corners of the image.")
+        # Not a refusal: a session's floor markers and rests may pin the lens down where the
+        # board never went (station analyze refines it and says how well, in mm).
+        warnings.append(f"the board's corners cover {cov:.0%} of the image (less than {min_coverage:.0%}): "
+                        "the distortion away from them rests on the session's own evidence; move the "
+                        "board into the corners of the image for a lens that stands on its own")
     obj_all = spec.corner_points_mm().astype(np.float32)
     dropped: list[str] = []
     current = list(views)
@@ -222,8 +233,12 @@ def calibrate(views: list[BoardView], width_px: int, height_px: int, spec: Charu
     intr = Intrinsics(width_px, height_px, float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
                       (float(d[0]), float(d[1]), float(d[2]), float(d[3]), float(d[4])))
     results = tuple(ViewResult(v.source, int(v.ids.size), e) for v, e in zip(current, errs, strict=True))
+    fitted = tuple(FittedView(o.astype(np.float64), i.astype(np.float64), np.ravel(r).astype(np.float64),
+                              np.ravel(t).astype(np.float64))
+                   for o, i, r, t in zip(obj, img, rvecs, tvecs, strict=True))
     return LensCalibration(intr, float(rms), results, coverage(current, width_px, height_px),
-                           candidates, tuple(dropped), tuple(float(x) for x in sd[:9]))
+                           candidates, tuple(dropped), tuple(float(x) for x in sd[:9]), fitted,
+                           tuple(warnings))
 
 
 def calibrate_from_frames(

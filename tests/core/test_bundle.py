@@ -85,7 +85,10 @@ def test_the_session_brings_a_lazy_lens_back(seed: int) -> None:
     # point leaves loose (each rest has its own pose, so rests cannot pin it): the uncertainty
     # reported says so (next test).
     assert rms_after < 1.0 and rms_after < rms_before / 2, (k, rms_after)
-    assert k.fx == pytest.approx(t.fx, rel=3e-3) and k.fy == pytest.approx(t.fy, rel=3e-3)
+    # f and the camera's height trade along the ambiguity one plane leaves: the robot marker's
+    # size is a soft prior (its print is known to 0.2 %), so fx is held loosely; the mapping at
+    # the marker's height, which is what a run measures, is asserted above.
+    assert k.fx == pytest.approx(t.fx, rel=1e-2) and k.fy == pytest.approx(t.fy, rel=1e-2)
     assert abs(k.cx - t.cx) < 3.0 and abs(k.cy - t.cy) < 3.0
     assert set(result.n) == {"board", "floor", "rest"}
     assert result.sigma_px["board"] == pytest.approx(0.15, rel=0.3)   # each source's noise, estimated
@@ -120,3 +123,14 @@ def test_too_little_evidence_is_refused() -> None:
     ev = Evidence(floor=(FloorMarkerSeen(0, np.zeros((4, 3)), np.zeros((4, 2)), 1),))
     with pytest.raises(ValueError, match="equations for"):
         refine(ev, TRUE)
+
+
+def test_without_board_views_the_lens_prior_carries_what_the_session_cannot() -> None:
+    rng = np.random.default_rng(11)
+    ev, start = _evidence(rng, TRUE.intrinsics)
+    # The true lens, stated to within 0.3 % and 2 px: the floor and the rests must not pull it off.
+    prior = (3.0, 3.0, 2.0, 2.0, 0.01, 0.01, 0.001, 0.001, 0.01)
+    result = refine(replace(ev, views=(), lens_sigma=prior), start, free=("fx", "fy", "cx", "cy", "k1", "k2"))
+    err = plane_mapping_error(result.camera, TRUE, HEIGHT, margin=0.1)
+    assert np.sqrt(np.mean(err**2)) < 0.3
+    assert result.std("cx") < 2.0   # the prior bounds what the session leaves loose

@@ -60,10 +60,14 @@ def test_too_few_views_is_refused(real_data: Path) -> None:
         calibrate_from_frames(images, TUTORIAL_BOARD, consecutive=False, source="two.jpg")
 
 
-def test_poor_coverage_is_refused(real_data: Path) -> None:
+def test_poor_coverage_is_a_warning_the_session_can_answer(real_data: Path) -> None:
+    # Coverage alone does not refuse: a session's floor markers and rests may make up for it.
     images = _tutorial_images(real_data, [f"img_0{i}.jpg" for i in range(4)])
-    with pytest.raises(CalibrationError, match=r"cover .* of the image"):
-        calibrate_from_frames(images, TUTORIAL_BOARD, consecutive=False, min_coverage=0.9)
+    cal = calibrate_from_frames(images, TUTORIAL_BOARD, consecutive=False, min_coverage=0.9)
+    assert len(cal.warnings) == 1 and "cover" in cal.warnings[0] and "less than 90%" in cal.warnings[0]
+    assert len(cal.fitted_views) == len(cal.views) == 4
+    v = cal.fitted_views[0]
+    assert v.points_mm.shape[1] == 3 and v.pixels.shape == (v.points_mm.shape[0], 2)
 
 
 def test_wrong_board_is_not_found(scene: RenderedScene) -> None:

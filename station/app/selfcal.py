@@ -1,0 +1,174 @@
+"""A session calibrates its own lens: the evidence gathered from a measured video, refined in
+one bundle adjustment (:mod:`station.core.bundle`), and what it says about the millimetres.
+
+The evidence: the board views the lens was fitted to (kept beside the camera file), the floor
+markers' corners in the survey frames, and the robot marker's corners at every rest the
+segmentation found. The refined camera maps the same corners again; the covariance gives the
+expected mapping error over the working area (where the robot rested), which goes into every
+run's uncertainty.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from station.core.bundle import BoardView, BundleResult, Evidence, FloorMarkerSeen, RestSeen, refine
+from station.core.camera import Camera
+from station.core.segment import Motion, RestPose
+from station.io.camerafile import load_camera, load_views
+from station.io.config import LensRefinement, StationConfig
+from station.vision.survey import SurveyResult
+from station.vision.track import Observation, observation_from_corners
+
+MIN_REST_FRAMES = 3
+MAX_FOCAL_CHANGE = 0.10   # a session that disagrees with the lens by more is not believed
+# OpenCV's standard deviations of a clip's lens are optimistic (views of one hold are not
+# independent, H.264 noise is correlated: an fx error of 3.8 of its sigma was seen); as a prior
+# they are widened by this.
+PRIOR_WIDENING = 3.0
+
+
+@dataclass(frozen=True, eq=False)
+class LensSource:
+    """What a camera file offers a session: the board views it was fitted to, or its stated
+    standard deviations (fx, fy, cx, cy, k1, k2, p1, p2, k3), or neither."""
+
+    views: tuple[BoardView, ...] = ()
+    std: tuple[float, ...] | None = None
+
+    @classmethod
+    def read(cls, camera_file: Path) -> LensSource:
+        """The views kept beside ``camera_file``, and the std_dev of its [calibration] report."""
+        _, report = load_camera(camera_file)
+        sd = report.get("std_dev")
+        names = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+        std = None
+        if isinstance(sd, dict) and all(isinstance(sd.get(n), (int, float)) for n in names):
+            std = tuple(float(sd[n]) for n in names)
+        return cls(load_views(camera_file), std)
+
+
+@dataclass(frozen=True, eq=False)
+class SessionLens:
+    """The camera a video was measured with, and how the session's evidence bore on it.
+
+    ``working_sigma_mm``: the expected mapping error (1 sigma, mm, on the marker's plane) at the
+    robot's rests, the worst of them; ``corners``: corners used per source; ``note``: why the
+    lens was not refined, when it was not.
+    """
+
+    camera: Camera
+    start: Camera
+    refined: bool
+    working_sigma_mm: float
+    corners: dict[str, int]
+    sigma_px: dict[str, float]
+    bundle: BundleResult | None = None
+    note: str = ""
+
+    @property
+    def focal_change(self) -> float:
+        """The refined fx relative to the camera file's (0.01: 1 % longer)."""
+        return self.camera.intrinsics.fx / self.start.intrinsics.fx - 1.0
+
+    def as_json(self) -> dict[str, Any]:
+        k, k0 = self.camera.intrinsics, self.start.intrinsics
+        std = {} if self.bundle is None else {n: self.bundle.std(n) for n in ("fx", "fy", "cx", "cy")}
+        return {"refined": self.refined, "note": self.note, "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy,
+                "dist": list(k.dist), "focal_change": self.focal_change,
+                "principal_point_shift_px": [k.cx - k0.cx, k.cy - k0.cy],
+                "working_sigma_mm": self.working_sigma_mm if math.isfinite(self.working_sigma_mm) else None,
+                "corners": self.corners,
+                "sigma_px": self.sigma_px,
+                "std": std}
+
+
+def rests_of(motions: Sequence[Motion]) -> list[RestPose]:
+    """Every distinct rest the segmentation found (a run's stop is the next motion's start)."""
+    seen: dict[float, RestPose] = {}
+    for m in motions:
+        for r in (m.start, m.stop):
+            if r is not None:
+                seen.setdefault(round(r.t_from_s, 6), r)
+    return [seen[k] for k in sorted(seen)]
+
+
+def evidence(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dict[int, NDArray[np.float64]]],
+             observations: Sequence[Observation], motions: Sequence[Motion],
+             views: Sequence[BoardView]) -> Evidence:
+    """What the video saw: the floor markers the survey used, the robot marker at each rest."""
+    surveyed = cfg.floor_corners_mm()
+    used = {m.id for m in survey.markers if m.used}
+    markers = []
+    for mid in sorted(used & set(surveyed)):
+        seen = [d[mid] for d in floor if mid in d]
+        if seen:
+            markers.append(FloorMarkerSeen(mid, surveyed[mid], np.median(np.stack(seen), axis=0), len(seen)))
+    t = np.array([o.t_s for o in observations])
+    rests = []
+    for r in rests_of(motions):
+        sel = [observations[int(i)] for i in np.flatnonzero((t >= r.t_from_s) & (t <= r.t_to_s))]
+        corners = [o.corners_px for o in sel if o.seen and o.corners_px is not None]
+        if len(corners) >= MIN_REST_FRAMES:
+            rests.append(RestSeen(np.median(np.stack(corners), axis=0), len(corners)))
+    return Evidence(tuple(views), tuple(markers), tuple(rests), cfg.robot_marker.size_mm,
+                    cfg.robot_marker.height_mm, floor_sigma_mm=cfg.floor.position_sigma_mm)
+
+
+def self_calibrate(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dict[int, NDArray[np.float64]]],
+                   observations: Sequence[Observation], motions: Sequence[Motion],
+                   source: LensSource) -> SessionLens:
+    """Refine the lens and the camera pose with the session's evidence; never raises for weak
+    evidence (the lens is then kept as it was, and ``note`` says why).
+
+    A lens of unknown quality (no board views, no stated uncertainty: a lens typed in, or a
+    rendered scene's true one) is taken as it is: nothing says how far the session may move it.
+    """
+    start = survey.camera
+    ev = evidence(cfg, survey, floor, observations, motions, source.views)
+    if not ev.views and source.std is not None:
+        ev = replace(ev, lens_sigma=tuple(PRIOR_WIDENING * s for s in source.std))
+    corners = {"board": sum(v.points_mm.shape[0] for v in ev.views), "floor": 4 * len(ev.floor),
+               "rest": 4 * len(ev.rests)}
+    if cfg.lens.refine is LensRefinement.OFF:
+        return SessionLens(start, start, False, math.nan, corners, {}, note="[lens] refine = \"off\"")
+    if not ev.views and ev.lens_sigma is None:
+        return SessionLens(start, start, False, math.nan, corners, {},
+                           note="the camera file has neither its board views nor its uncertainty: "
+                                "taken as it is")
+    # With the board views every term is refitted (a lazy clip's k3 can be far off where the board
+    # never went); without them the session alone cannot pin the tangential and k3 terms down.
+    free = ("fx", "fy", "cx", "cy", "k1", "k2") + (("p1", "p2", "k3") if ev.views else ())
+    if not ev.rests or len(ev.floor) < 2:
+        return SessionLens(start, start, False, math.nan, corners, {},
+                           note="too few rests or floor markers to refine the lens with")
+    try:
+        result = refine(ev, start, free=free)
+    except (ValueError, np.linalg.LinAlgError) as err:
+        return SessionLens(start, start, False, math.nan, corners, {}, note=f"not refined: {err}")
+    change = result.camera.intrinsics.fx / start.intrinsics.fx - 1.0
+    if not math.isfinite(change) or abs(change) > MAX_FOCAL_CHANGE:
+        return SessionLens(start, start, False, math.nan, corners, result.sigma_px,
+                           note=f"the session's evidence moves fx by {change:+.1%}: not believed; "
+                                "check the camera file is this camera's")
+    centres = np.array([r.pixels.mean(axis=0) for r in ev.rests])
+    working = float(np.max(result.mapping_sigma_mm(centres, cfg.robot_marker.height_mm)))
+    return SessionLens(result.camera, start, True, working, result.n, result.sigma_px, result)
+
+
+def remap(observations: Sequence[Observation], camera: Camera, cfg: StationConfig) -> list[Observation]:
+    """The same corners mapped with another camera (the session's refined one)."""
+    return [observation_from_corners(camera, cfg.robot_marker, o.frame, o.t_s, o.corners_px)
+            if o.seen and o.corners_px is not None else o for o in observations]
+
+
+def refined_survey(survey: SurveyResult, lens: SessionLens) -> SurveyResult:
+    """The survey with the session's camera in it (its residuals are the survey's own)."""
+    return replace(survey, camera=lens.camera) if lens.refined else survey

@@ -1,0 +1,83 @@
+"""The session's self-calibration inside ``analyze``: with the station's own lens from the clip,
+with a lens of unknown quality, and switched off."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from station.app.analyze import analyze_video
+from station.app.selfcal import LensSource, rests_of
+from station.app.store import SessionWriter
+from station.core.camera import plane_mapping_error
+from station.io.camerafile import load_camera, load_views
+from station.io.config import LensConfig, LensRefinement, load_config
+from station.io.runlog import RunLog
+from station.synth.render import RenderedScene
+from station.vision.lens import LensCalibration
+
+
+def _pose_errors(a_runs: list, scene: RenderedScene) -> list[float]:  # type: ignore[type-arg]
+    truth = json.loads((scene.out_dir / "truth" / "truth.json").read_text())["runs"]
+    return [float(np.hypot(getattr(r, e).x_mm - t[e]["x_mm"], getattr(r, e).y_mm - t[e]["y_mm"]))
+            for r, t in zip(a_runs, truth, strict=True) for e in ("start", "stop")]
+
+
+def test_the_clip_lens_is_refined_and_its_uncertainty_enters_every_run(
+        scene: RenderedScene, scene_lens: tuple[LensCalibration, Path], tmp_path: Path) -> None:
+    cal, camera_file = scene_lens
+    assert len(load_views(camera_file)) == len(cal.views)   # kept beside camera.toml
+    cfg = load_config(scene.out_dir / "station.toml")
+    k, _ = load_camera(camera_file)
+    a = analyze_video(scene.video, cfg, k, set_name="t", lens_source=LensSource.read(camera_file))
+    assert a.lens is not None and a.lens.refined, a.lens
+    assert a.lens.corners["rest"] == 4 * len(rests_of(a.motions)) and a.lens.corners["floor"] >= 8
+    assert 0.0 < a.lens.working_sigma_mm < cfg.lens.max_sigma_mm
+    assert all(r.sigma_mm >= a.lens.working_sigma_mm for r in a.runs)
+    h = cfg.robot_marker.height_mm
+    after = plane_mapping_error(a.lens.camera, scene.camera, h, margin=0.1)
+    # A careful clip's lens is good already: refined, it stays within the target and within
+    # what the session says of it.
+    rms = float(np.sqrt(np.mean(after**2)))
+    assert rms < 0.5 and rms < 2 * a.lens.working_sigma_mm, (rms, a.lens.working_sigma_mm)
+    assert max(_pose_errors(a.runs, scene)) < 0.6
+    # The run log keeps the camera each video was measured with.
+    cfg_file = scene.out_dir / "station.toml"
+    SessionWriter(tmp_path / "log.db", {cfg_file: {"robot": {}}}, "test").store(a, config=cfg_file, key="v")
+    with RunLog(tmp_path / "log.db") as log:
+        stored = log.lens_of("v")
+    assert stored is not None and stored["refined"]
+    assert stored["fx"] == pytest.approx(a.lens.camera.intrinsics.fx)
+
+
+def test_a_lens_of_unknown_quality_is_taken_as_it_is(scene: RenderedScene) -> None:
+    cfg = load_config(scene.out_dir / "station.toml")
+    a = analyze_video(scene.video, cfg, scene.camera.intrinsics, set_name="t")
+    assert a.lens is not None and not a.lens.refined and "neither its board views" in a.lens.note
+    assert a.lens.camera is a.survey.camera
+
+
+def test_refinement_can_be_switched_off(scene: RenderedScene,
+                                        scene_lens: tuple[LensCalibration, Path]) -> None:
+    _, camera_file = scene_lens
+    cfg = load_config(scene.out_dir / "station.toml")
+    off = dataclasses.replace(cfg, lens=LensConfig(refine=LensRefinement.OFF))
+    k, _ = load_camera(camera_file)
+    a = analyze_video(scene.video, off, k, set_name="t", lens_source=LensSource.read(camera_file))
+    assert a.lens is not None and not a.lens.refined and a.lens.camera.intrinsics == k
+
+
+def test_a_mapping_uncertainty_above_the_limit_is_refused(scene: RenderedScene,
+                                                          scene_lens: tuple[LensCalibration, Path]) -> None:
+    from station.errors import CalibrationError
+
+    _, camera_file = scene_lens
+    cfg = load_config(scene.out_dir / "station.toml")
+    strict = dataclasses.replace(cfg, lens=LensConfig(max_sigma_mm=1e-4))
+    k, _ = load_camera(camera_file)
+    with pytest.raises(CalibrationError, match=r"session\.mp4: the lens .* mm of expected mapping error"):
+        analyze_video(scene.video, strict, k, set_name="t", lens_source=LensSource.read(camera_file))
