@@ -26,6 +26,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 import analysis
 import batch
 import closed_loop
+import selfcal
 from helpers import measured_poses
 
 from station.app.lens import calibrate_camera
@@ -225,6 +226,7 @@ def main() -> None:
     analysis.run(scene_dir, k)
     closed_loop.run()
     batch.run(scene_dir.parent, scene_dir / "truth" / "camera_true.toml")
+    selfcal.run()
 
 
 if __name__ == "__main__":

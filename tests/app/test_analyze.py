@@ -45,7 +45,9 @@ def test_analyze_json_csv_tum_and_run_log(scene: RenderedScene, tmp_path: Path,
             "--csv", str(csv), "--tum", str(tum)]
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"runs", "rejected", "frames", "frames_with_marker"}
+    assert set(out) == {"runs", "rejected", "frames", "frames_with_marker", "lenses"}
+    (lens,) = out["lenses"]   # the true lens states no uncertainty: used as it is, and said so
+    assert lens["video"] == str(scene.video) and lens["refined"] is False and lens["note"]
     run = out["runs"][0]
     assert set(run) >= {"video", "set", "index", "kind", "t_start_s", "t_stop_s", "start", "stop", "x_e_mm",
                         "y_e_mm", "dtheta_deg", "radial_mm", "sigma_mm"}
