@@ -90,28 +90,37 @@ def _score(folder: Path, analysis: object) -> dict[str, float]:
     truth = _truth_runs(folder)
     if len(runs) != len(truth):
         return {"found": float(len(runs))}
-    pos, xe, ye, inside = [], [], [], []
+    pos, xe, ye, inside, inside_run = [], [], [], [], []
     length = load_config(folder / "station.toml").protocol.length_mm
+    lens = analysis.lens  # type: ignore[attr-defined]
+    # A pose's own uncertainty: its rest's scatter, the survey's residual, the lens's mapping
+    # error where the robot rested (absolute: the floor frame's uncertainty does not cancel).
+    lens_abs = lens.working_sigma_mm if lens is not None and lens.refined else 0.0
+    survey_rms = analysis.survey.rms_mm  # type: ignore[attr-defined]
     for r, t in zip(runs, truth, strict=True):
         for end in ("start", "stop"):
             got, want = getattr(r, end), t[end]
             e = math.hypot(got.x_mm - want["x_mm"], got.y_mm - want["y_mm"])
             pos.append(e)
-            inside.append(e <= 2 * r.sigma_mm)
+            inside.append(e <= 2 * math.sqrt(got.sigma_mm**2 + survey_rms**2 + lens_abs**2))
         s, p = (RestPose(t[e]["x_mm"], t[e]["y_mm"], t[e]["heading_rad"], 0, 0, 1, 0, 0) for e in ("start", "stop"))
         x_s, y_s = in_run_frame(s, p)
         assert r.kind is RunKind.STRAIGHT
         xe.append(r.x_e_mm - (length - x_s))
         ye.append(r.y_e_mm - y_s)
+        inside_run.append(abs(xe[-1]) <= 2 * r.sigma_mm)
     rms = lambda v: float(np.sqrt(np.mean(np.square(v))))  # noqa: E731
     return {"found": float(len(runs)), "pose": rms(pos), "x_e": rms(xe), "y_e": rms(ye),
-            "within_2sigma": float(np.mean(inside)), "sigma": float(np.mean([r.sigma_mm for r in runs]))}
+            "within_2sigma": float(np.mean(inside)), "x_e_within_2sigma": float(np.mean(inside_run)),
+            "sigma": float(np.mean([r.sigma_mm for r in runs]))}
 
 
 def run() -> None:
     print("\n== self-calibration: the station's own lens from a hurried clip, with the session's evidence")
-    print("   per scene: start/stop position RMS, x_e and y_e RMS against truth (mm); |pose error| <= 2 sigma")
-    header = f"  {'scene':14s} {'lens':22s} {'pose':>6s} {'x_e':>6s} {'y_e':>6s} {'sigma':>6s} {'<=2s':>5s}  note"
+    print("   per scene: start/stop position RMS, x_e and y_e RMS against truth (mm); the runs' mean sigma_mm;")
+    print("   how often |pose error| and |x_e error| are within 2 sigma (pose: with the lens's absolute mapping error)")
+    header = (f"  {'scene':14s} {'lens':16s} {'pose':>6s} {'x_e':>6s} {'y_e':>6s} {'sigma':>6s} {'pose<=2s':>8s} "
+              f"{'x_e<=2s':>7s}  note")
     print(header)
     totals: dict[str, list[float]] = {"refined": [], "off": []}
     for name, spec in scenes().items():
@@ -134,17 +143,17 @@ def run() -> None:
             try:
                 a = analyze_video(folder / "session.mp4", c, k, set_name=name, lens_source=source)
             except StationError as err:
-                print(f"  {name:14s} {label:22s} refused: {str(err)[:90]}")
+                print(f"  {name:14s} {label:16s} refused: {str(err)[:120]}")
                 continue
             s = _score(folder, a)
             note = ""
             if a.lens is not None and a.lens.refined:
                 note = f"fx {a.lens.focal_change:+.2%}, working sigma {a.lens.working_sigma_mm:.2f} mm"
             if "pose" not in s:
-                print(f"  {name:14s} {label:22s} {int(s['found'])} runs found (truth {len(_truth_runs(folder))})")
+                print(f"  {name:14s} {label:16s} {int(s['found'])} runs found (truth {len(_truth_runs(folder))})")
                 continue
-            print(f"  {name:14s} {label:22s} {s['pose']:6.2f} {s['x_e']:6.2f} {s['y_e']:6.2f} {s['sigma']:6.2f} "
-                  f"{s['within_2sigma']:5.0%}  {note}")
+            print(f"  {name:14s} {label:16s} {s['pose']:6.2f} {s['x_e']:6.2f} {s['y_e']:6.2f} {s['sigma']:6.2f} "
+                  f"{s['within_2sigma']:8.0%} {s['x_e_within_2sigma']:7.0%}  {note}")
             if label == "clip + session":
                 totals["refined"].append(s["within_2sigma"])
             elif label == "clip lens":

@@ -18,7 +18,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
-from station.app.selfcal import LensSource, SessionLens, refined_survey, remap, self_calibrate
+import numpy as np
+from numpy.typing import NDArray
+
+from station.app.selfcal import LensSource, SessionLens, lens_warning, refined_survey, remap, self_calibrate
 from station.app.session import SessionPlan
 from station.app.steps import (
     SURVEY_FRAMES,
@@ -34,7 +37,7 @@ from station.app.store import SessionWriter
 from station.core.camera import Intrinsics
 from station.core.measure import RunResult
 from station.core.segment import Motion, extract_motions
-from station.errors import CalibrationError, StationError, VideoError
+from station.errors import CalibrationError, StationError, SurveyError, VideoError
 from station.io import detcache
 from station.io.config import LensRefinement, StationConfig
 from station.io.frames import iter_source
@@ -112,18 +115,19 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
     is not an error: the analysis has no runs, and ``frames_with_marker`` says why.
     """
     encoders = encoder_log(path, cfg)   # a bad log fails before the video is decoded
+    lens_note = lens_warning(intrinsics)
     cached = detcache.load(cache) if cache is not None else None
     if cached is not None:
         check_frame_size(*cached.size_px, intrinsics, cfg.camera_path, str(path))
         floor = cached.floor
-        result = camera_survey or solve_floor(cfg, intrinsics, floor, path)
+        result = camera_survey or _solve_floor(cfg, intrinsics, floor, path, lens_note)
         obs, error = replay(cached, result, cfg), cached.decode_error
     else:
         # The floor markers are needed to solve the camera, to refine the lens, or to be cached.
         needed = camera_survey is None or cache is not None or cfg.lens.refine is LensRefinement.SESSION
         floor = list(floor_detections(iter_source(path, max_frames=SURVEY_FRAMES), cfg, intrinsics)) \
             if needed else []
-        result = camera_survey or solve_floor(cfg, intrinsics, floor, path)
+        result = camera_survey or _solve_floor(cfg, intrinsics, floor, path, lens_note)
         obs, error = track_video(path, cfg, intrinsics, result, progress=progress)
         if cache is not None and obs:
             detcache.save(cache, obs, floor, error, (intrinsics.width_px, intrinsics.height_px))
@@ -131,21 +135,33 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
         raise VideoError(path, error or "no frames could be decoded")
     motions = extract_motions(track_of(obs, result, cfg), cfg.analysis)
     lens = self_calibrate(cfg, result, floor, obs, motions, lens_source or LensSource())
-    lens_sigma = 0.0
+    h = cfg.robot_marker.height_mm
     if lens.refined:
-        if lens.working_sigma_mm > cfg.lens.max_sigma_mm:
-            raise CalibrationError(
-                f"{path}: the lens and the session's evidence leave {lens.working_sigma_mm:.2f} mm of "
-                f"expected mapping error where the robot rested ([lens] max_sigma_mm = "
-                f"{cfg.lens.max_sigma_mm:g} in {cfg.path}); film the board again, nearer and in the part "
-                "of the image the robot drives through, or survey more floor markers there")
         result = refined_survey(result, lens)
         obs = remap(obs, lens.camera, cfg)
         motions = extract_motions(track_of(obs, result, cfg), cfg.analysis)
-        lens_sigma = lens.working_sigma_mm
-    runs, notes = runs_from_motions(motions, cfg, result, encoders, lens_sigma_mm=lens_sigma)
-    notes += _lens_notes(lens)
+    runs, notes = runs_from_motions(motions, cfg, result, encoders,
+                                    lens_sigma=lambda a, b: lens.run_sigma_mm(a, b, h))
+    worst = max((lens.run_sigma_mm(r.start, r.stop, h) for r in runs), default=0.0)
+    if worst > cfg.lens.max_sigma_mm:
+        raise CalibrationError(
+            f"{path}: the lens and the session's evidence leave {worst:.2f} mm of expected error in a "
+            f"run's end point ([lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g} in {cfg.path}); film the "
+            "board again, nearer and in the part of the image the robot drives through, or survey more "
+            "floor markers there")
+    notes += ([lens_note] if lens_note else []) + _lens_notes(lens)
     return VideoAnalysis(path, set_name, result, obs, motions, runs, error, tuple(notes), lens)
+
+
+def _solve_floor(cfg: StationConfig, intrinsics: Intrinsics, floor: list[dict[int, NDArray[np.float64]]],
+                 path: Path, lens_note: str | None) -> SurveyResult:
+    """The survey; when it fails with a lens that is suspect already, the error says both."""
+    try:
+        return solve_floor(cfg, intrinsics, floor, path)
+    except SurveyError as err:
+        if lens_note is None:
+            raise
+        raise SurveyError(f"{err} (or rather: {lens_note})") from err
 
 
 def _lens_notes(lens: SessionLens) -> list[str]:

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.core.bundle import BoardView, BundleResult, Evidence, FloorMarkerSeen, RestSeen, refine
-from station.core.camera import Camera
+from station.core.camera import Camera, Intrinsics, folds_within_image
 from station.core.segment import Motion, RestPose
 from station.io.camerafile import load_camera, load_views
 from station.io.config import LensRefinement, StationConfig
@@ -72,6 +72,19 @@ class SessionLens:
     sigma_px: dict[str, float]
     bundle: BundleResult | None = None
     note: str = ""
+    # The floor markers' residual with the refined camera (mm on the floor, px), as the survey
+    # reports its own: the survey's figure was the start lens's, lens error and all.
+    floor_rms_mm: float = math.nan
+    floor_rms_px: float = math.nan
+
+    def run_sigma_mm(self, start: RestPose, stop: RestPose, height_mm: float) -> float:
+        """What a run's end point (relative to its start) inherits from the lens, 1 sigma, mm;
+        0 when the lens was not refined (nothing is known of it)."""
+        if self.bundle is None:
+            return 0.0
+        ends = self.camera.project(np.array([[start.x_mm, start.y_mm, height_mm],
+                                             [stop.x_mm, stop.y_mm, height_mm]]))
+        return float(self.bundle.displacement_sigma_mm(ends[:1], ends[1:], height_mm)[0])
 
     @property
     def focal_change(self) -> float:
@@ -88,6 +101,16 @@ class SessionLens:
                 "corners": self.corners,
                 "sigma_px": self.sigma_px,
                 "std": std}
+
+
+def lens_warning(k: Intrinsics) -> str | None:
+    """A note when the camera file's distortion turns back inside the image (a k3 extrapolated
+    where the board never went): pixels beyond the fold cannot be mapped."""
+    if not folds_within_image(k):
+        return None
+    return (f"the camera file's distortion turns back inside the image (k1 {k.dist[0]:+.3f}, "
+            f"k2 {k.dist[1]:+.3f}, k3 {k.dist[4]:+.3f}): fitted where the board never went, it cannot "
+            "map the image's corners. Film the board in the corners of the image")
 
 
 def rests_of(motions: Sequence[Motion]) -> list[RestPose]:
@@ -151,6 +174,9 @@ def self_calibrate(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dic
                            note="too few rests or floor markers to refine the lens with")
     try:
         result = refine(ev, start, free=free)
+        if folds_within_image(result.camera.intrinsics) and "k3" in free:
+            # The evidence did not hold k3 where it matters: keep it as it started.
+            result = refine(ev, start, free=tuple(n for n in free if n != "k3"))
     except (ValueError, np.linalg.LinAlgError) as err:
         return SessionLens(start, start, False, math.nan, corners, {}, note=f"not refined: {err}")
     change = result.camera.intrinsics.fx / start.intrinsics.fx - 1.0
@@ -160,7 +186,13 @@ def self_calibrate(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dic
                                 "check the camera file is this camera's")
     centres = np.array([r.pixels.mean(axis=0) for r in ev.rests])
     working = float(np.max(result.mapping_sigma_mm(centres, cfg.robot_marker.height_mm)))
-    return SessionLens(result.camera, start, True, working, result.n, result.sigma_px, result)
+    cam, z = result.camera, cfg.floor.z_mm
+    d_mm = np.concatenate([np.linalg.norm(cam.pixels_to_plane(f.pixels, z) - f.corners_mm[:, :2], axis=1)
+                           for f in ev.floor])
+    d_px = np.concatenate([np.linalg.norm(cam.project(f.corners_mm) - f.pixels, axis=1) for f in ev.floor])
+    return SessionLens(cam, start, True, working, result.n, result.sigma_px, result,
+                       floor_rms_mm=float(np.sqrt(np.mean(d_mm**2))),
+                       floor_rms_px=float(np.sqrt(np.mean(d_px**2))))
 
 
 def remap(observations: Sequence[Observation], camera: Camera, cfg: StationConfig) -> list[Observation]:
@@ -170,5 +202,8 @@ def remap(observations: Sequence[Observation], camera: Camera, cfg: StationConfi
 
 
 def refined_survey(survey: SurveyResult, lens: SessionLens) -> SurveyResult:
-    """The survey with the session's camera in it (its residuals are the survey's own)."""
-    return replace(survey, camera=lens.camera) if lens.refined else survey
+    """The survey with the session's camera in it, and the floor's residual with that camera
+    (the per-marker table stays the survey's own)."""
+    if not lens.refined:
+        return survey
+    return replace(survey, camera=lens.camera, rms_mm=lens.floor_rms_mm, rms_px=lens.floor_rms_px)

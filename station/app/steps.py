@@ -10,7 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +21,7 @@ from station import __version__
 from station.core.camera import Camera, Intrinsics
 from station.core.measure import RunResult, measure_run
 from station.core.odometry import EncoderLog, odometry_run
-from station.core.segment import Motion, Track
+from station.core.segment import Motion, RestPose, Track
 from station.errors import InputFileError
 from station.io import detcache
 from station.io.config import StationConfig
@@ -91,13 +91,14 @@ def track_of(observations: list[Observation], survey: SurveyResult, cfg: Station
 
 def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyResult,
                       encoders: EncoderLog | None = None, *, settled_by_s: float | None = None,
-                      lens_sigma_mm: float = 0.0) -> tuple[list[RunResult], list[str]]:
+                      lens_sigma: Callable[[RestPose, RestPose], float] | None = None,
+                      ) -> tuple[list[RunResult], list[str]]:
     """Measure every motion that is a run; (runs, notes for the user).
 
     ``settled_by_s``: only runs whose stop rest began before this time (a live session reports a
     run once its stop pose has been averaged over long enough); None takes every run.
-    ``lens_sigma_mm``: the lens's expected mapping error, added to each run's uncertainty with
-    the survey's residual.
+    ``lens_sigma``: what a run from one rest to another inherits from the lens (mm, 1 sigma),
+    added to its uncertainty with the survey's residual.
     """
     r = cfg.robot
     runs: list[RunResult] = []
@@ -115,7 +116,8 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
                          "it has no wheel rotations or odometry")
         runs.append(measure_run(cfg.protocol.kind, m.start, m.stop, m.t_start_s, m.t_stop_s,
                                 length_mm=cfg.protocol.length_mm,
-                                survey_sigma_mm=math.hypot(survey.rms_mm, lens_sigma_mm),
+                                survey_sigma_mm=math.hypot(survey.rms_mm, 0.0 if lens_sigma is None
+                                                           else lens_sigma(m.start, m.stop)),
                                 odometry=odo))
     return runs, notes
 

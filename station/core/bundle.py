@@ -120,22 +120,37 @@ class BundleResult:
         i = self.parameters.index(name)
         return float(math.sqrt(max(self.covariance[i, i], 0.0)))
 
-    def mapping_sigma_mm(self, pixels: Array, z_mm: float) -> Array:
-        """The expected error (1 sigma, mm) of mapping each pixel (N, 2) onto the plane z = ``z_mm``.
-
-        Linearised: the covariance of the lens and the pose carried through the plane mapping.
-        """
+    def _plane_jacobian(self, pixels: Array, z_mm: float) -> Array:
+        """d(plane point)/d(free intrinsics, pose): (N, 2, P), by central differences."""
         px = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
         x0 = _camera_vector(self.camera, self.parameters)
         jac = np.empty((px.shape[0], 2, len(x0)))
-        steps = np.maximum(np.abs(x0) * 1e-6, 1e-7)
-        for i, h in enumerate(steps):
+        for i, h in enumerate(np.maximum(np.abs(x0) * 1e-6, 1e-7)):
             up, down = x0.copy(), x0.copy()
             up[i] += h
             down[i] -= h
             a = _vector_camera(up, self.camera, self.parameters).pixels_to_plane(px, z_mm)
             b = _vector_camera(down, self.camera, self.parameters).pixels_to_plane(px, z_mm)
             jac[:, :, i] = (a - b) / (2 * h)
+        return jac
+
+    def displacement_sigma_mm(self, from_px: Array, to_px: Array, z_mm: float) -> Array:
+        """The expected error (1 sigma, mm) of the displacement between two mapped pixels (N, 2 each):
+        what a run's x_e and y_e inherit from the lens. An error common to both ends (the floor
+        frame's) cancels; one that grows across the image does not."""
+        n = np.asarray(from_px).reshape(-1, 2).shape[0]
+        ends = np.concatenate([np.reshape(from_px, (-1, 2)), np.reshape(to_px, (-1, 2))])
+        jac = self._plane_jacobian(ends, z_mm)
+        d = jac[n:] - jac[:n]
+        cov = np.einsum("nij,jk,nlk->nil", d, self.covariance, d)
+        return np.asarray(np.sqrt(np.maximum(cov[:, 0, 0] + cov[:, 1, 1], 0.0)))
+
+    def mapping_sigma_mm(self, pixels: Array, z_mm: float) -> Array:
+        """The expected error (1 sigma, mm) of mapping each pixel (N, 2) onto the plane z = ``z_mm``.
+
+        Linearised: the covariance of the lens and the pose carried through the plane mapping.
+        """
+        jac = self._plane_jacobian(pixels, z_mm)
         cov_xy = np.einsum("nij,jk,nlk->nil", jac, self.covariance, jac)
         return np.asarray(np.sqrt(np.maximum(cov_xy[:, 0, 0] + cov_xy[:, 1, 1], 0.0)))
 

@@ -194,6 +194,27 @@ class Camera:
         return float(np.linalg.norm(p[1] - p[0]))
 
 
+def folds_within_image(k: Intrinsics) -> bool:
+    """Whether the radial distortion turns back before the image's corners.
+
+    A lens fitted where a board never went can carry a k3 that makes r_d(r) = r (1 + k1 r² +
+    k2 r⁴ + k3 r⁶) fall again inside the image: pixels beyond the fold have no ray, and those
+    near it two. Checked on the radial terms (the tangential ones are small).
+    """
+    corners = np.array([[0.0, 0.0], [k.width_px, 0.0], [0.0, k.height_px], [k.width_px, k.height_px]])
+    r_image = float(np.max(np.hypot((corners[:, 0] - k.cx) / k.fx, (corners[:, 1] - k.cy) / k.fy)))
+    k1, k2, _, _, k3 = k.dist
+    r = np.linspace(0.0, 3.0 * r_image, 3000)
+    r2 = r * r
+    slope = 1.0 + 3 * k1 * r2 + 5 * k2 * r2**2 + 7 * k3 * r2**3
+    turned = np.flatnonzero(slope <= 0.0)
+    if turned.size == 0:
+        return False
+    r_fold = r[turned[0]]
+    rd_fold = r_fold * (1 + k1 * r_fold**2 + k2 * r_fold**4 + k3 * r_fold**6)
+    return bool(rd_fold < r_image)
+
+
 def rodrigues(rvec: Array) -> Array:
     """Rotation vector -> 3x3 rotation matrix (same as cv2.Rodrigues, without cv2)."""
     theta = float(np.linalg.norm(rvec))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from station.app.analyze import analyze_video
-from station.app.selfcal import LensSource, rests_of
+from station.app.selfcal import LensSource, lens_warning, rests_of
 from station.app.store import SessionWriter
 from station.core.camera import plane_mapping_error
 from station.io.camerafile import load_camera, load_views
@@ -37,7 +37,8 @@ def test_the_clip_lens_is_refined_and_its_uncertainty_enters_every_run(
     assert a.lens is not None and a.lens.refined, a.lens
     assert a.lens.corners["rest"] == 4 * len(rests_of(a.motions)) and a.lens.corners["floor"] >= 8
     assert 0.0 < a.lens.working_sigma_mm < cfg.lens.max_sigma_mm
-    assert all(r.sigma_mm >= a.lens.working_sigma_mm for r in a.runs)
+    h = cfg.robot_marker.height_mm
+    assert all(r.sigma_mm >= a.lens.run_sigma_mm(r.start, r.stop, h) > 0.0 for r in a.runs)
     h = cfg.robot_marker.height_mm
     after = plane_mapping_error(a.lens.camera, scene.camera, h, margin=0.1)
     # A careful clip's lens is good already: refined, it stays within the target and within
@@ -79,5 +80,14 @@ def test_a_mapping_uncertainty_above_the_limit_is_refused(scene: RenderedScene,
     cfg = load_config(scene.out_dir / "station.toml")
     strict = dataclasses.replace(cfg, lens=LensConfig(max_sigma_mm=1e-4))
     k, _ = load_camera(camera_file)
-    with pytest.raises(CalibrationError, match=r"session\.mp4: the lens .* mm of expected mapping error"):
+    with pytest.raises(CalibrationError, match=r"session\.mp4: the lens .* mm of expected error in a run"):
         analyze_video(scene.video, strict, k, set_name="t", lens_source=LensSource.read(camera_file))
+
+
+def test_a_folded_lens_is_named() -> None:
+    from station.core.camera import Intrinsics
+
+    folded = Intrinsics(1280, 720, 914.0, 914.0, 644.0, 356.8, (-0.263, 0.374, 0.0004, 0.0005, -2.21))
+    note = lens_warning(folded)
+    assert note is not None and "k3 -2.210" in note and "corners of the image" in note
+    assert lens_warning(dataclasses.replace(folded, dist=(-0.25, 0.08, 0.0006, -0.0004, -0.012))) is None

@@ -71,3 +71,14 @@ def test_wrap_angle() -> None:
     assert wrap_angle(np.pi) == pytest.approx(np.pi)
     assert wrap_angle(-np.pi) == pytest.approx(np.pi)
     assert wrap_angle(3 * np.pi / 2) == pytest.approx(-np.pi / 2)
+
+
+def test_a_distortion_that_turns_back_inside_the_image_is_seen() -> None:
+    from dataclasses import replace
+
+    from station.core.camera import folds_within_image
+
+    good = Intrinsics(1280, 720, 915.0, 915.0, 643.7, 356.4, (-0.25, 0.08, 0.0006, -0.0004, -0.012))
+    # What a dark, lazy clip gave: k3 fitted where the board never went.
+    folded = replace(good, dist=(-0.263, 0.374, 0.0004, 0.0005, -2.21))
+    assert not folds_within_image(good) and folds_within_image(folded)
