@@ -26,6 +26,10 @@ def lens_lines(cal: LensCalibration) -> list[str]:
              "  k1 {:+.5f}  k2 {:+.5f}  p1 {:+.6f}  p2 {:+.6f}  k3 {:+.5f}".format(*k.dist),
              f"  reprojection RMS {cal.rms_px:.3f} px (worst view {worst.source}: {worst.rms_px:.3f} px); "
              f"corners cover {cal.coverage:.0%} of the image"]
+    if cal.distinct_poses:
+        lines.append(f"  the board was held at {cal.distinct_poses} distinct pose(s); "
+                     + (f"no board corner reached the image's {', '.join(cal.uncovered)}" if cal.uncovered
+                        else "its corners reached every ninth of the image"))
     if cal.dropped:
         lines.append(f"  dropped views: {', '.join(cal.dropped)}")
     return lines + [f"  WARNING: {w}" for w in cal.warnings]

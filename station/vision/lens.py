@@ -4,15 +4,17 @@ From a video the operator waves the board; most frames are either near-duplicate
 pose or blurred by motion. Views are chosen (not every frame): a frame qualifies when its
 corners moved less than ``max_motion_px`` since the previous frame (sharp), and among those a
 farthest-point selection over image position, apparent size and tilt picks up to
-``max_views`` varied views. Views whose reprojection error stands out are dropped and the
-calibration repeated.
+``max_views`` varied views. The calibration says how many distinct poses the clip held (sharp
+frames grouped by where the board was: :func:`holds`) and which ninths of the image no board
+corner reached, since near-duplicate frames of a few holds are not many independent views.
+Views whose reprojection error stands out are dropped and the calibration repeated.
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -76,6 +78,8 @@ class LensCalibration:
     # The views used, with their board poses: a session's self-calibration fits them again.
     fitted_views: tuple[FittedView, ...] = field(default=(), repr=False)
     warnings: tuple[str, ...] = field(default=())
+    distinct_poses: int = 0                  # holds of a clip (or images): independent views
+    uncovered: tuple[str, ...] = field(default=())   # image ninths no board corner reached
 
     def report(self) -> dict[str, object]:
         """The calibration's figures for the camera file and ``--json``."""
@@ -87,7 +91,8 @@ class LensCalibration:
             "view_sources": [v.source for v in self.views], "dropped_views": list(self.dropped),
             "std_dev": dict(zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"),
                                 [round(s, 6) for s in self.std_devs], strict=False)),
-            "warnings": list(self.warnings),
+            "warnings": list(self.warnings), "distinct_poses": self.distinct_poses,
+            "uncovered_regions": list(self.uncovered),
         }
 
 
@@ -143,9 +148,52 @@ def views_from_frames(finder: CharucoFinder, frames: Iterable[tuple[str, NDArray
     return views, shape
 
 
+def _displacement_px(a: BoardView, b: BoardView) -> float:
+    common, ia, ib = np.intersect1d(a.ids, b.ids, return_indices=True)
+    if common.size < 4:
+        return np.inf
+    return float(np.median(np.linalg.norm(a.corners_px[ia] - b.corners_px[ib], axis=1)))
+
+
+def holds(views: list[BoardView], max_motion_px: float) -> list[list[BoardView]]:
+    """A video's sharp views (corners moving less than ``max_motion_px`` a frame) grouped by the
+    pose the board was held at: a hand's tremor moves a held board a few pixels, a new pose moves
+    it by a good part of its own size, so a view joins the hold it lies within 5 % of the board's
+    extent (at least 5 px) of."""
+    groups: list[list[BoardView]] = []
+    for v in views:
+        if v.motion_px > max_motion_px:
+            continue
+        span = float(np.max(np.ptp(v.corners_px, axis=0)))
+        if groups and _displacement_px(groups[-1][0], v) <= max(5.0, 0.05 * span):
+            groups[-1].append(v)
+        else:
+            groups.append([v])
+    return groups
+
+
+REGIONS = (("top left", "top", "top right"), ("left", "centre", "right"),
+           ("bottom left", "bottom", "bottom right"))
+
+
+def uncovered_regions(views: list[BoardView], width_px: int, height_px: int) -> tuple[str, ...]:
+    """The ninths of the image that no board corner reached (where the lens is extrapolated)."""
+    hit = np.zeros((3, 3), dtype=bool)
+    for v in views:
+        ix = np.clip((v.corners_px[:, 0] / width_px * 3).astype(int), 0, 2)
+        iy = np.clip((v.corners_px[:, 1] / height_px * 3).astype(int), 0, 2)
+        hit[iy, ix] = True
+    return tuple(REGIONS[j][i] for j in range(3) for i in range(3) if not hit[j, i])
+
+
 def select_views(views: list[BoardView], width_px: int, height_px: int, spec: CharucoSpec, *,
                  max_views: int, max_motion_px: float | None) -> list[BoardView]:
-    """Sharp views first, then a farthest-point choice of varied ones."""
+    """Sharp views first, then a farthest-point choice of varied ones.
+
+    (One view per hold, each the median of its frames, was tried: it says more honestly how
+    much the clip knows, but it moved a careful clip's principal point 1.5 to 2 px further from
+    the truth on rendered clips, so the choice stays per frame; :func:`holds` counts the poses.)
+    """
     pool = views
     if max_motion_px is not None:
         sharp = [v for v in views if v.motion_px <= max_motion_px]
@@ -264,5 +312,7 @@ def calibrate_from_frames(
             f"{spec.marker_mm:g} mm markers, {spec.dictionary}) was not found in any image")
     chosen = select_views(views, shape[0], shape[1], spec, max_views=max_views,
                           max_motion_px=max_motion_px if consecutive else None)
-    return calibrate(chosen, shape[0], shape[1], spec, candidates=len(views), min_views=min_views,
-                     min_coverage=min_coverage, source=source)
+    cal = calibrate(chosen, shape[0], shape[1], spec, candidates=len(views), min_views=min_views,
+                    min_coverage=min_coverage, source=source)
+    distinct = len(holds(views, max_motion_px)) if consecutive else len(views)
+    return replace(cal, distinct_poses=distinct, uncovered=uncovered_regions(views, shape[0], shape[1]))

@@ -82,3 +82,19 @@ def test_views_that_do_not_pin_the_lens_down_are_refused(real_data: Path) -> Non
     images = _tutorial_images(real_data, [f"img_0{i}.jpg" for i in range(3)])
     with pytest.raises(CalibrationError, match="do not pin the lens down: standard deviation"):
         calibrate_from_frames(images, TUTORIAL_BOARD, consecutive=False, min_views=3, min_coverage=0.2)
+
+
+def test_frames_of_one_held_pose_count_as_one_pose_and_unreached_regions_are_named() -> None:
+    from station.vision.lens import BoardView, holds, uncovered_regions
+
+    rng = np.random.default_rng(0)
+    grid = np.array([[x, y] for y in range(5) for x in range(7)], dtype=float) * 30.0
+    ids = np.arange(grid.shape[0])
+    views = []
+    for place in ((500.0, 300.0), (520.0, 330.0), (540.0, 310.0)):   # three holds near the centre
+        for _ in range(8):   # a hand's tremor: a pixel or so
+            views.append(BoardView("f", ids, grid + place + rng.normal(0, 0.8, 2), motion_px=0.5))
+        views.append(BoardView("moving", ids, grid + place + 40.0, motion_px=12.0))   # blurred: skipped
+    assert [len(h) for h in holds(views, 1.0)] == [8, 8, 8]
+    missed = uncovered_regions(views, 1280, 720)
+    assert "centre" not in missed and {"top left", "bottom right", "right"} <= set(missed)
