@@ -14,7 +14,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+from numpy.typing import NDArray
+
 from station.app.analyze import VideoAnalysis
+from station.app.selfcal import LensSource, refined_survey, remap, self_calibrate
 from station.app.steps import (
     SURVEY_FRAMES,
     check_frame_size,
@@ -49,8 +53,11 @@ class LiveAnalysis:
     """Frames in, runs out as they end. ``on_run`` is called once per run, when it is reported."""
 
     def __init__(self, cfg: StationConfig, intrinsics: Intrinsics, *, announce_rest_s: float = 1.5,
-                 on_run: Callable[[int, RunResult], None] = lambda i, r: None) -> None:
+                 on_run: Callable[[int, RunResult], None] = lambda i, r: None,
+                 lens_source: LensSource | None = None) -> None:
         self.cfg, self.intrinsics = cfg, intrinsics
+        self.lens_source = lens_source or LensSource()
+        self._floor: list[dict[int, NDArray[np.float64]]] = []
         self.announce_rest_s = max(announce_rest_s, cfg.analysis.min_rest_s + cfg.analysis.settle_s)
         self.on_run = on_run
         self.survey: SurveyResult | None = None
@@ -80,8 +87,8 @@ class LiveAnalysis:
 
     def _start(self) -> None:
         frames = [(f"live frame at {f.t_s:.2f} s", f.gray) for f in self._pending]
-        self.survey = solve_floor(self.cfg, self.intrinsics, floor_detections(iter(frames), self.cfg,
-                                                                               self.intrinsics), Path("live"))
+        self._floor = list(floor_detections(iter(frames), self.cfg, self.intrinsics))
+        self.survey = solve_floor(self.cfg, self.intrinsics, self._floor, Path("live"))
         self.tracker = tracker_for(self.cfg, self.survey.camera)
         pending, self._pending = self._pending, []
         for f in pending:
@@ -119,13 +126,29 @@ class LiveAnalysis:
                              None)
 
     def finish(self, path: Path, set_name: str, error: str | None) -> VideoAnalysis | None:
-        """The whole track segmented once more, as station analyze does; None if nothing was seen."""
+        """The whole track segmented once more, as station analyze does, and measured with the lens
+        the session refined (the runs reported live used the camera file's); None if nothing was
+        seen."""
         if self.tracker is None and self._pending:
             self._start()
         if self.survey is None:
             return None
         runs = self._segment(final=True)
-        return VideoAnalysis(path, set_name, self.survey, self.observations, self._motions, runs, error)
+        cfg, survey, obs, motions = self.cfg, self.survey, self.observations, self._motions
+        lens = self_calibrate(cfg, survey, self._floor, obs, motions, self.lens_source)
+        notes: list[str] = []
+        if lens.refined:
+            h = cfg.robot_marker.height_mm
+            survey = refined_survey(survey, lens)
+            obs = remap(obs, lens.camera, cfg)
+            motions = extract_motions(track_of(obs, survey, cfg), cfg.analysis)
+            runs, notes = runs_from_motions(motions, cfg, survey,
+                                            lens_sigma=lambda a, b: lens.run_sigma_mm(a, b, h))
+            worst = max((lens.run_sigma_mm(r.start, r.stop, h) for r in runs), default=0.0)
+            if worst > cfg.lens.max_sigma_mm:   # the runs were reported already: say so, keep them
+                notes.append(f"the lens leaves {worst:.2f} mm of expected error in a run's end point, above "
+                             f"[lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g}: film the board again")
+        return VideoAnalysis(path, set_name, survey, obs, motions, runs, error, tuple(notes), lens)
 
 
 @dataclass(frozen=True)
@@ -142,7 +165,8 @@ class LiveOutcome:
 def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: Path, set_name: str,
              record_dir: Path | None, realtime: bool, reconnects: int, command: str,
              on_run: Callable[[int, RunResult], None], on_message: Callable[[str], None],
-             on_status: Callable[[LiveState, CaptureStats], None] | None = None) -> LiveOutcome:
+             on_status: Callable[[LiveState, CaptureStats], None] | None = None,
+             lens_source: LensSource | None = None) -> LiveOutcome:
     """One live session into the run log ``db``: every run is stored the moment it is reported,
     under a provisional key, and at the end the whole session under the recording's hash."""
     provisional = f"live:{uuid.uuid4()}"
@@ -158,7 +182,7 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
             store(partial, provisional)
 
     capture = Capture(source, record_dir, realtime=realtime, reconnects=reconnects, on_message=on_message)
-    analysis = LiveAnalysis(cfg, intrinsics, on_run=reported)
+    analysis = LiveAnalysis(cfg, intrinsics, on_run=reported, lens_source=lens_source)
     capture.start()
     last_status, interrupted = -1.0, False
     try:

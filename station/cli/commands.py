@@ -246,7 +246,8 @@ def cmd_batch(args: argparse.Namespace) -> int:
 def cmd_live(args: argparse.Namespace) -> int:
     from station.app.live import LiveState, run_live
     from station.app.rows import rejected_rows, run_rows
-    from station.cli.text import runs_lines
+    from station.app.selfcal import LensSource
+    from station.cli.text import runs_lines, session_lens_lines
     from station.core.measure import RunResult
     from station.io.camerafile import load_camera
     from station.io.config import find_config, load_config
@@ -254,7 +255,8 @@ def cmd_live(args: argparse.Namespace) -> int:
 
     source = Source.parse(args.source)
     cfg = load_config(find_config(Path.cwd(), args.config))
-    intrinsics, _ = load_camera(args.camera or cfg.camera_path)
+    camera_file = args.camera or cfg.camera_path
+    intrinsics, _ = load_camera(camera_file)
     record_dir = None if args.no_record else args.record
     tty = sys.stdout.isatty()
 
@@ -277,7 +279,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     out = run_live(source, cfg, intrinsics, db=args.db, set_name=args.set or cfg.set or "live",
                    record_dir=record_dir, realtime=args.realtime, reconnects=args.reconnects,
                    command=_command(args), on_run=announce, on_message=say,
-                   on_status=status if tty else None)
+                   on_status=status if tty else None, lens_source=LensSource.read(camera_file))
     stats, final = out.stats, out.analysis
     print(("\n" if tty else "") + f"{'interrupted' if out.interrupted else 'ended'}: {stats.frames} frames "
           f"received, {stats.dropped} dropped by a busy analysis, {stats.reconnects} reconnect(s)")
@@ -285,7 +287,9 @@ def cmd_live(args: argparse.Namespace) -> int:
         print(f"  recording: {p}")
     if final is not None:
         _print(runs_lines(run_rows(final), rejected_rows(final), final.frames, final.frames_with_marker,
-                          args.db))
+                          args.db) + session_lens_lines(final.lens))
+        for note in final.notes:
+            print(f"WARNING: {note}", file=sys.stderr)
     if stats.error and final is None:
         raise StationError(stats.error)
     if stats.error:

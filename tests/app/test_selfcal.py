@@ -91,3 +91,24 @@ def test_a_folded_lens_is_named() -> None:
     note = lens_warning(folded)
     assert note is not None and "k3 -2.210" in note and "corners of the image" in note
     assert lens_warning(dataclasses.replace(folded, dist=(-0.25, 0.08, 0.0006, -0.0004, -0.012))) is None
+
+
+def test_a_live_session_ends_measured_with_the_refined_lens(
+        scene: RenderedScene, scene_lens: tuple[LensCalibration, Path]) -> None:
+    from station.app.live import LiveAnalysis
+    from station.io.stream import Frame
+    from station.io.video import VideoReader
+
+    _, camera_file = scene_lens
+    cfg = load_config(scene.out_dir / "station.toml")
+    k, _ = load_camera(camera_file)
+    live = LiveAnalysis(cfg, k, lens_source=LensSource.read(camera_file))
+    with VideoReader(scene.video) as reader:
+        for f in reader:
+            live.add(Frame(f.t_s, f.gray))
+    final = live.finish(scene.video, "t", None)
+    offline = analyze_video(scene.video, cfg, k, set_name="t", lens_source=LensSource.read(camera_file))
+    assert final is not None and final.lens is not None and final.lens.refined
+    assert len(final.runs) == len(offline.runs) == 2
+    for a, b in zip(final.runs, offline.runs, strict=True):
+        assert a.x_e_mm == pytest.approx(b.x_e_mm, abs=0.05) and a.y_e_mm == pytest.approx(b.y_e_mm, abs=0.05)
