@@ -21,14 +21,13 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from station.app.selfcal import LensSource, SessionLens, lens_warning, refined_survey, remap, self_calibrate
+from station.app.selfcal import LensSource, SessionLens, lens_warning, measure_with_session_lens
 from station.app.session import SessionPlan
 from station.app.steps import (
     SURVEY_FRAMES,
     check_frame_size,
     encoder_log,
     floor_detections,
-    runs_from_motions,
     solve_floor,
     track_of,
     tracker_for,
@@ -134,23 +133,16 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
     if not obs:
         raise VideoError(path, error or "no frames could be decoded")
     motions = extract_motions(track_of(obs, result, cfg), cfg.analysis)
-    lens = self_calibrate(cfg, result, floor, obs, motions, lens_source or LensSource())
-    h = cfg.robot_marker.height_mm
-    if lens.refined:
-        result = refined_survey(result, lens)
-        obs = remap(obs, lens.camera, cfg)
-        motions = extract_motions(track_of(obs, result, cfg), cfg.analysis)
-    runs, notes = runs_from_motions(motions, cfg, result, encoders,
-                                    lens_sigma=lambda a, b: lens.run_sigma_mm(a, b, h))
-    worst = max((lens.run_sigma_mm(r.start, r.stop, h) for r in runs), default=0.0)
-    if worst > cfg.lens.max_sigma_mm:
+    m = measure_with_session_lens(cfg, result, floor, obs, motions, lens_source or LensSource(), encoders)
+    if m.worst_run_sigma_mm > cfg.lens.max_sigma_mm:
         raise CalibrationError(
-            f"{path}: the lens and the session's evidence leave {worst:.2f} mm of expected error in a "
-            f"run's end point ([lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g} in {cfg.path}); film the "
-            "board again, nearer and in the part of the image the robot drives through, or survey more "
-            "floor markers there")
-    notes += ([lens_note] if lens_note else []) + _lens_notes(lens)
-    return VideoAnalysis(path, set_name, result, obs, motions, runs, error, tuple(notes), lens)
+            f"{path}: the lens and the session's evidence leave {m.worst_run_sigma_mm:.2f} mm of expected "
+            f"error in a run's end point ([lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g} in {cfg.path}); "
+            "film the board again, nearer and in the part of the image the robot drives through, or survey "
+            "more floor markers there")
+    notes = m.notes + ([lens_note] if lens_note else []) + _lens_notes(m.lens)
+    return VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
+                         m.lens)
 
 
 def _solve_floor(cfg: StationConfig, intrinsics: Intrinsics, floor: list[dict[int, NDArray[np.float64]]],

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.app.analyze import VideoAnalysis
-from station.app.selfcal import LensSource, refined_survey, remap, self_calibrate
+from station.app.selfcal import LensSource, measure_with_session_lens
 from station.app.steps import (
     SURVEY_FRAMES,
     check_frame_size,
@@ -133,22 +133,17 @@ class LiveAnalysis:
             self._start()
         if self.survey is None:
             return None
-        runs = self._segment(final=True)
-        cfg, survey, obs, motions = self.cfg, self.survey, self.observations, self._motions
-        lens = self_calibrate(cfg, survey, self._floor, obs, motions, self.lens_source)
-        notes: list[str] = []
-        if lens.refined:
-            h = cfg.robot_marker.height_mm
-            survey = refined_survey(survey, lens)
-            obs = remap(obs, lens.camera, cfg)
-            motions = extract_motions(track_of(obs, survey, cfg), cfg.analysis)
-            runs, notes = runs_from_motions(motions, cfg, survey,
-                                            lens_sigma=lambda a, b: lens.run_sigma_mm(a, b, h))
-            worst = max((lens.run_sigma_mm(r.start, r.stop, h) for r in runs), default=0.0)
-            if worst > cfg.lens.max_sigma_mm:   # the runs were reported already: say so, keep them
-                notes.append(f"the lens leaves {worst:.2f} mm of expected error in a run's end point, above "
-                             f"[lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g}: film the board again")
-        return VideoAnalysis(path, set_name, survey, obs, motions, runs, error, tuple(notes), lens)
+        self._segment(final=True)   # the live state's last word
+        cfg = self.cfg
+        m = measure_with_session_lens(cfg, self.survey, self._floor, self.observations, self._motions,
+                                      self.lens_source)
+        notes = list(m.notes)
+        if m.worst_run_sigma_mm > cfg.lens.max_sigma_mm:   # the runs were reported already: keep them
+            notes.append(f"the lens leaves {m.worst_run_sigma_mm:.2f} mm of expected error in a run's end "
+                         f"point, above [lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g}: film the board "
+                         "again")
+        return VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
+                             m.lens)
 
 
 @dataclass(frozen=True)

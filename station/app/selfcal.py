@@ -19,9 +19,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from station.app.steps import runs_from_motions, track_of
 from station.core.bundle import BoardView, BundleResult, Evidence, FloorMarkerSeen, RestSeen, refine
 from station.core.camera import Camera, Intrinsics, folds_within_image
-from station.core.segment import Motion, RestPose
+from station.core.measure import RunResult
+from station.core.odometry import EncoderLog
+from station.core.segment import Motion, RestPose, extract_motions
 from station.io.camerafile import load_camera, load_views
 from station.io.config import LensRefinement, StationConfig
 from station.vision.survey import SurveyResult
@@ -207,3 +210,37 @@ def refined_survey(survey: SurveyResult, lens: SessionLens) -> SurveyResult:
     if not lens.refined:
         return survey
     return replace(survey, camera=lens.camera, rms_mm=lens.floor_rms_mm, rms_px=lens.floor_rms_px)
+
+
+@dataclass(frozen=True, eq=False)
+class Measured:
+    """A video's runs measured with the lens its session refined (or the camera file's)."""
+
+    survey: SurveyResult
+    observations: list[Observation]
+    motions: list[Motion]
+    runs: list[RunResult]
+    notes: list[str]
+    lens: SessionLens
+    worst_run_sigma_mm: float     # the largest lens error a run's end point inherits
+
+
+def measure_with_session_lens(cfg: StationConfig, survey: SurveyResult,
+                              floor: Sequence[dict[int, NDArray[np.float64]]],
+                              observations: list[Observation], motions: list[Motion], source: LensSource,
+                              encoders: EncoderLog | None = None) -> Measured:
+    """Refine the lens with the session's evidence, map the corners again, segment and measure.
+
+    What analyze and live both do once a video's track is complete; the caller decides what a
+    run's lens error above ``[lens] max_sigma_mm`` means (analyze refuses, live warns).
+    """
+    lens = self_calibrate(cfg, survey, floor, observations, motions, source)
+    h = cfg.robot_marker.height_mm
+    if lens.refined:
+        survey = refined_survey(survey, lens)
+        observations = remap(observations, lens.camera, cfg)
+        motions = extract_motions(track_of(observations, survey, cfg), cfg.analysis)
+    runs, notes = runs_from_motions(motions, cfg, survey, encoders,
+                                    lens_sigma=lambda a, b: lens.run_sigma_mm(a, b, h))
+    worst = max((lens.run_sigma_mm(r.start, r.stop, h) for r in runs), default=0.0)
+    return Measured(survey, observations, motions, runs, notes, lens, worst)
