@@ -109,7 +109,7 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
     self-calibration (its board views, or its stated uncertainty; :mod:`station.app.selfcal`).
     Raises :class:`InputFileError` for a bad encoder log or a lens for another image size,
     :class:`SurveyError` when the floor markers do not give the camera's pose,
-    :class:`CalibrationError` when the expected mapping error over the working area is above
+    :class:`CalibrationError` when the lens error a run's end point inherits is above
     ``[lens] max_sigma_mm``, and :class:`VideoError` when no frame decodes. A marker never seen
     is not an error: the analysis has no runs, and ``frames_with_marker`` says why.
     """
@@ -123,7 +123,9 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
         obs, error = replay(cached, result, cfg), cached.decode_error
     else:
         # The floor markers are needed to solve the camera, to refine the lens, or to be cached.
-        needed = camera_survey is None or cache is not None or cfg.lens.refine is LensRefinement.SESSION
+        refining = (cfg.lens.refine is LensRefinement.SESSION and lens_source is not None
+                    and lens_source.usable)
+        needed = camera_survey is None or cache is not None or refining
         floor = list(floor_detections(iter_source(path, max_frames=SURVEY_FRAMES), cfg, intrinsics)) \
             if needed else []
         result = camera_survey or _solve_floor(cfg, intrinsics, floor, path, lens_note)

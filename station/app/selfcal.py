@@ -11,7 +11,7 @@ run's uncertainty.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -20,7 +20,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.app.steps import runs_from_motions, track_of
-from station.core.bundle import BoardView, BundleResult, Evidence, FloorMarkerSeen, RestSeen, refine
+from station.core.bundle import (
+    INTRINSIC_NAMES,
+    BoardView,
+    BundleResult,
+    Evidence,
+    FloorMarkerSeen,
+    RestSeen,
+    refine,
+)
 from station.core.camera import Camera, Intrinsics, folds_within_image
 from station.core.measure import RunResult
 from station.core.odometry import EncoderLog
@@ -47,15 +55,21 @@ class LensSource:
     std: tuple[float, ...] | None = None
 
     @classmethod
-    def read(cls, camera_file: Path) -> LensSource:
-        """The views kept beside ``camera_file``, and the std_dev of its [calibration] report."""
-        _, report = load_camera(camera_file)
+    def read(cls, camera_file: Path, report: Mapping[str, Any] | None = None) -> LensSource:
+        """The views kept beside ``camera_file``, and the std_dev of its [calibration] report
+        (``report``: that report, when the caller has read the camera file already)."""
+        if report is None:
+            _, report = load_camera(camera_file)
         sd = report.get("std_dev")
-        names = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
         std = None
-        if isinstance(sd, dict) and all(isinstance(sd.get(n), (int, float)) for n in names):
-            std = tuple(float(sd[n]) for n in names)
+        if isinstance(sd, dict) and all(isinstance(sd.get(n), (int, float)) for n in INTRINSIC_NAMES):
+            std = tuple(float(sd[n]) for n in INTRINSIC_NAMES)
         return cls(load_views(camera_file), std)
+
+    @property
+    def usable(self) -> bool:
+        """Whether it says anything a session could refine the lens with."""
+        return bool(self.views) or self.std is not None
 
 
 @dataclass(frozen=True, eq=False)
@@ -165,7 +179,7 @@ def self_calibrate(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dic
                "rest": 4 * len(ev.rests)}
     if cfg.lens.refine is LensRefinement.OFF:
         return SessionLens(start, start, False, math.nan, corners, {}, note="[lens] refine = \"off\"")
-    if not ev.views and ev.lens_sigma is None:
+    if not source.usable:
         return SessionLens(start, start, False, math.nan, corners, {},
                            note="the camera file has neither its board views nor its uncertainty: "
                                 "taken as it is")
@@ -240,7 +254,11 @@ def measure_with_session_lens(cfg: StationConfig, survey: SurveyResult,
         survey = refined_survey(survey, lens)
         observations = remap(observations, lens.camera, cfg)
         motions = extract_motions(track_of(observations, survey, cfg), cfg.analysis)
-    runs, notes = runs_from_motions(motions, cfg, survey, encoders,
-                                    lens_sigma=lambda a, b: lens.run_sigma_mm(a, b, h))
-    worst = max((lens.run_sigma_mm(r.start, r.stop, h) for r in runs), default=0.0)
-    return Measured(survey, observations, motions, runs, notes, lens, worst)
+    sigmas: list[float] = []
+
+    def lens_sigma(start: RestPose, stop: RestPose) -> float:
+        sigmas.append(lens.run_sigma_mm(start, stop, h))   # kept: the worst decides a refusal
+        return sigmas[-1]
+
+    runs, notes = runs_from_motions(motions, cfg, survey, encoders, lens_sigma=lens_sigma)
+    return Measured(survey, observations, motions, runs, notes, lens, max(sigmas, default=0.0))

@@ -124,6 +124,7 @@ def _plan(videos: list[tuple[Path, str]], root: Path | None, *, config: Path | N
         name = named_set or set_name_for(video, root if root is not None else video.parent, cfg)
         items.append(VideoPlan(video.resolve(), file_sha256(video), cfg_path, name))
     lens_files = {p: camera or c.camera_path for p, c in configs.items()}
-    lenses = {p: load_camera(f)[0] for p, f in lens_files.items()}
-    sources = {p: LensSource.read(f) for p, f in lens_files.items()}
+    loaded = {p: load_camera(f) for p, f in lens_files.items()}
+    lenses = {p: k for p, (k, _) in loaded.items()}
+    sources = {p: LensSource.read(lens_files[p], report) for p, (_, report) in loaded.items()}
     return SessionPlan(tuple(items), configs, lenses, lens_files, sources)

@@ -256,7 +256,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     source = Source.parse(args.source)
     cfg = load_config(find_config(Path.cwd(), args.config))
     camera_file = args.camera or cfg.camera_path
-    intrinsics, _ = load_camera(camera_file)
+    intrinsics, report = load_camera(camera_file)
     record_dir = None if args.no_record else args.record
     tty = sys.stdout.isatty()
 
@@ -279,7 +279,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     out = run_live(source, cfg, intrinsics, db=args.db, set_name=args.set or cfg.set or "live",
                    record_dir=record_dir, realtime=args.realtime, reconnects=args.reconnects,
                    command=_command(args), on_run=announce, on_message=say,
-                   on_status=status if tty else None, lens_source=LensSource.read(camera_file))
+                   on_status=status if tty else None, lens_source=LensSource.read(camera_file, report))
     stats, final = out.stats, out.analysis
     print(("\n" if tty else "") + f"{'interrupted' if out.interrupted else 'ended'}: {stats.frames} frames "
           f"received, {stats.dropped} dropped by a busy analysis, {stats.reconnects} reconnect(s)")
