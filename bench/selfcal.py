@@ -1,7 +1,7 @@
 """Self-calibration (issue 9): the station's own lens from a hurried clip, with and without the
 session's evidence, against the true lens, on scenes made for it (not the sample).
 
-    .venv/bin/python bench/selfcal.py        (also the last section of `make bench`)
+    .venv/bin/python bench/selfcal.py [scene ...]    (all of them: the last section of `make bench`)
 
 Each scene is rendered once into out/bench/selfcal/ (about a minute each at 720p). Per scene,
 three analyses of the same video: the true lens; the clip's lens as OpenCV gives it
@@ -115,7 +115,7 @@ def _score(folder: Path, analysis: object) -> dict[str, float]:
             "sigma": float(np.mean([r.sigma_mm for r in runs]))}
 
 
-def run() -> None:
+def run(only: list[str] | None = None) -> None:
     print("\n== self-calibration: the station's own lens from a hurried clip, with the session's evidence")
     print("   per scene: start/stop position RMS, x_e and y_e RMS against truth (mm); the runs' mean sigma_mm;")
     print("   how often |pose error| and |x_e error| are within 2 sigma (pose: with the lens's absolute mapping error)")
@@ -124,6 +124,8 @@ def run() -> None:
     print(header)
     totals: dict[str, list[float]] = {"refined": [], "off": []}
     for name, spec in scenes().items():
+        if only and name not in only:
+            continue
         folder = rendered(spec)
         cfg = load_config(folder / "station.toml")
         truth_cam = folder / "truth" / "camera_true.toml"
@@ -164,4 +166,4 @@ def run() -> None:
 
 
 if __name__ == "__main__":
-    run()
+    run(sys.argv[1:])

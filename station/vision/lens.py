@@ -18,10 +18,10 @@ from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from station.core.bundle import BoardView as FittedView
-from station.core.camera import Intrinsics
+from station.core.camera import Intrinsics, folds_within_image
 from station.errors import CalibrationError
 from station.vision.targets import CharucoSpec
 
@@ -225,6 +225,13 @@ def coverage(views: list[BoardView], width_px: int, height_px: int, cells: int =
     return float(grid.mean())
 
 
+def _intrinsics(k: ArrayLike, dist: ArrayLike, width_px: int, height_px: int) -> Intrinsics:
+    k = np.asarray(k, dtype=np.float64)
+    d = np.asarray(dist, dtype=np.float64).ravel()[:5]
+    return Intrinsics(width_px, height_px, float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
+                      (float(d[0]), float(d[1]), float(d[2]), float(d[3]), float(d[4])))
+
+
 def calibrate(views: list[BoardView], width_px: int, height_px: int, spec: CharucoSpec, *,
               candidates: int, min_views: int = 4, min_coverage: float = 0.3,
               outlier_factor: float = 3.0, max_focal_sd: float = 0.05, max_pp_sd: float = 0.05,
@@ -250,11 +257,23 @@ def calibrate(views: list[BoardView], width_px: int, height_px: int, spec: Charu
     obj_all = spec.corner_points_mm().astype(np.float32)
     dropped: list[str] = []
     current = list(views)
+    flags = 0
     while True:
         obj = [obj_all[v.ids] for v in current]
         img = [v.corners_px.astype(np.float32) for v in current]
         rms, k, dist, rvecs, tvecs, sd_intr, *_ = cv2.calibrateCameraExtended(
-            obj, img, (width_px, height_px), np.eye(3), np.zeros(5))
+            obj, img, (width_px, height_px), np.eye(3), np.zeros(5), flags=flags)
+        if not flags and folds_within_image(_intrinsics(k, dist, width_px, height_px)):
+            # Radial terms fitted where the board never went can turn the distortion back inside
+            # the image (k3 = -2.2 was seen on a dark clip): no pixel beyond the fold has a ray
+            # and the survey cannot start. Without the highest term the lens is wrong only far
+            # out, which the session's floor markers and rests then correct (they free it again).
+            flags = cv2.CALIB_FIX_K3
+            d = np.ravel(dist)
+            warnings.append(f"the fitted distortion (k1 {d[0]:+.3f}, k2 {d[1]:+.3f}, k3 {d[4]:+.3f}) turned "
+                            f"back inside the image, where the board never went: k3 held at 0 and "
+                            "left to the session's evidence")
+            continue
         per_view = []
         for o, i, r, t in zip(obj, img, rvecs, tvecs, strict=True):
             proj, _ = cv2.projectPoints(o, r, t, k, dist)
@@ -277,9 +296,7 @@ def calibrate(views: list[BoardView], width_px: int, height_px: int, spec: Charu
             f"{where}the {len(current)} views do not pin the lens down: standard deviation of the focal "
             f"length {focal_sd:.1%} (at most {max_focal_sd:.0%}), of the principal point {pp_sd_px:.1f} px. "
             "Show the board at more positions, nearer, and tilted in every direction.")
-    d = np.asarray(dist, dtype=np.float64).ravel()[:5]
-    intr = Intrinsics(width_px, height_px, float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]),
-                      (float(d[0]), float(d[1]), float(d[2]), float(d[3]), float(d[4])))
+    intr = _intrinsics(k, dist, width_px, height_px)
     results = tuple(ViewResult(v.source, int(v.ids.size), e) for v, e in zip(current, errs, strict=True))
     fitted = tuple(FittedView(o.astype(np.float64), i.astype(np.float64), np.ravel(r).astype(np.float64),
                               np.ravel(t).astype(np.float64))

@@ -98,3 +98,34 @@ def test_frames_of_one_held_pose_count_as_one_pose_and_unreached_regions_are_nam
     assert [len(h) for h in holds(views, 1.0)] == [8, 8, 8]
     missed = uncovered_regions(views, 1280, 720)
     assert "centre" not in missed and {"top left", "bottom right", "right"} <= set(missed)
+
+
+def test_a_fitted_distortion_that_folds_the_image_is_refitted_without_k3_and_said() -> None:
+    from station.core.camera import Intrinsics, folds_within_image
+    from station.vision.lens import BoardView, calibrate
+
+    # A real lens, eight noisy views near the centre: OpenCV's k3 then turns the distortion back
+    # inside the image (checked below, so the test cannot pass on a fit that happens not to).
+    spec = CharucoSpec(7, 5, 30.0, 22.0, "DICT_4X4_50")
+    k = np.array([[915.0, 0, 640.0], [0, 915.0, 360.0], [0, 0, 1]])
+    dist = np.array([-0.25, 0.08, 0.0006, -0.0004, -0.012])
+    obj = spec.corner_points_mm()
+    rng = np.random.default_rng(0)
+    views = []
+    for i in range(8):
+        rvec = np.array([rng.uniform(-0.25, 0.25), rng.uniform(-0.25, 0.25), rng.uniform(-0.2, 0.2)])
+        tvec = np.array([rng.uniform(-150, 30), rng.uniform(-100, 20), rng.uniform(700, 900)])
+        img, _ = cv2.projectPoints(obj, rvec, tvec, k, dist)
+        views.append(BoardView(f"v{i}", np.arange(obj.shape[0]),
+                               img.reshape(-1, 2) + rng.normal(0, 0.3, (obj.shape[0], 2))))
+    _, k0, d0, *_ = cv2.calibrateCamera([obj.astype(np.float32)] * 8,
+                                        [v.corners_px.astype(np.float32) for v in views], (1280, 720),
+                                        np.eye(3), np.zeros(5))
+    d0 = d0.ravel()
+    assert folds_within_image(Intrinsics(1280, 720, k0[0, 0], k0[1, 1], k0[0, 2], k0[1, 2],
+                                         tuple(float(x) for x in d0[:5])))
+    cal = calibrate(views, 1280, 720, spec, candidates=len(views), min_coverage=0.0)
+    assert not folds_within_image(cal.intrinsics)
+    assert cal.intrinsics.dist[4] == 0.0
+    assert any("turned back inside the image" in w and "k3 held at 0" in w for w in cal.warnings)
+    assert abs(cal.intrinsics.fx / 915.0 - 1) < 0.02
