@@ -27,7 +27,10 @@ from station.core.bundle import (
     Evidence,
     FloorMarkerSeen,
     RestSeen,
+    bootstrap,
     refine,
+    spread_of_displacement_mm,
+    spread_of_mapping_mm,
 )
 from station.core.camera import Camera, Intrinsics, folds_within_image
 from station.core.measure import RunResult
@@ -93,15 +96,29 @@ class SessionLens:
     # reports its own: the survey's figure was the start lens's, lens error and all.
     floor_rms_mm: float = math.nan
     floor_rms_px: float = math.nan
+    # The refit cameras of the bootstrap ([lens] bootstrap), when it was run: a check of the
+    # covariance by the data's own scatter. Where they spread more, their spread is stated.
+    replicas: tuple[Camera, ...] = ()
+    working_sigma_analytic_mm: float = math.nan
 
-    def run_sigma_mm(self, start: RestPose, stop: RestPose, height_mm: float) -> float:
-        """What a run's end point (relative to its start) inherits from the lens, 1 sigma, mm;
-        0 when the lens was not refined (nothing is known of it)."""
+    def run_sigma_parts_mm(self, start: RestPose, stop: RestPose, height_mm: float) -> tuple[float, float]:
+        """What a run's end point (relative to its start) inherits from the lens, 1 sigma, mm: by
+        the covariance, and by the bootstrap (nan without one); 0 when the lens was not refined
+        (nothing is known of it)."""
         if self.bundle is None:
-            return 0.0
+            return 0.0, math.nan
         ends = self.camera.project(np.array([[start.x_mm, start.y_mm, height_mm],
                                              [stop.x_mm, stop.y_mm, height_mm]]))
-        return float(self.bundle.displacement_sigma_mm(ends[:1], ends[1:], height_mm)[0])
+        analytic = float(self.bundle.displacement_sigma_mm(ends[:1], ends[1:], height_mm)[0])
+        if not self.replicas:
+            return analytic, math.nan
+        return analytic, float(spread_of_displacement_mm(self.replicas, self.camera, ends[:1], ends[1:],
+                                                         height_mm)[0])
+
+    def run_sigma_mm(self, start: RestPose, stop: RestPose, height_mm: float) -> float:
+        """The larger of :meth:`run_sigma_parts_mm`: the covariance unless the data scatter more."""
+        analytic, boot = self.run_sigma_parts_mm(start, stop, height_mm)
+        return analytic if math.isnan(boot) else max(analytic, boot)
 
     @property
     def focal_change(self) -> float:
@@ -115,6 +132,9 @@ class SessionLens:
                 "dist": list(k.dist), "focal_change": self.focal_change,
                 "principal_point_shift_px": [k.cx - k0.cx, k.cy - k0.cy],
                 "working_sigma_mm": self.working_sigma_mm if math.isfinite(self.working_sigma_mm) else None,
+                "working_sigma_analytic_mm": (self.working_sigma_analytic_mm
+                                              if math.isfinite(self.working_sigma_analytic_mm) else None),
+                "bootstrap_replicates": len(self.replicas),
                 "corners": self.corners,
                 "sigma_px": self.sigma_px,
                 "std": std}
@@ -202,14 +222,19 @@ def self_calibrate(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dic
                            note=f"the session's evidence moves fx by {change:+.1%}: not believed; "
                                 "check the camera file is this camera's")
     centres = np.array([r.pixels.mean(axis=0) for r in ev.rests])
-    working = float(np.max(result.mapping_sigma_mm(centres, cfg.robot_marker.height_mm)))
+    h = cfg.robot_marker.height_mm
+    analytic = result.mapping_sigma_mm(centres, h)
+    replicas = tuple(bootstrap(ev, result, replicates=cfg.lens.bootstrap)) if cfg.lens.bootstrap else ()
+    spread = spread_of_mapping_mm(replicas, result.camera, centres, h)
+    working = float(np.max(analytic if not replicas else np.maximum(analytic, spread)))
     cam, z = result.camera, cfg.floor.z_mm
     d_mm = np.concatenate([np.linalg.norm(cam.pixels_to_plane(f.pixels, z) - f.corners_mm[:, :2], axis=1)
                            for f in ev.floor])
     d_px = np.concatenate([np.linalg.norm(cam.project(f.corners_mm) - f.pixels, axis=1) for f in ev.floor])
     return SessionLens(cam, start, True, working, result.n, result.sigma_px, result,
                        floor_rms_mm=float(np.sqrt(np.mean(d_mm**2))),
-                       floor_rms_px=float(np.sqrt(np.mean(d_px**2))))
+                       floor_rms_px=float(np.sqrt(np.mean(d_px**2))), replicas=replicas,
+                       working_sigma_analytic_mm=float(np.max(analytic)))
 
 
 def remap(observations: Sequence[Observation], camera: Camera, cfg: StationConfig) -> list[Observation]:

@@ -181,6 +181,7 @@ def _straight(sr: SetRuns, warnings: list[str]) -> StraightCalibration:
         length_mm=sr.length_mm, d_left_mm=sr.d_left_mm, d_right_mm=sr.d_right_mm,
         separation_mm=sr.separation_mm, theta_left_rad=theta,
         sigma_mm=np.array([r["sigma_mm"] for r in sr.runs]),
+        common_sigma_mm=np.array([r.get("common_sigma_mm") or 0.0 for r in sr.runs]),
     )  # fmt: skip
 
 

@@ -68,7 +68,7 @@ def db_row(i: int, r: RunResult) -> RunRow:
         "x_s_mm": r.x_s_mm, "y_s_mm": r.y_s_mm, "x_e_mm": r.x_e_mm, "y_e_mm": r.y_e_mm,
         "radial_mm": r.radial_mm, "dtheta_rad": r.dtheta_rad,
         "chord_rad": None if math.isnan(r.chord_rad) else r.chord_rad,
-        "turned_rad": None, "sigma_mm": r.sigma_mm,
+        "turned_rad": None, "sigma_mm": r.sigma_mm, "common_sigma_mm": r.common_sigma_mm,
     }
     if r.odometry is not None:
         o = r.odometry

@@ -29,8 +29,8 @@ and what each source can and cannot pin down: docs/self_calibration.md.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse
@@ -442,17 +442,20 @@ def _levenberg_marquardt(fun: Callable[[Array], Array], x0: Array, jac: Callable
 
 
 def refine(evidence: Evidence, start: Camera, *, free: tuple[str, ...] = INTRINSIC_NAMES,
-           rounds: int = 3) -> BundleResult:
+           rounds: int = 3, sigma_px: Mapping[str, float] | None = None) -> BundleResult:
     """Refine the lens and the camera pose from ``evidence``, starting from ``start``.
 
     ``free``: the intrinsics to refine (default all nine). The fit is repeated ``rounds`` times,
     each time with every source weighted by the pixel noise its residuals showed in the round
-    before. Raises ValueError when the
+    before; ``sigma_px``: fixed weights instead (one round). Raises ValueError when the
     evidence cannot determine the free parameters (fewer equations than unknowns).
     """
     if evidence.rests and evidence.marker_size_mm <= 0:
         raise ValueError("rests need the robot marker's size")
     problem = _Problem(evidence, start, tuple(n for n in INTRINSIC_NAMES if n in free))
+    if sigma_px is not None:
+        problem.sigma |= dict(sigma_px)
+        rounds = 1
     sparsity = problem.sparsity()
     if sparsity.shape[0] < problem.n_params:
         raise ValueError(f"{sparsity.shape[0]} equations for {problem.n_params} unknowns")
@@ -465,6 +468,8 @@ def refine(evidence: Evidence, start: Camera, *, free: tuple[str, ...] = INTRINS
         sol = _levenberg_marquardt(problem.residuals, x,
                                    lambda v: _jacobian(problem.residuals, v, groups, rows_of, csc.shape))
         x = sol.x
+        if sigma_px is not None:
+            break
         raw, _ = problem.raw_rms(x)
         # Degrees of freedom are shared; the residual RMS is close enough to each source's noise.
         problem.sigma = {k: max(v, CORNER_FLOOR_PX) for k, v in raw.items()} | {
@@ -483,3 +488,85 @@ def refine(evidence: Evidence, start: Camera, *, free: tuple[str, ...] = INTRINS
     return BundleResult(problem.camera(x), names, cov_all[:n_cam, :n_cam], dict(problem.sigma), raw, counts,
                         offsets)
 
+
+
+def holds(views: Sequence[BoardView], *, distance_fraction: float = 0.02,
+          angle_rad: float = math.radians(2.0)) -> list[list[int]]:
+    """The board views grouped by pose: the frames of one held pose (a hand holds a board still
+    to about 2 % of its distance and 2 degrees) are one group. Their errors are shared (the same
+    corners at the same place, H.264 noise correlated from frame to frame), so a bootstrap must
+    draw them together."""
+    groups: list[list[int]] = []
+    anchors: list[tuple[Array, Array]] = []
+    for i, v in enumerate(views):
+        rot, t = rodrigues(np.ravel(v.rvec)), np.ravel(v.tvec_mm)
+        for members, (rot0, t0) in zip(groups, anchors, strict=True):
+            turn = math.acos(max(-1.0, min(1.0, (float(np.trace(rot0.T @ rot)) - 1.0) / 2.0)))
+            if np.linalg.norm(t - t0) <= distance_fraction * np.linalg.norm(t0) and turn <= angle_rad:
+                members.append(i)
+                break
+        else:
+            groups.append([i])
+            anchors.append((rot, t))
+    return groups
+
+
+def bootstrap(evidence: Evidence, fit: BundleResult, *, replicates: int = 30, seed: int = 0) -> list[Camera]:
+    """The refined camera again from ``replicates`` resamplings of the evidence: the board's held
+    poses and the rests drawn with replacement; the floor markers (the floor frame: a handful, not
+    a sample) stay, each surveyed place redrawn within the survey's stated uncertainty.
+
+    A check of the analytic covariance that needs no noise model for the views and rests: the
+    spread of the replicates' mapping is what the data's own scatter says, correlated noise and
+    all. Each replicate starts from the fit and keeps its weights (one round). A replicate that
+    fails to solve is skipped.
+    """
+    rng = np.random.default_rng(seed)
+    groups = holds(evidence.views)
+    free = tuple(n for n in fit.parameters if n in INTRINSIC_NAMES)
+    cameras: list[Camera] = []
+    for _ in range(replicates):
+        picked = [g for i in rng.integers(0, len(groups), len(groups)) for g in groups[i]] if groups else []
+        rests = [evidence.rests[i] for i in rng.integers(0, len(evidence.rests), len(evidence.rests))]
+        ev = replace(evidence, views=tuple(evidence.views[i] for i in picked), rests=tuple(rests),
+                     floor=tuple(_redrawn(f, evidence.floor_sigma_mm, rng) for f in evidence.floor))
+        try:
+            cameras.append(refine(ev, fit.camera, free=free, sigma_px=fit.sigma_px).camera)
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+    return cameras
+
+
+def _redrawn(marker: FloorMarkerSeen, sigma_mm: float, rng: np.random.Generator) -> FloorMarkerSeen:
+    """The marker's surveyed corners moved as the fit's prior allows: (dx, dy) and a yaw of the
+    same size at its corners."""
+    xy = marker.corners_mm[:, :2]
+    centre = xy.mean(axis=0)
+    half = float(np.linalg.norm(xy[0] - xy[2])) / 2.8284271
+    yaw = rng.normal(0.0, sigma_mm / max(half, 1e-9))
+    c, s = math.cos(yaw), math.sin(yaw)
+    moved = centre + rng.normal(0.0, sigma_mm, 2) + (xy - centre) @ np.array([[c, s], [-s, c]])
+    return replace(marker, corners_mm=np.column_stack([moved, marker.corners_mm[:, 2]]))
+
+
+def _spread(cameras: Sequence[Camera], reference: Camera, of: Callable[[Camera], Array]) -> Array:
+    """RMS over ``cameras`` of how far each moves the points ``of`` computes (N, 2) from the
+    reference's; nan without cameras."""
+    ref = of(reference)
+    if not cameras:
+        return np.full(ref.shape[0], np.nan)
+    return np.asarray(np.sqrt(np.mean([np.sum((of(c) - ref) ** 2, axis=1) for c in cameras], axis=0)))
+
+
+def spread_of_displacement_mm(cameras: Sequence[Camera], reference: Camera, from_px: Array, to_px: Array,
+                              z_mm: float) -> Array:
+    """How far the bootstrap's cameras move the displacement between two mapped pixels (N, 2
+    each), RMS: the counterpart of :meth:`BundleResult.displacement_sigma_mm`."""
+    return _spread(cameras, reference,
+                   lambda c: np.asarray(c.pixels_to_plane(to_px, z_mm) - c.pixels_to_plane(from_px, z_mm)))
+
+
+def spread_of_mapping_mm(cameras: Sequence[Camera], reference: Camera, pixels: Array, z_mm: float) -> Array:
+    """How far the bootstrap's cameras map each pixel (N, 2) from where ``reference`` does, RMS:
+    the counterpart of :meth:`BundleResult.mapping_sigma_mm`."""
+    return _spread(cameras, reference, lambda c: np.asarray(c.pixels_to_plane(pixels, z_mm)))

@@ -154,15 +154,17 @@ def multipliers(f_lat: float, f_lon: float) -> tuple[float, float]:
 def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_rad: Array, *,
                        length_mm: float, d_left_mm: float, d_right_mm: float, separation_mm: float,
                        theta_left_rad: Array | None = None, sigma_mm: Array | None = None,
+                       common_sigma_mm: Array | None = None,
                        lambda_source: LambdaSource | None = None, bootstrap: int = 2000,
                        seed: int = 0) -> StraightCalibration:
     """The seed paper's calibration from N >= 2 straight runs (arrays of length N).
 
     ``theta_left_rad``: the left wheel's rotation in each run (encoder log); by default the
-    commanded L / (D_L / 2). ``sigma_mm``: each run's standard uncertainty of its stop point.
-    The bootstrap resamples the runs (run-to-run scatter) and, in each replicate, moves every
-    stop point by its own uncertainty: the survey's share of it is common to all runs, so
-    resampling alone would not see it.
+    commanded L / (D_L / 2). ``sigma_mm``: each run's standard uncertainty of its stop point;
+    ``common_sigma_mm``: the part of it the runs share (the survey's, the lens's). The bootstrap
+    resamples the runs (run-to-run scatter) and, in each replicate, moves every stop point by its
+    own uncertainty: the shared part by one draw for all runs (averaging over runs does not
+    shrink it, and resampling alone would not see it), the rest run by run.
     """
     x_e, y_e = np.asarray(x_e_mm, float), np.asarray(y_e_mm, float)
     n = x_e.size
@@ -175,6 +177,8 @@ def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_ra
                                else LambdaSource.HEADING)
     lam = lam_c if source is LambdaSource.CHORD else lam_h
     sigma = np.zeros(n) if sigma_mm is None else np.asarray(sigma_mm, float)
+    common = np.zeros(n) if common_sigma_mm is None else np.minimum(np.asarray(common_sigma_mm, float), sigma)
+    own = np.sqrt(sigma**2 - common**2)
     zero = np.zeros(n)
 
     def factors(idx: NDArray[np.int64], ex: Array = zero,
@@ -193,7 +197,9 @@ def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_ra
     replicates = []
     for _ in range(bootstrap):
         idx = rng.integers(0, n, n)
-        replicates.append(factors(idx, rng.normal(0.0, sigma[idx]), rng.normal(0.0, sigma[idx])))
+        shared = rng.normal(0.0, 1.0, 2)
+        replicates.append(factors(idx, shared[0] * common[idx] + rng.normal(0.0, own[idx]),
+                                  shared[1] * common[idx] + rng.normal(0.0, own[idx])))
     boot = np.array(replicates)
 
     def est(i: int) -> Estimate:

@@ -48,6 +48,9 @@ class RunResult:
     y_e_mm: float             # straight: y_s; square: return error to the left of the first leg
     sigma_mm: float           # standard uncertainty of the stop point relative to the start
     odometry: OdometryRun | None = None   # the robot's own account, from its encoder log
+    # The part of sigma_mm that every run of the video shares (the survey's and the lens's): it
+    # does not average away over runs, and a calibration must draw it once for all of them.
+    common_sigma_mm: float = 0.0
 
     @property
     def radial_mm(self) -> float:
@@ -64,7 +67,8 @@ def in_run_frame(start: RestPose, stop: RestPose) -> tuple[float, float]:
 def measure_run(kind: RunKind, start: RestPose, stop: RestPose, t_start_s: float, t_stop_s: float, *,
                 length_mm: float, survey_sigma_mm: float = 0.0,
                 odometry: OdometryRun | None = None) -> RunResult:
-    """Errors of one run; ``survey_sigma_mm`` is the survey's residual, common to both ends."""
+    """Errors of one run; ``survey_sigma_mm``: what the run shares with the video's other runs
+    (the survey's residual, the lens's error), common to both ends."""
     x_s, y_s = in_run_frame(start, stop)
     dtheta = float(wrap_angle(stop.heading_rad - start.heading_rad))
     chord = 2.0 * math.atan2(y_s, x_s) if kind is RunKind.STRAIGHT else float("nan")
@@ -76,4 +80,4 @@ def measure_run(kind: RunKind, start: RestPose, stop: RestPose, t_start_s: float
         x_e, y_e = x_s, y_s
     sigma = math.sqrt(start.sigma_mm**2 + stop.sigma_mm**2 + survey_sigma_mm**2)
     return RunResult(kind, t_start_s, t_stop_s, start, stop, x_s, y_s, dtheta, chord, x_e, y_e, sigma,
-                     odometry)
+                     odometry, survey_sigma_mm)

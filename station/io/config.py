@@ -13,7 +13,8 @@ Every result the station produces carries a snapshot of the config that produced
     [protocol]      kind = "straight" | "square_cw" | "square_ccw", length_mm
     [detector]      corner_refinement = "contour" | "subpix" | "apriltag" | "none"
     [lens]          refine = "session" | "off" (refine the lens with the session's own evidence),
-                    max_sigma_mm (refuse a video whose mapping uncertainty is above it)
+                    max_sigma_mm (refuse a video whose mapping uncertainty is above it),
+                    bootstrap (resampled refits that check the stated uncertainty: 0 or >= 10)
     [analysis]      window_s, rest_speed_mm_s, min_rest_s, max_gap_s, lift_mm, ... (station.core.segment)
     [encoders]      optional: the robot's wheel log beside each video, <video stem><suffix>;
                     suffix, unit = "rad" | "deg" | "ticks", ticks_per_rev, time_offset_s, max_gap_s
@@ -114,6 +115,8 @@ class LensConfig:
     refine: LensRefinement = LensRefinement.SESSION
     max_sigma_mm: float = 1.0     # refuse a video whose expected mapping error over its
                                   # working area (1 sigma, marker plane) is above this
+    bootstrap: int = 0            # resampled refits that check the covariance (0: analytic only;
+                                  # 30 is a fair check, about a second each)
 
 
 @dataclass(frozen=True)
@@ -192,6 +195,9 @@ def _check(cfg: StationConfig, path: Path) -> None:
         raise ConfigError(path, "[floor.position_sigma_mm] must be positive (how well the tape measured)")
     if cfg.lens.max_sigma_mm <= 0:
         raise ConfigError(path, "[lens.max_sigma_mm] must be positive")
+    if cfg.lens.bootstrap != 0 and not 10 <= cfg.lens.bootstrap <= 1000:
+        raise ConfigError(path, f"[lens.bootstrap] = {cfg.lens.bootstrap}: 0 (none) or 10 to 1000 resampled "
+                                "refits (fewer say nothing of a spread)")
     if cfg.protocol.length_mm <= 0:
         raise ConfigError(path, "[protocol.length_mm] must be positive")
     enc = cfg.encoders

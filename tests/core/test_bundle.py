@@ -13,7 +13,16 @@ import cv2
 import numpy as np
 import pytest
 
-from station.core.bundle import BoardView, Evidence, FloorMarkerSeen, RestSeen, refine
+from station.core.bundle import (
+    BoardView,
+    Evidence,
+    FloorMarkerSeen,
+    RestSeen,
+    bootstrap,
+    holds,
+    refine,
+    spread_of_displacement_mm,
+)
 from station.core.camera import Camera, Intrinsics, Pose, plane_mapping_error
 from station.core.marker import marker_corners_xy
 
@@ -134,3 +143,33 @@ def test_without_board_views_the_lens_prior_carries_what_the_session_cannot() ->
     err = plane_mapping_error(result.camera, TRUE, HEIGHT, margin=0.1)
     assert np.sqrt(np.mean(err**2)) < 0.3
     assert result.std("cx") < 2.0   # the prior bounds what the session leaves loose
+
+
+def test_the_bootstrap_agrees_with_the_covariance_when_the_noise_is_what_the_model_says() -> None:
+    # Independent corner noise, as the analytic covariance assumes: the spread of the resampled
+    # fits must then tell the same story (it is the check of the model on real video, where the
+    # noise is not independent).
+    rng = np.random.default_rng(21)
+    ev, start = _evidence(rng, _lazy_lens(), noise_px=0.3)
+    fit = refine(ev, start)
+    ends = fit.camera.project(np.array([[x, y, HEIGHT] for x, y in ((-900, -200), (100, 200), (-400, 0))]))
+    stops = fit.camera.project(np.array([[x, y, HEIGHT] for x, y in ((100, -200), (1100, 200), (600, 0))]))
+    analytic = fit.displacement_sigma_mm(ends, stops, HEIGHT)
+    cameras = bootstrap(ev, fit, replicates=25, seed=1)
+    assert len(cameras) == 25
+    spread = spread_of_displacement_mm(cameras, fit.camera, ends, stops, HEIGHT)
+    assert np.all(spread > 0)
+    ratio = spread / analytic
+    assert np.all((ratio > 0.5) & (ratio < 2.0)), (analytic, spread)
+
+
+def test_frames_of_one_held_board_pose_are_one_hold() -> None:
+    grid = np.array([[i * 30.0, j * 30.0, 0.0] for j in range(3) for i in range(4)])
+    rng = np.random.default_rng(0)
+    views = []
+    for place in (np.array([0.0, 0.0, 800.0]), np.array([150.0, 0.0, 800.0]), np.array([0.0, 0.0, 800.0])):
+        for _ in range(3):   # a hand's tremor: a millimetre and a fraction of a degree
+            tremor = rng.normal(0, 0.005, 3), place + rng.normal(0, 1.0, 3)
+            views.append(BoardView(grid, np.zeros((12, 2)), *tremor))
+    views.append(BoardView(grid, np.zeros((12, 2)), np.array([0.2, 0.0, 0.0]), np.array([0.0, 0.0, 800.0])))
+    assert holds(views) == [[0, 1, 2, 6, 7, 8], [3, 4, 5], [9]]

@@ -123,3 +123,17 @@ def test_the_intervals_carry_each_runs_own_uncertainty() -> None:
     # 2 mm on each of 5 runs: about 2 / sqrt(5) mm on the mean x_e, i.e. 6e-4 of F_lon over 1.5 m.
     assert honest.f_lon.std_error == pytest.approx(2.0 / math.sqrt(5) / 1500.0, rel=0.2)
     assert honest.f_lon.value == tight.f_lon.value
+
+
+def test_an_uncertainty_the_runs_share_does_not_average_away() -> None:
+    # The lens's and the survey's error moves every run of a video alike: five runs know the
+    # mean x_e no better than one does.
+    x_e, y_e, dth, chord, _ = _straight_set(WheelGeometry(99.3, 100.5, 300.0))
+    x_e, y_e = np.full(5, x_e.mean()), np.full(5, y_e.mean())
+    kwargs = {"length_mm": 1500.0, "d_left_mm": 100.0, "d_right_mm": 100.0, "separation_mm": 300.0}
+    sigma = np.full(5, 2.0)
+    shared = calibrate_straight(x_e, y_e, dth, chord, sigma_mm=sigma, common_sigma_mm=sigma, **kwargs)
+    assert shared.f_lon.std_error == pytest.approx(2.0 / 1500.0, rel=0.15)
+    half = calibrate_straight(x_e, y_e, dth, chord, sigma_mm=sigma, common_sigma_mm=sigma / math.sqrt(2),
+                              **kwargs)
+    assert half.f_lon.std_error == pytest.approx(math.sqrt(0.5 + 0.5 / 5) * 2.0 / 1500.0, rel=0.15)

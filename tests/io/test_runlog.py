@@ -26,6 +26,7 @@ def test_a_schema_1_log_is_migrated_and_keeps_its_runs(tmp_path: Path) -> None:
         runs, configs = log.set_runs("before")
         assert [r["x_e_mm"] for r in runs] == [10.0]
         assert runs[0]["theta_left_rad"] is None and runs[0]["odo_x_s_mm"] is None
+        assert runs[0]["common_sigma_mm"] is None   # not kept then: the calibration draws sigma per run
         assert configs[0]["robot"]["wheel_separation_mm"] == 300.0
         log.store_result("calibrations", {"set_name": "before", "method": "seed"}, {"f_lat": 1.01})
         assert log.results("calibrations", set_name="before")[0]["result"] == {"f_lat": 1.01}
