@@ -126,6 +126,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     import pandas as pd
 
     from station.app.analyze import analyze_plan
+    from station.app.lensmap import video_lens_map
     from station.app.rows import flat_run, rejected_rows, run_rows
     from station.app.session import plan_folder
     from station.cli.text import runs_lines, session_lens_lines
@@ -140,6 +141,11 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     if args.tum:
         for a in result.analyses:
             write_tum(a.observations, args.tum / f"{a.path.stem}.tum", source=str(a.path))
+    configs = {v.video: plan.config_of(v) for v in plan.videos}
+    maps = {a.path: video_lens_map(a.lens, configs[a.path], [e for r in a.runs for e in (r.start, r.stop)])
+            for a in result.analyses if a.path in configs}
+    written = {path: m.write(args.lens_map / f"{path.stem}.lens_map.png", title=path.name)
+               for path, m in maps.items() if m is not None and args.lens_map}
     if args.csv:
         pd.DataFrame([flat_run(r) for r in runs]).to_csv(args.csv, index=False)
     lenses = [{"video": str(a.path), **a.lens.as_json()} for a in result.analyses if a.lens is not None]
@@ -150,6 +156,11 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         _print(runs_lines(runs, rejected, result.frames, result.frames_with_marker, db_path))
         for a in result.analyses:
             _print(session_lens_lines(a.lens, a.path.name))
+            m = maps.get(a.path)
+            if m is not None:
+                print(f"    {m.advice}")
+                print(f"    map: {written[a.path]}" if a.path in written else
+                      "    (--lens-map DIR draws the expected error over the image)")
     for p in result.problems:
         print(f"WARNING: {p}", file=sys.stderr)
     return 0 if result.frames else EXIT_BAD_INPUT

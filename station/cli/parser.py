@@ -63,6 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     s.add_argument("--csv", type=Path, help="write the runs table as CSV")
     s.add_argument("--tum", type=Path, help="write each video's track in the TUM format into this folder")
+    s.add_argument("--lens-map", type=Path, metavar="DIR",
+                   help="draw each video's expected mapping error over the image (PNG) into this folder")
     s.set_defaults(func=commands.cmd_analyze)
 
     s = sub.add_parser("calibrate", help="odometry factors of a set: the seed paper's (straight runs) or "

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from station.app.analyze import analyze_video
+from station.app.lensmap import video_lens_map
 from station.app.selfcal import LensSource, lens_warning, rests_of
 from station.app.store import SessionWriter
 from station.core.camera import plane_mapping_error
@@ -32,9 +33,15 @@ def test_the_clip_lens_is_refined_and_its_uncertainty_enters_every_run(
     cal, camera_file = scene_lens
     assert len(load_views(camera_file)) == len(cal.views)   # kept beside camera.toml
     cfg = load_config(scene.out_dir / "station.toml")
+    cfg = dataclasses.replace(cfg, lens=dataclasses.replace(cfg.lens, bootstrap=10))
     k, _ = load_camera(camera_file)
     a = analyze_video(scene.video, cfg, k, set_name="t", lens_source=LensSource.read(camera_file))
     assert a.lens is not None and a.lens.refined, a.lens
+    # The bootstrap's refits: the stated figure is the larger of theirs and the covariance's.
+    assert len(a.lens.replicas) >= 8
+    parts = [a.lens.run_sigma_parts_mm(r.start, r.stop, cfg.robot_marker.height_mm) for r in a.runs]
+    assert all(0 < boot < 5 * analytic for analytic, boot in parts), parts
+    assert a.lens.working_sigma_mm >= a.lens.working_sigma_analytic_mm
     assert a.lens.corners["rest"] == 4 * len(rests_of(a.motions)) and a.lens.corners["floor"] >= 8
     assert 0.0 < a.lens.working_sigma_mm < cfg.lens.max_sigma_mm
     h = cfg.robot_marker.height_mm
@@ -53,6 +60,14 @@ def test_the_clip_lens_is_refined_and_its_uncertainty_enters_every_run(
         stored = log.lens_of("v")
     assert stored is not None and stored["refined"]
     assert stored["fx"] == pytest.approx(a.lens.camera.intrinsics.fx)
+    assert stored["bootstrap_replicates"] == len(a.lens.replicas)
+    # The map of what a run inherits: nothing at its reference point, more away from it, finite
+    # over the working area; the advice names parts of the image or says none are needed.
+    m = video_lens_map(a.lens, cfg, [e for r in a.runs for e in (r.start, r.stop)])
+    assert m is not None
+    work = m.map.sigma_mm[m.map.working_area]
+    assert np.all(np.isfinite(work)) and work.max() > 3 * work.min() >= 0.0
+    assert m.advice.startswith(("board views would help most at the image's", "the lens is known to"))
 
 
 def test_a_lens_of_unknown_quality_is_taken_as_it_is(scene: RenderedScene) -> None:
@@ -112,3 +127,18 @@ def test_a_live_session_ends_measured_with_the_refined_lens(
     assert len(final.runs) == len(offline.runs) == 2
     for a, b in zip(final.runs, offline.runs, strict=True):
         assert a.x_e_mm == pytest.approx(b.x_e_mm, abs=0.05) and a.y_e_mm == pytest.approx(b.y_e_mm, abs=0.05)
+
+
+def test_analyze_draws_the_lens_map_and_says_where_board_views_would_help(
+        scene: RenderedScene, scene_lens: tuple[LensCalibration, Path], tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from station.cli import main
+
+    _, camera_file = scene_lens
+    maps = tmp_path / "maps"
+    assert main(["analyze", str(scene.video), "--camera", str(camera_file), "--db", str(tmp_path / "l.db"),
+                 "--lens-map", str(maps)]) == 0
+    out = capsys.readouterr().out
+    assert f"map: {maps / (scene.video.stem + '.lens_map.png')}" in out
+    assert "board views would help most" in out or "no more board views needed" in out
+    assert (maps / f"{scene.video.stem}.lens_map.png").read_bytes()[:4] == b"\x89PNG"
