@@ -17,17 +17,21 @@ import dataclasses
 import json
 import math
 import sys
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
+from helpers import truth_calibration
+
 from station.app.analyze import analyze_video
 from station.app.lens import calibrate_camera
 from station.app.selfcal import LensSource
+from station.core.calibrator import calibrate_straight
 from station.core.measure import RunKind, in_run_frame
 from station.core.segment import RestPose
 from station.errors import StationError
@@ -68,7 +72,41 @@ def scenes() -> dict[str, SceneSpec]:
                             robot=replace(RobotSpec(), height_mm=70.0)),
         "lazy-h350": replace(base, name="lazy-h350", calibration_clip=replace(lazy, seed=10),
                              robot=replace(RobotSpec(), height_mm=350.0)),
+        # Five runs each from here: the coverage of the stated uncertainty is counted over runs.
+        "lazy-1080p": replace(five(base, 11), name="lazy-1080p", camera=full_hd(k),
+                              calibration_clip=replace(lazy, seed=11)),
+        "far-1080p-h150": replace(five(base, 12), name="far-1080p-h150", camera=full_hd(k),
+                                  calibration_clip=replace(lazy, poses=8, region=0.5, distance_min_mm=1500.0,
+                                                           distance_max_mm=2000.0, seed=12),
+                                  robot=replace(RobotSpec(), height_mm=150.0)),
+        "dark-1080p-k1-0.30": replace(five(base, 13), name="dark-1080p-k1-0.30",
+                                      camera=full_hd(replace(k, dist=(-0.30, 0.10, 0.0004, 0.0005, -0.015))),
+                                      calibration_clip=replace(lazy, seed=13),
+                                      imaging=replace(base.imaging, noise_sigma=4.0, shot_noise=0.1,
+                                                      vignetting=0.5, crf=30, clip_crf=30, seed=13)),
+        "lazy-h150-k1-0.20": replace(five(base, 14), name="lazy-h150-k1-0.20",
+                                     camera=replace(k, dist=(-0.20, 0.05, -0.0003, 0.0004, 0.0)),
+                                     calibration_clip=replace(lazy, poses=5, seed=14),
+                                     robot=replace(RobotSpec(), height_mm=150.0)),
+        "lazy-h300-low": replace(five(base, 15), name="lazy-h300-low",
+                                 camera=replace(k, position_mm=(700.0, -40.0, 2300.0),
+                                                dist=(-0.30, 0.09, 0.0005, -0.0002, -0.01)),
+                                 calibration_clip=replace(lazy, seed=15), robot=replace(RobotSpec(), height_mm=300.0)),
+        "lazy-1080p-h90": replace(five(base, 16), name="lazy-1080p-h90",
+                                  camera=full_hd(replace(k, dist=(-0.15, 0.03, 0.0002, 0.0003, 0.0))),
+                                  calibration_clip=replace(lazy, poses=4, seed=16),
+                                  robot=replace(RobotSpec(), height_mm=90.0)),
     }
+
+
+def five(base: SceneSpec, seed: int) -> SceneSpec:
+    """Five runs, their own starts and noise."""
+    return replace(base, protocol=replace(base.protocol, runs=5, seed=seed), imaging=replace(base.imaging, seed=seed))
+
+
+def full_hd(k: CameraSpec) -> CameraSpec:
+    """The same lens on a 1920 x 1080 sensor (the field of view kept)."""
+    return replace(k, width_px=1920, height_px=1080, fx=k.fx * 1.5, fy=k.fy * 1.5, cx=k.cx * 1.5, cy=k.cy * 1.5)
 
 
 def rendered(spec: SceneSpec) -> Path:
@@ -80,89 +118,181 @@ def rendered(spec: SceneSpec) -> Path:
     return out
 
 
-def _truth_runs(folder: Path) -> list[dict[str, dict[str, float]]]:
-    runs: list[dict[str, dict[str, float]]] = json.loads((folder / "truth" / "truth.json").read_text())["runs"]
+def _truth_runs(folder: Path) -> list[dict[str, Any]]:
+    runs: list[dict[str, Any]] = json.loads((folder / "truth" / "truth.json").read_text())["runs"]
     return runs
 
 
-def _score(folder: Path, analysis: object) -> dict[str, float]:
-    runs = analysis.runs  # type: ignore[attr-defined]
-    truth = _truth_runs(folder)
+@dataclass
+class Score:
+    """One analysis against truth: per run and per pose errors, their stated sigmas, the factors."""
+
+    pose_err: list[float] = field(default_factory=list)
+    pose_sigma: list[float] = field(default_factory=list)
+    x_err: list[float] = field(default_factory=list)
+    x_sigma: list[float] = field(default_factory=list)
+    y_err: list[float] = field(default_factory=list)
+    y_sigma: list[float] = field(default_factory=list)
+    factors: dict[str, tuple[float, bool]] = field(default_factory=dict)   # difference, interval covers
+
+    def rms(self, v: list[float]) -> float:
+        return float(np.sqrt(np.mean(np.square(v)))) if v else math.nan
+
+    def within(self, err: list[float], sigma: list[float]) -> list[bool]:
+        return [abs(e) <= 2 * s for e, s in zip(err, sigma, strict=True)]
+
+    def extend(self, other: Score) -> None:
+        for f in ("pose_err", "pose_sigma", "x_err", "x_sigma", "y_err", "y_sigma"):
+            getattr(self, f).extend(getattr(other, f))
+
+
+def _score(folder: Path, analysis: Any, analytic_only: bool = False) -> Score | None:
+    """None when the runs found are not the runs rendered. ``analytic_only``: the sigmas the
+    covariance alone states (the analysis ran a bootstrap; its figure is taken out again)."""
+    runs, truth = analysis.runs, _truth_runs(folder)
     if len(runs) != len(truth):
-        return {"found": float(len(runs))}
-    pos, xe, ye, inside, inside_run = [], [], [], [], []
-    length = load_config(folder / "station.toml").protocol.length_mm
-    lens = analysis.lens  # type: ignore[attr-defined]
-    # A pose's own uncertainty: its rest's scatter, the survey's residual, the lens's mapping
-    # error where the robot rested (absolute: the floor frame's uncertainty does not cancel).
-    lens_abs = lens.working_sigma_mm if lens is not None and lens.refined else 0.0
-    survey_rms = analysis.survey.rms_mm  # type: ignore[attr-defined]
+        return None
+    cfg = load_config(folder / "station.toml")
+    length, h = cfg.protocol.length_mm, cfg.robot_marker.height_mm
+    lens = analysis.lens
+    # A pose's own uncertainty: its rest's (scatter and shared corner error), the survey's residual,
+    # the lens's mapping error where the robot rested (absolute: the floor frame's does not cancel).
+    lens_abs = 0.0
+    if lens is not None and lens.refined:
+        lens_abs = lens.working_sigma_analytic_mm if analytic_only else lens.working_sigma_mm
+    survey_rms = analysis.survey.rms_mm
+    sc = Score()
     for r, t in zip(runs, truth, strict=True):
         for end in ("start", "stop"):
             got, want = getattr(r, end), t[end]
-            e = math.hypot(got.x_mm - want["x_mm"], got.y_mm - want["y_mm"])
-            pos.append(e)
-            inside.append(e <= 2 * math.sqrt(got.sigma_mm**2 + survey_rms**2 + lens_abs**2))
+            sc.pose_err.append(math.hypot(got.x_mm - want["x_mm"], got.y_mm - want["y_mm"]))
+            sc.pose_sigma.append(math.sqrt(got.sigma_mm**2 + survey_rms**2 + lens_abs**2))
         s, p = (RestPose(t[e]["x_mm"], t[e]["y_mm"], t[e]["heading_rad"], 0, 0, 1, 0, 0) for e in ("start", "stop"))
         x_s, y_s = in_run_frame(s, p)
         assert r.kind is RunKind.STRAIGHT
-        xe.append(r.x_e_mm - (length - x_s))
-        ye.append(r.y_e_mm - y_s)
-        inside_run.append(abs(xe[-1]) <= 2 * r.sigma_mm)
-    rms = lambda v: float(np.sqrt(np.mean(np.square(v))))  # noqa: E731
-    return {"found": float(len(runs)), "pose": rms(pos), "x_e": rms(xe), "y_e": rms(ye),
-            "within_2sigma": float(np.mean(inside)), "x_e_within_2sigma": float(np.mean(inside_run)),
-            "sigma": float(np.mean([r.sigma_mm for r in runs]))}
+        sigma_x, sigma_y = r.sigma_mm, r.lateral_sigma_mm
+        if analytic_only and lens is not None and lens.replicas:
+            analytic, boot = lens.run_sigma_parts_mm(r.start, r.stop, h)
+            used = max(analytic, boot)
+            sigma_x, sigma_y = (math.sqrt(max(v**2 - used**2 + analytic**2, 0.0)) for v in (sigma_x, sigma_y))
+        sc.x_err.append(r.x_e_mm - (length - x_s))
+        sc.y_err.append(r.y_e_mm - y_s)
+        sc.x_sigma.append(sigma_x)
+        sc.y_sigma.append(sigma_y)
+    sc.factors = _factors(folder, analysis, cfg, sc if analytic_only else None)
+    return sc
 
 
-def run(only: list[str] | None = None) -> None:
+def _factors(folder: Path, analysis: Any, cfg: Any, analytic: Score | None) -> dict[str, tuple[float, bool]]:
+    """The seed factors from the measured runs against those from the true poses, with the same
+    wheel rotations and the same lambda: what the measurement alone moved, and whether the
+    station's 95 % interval holds the truth."""
+    truth = truth_calibration(folder)
+    runs = analysis.runs
+    theta = np.array([t["wheel_left_rad"] for t in _truth_runs(folder)])
+    sigma = np.array(analytic.x_sigma if analytic else [r.sigma_mm for r in runs])
+    lateral = np.array(analytic.y_sigma if analytic else [r.lateral_sigma_mm for r in runs])
+    common = np.minimum([r.common_sigma_mm for r in runs], sigma)
+    if analytic:   # the lens's share as the covariance states it
+        h = cfg.robot_marker.height_mm
+        common = np.array([math.hypot(analysis.survey.rms_mm, analysis.lens.run_sigma_parts_mm(r.start, r.stop, h)[0])
+                           for r in runs])
+    r0 = cfg.robot
+    got = calibrate_straight(np.array([r.x_e_mm for r in runs]), np.array([r.y_e_mm for r in runs]),
+                             np.array([r.dtheta_rad for r in runs]), np.array([r.chord_rad for r in runs]),
+                             length_mm=cfg.protocol.length_mm, d_left_mm=r0.wheel_diameter_left_mm,
+                             d_right_mm=r0.wheel_diameter_right_mm, separation_mm=r0.wheel_separation_mm,
+                             theta_left_rad=theta, sigma_mm=sigma, common_sigma_mm=common,
+                             lateral_sigma_mm=lateral, lambda_source=truth.lambda_used)
+    out = {}
+    for name in ("f_lat", "f_lon"):
+        est, want = getattr(got, name), getattr(truth, name).value
+        out[name] = (est.value - want, est.ci95[0] <= want <= est.ci95[1])
+    return out
+
+
+LENSES = ("true lens", "clip lens", "clip + session")
+
+
+def run(only: list[str] | None = None, *, bootstrap: int = 30) -> None:
     print("\n== self-calibration: the station's own lens from a hurried clip, with the session's evidence")
-    print("   per scene: start/stop position RMS, x_e and y_e RMS against truth (mm); the runs' mean sigma_mm;")
-    print("   how often |pose error| and |x_e error| are within 2 sigma (pose: with the lens's absolute mapping error)")
-    header = (f"  {'scene':14s} {'lens':16s} {'pose':>6s} {'x_e':>6s} {'y_e':>6s} {'sigma':>6s} {'pose<=2s':>8s} "
-              f"{'x_e<=2s':>7s}  note")
-    print(header)
-    totals: dict[str, list[float]] = {"refined": [], "off": []}
-    for name, spec in scenes().items():
-        if only and name not in only:
-            continue
+    print("   per scene: start/stop position, run-frame x_e and y_e against truth, RMS mm; mean stated sigma of")
+    print("   x_e and y_e; how often |error| <= 2 sigma (pose, x_e, y_e); F_lat, F_lon minus the true poses'")
+    print(f"   (1e-4), * where the 95 % interval misses. clip + session: [lens] bootstrap = {bootstrap}")
+    print(f"  {'scene':20s} {'lens':15s} {'pose':>5s} {'x_e':>5s} {'y_e':>5s} {'sd_x':>5s} {'sd_y':>5s} "
+          f"{'2s:pose':>7s} {'x_e':>4s} {'y_e':>4s} {'dF_lat':>7s} {'dF_lon':>7s}  note")
+    pooled = {"analytic": Score(), "stated": Score()}
+    factor_cover: dict[str, list[tuple[float, bool]]] = {"analytic": [], "stated": []}
+    worst: dict[str, float] = {"pose": 0.0, "x_e": 0.0, "y_e": 0.0, "f": 0.0}
+    measured = 0
+    names = [n for n in scenes() if not only or n in only]
+    for name in names:
+        spec = scenes()[name]
         folder = rendered(spec)
         cfg = load_config(folder / "station.toml")
-        truth_cam = folder / "truth" / "camera_true.toml"
+        # Measured even above the refusal limit, so the bench shows what it would have been.
+        limit = cfg.lens.max_sigma_mm
+        cfg = dataclasses.replace(cfg, lens=dataclasses.replace(cfg.lens, max_sigma_mm=1e9))
         cam = CACHE / f"{name}.camera.toml"
         try:
             if not cam.exists():
                 calibrate_camera(folder / "calibration" / "charuco.mp4",
                                  load_board(folder / "calibration" / "board.toml"), cam)
         except StationError as err:
-            print(f"  {name:14s} clip refused: {err}")
+            print(f"  {name:20s} clip refused: {err}")
             continue
-        rows = [("true lens", truth_cam, cfg, LensSource())]
+        rows = [("true lens", folder / "truth" / "camera_true.toml", cfg, LensSource())]
         off = dataclasses.replace(cfg, lens=LensConfig(refine=LensRefinement.OFF))
-        rows += [("clip lens", cam, off, LensSource.read(cam)), ("clip + session", cam, cfg, LensSource.read(cam))]
+        boot = dataclasses.replace(cfg, lens=dataclasses.replace(cfg.lens, bootstrap=bootstrap))
+        rows += [("clip lens", cam, off, LensSource.read(cam)), ("clip + session", cam, boot, LensSource.read(cam))]
         for label, camera_file, c, source in rows:
             k, _ = load_camera(camera_file)
             try:
                 a = analyze_video(folder / "session.mp4", c, k, set_name=name, lens_source=source)
             except StationError as err:
-                print(f"  {name:14s} {label:16s} refused: {str(err)[:120]}")
+                print(f"  {name:20s} {label:15s} refused: {str(err)[:110]}")
                 continue
-            s = _score(folder, a)
+            sc = _score(folder, a)
+            if sc is None:
+                print(f"  {name:20s} {label:15s} {len(a.runs)} runs found (truth {len(_truth_runs(folder))})")
+                continue
             note = ""
             if a.lens is not None and a.lens.refined:
-                note = f"fx {a.lens.focal_change:+.2%}, working sigma {a.lens.working_sigma_mm:.2f} mm"
-            if "pose" not in s:
-                print(f"  {name:14s} {label:16s} {int(s['found'])} runs found (truth {len(_truth_runs(folder))})")
-                continue
-            print(f"  {name:14s} {label:16s} {s['pose']:6.2f} {s['x_e']:6.2f} {s['y_e']:6.2f} {s['sigma']:6.2f} "
-                  f"{s['within_2sigma']:8.0%} {s['x_e_within_2sigma']:7.0%}  {note}")
+                worst_run = max(a.lens.run_sigma_mm(r.start, r.stop, c.robot_marker.height_mm) for r in a.runs)
+                parts = [a.lens.run_sigma_parts_mm(r.start, r.stop, c.robot_marker.height_mm) for r in a.runs]
+                note = (f"fx {a.lens.focal_change:+.2%}; lens sd of a run: covariance "
+                        f"{np.mean([p[0] for p in parts]):.2f}, bootstrap {np.mean([p[1] for p in parts]):.2f} mm")
+                if worst_run > limit:
+                    note += f"; REFUSED by default ({worst_run:.2f} mm > {limit:g} mm)"
+            inside = [np.mean(sc.within(e, s)) for e, s in ((sc.pose_err, sc.pose_sigma), (sc.x_err, sc.x_sigma),
+                                                            (sc.y_err, sc.y_sigma))]
+            flags = {n: f"{d * 1e4:+6.2f}{' ' if ok else '*'}" for n, (d, ok) in sc.factors.items()}
+            print(f"  {name:20s} {label:15s} {sc.rms(sc.pose_err):5.2f} {sc.rms(sc.x_err):5.2f} {sc.rms(sc.y_err):5.2f} "
+                  f"{np.mean(sc.x_sigma):5.2f} {np.mean(sc.y_sigma):5.2f} {inside[0]:7.0%} {inside[1]:4.0%} "
+                  f"{inside[2]:4.0%} {flags['f_lat']:>7s} {flags['f_lon']:>7s}  {note}")
             if label == "clip + session":
-                totals["refined"].append(s["within_2sigma"])
-            elif label == "clip lens":
-                totals["off"].append(s["within_2sigma"])
-    if totals["refined"]:
-        print(f"  poses within 2 sigma, all scenes: clip lens {np.mean(totals['off']):.0%}, "
-              f"clip + session {np.mean(totals['refined']):.0%} (target >= 90 %)")
+                measured += 1
+                pooled["stated"].extend(sc)
+                factor_cover["stated"] += list(sc.factors.values())
+                analytic = _score(folder, a, analytic_only=True)
+                assert analytic is not None
+                pooled["analytic"].extend(analytic)
+                factor_cover["analytic"] += list(analytic.factors.values())
+                worst = {"pose": max(worst["pose"], sc.rms(sc.pose_err)), "x_e": max(worst["x_e"], sc.rms(sc.x_err)),
+                         "y_e": max(worst["y_e"], sc.rms(sc.y_err)),
+                         "f": max(worst["f"], *(abs(d) for d, _ in sc.factors.values()))}
+    if not measured:
+        return
+    print(f"  clip + session over {measured} of {len(names)} scenes: worst RMS pose {worst['pose']:.2f} mm "
+          f"(target 0.5), x_e {worst['x_e']:.2f}, y_e {worst['y_e']:.2f} mm (target 1.0); worst |dF| "
+          f"{worst['f'] * 1e4:.2f}e-4 (target 2e-4)")
+    for kind, sc in pooled.items():
+        rates = [np.mean(sc.within(e, s)) for e, s in ((sc.pose_err, sc.pose_sigma), (sc.x_err, sc.x_sigma),
+                                                      (sc.y_err, sc.y_sigma))]
+        cover = np.mean([ok for _, ok in factor_cover[kind]])
+        print(f"  within 2 sigma with the {kind:8s} sigma, {len(sc.x_err)} runs: poses {rates[0]:.0%}, x_e {rates[1]:.0%}, "
+              f"y_e {rates[2]:.0%} (target >= 90 %); factor 95 % intervals hold the truth "
+              f"{cover:.0%} of {len(factor_cover[kind])}")
 
 
 if __name__ == "__main__":

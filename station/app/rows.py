@@ -37,7 +37,8 @@ class RunJson(TypedDict):
     dtheta_deg: float
     chord_deg: float | None
     radial_mm: float
-    sigma_mm: float
+    sigma_mm: float               # of x_e
+    lateral_sigma_mm: float       # of y_e
 
 
 class RejectedJson(TypedDict):
@@ -68,6 +69,7 @@ def _run_row(a: VideoAnalysis, index: int, r: RunResult) -> RunJson:
         "dtheta_deg": round(math.degrees(r.dtheta_rad), 4),
         "chord_deg": None if math.isnan(r.chord_rad) else round(math.degrees(r.chord_rad), 4),
         "radial_mm": round(r.radial_mm, 3), "sigma_mm": round(r.sigma_mm, 4),
+        "lateral_sigma_mm": round(r.lateral_sigma_mm, 4),
     }
 
 

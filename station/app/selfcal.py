@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from station.app.steps import runs_from_motions, track_of
 from station.core.bundle import (
+    CORNER_FLOOR_PX,
     INTRINSIC_NAMES,
     BoardView,
     BundleResult,
@@ -33,6 +34,7 @@ from station.core.bundle import (
     spread_of_mapping_mm,
 )
 from station.core.camera import Camera, Intrinsics, folds_within_image
+from station.core.marker import marker_corners_xy, marker_on_plane
 from station.core.measure import RunResult
 from station.core.odometry import EncoderLog
 from station.core.segment import Motion, RestPose, extract_motions
@@ -171,6 +173,13 @@ def evidence(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dict[int,
         seen = [d[mid] for d in floor if mid in d]
         if seen:
             markers.append(FloorMarkerSeen(mid, surveyed[mid], np.median(np.stack(seen), axis=0), len(seen)))
+    rests = tuple(rests_seen(observations, motions))
+    return Evidence(tuple(views), tuple(markers), rests, cfg.robot_marker.size_mm, cfg.robot_marker.height_mm,
+                    floor_sigma_mm=cfg.floor.position_sigma_mm)
+
+
+def rests_seen(observations: Sequence[Observation], motions: Sequence[Motion]) -> list[RestSeen]:
+    """The robot marker's corners at each rest: the median over the rest's frames."""
     t = np.array([o.t_s for o in observations])
     rests = []
     for r in rests_of(motions):
@@ -178,8 +187,23 @@ def evidence(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dict[int,
         corners = [o.corners_px for o in sel if o.seen and o.corners_px is not None]
         if len(corners) >= MIN_REST_FRAMES:
             rests.append(RestSeen(np.median(np.stack(corners), axis=0), len(corners)))
-    return Evidence(tuple(views), tuple(markers), tuple(rests), cfg.robot_marker.size_mm,
-                    cfg.robot_marker.height_mm, floor_sigma_mm=cfg.floor.position_sigma_mm)
+    return rests
+
+
+def rest_corner_sigma_px(camera: Camera, rests: Sequence[RestSeen], height_mm: float) -> float:
+    """How far a rest's corners are off for the whole rest (what its frames share: refinement
+    bias, H.264's correlated noise), px: the RMS distance of the rests' median corners from a
+    square at each rest's own place, heading and size (8 numbers, 4 of them fitted: scaled up
+    for those), never below the edge refinement's floor."""
+    d = []
+    for r in rests:
+        m = marker_on_plane(camera, r.pixels, height_mm)
+        square = marker_corners_xy(m.center_mm[0], m.center_mm[1], m.heading_rad, m.side_mm)
+        d.append(camera.project(np.column_stack([square, np.full(4, height_mm)])) - r.pixels)
+    if not d:
+        return CORNER_FLOOR_PX
+    rms = float(np.sqrt(np.mean(np.square(np.concatenate(d)))))
+    return max(rms * math.sqrt(2.0), CORNER_FLOOR_PX)
 
 
 def self_calibrate(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dict[int, NDArray[np.float64]]],
@@ -206,7 +230,9 @@ def self_calibrate(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dic
     # With the board views every term is refitted (a lazy clip's k3 can be far off where the board
     # never went); without them the session alone cannot pin the tangential and k3 terms down.
     free = ("fx", "fy", "cx", "cy", "k1", "k2") + (("p1", "p2", "k3") if ev.views else ())
-    if not ev.rests or len(ev.floor) < 2:
+    # Board views and floor markers alone (a survey, before any run) refine the lens too; the
+    # rests add the marker's plane and the image where the robot goes.
+    if len(ev.floor) < 2 or not (ev.rests or ev.views):
         return SessionLens(start, start, False, math.nan, corners, {},
                            note="too few rests or floor markers to refine the lens with")
     try:
@@ -221,7 +247,8 @@ def self_calibrate(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dic
         return SessionLens(start, start, False, math.nan, corners, result.sigma_px,
                            note=f"the session's evidence moves fx by {change:+.1%}: not believed; "
                                 "check the camera file is this camera's")
-    centres = np.array([r.pixels.mean(axis=0) for r in ev.rests])
+    # The working area: where the robot rested, or before any run the floor markers' area.
+    centres = np.array([r.pixels.mean(axis=0) for r in (ev.rests or ev.floor)])
     h = cfg.robot_marker.height_mm
     analytic = result.mapping_sigma_mm(centres, h)
     replicas = tuple(bootstrap(ev, result, replicates=cfg.lens.bootstrap)) if cfg.lens.bootstrap else ()
@@ -285,5 +312,7 @@ def measure_with_session_lens(cfg: StationConfig, survey: SurveyResult,
         sigmas.append(lens.run_sigma_mm(start, stop, h))   # kept: the worst decides a refusal
         return sigmas[-1]
 
-    runs, notes = runs_from_motions(motions, cfg, survey, encoders, lens_sigma=lens_sigma)
+    rest_sigma = rest_corner_sigma_px(lens.camera, rests_seen(observations, motions), h)
+    runs, notes = runs_from_motions(motions, cfg, survey, encoders, lens_sigma=lens_sigma,
+                                    rest_corner_sigma_px=rest_sigma)
     return Measured(survey, observations, motions, runs, notes, lens, max(sigmas, default=0.0))

@@ -182,6 +182,7 @@ def _straight(sr: SetRuns, warnings: list[str]) -> StraightCalibration:
         separation_mm=sr.separation_mm, theta_left_rad=theta,
         sigma_mm=np.array([r["sigma_mm"] for r in sr.runs]),
         common_sigma_mm=np.array([r.get("common_sigma_mm") or 0.0 for r in sr.runs]),
+        lateral_sigma_mm=np.array([r.get("lateral_sigma_mm") or r["sigma_mm"] for r in sr.runs]),
     )  # fmt: skip
 
 

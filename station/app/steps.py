@@ -18,8 +18,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station import __version__
+from station.core.bundle import CORNER_FLOOR_PX
 from station.core.camera import Camera, Intrinsics
-from station.core.measure import RunResult, measure_run
+from station.core.measure import RunResult, measure_run, with_shared_corner_error
 from station.core.odometry import EncoderLog, odometry_run
 from station.core.segment import Motion, RestPose, Track
 from station.errors import InputFileError
@@ -92,13 +93,17 @@ def track_of(observations: list[Observation], survey: SurveyResult, cfg: Station
 def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyResult,
                       encoders: EncoderLog | None = None, *, settled_by_s: float | None = None,
                       lens_sigma: Callable[[RestPose, RestPose], float] | None = None,
+                      rest_corner_sigma_px: float = CORNER_FLOOR_PX,
                       ) -> tuple[list[RunResult], list[str]]:
     """Measure every motion that is a run; (runs, notes for the user).
 
     ``settled_by_s``: only runs whose stop rest began before this time (a live session reports a
     run once its stop pose has been averaged over long enough); None takes every run.
     ``lens_sigma``: what a run from one rest to another inherits from the lens (mm, 1 sigma),
-    added to its uncertainty with the survey's residual.
+    added to its uncertainty with the survey's residual. ``rest_corner_sigma_px``: how far a
+    rest's corners are off for the whole rest (what its frames share; the session's bundle
+    adjustment measures it, else the edge refinement's floor): it sets each rest's heading
+    uncertainty, hence the runs' y_e uncertainty.
     """
     r = cfg.robot
     runs: list[RunResult] = []
@@ -114,7 +119,11 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
         if encoders is not None and odo is None:
             notes.append(f"the encoder log does not cover the run at {m.t_start_s:.1f}-{m.t_stop_s:.1f} s: "
                          "it has no wheel rotations or odometry")
-        runs.append(measure_run(cfg.protocol.kind, m.start, m.stop, m.t_start_s, m.t_stop_s,
+        mm_per_px = survey.camera.mm_per_px(cfg.robot_marker.height_mm)
+        start, stop = (with_shared_corner_error(e, corner_sigma_px=rest_corner_sigma_px, mm_per_px=mm_per_px,
+                                                marker_size_mm=cfg.robot_marker.size_mm)
+                       for e in (m.start, m.stop))
+        runs.append(measure_run(cfg.protocol.kind, start, stop, m.t_start_s, m.t_stop_s,
                                 length_mm=cfg.protocol.length_mm,
                                 survey_sigma_mm=math.hypot(survey.rms_mm, 0.0 if lens_sigma is None
                                                            else lens_sigma(m.start, m.stop)),

@@ -69,6 +69,7 @@ def db_row(i: int, r: RunResult) -> RunRow:
         "radial_mm": r.radial_mm, "dtheta_rad": r.dtheta_rad,
         "chord_rad": None if math.isnan(r.chord_rad) else r.chord_rad,
         "turned_rad": None, "sigma_mm": r.sigma_mm, "common_sigma_mm": r.common_sigma_mm,
+        "lateral_sigma_mm": r.lateral_sigma_mm,
     }
     if r.odometry is not None:
         o = r.odometry

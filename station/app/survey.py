@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from station import __version__
+from station.app.selfcal import LensSource, SessionLens, self_calibrate
 from station.app.steps import SURVEY_FRAMES, floor_detections, solve_floor
 from station.core.camera import Intrinsics
 from station.io.camerafile import load_camera, pose_to_dict
@@ -25,13 +27,36 @@ def survey(cfg: StationConfig, source: Path, *, intrinsics: Intrinsics | None = 
     ``intrinsics``: the lens; default the config's camera file. ``out``: a survey file to write.
     Raises :class:`SurveyError` when too few surveyed markers are seen.
     """
+    done = survey_and_lens(cfg, source, camera_file=None, intrinsics=intrinsics, frames=frames, out=out)
+    return done.result
+
+
+@dataclass(frozen=True, eq=False)
+class Surveyed:
+    """A survey, and what the camera file's board views and the floor markers say of the lens's
+    millimetres before any run (``lens.refined`` False when the file keeps no views)."""
+
+    result: SurveyResult
+    lens: SessionLens
+
+
+def survey_and_lens(cfg: StationConfig, source: Path, *, camera_file: Path | None,
+                    intrinsics: Intrinsics | None = None, frames: int = SURVEY_FRAMES,
+                    out: Path | None = None) -> Surveyed:
+    """:func:`survey`, and the lens refined with the board views kept beside ``camera_file``
+    and the floor markers: its expected mapping error on the robot marker's plane over the floor
+    markers' area, which the session's rests will then narrow. The survey file keeps the pose
+    the camera file's lens gives (analyze refines per video)."""
+    report = None
     if intrinsics is None:
-        intrinsics, _ = load_camera(cfg.camera_path)
-    detections = floor_detections(iter_source(source, max_frames=frames), cfg, intrinsics)
+        camera_file = camera_file or cfg.camera_path
+        intrinsics, report = load_camera(camera_file)
+    detections = list(floor_detections(iter_source(source, max_frames=frames), cfg, intrinsics))
     result = solve_floor(cfg, intrinsics, detections, source)
     if out is not None:
         write_survey(out, result, cfg, source)
-    return result
+    lens_source = LensSource.read(camera_file, report) if camera_file is not None else LensSource()
+    return Surveyed(result, self_calibrate(cfg, result, detections, [], [], lens_source))
 
 
 def write_survey(path: Path, result: SurveyResult, cfg: StationConfig, source: Path) -> None:

@@ -105,18 +105,23 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> int:
 
 
 def cmd_survey(args: argparse.Namespace) -> int:
-    from station.app.survey import survey
-    from station.cli.text import survey_lines
-    from station.io.camerafile import load_camera
+    from station.app.lensmap import video_lens_map
+    from station.app.survey import survey_and_lens
+    from station.cli.text import session_lens_lines, survey_lines
     from station.io.config import find_config, load_config
 
     cfg = load_config(find_config(args.source, args.config))
-    intrinsics = load_camera(args.camera)[0] if args.camera else None
-    result = survey(cfg, args.source, intrinsics=intrinsics, frames=args.frames, out=args.out)
+    done = survey_and_lens(cfg, args.source, camera_file=args.camera, frames=args.frames, out=args.out)
+    m = video_lens_map(done.lens, cfg, [])
     if args.json:
-        _print_json(result.report())
+        _print_json({**done.result.report(), "lens": done.lens.as_json()})
         return 0
-    _print(survey_lines(result))
+    _print(survey_lines(done.result))
+    _print(session_lens_lines(done.lens, "board views and floor markers, before any run"))
+    if m is not None:
+        print(f"    {m.advice}")
+        if args.lens_map:
+            print(f"    map: {m.write(args.lens_map, title=args.source.name)}")
     if args.out:
         print(f"wrote {args.out}")
     return 0

@@ -52,6 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--frames", type=int, default=30, help="frames to use from a video (default 30)")
     s.add_argument("--out", type=Path, help="survey file to write (TOML)")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
+    s.add_argument("--lens-map", type=Path, metavar="PNG",
+                   help="draw the lens's expected error over the image (needs the camera file's board views)")
     s.set_defaults(func=commands.cmd_survey)
 
     s = sub.add_parser("analyze", help="track the robot marker and measure every run in videos")

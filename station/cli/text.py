@@ -46,7 +46,8 @@ def session_lens_lines(lens: SessionLens | None, name: str = "") -> list[str]:
     used = ", ".join(f"{n} {c}" for n, c in lens.corners.items() if c)
     return [f"  lens{where}: refined with the session's evidence (corners: {used}): "
             f"fx {lens.focal_change:+.2%}, principal point ({k.cx - k0.cx:+.1f}, {k.cy - k0.cy:+.1f}) px; "
-            f"expected mapping error {lens.working_sigma_mm:.2f} mm where the robot rested"]
+            f"expected mapping error {lens.working_sigma_mm:.2f} mm "
+            f"{'where the robot rested' if lens.corners.get('rest') else 'over the floor markers'}"]
 
 
 def survey_lines(result: SurveyResult) -> list[str]:
@@ -71,19 +72,22 @@ def runs_lines(runs: Sequence[RunJson], rejected: Sequence[RejectedJson], frames
     lines = [f"{len(runs)} run(s); marker seen in {seen} of {frames} frames; run log {db_path}"]
     if runs:
         lines.append(f"  {'set':8s} {'video':20s} {'#':>2s} {'t_start':>8s} {'t_stop':>8s} {'x_e mm':>8s} "
-                     f"{'y_e mm':>8s} {'radial':>8s} {'dtheta':>8s} {'chord':>8s} {'sigma':>6s}")
+                     f"{'y_e mm':>8s} {'radial':>8s} {'dtheta':>8s} {'chord':>8s} {'sd x_e':>6s} "
+                     f"{'sd y_e':>6s}")
     for r in runs:
         chord = "" if r["chord_deg"] is None else f"{r['chord_deg']:+8.3f}"
         lines.append(f"  {r['set'][:8]:8s} {Path(r['video']).name[:20]:20s} {r['index']:2d} "
                      f"{r['t_start_s']:8.2f} {r['t_stop_s']:8.2f} {r['x_e_mm']:+8.2f} {r['y_e_mm']:+8.2f} "
-                     f"{r['radial_mm']:8.2f} {r['dtheta_deg']:+8.3f} {chord:>8s} {r['sigma_mm']:6.3f}")
+                     f"{r['radial_mm']:8.2f} {r['dtheta_deg']:+8.3f} {chord:>8s} {r['sigma_mm']:6.3f} "
+                     f"{r['lateral_sigma_mm']:6.3f}")
     if not runs:
         lines.append("  no run found")
     for j in rejected:
         span = f"{j['t_start_s']:.2f}-{j['t_stop_s']:.2f} s"
         lines.append(f"  not a run: {Path(j['video']).name} {span}: {j['reason']}")
     if runs:
-        lines.append("  (angles in degrees; dtheta from the marker's heading, chord = 2 atan2(y_s, x_s))")
+        lines.append("  (angles in degrees; dtheta from the marker's heading, chord = 2 atan2(y_s, x_s); "
+                     "sd: 1-sigma uncertainty, mm)")
     return lines
 
 

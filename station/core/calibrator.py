@@ -154,14 +154,15 @@ def multipliers(f_lat: float, f_lon: float) -> tuple[float, float]:
 def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_rad: Array, *,
                        length_mm: float, d_left_mm: float, d_right_mm: float, separation_mm: float,
                        theta_left_rad: Array | None = None, sigma_mm: Array | None = None,
-                       common_sigma_mm: Array | None = None,
+                       common_sigma_mm: Array | None = None, lateral_sigma_mm: Array | None = None,
                        lambda_source: LambdaSource | None = None, bootstrap: int = 2000,
                        seed: int = 0) -> StraightCalibration:
     """The seed paper's calibration from N >= 2 straight runs (arrays of length N).
 
     ``theta_left_rad``: the left wheel's rotation in each run (encoder log); by default the
-    commanded L / (D_L / 2). ``sigma_mm``: each run's standard uncertainty of its stop point;
-    ``common_sigma_mm``: the part of it the runs share (the survey's, the lens's). The bootstrap
+    commanded L / (D_L / 2). ``sigma_mm``: each run's standard uncertainty of x_e (and of y_e,
+    unless ``lateral_sigma_mm`` gives that); ``common_sigma_mm``: the part of it the runs share
+    (the survey's, the lens's). The bootstrap
     resamples the runs (run-to-run scatter) and, in each replicate, moves every stop point by its
     own uncertainty: the shared part by one draw for all runs (averaging over runs does not
     shrink it, and resampling alone would not see it), the rest run by run.
@@ -179,6 +180,8 @@ def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_ra
     sigma = np.zeros(n) if sigma_mm is None else np.asarray(sigma_mm, float)
     common = np.zeros(n) if common_sigma_mm is None else np.minimum(np.asarray(common_sigma_mm, float), sigma)
     own = np.sqrt(sigma**2 - common**2)
+    lateral = sigma if lateral_sigma_mm is None else np.maximum(np.asarray(lateral_sigma_mm, float), common)
+    own_lateral = np.sqrt(lateral**2 - common**2)
     zero = np.zeros(n)
 
     def factors(idx: NDArray[np.int64], ex: Array = zero,
@@ -199,7 +202,7 @@ def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_ra
         idx = rng.integers(0, n, n)
         shared = rng.normal(0.0, 1.0, 2)
         replicates.append(factors(idx, shared[0] * common[idx] + rng.normal(0.0, own[idx]),
-                                  shared[1] * common[idx] + rng.normal(0.0, own[idx])))
+                                  shared[1] * common[idx] + rng.normal(0.0, own_lateral[idx])))
     boot = np.array(replicates)
 
     def est(i: int) -> Estimate:

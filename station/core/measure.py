@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from station.core.camera import wrap_angle
 from station.core.odometry import OdometryRun
@@ -46,11 +46,14 @@ class RunResult:
     chord_rad: float          # 2 atan2(y_s, x_s); meaningful for straight runs
     x_e_mm: float             # straight: L - x_s; square: return error along the first leg
     y_e_mm: float             # straight: y_s; square: return error to the left of the first leg
-    sigma_mm: float           # standard uncertainty of the stop point relative to the start
+    sigma_mm: float           # standard uncertainty of x_e (and of the stop point relative to the start)
     odometry: OdometryRun | None = None   # the robot's own account, from its encoder log
     # The part of sigma_mm that every run of the video shares (the survey's and the lens's): it
     # does not average away over runs, and a calibration must draw it once for all of them.
     common_sigma_mm: float = 0.0
+    # Standard uncertainty of y_e: the start heading's error turns the run frame, which moves a
+    # stop point L away sideways by L times it (0.5 mrad, a 1 m run: 0.5 mm).
+    lateral_sigma_mm: float = 0.0
 
     @property
     def radial_mm(self) -> float:
@@ -79,5 +82,24 @@ def measure_run(kind: RunKind, start: RestPose, stop: RestPose, t_start_s: float
     else:
         x_e, y_e = x_s, y_s
     sigma = math.sqrt(start.sigma_mm**2 + stop.sigma_mm**2 + survey_sigma_mm**2)
-    return RunResult(kind, t_start_s, t_stop_s, start, stop, x_s, y_s, dtheta, chord, x_e, y_e, sigma,
-                     odometry, survey_sigma_mm)
+    # A start heading off by d turns the run frame: the stop point moves by d (y_s, -x_s).
+    sigma_x = math.hypot(sigma, y_s * start.sigma_heading_rad)
+    sigma_y = math.hypot(sigma, x_s * start.sigma_heading_rad)
+    return RunResult(kind, t_start_s, t_stop_s, start, stop, x_s, y_s, dtheta, chord, x_e, y_e, sigma_x,
+                     odometry, survey_sigma_mm, sigma_y)
+
+
+def with_shared_corner_error(rest: RestPose, *, corner_sigma_px: float, marker_size_mm: float,
+                             mm_per_px: float) -> RestPose:
+    """The rest's uncertainty with what its frames share added: each corner off by
+    ``corner_sigma_px`` (refinement bias, H.264's noise correlated from frame to frame) for the
+    whole rest, which its frames' scatter does not show and their average does not remove.
+
+    Four corners at the half-diagonal r of the marker: its centre is off by sigma / sqrt(2) px
+    (in 2D: sigma sqrt(2) / sqrt(4)), its heading by sigma / (2 r) rad.
+    """
+    r_px = marker_size_mm / math.sqrt(2.0) / mm_per_px
+    position_mm = corner_sigma_px / math.sqrt(2.0) * mm_per_px
+    heading_rad = corner_sigma_px / (2.0 * r_px)
+    return replace(rest, sigma_mm=math.hypot(rest.sigma_mm, position_mm),
+                   sigma_heading_rad=math.hypot(rest.sigma_heading_rad, heading_rad))

@@ -67,6 +67,7 @@ CREATE TABLE runs (
     theta_left_rad REAL, theta_right_rad REAL,               -- wheel rotations, from an encoder log
     odo_x_s_mm REAL, odo_y_s_mm REAL, odo_dtheta_rad REAL,   -- the robot's own odometry, run frame
     common_sigma_mm REAL,                    -- the part of sigma_mm all the video's runs share
+    lateral_sigma_mm REAL,                   -- of y_e (sigma_mm is of x_e)
     UNIQUE (video_id, idx)
 );
 CREATE TABLE rejected (
@@ -114,14 +115,14 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
         *(stmt for stmt in DDL[DDL.index("CREATE TABLE calibrations"):].split(";") if stmt.strip()),
     ),
     3: ("ALTER TABLE videos ADD COLUMN lens TEXT",),
-    4: ("ALTER TABLE runs ADD COLUMN common_sigma_mm REAL",),
+    4: tuple(f"ALTER TABLE runs ADD COLUMN {c} REAL" for c in ("common_sigma_mm", "lateral_sigma_mm")),
 }
 
 RUN_COLUMNS = ("idx", "kind", "t_start_s", "t_stop_s", "start_x_mm", "start_y_mm", "start_heading_rad",
                "stop_x_mm", "stop_y_mm", "stop_heading_rad", "x_s_mm", "y_s_mm", "x_e_mm", "y_e_mm",
                "radial_mm", "dtheta_rad", "chord_rad", "turned_rad", "sigma_mm")
 OPTIONAL_RUN_COLUMNS = ("theta_left_rad", "theta_right_rad", "odo_x_s_mm", "odo_y_s_mm", "odo_dtheta_rad",
-                        "common_sigma_mm")
+                        "common_sigma_mm", "lateral_sigma_mm")
 
 
 class RunRow(TypedDict):
@@ -152,6 +153,7 @@ class RunRow(TypedDict):
     odo_y_s_mm: NotRequired[float | None]
     odo_dtheta_rad: NotRequired[float | None]
     common_sigma_mm: NotRequired[float | None]    # None: a log from before it was kept
+    lateral_sigma_mm: NotRequired[float | None]   # of y_e; None: before it was kept (sigma_mm then)
 
 
 class StoredRun(RunRow):

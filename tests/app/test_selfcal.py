@@ -142,3 +142,24 @@ def test_analyze_draws_the_lens_map_and_says_where_board_views_would_help(
     assert f"map: {maps / (scene.video.stem + '.lens_map.png')}" in out
     assert "board views would help most" in out or "no more board views needed" in out
     assert (maps / f"{scene.video.stem}.lens_map.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_survey_says_what_the_lens_is_worth_before_any_run(
+        scene: RenderedScene, scene_lens: tuple[LensCalibration, Path], tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from station.app.survey import survey_and_lens
+    from station.cli import main
+
+    _, camera_file = scene_lens
+    cfg = load_config(scene.out_dir / "station.toml")
+    done = survey_and_lens(cfg, scene.video, camera_file=camera_file)
+    assert done.lens.refined and not done.lens.corners.get("rest") and done.lens.corners["board"] > 0
+    assert 0.0 < done.lens.working_sigma_mm < 2.0
+    # Over the floor markers' area, the refined lens maps the marker's plane as well as it says.
+    err = plane_mapping_error(done.lens.camera, scene.camera, cfg.robot_marker.height_mm, margin=0.2)
+    assert float(np.sqrt(np.mean(err**2))) < 2 * done.lens.working_sigma_mm
+    png = tmp_path / "survey_map.png"
+    assert main(["survey", str(scene.video), "--camera", str(camera_file), "--lens-map", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert "expected mapping error" in out and "over the floor markers" in out and f"map: {png}" in out
+    assert png.read_bytes()[:4] == b"\x89PNG"

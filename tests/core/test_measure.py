@@ -1,10 +1,11 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 
-from station.core.measure import RunKind, measure_run
+from station.core.measure import RunKind, measure_run, with_shared_corner_error
 from station.core.segment import RestPose
 
 
@@ -35,3 +36,24 @@ def test_square_return_error_is_in_the_first_legs_frame() -> None:
     r = measure_run(RunKind.SQUARE_CW, _pose(0, 0, 90.0), _pose(-3.0, 5.0, 91.0), 0, 1, length_mm=1000)
     assert (r.x_e_mm, r.y_e_mm) == pytest.approx((5.0, 3.0))
     assert math.isnan(r.chord_rad)
+
+
+def test_the_start_headings_uncertainty_widens_y_e_by_the_runs_length() -> None:
+    start = RestPose(0.0, 0.0, 0.0, 0.1, 0.0005, 30, 0.0, 1.0)   # heading known to 0.5 mrad
+    stop = _pose(1000.0, 0.0, 0.0)
+    r = measure_run(RunKind.STRAIGHT, start, stop, 0.0, 1.0, length_mm=1000.0, survey_sigma_mm=0.2)
+    position = math.sqrt(0.1**2 + 0.1**2 + 0.2**2)
+    assert r.sigma_mm == pytest.approx(position)                        # along the path: nothing
+    assert r.lateral_sigma_mm == pytest.approx(math.hypot(position, 0.5))   # 1 m x 0.5 mrad
+    assert r.common_sigma_mm == 0.2
+
+
+def test_a_rests_shared_corner_error_sets_its_floor() -> None:
+    rest = RestPose(0.0, 0.0, 0.0, 0.0, 0.0, 40, 0.0, 2.0)   # forty frames that agree exactly
+    # A 100 mm marker at 2.5 mm/px: 40 px a side, corners 28.3 px from its centre.
+    got = with_shared_corner_error(rest, corner_sigma_px=0.05, marker_size_mm=100.0, mm_per_px=2.5)
+    assert got.sigma_heading_rad == pytest.approx(0.05 / (2 * 20 * math.sqrt(2)))
+    assert got.sigma_mm == pytest.approx(0.05 / math.sqrt(2) * 2.5)
+    noisy = replace(rest, sigma_mm=1.0, sigma_heading_rad=0.01)   # scatter far above it: kept
+    assert with_shared_corner_error(noisy, corner_sigma_px=0.05, marker_size_mm=100.0,
+                                    mm_per_px=2.5).sigma_mm == pytest.approx(1.0, rel=0.01)
