@@ -15,14 +15,18 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 from analysis import CACHE
 from helpers import truth_calibration
 
 from station.cli import main
-from station.core.measure import RunKind
+from station.core.calibrator import AppliedCalibration
+from station.core.compare import improvement_index
+from station.core.measure import RunKind, measure_run
+from station.core.segment import RestPose
 from station.io.records import to_plain
 from station.io.tomlio import dump_toml
-from station.synth.scene import ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
+from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
 
 
 def _cli(*args: str) -> str:
@@ -114,6 +118,70 @@ def umbmark_loop(side_mm: float = 800.0, runs: int = 3) -> None:
           "(B&F claim at least tenfold)")
 
 
+def _true_radial(folder: Path) -> np.ndarray:
+    """The end-point radial errors of a rendered set's true poses."""
+    runs = json.loads((folder / "truth" / "truth.json").read_text())["runs"]
+    length = json.loads((folder / "truth" / "truth.json").read_text())["scene"]["protocol"]["length_mm"]
+    out = []
+    for t in runs:
+        start, stop = (RestPose(t[e]["x_mm"], t[e]["y_mm"], t[e]["heading_rad"], 0.0, 0.0, 1, 0.0, 0.0)
+                       for e in ("start", "stop"))
+        r = measure_run(RunKind.STRAIGHT, start, stop, 0.0, 1.0, length_mm=length)
+        out.append(r.radial_mm)
+    return np.array(out)
+
+
+def own_lens_loop() -> None:
+    """The seed loop measured with the lens the station calibrates itself from a lazy clip (six
+    holds in the central third of the image), refined by each session: the improvement the robot
+    truly reaches with the station's factors against the one the true poses' factors reach."""
+    print("\n== closed loop, seed paper, with the station's own lens from a lazy clip (refined per session)")
+    root = CACHE / "loop_own_lens"
+    lazy = replace(CalibrationClipSpec(), poses=6, region=0.33, tilt_max_deg=15.0, hold_s=1.0, move_s=0.6, seed=21)
+    base = replace(SceneSpec(), imaging=replace(ImagingSpec(), fps=15.0), calibration_clip=lazy)
+    no_clip = replace(lazy, enabled=False)
+    db = root / "station.db"
+    db.unlink(missing_ok=True)
+    _render(replace(base, name="before"), root / "before")
+    camera = root / "camera.toml"
+    if not camera.exists():
+        _cli("calibrate-camera", str(root / "before" / "calibration" / "charuco.mp4"), "--board",
+             str(root / "before" / "calibration" / "board.toml"), "--out", str(camera))
+
+    def analyse(folder: Path) -> dict:
+        return json.loads(_cli("analyze", str(folder), "--db", str(db), "--json", "--camera", str(camera)))
+
+    analyse(root / "before")
+    applied = root / "applied.toml"
+    cal = json.loads(_cli("calibrate", "before", "--db", str(db), "--json", "--toml", str(applied)))
+    truth = truth_calibration(root / "before")
+    applied_truth = root / "applied_truth.toml"
+    dump_toml({"applied_calibration": to_plain(AppliedCalibration(
+        "before", "the true poses", truth.c_left.value, truth.c_right.value, f_lat=truth.f_lat.value,
+        f_lon=truth.f_lon.value))}, applied_truth)
+    after = replace(base, imaging=replace(ImagingSpec(), fps=15.0, seed=2), protocol=replace(ProtocolSpec(), seed=8),
+                    calibration_clip=no_clip)
+    _render(replace(after, name="after"), root / "after", applied)
+    _render(replace(after, name="after_truth"), root / "after_truth", applied_truth)
+    analyse(root / "after")
+    cmp = json.loads(_cli("compare", "before", "after", "--db", str(db), "--json"))
+    for name, est in (("F_lat", truth.f_lat), ("F_lon", truth.f_lon)):
+        got = cal[name.lower()]
+        inside = got["ci95"][0] <= est.value <= got["ci95"][1]
+        print(f"  {name}: station {got['value']:.6f}, from the true poses {est.value:.6f}, difference "
+              f"{got['value'] - est.value:+.6f} (target within 2e-4); its 95 % interval "
+              f"{'holds' if inside else 'MISSES'} the truth")
+    before_true = _true_radial(root / "before")
+    true_station = improvement_index(before_true, _true_radial(root / "after"))
+    true_truth = improvement_index(before_true, _true_radial(root / "after_truth"))
+    print(f"  true improvement with the station's factors {true_station:.1f} %, with the true poses' factors "
+          f"{true_truth:.1f} %: {true_station - true_truth:+.1f} points (target within 1)")
+    print(f"  the station measured {cmp['improvement_pct']:.1f} % (95 % {cmp['improvement_ci95'][0]:.1f} to "
+          f"{cmp['improvement_ci95'][1]:.1f}); mean radial error after: measured "
+          f"{cmp['after']['mean_radial_mm']:.2f} mm, true {_true_radial(root / 'after').mean():.2f} mm")
+
+
 def run() -> None:
     seed_loop()
+    own_lens_loop()
     umbmark_loop()

@@ -174,8 +174,9 @@ def evidence(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dict[int,
         if seen:
             markers.append(FloorMarkerSeen(mid, surveyed[mid], np.median(np.stack(seen), axis=0), len(seen)))
     rests = tuple(rests_seen(observations, motions))
-    return Evidence(tuple(views), tuple(markers), rests, cfg.robot_marker.size_mm, cfg.robot_marker.height_mm,
-                    floor_sigma_mm=cfg.floor.position_sigma_mm)
+    m = cfg.robot_marker
+    return Evidence(tuple(views), tuple(markers), rests, m.size_mm, m.height_mm,
+                    floor_sigma_mm=cfg.floor.position_sigma_mm, marker_size_sigma=m.size_sigma_mm / m.size_mm)
 
 
 def rests_seen(observations: Sequence[Observation], motions: Sequence[Motion]) -> list[RestSeen]:

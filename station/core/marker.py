@@ -32,6 +32,10 @@ class RobotMarker:
     left_mm: float = 0.0
     yaw_deg: float = 0.0        # the marker's "up" relative to the robot's forward axis
     quiet_zone_mm: float = 10.0
+    # How well the printed side was measured (a ruler: 0.2 mm; calipers: 0.05 mm). The session's
+    # lens refinement reads the camera's height from the marker's apparent size on its plane, and
+    # a size error is amplified Z / h times: a 4 times better figure halved x_e's lens error.
+    size_sigma_mm: float = 0.2
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,8 @@ Every result the station produces carries a snapshot of the config that produced
 
     camera_file = "camera.toml"     # lens intrinsics (station calibrate-camera)
     set = "before"                   # optional; otherwise the folder name says
-    [robot_marker]  dictionary, id, size_mm, height_mm, forward_mm, left_mm, yaw_deg, quiet_zone_mm
+    [robot_marker]  dictionary, id, size_mm, height_mm, forward_mm, left_mm, yaw_deg, quiet_zone_mm,
+                    size_sigma_mm (how well the printed side was measured: ruler 0.2, calipers 0.05)
     [floor]         dictionary, size_mm, z_mm, outlier_mm, position_sigma_mm (the tape's
                     uncertainty); [[floor.markers]] id, x_mm, y_mm, yaw_deg
                     (or corners_mm = [[x, y] x 4], OpenCV's corner order), size_mm per marker
@@ -193,6 +194,10 @@ def _check(cfg: StationConfig, path: Path) -> None:
             raise ConfigError(path, f"[robot.{key}] must be positive")
     if cfg.floor.position_sigma_mm <= 0:
         raise ConfigError(path, "[floor.position_sigma_mm] must be positive (how well the tape measured)")
+    size_sd = cfg.robot_marker.size_sigma_mm
+    if not 0 < size_sd < cfg.robot_marker.size_mm / 10:
+        raise ConfigError(path, f"[robot_marker.size_sigma_mm] = {size_sd:g}: how well the printed side was "
+                                "measured, mm, positive and well under the side (a ruler: 0.2)")
     if cfg.lens.max_sigma_mm <= 0:
         raise ConfigError(path, "[lens.max_sigma_mm] must be positive")
     if cfg.lens.bootstrap != 0 and not 10 <= cfg.lens.bootstrap <= 1000:
