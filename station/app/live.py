@@ -5,6 +5,10 @@ busy analysis drops frames, counted, never falls behind in time). The analysis s
 every frame it gets, re-segments the track twice a second and reports each run once its stop
 rest is long enough to average; the run log always holds the runs so far, and at the end the
 whole track is segmented once more, exactly as ``station analyze`` would.
+
+The lens is refined twice: once the survey frames are in, with the camera file's board views
+and the floor markers (the runs reported as they end are measured with that lens and carry its
+uncertainty), and at the end with every rest as well, as analyze does.
 """
 
 from __future__ import annotations
@@ -18,7 +22,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.app.analyze import VideoAnalysis
-from station.app.selfcal import LensSource, measure_with_session_lens
+from station.app.selfcal import (
+    LensSource,
+    SessionLens,
+    measure_with_session_lens,
+    refined_survey,
+    self_calibrate,
+)
 from station.app.steps import (
     SURVEY_FRAMES,
     check_frame_size,
@@ -60,7 +70,9 @@ class LiveAnalysis:
         self._floor: list[dict[int, NDArray[np.float64]]] = []
         self.announce_rest_s = max(announce_rest_s, cfg.analysis.min_rest_s + cfg.analysis.settle_s)
         self.on_run = on_run
-        self.survey: SurveyResult | None = None
+        self.survey: SurveyResult | None = None        # with the lens refined at the start
+        self._file_survey: SurveyResult | None = None   # with the camera file's lens
+        self._start_lens: SessionLens | None = None
         self.tracker: MarkerTracker | None = None
         self.observations: list[Observation] = []
         self.state = LiveState()
@@ -88,7 +100,10 @@ class LiveAnalysis:
     def _start(self) -> None:
         frames = [(f"live frame at {f.t_s:.2f} s", f.gray) for f in self._pending]
         self._floor = list(floor_detections(iter(frames), self.cfg, self.intrinsics))
-        self.survey = solve_floor(self.cfg, self.intrinsics, self._floor, Path("live"))
+        self._file_survey = solve_floor(self.cfg, self.intrinsics, self._floor, Path("live"))
+        # No rest yet: the board views and the floor markers refine the lens for the runs to come.
+        self._start_lens = self_calibrate(self.cfg, self._file_survey, self._floor, [], [], self.lens_source)
+        self.survey = refined_survey(self._file_survey, self._start_lens)
         self.tracker = tracker_for(self.cfg, self.survey.camera)
         pending, self._pending = self._pending, []
         for f in pending:
@@ -109,7 +124,9 @@ class LiveAnalysis:
         motions = extract_motions(track_of(self.observations, self.survey, self.cfg), self.cfg.analysis)
         # A run is reported once its stop pose has been averaged over long enough.
         settled = None if final else self.observations[-1].t_s - self.announce_rest_s
-        runs, _ = runs_from_motions(motions, self.cfg, self.survey, settled_by_s=settled)
+        lens, h = self._start_lens, self.cfg.robot_marker.height_mm
+        sigma = None if lens is None else lambda a, b: lens.run_sigma_mm(a, b, h)
+        runs, _ = runs_from_motions(motions, self.cfg, self.survey, settled_by_s=settled, lens_sigma=sigma)
         self.state.moving = bool(motions) and motions[-1].stop is None
         self.state.runs = runs
         while self._announced < len(runs):
@@ -131,11 +148,11 @@ class LiveAnalysis:
         seen."""
         if self.tracker is None and self._pending:
             self._start()
-        if self.survey is None:
+        if self.survey is None or self._file_survey is None:
             return None
         self._segment(final=True)   # the live state's last word
         cfg = self.cfg
-        m = measure_with_session_lens(cfg, self.survey, self._floor, self.observations, self._motions,
+        m = measure_with_session_lens(cfg, self._file_survey, self._floor, self.observations, self._motions,
                                       self.lens_source)
         notes = list(m.notes)
         if m.worst_run_sigma_mm > cfg.lens.max_sigma_mm:   # the runs were reported already: keep them

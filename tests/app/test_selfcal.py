@@ -121,6 +121,10 @@ def test_a_live_session_ends_measured_with_the_refined_lens(
     with VideoReader(scene.video) as reader:
         for f in reader:
             live.add(Frame(f.t_s, f.gray))
+    # The runs reported as they ended were measured with the lens the board views and the floor
+    # markers refined at the start, and carry its uncertainty.
+    assert live.survey is not None and live.state.runs
+    assert all(r.common_sigma_mm > live.survey.rms_mm for r in live.state.runs)
     final = live.finish(scene.video, "t", None)
     offline = analyze_video(scene.video, cfg, k, set_name="t", lens_source=LensSource.read(camera_file))
     assert final is not None and final.lens is not None and final.lens.refined

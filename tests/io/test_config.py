@@ -63,7 +63,8 @@ def test_good_config_loads_with_defaults(tmp_path: Path) -> None:
     (("{ id = 10, x_mm = 0, y_mm = 0 }", "{ id = 10, x_mm = 0 }"), "give either x_mm and y_mm or corners_mm"),
     (("id = 11,", "id = 10,"), r"ids repeat"),
     (("id = 0\n", "id = 10\n"), "is the robot marker's id"),
-    (("size_mm = 100\n", "size_mm = 100\nsize_sigma_mm = 0\n"), r"\[robot_marker.size_sigma_mm\] = 0: how well"),
+    (("size_mm = 100\n", "size_mm = 100\nsize_sigma_mm = 0\n"),
+     r"\[robot_marker.size_sigma_mm\] = 0: how well"),
 ])
 def test_bad_config_names_the_file_and_key(tmp_path: Path, change: tuple[str, str], message: str) -> None:
     path = _write(tmp_path, GOOD.replace(*change, 1))
