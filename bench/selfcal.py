@@ -1,7 +1,8 @@
 """Self-calibration (issue 9): the station's own lens from a hurried clip, with and without the
 session's evidence, against the true lens, on scenes made for it (not the sample).
 
-    .venv/bin/python bench/selfcal.py [scene ...]    (all of them: the last section of `make bench`)
+    .venv/bin/python bench/selfcal.py [scene ...] [--bootstrap N] [--size-sigma-mm S]
+                                                 (all of them: the last section of `make bench`)
 
 Each scene is rendered once into out/bench/selfcal/ (about a minute each at 720p). Per scene,
 three analyses of the same video: the true lens; the clip's lens as OpenCV gives it
@@ -214,7 +215,7 @@ def _factors(folder: Path, analysis: Any, cfg: Any, analytic: Score | None) -> d
 LENSES = ("true lens", "clip lens", "clip + session")
 
 
-def run(only: list[str] | None = None, *, bootstrap: int = 30) -> None:
+def run(only: list[str] | None = None, *, bootstrap: int = 30, size_sigma_mm: float | None = None) -> None:
     print("\n== self-calibration: the station's own lens from a hurried clip, with the session's evidence")
     print("   per scene: start/stop position, run-frame x_e and y_e against truth, RMS mm; mean stated sigma of")
     print("   x_e and y_e; how often |error| <= 2 sigma (pose, x_e, y_e); F_lat, F_lon minus the true poses'")
@@ -233,6 +234,9 @@ def run(only: list[str] | None = None, *, bootstrap: int = 30) -> None:
         # Measured even above the refusal limit, so the bench shows what it would have been.
         limit = cfg.lens.max_sigma_mm
         cfg = dataclasses.replace(cfg, lens=dataclasses.replace(cfg.lens, max_sigma_mm=1e9))
+        if size_sigma_mm is not None:   # the marker's side measured better (calipers) than a ruler does
+            cfg = dataclasses.replace(cfg, robot_marker=dataclasses.replace(cfg.robot_marker,
+                                                                            size_sigma_mm=size_sigma_mm))
         cam = CACHE / f"{name}.camera.toml"
         try:
             if not cam.exists():
@@ -258,8 +262,8 @@ def run(only: list[str] | None = None, *, bootstrap: int = 30) -> None:
                 continue
             note = ""
             if a.lens is not None and a.lens.refined:
-                worst_run = max(a.lens.run_sigma_mm(r.start, r.stop, c.robot_marker.height_mm) for r in a.runs)
                 parts = [a.lens.run_sigma_parts_mm(r.start, r.stop, c.robot_marker.height_mm) for r in a.runs]
+                worst_run = max(p[0] for p in parts)   # the default ([lens] bootstrap = 0) decides on this
                 note = (f"fx {a.lens.focal_change:+.2%}; lens sd of a run: covariance "
                         f"{np.mean([p[0] for p in parts]):.2f}, bootstrap {np.mean([p[1] for p in parts]):.2f} mm")
                 if worst_run > limit:
@@ -296,4 +300,11 @@ def run(only: list[str] | None = None, *, bootstrap: int = 30) -> None:
 
 
 if __name__ == "__main__":
-    run(sys.argv[1:])
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("scenes", nargs="*", help="scene names (default: all)")
+    parser.add_argument("--bootstrap", type=int, default=30, help="[lens] bootstrap of the session rows")
+    parser.add_argument("--size-sigma-mm", type=float, help="[robot_marker] size_sigma_mm (default: the config's)")
+    a = parser.parse_args()
+    run(a.scenes, bootstrap=a.bootstrap, size_sigma_mm=a.size_sigma_mm)
