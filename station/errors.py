@@ -46,3 +46,15 @@ __all__ = [
     "SurveyError",
     "VideoError",
 ]
+
+
+class OutputError(StationError):
+    """A result cannot be written where it was asked for (no such folder, read-only, disk full).
+
+    Nothing half-written is left behind: the station writes beside the target and renames.
+    """
+
+    def __init__(self, path: Path | str, problem: str) -> None:
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")

@@ -36,7 +36,7 @@ from station.app.store import SessionWriter
 from station.core.camera import Intrinsics
 from station.core.measure import RunResult
 from station.core.segment import Motion, extract_motions
-from station.errors import CalibrationError, StationError, SurveyError, VideoError
+from station.errors import CalibrationError, OutputError, StationError, SurveyError, VideoError
 from station.io import detcache
 from station.io.config import LensRefinement, StationConfig
 from station.io.frames import iter_source
@@ -185,10 +185,12 @@ def replay(cached: detcache.CachedDetections, camera_survey: SurveyResult,
 
 @dataclass
 class SessionAnalysis:
-    """What ``station analyze`` measured in a folder; ``problems``: warnings for the user."""
+    """What ``station analyze`` measured in a folder; ``problems``: warnings for the user;
+    ``unstored``: why a video's runs, measured and shown, could not be stored in the run log."""
 
     analyses: list[VideoAnalysis] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    unstored: list[str] = field(default_factory=list)
 
     @property
     def frames(self) -> int:
@@ -223,7 +225,10 @@ def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
         finally:
             if bar is not None:
                 bar.close()
-        writer.store(result, config=item.config, key=item.sha256)
+        try:
+            writer.store(result, config=item.config, key=item.sha256)
+        except OutputError as err:   # measured but not stored: shown all the same, and said
+            out.unstored.append(str(err))
         out.analyses.append(result)
         out.problems.extend(f"{item.video}: {note}" for note in result.notes)
         if result.decode_error:

@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from station.app.selfcal import SessionLens
 from station.core.bundle import spread_of_displacement_mm
 from station.core.segment import RestPose
+from station.io.atomic import output_folder, replacing
 from station.io.config import StationConfig
 from station.vision.lens import REGIONS
 
@@ -159,8 +160,10 @@ def lens_map_figure(m: LensMap, rests_px: Array, floor_px: Array, *, title: str,
 
 def write_lens_map(path: Path, m: LensMap, rests_px: Array, floor_px: Array, *, title: str,
                    limit_mm: float) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    lens_map_figure(m, rests_px, floor_px, title=title, limit_mm=limit_mm).savefig(path)
+    output_folder(path.parent)
+    fig = lens_map_figure(m, rests_px, floor_px, title=title, limit_mm=limit_mm)
+    with replacing(path) as tmp:
+        fig.savefig(tmp)
     return path
 
 

@@ -30,13 +30,14 @@ from station.app.sets import (
     comparison_json,
     factor_table,
 )  # fmt: skip
+from station.io.atomic import output_folder, replacing, write_text
 
 COLOURS = {"before": "#c0392b", "after": "#1f5fa8"}
 
 
 def write_report(db: Path, before: str, after: str | None, out: Path) -> Path:
     """Write ``out/index.html`` with figures and CSV files for one set, or a before/after pair."""
-    out.mkdir(parents=True, exist_ok=True)
+    output_folder(out)
     cal = calibrate_set(db, before, store=False)
     cmp = compare_sets(db, before, after, store=False) if after is not None else None
     sets = [("BF", cal.set_runs)] + ([("AF", cmp.after)] if cmp is not None else [])
@@ -45,14 +46,14 @@ def write_report(db: Path, before: str, after: str | None, out: Path) -> Path:
     if cmp is not None:
         tables["comparison"] = _comparison_table(cmp)
     for name, frame in tables.items():
-        frame.to_csv(out / f"{name}.csv", index=False)
+        with replacing(out / f"{name}.csv") as tmp:
+            frame.to_csv(tmp, index=False)
     configs = cal.set_runs.configs | ({} if cmp is None else cmp.after.configs)
-    page = out / "index.html"
-    page.write_text(_html(cal, cmp, figures, tables, configs, db), encoding="utf-8")
-    (out / "report.json").write_text(json.dumps(
+    write_text(out / "report.json", json.dumps(
         {"calibration": calibration_json(cal), "comparison": None if cmp is None else comparison_json(cmp),
-         "station_version": __version__}, indent=2), encoding="utf-8")
-    return page
+         "station_version": __version__}, indent=2))
+    # The page last: an index.html that is there says the files it names are there too.
+    return write_text(out / "index.html", _html(cal, cmp, figures, tables, configs, db))
 
 
 def _ellipse(points: np.ndarray, k: float = 2.0) -> np.ndarray | None:
@@ -110,7 +111,8 @@ def _stop_points(sets: list[tuple[str, Any]], cmp: SetComparison | None, path: P
     ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
     ax.grid(True, color="0.92")
     fig.tight_layout()
-    fig.savefig(path)
+    with replacing(path) as tmp:
+        fig.savefig(tmp)
     return path
 
 
@@ -156,7 +158,8 @@ def _radial(sets: list[tuple[str, Any]], path: Path) -> Path:
     ax.legend(fontsize=8)
     ax.grid(True, axis="y", color="0.92")
     fig.tight_layout()
-    fig.savefig(path)
+    with replacing(path) as tmp:
+        fig.savefig(tmp)
     return path
 
 

@@ -285,6 +285,9 @@ def applied_calibration(sc: SetCalibration, date: dt.date | None = None) -> Appl
 
 def compare_sets(db: Path, before: str, after: str, *, store: bool = True) -> SetComparison:
     """Eq. (6)-(7) and the tests on two sets; stored in the run log."""
+    if before == after:
+        raise StationError(f"{db}: set {before!r} compared with itself: name the set measured before the "
+                           "calibration and the one measured after it")
     b, a = load_set(db, (before,)), load_set(db, (after,))
     if (b.kind, b.length_mm) != (a.kind, a.length_mm):
         raise StationError(f"{db}: sets {before!r} ({b.kind.value}, {b.length_mm:g} mm) and {after!r} "

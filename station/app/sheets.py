@@ -14,6 +14,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from station.errors import InputFileError
+from station.io.atomic import output_folder, replacing
 from station.io.targetfile import load_target
 from station.vision.targets import CharucoSpec, MarkerSet, marker_cells
 
@@ -59,8 +60,9 @@ def _scale_bar(ax: Axes, x0: float, y0: float) -> None:
 
 def _save(fig: Figure, out: Path, stem: str) -> list[Path]:
     paths = [out / f"{stem}.pdf", out / f"{stem}.png"]
-    fig.savefig(paths[0])
-    fig.savefig(paths[1], dpi=300)
+    for path, dpi in zip(paths, (None, 300), strict=True):
+        with replacing(path) as tmp:
+            fig.savefig(tmp, dpi=dpi or "figure")
     return paths
 
 
@@ -128,7 +130,7 @@ def render_sheets(defs: Path | None, out: Path) -> list[Path]:
     files = sorted(source.glob("*.toml")) if source.is_dir() else [source]
     if not files:
         raise InputFileError(source, "holds no target definitions (*.toml)")
-    out.mkdir(parents=True, exist_ok=True)
+    output_folder(out)
     written: list[Path] = []
     for f in files:
         spec = load_target(f)

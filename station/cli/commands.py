@@ -86,11 +86,25 @@ def cmd_targets(args: argparse.Namespace) -> int:
     return 0
 
 
+def _targets(*files: Path | None, folders: tuple[Path | None, ...] = ()) -> None:
+    """Check where the results will go before the work starts (an analysis of an hour's video
+    must not end in "no such folder")."""
+    from station.io.atomic import check_target, output_folder
+
+    for f in files:
+        if f is not None:
+            check_target(f)
+    for d in folders:
+        if d is not None:
+            output_folder(d)
+
+
 def cmd_calibrate_camera(args: argparse.Namespace) -> int:
     from station.app.lens import calibrate_camera
     from station.cli.text import lens_lines
     from station.io.targetfile import load_board
 
+    _targets(args.out)
     cal = calibrate_camera(args.source, load_board(args.board), args.out, max_views=args.max_views,
                            min_views=args.min_views, min_coverage=args.min_coverage)
     k = cal.intrinsics
@@ -110,6 +124,7 @@ def cmd_survey(args: argparse.Namespace) -> int:
     from station.cli.text import session_lens_lines, survey_lines
     from station.io.config import find_config, load_config
 
+    _targets(args.out, args.lens_map)
     cfg = load_config(find_config(args.source, args.config))
     done = survey_and_lens(cfg, args.source, camera_file=args.camera, frames=args.frames, out=args.out)
     m = video_lens_map(done.lens, cfg, [])
@@ -135,8 +150,10 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from station.app.rows import flat_run, rejected_rows, run_rows
     from station.app.session import plan_folder
     from station.cli.text import runs_lines, session_lens_lines
+    from station.io.atomic import replacing
     from station.io.tum import write_tum
 
+    _targets(args.csv, folders=(args.tum, args.lens_map))
     plan = plan_folder(args.path, config=args.config, camera=args.camera, set_name=args.set)
     db_path = args.db or (args.path if args.path.is_dir() else args.path.parent) / "station.db"
     result = analyze_plan(plan, db_path, command=_command(args),
@@ -152,7 +169,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     written = {path: m.write(args.lens_map / f"{path.stem}.lens_map.png", title=path.name)
                for path, m in maps.items() if m is not None and args.lens_map}
     if args.csv:
-        pd.DataFrame([flat_run(r) for r in runs]).to_csv(args.csv, index=False)
+        with replacing(args.csv) as tmp:
+            pd.DataFrame([flat_run(r) for r in runs]).to_csv(tmp, index=False)
     lenses = [{"video": str(a.path), **a.lens.as_json()} for a in result.analyses if a.lens is not None]
     if args.json:
         _print_json({"runs": runs, "rejected": rejected, "frames": result.frames,
@@ -168,6 +186,9 @@ def cmd_analyze(args: argparse.Namespace) -> int:
                       "    (--lens-map DIR draws the expected error over the image)")
     for p in result.problems:
         print(f"WARNING: {p}", file=sys.stderr)
+    if result.unstored:   # shown above (and in --json), but not in the log: the user must know
+        print(f"ERROR: measured but not stored: {'; '.join(result.unstored)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     return 0 if result.frames else EXIT_BAD_INPUT
 
 
@@ -177,6 +198,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from station.io.records import to_plain
     from station.io.tomlio import dump_toml
 
+    _targets(args.toml)
     result = calibrate_set(args.db, tuple(args.set))
     if args.json:
         _print_json(calibration_json(result))

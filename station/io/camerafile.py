@@ -12,6 +12,7 @@ import numpy as np
 from station.core.bundle import BoardView
 from station.core.camera import Intrinsics, Pose
 from station.errors import ConfigError
+from station.io.atomic import replacing
 from station.io.tomlio import Table, dump_toml, load_toml
 
 
@@ -77,10 +78,8 @@ def save_views(camera_file: Path, views: tuple[BoardView, ...]) -> Path:
     for i, v in enumerate(views):
         arrays |= {f"points_{i}": v.points_mm, f"pixels_{i}": v.pixels, f"rvec_{i}": np.ravel(v.rvec),
                    f"tvec_{i}": np.ravel(v.tvec_mm)}
-    tmp = path.with_name(path.name + ".part")
-    with tmp.open("wb") as fh:
+    with replacing(path) as tmp, tmp.open("wb") as fh:
         np.savez_compressed(fh, allow_pickle=False, **arrays)
-    tmp.replace(path)
     return path
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from station.io.atomic import replacing
 from station.vision.track import Miss, Observation
 
 FORMAT = 1
@@ -45,14 +46,12 @@ def save(path: Path, observations: list[Observation], floor: list[dict[int, NDAr
             corners[i] = o.corners_px
     floor_json = json.dumps([{str(k): v.tolist() for k, v in d.items()} for d in floor])
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".part")
-    with tmp.open("wb") as fh:   # written whole, then renamed: a killed batch leaves no half cache
+    with replacing(path) as tmp, tmp.open("wb") as fh:   # a killed batch leaves no half cache
         np.savez_compressed(fh, frame=np.array([o.frame for o in observations], dtype=np.int64),
                             t_s=np.array([o.t_s for o in observations]), corners_px=corners,
                             miss=np.array([o.miss.value for o in observations]),
                             floor=np.array(floor_json), decode_error=np.array(decode_error or ""),
                             size_px=np.array(size_px, dtype=np.int64))
-    tmp.replace(path)
 
 
 def load(path: Path) -> CachedDetections | None:

@@ -19,7 +19,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, NotRequired, TypedDict, cast
 
-from station.errors import InputFileError
+from station.errors import InputFileError, OutputError
 
 SCHEMA_VERSION = 4
 
@@ -175,6 +175,16 @@ class ArchivedVideo(TypedDict):
     config: dict[str, Any]
 
 
+def _reason(err: BaseException) -> str:
+    """What sqlite or the OS said, with the two a lab meets most spelled out."""
+    text = str(err)
+    if "readonly" in text or "read-only" in text:
+        return f"{text}: the file or its folder is read-only; copy the log somewhere writable"
+    if "disk is full" in text or "No space" in text:
+        return f"{text}: free some space and run again (nothing stored before was lost)"
+    return text
+
+
 def file_sha256(path: Path, *, chunk: int = 1 << 20) -> str:
     """The file's SHA-256 (hex): the key of a source in the run log and the detection cache."""
     h = hashlib.sha256()
@@ -208,20 +218,43 @@ class RunLog:
         try:
             if new:
                 path.parent.mkdir(parents=True, exist_ok=True)
-            self._db = sqlite3.connect(path)
+            # A writer waits for another (a batch beside a live session) rather than failing.
+            self._db = sqlite3.connect(path, timeout=60.0)
+            self._db.execute("PRAGMA foreign_keys = ON")
         except (sqlite3.Error, OSError) as err:
-            raise InputFileError(path, f"cannot open the run log ({err})") from err
-        self._db.execute("PRAGMA foreign_keys = ON")
+            raise InputFileError(path, f"cannot open the run log ({_reason(err)})") from err
         try:
-            if new:
-                with self._db:
-                    self._db.executescript(DDL)
-                    self._db.execute("INSERT INTO schema_version VALUES (?)", (SCHEMA_VERSION,))
-            else:
-                self._check_schema()
+            self._create_or_check()
         except BaseException:
             self._db.close()
+            if new and path.exists() and path.stat().st_size == 0:
+                path.unlink(missing_ok=True)   # nothing was made: leave no empty log behind
             raise
+
+    def _create_or_check(self) -> None:
+        """Make the schema in one exclusive transaction when the file holds none (a new log, or
+        one a failed creation left empty), else check and migrate it. Two processes creating the
+        same log: the second waits for the first, then finds its schema."""
+        db = self._db
+        level = db.isolation_level
+        db.isolation_level = None   # explicit transactions: executescript would commit each statement
+        try:
+            db.execute("BEGIN EXCLUSIVE")
+            tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            if not tables:
+                for statement in DDL.split(";"):
+                    if statement.strip():
+                        db.execute(statement)
+                db.execute("INSERT INTO schema_version VALUES (?)", (SCHEMA_VERSION,))
+            db.execute("COMMIT")
+        except sqlite3.Error as err:
+            if db.in_transaction:
+                db.execute("ROLLBACK")
+            raise InputFileError(self.path, f"cannot create or open the run log ({_reason(err)})") from err
+        finally:
+            db.isolation_level = level
+        if tables:
+            self._check_schema()
 
     def _check_schema(self) -> None:
         try:
@@ -230,6 +263,9 @@ class RunLog:
             raise InputFileError(self.path, f"not a station run log ({err})") from err
         if row is None:
             raise InputFileError(self.path, "run log has no schema version")
+        if not isinstance(row[0], int) or row[0] < 1:
+            raise InputFileError(self.path, f"schema version {row[0]!r} is not one a station writes (1 to "
+                                 f"{SCHEMA_VERSION}): the log was edited or damaged; restore it from a copy")
         if row[0] > SCHEMA_VERSION:
             raise InputFileError(self.path, f"run log written by a newer station (schema {row[0]}; "
                                  f"this station reads up to {SCHEMA_VERSION}): upgrade station")
@@ -245,6 +281,10 @@ class RunLog:
                 for statement in MIGRATIONS[v]:
                     self._db.execute(statement)
             self._db.execute("UPDATE schema_version SET version = ?", (SCHEMA_VERSION,))
+        except sqlite3.Error as err:
+            self._db.rollback()
+            raise InputFileError(self.path, f"cannot bring the run log from schema {version} to "
+                                 f"{SCHEMA_VERSION} ({_reason(err)}); it is left as it was") from err
         except BaseException:
             self._db.rollback()
             raise
@@ -261,8 +301,14 @@ class RunLog:
 
     @contextmanager
     def _tx(self) -> Iterator[sqlite3.Connection]:
-        with self._db:
-            yield self._db
+        # A full disk or a read-only file fails the write as a whole (sqlite rolls it back): said
+        # with the log's name, and what was stored before is untouched.
+        try:
+            with self._db:
+                yield self._db
+        except sqlite3.OperationalError as err:
+            raise OutputError(self.path, f"cannot store into the run log ({_reason(err)}); nothing of this "
+                                         "write was stored, what was stored before is kept") from err
 
     def add_config(self, snapshot: Mapping[str, Any]) -> int:
         """Store a config snapshot once (by its content); its id."""

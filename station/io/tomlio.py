@@ -17,6 +17,7 @@ from typing import Any
 import tomli_w
 
 from station.errors import ConfigError, InputFileError
+from station.io.atomic import write_text
 
 _MISSING: Any = object()
 
@@ -24,8 +25,12 @@ _MISSING: Any = object()
 def load_toml(path: Path) -> dict[str, Any]:
     """Parse a TOML file; a missing file or a syntax error names the file."""
     try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
+        raw = path.read_bytes()
+        return tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as err:
+        line = raw[: err.start].count(b"\n") + 1
+        raise ConfigError(path, f"line {line}: byte 0x{raw[err.start]:02x} is not UTF-8 text (saved in "
+                                "another encoding? save it as UTF-8)") from err
     except FileNotFoundError as err:
         raise InputFileError(path, "file not found") from err
     except IsADirectoryError as err:
@@ -40,7 +45,7 @@ def dump_toml(data: Mapping[str, Any], path: Path, *, header: str = "") -> None:
     """Write ``data`` as TOML, with an optional comment header."""
     text = tomli_w.dumps(_plain(data))
     comment = "".join(f"# {line}\n" for line in header.splitlines())
-    path.write_text(comment + ("\n" if comment else "") + text, encoding="utf-8")
+    write_text(path, comment + ("\n" if comment else "") + text)
 
 
 def _plain(value: Any) -> Any:

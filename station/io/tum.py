@@ -6,13 +6,14 @@ import math
 from collections.abc import Iterable
 from pathlib import Path
 
+from station.io.atomic import output_folder, replacing
 from station.vision.track import Observation
 
 
 def write_tum(observations: Iterable[Observation], path: Path, *, source: str) -> Path:
     """The axle-midpoint track of the frames where the marker was seen; a yaw-only quaternion."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", encoding="utf-8") as fh:
+    output_folder(path.parent)
+    with replacing(path) as tmp, tmp.open("w", encoding="utf-8") as fh:
         fh.write(f"# station track of {source}: axle midpoint on the floor, metres\n")
         for o in observations:
             if not o.seen:

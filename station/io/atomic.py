@@ -1,0 +1,61 @@
+"""Writing a file whole or not at all: into a temporary file beside it, renamed over it at the end.
+
+A killed process, a full disk or a failed figure then leaves the previous file (or none), never
+a truncated one; a rename within one folder is atomic on every file system the station meets.
+An OSError (no such folder, read-only, disk full) becomes an :class:`OutputError` naming the
+file the user asked for, not the temporary one.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from station.errors import OutputError
+
+
+@contextmanager
+def replacing(path: Path) -> Iterator[Path]:
+    """A temporary path to write ``path``'s new content to (same folder, same suffix, so tools
+    that go by the suffix write the right format); renamed over ``path`` when the block ends
+    without an exception, removed when it does not."""
+    path = check_target(path)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.part{path.suffix}")
+    try:
+        yield tmp
+        tmp.replace(path)
+    except OSError as err:
+        raise OutputError(path, f"cannot be written ({err.strerror or err})") from err
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_text(path: Path, text: str) -> Path:
+    """``path`` with ``text`` (UTF-8), whole or not at all."""
+    with replacing(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return path
+
+
+def output_folder(folder: Path) -> Path:
+    """``folder``, created if need be; an :class:`OutputError` naming it when that cannot be."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(folder, f"cannot be created ({err.strerror or err})") from err
+    if not folder.is_dir():
+        raise OutputError(folder, "is not a folder")
+    return folder
+
+
+def check_target(path: Path) -> Path:
+    """Fail before the work, not after it: an :class:`OutputError` when ``path`` could not be
+    written (a folder, or in a folder that does not exist)."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(path, "is a folder; give a file name to write")
+    if not path.parent.is_dir():
+        raise OutputError(path, f"the folder {path.parent} does not exist")
+    return path

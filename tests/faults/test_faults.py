@@ -1,0 +1,260 @@
+"""Fault injection: bad inputs and failing outputs, as a hostile but realistic lab user meets them.
+
+Each case runs the command line as a lab would and checks: the exit code, one ``ERROR:`` line
+that names the file and the problem, no traceback, and nothing already stored lost. The corpus
+is made here (configs, logs, folders); none of it is bundled.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sqlite3
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from station.cli import EXIT_BAD_INPUT, main
+from station.io.runlog import SCHEMA_VERSION, RunLog
+from station.synth.render import RenderedScene
+
+CONFIG = """set = "before"
+[robot]
+wheel_diameter_left_mm = 100.0
+wheel_diameter_right_mm = 100.0
+wheel_separation_mm = 300.0
+[protocol]
+kind = "straight"
+length_mm = 1000.0
+"""
+
+
+def _runs_csv(folder: Path, n: int = 4) -> Path:
+    """Straight runs measured by another instrument: the cheapest way to fill a run log."""
+    rows = ["protocol,start_x_mm,start_y_mm,start_heading_deg,stop_x_mm,stop_y_mm,stop_heading_deg"]
+    for i in range(n):
+        y = 8.0 + 0.5 * i
+        rows.append(f"straight,0,{100 * i},0,{994.0 + i},{100 * i + y},{math.degrees(2 * y / 1000):.5f}")
+    (folder / "station.toml").write_text(CONFIG, encoding="utf-8")
+    csv = folder / "runs.csv"
+    csv.write_text("\n".join(rows) + "\n", encoding="utf-8")
+    return csv
+
+
+def _filled_log(folder: Path) -> Path:
+    db = folder / "station.db"
+    assert main(["import", str(_runs_csv(folder)), "--db", str(db)]) == 0
+    return db
+
+
+def _stored_runs(db: Path) -> int:
+    with sqlite3.connect(db) as con:
+        n: int = con.execute("SELECT COUNT(*) FROM runs").fetchone()[0]
+    con.close()
+    return n
+
+
+def _refused(capsys: pytest.CaptureFixture[str], code: int, *names: str) -> str:
+    """The one ERROR line, after checking the exit code and that it names ``names``."""
+    out, err = capsys.readouterr()
+    assert code == EXIT_BAD_INPUT, (code, out, err)
+    assert "Traceback" not in err + out
+    errors = [line for line in err.splitlines() if line.startswith("ERROR:")]
+    assert len(errors) == 1, err
+    for name in names:
+        assert name in errors[0], (name, errors[0])
+    return errors[0]
+
+
+# Inputs ---------------------------------------------------------------------------------------
+
+def test_a_config_saved_in_another_encoding_names_the_file_and_line(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    csv = _runs_csv(tmp_path)
+    (tmp_path / "station.toml").write_bytes(CONFIG.replace('"before"', '"vorher \xe4"').encode("latin-1"))
+    line = _refused(capsys, main(["import", str(csv)]), "station.toml", "line 1", "not UTF-8")
+    assert "0xe4" in line
+
+
+def test_a_camera_file_saved_in_another_encoding_is_named(scene: RenderedScene, tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    cam = tmp_path / "camera.toml"
+    cam.write_bytes(b"# Kamera f\xfcr die Decke\n[intrinsics]\nfx = 900.0\n")
+    _refused(capsys, main(["survey", str(scene.video), "--config", str(scene.out_dir / "station.toml"),
+                           "--camera", str(cam)]), "camera.toml", "line 1", "not UTF-8")
+
+
+@pytest.mark.parametrize("version", [0, -1, "one"])
+def test_a_run_log_with_an_impossible_schema_version_is_refused(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], version: object) -> None:
+    db = _filled_log(tmp_path)
+    capsys.readouterr()
+    with sqlite3.connect(db) as con:
+        con.execute("UPDATE schema_version SET version = ?", (version,))
+    con.close()
+    _refused(capsys, main(["calibrate", "before", "--db", str(db)]), "station.db", "schema version")
+    assert _stored_runs(db) == 4
+
+
+def test_a_run_log_that_claims_an_old_schema_it_does_not_have_is_left_as_it_was(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    db = _filled_log(tmp_path)
+    capsys.readouterr()
+    with sqlite3.connect(db) as con:
+        con.execute("UPDATE schema_version SET version = 1")   # its columns are today's
+    con.close()
+    _refused(capsys, main(["calibrate", "before", "--db", str(db)]), "station.db", "from schema 1",
+             "left as it was")
+    assert _stored_runs(db) == 4
+
+
+def test_a_log_a_failed_creation_left_empty_is_made_again(tmp_path: Path) -> None:
+    db = tmp_path / "station.db"
+    db.write_bytes(b"")
+    assert main(["import", str(_runs_csv(tmp_path)), "--db", str(db)]) == 0
+    assert _stored_runs(db) == 4
+
+
+def test_a_file_that_is_not_a_run_log_is_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    db = tmp_path / "notes.db"
+    db.write_text("this is my lab notebook\n" * 100, encoding="utf-8")
+    _refused(capsys, main(["calibrate", "before", "--db", str(db)]), "notes.db", "run log")
+    assert db.read_text(encoding="utf-8").startswith("this is my lab notebook")
+
+
+def _create_log(path: str) -> None:   # in a child process
+    RunLog(Path(path)).close()
+
+
+def test_processes_creating_one_run_log_at_once_all_succeed(tmp_path: Path) -> None:
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    for attempt in range(4):
+        db = tmp_path / f"log{attempt}.db"
+        procs = [ctx.Process(target=_create_log, args=(str(db),)) for _ in range(3)]
+        for p in procs:
+            p.start()
+        for p in procs:
+            p.join(60)
+        assert [p.exitcode for p in procs] == [0, 0, 0]
+        with RunLog(db) as log:
+            assert log.set_runs("before")[0] == []
+        with sqlite3.connect(db) as con:
+            assert con.execute("SELECT version FROM schema_version").fetchall() == [(SCHEMA_VERSION,)]
+        con.close()
+
+
+def test_a_set_compared_with_itself_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    db = _filled_log(tmp_path)
+    capsys.readouterr()
+    _refused(capsys, main(["compare", "before", "before", "--db", str(db)]), "'before' compared with itself")
+
+
+# Outputs --------------------------------------------------------------------------------------
+
+def test_analyze_checks_where_the_csv_goes_before_it_starts(tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    missing = tmp_path / "no" / "such" / "runs.csv"
+    video = tmp_path / "v.mp4"
+    video.write_bytes(b"\x00" * 64)
+    (tmp_path / "station.toml").write_text(CONFIG, encoding="utf-8")
+    _refused(capsys, main(["analyze", str(video), "--csv", str(missing)]), "runs.csv", "does not exist")
+    assert not (tmp_path / "station.db").exists()   # refused before any work, nothing half made
+
+
+@pytest.mark.parametrize(("target", "problem"), [
+    (lambda d: d, "is a folder"),
+    (lambda d: d / "missing" / "applied.toml", "does not exist"),
+])
+def test_calibrate_toml_target_that_cannot_be_written(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                      target: Callable[[Path], Path], problem: str) -> None:
+    db = _filled_log(tmp_path)
+    capsys.readouterr()
+    _refused(capsys, main(["calibrate", "before", "--db", str(db), "--toml", str(target(tmp_path))]), problem)
+    assert _stored_runs(db) == 4
+
+
+def test_report_into_a_file_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    db = _filled_log(tmp_path)
+    capsys.readouterr()
+    taken = tmp_path / "report"
+    taken.write_text("not a folder", encoding="utf-8")
+    _refused(capsys, main(["report", "before", "--db", str(db), "--out", str(taken)]), "report")
+    assert taken.read_text(encoding="utf-8") == "not a folder"
+
+
+def _limited(args: list[str], limit_bytes: int, cwd: Path) -> subprocess.CompletedProcess[str]:
+    """The command line with files limited to ``limit_bytes``: a full disk, as far as the process
+    can tell (writes fail with EFBIG instead of ENOSPC), on any machine and without root."""
+    code = ("import resource, signal, sys\n"
+            "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+            f"resource.setrlimit(resource.RLIMIT_FSIZE, ({limit_bytes}, {limit_bytes}))\n"
+            "from station.cli import main\n"
+            f"sys.exit(main({args!r}))\n")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    return subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=120,
+                          check=False, env=env)
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="RLIMIT_FSIZE is POSIX")
+def test_a_full_disk_while_creating_the_run_log_leaves_no_half_made_log(tmp_path: Path) -> None:
+    csv = _runs_csv(tmp_path)
+    db = tmp_path / "station.db"
+    full = _limited(["import", str(csv), "--db", str(db)], 6000, tmp_path)
+    assert full.returncode == EXIT_BAD_INPUT, full.stderr
+    assert "Traceback" not in full.stderr and "station.db" in full.stderr and "ERROR:" in full.stderr
+    # Space again: the same command works, nothing left behind refuses it.
+    assert main(["import", str(csv), "--db", str(db)]) == 0
+    assert _stored_runs(db) == 4
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="RLIMIT_FSIZE is POSIX")
+def test_a_full_disk_while_writing_the_report_leaves_no_truncated_page(tmp_path: Path) -> None:
+    db = _filled_log(tmp_path)
+    out = tmp_path / "report"
+    full = _limited(["report", "before", "--db", str(db), "--out", str(out)], 20000, tmp_path)
+    assert full.returncode == EXIT_BAD_INPUT, full.stderr
+    assert "Traceback" not in full.stderr and "ERROR:" in full.stderr
+    assert not (out / "index.html").exists()
+    assert not [p for p in out.iterdir() if ".part" in p.name]   # no temporary left either
+    assert _stored_runs(db) == 4
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="RLIMIT_FSIZE is POSIX")
+def test_a_full_disk_at_the_run_log_stops_before_the_work_and_keeps_what_was_stored(
+        scene: RenderedScene, tmp_path: Path) -> None:
+    db = tmp_path / "station.db"
+    camera = str(scene.out_dir / "truth" / "camera_true.toml")
+    args = ["analyze", str(scene.video), "--camera", camera, "--db", str(db)]
+    assert main(args) == 0
+    stored = _stored_runs(db)
+    full = _limited(args, 4096, tmp_path)   # no room for a write's journal
+    assert full.returncode == EXIT_BAD_INPUT, full.stderr
+    assert "Traceback" not in full.stderr
+    assert "station.db: cannot store into the run log" in full.stderr
+    assert "what was stored before is kept" in full.stderr
+    assert _stored_runs(db) == stored
+
+
+def test_runs_measured_but_not_stored_are_shown_and_said(scene: RenderedScene, tmp_path: Path,
+                                                         monkeypatch: pytest.MonkeyPatch,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from station.errors import OutputError
+
+    def full_disk(self: RunLog, *args: object, **kwargs: object) -> int:
+        raise OutputError(self.path, "cannot store into the run log (database or disk is full)")
+
+    monkeypatch.setattr(RunLog, "store_video", full_disk)   # the disk fills during the analysis
+    db = tmp_path / "station.db"
+    code = main(["analyze", str(scene.video), "--camera", str(scene.out_dir / "truth" / "camera_true.toml"),
+                 "--db", str(db), "--json"])
+    out, err = capsys.readouterr()
+    assert code == EXIT_BAD_INPUT and "Traceback" not in err
+    assert "ERROR: measured but not stored" in err and "station.db" in err
+    assert len(json.loads(out)["runs"]) == 2   # the measurement is not lost with the log
