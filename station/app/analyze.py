@@ -21,7 +21,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from station.app.selfcal import LensSource, SessionLens, lens_warning, measure_with_session_lens
+from station.app.selfcal import LensSource, Measured, SessionLens, lens_warning, measure_with_session_lens
 from station.app.session import SessionPlan
 from station.app.steps import (
     SURVEY_FRAMES,
@@ -140,9 +140,10 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
         raise CalibrationError(
             f"{path}: the lens and the session's evidence leave {m.worst_run_sigma_mm:.2f} mm of expected "
             f"error in a run's end point ([lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g} in {cfg.path}); "
-            "film the board again, nearer and in the part of the image the robot drives through, or survey "
-            "more floor markers there")
-    notes = m.notes + ([lens_note] if lens_note else []) + _lens_notes(m.lens)
+            "film the board again, tilted and in the part of the image the robot drives through, survey "
+            "more floor markers there, or measure the printed robot marker's side with calipers and say so "
+            f"([robot_marker] size_sigma_mm, now {cfg.robot_marker.size_sigma_mm:g} mm)")
+    notes = m.notes + ([lens_note] if lens_note else []) + _lens_notes(m.lens) + silent_problems(cfg, m, obs)
     return VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
                          m.lens)
 
@@ -156,6 +157,28 @@ def _solve_floor(cfg: StationConfig, intrinsics: Intrinsics, floor: list[dict[in
         if lens_note is None:
             raise
         raise SurveyError(f"{err} (or rather: {lens_note})") from err
+
+
+def silent_problems(cfg: StationConfig, m: Measured, obs: list[Observation]) -> list[str]:
+    """What would otherwise pass without a word: a floor that fits much worse than it was surveyed,
+    and a marker that was seen but made no run and no rejected motion."""
+    notes = []
+    floor_sd = cfg.floor.position_sigma_mm
+    if m.survey.rms_mm > 3 * floor_sd:
+        notes.append(f"the floor markers fit to {m.survey.rms_mm:.2f} mm RMS, "
+                     f"{m.survey.rms_mm / floor_sd:.0f} times the survey's stated {floor_sd:g} mm ([floor] "
+                     "position_sigma_mm): a marker placed or typed wrong, a lens that does not fit, or "
+                     "corners blurred or too dark to find well")
+    seen = sum(o.seen for o in obs)
+    if seen and not m.motions:
+        share = seen / len(obs)
+        why = (f"the marker was seen in only {share:.0%} of the frames (too dark, blurred or small?), too "
+               "few for a rest" if share < 0.5 else
+               f"it never moved between two rests of {cfg.analysis.min_rest_s:g} s or more "
+               "([analysis] min_rest_s)")
+        notes.append(f"robot marker {cfg.robot_marker.id} seen in {seen} of {len(obs)} frames, but no run "
+                     f"and no motion found: {why}")
+    return notes
 
 
 def _lens_notes(lens: SessionLens) -> list[str]:

@@ -242,7 +242,13 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
         share = 1.0 - float(seen.mean()) if seen.size else 1.0
         if share > 0.5:
             return reject(f"carry-back: marker hidden for {longest:.1f} s (a hand over the robot?)")
-        return reject(f"marker lost mid-run for {longest:.1f} s (at most {p.max_gap_s:g} s)")
+        # Frames that are not there at all (dropped by the camera or the recorder) are not a
+        # marker the tracker lost: said apart, so the user looks at the recording, not the light.
+        dropped = float(np.max(np.diff(t[a1 - 1: b0 + 1]), initial=0.0))
+        if dropped >= 0.9 * longest:
+            return reject(f"the video has no frames for {longest:.2f} s mid-run (dropped frames?), at most "
+                          f"{p.max_gap_s:g} s without the marker ([analysis] max_gap_s)")
+        return reject(f"marker lost mid-run for {longest:.2f} s (at most {p.max_gap_s:g} s)")
     if np.hypot(stop.x_mm - start.x_mm, stop.y_mm - start.y_mm) < p.min_travel_mm and abs(turned) < 0.05:
         return reject(f"no net motion (under {p.min_travel_mm:g} mm): a nudge, not a run")
     for name, (i0, i1) in (("before", rest_a), ("after", rest_b)):

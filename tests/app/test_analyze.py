@@ -165,3 +165,26 @@ def test_calibrate_a_set_from_the_run_log(scene: RenderedScene, tmp_path: Path,
     assert out["lambda_deg"]["used"] in ("heading", "chord")
     assert main(["calibrate", "after", "--db", str(db)]) == 2
     assert "set 'after' has no runs (sets in this log: test)" in capsys.readouterr().err
+
+
+def test_what_would_pass_without_a_word_is_said(analysis: VideoAnalysis, scene: RenderedScene) -> None:
+    from dataclasses import replace
+
+    from station.app.analyze import silent_problems
+    from station.app.selfcal import Measured
+    from station.vision.track import Miss, missing
+
+    cfg = load_config(scene.out_dir / "station.toml")
+    assert analysis.lens is not None
+    a = analysis
+    assert silent_problems(cfg, Measured(a.survey, a.observations, a.motions, a.runs, [], a.lens, 0.0),
+                           a.observations) == []
+    # A nearly black video: the floor fits badly, the marker is seen in a third of the frames
+    # and no motion comes of it.
+    dark = [o if i % 3 == 0 else missing(o.frame, o.t_s, Miss.NOT_FOUND)
+            for i, o in enumerate(analysis.observations)]
+    blurred = replace(analysis.survey, rms_mm=2.26)
+    notes = silent_problems(cfg, Measured(blurred, dark, [], [], [], analysis.lens, 0.0), dark)
+    assert len(notes) == 2
+    assert "fit to 2.26 mm RMS" in notes[0] and "position_sigma_mm" in notes[0]
+    assert "no run and no motion found" in notes[1] and "seen in only 28%" in notes[1]

@@ -58,7 +58,7 @@ def test_rest_with_noise_is_not_motion() -> None:
     ([(0.5, "lift", 80.0), (2.0, "lost", 0), (0.5, "lift", 80.0)], "carry-back: lifted"),
     ([(2.0, "side", 150.0)], "carry-back: moved sideways"),
     ([(1.0, "drive", 3000.0)], "faster than a drive"),
-    ([(2.0, "drive", 200.0), (1.0, "lost", 0), (2.0, "drive", 200.0)], "marker lost mid-run for 1.0 s"),
+    ([(2.0, "drive", 200.0), (1.0, "lost", 0), (2.0, "drive", 200.0)], "marker lost mid-run for 1.0"),
     ([(3.0, "lost", 0)], "carry-back: marker hidden"),
 ])
 def test_motions_that_are_not_runs_say_why(middle: list[tuple[float, str, float]], reason: str) -> None:
@@ -80,3 +80,12 @@ def test_too_short_a_rest_is_not_a_run() -> None:
 def test_params_are_checked() -> None:
     with pytest.raises(ValueError, match="window_s must be positive"):
         SegmentParams(window_s=0)
+
+
+def test_frames_missing_from_the_video_are_named_as_such() -> None:
+    tr = _track([(3.0, "rest", 0), (2.0, "drive", 200.0), (1.0, "lost", 0), (2.0, "drive", 200.0),
+                 (3.0, "rest", 0)])
+    keep = ~np.isnan(tr.x_mm) | (tr.t_s < 4.0)   # the lost second's frames were never recorded
+    dropped = Track(tr.t_s[keep], tr.x_mm[keep], tr.y_mm[keep], tr.heading_rad[keep], tr.lift_mm[keep])
+    (m,) = extract_motions(dropped, SegmentParams(max_gap_s=0.5))
+    assert not m.is_run and "the video has no frames for 1.0" in m.reason and "dropped frames" in m.reason
