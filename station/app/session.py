@@ -19,7 +19,7 @@ from station.errors import InputFileError
 from station.io.camerafile import load_camera
 from station.io.config import StationConfig, find_config, load_config, snapshot
 from station.io.runlog import RunLog, file_sha256
-from station.io.video import VIDEO_SUFFIXES
+from station.io.video import VIDEO_SUFFIXES, absent
 
 
 @dataclass(frozen=True)
@@ -67,7 +67,7 @@ def find_videos(path: Path) -> list[Path]:
     without videos.
     """
     if not path.exists():
-        raise InputFileError(path, "not found")
+        raise InputFileError(path, absent(path))
     if path.is_file():
         if path.suffix.lower() not in VIDEO_SUFFIXES:
             raise InputFileError(path, f"not a video file (expected {', '.join(VIDEO_SUFFIXES)})")

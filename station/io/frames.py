@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.errors import InputFileError
-from station.io.video import VIDEO_SUFFIXES, VideoReader
+from station.io.video import VIDEO_SUFFIXES, VideoReader, absent
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
@@ -38,7 +38,7 @@ def iter_source(
 ) -> Iterator[tuple[str, NDArray[np.uint8]]]:
     """(label, grey image) pairs from a video, an image or a folder of images."""
     if not path.exists():
-        raise InputFileError(path, "not found")
+        raise InputFileError(path, absent(path))
     if path.is_dir():
         files = image_files(path)
         if not files:

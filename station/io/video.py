@@ -59,14 +59,52 @@ def probe(path: Path) -> VideoInfo:
                          float(rate), stream.frames or None)
 
 
+def absent(path: Path) -> str:
+    """Why a path the user named is not there: gone, or a link to nowhere (which exists() hides)."""
+    if path.is_symlink():
+        return "is a link that leads nowhere (its target is gone, or the links loop)"
+    return "not found"
+
+
+def _mp4_without_index(path: Path) -> bool:
+    """Whether ``path`` is an MP4/QuickTime file whose top-level boxes hold a header (ftyp) but
+    no index (moov): what a recording that was never closed looks like."""
+    seen: set[bytes] = set()
+    try:
+        size_total = path.stat().st_size
+        with path.open("rb") as fh:
+            offset = 0
+            while offset + 8 <= size_total and len(seen) < 64:
+                fh.seek(offset)
+                head = fh.read(16)
+                size, kind = int.from_bytes(head[:4], "big"), head[4:8]
+                if size == 1:
+                    size = int.from_bytes(head[8:16], "big")
+                elif size == 0:
+                    size = size_total - offset
+                if size < 8:
+                    break
+                seen.add(kind)
+                offset += size
+    except OSError:
+        return False
+    return b"ftyp" in seen and b"moov" not in seen
+
+
 def _open(path: Path) -> av.container.InputContainer:
     if not path.exists():
-        raise VideoError(path, "file not found")
+        raise VideoError(path, absent(path))
     if path.is_dir():
         raise VideoError(path, "is a folder, expected a video file")
     try:
         container = av.open(str(path), "r")
     except (av.FFmpegError, OSError, ValueError) as err:
+        if _mp4_without_index(path):
+            raise VideoError(path, "the recording was cut off before it was closed: an MP4 writes its index "
+                                   "last, and this one has none (the recorder was killed, the disk filled, "
+                                   "the camera lost power). Tools such as untrunc rebuild it from a good "
+                                   "recording of the same camera; station live records to Matroska (.mkv), "
+                                   "which keeps what was written") from err
         raise VideoError(path, f"cannot be opened as a video ({err})") from err
     if not container.streams.video:
         container.close()

@@ -148,6 +148,29 @@ def test_processes_creating_one_run_log_at_once_all_succeed(tmp_path: Path) -> N
         con.close()
 
 
+def test_a_recording_cut_off_before_it_was_closed_is_said_so(scene: RenderedScene, tmp_path: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    cut = tmp_path / "cut.mp4"
+    data = scene.video.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])   # an MP4's index is written last
+    if b"moov" in cut.read_bytes()[:4096]:
+        pytest.skip("this MP4 keeps its index at the front (faststart): a cut leaves it whole")
+    args = ["analyze", str(cut), "--config", str(scene.out_dir / "station.toml"), "--camera",
+            str(scene.out_dir / "truth" / "camera_true.toml")]
+    _refused(capsys, main(args), "cut.mp4", "cut off before it was closed", ".mkv")
+
+
+@pytest.mark.parametrize("kind", ["loop", "dangling"])
+def test_a_link_to_nowhere_is_named_as_such(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                            kind: str) -> None:
+    a, b = tmp_path / "a.mp4", tmp_path / "b.mp4"
+    a.symlink_to(b)
+    if kind == "loop":
+        b.symlink_to(a)
+    (tmp_path / "station.toml").write_text(CONFIG, encoding="utf-8")
+    _refused(capsys, main(["analyze", str(a)]), "a.mp4", "a link that leads nowhere")
+
+
 def test_a_set_compared_with_itself_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     db = _filled_log(tmp_path)
     capsys.readouterr()

@@ -44,5 +44,5 @@ def test_not_a_video(tmp_path: Path) -> None:
     bad.write_bytes(b"\x00not a video" * 100)
     with pytest.raises(VideoError, match="cannot be opened as a video"):
         VideoReader(bad)
-    with pytest.raises(VideoError, match="file not found"):
+    with pytest.raises(VideoError, match="not found"):
         VideoReader(tmp_path / "missing.mp4")
