@@ -97,7 +97,15 @@ def read_runs(path: Path, cfg: ImportConfig) -> list[RunResult]:
                              "own set")
     length = float(lengths.pop()) if lengths else cfg.protocol.length_mm
     rows: list[dict[str, Any]] = [{str(k): v for k, v in r.items()} for r in table.to_dict("records")]
-    return [_run(path, line, row, length) for line, row in enumerate(rows, start=2)]
+    runs = [_run(path, line, row, length) for line, row in enumerate(rows, start=2)]
+    # Metres typed into the _mm columns would pass every other check and give errors a thousand
+    # times too small; no lab's floor is a few millimetres wide for a run of this length.
+    spread = max(max(abs(v) for v in (r.start.x_mm, r.start.y_mm, r.stop.x_mm, r.stop.y_mm)) for r in runs)
+    reach = max(spread, *(math.hypot(r.x_s_mm, r.y_s_mm) for r in runs))
+    if reach < length / 100:
+        raise InputFileError(path, f"every pose lies within {reach:.3g} mm of the origin for runs of "
+                             f"{length:g} mm: are the *_mm columns in metres? (multiply them by 1000)")
+    return runs
 
 
 def _num(path: Path, line: int, row: dict[str, Any], key: str, default: float | None = None) -> float:

@@ -171,6 +171,17 @@ def test_a_link_to_nowhere_is_named_as_such(tmp_path: Path, capsys: pytest.Captu
     _refused(capsys, main(["analyze", str(a)]), "a.mp4", "a link that leads nowhere")
 
 
+def test_metres_in_the_mm_columns_are_caught(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    csv = _runs_csv(tmp_path)
+    lines = csv.read_text(encoding="utf-8").splitlines()
+    rows = [r.split(",") for r in lines[1:]]   # x, y in mm -> m; headings (every third) stay
+    metres = [lines[0]] + [",".join([f[0], *(f"{float(v) / 1000:g}" if i % 3 != 2 else v
+                                             for i, v in enumerate(f[1:]))]) for f in rows]
+    csv.write_text("\n".join(metres) + "\n", encoding="utf-8")
+    _refused(capsys, main(["import", str(csv)]), "runs.csv", "in metres")
+    assert not (tmp_path / "station.db").exists() or _stored_runs(tmp_path / "station.db") == 0
+
+
 def test_a_set_compared_with_itself_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     db = _filled_log(tmp_path)
     capsys.readouterr()
