@@ -33,7 +33,7 @@ from station.core.segment import RestPose
 from station.errors import InputFileError
 from station.io.config import ProtocolConfig, RobotConfig
 from station.io.records import read_dataclass, to_plain
-from station.io.runlog import VideoRecord, file_sha256
+from station.io.runlog import RunLog, VideoRecord, file_sha256
 from station.io.tomlio import Table, load_toml
 
 POSE = ("x_mm", "y_mm", "heading_deg")
@@ -65,19 +65,35 @@ def import_snapshot(cfg: ImportConfig) -> dict[str, Any]:
     return data | {"source": "import"}
 
 
+@dataclass(frozen=True)
+class Imported:
+    """What an import stored; ``moved_from``: the set the same file's runs were in before."""
+
+    runs: list[RunResult]
+    moved_from: str | None = None
+
+
 def import_runs(db: Path, path: Path, cfg: ImportConfig, set_name: str, command: str,
-                config_path: Path) -> list[RunResult]:
+                config_path: Path) -> Imported:
     """Store the runs of an import CSV in the run log ``db`` as one source; importing it again
-    replaces them. Raises :class:`InputFileError` naming the CSV's line for a bad row."""
-    runs = read_runs(path, cfg)
+    replaces them (in whichever set they were: ``moved_from`` says which). Raises
+    :class:`InputFileError` naming the CSV's line for a bad row."""
+    runs, length_mm = read_runs(path, cfg)
+    # The CSV's length is the one its runs were measured against: the snapshot says so, or the
+    # calibration would take the config's (a 750 mm square computed as 1500 mm halves alpha).
+    cfg = replace(cfg, protocol=replace(cfg.protocol, length_mm=length_mm))
     writer = SessionWriter(db, {config_path: import_snapshot(cfg)}, command)
-    record = VideoRecord(file_sha256(path), str(path), set_name, 0, 0, None, None, source="import")
+    sha = file_sha256(path)
+    with RunLog(db) as log:
+        before = log.set_of(sha)
+    record = VideoRecord(sha, str(path), set_name, 0, 0, None, None, source="import")
     writer.store_runs(record, runs, [], config=config_path)
-    return runs
+    return Imported(runs, before if before not in (None, set_name) else None)
 
 
-def read_runs(path: Path, cfg: ImportConfig) -> list[RunResult]:
-    """The runs of an import CSV, measured in the run frame exactly as camera runs are."""
+def read_runs(path: Path, cfg: ImportConfig) -> tuple[list[RunResult], float]:
+    """The runs of an import CSV, measured in the run frame exactly as camera runs are, and the
+    length they were measured against (the CSV's ``length_mm``, else the config's)."""
     try:
         table = pd.read_csv(path)
     except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
@@ -105,7 +121,7 @@ def read_runs(path: Path, cfg: ImportConfig) -> list[RunResult]:
     if reach < length / 100:
         raise InputFileError(path, f"every pose lies within {reach:.3g} mm of the origin for runs of "
                              f"{length:g} mm: are the *_mm columns in metres? (multiply them by 1000)")
-    return runs
+    return runs, length
 
 
 def _num(path: Path, line: int, row: dict[str, Any], key: str, default: float | None = None) -> float:

@@ -437,6 +437,11 @@ class RunLog:
                                "ON c.id = v.config_id WHERE v.source = 'video' ORDER BY v.path")
         return [ArchivedVideo(sha256=s, path=p, set_name=n, config=json.loads(c)) for s, p, n, c in cur]
 
+    def set_of(self, sha256: str) -> str | None:
+        """The set a source (by its content hash) is stored in; None when it is not stored."""
+        row = self._db.execute("SELECT set_name FROM videos WHERE sha256 = ?", (sha256,)).fetchone()
+        return None if row is None else str(row[0])
+
     def runs_of(self, sha256: str) -> list[StoredRun]:
         """The runs of one source, by its content hash."""
         cur = self._db.execute("SELECT r.* FROM runs r JOIN videos v ON v.id = r.video_id WHERE v.sha256 = ? "

@@ -182,6 +182,32 @@ def test_metres_in_the_mm_columns_are_caught(tmp_path: Path, capsys: pytest.Capt
     assert not (tmp_path / "station.db").exists() or _stored_runs(tmp_path / "station.db") == 0
 
 
+def test_the_length_an_import_csv_gives_is_the_one_its_set_is_calibrated_with(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    csv = _runs_csv(tmp_path)   # the config says 1000 mm; the instrument's CSV says 750
+    lines = csv.read_text(encoding="utf-8").splitlines()
+    text = "\n".join([lines[0] + ",length_mm"] + [r + ",750" for r in lines[1:]]) + "\n"
+    csv.write_text(text, encoding="utf-8")
+    db = tmp_path / "station.db"
+    assert main(["import", str(csv), "--db", str(db)]) == 0
+    capsys.readouterr()
+    assert main(["calibrate", "before", "--db", str(db), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["length_mm"] == 750.0
+
+
+def test_importing_a_file_into_another_set_says_it_moved(tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    db = _filled_log(tmp_path)   # set "before"
+    capsys.readouterr()
+    assert main(["import", str(tmp_path / "runs.csv"), "--db", str(db), "--set", "after"]) == 0
+    err = capsys.readouterr().err
+    assert "WARNING:" in err and "runs.csv was in set 'before'" in err and "--set before" in err
+    with RunLog(db) as log:
+        assert len(log.set_runs("after")[0]) == 4 and log.set_runs("before")[0] == []
+
+
 def test_a_set_compared_with_itself_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     db = _filled_log(tmp_path)
     capsys.readouterr()
