@@ -233,7 +233,7 @@ def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
     seen in none of the frames (after storing what was analysed).
     """
     writer = SessionWriter(db, plan.snapshots(), command)
-    out = SessionAnalysis()
+    out = SessionAnalysis(problems=[f"{video}: {why}" for video, why in plan.problems])
     for item in plan.videos:
         cfg = plan.config_of(item)
         bar = progress_for(item.video.name)

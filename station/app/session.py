@@ -115,16 +115,23 @@ def plan_archive(db: Path, *, config: Path | None = None, camera: Path | None = 
 def _plan(videos: list[tuple[Path, str]], root: Path | None, *, config: Path | None,
           camera: Path | None) -> SessionPlan:
     configs: dict[Path, StationConfig] = {}
-    items = []
+    items: list[VideoPlan] = []
+    problems: list[tuple[str, str]] = []
+    first: dict[str, Path] = {}
     for video, named_set in videos:
+        sha = file_sha256(video)
+        if sha in first:   # a copy (or a link) of a video already planned: its runs would count twice
+            problems.append((str(video), f"the same video as {first[sha]}: measured once, as that one"))
+            continue
+        first[sha] = video
         cfg_path = find_config(video, config).resolve()
         if cfg_path not in configs:
             configs[cfg_path] = load_config(cfg_path)
         cfg = configs[cfg_path]
         name = named_set or set_name_for(video, root if root is not None else video.parent, cfg)
-        items.append(VideoPlan(video.resolve(), file_sha256(video), cfg_path, name))
+        items.append(VideoPlan(video.resolve(), sha, cfg_path, name))
     lens_files = {p: camera or c.camera_path for p, c in configs.items()}
     loaded = {p: load_camera(f) for p, f in lens_files.items()}
     lenses = {p: k for p, (k, _) in loaded.items()}
     sources = {p: LensSource.read(lens_files[p], report) for p, (_, report) in loaded.items()}
-    return SessionPlan(tuple(items), configs, lenses, lens_files, sources)
+    return SessionPlan(tuple(items), configs, lenses, lens_files, sources, tuple(problems))

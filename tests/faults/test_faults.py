@@ -318,3 +318,21 @@ def test_runs_measured_but_not_stored_are_shown_and_said(scene: RenderedScene, t
     assert code == EXIT_BAD_INPUT and "Traceback" not in err
     assert "ERROR: measured but not stored" in err and "station.db" in err
     assert len(json.loads(out)["runs"]) == 2   # the measurement is not lost with the log
+
+
+def test_a_copy_of_a_video_in_the_folder_is_measured_once(scene: RenderedScene, tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+    import shutil
+
+    folder = tmp_path / "before"
+    folder.mkdir()
+    shutil.copy(scene.video, folder / "take1.mp4")
+    shutil.copy(scene.video, folder / "take1 (copy).mp4")
+    shutil.copy(scene.out_dir / "station.toml", folder / "station.toml")
+    db = tmp_path / "station.db"
+    assert main(["analyze", str(folder), "--camera", str(scene.out_dir / "truth" / "camera_true.toml"),
+                 "--db", str(db), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert len(json.loads(out)["runs"]) == _stored_runs(db) == 2
+    assert "WARNING:" in err and "the same video as" in err and "measured once" in err
