@@ -15,13 +15,12 @@ from matplotlib.patches import Rectangle
 
 from station.errors import InputFileError
 from station.io.atomic import output_folder, replacing
-from station.io.targetfile import load_target
+from station.io.targetfile import load_target, targets_dir
 from station.vision.targets import CharucoSpec, MarkerSet, marker_cells
 
 ISO_A_MM = [(841.0, 1189.0), (594.0, 841.0), (420.0, 594.0), (297.0, 420.0), (210.0, 297.0)]
 MARGIN_MM = 12.0
 TEXT_MM = 30.0     # room below the target for the text and the scale bar
-TARGETS_DIR = Path(__file__).resolve().parents[2] / "calibration_targets"
 
 
 def paper_for(width_mm: float, height_mm: float) -> tuple[str, float, float]:
@@ -124,7 +123,7 @@ def board_sheet(spec: CharucoSpec, out: Path) -> list[Path]:
 
 def render_sheets(defs: Path | None, out: Path) -> list[Path]:
     """Sheets for one target file or every ``*.toml`` in a folder (default: calibration_targets)."""
-    source = defs if defs is not None else TARGETS_DIR
+    source = defs if defs is not None else targets_dir()
     if not source.exists():
         raise InputFileError(source, "not found")
     files = sorted(source.glob("*.toml")) if source.is_dir() else [source]

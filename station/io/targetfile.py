@@ -6,11 +6,24 @@ what OpenCV's dictionaries can decode, and a mistake names the file and the key.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
-from station.errors import ConfigError
+from station.errors import ConfigError, InputFileError
 from station.io.tomlio import Table, load_toml
 from station.vision.targets import DICTIONARIES, CharucoSpec, MarkerSet, dictionary_size
+
+
+def targets_dir() -> Path:
+    """The bundled target definitions: the checkout's ``calibration_targets/``, or, installed from
+    a wheel, the copy in ``<prefix>/share/station/calibration_targets``."""
+    checkout = Path(__file__).resolve().parents[2] / "calibration_targets"
+    installed = Path(sys.prefix) / "share" / "station" / "calibration_targets"
+    for folder in (checkout, installed):
+        if folder.is_dir():
+            return folder
+    raise InputFileError(installed, f"the bundled target definitions are missing (nor in {checkout}): "
+                                    "reinstall station, or name a target file")
 
 
 def _dictionary_name(t: Table, key: str = "dictionary") -> str:

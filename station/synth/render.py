@@ -30,7 +30,7 @@ from station.core.camera import Camera, Intrinsics, Pose, rodrigues
 from station.errors import InputFileError
 from station.io.camerafile import intrinsics_to_dict, pose_to_dict, read_intrinsics, save_camera
 from station.io.records import to_plain
-from station.io.targetfile import load_board
+from station.io.targetfile import load_board, targets_dir
 from station.io.tomlio import Table, dump_toml, load_toml
 from station.io.video import VideoWriter
 from station.synth.imaging import Sensor
@@ -41,7 +41,6 @@ from station.vision.targets import CharucoSpec
 
 log = logging.getLogger(__name__)
 Progress = Callable[[int, int], None]
-TARGETS_DIR = Path(__file__).resolve().parents[2] / "calibration_targets"
 
 
 @dataclass(frozen=True)
@@ -81,7 +80,7 @@ def resolve_board(name: str, scene_dir: Path | None) -> Path:
     if name.endswith(".toml"):
         p = Path(name)
         return p if p.is_absolute() or scene_dir is None else scene_dir / p
-    return TARGETS_DIR / f"{name}.toml"
+    return targets_dir() / f"{name}.toml"
 
 
 def render_scene(spec: SceneSpec, out_dir: Path, *, scene_dir: Path | None = None,

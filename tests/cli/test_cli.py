@@ -118,9 +118,30 @@ def test_demo_names_what_is_missing(tmp_path: Path, capsys: pytest.CaptureFixtur
 
 
 def test_targets_without_defs_are_the_bundled_ones() -> None:
-    from station.app.sheets import TARGETS_DIR
+    from station.io.targetfile import targets_dir
 
-    assert TARGETS_DIR == TARGETS and sorted(TARGETS_DIR.glob("*.toml"))
+    assert targets_dir() == TARGETS and sorted(targets_dir().glob("*.toml"))
+
+
+def test_a_wheel_carries_the_target_definitions(tmp_path: Path) -> None:
+    # `pip install .` (not editable) once left station targets and synth without them.
+    import subprocess
+    import sys
+    import zipfile
+
+    root = Path(__file__).resolve().parents[2]
+    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q",
+                            "-w", str(tmp_path), str(root)], capture_output=True, text=True, check=False,
+                           timeout=300)
+    offline = ("No matching distribution", "Could not find a version", "No module named", "unreachable",
+               "Temporary failure in name resolution")
+    if built.returncode != 0 and any(o in built.stderr for o in offline):   # no index for setuptools
+        pytest.skip(f"cannot build a wheel here: {built.stderr.strip().splitlines()[-1]}")
+    assert built.returncode == 0, built.stderr
+    (wheel,) = tmp_path.glob("station-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    for target in TARGETS.glob("*.toml"):
+        assert any(n.endswith(f".data/data/share/station/calibration_targets/{target.name}") for n in names)
 
 
 def test_the_run_log_records_the_command_it_was_given(tmp_path: Path) -> None:
