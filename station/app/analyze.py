@@ -255,7 +255,7 @@ def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
         out.analyses.append(result)
         out.problems.extend(f"{item.video}: {note}" for note in result.notes)
         if result.decode_error:
-            out.problems.append(f"{item.video}: {result.decode_error}; the runs before that are kept")
+            out.problems.append(f"{item.video}: {result.decode_error}")
         if result.frames_with_marker == 0:
             rm = cfg.robot_marker
             out.problems.append(f"{item.video}: robot marker {rm.id} ({rm.dictionary}) not seen in any of "

@@ -164,28 +164,46 @@ class VideoReader:
     def __iter__(self) -> Iterator[VideoFrame]:
         stream = self._container.streams.video[0]
         last_t = -np.inf
+        damaged: list[float] = []   # where a packet could not be decoded (s, the last frame's time)
         try:
-            for frame in self._container.decode(stream):
-                if frame.pts is not None and frame.time_base is not None:
-                    t = float(frame.pts * frame.time_base)
-                else:  # no timestamps at all: fall back on the nominal rate
-                    t = self.frames_read / self.fps if self.fps else float(self.frames_read)
-                if t <= last_t:
-                    log.warning("%s: frame %d has a timestamp %.4f s not after %.4f s",
-                                self.path, self.frames_read, t, last_t)
-                last_t = t
-                gray = luma(frame)
-                yield VideoFrame(self.frames_read, t, gray)
-                self.frames_read += 1
+            # Packet by packet: a damaged packet is skipped and decoding resumes with the next one
+            # the decoder accepts (at the latest the next keyframe), as FFmpeg's own tools do; a
+            # container that cannot be read further still stops it.
+            for packet in self._container.demux(stream):
+                try:
+                    frames = packet.decode()
+                except av.InvalidDataError:
+                    damaged.append(last_t)
+                    continue
+                for frame in frames:
+                    if frame.pts is not None and frame.time_base is not None:
+                        t = float(frame.pts * frame.time_base)
+                    else:  # no timestamps at all: fall back on the nominal rate
+                        t = self.frames_read / self.fps if self.fps else float(self.frames_read)
+                    if t <= last_t:
+                        log.warning("%s: frame %d has a timestamp %.4f s not after %.4f s",
+                                    self.path, self.frames_read, t, last_t)
+                    last_t = t
+                    gray = luma(frame)
+                    yield VideoFrame(self.frames_read, t, gray)
+                    self.frames_read += 1
         except (av.FFmpegError, OSError) as err:
-            self.error = f"decoding stopped after frame {self.frames_read}: {err}"
+            self.error = (f"decoding stopped after frame {self.frames_read}: {err}; the runs before it are "
+                          "kept")
             log.warning("%s: %s", self.path, self.error)
             return
+        if damaged:
+            lo, hi = max(min(damaged), 0.0), max(max(damaged), 0.0)
+            span = f"at {lo:.2f} s" if hi - lo < 0.005 else f"between {lo:.2f} and {hi:.2f} s"
+            self.error = (f"{len(damaged)} damaged packet(s) skipped {span}: the frames there are missing or "
+                          "smeared (a run across them is rejected), the runs on both sides are measured")
+            log.warning("%s: %s", self.path, self.error)
         # A cut file can simply end early: compare with the duration its header declares.
         frame_s = 1.0 / self.fps if self.fps else 0.1
         if self.duration_s and np.isfinite(last_t) and last_t < self.duration_s - 2.5 * frame_s:
             self.error = (f"decoding stopped at {last_t:.2f} s of the {self.duration_s:.2f} s the file "
-                          f"declares, after frame {self.frames_read} (truncated file?)")
+                          f"declares, after frame {self.frames_read} (truncated file?); the runs before it "
+                          "are kept")
             log.warning("%s: %s", self.path, self.error)
 
 

@@ -7,6 +7,7 @@ import pytest
 
 from station.errors import VideoError
 from station.io.video import VideoReader, VideoWriter
+from station.synth.render import RenderedScene
 
 
 def _write(path: Path, n: int, drop: set[int]) -> None:
@@ -37,6 +38,23 @@ def test_damaged_file_keeps_the_frames_before_the_fault(tmp_path: Path) -> None:
     with VideoReader(cut) as r:
         n = sum(1 for _ in r)
     assert 5 < n < 60
+
+
+def test_decoding_goes_past_damaged_packets_and_says_where(scene: RenderedScene, tmp_path: Path) -> None:
+    with VideoReader(scene.video) as r:
+        whole = sum(1 for _ in r)
+    data = bytearray(scene.video.read_bytes())
+    rng = np.random.default_rng(0)
+    for where in (0.4, 0.7):   # two stretches of 40 kB overwritten, as a failing card does
+        at = int(len(data) * where)
+        data[at: at + 40_000] = rng.integers(0, 256, 40_000, dtype=np.uint8).tobytes()
+    damaged = tmp_path / "damaged.mp4"
+    damaged.write_bytes(bytes(data))
+    with VideoReader(damaged) as r:
+        frames = [f.t_s for f in r]
+    assert len(frames) >= 0.9 * whole   # it stopped at the first fault before
+    assert frames[-1] > 0.9 * r.duration_s
+    assert r.error is not None and "damaged packet(s) skipped" in r.error
 
 
 def test_not_a_video(tmp_path: Path) -> None:
