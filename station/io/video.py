@@ -193,7 +193,7 @@ class VideoReader:
             log.warning("%s: %s", self.path, self.error)
             return
         if damaged:
-            lo, hi = max(min(damaged), 0.0), max(max(damaged), 0.0)
+            lo, hi = max(min(damaged), 0.0), max(*damaged, 0.0)
             span = f"at {lo:.2f} s" if hi - lo < 0.005 else f"between {lo:.2f} and {hi:.2f} s"
             self.error = (f"{len(damaged)} damaged packet(s) skipped {span}: the frames there are missing or "
                           "smeared (a run across them is rejected), the runs on both sides are measured")
