@@ -336,3 +336,82 @@ def test_a_copy_of_a_video_in_the_folder_is_measured_once(scene: RenderedScene, 
     out, err = capsys.readouterr()
     assert len(json.loads(out)["runs"]) == _stored_runs(db) == 2
     assert "WARNING:" in err and "the same video as" in err and "measured once" in err
+
+
+# Cheap inputs, one table: (what the user did, what must be named) -------------------------------
+
+HEADER = "protocol,start_x_mm,start_y_mm,start_heading_deg,stop_x_mm,stop_y_mm,stop_heading_deg"
+
+
+def _import_of(text: str) -> Callable[[Path], list[str]]:
+    def build(d: Path) -> list[str]:
+        csv = _runs_csv(d)
+        csv.write_text(text, encoding="utf-8")
+        return ["import", str(csv)]
+    return build
+
+
+def _with_config(text: str) -> Callable[[Path], list[str]]:
+    def build(d: Path) -> list[str]:
+        csv = _runs_csv(d)
+        (d / "station.toml").write_text(text, encoding="utf-8")
+        return ["import", str(csv)]
+    return build
+
+
+def _log_is_a_folder(d: Path) -> list[str]:
+    (d / "log.db").mkdir()
+    return ["import", str(_runs_csv(d)), "--db", str(d / "log.db")]
+
+
+def _no_videos(d: Path) -> list[str]:
+    (d / "videos").mkdir()
+    return ["analyze", str(d / "videos")]
+
+
+CHEAP: list[tuple[str, Callable[[Path], list[str]], tuple[str, ...]]] = [
+    ("an import CSV with a word where a number goes", _import_of(f"{HEADER}\nstraight,0,0,0,one,0,0\n"),
+     ("runs.csv", "line 2", "stop_x_mm")),
+    ("an import CSV without runs", _import_of(f"{HEADER}\n"), ("runs.csv", "no runs")),
+    ("an import CSV with a misspelt column",
+     _import_of(f"{HEADER},lenght_mm\nstraight,0,0,0,990,5,0.5,1000\n"), ("runs.csv", "lenght_mm")),
+    ("an import CSV with an unknown protocol", _import_of(f"{HEADER}\nzigzag,0,0,0,990,5,0.5\n"),
+     ("runs.csv", "line 2", "zigzag")),
+    ("an import CSV that is not there",
+     lambda d: ["import", str(d / "gone.csv"), "--config", str(_runs_csv(d).parent / "station.toml")],
+     ("gone.csv",)),
+    ("a config key misspelt", _with_config(CONFIG.replace("length_mm", "lenght_mm")),
+     ("station.toml", "lenght_mm")),
+    ("a config that is not TOML", _with_config("[robot\nwheel = 1\n"), ("station.toml", "not valid TOML")),
+    ("a run log that is a folder", _log_is_a_folder, ("log.db",)),
+    ("calibrate a set the log does not hold",
+     lambda d: ["calibrate", "nosuchset", "--db", str(_filled_log(d))], ("nosuchset",)),
+    ("report a set the log does not hold",
+     lambda d: ["report", "nosuchset", "--db", str(_filled_log(d)), "--out", str(d / "r")], ("nosuchset",)),
+    ("compare against a set the log does not hold",
+     lambda d: ["compare", "before", "nosuchset", "--db", str(_filled_log(d))], ("nosuchset",)),
+    ("a folder without videos", _no_videos, ("videos",)),
+    ("a file that is not a video at all", lambda d: ["analyze", str(_runs_csv(d))],
+     ("runs.csv", "not a video file")),
+]
+
+
+@pytest.mark.parametrize(("build", "names"), [c[1:] for c in CHEAP], ids=[c[0] for c in CHEAP])
+def test_a_bad_input_gets_one_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                          build: Callable[[Path], list[str]], names: tuple[str, ...]) -> None:
+    args = build(tmp_path)
+    capsys.readouterr()
+    _refused(capsys, main(args), *names)
+
+
+@pytest.mark.parametrize(("content", "problem"), [(b"", "cannot be opened"),
+                                                  (b"meeting notes\n" * 50, "cannot be opened as a video")],
+                         ids=["empty", "text"])
+def test_a_file_named_mp4_that_is_no_video_is_named(scene: RenderedScene, tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str], content: bytes,
+                                                    problem: str) -> None:
+    video = tmp_path / "take.mp4"
+    video.write_bytes(content)
+    args = ["analyze", str(video), "--config", str(scene.out_dir / "station.toml"), "--camera",
+            str(scene.out_dir / "truth" / "camera_true.toml"), "--db", str(tmp_path / "l.db")]
+    _refused(capsys, main(args), "take.mp4", problem)
