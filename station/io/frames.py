@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -11,6 +12,8 @@ from numpy.typing import NDArray
 
 from station.errors import InputFileError
 from station.io.video import VIDEO_SUFFIXES, VideoReader, absent
+
+log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
@@ -58,5 +61,7 @@ def iter_source(
                     break
             if reader.error and n == 0:
                 raise InputFileError(path, reader.error)
+            if reader.error:
+                log.warning("%s: %s", path, reader.error)
         return
     yield path.name, read_image(path)

@@ -190,21 +190,21 @@ class VideoReader:
         except (av.FFmpegError, OSError) as err:
             self.error = (f"decoding stopped after frame {self.frames_read}: {err}; the runs before it are "
                           "kept")
-            log.warning("%s: %s", self.path, self.error)
+            log.info("%s: %s", self.path, self.error)   # the caller reports it (analyze: once)
             return
         if damaged:
             lo, hi = max(min(damaged), 0.0), max(*damaged, 0.0)
             span = f"at {lo:.2f} s" if hi - lo < 0.005 else f"between {lo:.2f} and {hi:.2f} s"
             self.error = (f"{len(damaged)} damaged packet(s) skipped {span}: the frames there are missing or "
                           "smeared (a run across them is rejected), the runs on both sides are measured")
-            log.warning("%s: %s", self.path, self.error)
+            log.info("%s: %s", self.path, self.error)   # the caller reports it (analyze: once)
         # A cut file can simply end early: compare with the duration its header declares.
         frame_s = 1.0 / self.fps if self.fps else 0.1
         if self.duration_s and np.isfinite(last_t) and last_t < self.duration_s - 2.5 * frame_s:
             self.error = (f"decoding stopped at {last_t:.2f} s of the {self.duration_s:.2f} s the file "
                           f"declares, after frame {self.frames_read} (truncated file?); the runs before it "
                           "are kept")
-            log.warning("%s: %s", self.path, self.error)
+            log.info("%s: %s", self.path, self.error)   # the caller reports it (analyze: once)
 
 
 def read_ahead(reader: VideoReader, depth: int = 16) -> Iterator[VideoFrame]:

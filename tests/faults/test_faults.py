@@ -415,3 +415,22 @@ def test_a_file_named_mp4_that_is_no_video_is_named(scene: RenderedScene, tmp_pa
     args = ["analyze", str(video), "--config", str(scene.out_dir / "station.toml"), "--camera",
             str(scene.out_dir / "truth" / "camera_true.toml"), "--db", str(tmp_path / "l.db")]
     _refused(capsys, main(args), "take.mp4", problem)
+
+
+def test_a_damaged_video_is_read_past_the_damage_and_said_once(scene: RenderedScene, tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    import numpy as np
+
+    data = bytearray(scene.video.read_bytes())
+    at = int(len(data) * 0.55)
+    data[at: at + 40_000] = np.random.default_rng(1).integers(0, 256, 40_000, dtype=np.uint8).tobytes()
+    video = tmp_path / "damaged.mp4"
+    video.write_bytes(bytes(data))
+    code = main(["analyze", str(video), "--config", str(scene.out_dir / "station.toml"), "--camera",
+                 str(scene.out_dir / "truth" / "camera_true.toml"), "--db", str(tmp_path / "l.db"), "--json"])
+    out, err = capsys.readouterr()
+    assert code == 0 and "Traceback" not in err
+    assert err.count("damaged packet(s) skipped") == 1, err
+    assert json.loads(out)["frames"] >= 0.95 * scene.frames
