@@ -136,16 +136,17 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
         raise VideoError(path, error or "no frames could be decoded")
     motions = extract_motions(track_of(obs, result, cfg), cfg.analysis)
     m = measure_with_session_lens(cfg, result, floor, obs, motions, lens_source or LensSource(), encoders)
+    notes = m.notes + ([lens_note] if lens_note else []) + _lens_notes(m.lens) + silent_problems(cfg, m, obs)
+    analysis = VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
+                             m.lens)
     if m.worst_run_sigma_mm > cfg.lens.max_sigma_mm:
-        raise CalibrationError(
+        raise WeakLensError(analysis,
             f"{path}: the lens and the session's evidence leave {m.worst_run_sigma_mm:.2f} mm of expected "
             f"error in a run's end point ([lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g} in {cfg.path}); "
             "film the board again, tilted and in the part of the image the robot drives through, survey "
             "more floor markers there, or measure the printed robot marker's side with calipers and say so "
             f"([robot_marker] size_sigma_mm, now {cfg.robot_marker.size_sigma_mm:g} mm)")
-    notes = m.notes + ([lens_note] if lens_note else []) + _lens_notes(m.lens) + silent_problems(cfg, m, obs)
-    return VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
-                         m.lens)
+    return analysis
 
 
 def _solve_floor(cfg: StationConfig, intrinsics: Intrinsics, floor: list[dict[int, NDArray[np.float64]]],
@@ -224,6 +225,15 @@ class SessionAnalysis:
         return sum(a.frames_with_marker for a in self.analyses)
 
 
+class WeakLensError(CalibrationError):
+    """The lens error a run's end point inherits is above ``[lens] max_sigma_mm``: the video is not
+    stored, but what was measured travels with the error (``analysis``) to be shown."""
+
+    def __init__(self, analysis: VideoAnalysis, message: str) -> None:
+        super().__init__(message)
+        self.analysis = analysis
+
+
 def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
                  progress_for: Callable[[str], Progress | None] = lambda _: None) -> SessionAnalysis:
     """Analyse every video of ``plan`` into the run log ``db`` as one session.
@@ -237,9 +247,13 @@ def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
     for item in plan.videos:
         cfg = plan.config_of(item)
         bar = progress_for(item.video.name)
+        refused = False
         try:
             result = analyze_video(item.video, cfg, plan.lens_of(item), set_name=item.set_name, progress=bar,
                                    lens_source=plan.lens_source_of(item))
+        except WeakLensError as err:   # measured, but not to the limit: shown, said, not stored
+            result, refused = err.analysis, True
+            out.unstored.append(str(err))
         except StationError as err:
             if len(plan.videos) == 1:
                 raise
@@ -249,7 +263,8 @@ def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
             if bar is not None:
                 bar.close()
         try:
-            writer.store(result, config=item.config, key=item.sha256)
+            if not refused:
+                writer.store(result, config=item.config, key=item.sha256)
         except OutputError as err:   # measured but not stored: shown all the same, and said
             out.unstored.append(str(err))
         out.analyses.append(result)

@@ -103,7 +103,15 @@ def test_ctrl_c_closes_the_recording_and_the_log(scene: RenderedScene, tmp_path:
                              "--realtime", "--config", str(cfg), "--db", str(tmp_path / "live.db"),
                              "--record", str(tmp_path / "rec")], stdout=subprocess.PIPE, text=True,
                             cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[2])})
-    time.sleep(6.0)
+    # Ctrl-C once the session is under way (its recording growing), not after a fixed time: on a
+    # loaded machine the start alone (imports, survey, the lens refined) can take several seconds.
+    deadline = time.monotonic() + 90.0
+    while time.monotonic() < deadline and proc.poll() is None:
+        recordings = list((tmp_path / "rec").glob("*.mkv")) if (tmp_path / "rec").is_dir() else []
+        if recordings and recordings[0].stat().st_size > 0.2 * scene.video.stat().st_size:
+            break
+        time.sleep(0.2)
+    time.sleep(1.0)
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0, out

@@ -95,8 +95,29 @@ def test_a_mapping_uncertainty_above_the_limit_is_refused(scene: RenderedScene,
     cfg = load_config(scene.out_dir / "station.toml")
     strict = dataclasses.replace(cfg, lens=LensConfig(max_sigma_mm=1e-4))
     k, _ = load_camera(camera_file)
-    with pytest.raises(CalibrationError, match=r"session\.mp4: the lens .* mm of expected error in a run"):
+    refused = r"session\.mp4: the lens .* mm of expected error in a run"
+    with pytest.raises(CalibrationError, match=refused) as err:
         analyze_video(scene.video, strict, k, set_name="t", lens_source=LensSource.read(camera_file))
+    # The measurement is not thrown away with the refusal: analyze shows it, says why, stores nothing.
+    assert len(err.value.analysis.runs) == 2   # type: ignore[attr-defined]
+
+
+def test_analyze_shows_a_refused_videos_runs_and_stores_none(
+        scene: RenderedScene, scene_lens: tuple[LensCalibration, Path], tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from station.cli import main
+
+    _, camera_file = scene_lens
+    config = tmp_path / "station.toml"
+    config.write_text((scene.out_dir / "station.toml").read_text(encoding="utf-8")
+                      + "\n[lens]\nmax_sigma_mm = 0.0001\n", encoding="utf-8")
+    db = tmp_path / "l.db"
+    assert main(["analyze", str(scene.video), "--config", str(config), "--camera", str(camera_file),
+                 "--db", str(db), "--json"]) == 2
+    out, err = capsys.readouterr()
+    assert len(json.loads(out)["runs"]) == 2 and "ERROR: measured but not stored" in err
+    with RunLog(db) as log:
+        assert log.runs() == []
 
 
 def test_a_folded_lens_is_named() -> None:
