@@ -257,7 +257,9 @@ def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
         except StationError as err:
             if len(plan.videos) == 1:
                 raise
-            out.problems.append(str(err))
+            # In a folder, say which video first (a lens for another image size names the camera file).
+            text = str(err)
+            out.problems.append(text if text.startswith(str(item.video)) else f"{item.video}: {text}")
             continue
         finally:
             if bar is not None:

@@ -434,3 +434,23 @@ def test_a_damaged_video_is_read_past_the_damage_and_said_once(scene: RenderedSc
     assert code == 0 and "Traceback" not in err
     assert err.count("damaged packet(s) skipped") == 1, err
     assert json.loads(out)["frames"] >= 0.95 * scene.frames
+
+
+def test_in_a_folder_a_videos_problem_names_the_video_first(scene: RenderedScene, tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    import shutil
+
+    true_lens = (scene.out_dir / "truth" / "camera_true.toml").read_text(encoding="utf-8")
+    wide = true_lens.replace("width_px = 1280", "width_px = 1920")   # a lens for another image size
+    for name, lens in (("good", true_lens), ("other", wide)):
+        folder = tmp_path / "set" / name
+        folder.mkdir(parents=True)
+        shutil.copy(scene.video, folder / f"{name}.mp4")
+        (folder / "camera.toml").write_text(lens, encoding="utf-8")
+        shutil.copy(scene.out_dir / "station.toml", folder / "station.toml")
+    video = tmp_path / "set" / "other" / "other.mp4"
+    video.write_bytes(video.read_bytes() + b"\0")   # not the same content as good.mp4
+    assert main(["analyze", str(tmp_path / "set"), "--db", str(tmp_path / "l.db")]) == 0
+    err = capsys.readouterr().err
+    (warning,) = [line for line in err.splitlines() if "1920x720" in line]
+    assert warning.startswith(f"WARNING: {tmp_path / 'set' / 'other' / 'other.mp4'}: ")
