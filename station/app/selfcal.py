@@ -253,8 +253,8 @@ def self_calibrate(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dic
     h = cfg.robot_marker.height_mm
     analytic = result.mapping_sigma_mm(centres, h)
     replicas = tuple(bootstrap(ev, result, replicates=cfg.lens.bootstrap)) if cfg.lens.bootstrap else ()
-    spread = spread_of_mapping_mm(replicas, result.camera, centres, h)
-    working = float(np.max(analytic if not replicas else np.maximum(analytic, spread)))
+    # fmax: without replicas the spread is nan, and the covariance's figure stands alone.
+    working = float(np.max(np.fmax(analytic, spread_of_mapping_mm(replicas, result.camera, centres, h))))
     cam, z = result.camera, cfg.floor.z_mm
     d_mm = np.concatenate([np.linalg.norm(cam.pixels_to_plane(f.pixels, z) - f.corners_mm[:, :2], axis=1)
                            for f in ev.floor])

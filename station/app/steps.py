@@ -101,11 +101,12 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
     run once its stop pose has been averaged over long enough); None takes every run.
     ``lens_sigma``: what a run from one rest to another inherits from the lens (mm, 1 sigma),
     added to its uncertainty with the survey's residual. ``rest_corner_sigma_px``: how far a
-    rest's corners are off for the whole rest (what its frames share; the session's bundle
-    adjustment measures it, else the edge refinement's floor): it sets each rest's heading
-    uncertainty, hence the runs' y_e uncertainty.
+    rest's corners are off for the whole rest (what its frames share; measured per video by
+    :func:`station.app.selfcal.rest_corner_sigma_px`, else the edge refinement's floor): it sets
+    each rest's heading uncertainty, hence the runs' y_e uncertainty.
     """
     r = cfg.robot
+    mm_per_px = survey.camera.mm_per_px(cfg.robot_marker.height_mm)
     runs: list[RunResult] = []
     notes: list[str] = []
     for m in motions:
@@ -119,7 +120,6 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
         if encoders is not None and odo is None:
             notes.append(f"the encoder log does not cover the run at {m.t_start_s:.1f}-{m.t_stop_s:.1f} s: "
                          "it has no wheel rotations or odometry")
-        mm_per_px = survey.camera.mm_per_px(cfg.robot_marker.height_mm)
         start, stop = (with_shared_corner_error(e, corner_sigma_px=rest_corner_sigma_px, mm_per_px=mm_per_px,
                                                 marker_size_mm=cfg.robot_marker.size_mm)
                        for e in (m.start, m.stop))

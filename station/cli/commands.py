@@ -127,7 +127,8 @@ def cmd_survey(args: argparse.Namespace) -> int:
     _targets(args.out, args.lens_map)
     cfg = load_config(find_config(args.source, args.config))
     done = survey_and_lens(cfg, args.source, camera_file=args.camera, frames=args.frames, out=args.out)
-    m = video_lens_map(done.lens, cfg, [])
+    m = video_lens_map(done.lens, cfg, []) if args.lens_map or not args.json else None
+    written = m.write(args.lens_map, title=args.source.name) if m is not None and args.lens_map else None
     if args.json:
         _print_json({**done.result.report(), "lens": done.lens.as_json()})
         return 0
@@ -135,8 +136,8 @@ def cmd_survey(args: argparse.Namespace) -> int:
     _print(session_lens_lines(done.lens, "board views and floor markers, before any run"))
     if m is not None:
         print(f"    {m.advice}")
-        if args.lens_map:
-            print(f"    map: {m.write(args.lens_map, title=args.source.name)}")
+        if written is not None:
+            print(f"    map: {written}")
     if args.out:
         print(f"wrote {args.out}")
     return 0
@@ -164,8 +165,9 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         for a in result.analyses:
             write_tum(a.observations, args.tum / f"{a.path.stem}.tum", source=str(a.path))
     configs = {v.video: plan.config_of(v) for v in plan.videos}
+    # The maps are for the text's advice and for --lens-map: not drawn for --json alone.
     maps = {a.path: video_lens_map(a.lens, configs[a.path], [e for r in a.runs for e in (r.start, r.stop)])
-            for a in result.analyses if a.path in configs}
+            for a in result.analyses if a.path in configs and (args.lens_map or not args.json)}
     written = {path: m.write(args.lens_map / f"{path.stem}.lens_map.png", title=path.name)
                for path, m in maps.items() if m is not None and args.lens_map}
     if args.csv:

@@ -231,9 +231,8 @@ class _Problem:
         # Corner refinement shrinks every marker a little, symmetrically (0.05 % was seen), which
         # the fit would read as the camera's height: the floor markers share a size factor.
         self._floor_centres = [f.corners_mm[:, :2].mean(axis=0) for f in ev.floor]
-        # Half a side (from the diagonal): turns a yaw offset into mm at the corners.
-        self._floor_half = [float(np.linalg.norm(f.corners_mm[0, :2] - f.corners_mm[2, :2])) / 2.8284271
-                            for f in ev.floor]
+        # Half a side: turns a yaw offset into mm at the corners.
+        self._floor_half = [_half_side(f.corners_mm) for f in ev.floor]
 
     def x0(self) -> Array:
         x = np.zeros(self.n_params)
@@ -364,6 +363,11 @@ class _Problem:
         return rms, n
 
 
+def _half_side(corners_mm: Array) -> float:
+    """Half a square marker's side, from its diagonal (corners 0 and 2)."""
+    return float(np.linalg.norm(corners_mm[0, :2] - corners_mm[2, :2])) / (2.0 * math.sqrt(2.0))
+
+
 def _column_groups(sparsity: scipy.sparse.csc_matrix) -> list[list[int]]:
     """Columns that share no residual row, perturbed together (board views, rests, markers)."""
     groups: list[tuple[list[int], set[int]]] = []
@@ -455,7 +459,6 @@ def refine(evidence: Evidence, start: Camera, *, free: tuple[str, ...] = INTRINS
     problem = _Problem(evidence, start, tuple(n for n in INTRINSIC_NAMES if n in free))
     if sigma_px is not None:
         problem.sigma |= dict(sigma_px)
-        rounds = 1
     sparsity = problem.sparsity()
     if sparsity.shape[0] < problem.n_params:
         raise ValueError(f"{sparsity.shape[0]} equations for {problem.n_params} unknowns")
@@ -542,8 +545,7 @@ def _redrawn(marker: FloorMarkerSeen, sigma_mm: float, rng: np.random.Generator)
     same size at its corners."""
     xy = marker.corners_mm[:, :2]
     centre = xy.mean(axis=0)
-    half = float(np.linalg.norm(xy[0] - xy[2])) / 2.8284271
-    yaw = rng.normal(0.0, sigma_mm / max(half, 1e-9))
+    yaw = rng.normal(0.0, sigma_mm / max(_half_side(marker.corners_mm), 1e-9))
     c, s = math.cos(yaw), math.sin(yaw)
     moved = centre + rng.normal(0.0, sigma_mm, 2) + (xy - centre) @ np.array([[c, s], [-s, c]])
     return replace(marker, corners_mm=np.column_stack([moved, marker.corners_mm[:, 2]]))

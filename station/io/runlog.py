@@ -106,13 +106,18 @@ CREATE TABLE batch_items (
 );
 """
 
+def _statements(script: str) -> list[str]:
+    """The SQL statements of a script, one by one (executescript would commit each)."""
+    return [s for s in script.split(";") if s.strip()]
+
+
 # Statements that bring a log of version k - 1 to version k.
 MIGRATIONS: dict[int, tuple[str, ...]] = {
     2: (
         "ALTER TABLE videos ADD COLUMN source TEXT NOT NULL DEFAULT 'video'",
         *(f"ALTER TABLE runs ADD COLUMN {c} REAL" for c in
           ("theta_left_rad", "theta_right_rad", "odo_x_s_mm", "odo_y_s_mm", "odo_dtheta_rad")),
-        *(stmt for stmt in DDL[DDL.index("CREATE TABLE calibrations"):].split(";") if stmt.strip()),
+        *_statements(DDL[DDL.index("CREATE TABLE calibrations"):]),
     ),
     3: ("ALTER TABLE videos ADD COLUMN lens TEXT",),
     4: tuple(f"ALTER TABLE runs ADD COLUMN {c} REAL" for c in ("common_sigma_mm", "lateral_sigma_mm")),
@@ -242,9 +247,8 @@ class RunLog:
             db.execute("BEGIN EXCLUSIVE")
             tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
             if not tables:
-                for statement in DDL.split(";"):
-                    if statement.strip():
-                        db.execute(statement)
+                for statement in _statements(DDL):
+                    db.execute(statement)
                 db.execute("INSERT INTO schema_version VALUES (?)", (SCHEMA_VERSION,))
             db.execute("COMMIT")
         except sqlite3.Error as err:
