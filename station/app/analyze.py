@@ -162,7 +162,8 @@ def _solve_floor(cfg: StationConfig, intrinsics: Intrinsics, floor: list[dict[in
 
 def silent_problems(cfg: StationConfig, m: Measured, obs: list[Observation]) -> list[str]:
     """What would otherwise pass without a word: a floor that fits much worse than it was surveyed,
-    and a marker that was seen but made no run and no rejected motion."""
+    a marker that was seen but made no run and no rejected motion, and runs bridged across frames
+    missing from the video."""
     notes = []
     floor_sd = cfg.floor.position_sigma_mm
     if m.survey.rms_mm > 3 * floor_sd:
@@ -179,6 +180,12 @@ def silent_problems(cfg: StationConfig, m: Measured, obs: list[Observation]) -> 
                "([analysis] min_rest_s)")
         notes.append(f"robot marker {cfg.robot_marker.id} seen in {seen} of {len(obs)} frames, but no run "
                      f"and no motion found: {why}")
+    bridged = [mo for mo in m.motions if mo.is_run and mo.bridged_s > 0]
+    if bridged:
+        at = ", ".join(f"{mo.t_start_s:.1f}-{mo.t_stop_s:.1f} s ({mo.bridged_s:.2f} s)" for mo in bridged)
+        notes.append(f"{len(bridged)} run(s) cross time without frames, dropped by the camera or the "
+                     f"recorder: {at}; kept, as the drive on both sides of each gap agrees with where "
+                     "the robot came out of it (only the rests measure a run)")
     return notes
 
 

@@ -8,7 +8,11 @@ the heading rate below ``rest_turn_deg_s``), and the robot is visible and not li
 A run is rest, motion, rest. A motion is not a run, and is reported with the reason, when the
 marker was lifted above its height (a carry: the apparent marker grows), moved sideways (a
 differential drive cannot), moved faster than ``max_drive_speed_mm_s``, or was lost for more
-than ``max_gap_s``; or when a rest around it was shorter than ``min_rest_s``. A rest is
+than ``max_gap_s``; or when a rest around it was shorter than ``min_rest_s``. Frames missing
+from the recording altogether (dropped by the camera or the recorder) are bridged, up to
+``max_dropped_s``, when the robot reappears where its drive on both sides of the gap puts it:
+only the rests measure a run, and a carry cannot hide in a gap and come out on the drive's
+path at the drive's speed. A rest is
 counted over the frames classified at rest, which is about ``window_s`` shorter than the
 robot's stop when motion lies on both sides.
 
@@ -28,6 +32,10 @@ from station.core.camera import wrap_angle
 
 Array = NDArray[np.float64]
 
+# How far a drive's heading wanders off its trend in a fraction of a second (caster shimmy, a
+# floor seam): a heading off by more across a gap without frames is not the drive going on.
+_HEADING_WOBBLE_RAD = np.radians(2.0)
+
 
 class State(enum.IntEnum):
     """What a frame is, judged over the time window round it."""
@@ -44,7 +52,9 @@ class SegmentParams:
 
     Rest and motion are decided over ``window_s``; a motion is a run only when it starts and
     ends in rests of ``min_rest_s``, stays within ``max_gap_s`` of lost frames, is never lifted
-    more than ``lift_mm``, and drives forward rather than sideways (``lateral_ratio``).
+    more than ``lift_mm``, and drives forward rather than sideways (``lateral_ratio``). Frames
+    missing from the video for up to ``max_dropped_s`` are bridged when the drive before and
+    after the gap agrees with where the robot reappears.
     """
 
     window_s: float = 1.0
@@ -52,6 +62,7 @@ class SegmentParams:
     rest_turn_deg_s: float = 0.3
     min_rest_s: float = 0.5           # frames classified at rest (beyond the window) on each side
     max_gap_s: float = 0.5
+    max_dropped_s: float = 2.0        # frames the recording lacks, bridged when the drive agrees
     lift_mm: float = 12.0             # apparent lift above the marker's height that means "carried"
     lateral_ratio: float = 0.25       # sideways speed / speed above which it is not driving
     lateral_min_mm_s: float = 15.0
@@ -108,6 +119,7 @@ class Motion:
     stop: RestPose | None
     turned_rad: float          # unwrapped heading change through the motion
     reason: str = ""           # empty for a run
+    bridged_s: float = 0.0     # time without frames (dropped from the recording) the run crosses
 
     @property
     def is_run(self) -> bool:
@@ -242,13 +254,17 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
         share = 1.0 - float(seen.mean()) if seen.size else 1.0
         if share > 0.5:
             return reject(f"carry-back: marker hidden for {longest:.1f} s (a hand over the robot?)")
-        # Frames that are not there at all (dropped by the camera or the recorder) are not a
-        # marker the tracker lost: said apart, so the user looks at the recording, not the light.
-        dropped = float(np.max(np.diff(t[a1 - 1: b0 + 1]), initial=0.0))
-        if dropped >= 0.9 * longest:
-            return reject(f"the video has no frames for {longest:.2f} s mid-run (dropped frames?), at most "
-                          f"{p.max_gap_s:g} s without the marker ([analysis] max_gap_s)")
-        return reject(f"marker lost mid-run for {longest:.2f} s (at most {p.max_gap_s:g} s)")
+        gaps = _dropped_gaps(t, track.seen, a1 - 1, b0, p.max_gap_s)
+        if gaps is None:
+            return reject(f"marker lost mid-run for {longest:.2f} s (at most {p.max_gap_s:g} s)")
+        for i, j in gaps:
+            why = _unbridged(track, p, i, j)
+            if why:
+                return reject(f"the video has no frames for {t[j] - t[i]:.2f} s mid-run (dropped frames?) "
+                              f"and {why}; at most {p.max_gap_s:g} s without the marker ([analysis] "
+                              "max_gap_s) unless the drive bridges the gap")
+        motion = Motion(motion.t_start_s, motion.t_stop_s, start, stop, turned,
+                        bridged_s=float(sum(t[j] - t[i] for i, j in gaps)))
     if np.hypot(stop.x_mm - start.x_mm, stop.y_mm - start.y_mm) < p.min_travel_mm and abs(turned) < 0.05:
         return reject(f"no net motion (under {p.min_travel_mm:g} mm): a nudge, not a run")
     for name, (i0, i1) in (("before", rest_a), ("after", rest_b)):
@@ -262,6 +278,68 @@ def longest_gap_s(t: Array, seen: NDArray[np.bool_], i0: int, i1: int) -> float:
     """Longest time without the marker between frames i0 and i1 (both seen), in seconds."""
     idx = np.flatnonzero(seen[i0:i1 + 1]) + i0
     return float(np.max(np.diff(t[idx]))) if idx.size >= 2 else float(t[i1] - t[i0])
+
+
+def _dropped_gaps(t: Array, seen: NDArray[np.bool_], i0: int, i1: int,
+                  max_gap_s: float) -> list[tuple[int, int]] | None:
+    """The gaps longer than ``max_gap_s`` between seen frames i0 and i1, as (before, after) index
+    pairs, when every one of them is frames missing from the video; None when any is a marker the
+    tracker lost in frames that are there."""
+    idx = np.flatnonzero(seen[i0:i1 + 1]) + i0
+    long = np.flatnonzero(np.diff(t[idx]) > max_gap_s)
+    gaps = [(int(idx[k]), int(idx[k + 1])) for k in long]
+    # Frames there but without the marker count against the gap; a few at its edges are allowed.
+    if any(j - i > 1 and t[j] - t[i] - float(np.max(np.diff(t[i:j + 1]))) > max_gap_s for i, j in gaps):
+        return None
+    return gaps
+
+
+def _step_across(t: Array, values: Array, after: NDArray[np.bool_], t_from: float, t_to: float
+                 ) -> tuple[Array, Array, Array]:
+    """A smooth cubic in time through samples on both sides of a gap, plus a step at the gap.
+
+    ``values``: (n, k) samples, ``after``: which lie after the gap. Returns the step (k), what
+    the smooth part changes by from ``t_from`` to ``t_to`` (k), and the residuals' standard
+    deviation (k). The step is how far the samples after the gap are off the drive's path.
+    """
+    mid, half = 0.5 * (t[0] + t[-1]), max(0.5 * float(t[-1] - t[0]), 1e-9)
+    u = (t - mid) / half
+    design = np.column_stack([np.ones_like(u), u, u**2, u**3, after.astype(np.float64)])
+    coef, *_ = np.linalg.lstsq(design, values, rcond=None)
+    resid = values - design @ coef
+    ua, ub = (t_from - mid) / half, (t_to - mid) / half
+    smooth = (ub - ua) * coef[1] + (ub**2 - ua**2) * coef[2] + (ub**3 - ua**3) * coef[3]
+    dof = max(t.size - design.shape[1], 1)
+    return coef[4], smooth, np.sqrt(np.sum(resid**2, axis=0) / dof)
+
+
+def _unbridged(track: Track, p: SegmentParams, i: int, j: int) -> str:
+    """Why the gap without frames between seen frames i and j is not the drive going on ("" when
+    it is): too long, too few frames either side to follow the drive, or the robot reappearing off
+    the path a smooth drive through ``window_s`` either side gives, by more than ``min_travel_mm``
+    or ``lateral_ratio`` of the way (the share of the speed the sideways test allows)."""
+    t = track.t_s
+    gap = float(t[j] - t[i])
+    if gap > p.max_dropped_s:
+        return f"that is longer than can be bridged ([analysis] max_dropped_s = {p.max_dropped_s:g})"
+    seen = track.seen
+    sel = np.flatnonzero(seen & (t >= t[i] - p.window_s) & (t <= t[j] + p.window_s))
+    after = t[sel] >= t[j]
+    if np.count_nonzero(after) < 3 or np.count_nonzero(~after) < 3 or sel.size < 8:
+        return "too few frames on one side of it to follow the drive across"
+    heading = np.unwrap(track.heading_rad[sel])
+    step, smooth, sd = _step_across(t[sel], np.column_stack([track.x_mm[sel], track.y_mm[sel], heading]),
+                                    after, float(t[i]), float(t[j]))
+    off_mm = float(np.hypot(step[0], step[1]))
+    allowed_mm = max(p.min_travel_mm, p.lateral_ratio * float(np.hypot(smooth[0], smooth[1])))
+    if off_mm > allowed_mm:
+        return (f"the robot came out of it {off_mm:.0f} mm from where its drive would have taken it "
+                f"(at most {allowed_mm:.0f} mm)")
+    allowed_rad = max(5 * float(sd[2]), p.lateral_ratio * abs(float(smooth[2])), _HEADING_WOBBLE_RAD)
+    if abs(float(step[2])) > allowed_rad:
+        return (f"the heading came out of it {np.degrees(abs(float(step[2]))):.1f} deg off the turn the "
+                f"drive on both sides gives (at most {np.degrees(allowed_rad):.1f} deg)")
+    return ""
 
 
 def _dt(t: Array) -> float:

@@ -89,3 +89,40 @@ def test_frames_missing_from_the_video_are_named_as_such() -> None:
     dropped = Track(tr.t_s[keep], tr.x_mm[keep], tr.y_mm[keep], tr.heading_rad[keep], tr.lift_mm[keep])
     (m,) = extract_motions(dropped, SegmentParams(max_gap_s=0.5))
     assert not m.is_run and "the video has no frames for 1.0" in m.reason and "dropped frames" in m.reason
+
+
+def _without_frames(tr: Track, t0: float, t1: float) -> Track:
+    keep = (tr.t_s < t0) | (tr.t_s >= t1)
+    return Track(tr.t_s[keep], tr.x_mm[keep], tr.y_mm[keep], tr.heading_rad[keep], tr.lift_mm[keep])
+
+
+@pytest.mark.parametrize("gap_s", [0.53, 1.5])
+def test_a_drive_across_frames_the_recording_dropped_is_still_a_run(gap_s: float) -> None:
+    whole = _track([(3.0, "rest", 0), (5.0, "drive", 200.0), (3.0, "rest", 0)])
+    (truth,) = extract_motions(whole, SegmentParams())
+    (m,) = extract_motions(_without_frames(whole, 5.0, 5.0 + gap_s), SegmentParams())
+    assert m.is_run, m.reason
+    assert m.bridged_s == pytest.approx(gap_s, abs=0.05)
+    assert m.stop is not None and truth.stop is not None and m.stop.x_mm == truth.stop.x_mm
+    assert truth.bridged_s == 0.0
+
+
+def test_a_robot_that_comes_out_of_a_frame_gap_off_its_path_is_not_bridged() -> None:
+    tr = _track([(3.0, "rest", 0), (2.0, "drive", 200.0), (0.5, "side", 300.0), (2.0, "drive", 200.0),
+                 (3.0, "rest", 0)])
+    (m,) = extract_motions(_without_frames(tr, 5.0, 5.5), SegmentParams())
+    assert not m.is_run and "dropped frames" in m.reason
+    assert "from where its drive would have taken it" in m.reason
+
+
+def test_a_frame_gap_longer_than_can_be_bridged_is_said_so() -> None:
+    tr = _track([(3.0, "rest", 0), (8.0, "drive", 200.0), (3.0, "rest", 0)])
+    (m,) = extract_motions(_without_frames(tr, 5.0, 7.5), SegmentParams())
+    assert not m.is_run and "max_dropped_s = 2" in m.reason
+
+
+def test_a_robot_turned_round_in_a_frame_gap_is_not_bridged() -> None:
+    tr = _without_frames(_track([(3.0, "rest", 0), (5.0, "drive", 200.0), (3.0, "rest", 0)]), 5.0, 5.5)
+    turned = np.where(tr.t_s >= 5.5, tr.heading_rad + np.radians(20.0), tr.heading_rad)
+    (m,) = extract_motions(Track(tr.t_s, tr.x_mm, tr.y_mm, turned, tr.lift_mm), SegmentParams())
+    assert not m.is_run and "the heading came out of it 20.0 deg off" in m.reason

@@ -454,3 +454,37 @@ def test_in_a_folder_a_videos_problem_names_the_video_first(scene: RenderedScene
     err = capsys.readouterr().err
     (warning,) = [line for line in err.splitlines() if "1920x720" in line]
     assert warning.startswith(f"WARNING: {tmp_path / 'set' / 'other' / 'other.mp4'}: ")
+
+
+def test_runs_across_frames_the_recording_dropped_are_kept_and_said(
+        scene: RenderedScene, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import csv
+    import json
+
+    from station.io.video import VideoReader, VideoWriter
+
+    with (scene.out_dir / "truth" / "frames.csv").open(encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    gaps = []   # 0.53 s without frames in the middle of every run, as a stalling recorder leaves
+    for run in {r["run"] for r in rows if r["phase"] == "run"}:
+        t = [float(r["t_s"]) for r in rows if r["phase"] == "run" and r["run"] == run]
+        mid = (t[0] + t[-1]) / 2
+        gaps.append((mid - 0.265, mid + 0.265))
+    video = tmp_path / "stalled.mp4"
+    with VideoReader(scene.video) as src:
+        frames = list(src)
+    with VideoWriter(video, frames[0].gray.shape[1], frames[0].gray.shape[0], 15.0) as out:
+        for f in frames:
+            if not any(a <= f.t_s < b for a, b in gaps):
+                out.write(f.gray, f.t_s)
+    args = ["--config", str(scene.out_dir / "station.toml"), "--camera",
+            str(scene.out_dir / "truth" / "camera_true.toml"), "--json"]
+    assert main(["analyze", str(scene.video), "--db", str(tmp_path / "a.db"), *args]) == 0
+    whole = json.loads(capsys.readouterr().out)["runs"]
+    assert main(["analyze", str(video), "--db", str(tmp_path / "b.db"), *args]) == 0
+    out, err = capsys.readouterr()
+    runs = json.loads(out)["runs"]
+    assert len(runs) == len(whole) == 2, err
+    for a, b in zip(runs, whole, strict=True):
+        assert a["x_e_mm"] == pytest.approx(b["x_e_mm"], abs=0.3)
+    assert "Traceback" not in err and err.count("without frames") == 1, err
