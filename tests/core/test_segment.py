@@ -123,6 +123,6 @@ def test_a_frame_gap_longer_than_can_be_bridged_is_said_so() -> None:
 
 def test_a_robot_turned_round_in_a_frame_gap_is_not_bridged() -> None:
     tr = _without_frames(_track([(3.0, "rest", 0), (5.0, "drive", 200.0), (3.0, "rest", 0)]), 5.0, 5.5)
-    turned = np.where(tr.t_s >= 5.5, tr.heading_rad + np.radians(20.0), tr.heading_rad)
+    turned = np.where(tr.t_s >= 5.5, tr.heading_rad + np.radians(8.0), tr.heading_rad)
     (m,) = extract_motions(Track(tr.t_s, tr.x_mm, tr.y_mm, turned, tr.lift_mm), SegmentParams())
-    assert not m.is_run and "the heading came out of it 20.0 deg off" in m.reason
+    assert not m.is_run and "the heading came out of it 8.0 deg off" in m.reason
