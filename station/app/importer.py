@@ -74,18 +74,23 @@ class Imported:
 
 
 def import_runs(db: Path, path: Path, cfg: ImportConfig, set_name: str, command: str,
-                config_path: Path) -> Imported:
+                config_path: Path, *, move: bool = False) -> Imported:
     """Store the runs of an import CSV in the run log ``db`` as one source; importing it again
-    replaces them (in whichever set they were: ``moved_from`` says which). Raises
-    :class:`InputFileError` naming the CSV's line for a bad row."""
+    replaces them. A file whose runs are in another set is refused unless ``move`` (then
+    ``moved_from`` says which set they left): a before set quietly emptied into an after set
+    would compare the robot with itself. Raises :class:`InputFileError` naming the CSV's line
+    for a bad row."""
     runs, length_mm = read_runs(path, cfg)
+    sha = file_sha256(path)
+    with RunLog(db) as log:
+        before = log.set_of(sha)
+    if before not in (None, set_name) and not move:
+        raise InputFileError(path, f"its runs are in set {before!r} of {db} already; import it with --set "
+                             f"{before} to replace them there, or with --move to take them into {set_name!r}")
     # The CSV's length is the one its runs were measured against: the snapshot says so, or the
     # calibration would take the config's (a 750 mm square computed as 1500 mm halves alpha).
     cfg = replace(cfg, protocol=replace(cfg.protocol, length_mm=length_mm))
     writer = SessionWriter(db, {config_path: import_snapshot(cfg)}, command)
-    sha = file_sha256(path)
-    with RunLog(db) as log:
-        before = log.set_of(sha)
     record = VideoRecord(sha, str(path), set_name, 0, 0, None, None, source="import")
     writer.store_runs(record, runs, [], config=config_path)
     return Imported(runs, before if before not in (None, set_name) else None)
@@ -112,6 +117,9 @@ def read_runs(path: Path, cfg: ImportConfig) -> tuple[list[RunResult], float]:
         raise InputFileError(path, f"runs of different lengths {sorted(lengths)}: import each length as its "
                              "own set")
     length = float(lengths.pop()) if lengths else cfg.protocol.length_mm
+    where = "its length_mm column" if "length_mm" in table else "[protocol] length_mm of the config"
+    if not math.isfinite(length) or length <= 0:
+        raise InputFileError(path, f"a run length of {length:g} mm ({where}) is not a length")
     rows: list[dict[str, Any]] = [{str(k): v for k, v in r.items()} for r in table.to_dict("records")]
     runs = [_run(path, line, row, length) for line, row in enumerate(rows, start=2)]
     # Metres typed into the _mm columns would pass every other check and give errors a thousand
@@ -121,7 +129,25 @@ def read_runs(path: Path, cfg: ImportConfig) -> tuple[list[RunResult], float]:
     if reach < length / 100:
         raise InputFileError(path, f"every pose lies within {reach:.3g} mm of the origin for runs of "
                              f"{length:g} mm: are the *_mm columns in metres? (multiply them by 1000)")
+    for line, run in enumerate(runs, start=2):
+        _check_length(path, line, run, length, where)
     return runs, length
+
+
+def _check_length(path: Path, line: int, run: RunResult, length_mm: float, where: str) -> None:
+    """Refuse a length the run itself belies: a straight run that travelled far from it, or a
+    square whose return error is bigger than its side (odometry errors are a few per cent of the
+    path; errors of the order of the length are a length of another protocol, or other units)."""
+    if run.kind is RunKind.STRAIGHT:
+        travelled = run.x_s_mm
+        if abs(travelled - length_mm) > 0.5 * length_mm:
+            raise InputFileError(path, f"line {line}: the run travelled {travelled:.0f} mm, but its length is "
+                                 f"{length_mm:g} mm ({where}): a length of another protocol, or in other "
+                                 "units?")
+    elif run.radial_mm > length_mm:
+        raise InputFileError(path, f"line {line}: the square's return error is {run.radial_mm:.0f} mm, more "
+                             f"than its side of {length_mm:g} mm ({where}): a side of another protocol, or "
+                             "in other units?")
 
 
 def _num(path: Path, line: int, row: dict[str, Any], key: str, default: float | None = None) -> float:

@@ -238,13 +238,12 @@ def cmd_import(args: argparse.Namespace) -> int:
     if not set_name:
         raise StationError(f"{args.csv}: name the set the runs belong to (--set, or set = in station.toml)")
     db = args.db or args.csv.parent / "station.db"
-    done = import_runs(db, args.csv, cfg, set_name, _command(args), config_path)
+    done = import_runs(db, args.csv, cfg, set_name, _command(args), config_path, move=args.move)
     runs = done.runs
     kinds = sorted({r.kind.value for r in runs})
     print(f"imported {len(runs)} run(s) ({', '.join(kinds)}) from {args.csv} into set {set_name!r} of {db}")
     if done.moved_from is not None:
-        print(f"WARNING: {args.csv} was in set {done.moved_from!r}: its runs are now in {set_name!r} only "
-              f"(import it with --set {done.moved_from} to move them back)", file=sys.stderr)
+        print(f"moved: {args.csv} was in set {done.moved_from!r}; its runs are now in {set_name!r} only")
     for i, r in enumerate(runs):
         print(f"  {i:2d} {r.kind.value:10s} x_e {r.x_e_mm:+8.2f}  y_e {r.y_e_mm:+8.2f}  "
               f"radial {r.radial_mm:7.2f} mm")

@@ -92,6 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", type=Path,
                    help="station.toml with [robot] (default: found beside CSV or above)")
     s.add_argument("--db", type=Path, help="run log (default: station.db beside CSV)")
+    s.add_argument("--move", action="store_true",
+                   help="the file's runs are in another set already: take them into this one")
     s.set_defaults(func=commands.cmd_import)
 
     s = sub.add_parser("live", help="measure runs live: a camera, a network stream, or a file in real time")

@@ -197,13 +197,17 @@ def test_the_length_an_import_csv_gives_is_the_one_its_set_is_calibrated_with(
     assert json.loads(capsys.readouterr().out)["length_mm"] == 750.0
 
 
-def test_importing_a_file_into_another_set_says_it_moved(tmp_path: Path,
-                                                         capsys: pytest.CaptureFixture[str]) -> None:
+def test_importing_a_file_into_another_set_is_refused_unless_asked(tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
     db = _filled_log(tmp_path)   # set "before"
     capsys.readouterr()
-    assert main(["import", str(tmp_path / "runs.csv"), "--db", str(db), "--set", "after"]) == 0
-    err = capsys.readouterr().err
-    assert "WARNING:" in err and "runs.csv was in set 'before'" in err and "--set before" in err
+    csv = str(tmp_path / "runs.csv")
+    _refused(capsys, main(["import", csv, "--db", str(db), "--set", "after"]), "runs.csv",
+             "in set 'before'", "--move")
+    with RunLog(db) as log:
+        assert len(log.set_runs("before")[0]) == 4 and log.set_runs("after")[0] == []
+    assert main(["import", csv, "--db", str(db), "--set", "after", "--move"]) == 0
+    assert "was in set 'before'" in capsys.readouterr().out
     with RunLog(db) as log:
         assert len(log.set_runs("after")[0]) == 4 and log.set_runs("before")[0] == []
 
@@ -375,6 +379,14 @@ CHEAP: list[tuple[str, Callable[[Path], list[str]], tuple[str, ...]]] = [
     ("an import CSV without runs", _import_of(f"{HEADER}\n"), ("runs.csv", "no runs")),
     ("an import CSV with a misspelt column",
      _import_of(f"{HEADER},lenght_mm\nstraight,0,0,0,990,5,0.5,1000\n"), ("runs.csv", "lenght_mm")),
+    ("an import CSV whose length is not a length",
+     _import_of(f"{HEADER},length_mm\nstraight,0,0,0,990,5,0.5,-1000\n"), ("runs.csv", "-1000 mm", "length_mm")),
+    ("an import CSV whose length is another protocol's",
+     _import_of(f"{HEADER},length_mm\nstraight,0,0,0,990,5,0.5,4000\n"),
+     ("runs.csv", "line 2", "travelled 990 mm", "4000 mm")),
+    ("an import CSV whose square side is implausibly small",
+     _import_of(f"{HEADER},length_mm\nsquare_cw,0,0,0,40,-25,1.5,3\n"),
+     ("runs.csv", "line 2", "return error is 47 mm", "side of 3 mm")),
     ("an import CSV with an unknown protocol", _import_of(f"{HEADER}\nzigzag,0,0,0,990,5,0.5\n"),
      ("runs.csv", "line 2", "zigzag")),
     ("an import CSV that is not there",
