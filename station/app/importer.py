@@ -141,8 +141,8 @@ def _check_length(path: Path, line: int, run: RunResult, length_mm: float, where
     if run.kind is RunKind.STRAIGHT:
         travelled = run.x_s_mm
         if abs(travelled - length_mm) > 0.5 * length_mm:
-            raise InputFileError(path, f"line {line}: the run travelled {travelled:.0f} mm, but its length is "
-                                 f"{length_mm:g} mm ({where}): a length of another protocol, or in other "
+            raise InputFileError(path, f"line {line}: the run travelled {travelled:.0f} mm, but its length "
+                                 f"is {length_mm:g} mm ({where}): a length of another protocol, or in other "
                                  "units?")
     elif run.radial_mm > length_mm:
         raise InputFileError(path, f"line {line}: the square's return error is {run.radial_mm:.0f} mm, more "

@@ -197,8 +197,8 @@ def test_the_length_an_import_csv_gives_is_the_one_its_set_is_calibrated_with(
     assert json.loads(capsys.readouterr().out)["length_mm"] == 750.0
 
 
-def test_importing_a_file_into_another_set_is_refused_unless_asked(tmp_path: Path,
-                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+def test_importing_a_file_into_another_set_is_refused_unless_asked(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     db = _filled_log(tmp_path)   # set "before"
     capsys.readouterr()
     csv = str(tmp_path / "runs.csv")
@@ -380,7 +380,8 @@ CHEAP: list[tuple[str, Callable[[Path], list[str]], tuple[str, ...]]] = [
     ("an import CSV with a misspelt column",
      _import_of(f"{HEADER},lenght_mm\nstraight,0,0,0,990,5,0.5,1000\n"), ("runs.csv", "lenght_mm")),
     ("an import CSV whose length is not a length",
-     _import_of(f"{HEADER},length_mm\nstraight,0,0,0,990,5,0.5,-1000\n"), ("runs.csv", "-1000 mm", "length_mm")),
+     _import_of(f"{HEADER},length_mm\nstraight,0,0,0,990,5,0.5,-1000\n"),
+     ("runs.csv", "-1000 mm", "length_mm")),
     ("an import CSV whose length is another protocol's",
      _import_of(f"{HEADER},length_mm\nstraight,0,0,0,990,5,0.5,4000\n"),
      ("runs.csv", "line 2", "travelled 990 mm", "4000 mm")),
