@@ -9,7 +9,7 @@ from __future__ import annotations
 import datetime as dt
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +25,7 @@ from station.core.calibrator import (
     umbmark,
 )
 from station.core.compare import Comparison, compare
-from station.errors import InputFileError, StationError
+from station.errors import InputFileError, OutputError, StationError
 from station.io.records import read_dataclass, to_plain
 from station.io.runlog import RunLog, StoredRun
 from station.io.tomlio import Table
@@ -158,10 +158,9 @@ def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True)
                             tuple(warnings))
     if not store:
         return result
-    with RunLog(db) as log:
-        log.store_result("calibrations", {"set_name": sr.label, "method": result.method.value},
-                         calibration_json(result))
-    return result
+    kept = _record(db, "calibrations", {"set_name": sr.label, "method": result.method.value},
+                   calibration_json(result))
+    return result if kept is None else replace(result, warnings=(*result.warnings, kept))
 
 
 def _has_encoders(sr: SetRuns) -> bool:
@@ -309,9 +308,19 @@ def compare_sets(db: Path, before: str, after: str, *, store: bool = True) -> Se
     result = SetComparison(b, a, cmp, tuple(warnings))
     if not store:
         return result
-    with RunLog(db) as log:
-        log.store_result("comparisons", {"before_set": before, "after_set": after}, comparison_json(result))
-    return result
+    kept = _record(db, "comparisons", {"before_set": before, "after_set": after}, comparison_json(result))
+    return result if kept is None else replace(result, warnings=(*result.warnings, kept))
+
+
+def _record(db: Path, table: str, key: dict[str, str], result: dict[str, Any]) -> str | None:
+    """Store a result in the log; when the log cannot take it (an archive on a read-only share, a
+    full disk), the result is still the answer: a warning saying so instead of an error."""
+    try:
+        with RunLog(db) as log:
+            log.store_result(table, key, result)
+    except OutputError as err:
+        return f"the result was not recorded in the run log: {err}"
+    return None
 
 
 def comparison_json(sc: SetComparison) -> dict[str, Any]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 from station.errors import OutputError
@@ -29,7 +29,9 @@ def replacing(path: Path) -> Iterator[Path]:
     except OSError as err:
         raise OutputError(path, f"cannot be written ({err.strerror or err})") from err
     finally:
-        tmp.unlink(missing_ok=True)
+        # On a read-only file system even removing a file that is not there fails (EROFS).
+        with suppress(OSError):
+            tmp.unlink(missing_ok=True)
 
 
 def write_text(path: Path, text: str) -> Path:
@@ -52,10 +54,13 @@ def output_folder(folder: Path) -> Path:
 
 def check_target(path: Path) -> Path:
     """Fail before the work, not after it: an :class:`OutputError` when ``path`` could not be
-    written (a folder, or in a folder that does not exist)."""
+    written (a folder, in a folder that does not exist, or in one that is read-only)."""
     path = Path(path)
     if path.is_dir():
         raise OutputError(path, "is a folder; give a file name to write")
     if not path.parent.is_dir():
         raise OutputError(path, f"the folder {path.parent} does not exist")
+    if not os.access(path.parent, os.W_OK):
+        raise OutputError(path, f"the folder {path.parent} is read-only (for this user, or on a read-only "
+                          "file system)")
     return path

@@ -264,6 +264,87 @@ def _limited(args: list[str], limit_bytes: int, cwd: Path) -> subprocess.Complet
                           check=False, env=env)
 
 
+def _read_only(folder: Path, args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    """The command line with ``folder`` read-only: bind-mounted read-only in a mount namespace
+    of its own (as root, for whom permissions do not bite), else by its permission bits."""
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    command = [sys.executable, "-c", f"import sys\nfrom station.cli import main\nsys.exit(main({args!r}))\n"]
+    if os.geteuid() != 0:
+        modes = {p: p.stat().st_mode for p in [folder, *folder.rglob("*")]}
+        for p in modes:
+            p.chmod(0o555 if p.is_dir() else 0o444)
+        try:
+            return subprocess.run(command, cwd=cwd, capture_output=True, text=True, timeout=120, check=False,
+                                  env=env)
+        finally:
+            for p, mode in modes.items():
+                p.chmod(mode)
+    script = 'mount --bind "$0" "$0" && mount -o remount,ro,bind "$0" "$0" && exec "$@"'
+    probe = subprocess.run(["unshare", "-m", "sh", "-c", script, str(folder), "true"], capture_output=True,
+                           check=False)
+    if probe.returncode != 0:
+        pytest.skip("running as root, and this machine gives no mount namespace to make a folder read-only")
+    return subprocess.run(["unshare", "-m", "sh", "-c", script, str(folder), *command], cwd=cwd,
+                          capture_output=True, text=True, timeout=120, check=False, env=env)
+
+
+@pytest.fixture
+def archived(tmp_path: Path) -> Path:
+    """A run log with a before and an after set, in a folder that will be read-only."""
+    folder = tmp_path / "archive"
+    folder.mkdir()
+    db = _filled_log(folder)
+    after = folder / "after.csv"
+    rows = (folder / "runs.csv").read_text(encoding="utf-8").splitlines()
+    after.write_text("\n".join([rows[0]] + [r.replace(",99", ",100") for r in rows[1:]]) + "\n",
+                     encoding="utf-8")
+    (folder / "after.toml").write_text(CONFIG.replace('"before"', '"after"') + _APPLIED, encoding="utf-8")
+    assert main(["import", str(after), "--db", str(db), "--config", str(folder / "after.toml")]) == 0
+    return db
+
+
+_APPLIED = """[applied_calibration]
+from_set = "before"
+date = "2026-12-01"
+c_left = 1.002
+c_right = 0.998
+"""
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX permissions and mount namespaces")
+@pytest.mark.parametrize(("args", "code", "said"), [
+    (["import", "{d}/runs.csv", "--db", "{db}", "--set", "other", "--move"], EXIT_BAD_INPUT,
+     ("ERROR:", "station.db", "read-only", "what was stored before is kept")),
+    (["calibrate", "before", "--db", "{db}"], 0, ("F_lat", "WARNING:", "not recorded in the run log")),
+    (["compare", "before", "after", "--db", "{db}"], 0, ("WARNING:", "not recorded in the run log")),
+    (["calibrate", "before", "--db", "{db}", "--toml", "{d}/cal.toml"], EXIT_BAD_INPUT,
+     ("ERROR:", "cal.toml", "read-only")),
+    (["report", "before", "--db", "{db}", "--out", "{d}/report"], EXIT_BAD_INPUT, ("ERROR:", "report")),
+], ids=["import", "calibrate", "compare", "calibrate --toml", "report --out"])
+def test_an_archive_on_a_read_only_share(archived: Path, tmp_path: Path, args: list[str], code: int,
+                                         said: tuple[str, ...]) -> None:
+    folder = archived.parent
+    stored = _stored_runs(archived)
+    done = _read_only(folder, [a.format(d=folder, db=archived) for a in args], tmp_path)
+    text = done.stdout + done.stderr
+    assert done.returncode == code, text
+    assert "Traceback" not in text and all(s in text for s in said), text
+    assert done.stderr.count("ERROR:") == (1 if code else 0), text
+    assert _stored_runs(archived) == stored
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX permissions and mount namespaces")
+def test_analyze_into_a_read_only_log_stops_before_the_work(archived: Path, scene: RenderedScene,
+                                                            tmp_path: Path) -> None:
+    stored = _stored_runs(archived)
+    done = _read_only(archived.parent, ["analyze", str(scene.video), "--camera",
+                                        str(scene.out_dir / "truth" / "camera_true.toml"), "--db",
+                                        str(archived)], tmp_path)
+    assert done.returncode == EXIT_BAD_INPUT, done.stderr
+    assert done.stderr.count("ERROR:") == 1 and "station.db" in done.stderr and "read-only" in done.stderr
+    assert "Traceback" not in done.stderr and _stored_runs(archived) == stored
+
+
 @pytest.mark.skipif(sys.platform == "win32", reason="RLIMIT_FSIZE is POSIX")
 def test_a_full_disk_while_creating_the_run_log_leaves_no_half_made_log(tmp_path: Path) -> None:
     csv = _runs_csv(tmp_path)
