@@ -251,17 +251,90 @@ def test_report_into_a_file_is_refused(tmp_path: Path, capsys: pytest.CaptureFix
     assert taken.read_text(encoding="utf-8") == "not a folder"
 
 
+def _child(setup: str, args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    """The command line in a child process, after the Python ``setup`` (the fault it meets)."""
+    code = f"import sys\n{setup}\nfrom station.cli import main\nsys.exit(main({args!r}))\n"
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    return subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=300,
+                          check=False, env=env)
+
+
 def _limited(args: list[str], limit_bytes: int, cwd: Path) -> subprocess.CompletedProcess[str]:
     """The command line with files limited to ``limit_bytes``: a full disk, as far as the process
     can tell (writes fail with EFBIG instead of ENOSPC), on any machine and without root."""
-    code = ("import resource, signal, sys\n"
-            "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
-            f"resource.setrlimit(resource.RLIMIT_FSIZE, ({limit_bytes}, {limit_bytes}))\n"
-            "from station.cli import main\n"
-            f"sys.exit(main({args!r}))\n")
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
-    return subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=120,
-                          check=False, env=env)
+    return _child("import resource, signal\n"
+                  "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+                  f"resource.setrlimit(resource.RLIMIT_FSIZE, ({limit_bytes}, {limit_bytes}))", args, cwd)
+
+
+# SIGKILL where it hurts most: inside the run log's transaction, after the old runs were deleted
+# and before all the new ones are in; and between a file's temporary and its rename.
+_KILL_IN_STORE = """import os, signal
+import station.io.runlog as runlog
+_cells, _calls = runlog._cells, [0]
+def _dying(*a, **k):
+    _calls[0] += 1
+    if _calls[0] == 4:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return _cells(*a, **k)
+runlog._cells = _dying"""
+
+_KILL_IN_TRACKING = """import os, signal
+import station.io.video as video
+_luma, _frames = video.luma, [0]
+def _dying(frame):
+    _frames[0] += 1
+    if _frames[0] == 120:   # past the survey's frames, in the middle of the tracking
+        os.kill(os.getpid(), signal.SIGKILL)
+    return _luma(frame)
+video.luma = _dying"""
+
+_KILL_AT_RENAME = """import os, signal, pathlib
+pathlib.Path.replace = lambda self, target: os.kill(os.getpid(), signal.SIGKILL)"""
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL is POSIX")
+def test_a_process_killed_while_storing_leaves_the_log_as_it_was(tmp_path: Path) -> None:
+    db = _filled_log(tmp_path)
+    with RunLog(db) as log:
+        before = [r["x_e_mm"] for r in log.set_runs("before")[0]]
+    killed = _child(_KILL_IN_STORE, ["import", str(tmp_path / "runs.csv"), "--db", str(db)], tmp_path)
+    assert killed.returncode == -9, killed.stderr
+    with RunLog(db) as log:   # the journal rolls the half-done replacement back
+        assert [r["x_e_mm"] for r in log.set_runs("before")[0]] == before
+    assert main(["import", str(tmp_path / "runs.csv"), "--db", str(db)]) == 0
+    assert _stored_runs(db) == 4
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL is POSIX")
+def test_a_process_killed_before_its_rename_leaves_the_old_file_whole(tmp_path: Path) -> None:
+    db = _filled_log(tmp_path)
+    out = tmp_path / "cal.toml"
+    out.write_text("# the calibration written last week\n", encoding="utf-8")
+    killed = _child(_KILL_AT_RENAME, ["calibrate", "before", "--db", str(db), "--toml", str(out)], tmp_path)
+    assert killed.returncode == -9, killed.stderr
+    assert out.read_text(encoding="utf-8") == "# the calibration written last week\n"
+    assert main(["calibrate", "before", "--db", str(db), "--toml", str(out)]) == 0
+    assert "[applied_calibration]" in out.read_text(encoding="utf-8")
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="SIGKILL is POSIX")
+def test_an_analysis_killed_midway_is_simply_run_again(scene: RenderedScene, tmp_path: Path) -> None:
+    import json
+
+    db, camera = tmp_path / "station.db", str(scene.out_dir / "truth" / "camera_true.toml")
+    assert main(["import", str(_runs_csv(tmp_path)), "--db", str(db)]) == 0   # what was there before
+    args = ["analyze", str(scene.video), "--camera", camera, "--db", str(db), "--json", "--csv",
+            str(tmp_path / "runs_out.csv")]
+    killed = _child(_KILL_IN_TRACKING, args, tmp_path)
+    assert killed.returncode == -9, killed.stderr
+    assert _stored_runs(db) == 4 and not (tmp_path / "runs_out.csv").exists()
+    again = _child("", args, tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert len(json.loads(again.stdout)["runs"]) == 2 and _stored_runs(db) == 6
+
+
+
 
 
 def _read_only(folder: Path, args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
