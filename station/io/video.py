@@ -196,8 +196,8 @@ class VideoReader:
             lo, hi = max(min(damaged), 0.0), max(*damaged, 0.0)
             span = f"at {lo:.2f} s" if hi - lo < 0.005 else f"between {lo:.2f} and {hi:.2f} s"
             self.error = (f"{len(damaged)} damaged packet(s) skipped {span}: the frames there are missing or "
-                          "smeared (a run across them is kept only where its drive bridges the gap), the runs "
-                          "on both sides are measured")
+                          "smeared (a run across them is kept only where its drive bridges the gap), the "
+                          "runs on both sides are measured")
             log.info("%s: %s", self.path, self.error)   # the caller reports it (analyze: once)
         # A cut file can simply end early: compare with the duration its header declares.
         frame_s = 1.0 / self.fps if self.fps else 0.1
