@@ -166,8 +166,20 @@ def classify(track: Track, p: SegmentParams) -> tuple[NDArray[np.int8], Array, A
     at_rest = (speed < p.rest_speed_mm_s) & (np.abs(w) < np.radians(p.rest_turn_deg_s))
     state[at_rest] = State.REST
     state[~seen | ~np.isfinite(speed)] = State.LOST
-    state[seen & (track.lift_mm > p.lift_mm)] = State.LIFTED
+    state[seen & (track.lift_mm > lift_threshold_mm(track, state == State.REST, p))] = State.LIFTED
     return state, speed, lateral
+
+
+def lift_threshold_mm(track: Track, at_rest: NDArray[np.bool_], p: SegmentParams) -> float:
+    """The apparent lift that means carried: ``lift_mm``, or five times the lift's own scatter
+    over the frames at rest when that is more. The lift is read off the marker's size, which a
+    dark, noisy or small marker gives less exactly (at 2 m, 0.5 % of size is 10 mm of lift)."""
+    lift = track.lift_mm[at_rest & track.seen]
+    lift = lift[np.isfinite(lift)]
+    if lift.size < 10:
+        return p.lift_mm
+    scatter = 1.4826 * float(np.median(np.abs(lift - np.median(lift))))
+    return max(p.lift_mm, 5.0 * scatter)
 
 
 def _runs_of(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:

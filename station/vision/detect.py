@@ -50,6 +50,24 @@ class Detections:
         return {int(i): c for i, c in zip(self.ids, self.corners_px, strict=True)}
 
 
+# ArUco's thresholds are grey levels made for images that use most of the 8-bit range (a local
+# threshold 7 levels below the mean, cells whose levels spread by at least 5): an image whose
+# levels span less than half of it is stretched before detection.
+LOW_CONTRAST_LEVELS = 128
+
+
+def stretched(gray: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """``gray`` itself, or, when its levels (0.5 to 99.5 %) span less than
+    ``LOW_CONTRAST_LEVELS``, mapped linearly onto 0-255. A linear map moves no edge: corners found
+    in the stretched image are where they are in the original."""
+    sample = gray[::4, ::4] if gray.size > 40_000 else gray
+    lo, hi = np.percentile(sample, (0.5, 99.5))
+    if hi - lo >= LOW_CONTRAST_LEVELS or hi - lo < 1:
+        return gray
+    scale = 255.0 / float(hi - lo)
+    return np.asarray(cv2.convertScaleAbs(gray, alpha=scale, beta=-scale * float(lo)), dtype=np.uint8)
+
+
 class MarkerDetector:
     """Detects the markers of one dictionary in grey images."""
 
@@ -74,8 +92,9 @@ class MarkerDetector:
                               threshold_window_px=round(2.5 * marker_px / cells))
 
     def detect(self, gray: NDArray[np.uint8], offset_px: tuple[int, int] = (0, 0)) -> Detections:
-        """Detect in ``gray``; ``offset_px`` (x, y) is added to corners found in a crop."""
-        corners, ids, _ = self._detector.detectMarkers(gray)
+        """Detect in ``gray``; ``offset_px`` (x, y) is added to corners found in a crop. A dark or
+        washed-out image is stretched to the full grey range first (:func:`stretched`)."""
+        corners, ids, _ = self._detector.detectMarkers(stretched(gray))
         if ids is None or len(ids) == 0:
             return Detections(np.zeros(0, np.int64), np.zeros((0, 4, 2)))
         c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)

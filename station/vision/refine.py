@@ -65,6 +65,10 @@ def _fit_lines(p: Array) -> tuple[Array, Array]:
     return c, directions
 
 
+# Below a step of this many grey levels an 8-bit, H.264-compressed edge is quantisation and noise.
+_NOISE_FLOOR_LEVELS = 4.0
+
+
 def refine_marker_corners(
     gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
     samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_px: float | None = None,
@@ -107,7 +111,10 @@ def refine_marker_corners_ideal(
     prof = _bilinear(gray, xs, ys)  # dark inside -> bright outside
     lo, hi = prof[..., :3].sum(axis=-1) / 3.0, prof[..., -3:].sum(axis=-1) / 3.0
     contrast = hi - lo
-    ok = contrast >= min_contrast  # no step here: occluded or washed out
+    # No step here: occluded or washed out. In a dark image the whole marker has less contrast
+    # than ``min_contrast``: then an edge counts when it has half the marker's usual step.
+    floor = min(min_contrast, max(0.5 * float(np.median(contrast)), _NOISE_FLOOR_LEVELS))
+    ok = contrast >= floor
     if np.any(ok.sum(axis=1) < samples_per_side // 2):
         return None
     # Area estimator: the edge sits where a sharp step of the same area would. Pixel

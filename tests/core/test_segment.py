@@ -126,3 +126,16 @@ def test_a_robot_turned_round_in_a_frame_gap_is_not_bridged() -> None:
     turned = np.where(tr.t_s >= 5.5, tr.heading_rad + np.radians(8.0), tr.heading_rad)
     (m,) = extract_motions(Track(tr.t_s, tr.x_mm, tr.y_mm, turned, tr.lift_mm), SegmentParams())
     assert not m.is_run and "the heading came out of it 8.0 deg off" in m.reason
+
+
+def test_a_noisy_marker_size_is_not_taken_for_a_lift_but_a_carry_still_is() -> None:
+    tr = _track([(3.0, "rest", 0), (3.0, "drive", 200.0), (3.0, "rest", 0)])
+    noisy = np.random.default_rng(5).normal(0, 4.0, tr.t_s.size)   # a dark image's size scatter
+    (m,) = extract_motions(Track(tr.t_s, tr.x_mm, tr.y_mm, tr.heading_rad, noisy), SegmentParams())
+    assert m.is_run, m.reason
+    carried = _track([(3.0, "rest", 0), (0.5, "lift", 80.0), (2.0, "lost", 0), (0.5, "lift", 80.0),
+                      (3.0, "rest", 0)])
+    lift = carried.lift_mm + np.random.default_rng(6).normal(0, 4.0, carried.t_s.size)
+    (c,) = extract_motions(Track(carried.t_s, carried.x_mm, carried.y_mm, carried.heading_rad, lift),
+                           SegmentParams())
+    assert not c.is_run and "carry-back: lifted" in c.reason

@@ -655,3 +655,32 @@ def test_runs_across_frames_the_recording_dropped_are_kept_and_said(
     for a, b in zip(runs, whole, strict=True):
         assert a["x_e_mm"] == pytest.approx(b["x_e_mm"], abs=0.3)
     assert "Traceback" not in err and err.count("without frames") == 1, err
+
+
+def test_a_nearly_black_video_gives_its_runs(scene: RenderedScene, tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    import numpy as np
+
+    from station.io.video import VideoReader, VideoWriter
+
+    # An unlit lab: a sixth of the light, the sensor's noise floor on top; white is ~30 levels.
+    rng = np.random.default_rng(2)
+    video = tmp_path / "dark.mp4"
+    with VideoReader(scene.video) as src, VideoWriter(video, src.width_px, src.height_px, 15.0,
+                                                      crf=23) as out:
+        for f in src:
+            dim = f.gray.astype(np.float32) * 0.15 + 3.0 + rng.normal(0.0, 1.0, f.gray.shape)
+            out.write(np.clip(dim, 0, 255).astype(np.uint8), f.t_s)
+    args = ["--config", str(scene.out_dir / "station.toml"), "--camera",
+            str(scene.out_dir / "truth" / "camera_true.toml"), "--json"]
+    assert main(["analyze", str(scene.video), "--db", str(tmp_path / "a.db"), *args]) == 0
+    lit = json.loads(capsys.readouterr().out)["runs"]
+    assert main(["analyze", str(video), "--db", str(tmp_path / "b.db"), *args]) == 0
+    runs = json.loads(capsys.readouterr().out)["runs"]
+    assert len(runs) == len(lit) == 2
+    for a, b in zip(runs, lit, strict=True):   # noisier, and honestly said so
+        assert abs(a["x_e_mm"] - b["x_e_mm"]) < 3 * a["sigma_mm"]
+        assert abs(a["y_e_mm"] - b["y_e_mm"]) < 3 * a["lateral_sigma_mm"]
+        assert a["sigma_mm"] > b["sigma_mm"]

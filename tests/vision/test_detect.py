@@ -48,3 +48,18 @@ def test_nothing_and_other_dictionaries_find_nothing() -> None:
     assert MarkerDetector("DICT_4X4_50").detect(blank).ids.size == 0
     assert MarkerDetector("DICT_4X4_50").detect(blank).get(7) is None
     assert 7 not in MarkerDetector("DICT_6X6_250").detect(_image()).as_dict()
+
+
+def test_a_dim_image_is_stretched_and_a_well_lit_one_left_alone() -> None:
+    from station.vision.detect import stretched
+
+    bright = _image()
+    assert stretched(bright) is bright
+    dim = (bright // 28 + 40).astype(np.uint8)            # white 49, black 40: ArUco alone sees nothing
+    assert cv2.aruco.ArucoDetector(get_dictionary("DICT_4X4_50")).detectMarkers(dim)[1] is None
+    s = stretched(dim)
+    assert s.min() == 0 and s.max() == 255
+    corners = MarkerDetector("DICT_4X4_50").detect(dim).get(7)
+    assert corners is not None and np.abs(corners - CORNERS).max() < 1.0
+    flat = np.full((64, 64), 90, np.uint8)                # nothing to stretch: left as it is
+    assert stretched(flat) is flat

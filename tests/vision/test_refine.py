@@ -41,3 +41,25 @@ def test_refinement_gives_up_on_an_occluded_edge() -> None:
     x1, y1 = c.max(axis=0).astype(int)
     img[y0 - 5: y1 + 5, (x0 + x1) // 2: x1 + 6] = 150  # a hand over the right half
     assert refine_marker_corners(img, c, cam.intrinsics) is None
+
+
+def test_a_dark_image_is_found_and_refined_where_a_bright_one_is() -> None:
+    # The floor rendered at a tenth of its light, with read noise: white is about 16 grey levels.
+    spec = SceneSpec()
+    cam = true_camera(spec)
+    light = Background(RayGrid(cam, 2), spec.floor).mean
+    rng = np.random.default_rng(3)
+    dark = np.clip(light * 15.0 + 2 + rng.normal(0, 0.7, light.shape), 0, 255).astype(np.uint8)
+    assert np.percentile(dark, 99.5) - np.percentile(dark, 0.5) < 20
+    found = MarkerDetector(spec.floor.marker_dictionary).detect(dark)
+    assert sorted(found.ids.tolist()) == sorted(m.id for m in spec.floor.markers)
+    worst = 0.0
+    for m in spec.floor.markers:
+        xy = marker_corners_xy(m.x_mm, m.y_mm, np.radians(m.yaw_deg), spec.floor.marker_size_mm)
+        truth = cam.project(np.column_stack([xy, np.zeros(4)]))
+        c = found.get(m.id)
+        assert c is not None
+        refined = refine_marker_corners(dark, c, cam.intrinsics)
+        assert refined is not None, m.id
+        worst = max(worst, float(np.abs(refined - truth).max()))
+    assert worst < 0.3
