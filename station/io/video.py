@@ -165,6 +165,8 @@ class VideoReader:
         stream = self._container.streams.video[0]
         last_t = -np.inf
         damaged: list[float] = []   # where a packet could not be decoded (s, the last frame's time)
+        unordered = 0               # frames whose timestamp is not after the one before
+        latest = -np.inf
         try:
             # Packet by packet: a damaged packet is skipped and decoding resumes with the next one
             # the decoder accepts (at the latest the next keyframe), as FFmpeg's own tools do; a
@@ -181,9 +183,9 @@ class VideoReader:
                     else:  # no timestamps at all: fall back on the nominal rate
                         t = self.frames_read / self.fps if self.fps else float(self.frames_read)
                     if t <= last_t:
-                        log.warning("%s: frame %d has a timestamp %.4f s not after %.4f s",
-                                    self.path, self.frames_read, t, last_t)
+                        unordered += 1
                     last_t = t
+                    latest = max(latest, t)
                     gray = luma(frame)
                     yield VideoFrame(self.frames_read, t, gray)
                     self.frames_read += 1
@@ -192,19 +194,24 @@ class VideoReader:
                           "kept")
             log.info("%s: %s", self.path, self.error)   # the caller reports it (analyze: once)
             return
+        problems = []
         if damaged:
             lo, hi = max(min(damaged), 0.0), max(*damaged, 0.0)
             span = f"at {lo:.2f} s" if hi - lo < 0.005 else f"between {lo:.2f} and {hi:.2f} s"
-            self.error = (f"{len(damaged)} damaged packet(s) skipped {span}: the frames there are missing or "
-                          "smeared (a run across them is kept only where its drive bridges the gap), the "
-                          "runs on both sides are measured")
-            log.info("%s: %s", self.path, self.error)   # the caller reports it (analyze: once)
+            problems.append(f"{len(damaged)} damaged packet(s) skipped {span}: the frames there are missing "
+                            "or smeared (a run across them is kept only where its drive bridges the gap), "
+                            "the runs on both sides are measured")
+        if unordered:
+            problems.append(f"{unordered} frame(s) with a timestamp not after the frame before (damaged, or "
+                            "stored in decoding order): measured in time order")
         # A cut file can simply end early: compare with the duration its header declares.
         frame_s = 1.0 / self.fps if self.fps else 0.1
-        if self.duration_s and np.isfinite(last_t) and last_t < self.duration_s - 2.5 * frame_s:
-            self.error = (f"decoding stopped at {last_t:.2f} s of the {self.duration_s:.2f} s the file "
-                          f"declares, after frame {self.frames_read} (truncated file?); the runs before it "
-                          "are kept")
+        if self.duration_s and np.isfinite(latest) and latest < self.duration_s - 2.5 * frame_s:
+            problems.append(f"decoding stopped at {latest:.2f} s of the {self.duration_s:.2f} s the file "
+                            f"declares, after frame {self.frames_read} (truncated file?); the runs before it "
+                            "are kept")
+        if problems:
+            self.error = "; ".join(problems)
             log.info("%s: %s", self.path, self.error)   # the caller reports it (analyze: once)
 
 

@@ -55,6 +55,16 @@ def test_decoding_goes_past_damaged_packets_and_says_where(scene: RenderedScene,
     assert len(frames) >= 0.9 * whole   # it stopped at the first fault before
     assert frames[-1] > 0.9 * r.duration_s
     assert r.error is not None and "damaged packet(s) skipped" in r.error
+    # What it says is where the frames are missing: each time it names ends a frame the decoder
+    # gave, and the frames missing follow the first and the last of them.
+    import re
+
+    said = [float(v) for v in re.findall(r"(?:at|between|and) (\d+\.\d+) s", r.error)]
+    step = 1.0 / r.fps
+    gaps = [a for a, b in zip(frames, frames[1:], strict=False) if b - a > 1.5 * step]
+    assert said and gaps
+    for t in (said[0], said[-1]):
+        assert min(abs(g - t) for g in gaps) < step + 0.005, (said, gaps)
 
 
 def test_not_a_video(tmp_path: Path) -> None:
