@@ -57,11 +57,12 @@ def test_decoding_goes_past_damaged_packets_and_says_where(scene: RenderedScene,
     assert r.error is not None and "damaged packet(s) skipped" in r.error
     # What it says is where the frames are missing: each time it names ends a frame the decoder
     # gave, and the frames missing follow the first and the last of them.
+    import itertools
     import re
 
     said = [float(v) for v in re.findall(r"(?:at|between|and) (\d+\.\d+) s", r.error)]
     step = 1.0 / r.fps
-    gaps = [a for a, b in zip(frames, frames[1:], strict=False) if b - a > 1.5 * step]
+    gaps = [a for a, b in itertools.pairwise(frames) if b - a > 1.5 * step]
     assert said and gaps
     for t in (said[0], said[-1]):
         assert min(abs(g - t) for g in gaps) < step + 0.005, (said, gaps)
