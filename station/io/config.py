@@ -185,9 +185,12 @@ def _check(cfg: StationConfig, path: Path) -> None:
         raise ConfigError(path, f"[floor.markers] ids repeat: {sorted(ids)}")
     if cfg.robot_marker.dictionary == cfg.floor.dictionary and cfg.robot_marker.id in ids:
         raise ConfigError(path, f"[floor.markers] id {cfg.robot_marker.id} is the robot marker's id")
-    for key in ("size_mm", "height_mm"):
-        if getattr(cfg.robot_marker, key) <= 0:
-            raise ConfigError(path, f"[robot_marker.{key}] must be positive")
+    if cfg.robot_marker.size_mm <= 0:
+        raise ConfigError(path, "[robot_marker.size_mm] must be positive")
+    # Zero is a height: a tag on a low platform, a sheet on the floor.
+    if not 0 <= cfg.robot_marker.height_mm < 10_000:
+        raise ConfigError(path, f"[robot_marker.height_mm] = {cfg.robot_marker.height_mm:g}: the marker's plane "
+                                "above the floor, mm, zero or more (0 for a marker lying on the floor)")
     r = cfg.robot
     for key in ("wheel_diameter_left_mm", "wheel_diameter_right_mm", "wheel_separation_mm"):
         if getattr(r, key) <= 0:

@@ -53,6 +53,11 @@ def test_good_config_loads_with_defaults(tmp_path: Path) -> None:
     assert snap["robot_marker"]["height_mm"] == 225.0 and "path" not in snap
 
 
+def test_a_marker_lying_on_the_floor_has_height_zero(tmp_path: Path) -> None:
+    assert load_config(_write(tmp_path, GOOD.replace("height_mm = 225", "height_mm = 0", 1))) \
+        .robot_marker.height_mm == 0.0
+
+
 @pytest.mark.parametrize(("change", "message"), [
     (("height_mm = 225", "heigth_mm = 225"), r"unknown key\(s\): robot_marker.heigth_mm"),
     (("size_mm = 100\n", ""), r"missing required field \[robot_marker.size_mm\]"),
@@ -65,6 +70,7 @@ def test_good_config_loads_with_defaults(tmp_path: Path) -> None:
     (("id = 0\n", "id = 10\n"), "is the robot marker's id"),
     (("size_mm = 100\n", "size_mm = 100\nsize_sigma_mm = 0\n"),
      r"\[robot_marker.size_sigma_mm\] = 0: how well"),
+    (("height_mm = 225", "height_mm = -5"), r"\[robot_marker.height_mm\] = -5: .* zero or more"),
 ])
 def test_bad_config_names_the_file_and_key(tmp_path: Path, change: tuple[str, str], message: str) -> None:
     path = _write(tmp_path, GOOD.replace(*change, 1))
