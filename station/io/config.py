@@ -189,8 +189,8 @@ def _check(cfg: StationConfig, path: Path) -> None:
         raise ConfigError(path, "[robot_marker.size_mm] must be positive")
     # Zero is a height: a tag on a low platform, a sheet on the floor.
     if not 0 <= cfg.robot_marker.height_mm < 10_000:
-        raise ConfigError(path, f"[robot_marker.height_mm] = {cfg.robot_marker.height_mm:g}: the marker's plane "
-                                "above the floor, mm, zero or more (0 for a marker lying on the floor)")
+        raise ConfigError(path, f"[robot_marker.height_mm] = {cfg.robot_marker.height_mm:g}: the marker's "
+                                "plane above the floor, mm, zero or more (0 for a marker lying on the floor)")
     r = cfg.robot
     for key in ("wheel_diameter_left_mm", "wheel_diameter_right_mm", "wheel_separation_mm"):
         if getattr(r, key) <= 0:
