@@ -183,6 +183,9 @@ def silent_problems(cfg: StationConfig, m: Measured, obs: list[Observation]) -> 
                "([analysis] min_rest_s)")
         notes.append(f"robot marker {cfg.robot_marker.id} seen in {seen} of {len(obs)} frames, but no run "
                      f"and no motion found: {why}")
+    size_note = marker_size_note(cfg, m.survey, m.observations, m.motions)
+    if size_note:
+        notes.append(size_note)
     bridged = [mo for mo in m.motions if mo.is_run and mo.bridged_s > 0]
     if bridged:
         at = ", ".join(f"{mo.t_start_s:.1f}-{mo.t_stop_s:.1f} s ({mo.bridged_s:.2f} s)" for mo in bridged)
@@ -190,6 +193,35 @@ def silent_problems(cfg: StationConfig, m: Measured, obs: list[Observation]) -> 
                      f"recorder: {at}; kept, as the drive on both sides of each gap agrees with where "
                      "the robot came out of it (only the rests measure a run)")
     return notes
+
+
+def marker_size_note(cfg: StationConfig, survey: SurveyResult, obs: list[Observation],
+                     motions: list[Motion]) -> str | None:
+    """A warning when the robot marker on the floor does not look the size ``size_mm`` and
+    ``height_mm`` say: a wrong printed size, or a wrong height (which scales every position).
+
+    Measured over the rests' frames (all frames seen when there is no rest). Said when the
+    mismatch, as apparent lift, is more than half of ``lift_mm`` or three times what the printed
+    size's stated uncertainty (``size_sigma_mm``) allows."""
+    rests = [(r.t_from_s, r.t_to_s) for mo in motions for r in (mo.start, mo.stop) if r is not None]
+    seen = [o for o in obs if o.seen and math.isfinite(o.size_ratio)]
+    at_rest = [o for o in seen if any(a <= o.t_s <= b for a, b in rests)]
+    sample = at_rest if len(at_rest) >= 10 else seen
+    if len(sample) < 10:
+        return None
+    ratio = float(np.median([o.size_ratio for o in sample]))
+    rm = cfg.robot_marker
+    distance_mm = float(survey.camera.pose.center_mm[2]) - rm.height_mm
+    lift_mm = distance_mm * (1.0 - 1.0 / ratio)
+    allowed_mm = max(cfg.analysis.lift_mm / 2, 3.0 * rm.size_sigma_mm / rm.size_mm * distance_mm)
+    if abs(lift_mm) <= allowed_mm:
+        return None
+    where = "at rest" if sample is at_rest else "in every frame it was seen (no rest found)"
+    bigger = "larger" if ratio > 1 else "smaller"
+    return (f"the robot marker looks {abs(ratio - 1):.1%} {bigger} {where} than [robot_marker] size_mm = "
+            f"{rm.size_mm:g} at height_mm = {rm.height_mm:g} say (as if {lift_mm:+.0f} mm off its plane): "
+            f"measure the printed marker's side, or check height_mm (a wrong height scales every "
+            f"position); in {cfg.path}. Carries are judged against the marker's size at rest")
 
 
 def _lens_notes(lens: SessionLens) -> list[str]:

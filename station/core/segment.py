@@ -150,8 +150,9 @@ def local_velocity(t: Array, v: Array, window_s: float) -> tuple[Array, Array]:
     return slope, n
 
 
-def classify(track: Track, p: SegmentParams) -> tuple[NDArray[np.int8], Array, Array]:
-    """Per-frame state, speed (mm/s) and sideways speed (mm/s)."""
+def classify(track: Track, p: SegmentParams) -> tuple[NDArray[np.int8], Array, Array, float]:
+    """Per-frame state, speed (mm/s) and sideways speed (mm/s); and the apparent lift of the robot
+    on the floor (mm, :func:`lift_reference`)."""
     t = track.t_s
     vx, _ = local_velocity(t, track.x_mm, p.window_s)
     vy, _ = local_velocity(t, track.y_mm, p.window_s)
@@ -166,20 +167,27 @@ def classify(track: Track, p: SegmentParams) -> tuple[NDArray[np.int8], Array, A
     at_rest = (speed < p.rest_speed_mm_s) & (np.abs(w) < np.radians(p.rest_turn_deg_s))
     state[at_rest] = State.REST
     state[~seen | ~np.isfinite(speed)] = State.LOST
-    state[seen & (track.lift_mm > lift_threshold_mm(track, state == State.REST, p))] = State.LIFTED
-    return state, speed, lateral
+    floor_mm, threshold_mm = lift_reference(track, state == State.REST, p)
+    state[seen & (track.lift_mm - floor_mm > threshold_mm)] = State.LIFTED
+    return state, speed, lateral, floor_mm
 
 
-def lift_threshold_mm(track: Track, at_rest: NDArray[np.bool_], p: SegmentParams) -> float:
-    """The apparent lift that means carried: ``lift_mm``, or five times the lift's own scatter
-    over the frames at rest when that is more. The lift is read off the marker's size, which a
-    dark, noisy or small marker gives less exactly (at 2 m, 0.5 % of size is 10 mm of lift)."""
+def lift_reference(track: Track, at_rest: NDArray[np.bool_], p: SegmentParams) -> tuple[float, float]:
+    """The apparent lift of the robot on the floor, and the lift above it that means carried.
+
+    On the floor: the median over the frames at rest (a marker printed larger than ``size_mm``
+    says, or a wrong ``height_mm``, would otherwise have every frame lifted). Carried: above
+    ``lift_mm``, or five times the lift's own scatter at rest when that is more; the lift is read
+    off the marker's size, which a dark, noisy or small marker gives less exactly (at 2 m, 0.5 %
+    of size is 10 mm of lift).
+    """
     lift = track.lift_mm[at_rest & track.seen]
     lift = lift[np.isfinite(lift)]
     if lift.size < 10:
-        return p.lift_mm
-    scatter = 1.4826 * float(np.median(np.abs(lift - np.median(lift))))
-    return max(p.lift_mm, 5.0 * scatter)
+        return 0.0, p.lift_mm
+    floor = float(np.median(lift))
+    scatter = 1.4826 * float(np.median(np.abs(lift - floor)))
+    return floor, max(p.lift_mm, 5.0 * scatter)
 
 
 def _runs_of(mask: NDArray[np.bool_]) -> list[tuple[int, int]]:
@@ -211,7 +219,7 @@ def rest_pose(track: Track, i0: int, i1: int, settle_s: float) -> RestPose:
 
 def extract_motions(track: Track, p: SegmentParams) -> list[Motion]:
     """Every motion between rests, each a run or rejected with its reason."""
-    state, speed, lateral = classify(track, p)
+    state, speed, lateral, floor_mm = classify(track, p)
     t = track.t_s
     rests = _runs_of(state == State.REST)
     # Rests separated by nothing but a short loss of the marker are one rest.
@@ -225,12 +233,12 @@ def extract_motions(track: Track, p: SegmentParams) -> list[Motion]:
             merged.append((a, b))
     motions: list[Motion] = []
     for (a0, a1), (b0, b1) in itertools.pairwise(merged):
-        motions.append(_judge(track, p, state, speed, lateral, (a0, a1), (b0, b1)))
+        motions.append(_judge(track, p, state, speed, lateral, floor_mm, (a0, a1), (b0, b1)))
     return motions
 
 
 def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array, lateral: Array,
-           rest_a: tuple[int, int], rest_b: tuple[int, int]) -> Motion:
+           floor_mm: float, rest_a: tuple[int, int], rest_b: tuple[int, int]) -> Motion:
     t = track.t_s
     a0, a1 = rest_a
     b0, b1 = rest_b
@@ -249,7 +257,7 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
 
     st = state[m0:m1]
     if np.any(st == State.LIFTED):
-        top = float(np.nanmax(track.lift_mm[m0:m1]))
+        top = float(np.nanmax(track.lift_mm[m0:m1])) - floor_mm
         return reject(f"carry-back: lifted about {top:.0f} mm above the marker's height")
     longest = longest_gap_s(t, track.seen, a1 - 1, b0)
     moving = st == State.MOTION

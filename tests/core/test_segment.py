@@ -139,3 +139,15 @@ def test_a_noisy_marker_size_is_not_taken_for_a_lift_but_a_carry_still_is() -> N
     (c,) = extract_motions(Track(carried.t_s, carried.x_mm, carried.y_mm, carried.heading_rad, lift),
                            SegmentParams())
     assert not c.is_run and "carry-back: lifted" in c.reason
+
+
+def test_a_marker_printed_larger_than_typed_still_tells_runs_from_carries() -> None:
+    # 4 % larger than size_mm at 3 m: about 110 mm of apparent lift on the floor already.
+    def on_floor(tr: Track) -> Track:
+        return Track(tr.t_s, tr.x_mm, tr.y_mm, tr.heading_rad, tr.lift_mm + 110.0)
+    (run,) = extract_motions(on_floor(_track([(3.0, "rest", 0), (3.0, "drive", 200.0), (3.0, "rest", 0)])),
+                             SegmentParams())
+    assert run.is_run, run.reason
+    (carry,) = extract_motions(on_floor(_track([(3.0, "rest", 0), (0.5, "lift", 80.0), (2.0, "lost", 0),
+                                                (0.5, "lift", 80.0), (3.0, "rest", 0)])), SegmentParams())
+    assert not carry.is_run and "lifted about 80 mm" in carry.reason

@@ -684,3 +684,24 @@ def test_a_nearly_black_video_gives_its_runs(scene: RenderedScene, tmp_path: Pat
         assert abs(a["x_e_mm"] - b["x_e_mm"]) < 3 * a["sigma_mm"]
         assert abs(a["y_e_mm"] - b["y_e_mm"]) < 3 * a["lateral_sigma_mm"]
         assert a["sigma_mm"] > b["sigma_mm"]
+
+
+@pytest.mark.parametrize(("typed", "said"), [("96.0", r"4\.[0-3]% larger"), ("104.0", r"3\.[7-9]% smaller")])
+def test_a_marker_size_typed_wrong_still_gives_the_runs_and_is_said(
+        scene: RenderedScene, tmp_path: Path, capsys: pytest.CaptureFixture[str], typed: str,
+        said: str) -> None:
+    import json
+
+    text = (scene.out_dir / "station.toml").read_text(encoding="utf-8")
+    assert "size_mm = 100.0" in text   # the printed marker's true side
+    config = tmp_path / "station.toml"
+    config.write_text(text.replace("size_mm = 100.0", f"size_mm = {typed}", 1), encoding="utf-8")
+    code = main(["analyze", str(scene.video), "--config", str(config), "--camera",
+                 str(scene.out_dir / "truth" / "camera_true.toml"), "--db", str(tmp_path / "l.db"), "--json"])
+    out, err = capsys.readouterr()
+    assert code == 0 and "Traceback" not in err
+    assert len(json.loads(out)["runs"]) == 2
+    import re
+
+    assert err.count("WARNING:") == 1 and re.search(f"robot marker looks {said} at rest", err), err
+    assert "measure the printed marker" in err and "station.toml" in err
