@@ -1,4 +1,5 @@
-"""Test helpers: a rendered scene's truth, poses measured with the true camera, sets in a run log."""
+"""Test helpers: a rendered scene's truth, poses measured with the true camera, sets in a run log,
+videos as other recorders write them."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 
 from station.core.calibrator import StraightCalibration, calibrate_straight
 from station.core.camera import Camera
@@ -94,3 +96,22 @@ def truth_calibration(out_dir: Path) -> StraightCalibration:
         d_left_mm=d, d_right_mm=d, separation_mm=b,
         theta_left_rad=np.array([t["wheel_left_rad"] for t in truth["runs"]]), bootstrap=10,
     )  # fmt: skip
+
+
+def write_decode_order_avi(path: Path, frames: list[NDArray[np.uint8]], fps: int) -> None:
+    """An AVI with B-frames, whose timestamps come back in decoding order (1, 3, 4, 2, ...), as
+    XVID and many camera recordings do."""
+    import av
+
+    with av.open(str(path), "w") as out:
+        stream = out.add_stream("libx264", rate=fps)
+        stream.height, stream.width = frames[0].shape
+        stream.pix_fmt = "yuv420p"
+        stream.codec_context.options = {"bf": "2", "preset": "veryfast"}
+        for i, gray in enumerate(frames):
+            frame = av.VideoFrame.from_ndarray(gray, format="gray").reformat(format="yuv420p")
+            frame.pts = i
+            for packet in stream.encode(frame):
+                out.mux(packet)
+        for packet in stream.encode():
+            out.mux(packet)

@@ -86,8 +86,8 @@ class VideoAnalysis:
 
 def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_survey: SurveyResult, *,
                 progress: Progress | None = None) -> tuple[list[Observation], str | None]:
-    """Every frame's observation in time order, and what the decoder had to say (it stopped early,
-    skipped damaged packets, or found timestamps out of order)."""
+    """Every frame's observation, and what the decoder had to say (it stopped early, skipped
+    damaged packets, or had to put the container's timestamps in presentation order)."""
     tracker = tracker_for(cfg, camera_survey.camera)
     obs: list[Observation] = []
     with VideoReader(path) as reader:
@@ -97,9 +97,7 @@ def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_s
             obs.append(tracker.observe(f.index, f.t_s, f.gray))
             if progress is not None and f.index % 30 == 0:
                 progress(f.index + 1, max(total, f.index + 1))
-    # Frames come in decoding order; the reader said if their timestamps were not in time order
-    # (a damaged packet's, or a file that stores decoding order). Rests and motions need time order.
-    return sorted(obs, key=lambda o: o.t_s), reader.error
+        return obs, reader.error
 
 
 def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set_name: str,

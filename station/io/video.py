@@ -7,9 +7,11 @@ decoding half-way yields the frames before the fault and records where it stoppe
 
 from __future__ import annotations
 
+import heapq
 import logging
 import queue
 import threading
+from collections import deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
@@ -23,6 +25,10 @@ from numpy.typing import NDArray
 from station.errors import VideoError
 
 log = logging.getLogger(__name__)
+
+# Frames whose container times are weighed together when they are out of order: more than the
+# frames any encoder holds back for B-frames (x264: 16 at most).
+REORDER_DEPTH = 16
 
 VIDEO_SUFFIXES = (".mp4", ".mkv", ".avi", ".mov", ".ts", ".m4v", ".webm")
 
@@ -137,6 +143,8 @@ class VideoReader:
         self.path = path
         self.error: str | None = None
         self.frames_read = 0
+        self._damaged: list[float] = []   # where a packet could not be decoded (the last frame's time)
+        self._stopped: str | None = None  # why decoding stopped early
         self._container = _open(path)
         stream = self._container.streams.video[0]
         stream.thread_type = "AUTO"
@@ -162,11 +170,63 @@ class VideoReader:
         self._container.close()
 
     def __iter__(self) -> Iterator[VideoFrame]:
+        """Frames in the order the decoder gives them, which is presentation order, each with its
+        presentation time. A container that stores decoding-order times (AVI with B-frames: 1, 3,
+        4, 2, ...) hands the right times to the wrong frames; the set of times is right, so each
+        frame takes the smallest time not yet given, over a window longer than any B-frame group.
+        """
+        pending: deque[tuple[int, float, NDArray[np.uint8]]] = deque()
+        times: list[float] = []          # a heap of the pending frames' container times
+        last = -np.inf
+        reordered = made_up = 0
+        frame_s = 1.0 / self.fps if self.fps else 0.1
+
+        def timed(t: float) -> VideoFrame:
+            nonlocal last, reordered, made_up
+            index, own, gray = pending.popleft()
+            if t <= last:                # a time given twice, or none usable: the nominal rate
+                t, made_up = last + frame_s, made_up + 1
+            elif t != own:
+                reordered += 1
+            last = t
+            return VideoFrame(index, t, gray)
+
+        for index, t, gray in self._decoded():
+            pending.append((index, t, gray))
+            heapq.heappush(times, t)
+            if len(pending) > REORDER_DEPTH:
+                yield timed(heapq.heappop(times))
+        while pending:
+            yield timed(heapq.heappop(times))
+        problems = [self._stopped] if self._stopped else []
+        if self._damaged:
+            lo, hi = max(min(self._damaged), 0.0), max(*self._damaged, 0.0)
+            span = f"at {lo:.2f} s" if hi - lo < 0.005 else f"between {lo:.2f} and {hi:.2f} s"
+            problems.append(f"{len(self._damaged)} damaged packet(s) skipped {span}: the frames there are "
+                            "missing or smeared (a run across them is kept only where its drive bridges the "
+                            "gap), the runs on both sides are measured")
+        if reordered:
+            problems.append(f"{reordered} frame(s) came with another frame's timestamp (a container that "
+                            "stores decoding order, as AVI does with B-frames, or a damaged packet): each "
+                            "was given its presentation time")
+        if made_up:
+            problems.append(f"{made_up} frame(s) without a usable timestamp (repeated or missing): timed at "
+                            f"the nominal {self.fps:g} frames/s from the frame before")
+        # A cut file can simply end early: compare with the duration its header declares.
+        if not self._stopped and self.duration_s and np.isfinite(last) and \
+                last < self.duration_s - 2.5 * frame_s:
+            problems.append(f"decoding stopped at {last:.2f} s of the {self.duration_s:.2f} s the file "
+                            f"declares, after frame {self.frames_read} (truncated file?); the runs before it "
+                            "are kept")
+        if problems:
+            self.error = "; ".join(problems)
+            log.info("%s: %s", self.path, self.error)   # the caller reports it (analyze: once)
+
+    def _decoded(self) -> Iterator[tuple[int, float, NDArray[np.uint8]]]:
+        """(index, container time s, grey image) in the decoder's output order."""
         stream = self._container.streams.video[0]
         last_t = -np.inf
-        damaged: list[float] = []   # where a packet could not be decoded (s, the last frame's time)
-        unordered = 0               # frames whose timestamp is not after the one before
-        latest = -np.inf
+        self._damaged, self._stopped = [], None
         try:
             # Packet by packet: a damaged packet is skipped and decoding resumes with the next one
             # the decoder accepts (at the latest the next keyframe), as FFmpeg's own tools do; a
@@ -175,44 +235,19 @@ class VideoReader:
                 try:
                     frames = packet.decode()
                 except av.InvalidDataError:
-                    damaged.append(last_t)
+                    self._damaged.append(last_t)
                     continue
                 for frame in frames:
                     if frame.pts is not None and frame.time_base is not None:
                         t = float(frame.pts * frame.time_base)
                     else:  # no timestamps at all: fall back on the nominal rate
                         t = self.frames_read / self.fps if self.fps else float(self.frames_read)
-                    if t <= last_t:
-                        unordered += 1
                     last_t = t
-                    latest = max(latest, t)
-                    gray = luma(frame)
-                    yield VideoFrame(self.frames_read, t, gray)
+                    yield self.frames_read, t, luma(frame)
                     self.frames_read += 1
         except (av.FFmpegError, OSError) as err:
-            self.error = (f"decoding stopped after frame {self.frames_read}: {err}; the runs before it are "
-                          "kept")
-            log.info("%s: %s", self.path, self.error)   # the caller reports it (analyze: once)
-            return
-        problems = []
-        if damaged:
-            lo, hi = max(min(damaged), 0.0), max(*damaged, 0.0)
-            span = f"at {lo:.2f} s" if hi - lo < 0.005 else f"between {lo:.2f} and {hi:.2f} s"
-            problems.append(f"{len(damaged)} damaged packet(s) skipped {span}: the frames there are missing "
-                            "or smeared (a run across them is kept only where its drive bridges the gap), "
-                            "the runs on both sides are measured")
-        if unordered:
-            problems.append(f"{unordered} frame(s) with a timestamp not after the frame before (damaged, or "
-                            "stored in decoding order): measured in time order")
-        # A cut file can simply end early: compare with the duration its header declares.
-        frame_s = 1.0 / self.fps if self.fps else 0.1
-        if self.duration_s and np.isfinite(latest) and latest < self.duration_s - 2.5 * frame_s:
-            problems.append(f"decoding stopped at {latest:.2f} s of the {self.duration_s:.2f} s the file "
-                            f"declares, after frame {self.frames_read} (truncated file?); the runs before it "
-                            "are kept")
-        if problems:
-            self.error = "; ".join(problems)
-            log.info("%s: %s", self.path, self.error)   # the caller reports it (analyze: once)
+            self._stopped = (f"decoding stopped after frame {self.frames_read}: {err}; the runs before it "
+                             "are kept")
 
 
 def read_ahead(reader: VideoReader, depth: int = 16) -> Iterator[VideoFrame]:

@@ -705,3 +705,29 @@ def test_a_marker_size_typed_wrong_still_gives_the_runs_and_is_said(
 
     assert err.count("WARNING:") == 1 and re.search(f"robot marker looks {said} at rest", err), err
     assert "measure the printed marker" in err and "station.toml" in err
+
+
+def test_an_avi_with_decoding_order_timestamps_is_measured(scene: RenderedScene, tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from helpers import write_decode_order_avi
+
+    from station.io.video import VideoReader
+
+    with VideoReader(scene.video) as src:
+        frames = [f.gray.copy() for f in src]
+    video = tmp_path / "xvid.avi"
+    write_decode_order_avi(video, frames, 15)
+    args = ["--config", str(scene.out_dir / "station.toml"), "--camera",
+            str(scene.out_dir / "truth" / "camera_true.toml"), "--json"]
+    assert main(["analyze", str(scene.video), "--db", str(tmp_path / "a.db"), *args]) == 0
+    mp4 = json.loads(capsys.readouterr().out)["runs"]
+    assert main(["analyze", str(video), "--db", str(tmp_path / "b.db"), *args]) == 0
+    out, err = capsys.readouterr()
+    runs = json.loads(out)["runs"]
+    assert len(runs) == len(mp4) == 2
+    for a, b in zip(runs, mp4, strict=True):
+        assert a["t_start_s"] == pytest.approx(b["t_start_s"], abs=0.07)
+        assert a["x_e_mm"] == pytest.approx(b["x_e_mm"], abs=0.3)
+    assert err.count("another frame's timestamp") == 1 and "Traceback" not in err, err

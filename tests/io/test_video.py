@@ -4,6 +4,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import write_decode_order_avi
 
 from station.errors import VideoError
 from station.io.video import VideoReader, VideoWriter
@@ -75,3 +76,23 @@ def test_not_a_video(tmp_path: Path) -> None:
         VideoReader(bad)
     with pytest.raises(VideoError, match="not found"):
         VideoReader(tmp_path / "missing.mp4")
+
+
+def test_decoding_order_timestamps_are_put_in_presentation_order(tmp_path: Path) -> None:
+    import av
+
+    frames = []
+    for i in range(60):   # a bar that moves 4 px a frame: its place tells the frame
+        img = np.full((96, 160), 40, np.uint8)
+        img[30:70, 4 * i % 120: 4 * i % 120 + 30] = 220
+        frames.append(img)
+    path = tmp_path / "xvid-like.avi"
+    write_decode_order_avi(path, frames, 20)
+    with av.open(str(path)) as raw:   # what the container says, as FFmpeg gives it
+        stored = [f.pts for f in raw.decode(video=0)]
+    assert stored != sorted(stored)
+    with VideoReader(path) as r:
+        got = list(r)
+    assert [round(f.t_s * 20) for f in got] == sorted(stored)
+    assert [int(np.argmax(f.gray[50] > 130)) // 4 for f in got] == [4 * i % 120 // 4 for i in range(60)]
+    assert r.error is not None and "another frame's timestamp" in r.error
