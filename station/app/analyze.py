@@ -33,16 +33,28 @@ from station.app.steps import (
     tracker_for,
 )
 from station.app.store import SessionWriter
-from station.core.camera import Intrinsics
+from station.core.camera import Camera, Intrinsics
 from station.core.measure import RunResult
 from station.core.segment import Motion, extract_motions
-from station.errors import CalibrationError, OutputError, StationError, SurveyError, VideoError
+from station.errors import (
+    CalibrationError,
+    InputFileError,
+    OutputError,
+    StationError,
+    SurveyError,
+    VideoError,
+)
 from station.io import detcache
 from station.io.config import LensRefinement, StationConfig
 from station.io.frames import iter_source
+from station.io.surveyfile import SavedSurvey
 from station.io.video import VideoReader, read_ahead
-from station.vision.survey import SurveyResult
+from station.vision.survey import SurveyResult, reprojection_px, view_shift_px
 from station.vision.track import Miss, Observation, missing, observation_from_corners
+
+# A camera moved by half a pixel moves the floor map by more than the station's accuracy, and is
+# well above what the check resolves (floor-marker corners: hundredths of a px; the view: a tenth).
+MOVED_PX = 0.5
 
 
 class Progress(Protocol):
@@ -102,8 +114,11 @@ def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_s
 
 def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set_name: str,
                   progress: Progress | None = None, camera_survey: SurveyResult | None = None,
-                  cache: Path | None = None, lens_source: LensSource | None = None) -> VideoAnalysis:
-    """Analyse one video; ``camera_survey``: its floor survey, if the caller solved it already.
+                  cache: Path | None = None, lens_source: LensSource | None = None,
+                  saved_survey: SavedSurvey | None = None) -> VideoAnalysis:
+    """Analyse one video; ``camera_survey``: its floor survey, if the caller solved it already;
+    ``saved_survey``: a survey file made from another recording, checked against this video
+    (:func:`surveyed_before`).
 
     ``cache``: a detection cache file (:mod:`station.io.detcache`); read when it is there,
     written when not. ``lens_source``: what the camera file offers the session's
@@ -116,6 +131,9 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
     """
     encoders = encoder_log(path, cfg)   # a bad log fails before the video is decoded
     lens_note = lens_warning(intrinsics)
+    survey_notes: list[str] = []
+    if saved_survey is not None:
+        camera_survey, survey_notes = surveyed_before(saved_survey, cfg, intrinsics, path)
     cached = detcache.load(cache) if cache is not None else None
     if cached is not None:
         check_frame_size(*cached.size_px, intrinsics, cfg.camera_path, str(path))
@@ -137,7 +155,8 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
         raise VideoError(path, error or "no frames could be decoded")
     motions = extract_motions(track_of(obs, result, cfg), cfg.analysis)
     m = measure_with_session_lens(cfg, result, floor, obs, motions, lens_source or LensSource(), encoders)
-    notes = m.notes + ([lens_note] if lens_note else []) + _lens_notes(m.lens) + silent_problems(cfg, m, obs)
+    notes = (m.notes + survey_notes + ([lens_note] if lens_note else []) + _lens_notes(m.lens)
+             + silent_problems(cfg, m, obs))
     analysis = VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
                              m.lens)
     if m.worst_run_sigma_mm > cfg.lens.max_sigma_mm:
@@ -148,6 +167,41 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
             "more floor markers there, or measure the printed robot marker's side with calipers and say so "
             f"([robot_marker] size_sigma_mm, now {cfg.robot_marker.size_sigma_mm:g} mm)")
     return analysis
+
+
+def surveyed_before(saved: SavedSurvey, cfg: StationConfig, intrinsics: Intrinsics,
+                    path: Path) -> tuple[SurveyResult, list[str]]:
+    """The saved survey as this video's, once the video shows the camera where the survey saw it:
+    the surveyed floor markers still in view where the survey's pose puts them, or else the view
+    itself unshifted against the survey's reference image. A camera moved by more than
+    ``MOVED_PX`` (or three times the survey's own residual) is a :class:`SurveyError`; the notes
+    say what could not be checked."""
+    if saved.intrinsics != intrinsics:
+        raise InputFileError(saved.path, f"solved with another lens (fx {saved.intrinsics.fx:.1f} px) "
+                                         f"than {cfg.camera_path} gives (fx {intrinsics.fx:.1f} px): a "
+                                         "pose belongs to its lens; run station survey again with this "
+                                         "camera file")
+    camera = Camera(intrinsics, saved.pose)
+    result = SurveyResult(camera, (), (), saved.rms_mm, saved.rms_px, saved.frames)
+    frames = list(iter_source(path, max_frames=SURVEY_FRAMES))
+    floor = list(floor_detections(frames, cfg, intrinsics))
+    moved_px, seen = reprojection_px(camera, cfg.floor_corners_mm(), floor)
+    how = f"{seen} surveyed floor marker(s) in view"
+    if not seen:
+        if saved.reference is None:
+            return result, [f"no surveyed floor marker in view and no reference image beside {saved.path}: "
+                            "nothing shows that the camera has not moved since the survey"]
+        try:
+            moved_px, how = view_shift_px(saved.reference, frames[0][1]), "the view against the survey's"
+        except ValueError as err:
+            raise InputFileError(saved.path, f"its reference image does not fit {path}: {err}") from err
+    allowed_px = max(MOVED_PX, 3.0 * saved.rms_px) if math.isfinite(saved.rms_px) else MOVED_PX
+    if moved_px > allowed_px:
+        mm = moved_px * camera.mm_per_px(cfg.floor.z_mm)
+        raise SurveyError(f"{path}: the camera has moved {moved_px:.1f} px (about {mm:.1f} mm on the floor) "
+                          f"since the survey {saved.path} ({how}; at most {allowed_px:.1f} px): survey again "
+                          "with this recording's view, or fix the camera where it was")
+    return result, []
 
 
 def _solve_floor(cfg: StationConfig, intrinsics: Intrinsics, floor: list[dict[int, NDArray[np.float64]]],
@@ -275,8 +329,10 @@ class WeakLensError(CalibrationError):
 
 
 def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
-                 progress_for: Callable[[str], Progress | None] = lambda _: None) -> SessionAnalysis:
-    """Analyse every video of ``plan`` into the run log ``db`` as one session.
+                 progress_for: Callable[[str], Progress | None] = lambda _: None,
+                 saved_survey: SavedSurvey | None = None) -> SessionAnalysis:
+    """Analyse every video of ``plan`` into the run log ``db`` as one session; ``saved_survey``:
+    one survey file for all of them (:func:`surveyed_before`) instead of each video's floor markers.
 
     A video that fails is a problem of the session when there are others (they still count);
     a single video's failure is raised. Raises :class:`StationError` when the robot marker was
@@ -290,7 +346,7 @@ def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
         refused = False
         try:
             result = analyze_video(item.video, cfg, plan.lens_of(item), set_name=item.set_name, progress=bar,
-                                   lens_source=plan.lens_source_of(item))
+                                   lens_source=plan.lens_source_of(item), saved_survey=saved_survey)
         except WeakLensError as err:   # measured, but not to the limit: shown, said, not stored
             result, refused = err.analysis, True
             out.unstored.append(str(err))

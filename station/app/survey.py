@@ -2,21 +2,18 @@
 
 from __future__ import annotations
 
-import math
-from collections.abc import Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
 
 from station import __version__
 from station.app.selfcal import LensSource, SessionLens, self_calibrate
 from station.app.steps import SURVEY_FRAMES, floor_detections, solve_floor
 from station.core.camera import Intrinsics
-from station.io.camerafile import load_camera, pose_to_dict
+from station.io.camerafile import load_camera
 from station.io.config import StationConfig, snapshot
 from station.io.frames import iter_source
-from station.io.tomlio import dump_toml
+from station.io.surveyfile import write_survey_file
 from station.vision.survey import SurveyResult
 
 
@@ -60,22 +57,9 @@ def survey_and_lens(cfg: StationConfig, source: Path, *, camera_file: Path | Non
 
 
 def write_survey(path: Path, result: SurveyResult, cfg: StationConfig, source: Path) -> None:
-    """The survey file: the camera pose, its residuals, and the config that produced it."""
-    data: dict[str, Any] = {
-        "pose": pose_to_dict(result.camera.pose),
-        "survey": {"source": str(source), "station_version": __version__,
-                   "date": datetime.now(UTC).isoformat(timespec="seconds"), **result.report()},
-        "config": snapshot(cfg),
-    }
-    dump_toml(_toml_safe(data), path, header="Camera pose in the floor frame, written by station survey.")
-
-
-def _toml_safe(v: Any) -> Any:
-    """TOML has no NaN literal every reader accepts: non-finite numbers are written as text."""
-    if isinstance(v, Mapping):
-        return {k: _toml_safe(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_toml_safe(x) for x in v]
-    if isinstance(v, float) and not math.isfinite(v):
-        return str(v)
-    return v
+    """The survey file: the camera pose, the lens it was solved with, its residuals, the config
+    that produced it, and the first view of ``source`` to check later recordings against."""
+    _, first = next(iter_source(source, max_frames=1))
+    report = {"source": str(source), "station_version": __version__,
+              "date": datetime.now(UTC).isoformat(timespec="seconds"), **result.report()}
+    write_survey_file(path, result.camera.pose, result.camera.intrinsics, report, snapshot(cfg), first)

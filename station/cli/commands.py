@@ -152,13 +152,15 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from station.app.session import plan_folder
     from station.cli.text import runs_lines, session_lens_lines
     from station.io.atomic import replacing
+    from station.io.surveyfile import read_survey_file
     from station.io.tum import write_tum
 
     _targets(args.csv, folders=(args.tum, args.lens_map))
     plan = plan_folder(args.path, config=args.config, camera=args.camera, set_name=args.set)
+    saved = read_survey_file(args.survey) if args.survey else None
     db_path = args.db or (args.path if args.path.is_dir() else args.path.parent) / "station.db"
     result = analyze_plan(plan, db_path, command=_command(args),
-                          progress_for=lambda label: _progress(label, args.json))
+                          progress_for=lambda label: _progress(label, args.json), saved_survey=saved)
     runs = [row for a in result.analyses for row in run_rows(a)]
     rejected = [row for a in result.analyses for row in rejected_rows(a)]
     if args.tum:

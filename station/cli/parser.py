@@ -61,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", type=Path, help="station.toml (default: found in PATH or above)")
     s.add_argument("--camera", type=Path, help="camera file (default: the config's camera_file)")
     s.add_argument("--set", help="the set these videos belong to (default: config, or folder name)")
+    s.add_argument("--survey", type=Path, metavar="SURVEY_TOML",
+                   help="the camera's pose from a survey made earlier (station survey --out), for videos "
+                   "without floor markers; each video is checked for a camera that moved since")
     s.add_argument("--db", type=Path, help="run log (default: station.db beside PATH)")
     s.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     s.add_argument("--csv", type=Path, help="write the runs table as CSV")

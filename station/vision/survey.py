@@ -9,7 +9,9 @@ marker bumped after the tape measure) is named and left out, never silently fitt
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 
@@ -146,3 +148,38 @@ def solve_survey(intrinsics: Intrinsics, surveyed: Mapping[int, Array],
         results.append(MarkerResidual(m, m in used, float(d_mm.mean()), float(d_px.mean()), counts[m]))
     return SurveyResult(camera, tuple(results), missing, float(np.sqrt(np.mean(sq_mm))),
                         float(np.sqrt(np.mean(sq_px))), n_frames)
+
+
+def reprojection_px(camera: Camera, surveyed: Mapping[int, Array],
+                    detections: Iterable[Mapping[int, Array]]) -> tuple[float, int]:
+    """How far the surveyed markers seen in ``detections`` lie from where ``camera`` puts them:
+    the RMS over their corners (px) of the per-marker median, and how many markers were seen
+    (0, and NaN, when none was)."""
+    med, _, _ = median_corners(detections, surveyed)
+    if not med:
+        return math.nan, 0
+    errs = [camera.project(np.asarray(surveyed[mid], dtype=np.float64)) - c for mid, c in med.items()]
+    return float(np.sqrt(np.mean(np.concatenate(errs) ** 2) * 2)), len(med)
+
+
+def view_shift_px(reference: NDArray[np.uint8], gray: NDArray[np.uint8]) -> float:
+    """How far ``gray`` is shifted against ``reference`` (px), over the whole image: the static
+    background (floor, walls, fixtures) dominates it, so a robot or an arena that moved does not.
+
+    Phase correlation finds the shift (any size, but biased by up to a third of a pixel between
+    whole pixels); the enhanced correlation coefficient (ECC), started there, refines it to about
+    a tenth of a pixel and ignores a change of brightness or contrast since the survey.
+    """
+    if reference.shape != gray.shape:
+        raise ValueError(f"a {gray.shape[1]}x{gray.shape[0]} image against a "
+                         f"{reference.shape[1]}x{reference.shape[0]} reference")
+    ref, img = reference.astype(np.float32), gray.astype(np.float32)
+    window = cv2.createHanningWindow((img.shape[1], img.shape[0]), cv2.CV_32F)
+    (dx, dy), _ = cv2.phaseCorrelate(ref, img, window)
+    warp: NDArray[np.floating] = np.array([[1, 0, dx], [0, 1, dy]], dtype=np.float32)
+    # No convergence (a view with little texture) leaves the correlation's figure.
+    with contextlib.suppress(cv2.error):
+        _, found = cv2.findTransformECC(ref, img, warp, cv2.MOTION_TRANSLATION,
+                                       (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-5), None)
+        warp = np.asarray(found, dtype=np.float32)
+    return float(math.hypot(float(warp[0, 2]), float(warp[1, 2])))
