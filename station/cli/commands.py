@@ -118,6 +118,33 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_doctor(args: argparse.Namespace) -> int:
+    from station.app.doctor import Level, diagnose
+    from station.app.session import plan_folder
+    from station.io.surveyfile import read_survey_file
+
+    plan = plan_folder(args.video, config=args.config, camera=args.camera)
+    if len(plan.videos) != 1:
+        raise StationError(f"{args.video}: station doctor looks at one recording (a video file)")
+    (item,) = plan.videos
+    saved = read_survey_file(args.survey) if args.survey else None
+    d = diagnose(item.video, plan.config_of(item), plan.lens_of(item), lens_source=plan.lens_source_of(item),
+                 saved_survey=saved)
+    if args.json:
+        findings = [{"topic": f.topic, "level": f.level.value, "text": f.text} for f in d.findings]
+        _print_json({"video": str(d.video), "worst": d.worst.value, "findings": findings})
+    else:
+        mark = {Level.OK: "  ok     ", Level.CHECK: "  CHECK  ", Level.PROBLEM: "  PROBLEM"}
+        print(f"{d.video} with {item.config}:")
+        for f in d.findings:
+            print(f"{mark[f.level]} {f.topic}: {f.text}")
+        verdict = {Level.OK: "ready to record a set like this",
+                   Level.CHECK: "measurable; read the CHECK lines before recording a whole set",
+                   Level.PROBLEM: "not measurable as it is: mend the PROBLEM lines first"}
+        print(verdict[d.worst])
+    return EXIT_BAD_INPUT if d.worst is Level.PROBLEM else 0
+
+
 def cmd_survey(args: argparse.Namespace) -> int:
     from station.app.lensmap import video_lens_map
     from station.app.survey import survey_and_lens

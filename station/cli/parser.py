@@ -72,6 +72,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="draw each video's expected mapping error over the image (PNG) into this folder")
     s.set_defaults(func=commands.cmd_analyze)
 
+    s = sub.add_parser("doctor", help="inspect one recording and its config before recording a whole set: "
+                       "timestamps, frames lost, exposure and focus, floor markers, lens, marker size, runs")
+    s.add_argument("video", type=Path, help="a recording made as the set will be")
+    s.add_argument("--config", type=Path, help="station.toml (default: found beside the video or above)")
+    s.add_argument("--camera", type=Path, help="camera file (default: the config's camera_file)")
+    s.add_argument("--survey", type=Path, metavar="SURVEY_TOML", help="a survey made earlier (as analyze)")
+    s.add_argument("--json", action="store_true", help="print the findings as JSON")
+    s.set_defaults(func=commands.cmd_doctor)
+
     s = sub.add_parser("calibrate", help="odometry factors of a set: the seed paper's (straight runs) or "
                        "UMBmark (CW and CCW squares)")
     s.add_argument("set", nargs="+", help="the set's name in the run log (e.g. before); several are pooled "

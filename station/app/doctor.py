@@ -1,0 +1,197 @@
+"""``station doctor``: one recording and its config inspected before a lab records a whole set.
+
+Everything that would make a session unmeasurable, or measurable with a hidden mistake, said
+in plain words: the container's timestamps and frames lost, exposure and focus that moved, the
+floor markers and the survey, the lens's millimetres, the robot marker's size against the
+config, and what the analysis finds (runs, and why motions are not runs). Nothing is stored.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from station.app.analyze import VideoAnalysis, WeakLensError, analyze_video
+from station.app.selfcal import LensSource
+from station.core.camera import Intrinsics
+from station.errors import StationError
+from station.io.config import StationConfig
+from station.io.surveyfile import SavedSurvey
+from station.io.video import VideoReader, read_ahead
+
+# Auto-exposure and autofocus settle or hunt within a second; a lit lab's brightness and a fixed
+# focus stay well within these of their level over two seconds, a robot driving through included.
+STEADY_S = 2.0
+EXPOSURE_STEP = 0.04      # relative departure of the mean brightness from its level
+FOCUS_STEP = 0.15         # relative departure of the image's sharpness from its level
+
+
+class Level(enum.Enum):
+    """How much a finding matters: fine, worth a look, or the session cannot be measured as is."""
+
+    OK = "ok"
+    CHECK = "check"
+    PROBLEM = "problem"
+
+
+@dataclass(frozen=True)
+class Finding:
+    topic: str
+    level: Level
+    text: str
+
+
+@dataclass
+class Diagnosis:
+    """What ``station doctor`` found in one recording."""
+
+    video: Path
+    findings: list[Finding] = field(default_factory=list)
+
+    def add(self, topic: str, level: Level, text: str) -> None:
+        self.findings.append(Finding(topic, level, text))
+
+    @property
+    def worst(self) -> Level:
+        order = [Level.OK, Level.CHECK, Level.PROBLEM]
+        return max((f.level for f in self.findings), key=order.index, default=Level.OK)
+
+
+@dataclass(frozen=True)
+class ImageSteps:
+    """Per-frame brightness and sharpness, and where they jumped."""
+
+    t_s: NDArray[np.float64]
+    brightness: NDArray[np.float64]      # mean grey level
+    sharpness: NDArray[np.float64]       # mean absolute Laplacian
+    exposure_jumps_s: tuple[float, ...]
+    focus_jumps_s: tuple[float, ...]
+
+
+def image_steps(t_s: NDArray[np.float64], brightness: NDArray[np.float64],
+                sharpness: NDArray[np.float64]) -> ImageSteps:
+    """Frames whose brightness or sharpness stands out from the frames within ``STEADY_S`` of it
+    (their median) by more than a fixed camera allows: a camera settling at the start, or hunting
+    later; the slow change of a lab's light or of what is in view is not a step."""
+    def jumps(v: NDArray[np.float64], step: float) -> tuple[float, ...]:
+        if v.size < 3:
+            return ()
+        span = float(np.median(np.diff(t_s))) if t_s.size > 1 else 1.0
+        n = max(3, round(STEADY_S / max(span, 1e-6)) | 1)
+        level = pd.Series(v).rolling(n, center=True, min_periods=1).median().to_numpy()
+        rel = np.abs(v - level) / np.maximum(level, 1e-9)
+        return tuple(float(t) for t in t_s[rel > step])
+    return ImageSteps(t_s, brightness, sharpness, jumps(brightness, EXPOSURE_STEP),
+                      jumps(sharpness, FOCUS_STEP))
+
+
+def _sharpness(gray: NDArray[np.uint8]) -> float:
+    """Mean absolute Laplacian of the image averaged down 2 times: focus changes the edges at that
+    scale, while the sensor's and the encoder's noise (which change with every keyframe) average out."""
+    small = cv2.resize(gray, (gray.shape[1] // 2, gray.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    return float(np.mean(np.abs(cv2.Laplacian(small.astype(np.float32), cv2.CV_32F))))
+
+
+def diagnose(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, lens_source: LensSource,
+             saved_survey: SavedSurvey | None = None) -> Diagnosis:
+    """Inspect ``path`` with its config and lens; never raises for what it finds."""
+    d = Diagnosis(path)
+    _video(d, path, intrinsics)
+    try:
+        analysis = analyze_video(path, cfg, intrinsics, set_name=cfg.set or "doctor", lens_source=lens_source,
+                                 saved_survey=saved_survey)
+    except WeakLensError as err:
+        d.add("lens", Level.PROBLEM, str(err))
+        analysis = err.analysis
+    except StationError as err:
+        d.add("analysis", Level.PROBLEM, str(err))
+        return d
+    _analysis(d, analysis, cfg)
+    return d
+
+
+def _video(d: Diagnosis, path: Path, intrinsics: Intrinsics) -> None:
+    try:
+        reader = VideoReader(path)
+    except StationError as err:
+        d.add("video", Level.PROBLEM, str(err))
+        return
+    t, bright, sharp = [], [], []
+    with reader:
+        for f in read_ahead(reader):
+            t.append(f.t_s)
+            bright.append(float(f.gray[::4, ::4].mean()))
+            sharp.append(_sharpness(f.gray))
+    size_ok = (reader.width_px, reader.height_px) == (intrinsics.width_px, intrinsics.height_px)
+    d.add("video", Level.OK if size_ok else Level.PROBLEM,
+          f"{reader.width_px}x{reader.height_px}, {reader.fps:g} frames/s, {len(t)} frames over "
+          f"{(t[-1] - t[0]) if t else 0:.1f} s" + ("" if size_ok else
+          f"; the camera file is for {intrinsics.width_px}x{intrinsics.height_px}: calibrate this camera"))
+    if reader.error:
+        d.add("timestamps", Level.CHECK, reader.error)
+    ts = np.array(t)
+    frame_s = 1.0 / reader.fps if reader.fps else float(np.median(np.diff(ts))) if ts.size > 1 else 0.0
+    gaps = np.diff(ts) if ts.size > 1 else np.zeros(0)
+    lost = gaps[gaps > 1.5 * frame_s] if frame_s else gaps[:0]
+    if lost.size:
+        dropped = round(float(np.sum(lost)) / frame_s) - lost.size
+        d.add("frames", Level.CHECK, f"{lost.size} gap(s) without frames, the longest {lost.max():.2f} s "
+              f"(about {dropped} frames dropped by the camera or the recorder): runs across them are kept "
+              "only where the drive bridges the gap")
+    else:
+        d.add("frames", Level.OK, "no frame missing: the timestamps step evenly")
+    steps = image_steps(ts, np.array(bright), np.array(sharp))
+    for name, jumps, what in (("exposure", steps.exposure_jumps_s, "brightness"),
+                              ("focus", steps.focus_jumps_s, "sharpness")):
+        if jumps:
+            d.add(name, Level.CHECK, f"the image's {what} jumped {len(jumps)} time(s), first at "
+                  f"{jumps[0]:.2f} s and last at {jumps[-1]:.2f} s: lock the camera's {name} (auto {name} "
+                  "moves the marker's edges, and rests that span a jump are measured through it)")
+        else:
+            d.add(name, Level.OK, f"the {what} holds steady through the recording")
+    lo, hi = np.percentile(bright, (5, 95)) if bright else (math.nan, math.nan)
+    if bright and max(bright) < 60:
+        d.add("light", Level.CHECK, f"a dark recording (mean grey level {np.mean(bright):.0f} of 255): the "
+              "markers are found, but their corners are noisier; more light, or a longer exposure with "
+              "the robot's speed in mind")
+    elif bright:
+        d.add("light", Level.OK, f"mean grey level {lo:.0f} to {hi:.0f} of 255")
+
+
+def _analysis(d: Diagnosis, a: VideoAnalysis, cfg: StationConfig) -> None:
+    s = a.survey
+    if s.markers:
+        used = [m for m in s.markers if m.used]
+        level = Level.OK if s.rms_mm <= 3 * cfg.floor.position_sigma_mm else Level.CHECK
+        d.add("floor markers", level, f"{len(used)} of {len(cfg.floor.markers)} surveyed markers used, "
+              f"fitting to {s.rms_mm:.2f} mm RMS ({s.rms_px:.2f} px)"
+              + (f"; left out: {', '.join(map(str, s.outliers))}" if s.outliers else "")
+              + (f"; not seen: {', '.join(map(str, s.missing))}" if s.missing else ""))
+    else:
+        d.add("floor markers", Level.OK, "the saved survey's pose, checked against this video")
+    lens = a.lens
+    if lens is not None and math.isfinite(lens.working_sigma_mm):
+        level = Level.OK if lens.working_sigma_mm <= cfg.lens.max_sigma_mm else Level.PROBLEM
+        d.add("lens", level, f"expected mapping error {lens.working_sigma_mm:.2f} mm where the robot rested "
+              f"(at most {cfg.lens.max_sigma_mm:g} mm, [lens] max_sigma_mm)")
+    elif lens is not None:
+        d.add("lens", Level.CHECK, f"its millimetres are not known: {lens.note or 'not refined'}")
+    share = a.frames_with_marker / a.frames if a.frames else 0.0
+    rm = cfg.robot_marker
+    d.add("robot marker", Level.OK if share >= 0.5 else Level.CHECK,
+          f"marker {rm.id} ({rm.dictionary}, {rm.size_mm:g} mm at {rm.height_mm:g} mm) seen in "
+          f"{a.frames_with_marker} of {a.frames} frames ({share:.0%})")
+    for note in a.notes:
+        d.add("analysis", Level.CHECK, note)
+    d.add("runs", Level.OK if a.runs else Level.PROBLEM,
+          f"{len(a.runs)} run(s) found" + (f"; {len(a.rejected)} motion(s) not runs:" if a.rejected else ""))
+    for m in a.rejected:
+        d.add("runs", Level.OK if m.reason.startswith("carry-back") else Level.CHECK,
+              f"{m.t_start_s:.1f}-{m.t_stop_s:.1f} s: {m.reason}")

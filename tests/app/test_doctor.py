@@ -1,0 +1,78 @@
+"""station doctor on recordings made to show each problem: what a lab would otherwise find late."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from station.app.doctor import image_steps
+from station.cli import EXIT_BAD_INPUT, main
+from station.io.video import VideoReader, VideoWriter
+from station.synth.render import RenderedScene
+
+
+def _doctor(scene: RenderedScene, video: Path, capsys: pytest.CaptureFixture[str],
+            *extra: str) -> tuple[int, dict[str, list[str]]]:
+    code = main(["doctor", str(video), "--config", str(scene.out_dir / "station.toml"), "--camera",
+                 str(scene.out_dir / "truth" / "camera_true.toml"), "--json", *extra])
+    found: dict[str, list[str]] = {}
+    for f in json.loads(capsys.readouterr().out)["findings"]:
+        found.setdefault(f["topic"], []).append(f"{f['level']}: {f['text']}")
+    return code, found
+
+
+def test_a_good_recording_is_ready(scene: RenderedScene, capsys: pytest.CaptureFixture[str]) -> None:
+    code, found = _doctor(scene, scene.video, capsys)
+    assert code == 0
+    for topic in ("video", "frames", "exposure", "focus", "light", "floor markers", "robot marker"):
+        assert all(f.startswith("ok") for f in found[topic]), (topic, found[topic])
+    assert found["runs"][0] == "ok: 2 run(s) found; 1 motion(s) not runs:"
+
+
+def test_auto_exposure_and_focus_at_the_start_are_caught(scene: RenderedScene, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    video = tmp_path / "autofocus.mp4"
+    with VideoReader(scene.video) as src, VideoWriter(video, src.width_px, src.height_px, 15.0) as out:
+        for f in src:
+            g = f.gray
+            if f.index < 8:   # the camera settling: too bright and out of focus, then right
+                k = 1.0 - f.index / 8
+                g = cv2.GaussianBlur(g, (0, 0), 0.3 + 2.5 * k)
+                g = np.clip(g.astype(np.float32) * (1.0 + 0.5 * k), 0, 255).astype(np.uint8)
+            out.write(g, f.t_s)
+    code, found = _doctor(scene, video, capsys)
+    assert code == 0
+    assert found["exposure"][0].startswith("check: the image's brightness jumped"), found["exposure"]
+    assert found["focus"][0].startswith("check: the image's sharpness jumped"), found["focus"]
+    assert "lock the camera's focus" in found["focus"][0]
+
+
+def test_a_marker_size_typed_wrong_and_a_missing_encoder_log_are_named(
+        scene: RenderedScene, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    text = (scene.out_dir / "station.toml").read_text(encoding="utf-8").replace("size_mm = 100.0",
+                                                                               "size_mm = 96.0", 1)
+    config = tmp_path / "station.toml"
+    config.write_text(text, encoding="utf-8")
+    code, found = _doctor(scene, scene.video, capsys, "--config", str(config))
+    assert code == 0 and any("robot marker looks 4." in f for f in found["analysis"]), found
+    config.write_text(text + '\n[encoders]\nsuffix = ".encoders.csv"\n', encoding="utf-8")
+    code, found = _doctor(scene, scene.video, capsys, "--config", str(config))
+    assert code == EXIT_BAD_INPUT and found["analysis"][0].startswith("problem:") and \
+        "encoders.csv" in found["analysis"][0]
+
+
+def test_steps_stand_out_from_the_level_around_them() -> None:
+    t = np.arange(100) / 10.0                           # 10 s at 10 frames/s
+    slow = np.linspace(100.0, 130.0, 100)               # the lab's light changing over 10 s
+    steady = image_steps(t, slow, np.full(100, 8.0))
+    assert steady.exposure_jumps_s == () and steady.focus_jumps_s == ()
+    settling = slow.copy()
+    settling[:4] *= 1.2                                 # too bright for the first 0.4 s
+    blur = np.full(100, 8.0)
+    blur[50:53] = 5.0                                   # focus hunting at 5 s
+    jumped = image_steps(t, settling, blur)
+    assert jumped.exposure_jumps_s == (0.0, 0.1, 0.2, 0.3) and jumped.focus_jumps_s == (5.0, 5.1, 5.2)
