@@ -49,12 +49,14 @@ from station.io.config import LensRefinement, StationConfig
 from station.io.frames import iter_source
 from station.io.surveyfile import SavedSurvey
 from station.io.video import VideoReader, read_ahead
+from station.vision.steadiness import ImageSteps, brightness, image_steps, sharpness
 from station.vision.survey import SurveyResult, reprojection_px, view_shift_px
 from station.vision.track import Miss, Observation, missing, observation_from_corners
 
 # A camera moved by half a pixel moves the floor map by more than the station's accuracy, and is
 # well above what the check resolves (floor-marker corners: hundredths of a px; the view: a tenth).
 MOVED_PX = 0.5
+MAX_UNSTEADY_SHARE = 0.25
 
 
 class Progress(Protocol):
@@ -102,14 +104,29 @@ def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_s
     damaged packets, or had to put the container's timestamps in presentation order)."""
     tracker = tracker_for(cfg, camera_survey.camera)
     obs: list[Observation] = []
+    bright: list[float] = []
+    sharp: list[float] = []
     with VideoReader(path) as reader:
         check_frame_size(reader.width_px, reader.height_px, intrinsics, cfg.camera_path, str(path))
         total = int(reader.fps * reader.duration_s) if reader.duration_s else 0
         for f in read_ahead(reader):
             obs.append(tracker.observe(f.index, f.t_s, f.gray))
+            bright.append(brightness(f.gray))
+            sharp.append(sharpness(f.gray))
             if progress is not None and f.index % 30 == 0:
                 progress(f.index + 1, max(total, f.index + 1))
-        return obs, reader.error
+    steps = image_steps(np.array([o.t_s for o in obs]), np.array(bright), np.array(sharp))
+    return without_unsteady(obs, steps), reader.error
+
+
+def without_unsteady(obs: list[Observation], steps: ImageSteps) -> list[Observation]:
+    """The frames in which the camera was settling its exposure or focus, as frames without the
+    marker (its edges move while the camera settles: no rest is averaged through them). When a
+    quarter of the frames stand out it is the light, not a camera settling: nothing is left out."""
+    if not steps.unsteady.any() or steps.share > MAX_UNSTEADY_SHARE:
+        return obs
+    return [missing(o.frame, o.t_s, Miss.UNSTEADY) if bad and o.seen else o
+            for o, bad in zip(obs, steps.unsteady, strict=True)]
 
 
 def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set_name: str,
@@ -238,6 +255,11 @@ def silent_problems(cfg: StationConfig, m: Measured, obs: list[Observation]) -> 
     size_note = marker_size_note(cfg, m.survey, m.observations, m.motions)
     if size_note:
         notes.append(size_note)
+    settling = [o.t_s for o in obs if o.miss is Miss.UNSTEADY]
+    if settling:
+        notes.append(f"{len(settling)} frame(s) left out while the camera's exposure or focus moved "
+                     f"({settling[0]:.2f} to {settling[-1]:.2f} s): its auto exposure or autofocus moves the "
+                     "marker's edges; lock both on the camera")
     bridged = [mo for mo in m.motions if mo.is_run and mo.bridged_s > 0]
     if bridged:
         at = ", ".join(f"{mo.t_start_s:.1f}-{mo.t_stop_s:.1f} s ({mo.bridged_s:.2f} s)" for mo in bridged)

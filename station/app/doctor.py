@@ -13,10 +13,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
-import pandas as pd
-from numpy.typing import NDArray
 
 from station.app.analyze import VideoAnalysis, WeakLensError, analyze_video
 from station.app.selfcal import LensSource
@@ -25,12 +22,7 @@ from station.errors import StationError
 from station.io.config import StationConfig
 from station.io.surveyfile import SavedSurvey
 from station.io.video import VideoReader, read_ahead
-
-# Auto-exposure and autofocus settle or hunt within a second; a lit lab's brightness and a fixed
-# focus stay well within these of their level over two seconds, a robot driving through included.
-STEADY_S = 2.0
-EXPOSURE_STEP = 0.04      # relative departure of the mean brightness from its level
-FOCUS_STEP = 0.15         # relative departure of the image's sharpness from its level
+from station.vision.steadiness import brightness, image_steps, sharpness
 
 
 class Level(enum.Enum):
@@ -64,41 +56,6 @@ class Diagnosis:
         return max((f.level for f in self.findings), key=order.index, default=Level.OK)
 
 
-@dataclass(frozen=True)
-class ImageSteps:
-    """Per-frame brightness and sharpness, and where they jumped."""
-
-    t_s: NDArray[np.float64]
-    brightness: NDArray[np.float64]      # mean grey level
-    sharpness: NDArray[np.float64]       # mean absolute Laplacian
-    exposure_jumps_s: tuple[float, ...]
-    focus_jumps_s: tuple[float, ...]
-
-
-def image_steps(t_s: NDArray[np.float64], brightness: NDArray[np.float64],
-                sharpness: NDArray[np.float64]) -> ImageSteps:
-    """Frames whose brightness or sharpness stands out from the frames within ``STEADY_S`` of it
-    (their median) by more than a fixed camera allows: a camera settling at the start, or hunting
-    later; the slow change of a lab's light or of what is in view is not a step."""
-    def jumps(v: NDArray[np.float64], step: float) -> tuple[float, ...]:
-        if v.size < 3:
-            return ()
-        span = float(np.median(np.diff(t_s))) if t_s.size > 1 else 1.0
-        n = max(3, round(STEADY_S / max(span, 1e-6)) | 1)
-        level = pd.Series(v).rolling(n, center=True, min_periods=1).median().to_numpy()
-        rel = np.abs(v - level) / np.maximum(level, 1e-9)
-        return tuple(float(t) for t in t_s[rel > step])
-    return ImageSteps(t_s, brightness, sharpness, jumps(brightness, EXPOSURE_STEP),
-                      jumps(sharpness, FOCUS_STEP))
-
-
-def _sharpness(gray: NDArray[np.uint8]) -> float:
-    """Mean absolute Laplacian of the image averaged down 2 times: focus changes the edges at that
-    scale, while the sensor's and the encoder's noise (which change with every keyframe) average out."""
-    small = cv2.resize(gray, (gray.shape[1] // 2, gray.shape[0] // 2), interpolation=cv2.INTER_AREA)
-    return float(np.mean(np.abs(cv2.Laplacian(small.astype(np.float32), cv2.CV_32F))))
-
-
 def diagnose(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, lens_source: LensSource,
              saved_survey: SavedSurvey | None = None) -> Diagnosis:
     """Inspect ``path`` with its config and lens; never raises for what it finds."""
@@ -127,8 +84,8 @@ def _video(d: Diagnosis, path: Path, intrinsics: Intrinsics) -> None:
     with reader:
         for f in read_ahead(reader):
             t.append(f.t_s)
-            bright.append(float(f.gray[::4, ::4].mean()))
-            sharp.append(_sharpness(f.gray))
+            bright.append(brightness(f.gray))
+            sharp.append(sharpness(f.gray))
     size_ok = (reader.width_px, reader.height_px) == (intrinsics.width_px, intrinsics.height_px)
     d.add("video", Level.OK if size_ok else Level.PROBLEM,
           f"{reader.width_px}x{reader.height_px}, {reader.fps:g} frames/s, {len(t)} frames over "

@@ -26,6 +26,7 @@ class Miss(enum.Enum):
     NONE = ""
     NOT_FOUND = "marker not found"
     EDGES = "marker edges not located"   # partly occluded, or blurred beyond use
+    UNSTEADY = "camera settling"          # its exposure or focus stood out (vision.steadiness)
 
 
 @dataclass(frozen=True)

@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from station.app.doctor import image_steps
 from station.cli import EXIT_BAD_INPUT, main
 from station.io.video import VideoReader, VideoWriter
 from station.synth.render import RenderedScene
+from station.vision.steadiness import image_steps
 
 
 def _doctor(scene: RenderedScene, video: Path, capsys: pytest.CaptureFixture[str],
@@ -33,17 +33,27 @@ def test_a_good_recording_is_ready(scene: RenderedScene, capsys: pytest.CaptureF
     assert found["runs"][0] == "ok: 2 run(s) found; 1 motion(s) not runs:"
 
 
-def test_auto_exposure_and_focus_at_the_start_are_caught(scene: RenderedScene, tmp_path: Path,
-                                                         capsys: pytest.CaptureFixture[str]) -> None:
-    video = tmp_path / "autofocus.mp4"
+def _settling(scene: RenderedScene, video: Path, first: int = 0, frames: int = 8) -> Path:
+    """The session as a webcam with auto exposure and autofocus records it: from frame ``first``,
+    for ``frames`` frames, too bright and out of focus, the image breathing (a 0.4 % larger view),
+    then right again."""
     with VideoReader(scene.video) as src, VideoWriter(video, src.width_px, src.height_px, 15.0) as out:
         for f in src:
             g = f.gray
-            if f.index < 8:   # the camera settling: too bright and out of focus, then right
-                k = 1.0 - f.index / 8
+            if first <= f.index < first + frames:
+                k = 1.0 - (f.index - first) / frames
+                centre = (src.width_px / 2, src.height_px / 2)
+                g = cv2.warpAffine(g, cv2.getRotationMatrix2D(centre, 0.0, 1.0 + 0.004 * k),
+                                   (src.width_px, src.height_px), flags=cv2.INTER_CUBIC)
                 g = cv2.GaussianBlur(g, (0, 0), 0.3 + 2.5 * k)
                 g = np.clip(g.astype(np.float32) * (1.0 + 0.5 * k), 0, 255).astype(np.uint8)
             out.write(g, f.t_s)
+    return video
+
+
+def test_auto_exposure_and_focus_at_the_start_are_caught(scene: RenderedScene, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    video = _settling(scene, tmp_path / "autofocus.mp4")
     code, found = _doctor(scene, video, capsys)
     assert code == 0
     assert found["exposure"][0].startswith("check: the image's brightness jumped"), found["exposure"]
@@ -76,3 +86,19 @@ def test_steps_stand_out_from_the_level_around_them() -> None:
     blur[50:53] = 5.0                                   # focus hunting at 5 s
     jumped = image_steps(t, settling, blur)
     assert jumped.exposure_jumps_s == (0.0, 0.1, 0.2, 0.3) and jumped.focus_jumps_s == (5.0, 5.1, 5.2)
+
+
+def test_frames_of_a_camera_settling_are_left_out_of_the_rests(scene: RenderedScene, tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    # Hunting again in the 1.5 s rest before the second run (frames 111 to 132).
+    video = _settling(scene, tmp_path / "autofocus.mp4", first=113, frames=6)
+    args = ["--config", str(scene.out_dir / "station.toml"), "--camera",
+            str(scene.out_dir / "truth" / "camera_true.toml"), "--json"]
+    assert main(["analyze", str(scene.video), "--db", str(tmp_path / "a.db"), *args]) == 0
+    steady = json.loads(capsys.readouterr().out)["runs"]
+    assert main(["analyze", str(video), "--db", str(tmp_path / "b.db"), *args]) == 0
+    out, err = capsys.readouterr()
+    runs = json.loads(out)["runs"]
+    assert len(runs) == len(steady) == 2
+    assert abs(runs[1]["x_e_mm"] - steady[1]["x_e_mm"]) < 2 * runs[1]["sigma_mm"]
+    assert "left out while the camera's exposure or focus moved" in err and "lock both" in err, err
