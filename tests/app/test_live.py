@@ -103,15 +103,16 @@ def test_ctrl_c_closes_the_recording_and_the_log(scene: RenderedScene, tmp_path:
                              "--realtime", "--config", str(cfg), "--db", str(tmp_path / "live.db"),
                              "--record", str(tmp_path / "rec")], stdout=subprocess.PIPE, text=True,
                             cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[2])})
-    # Ctrl-C once the session is under way (its recording growing), not after a fixed time: on a
-    # loaded machine the start alone (imports, survey, the lens refined) can take several seconds.
+    # Ctrl-C once the session is under way, not after a fixed time: on a loaded machine the start
+    # alone (imports, survey, the lens refined) can take several seconds. The recording is opened
+    # when the stream starts; 3 s of the 12.7 s clip later (played in real time) it is mid-session.
+    # (Its size is no clock: the muxer writes in bursts.)
     deadline = time.monotonic() + 90.0
     while time.monotonic() < deadline and proc.poll() is None:
-        recordings = list((tmp_path / "rec").glob("*.mkv")) if (tmp_path / "rec").is_dir() else []
-        if recordings and recordings[0].stat().st_size > 0.2 * scene.video.stat().st_size:
+        if (tmp_path / "rec").is_dir() and list((tmp_path / "rec").glob("*.mkv")):
             break
-        time.sleep(0.2)
-    time.sleep(1.0)
+        time.sleep(0.1)
+    time.sleep(3.0)
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0, out
