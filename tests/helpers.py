@@ -115,3 +115,20 @@ def write_decode_order_avi(path: Path, frames: list[NDArray[np.uint8]], fps: int
                 out.mux(packet)
         for packet in stream.encode():
             out.mux(packet)
+
+
+def runs_of_both(scene: Any, video: Path, tmp_path: Path, capsys: Any) -> tuple[list[dict[str, Any]],
+                                                                                list[dict[str, Any]], str]:
+    """``station analyze --json`` of the scene's own video and of ``video`` (made from it), with
+    the scene's config and true lens: (the scene's runs, the video's runs, the video's stderr)."""
+    import json
+
+    from station.cli import main
+
+    args = ["--config", str(scene.out_dir / "station.toml"), "--camera",
+            str(scene.out_dir / "truth" / "camera_true.toml"), "--json"]
+    assert main(["analyze", str(scene.video), "--db", str(tmp_path / "a.db"), *args]) == 0
+    own = json.loads(capsys.readouterr().out)["runs"]
+    assert main(["analyze", str(video), "--db", str(tmp_path / "b.db"), *args]) == 0
+    out, err = capsys.readouterr()
+    return own, json.loads(out)["runs"], err

@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from helpers import runs_of_both
 
 from station.cli import EXIT_BAD_INPUT, main
 from station.io.video import VideoReader, VideoWriter
@@ -92,13 +93,7 @@ def test_frames_of_a_camera_settling_are_left_out_of_the_rests(scene: RenderedSc
                                                                capsys: pytest.CaptureFixture[str]) -> None:
     # Hunting again in the 1.5 s rest before the second run (frames 111 to 132).
     video = _settling(scene, tmp_path / "autofocus.mp4", first=113, frames=6)
-    args = ["--config", str(scene.out_dir / "station.toml"), "--camera",
-            str(scene.out_dir / "truth" / "camera_true.toml"), "--json"]
-    assert main(["analyze", str(scene.video), "--db", str(tmp_path / "a.db"), *args]) == 0
-    steady = json.loads(capsys.readouterr().out)["runs"]
-    assert main(["analyze", str(video), "--db", str(tmp_path / "b.db"), *args]) == 0
-    out, err = capsys.readouterr()
-    runs = json.loads(out)["runs"]
+    steady, runs, err = runs_of_both(scene, video, tmp_path, capsys)
     assert len(runs) == len(steady) == 2
     assert abs(runs[1]["x_e_mm"] - steady[1]["x_e_mm"]) < 2 * runs[1]["sigma_mm"]
     assert "left out while the camera's exposure or focus moved" in err and "lock both" in err, err

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from helpers import runs_of_both, write_decode_order_avi
 
 from station.cli import EXIT_BAD_INPUT, main
 from station.io.runlog import SCHEMA_VERSION, RunLog
@@ -626,7 +627,6 @@ def test_in_a_folder_a_videos_problem_names_the_video_first(scene: RenderedScene
 def test_runs_across_frames_the_recording_dropped_are_kept_and_said(
         scene: RenderedScene, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     import csv
-    import json
 
     from station.io.video import VideoReader, VideoWriter
 
@@ -644,13 +644,7 @@ def test_runs_across_frames_the_recording_dropped_are_kept_and_said(
         for f in frames:
             if not any(a <= f.t_s < b for a, b in gaps):
                 out.write(f.gray, f.t_s)
-    args = ["--config", str(scene.out_dir / "station.toml"), "--camera",
-            str(scene.out_dir / "truth" / "camera_true.toml"), "--json"]
-    assert main(["analyze", str(scene.video), "--db", str(tmp_path / "a.db"), *args]) == 0
-    whole = json.loads(capsys.readouterr().out)["runs"]
-    assert main(["analyze", str(video), "--db", str(tmp_path / "b.db"), *args]) == 0
-    out, err = capsys.readouterr()
-    runs = json.loads(out)["runs"]
+    whole, runs, err = runs_of_both(scene, video, tmp_path, capsys)
     assert len(runs) == len(whole) == 2, err
     for a, b in zip(runs, whole, strict=True):
         assert a["x_e_mm"] == pytest.approx(b["x_e_mm"], abs=0.3)
@@ -659,7 +653,6 @@ def test_runs_across_frames_the_recording_dropped_are_kept_and_said(
 
 def test_a_nearly_black_video_gives_its_runs(scene: RenderedScene, tmp_path: Path,
                                              capsys: pytest.CaptureFixture[str]) -> None:
-    import json
 
     import numpy as np
 
@@ -673,12 +666,7 @@ def test_a_nearly_black_video_gives_its_runs(scene: RenderedScene, tmp_path: Pat
         for f in src:
             dim = f.gray.astype(np.float32) * 0.15 + 3.0 + rng.normal(0.0, 1.0, f.gray.shape)
             out.write(np.clip(dim, 0, 255).astype(np.uint8), f.t_s)
-    args = ["--config", str(scene.out_dir / "station.toml"), "--camera",
-            str(scene.out_dir / "truth" / "camera_true.toml"), "--json"]
-    assert main(["analyze", str(scene.video), "--db", str(tmp_path / "a.db"), *args]) == 0
-    lit = json.loads(capsys.readouterr().out)["runs"]
-    assert main(["analyze", str(video), "--db", str(tmp_path / "b.db"), *args]) == 0
-    runs = json.loads(capsys.readouterr().out)["runs"]
+    lit, runs, _ = runs_of_both(scene, video, tmp_path, capsys)
     assert len(runs) == len(lit) == 2
     for a, b in zip(runs, lit, strict=True):   # noisier, and honestly said so
         assert abs(a["x_e_mm"] - b["x_e_mm"]) < 3 * a["sigma_mm"]
@@ -709,9 +697,7 @@ def test_a_marker_size_typed_wrong_still_gives_the_runs_and_is_said(
 
 def test_an_avi_with_decoding_order_timestamps_is_measured(scene: RenderedScene, tmp_path: Path,
                                                            capsys: pytest.CaptureFixture[str]) -> None:
-    import json
 
-    from helpers import write_decode_order_avi
 
     from station.io.video import VideoReader
 
@@ -719,13 +705,7 @@ def test_an_avi_with_decoding_order_timestamps_is_measured(scene: RenderedScene,
         frames = [f.gray.copy() for f in src]
     video = tmp_path / "xvid.avi"
     write_decode_order_avi(video, frames, 15)
-    args = ["--config", str(scene.out_dir / "station.toml"), "--camera",
-            str(scene.out_dir / "truth" / "camera_true.toml"), "--json"]
-    assert main(["analyze", str(scene.video), "--db", str(tmp_path / "a.db"), *args]) == 0
-    mp4 = json.loads(capsys.readouterr().out)["runs"]
-    assert main(["analyze", str(video), "--db", str(tmp_path / "b.db"), *args]) == 0
-    out, err = capsys.readouterr()
-    runs = json.loads(out)["runs"]
+    mp4, runs, err = runs_of_both(scene, video, tmp_path, capsys)
     assert len(runs) == len(mp4) == 2
     for a, b in zip(runs, mp4, strict=True):
         assert a["t_start_s"] == pytest.approx(b["t_start_s"], abs=0.07)
