@@ -65,13 +65,17 @@ def floor_detections(frames: Iterable[tuple[str, NDArray[np.uint8]]], cfg: Stati
 
 
 def solve_floor(cfg: StationConfig, intrinsics: Intrinsics,
-                detections: Iterable[dict[int, NDArray[np.float64]]], source: Path) -> SurveyResult:
-    """The camera's pose from floor-marker detections (pixels) and the surveyed positions.
+                detections: Iterable[dict[int, NDArray[np.float64]]], source: Path, *,
+                with_points: bool = False) -> SurveyResult:
+    """The camera's pose from floor-marker detections (pixels) and the surveyed positions; with
+    ``with_points``, the ``[floor] points`` typed in for the survey's image too (only a survey
+    may use them: they hold for the view they were read from).
 
-    Raises :class:`SurveyError` when fewer than two surveyed markers are seen.
+    Raises :class:`SurveyError` when fewer than two surveyed markers (or four points) are seen.
     """
+    points = cfg.floor_points() if with_points and cfg.floor.points else None
     return solve_survey(intrinsics, cfg.floor_corners_mm(), detections, outlier_mm=cfg.floor.outlier_mm,
-                        z_mm=cfg.floor.z_mm, source=str(source))
+                        z_mm=cfg.floor.z_mm, source=str(source), points=points)
 
 
 def tracker_for(cfg: StationConfig, camera: Camera) -> MarkerTracker:

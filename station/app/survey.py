@@ -49,7 +49,7 @@ def survey_and_lens(cfg: StationConfig, source: Path, *, camera_file: Path | Non
         camera_file = camera_file or cfg.camera_path
         intrinsics, report = load_camera(camera_file)
     detections = list(floor_detections(iter_source(source, max_frames=frames), cfg, intrinsics))
-    result = solve_floor(cfg, intrinsics, detections, source)
+    result = solve_floor(cfg, intrinsics, detections, source, with_points=True)
     if out is not None:
         write_survey(out, result, cfg, source)
     lens_source = LensSource.read(camera_file, report) if camera_file is not None else LensSource()

@@ -53,14 +53,18 @@ def session_lens_lines(lens: SessionLens | None, name: str = "") -> list[str]:
 def survey_lines(result: SurveyResult) -> list[str]:
     """The floor survey: the camera's centre, mm per pixel, and each marker's residual."""
     c = result.camera.pose.center_mm
-    lines = [f"camera pose solved from {sum(m.used for m in result.markers)} floor markers over "
+    used = [m for m in result.markers if m.used]
+    n_points = sum(m.id < 0 for m in used)
+    what = f"{len(used) - n_points} floor markers" + (f" and {n_points} surveyed points" if n_points else "")
+    lines = [f"camera pose solved from {what} over "
              f"{result.frames} frames: centre ({c[0]:.1f}, {c[1]:.1f}, {c[2]:.1f}) mm, "
              f"{result.camera.mm_per_px(0.0):.3f} mm/px on the floor",
              f"  residual RMS {result.rms_mm:.3f} mm, {result.rms_px:.3f} px",
              "  marker  frames  residual_mm  residual_px"]
     for m in result.markers:
         note = "" if m.used else "   <- disagrees with the others: left out, check its position"
-        lines.append(f"  {m.id:6d}  {m.frames:6d}  {m.residual_mm:11.3f}  {m.residual_px:11.3f}{note}")
+        name = f"{m.id:6d}" if m.id >= 0 else f"{'p' + str(-m.id):>6s}"
+        lines.append(f"  {name}  {m.frames:6d}  {m.residual_mm:11.3f}  {m.residual_px:11.3f}{note}")
     if result.missing:
         lines.append(f"  not seen: {', '.join(map(str, result.missing))}")
     return lines

@@ -8,7 +8,8 @@ Every result the station produces carries a snapshot of the config that produced
     [robot_marker]  dictionary, id, size_mm, height_mm, forward_mm, left_mm, yaw_deg, quiet_zone_mm,
                     size_sigma_mm (how well the printed side was measured: ruler 0.2, calipers 0.05)
     [floor]         dictionary, size_mm, z_mm, outlier_mm, position_sigma_mm (the tape's
-                    uncertainty); [[floor.markers]] id, x_mm, y_mm, yaw_deg
+                    uncertainty); [[floor.markers]] id, x_mm, y_mm, yaw_deg; [[floor.points]]
+                    x_mm, y_mm, u_px, v_px (a surveyed point's pixel in the survey image)
                     (or corners_mm = [[x, y] x 4], OpenCV's corner order), size_mm per marker
     [robot]         wheel_diameter_left_mm, wheel_diameter_right_mm, wheel_separation_mm (full b)
     [protocol]      kind = "straight" | "square_cw" | "square_ccw", length_mm
@@ -65,12 +66,26 @@ class FloorMarkerConfig:
 
 
 @dataclass(frozen=True)
+class FloorPointConfig:
+    """A surveyed floor point (a tape cross, a tile's corner) where it lies in the survey's image:
+    its floor position (mm) and its pixel position (px, the survey image's own, with the lens's
+    distortion), for ``station survey`` of that image when floor markers cannot be laid."""
+
+    x_mm: float
+    y_mm: float
+    u_px: float
+    v_px: float
+
+
+@dataclass(frozen=True)
 class FloorConfig:
     """``[floor]``: the floor markers' dictionary and size (mm), the surveyed plane's height and
-    the distance (mm) beyond which a marker's position is named as disagreeing.
+    the distance (mm) beyond which a marker's position is named as disagreeing; ``points``:
+    surveyed points typed in with their pixel positions in the survey image.
     """
 
-    markers: tuple[FloorMarkerConfig, ...]
+    markers: tuple[FloorMarkerConfig, ...] = ()
+    points: tuple[FloorPointConfig, ...] = ()
     dictionary: str = "DICT_4X4_50"
     size_mm: float = 150.0
     z_mm: float = 0.0            # height of the surveyed plane (the floor)
@@ -157,6 +172,13 @@ class StationConfig:
         p = Path(self.camera_file)
         return p if p.is_absolute() else self.path.parent / p
 
+    def floor_points(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The typed survey points: floor positions (N, 3) mm and their pixels (N, 2)."""
+        pts = self.floor.points
+        world = np.array([[q.x_mm, q.y_mm, self.floor.z_mm] for q in pts], dtype=np.float64).reshape(-1, 3)
+        pixels = np.array([[q.u_px, q.v_px] for q in pts], dtype=np.float64).reshape(-1, 2)
+        return world, pixels
+
     def floor_corners_mm(self) -> dict[int, NDArray[np.float64]]:
         """Surveyed corners of each floor marker, (4, 3), OpenCV's corner order, floor frame."""
         out: dict[int, NDArray[np.float64]] = {}
@@ -180,6 +202,10 @@ def _check(cfg: StationConfig, path: Path) -> None:
         raise ConfigError(
             path, f"[robot_marker.id] {cfg.robot_marker.id} is not in {cfg.robot_marker.dictionary}"
         )
+    if not cfg.floor.markers and len(cfg.floor.points) < 4:
+        raise ConfigError(path, f"[floor] has no markers and {len(cfg.floor.points)} points: survey at least "
+                                "two floor markers ([[floor.markers]]) or four points ([[floor.points]], "
+                                "x_mm, y_mm, u_px, v_px)")
     ids = [m.id for m in cfg.floor.markers]
     if len(set(ids)) != len(ids):
         raise ConfigError(path, f"[floor.markers] ids repeat: {sorted(ids)}")

@@ -103,16 +103,29 @@ def _residuals(camera: Camera, world: Array, pixels: Array, z_mm: float) -> tupl
 
 def solve_survey(intrinsics: Intrinsics, surveyed: Mapping[int, Array],
                  detections: Iterable[Mapping[int, Array]], *, outlier_mm: float,
-                 z_mm: float = 0.0, source: str = "") -> SurveyResult:
-    """Solve the camera pose; ``surveyed`` maps marker id -> (4, 3) corners in the floor frame."""
+                 z_mm: float = 0.0, source: str = "",
+                 points: tuple[Array, Array] | None = None) -> SurveyResult:
+    """Solve the camera pose; ``surveyed`` maps marker id -> (4, 3) corners in the floor frame.
+
+    ``points``: surveyed floor points (N, 3) mm and their pixels (N, 2) in these frames, typed in
+    (a tape cross where no marker could lie); each enters like a marker of one corner, with the
+    id -1, -2, ... in the result.
+    """
     where = f"{source}: " if source else ""
     corners, counts, n_frames = median_corners(detections, surveyed)
     seen = sorted(corners)
     missing = tuple(sorted(set(surveyed) - set(seen)))
-    if len(seen) < 2:
+    surveyed = dict(surveyed)
+    world_pts, pixel_pts = points if points is not None else (np.zeros((0, 3)), np.zeros((0, 2)))
+    for i, (w, px) in enumerate(zip(world_pts, pixel_pts, strict=True)):
+        surveyed[-(i + 1)], corners[-(i + 1)], counts[-(i + 1)] = w.reshape(1, 3), px.reshape(1, 2), 1
+    if len(seen) < 2 and len(world_pts) < 4:
         raise SurveyError(
-            f"{where}{len(seen)} floor marker(s) visible {seen} of the {len(surveyed)} surveyed "
-            f"{sorted(surveyed)}; at least 2 are needed to solve the camera pose")
+            f"{where}{len(seen)} floor marker(s) visible {seen} of the {len(surveyed) - len(world_pts)} "
+            f"surveyed {sorted(k for k in surveyed if k >= 0)}"
+            + (f" and {len(world_pts)} surveyed point(s)" if len(world_pts) else "")
+            + "; at least 2 markers (or 4 points) are needed to solve the camera pose")
+    seen = sorted(corners)
     used = list(seen)
     excluded: list[int] = []
     while True:
@@ -125,14 +138,16 @@ def solve_survey(intrinsics: Intrinsics, surveyed: Mapping[int, Array],
         loo = {}
         for m in used:
             rest = [k for k in used if k != m]
+            if sum(len(surveyed[k]) for k in rest) < 6:   # too few left to judge this one by
+                continue
             cam = Camera(intrinsics, _solve(intrinsics, np.concatenate([surveyed[k] for k in rest]),
                                             np.concatenate([corners[k] for k in rest])))
             loo[m] = _residuals(cam, surveyed[m], corners[m], z_mm)[0]
-        worst = max(loo, key=lambda k: loo[k])
-        if loo[worst] <= outlier_mm:
+        worst = max(loo, key=lambda k: loo[k]) if loo else used[0]
+        if not loo or loo[worst] <= outlier_mm:
             break
-        log.warning("%sfloor marker %d is %.1f mm from where the other markers put it; left out",
-                    where, worst, loo[worst])
+        log.warning("%s%s is %.1f mm from where the others put it; left out",
+                    where, f"floor marker {worst}" if worst >= 0 else f"surveyed point {-worst}", loo[worst])
         excluded.append(worst)
         used.remove(worst)
     camera = Camera(intrinsics, pose)

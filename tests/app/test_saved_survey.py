@@ -115,3 +115,42 @@ def test_the_view_shift_is_measured_to_a_tenth_of_a_pixel(surveyed: Path, shift:
     moved = cv2.warpAffine(ref, np.float32([[1, 0, shift], [0, 1, 0]]), (ref.shape[1], ref.shape[0]),
                            flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
     assert view_shift_px(ref, moved) == pytest.approx(shift, abs=0.1)
+
+
+def test_tape_crosses_typed_in_survey_a_floor_without_markers(scene: RenderedScene, surveyed: Path,
+                                                              tmp_path: Path,
+                                                              capsys: pytest.CaptureFixture[str]) -> None:
+    import tomllib
+
+    from station.core.camera import plane_mapping_error
+    from station.io.tomlio import dump_toml
+
+    bare = _without_floor_markers(scene, surveyed, tmp_path / "bare.mp4")
+    with VideoReader(bare) as r:
+        still = next(iter(r)).gray
+    image = tmp_path / "floor.png"
+    cv2.imwrite(str(image), still)
+    # Eight tape crosses over the floor, their pixels read off the image to a fifth of a pixel.
+    xy = [(-500, 650), (760, 700), (2000, 640), (-480, -620), (760, -700), (2020, -630), (300, 0),
+          (1500, 200)]
+    truth = scene.camera
+    px = truth.project(np.array([[x, y, 0.0] for x, y in xy], dtype=np.float64))
+    px += np.random.default_rng(4).normal(0.0, 0.2, px.shape)
+    data = tomllib.loads((scene.out_dir / "station.toml").read_text(encoding="utf-8"))
+    data["floor"].pop("markers")
+    data["floor"]["points"] = [{"x_mm": float(x), "y_mm": float(y), "u_px": float(u), "v_px": float(v)}
+                               for (x, y), (u, v) in zip(xy, px, strict=True)]
+    config = tmp_path / "station.toml"
+    dump_toml(data, config)
+    camera_file = str(scene.out_dir / "truth" / "camera_true.toml")
+    out = tmp_path / "survey.toml"
+    assert main(["survey", str(image), "--config", str(config), "--camera", camera_file, "--out",
+                 str(out)]) == 0
+    assert "8 surveyed points" in capsys.readouterr().out
+    saved = read_survey_file(out)
+    height = load_config(config).robot_marker.height_mm
+    # 0.2 px is 0.56 mm on this floor: eight points put the marker's plane within about a millimetre.
+    assert plane_mapping_error(Camera(saved.intrinsics, saved.pose), truth, height, margin=0.2).max() < 1.0
+    assert main(["analyze", str(bare), "--config", str(config), "--camera", camera_file, "--survey", str(out),
+                 "--db", str(tmp_path / "l.db"), "--json"]) == 0
+    assert len(json.loads(capsys.readouterr().out)["runs"]) == 2

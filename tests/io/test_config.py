@@ -53,6 +53,19 @@ def test_good_config_loads_with_defaults(tmp_path: Path) -> None:
     assert snap["robot_marker"]["height_mm"] == 225.0 and "path" not in snap
 
 
+def test_typed_survey_points_may_stand_in_for_floor_markers(tmp_path: Path) -> None:
+    markers = GOOD[GOOD.index("markers = ["): GOOD.index("]\n\n[robot]") + 2]
+    corners = [(0, 0, 10, 20), (1000, 0, 900, 25), (1000, 800, 905, 600), (0, 800, 12, 610)]
+    points = "points = [\n" + "".join(f"  {{ x_mm = {x}, y_mm = {y}, u_px = {u}, v_px = {v} }},\n"
+                                      for x, y, u, v in corners) + "]\n"
+    cfg = load_config(_write(tmp_path, GOOD.replace(markers, points)))
+    world, pixels = cfg.floor_points()
+    assert cfg.floor.markers == () and world.shape == (4, 3) and pixels[2].tolist() == [905.0, 600.0]
+    three = points.replace("  { x_mm = 0, y_mm = 800, u_px = 12, v_px = 610 },\n", "")
+    with pytest.raises(ConfigError, match=r"no markers and 3 points: survey at least two floor markers"):
+        load_config(_write(tmp_path, GOOD.replace(markers, three)))
+
+
 def test_a_marker_lying_on_the_floor_has_height_zero(tmp_path: Path) -> None:
     assert load_config(_write(tmp_path, GOOD.replace("height_mm = 225", "height_mm = 0", 1))) \
         .robot_marker.height_mm == 0.0
