@@ -188,3 +188,18 @@ def test_what_would_pass_without_a_word_is_said(analysis: VideoAnalysis, scene: 
     assert len(notes) == 2
     assert "fit to 2.26 mm RMS" in notes[0] and "position_sigma_mm" in notes[0]
     assert "no run and no motion found" in notes[1] and "seen in only 28%" in notes[1]
+
+
+def test_a_marker_that_looks_lifted_in_every_frame_is_said_so(analysis: VideoAnalysis,
+                                                              scene: RenderedScene) -> None:
+    from dataclasses import replace
+
+    from station.app.analyze import silent_problems
+    from station.app.selfcal import Measured
+
+    cfg = load_config(scene.out_dir / "station.toml")
+    assert analysis.lens is not None
+    # 6 % larger in every frame, and no rest found to judge the marker's size by.
+    held = [replace(o, size_ratio=1.06) if o.seen else o for o in analysis.observations]
+    notes = silent_problems(cfg, Measured(analysis.survey, held, [], [], [], analysis.lens, 0.0), held)
+    assert any("robot marker looks 6.0% larger in every frame it was seen" in n for n in notes), notes
