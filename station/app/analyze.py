@@ -104,18 +104,17 @@ def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_s
     damaged packets, or had to put the container's timestamps in presentation order)."""
     tracker = tracker_for(cfg, camera_survey.camera)
     obs: list[Observation] = []
-    bright: list[float] = []
-    sharp: list[float] = []
+    looks: list[tuple[float, float]] = []   # each frame's brightness and sharpness
     with VideoReader(path) as reader:
         check_frame_size(reader.width_px, reader.height_px, intrinsics, cfg.camera_path, str(path))
         total = int(reader.fps * reader.duration_s) if reader.duration_s else 0
         for f in read_ahead(reader):
             obs.append(tracker.observe(f.index, f.t_s, f.gray))
-            bright.append(brightness(f.gray))
-            sharp.append(sharpness(f.gray))
+            looks.append((brightness(f.gray), sharpness(f.gray)))
             if progress is not None and f.index % 30 == 0:
                 progress(f.index + 1, max(total, f.index + 1))
-    steps = image_steps(np.array([o.t_s for o in obs]), np.array(bright), np.array(sharp))
+    look = np.array(looks, dtype=np.float64).reshape(-1, 2)
+    steps = image_steps(np.array([o.t_s for o in obs]), look[:, 0], look[:, 1])
     return without_unsteady(obs, steps), reader.error
 
 

@@ -24,16 +24,16 @@ FOCUS_STEP = 0.15         # relative departure of the image's sharpness from its
 
 
 def brightness(gray: NDArray[np.uint8]) -> float:
-    """Mean grey level (0-255)."""
-    return float(cv2.mean(gray)[0])
+    """Mean grey level (0-255), over every fourth pixel of every fourth row."""
+    return float(cv2.mean(np.ascontiguousarray(gray[::4, ::4]))[0])
 
 
 def sharpness(gray: NDArray[np.uint8]) -> float:
-    """Mean absolute Laplacian of the image averaged down 2 times: focus changes the edges at that
-    scale, while the sensor's and the encoder's noise (which change with every keyframe) average
-    out. About 0.3 ms for a 720p frame."""
-    small = cv2.resize(gray, (gray.shape[1] // 2, gray.shape[0] // 2), interpolation=cv2.INTER_AREA)
-    return float(np.mean(np.abs(cv2.Laplacian(small.astype(np.float32), cv2.CV_32F))))
+    """Mean absolute Laplacian over every fourth pixel of every fourth row: a blur of one pixel
+    lowers it by a fifth. About 0.1 ms for a 720p frame with :func:`brightness`, a few per cent
+    of the tracking's time (averaging the image down first cost four times as much)."""
+    small = np.ascontiguousarray(gray[::4, ::4]).astype(np.float32)
+    return float(np.mean(np.abs(cv2.Laplacian(small, cv2.CV_32F))))
 
 
 @dataclass(frozen=True)
