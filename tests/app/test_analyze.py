@@ -170,7 +170,7 @@ def test_calibrate_a_set_from_the_run_log(scene: RenderedScene, tmp_path: Path,
 def test_what_would_pass_without_a_word_is_said(analysis: VideoAnalysis, scene: RenderedScene) -> None:
     from dataclasses import replace
 
-    from station.app.analyze import silent_problems
+    from station.app.checks import silent_problems
     from station.app.selfcal import Measured
     from station.vision.track import Miss, missing
 
@@ -194,7 +194,7 @@ def test_a_marker_that_looks_lifted_in_every_frame_is_said_so(analysis: VideoAna
                                                               scene: RenderedScene) -> None:
     from dataclasses import replace
 
-    from station.app.analyze import silent_problems
+    from station.app.checks import silent_problems
     from station.app.selfcal import Measured
 
     cfg = load_config(scene.out_dir / "station.toml")

@@ -1,0 +1,144 @@
+"""What is said of a video beyond its runs: the checks that keep a measurement from passing
+without a word when something is off (a floor that fits badly, a marker that looks another
+size, frames left out or bridged, a lens the session moved), and the check that a survey made
+earlier still holds for a video. Nothing here prints; each check returns its notes.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from station.app.selfcal import Measured, SessionLens
+from station.app.steps import SURVEY_FRAMES, floor_detections
+from station.core.camera import Camera, Intrinsics
+from station.core.segment import Motion
+from station.errors import InputFileError, SurveyError
+from station.io.config import StationConfig
+from station.io.frames import iter_source
+from station.io.surveyfile import SavedSurvey
+from station.vision.survey import SurveyResult, reprojection_px, view_shift_px
+from station.vision.track import Miss, Observation
+
+# A camera moved by half a pixel moves the floor map by more than the station's accuracy, and is
+# well above what the check resolves (floor-marker corners: hundredths of a px; the view: a tenth).
+MOVED_PX = 0.5
+
+
+def surveyed_before(saved: SavedSurvey, cfg: StationConfig, intrinsics: Intrinsics,
+                    path: Path) -> tuple[SurveyResult, list[str]]:
+    """The saved survey as this video's, once the video shows the camera where the survey saw it:
+    the surveyed floor markers still in view where the survey's pose puts them, or else the view
+    itself unshifted against the survey's reference image. A camera moved by more than
+    ``MOVED_PX`` (or three times the survey's own residual) is a :class:`SurveyError`; the notes
+    say what could not be checked."""
+    if saved.intrinsics != intrinsics:
+        raise InputFileError(saved.path, f"solved with another lens (fx {saved.intrinsics.fx:.1f} px) "
+                                         f"than {cfg.camera_path} gives (fx {intrinsics.fx:.1f} px): a "
+                                         "pose belongs to its lens; run station survey again with this "
+                                         "camera file")
+    camera = Camera(intrinsics, saved.pose)
+    result = SurveyResult(camera, (), (), saved.rms_mm, saved.rms_px, saved.frames)
+    frames = list(iter_source(path, max_frames=SURVEY_FRAMES))
+    floor = list(floor_detections(frames, cfg, intrinsics))
+    moved_px, seen = reprojection_px(camera, cfg.floor_corners_mm(), floor)
+    how = f"{seen} surveyed floor marker(s) in view"
+    if not seen:
+        if saved.reference is None:
+            return result, [f"no surveyed floor marker in view and no reference image beside {saved.path}: "
+                            "nothing shows that the camera has not moved since the survey"]
+        try:
+            moved_px, how = view_shift_px(saved.reference, frames[0][1]), "the view against the survey's"
+        except ValueError as err:
+            raise InputFileError(saved.path, f"its reference image does not fit {path}: {err}") from err
+    allowed_px = max(MOVED_PX, 3.0 * saved.rms_px) if math.isfinite(saved.rms_px) else MOVED_PX
+    if moved_px > allowed_px:
+        mm = moved_px * camera.mm_per_px(cfg.floor.z_mm)
+        raise SurveyError(f"{path}: the camera has moved {moved_px:.1f} px (about {mm:.1f} mm on the floor) "
+                          f"since the survey {saved.path} ({how}; at most {allowed_px:.1f} px): survey again "
+                          "with this recording's view, or fix the camera where it was")
+    return result, []
+
+
+def silent_problems(cfg: StationConfig, m: Measured, obs: list[Observation]) -> list[str]:
+    """What would otherwise pass without a word: a floor that fits much worse than it was surveyed,
+    a marker that was seen but made no run and no rejected motion, and runs bridged across frames
+    missing from the video."""
+    notes = []
+    floor_sd = cfg.floor.position_sigma_mm
+    if m.survey.rms_mm > 3 * floor_sd:
+        notes.append(f"the floor markers fit to {m.survey.rms_mm:.2f} mm RMS, "
+                     f"{m.survey.rms_mm / floor_sd:.0f} times the survey's stated {floor_sd:g} mm ([floor] "
+                     "position_sigma_mm): a marker placed or typed wrong, a lens that does not fit, or "
+                     "corners blurred or too dark to find well")
+    seen = sum(o.seen for o in obs)
+    if seen and not m.motions:
+        share = seen / len(obs)
+        why = (f"the marker was seen in only {share:.0%} of the frames (too dark, blurred or small?), too "
+               "few for a rest" if share < 0.5 else
+               f"it never moved between two rests of {cfg.analysis.min_rest_s:g} s or more "
+               "([analysis] min_rest_s)")
+        notes.append(f"robot marker {cfg.robot_marker.id} seen in {seen} of {len(obs)} frames, but no run "
+                     f"and no motion found: {why}")
+    size_note = marker_size_note(cfg, m.survey, m.observations, m.motions)
+    if size_note:
+        notes.append(size_note)
+    settling = [o.t_s for o in obs if o.miss is Miss.UNSTEADY]
+    if settling:
+        notes.append(f"{len(settling)} frame(s) left out while the camera's exposure or focus moved "
+                     f"({settling[0]:.2f} to {settling[-1]:.2f} s): its auto exposure or autofocus moves the "
+                     "marker's edges; lock both on the camera")
+    bridged = [mo for mo in m.motions if mo.is_run and mo.bridged_s > 0]
+    if bridged:
+        at = ", ".join(f"{mo.t_start_s:.1f}-{mo.t_stop_s:.1f} s ({mo.bridged_s:.2f} s)" for mo in bridged)
+        notes.append(f"{len(bridged)} run(s) cross time without frames, dropped by the camera or the "
+                     f"recorder: {at}; kept, as the drive on both sides of each gap agrees with where "
+                     "the robot came out of it (only the rests measure a run)")
+    return notes
+
+
+def marker_size_note(cfg: StationConfig, survey: SurveyResult, obs: list[Observation],
+                     motions: list[Motion]) -> str | None:
+    """A warning when the robot marker on the floor does not look the size ``size_mm`` and
+    ``height_mm`` say: a wrong printed size, or a wrong height (which scales every position).
+
+    Measured over the rests' frames (all frames seen when there is no rest). Said when the
+    mismatch, as apparent lift, is more than half of ``lift_mm`` or three times what the printed
+    size's stated uncertainty (``size_sigma_mm``) allows."""
+    rests = [(r.t_from_s, r.t_to_s) for mo in motions for r in (mo.start, mo.stop) if r is not None]
+    seen = [o for o in obs if o.seen and math.isfinite(o.size_ratio)]
+    at_rest = [o for o in seen if any(a <= o.t_s <= b for a, b in rests)]
+    sample = at_rest if len(at_rest) >= 10 else seen
+    if len(sample) < 10:
+        return None
+    ratio = float(np.median([o.size_ratio for o in sample]))
+    rm = cfg.robot_marker
+    distance_mm = float(survey.camera.pose.center_mm[2]) - rm.height_mm
+    lift_mm = distance_mm * (1.0 - 1.0 / ratio)
+    allowed_mm = max(cfg.analysis.lift_mm / 2, 3.0 * rm.size_sigma_mm / rm.size_mm * distance_mm)
+    if abs(lift_mm) <= allowed_mm:
+        return None
+    where = "at rest" if sample is at_rest else "in every frame it was seen (no rest found)"
+    bigger = "larger" if ratio > 1 else "smaller"
+    return (f"the robot marker looks {abs(ratio - 1):.1%} {bigger} {where} than [robot_marker] size_mm = "
+            f"{rm.size_mm:g} at height_mm = {rm.height_mm:g} say (as if {lift_mm:+.0f} mm off its plane): "
+            f"measure the printed marker's side, or check height_mm (a wrong height scales every "
+            f"position); in {cfg.path}. Carries are judged against the marker's size at rest")
+
+
+def lens_notes(lens: SessionLens) -> list[str]:
+    """A warning when the session moved the lens by more than the lens's own uncertainty allows."""
+    b = lens.bundle
+    if b is None:
+        return []
+    k, k0 = lens.camera.intrinsics, lens.start.intrinsics
+    moved_pp = math.hypot(k.cx - k0.cx, k.cy - k0.cy)
+    if abs(k.fx - k0.fx) <= 2 * b.std("fx") and moved_pp <= 2 * math.hypot(b.std("cx"), b.std("cy")):
+        return []
+    return [f"the session's own evidence moved the lens: fx {lens.focal_change:+.2%} "
+            f"(+- {b.std('fx') / k.fx:.2%}), principal point ({k.cx - k0.cx:+.1f}, {k.cy - k0.cy:+.1f}) px; "
+            f"measured with the refined lens (expected mapping error {lens.working_sigma_mm:.2f} mm where "
+            "the robot rested). The camera file alone would have been off: calibrate the lens again with the "
+            "board in more places"]
