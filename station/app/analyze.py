@@ -144,8 +144,12 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
     encoders = encoder_log(path, cfg)   # a bad log fails before the video is decoded
     lens_note = lens_warning(intrinsics)
     survey_notes: list[str] = []
-    if saved_survey is not None:
-        camera_survey, survey_notes = surveyed_before(saved_survey, cfg, intrinsics, path)
+    floor: list[dict[int, NDArray[np.float64]]] | None = None
+    if saved_survey is not None:   # its check reads the floor markers the lens refinement uses too
+        frames = list(iter_source(path, max_frames=SURVEY_FRAMES))
+        floor = list(floor_detections(frames, cfg, intrinsics))
+        first = frames[0][1] if frames else None
+        camera_survey, survey_notes = surveyed_before(saved_survey, cfg, intrinsics, path, floor, first)
     cached = detcache.load(cache) if cache is not None else None
     if cached is not None:
         check_frame_size(*cached.size_px, intrinsics, cfg.camera_path, str(path))
@@ -157,8 +161,9 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
         refining = (cfg.lens.refine is LensRefinement.SESSION and lens_source is not None
                     and lens_source.usable)
         needed = camera_survey is None or cache is not None or refining
-        floor = list(floor_detections(iter_source(path, max_frames=SURVEY_FRAMES), cfg, intrinsics)) \
-            if needed else []
+        if floor is None:
+            floor = list(floor_detections(iter_source(path, max_frames=SURVEY_FRAMES), cfg, intrinsics)) \
+                if needed else []
         result = camera_survey or _solve_floor(cfg, intrinsics, floor, path, lens_note)
         obs, error = track_video(path, cfg, intrinsics, result, progress=progress)
         if cache is not None and obs:

@@ -10,14 +10,13 @@ import math
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from station.app.selfcal import Measured, SessionLens
-from station.app.steps import SURVEY_FRAMES, floor_detections
 from station.core.camera import Camera, Intrinsics
 from station.core.segment import Motion
 from station.errors import InputFileError, SurveyError
 from station.io.config import StationConfig
-from station.io.frames import iter_source
 from station.io.surveyfile import SavedSurvey
 from station.vision.survey import SurveyResult, reprojection_px, view_shift_px
 from station.vision.track import Miss, Observation
@@ -27,13 +26,15 @@ from station.vision.track import Miss, Observation
 MOVED_PX = 0.5
 
 
-def surveyed_before(saved: SavedSurvey, cfg: StationConfig, intrinsics: Intrinsics,
-                    path: Path) -> tuple[SurveyResult, list[str]]:
-    """The saved survey as this video's, once the video shows the camera where the survey saw it:
-    the surveyed floor markers still in view where the survey's pose puts them, or else the view
-    itself unshifted against the survey's reference image. A camera moved by more than
-    ``MOVED_PX`` (or three times the survey's own residual) is a :class:`SurveyError`; the notes
-    say what could not be checked."""
+def surveyed_before(saved: SavedSurvey, cfg: StationConfig, intrinsics: Intrinsics, path: Path,
+                    floor: list[dict[int, NDArray[np.float64]]],
+                    first: NDArray[np.uint8] | None) -> tuple[SurveyResult, list[str]]:
+    """The saved survey as the video ``path``'s, once the video shows the camera where the survey
+    saw it: the surveyed floor markers still in view (``floor``: their detections in the video's
+    first frames) where the survey's pose puts them, or else the view itself (``first``: the
+    video's first frame) unshifted against the survey's reference image. A camera moved by more
+    than ``MOVED_PX`` (or three times the survey's own residual) is a :class:`SurveyError`; the
+    notes say what could not be checked."""
     if saved.intrinsics != intrinsics:
         raise InputFileError(saved.path, f"solved with another lens (fx {saved.intrinsics.fx:.1f} px) "
                                          f"than {cfg.camera_path} gives (fx {intrinsics.fx:.1f} px): a "
@@ -41,16 +42,14 @@ def surveyed_before(saved: SavedSurvey, cfg: StationConfig, intrinsics: Intrinsi
                                          "camera file")
     camera = Camera(intrinsics, saved.pose)
     result = SurveyResult(camera, (), (), saved.rms_mm, saved.rms_px, saved.frames)
-    frames = list(iter_source(path, max_frames=SURVEY_FRAMES))
-    floor = list(floor_detections(frames, cfg, intrinsics))
     moved_px, seen = reprojection_px(camera, cfg.floor_corners_mm(), floor)
     how = f"{seen} surveyed floor marker(s) in view"
     if not seen:
-        if saved.reference is None:
+        if saved.reference is None or first is None:
             return result, [f"no surveyed floor marker in view and no reference image beside {saved.path}: "
                             "nothing shows that the camera has not moved since the survey"]
         try:
-            moved_px, how = view_shift_px(saved.reference, frames[0][1]), "the view against the survey's"
+            moved_px, how = view_shift_px(saved.reference, first), "the view against the survey's"
         except ValueError as err:
             raise InputFileError(saved.path, f"its reference image does not fit {path}: {err}") from err
     allowed_px = max(MOVED_PX, 3.0 * saved.rms_px) if math.isfinite(saved.rms_px) else MOVED_PX
