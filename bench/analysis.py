@@ -94,7 +94,7 @@ def throughput(scene_dir: Path, repeats: int = 5) -> None:
             n = sum(1 for _ in r)
         dec.append(n / (time.perf_counter() - t0))
         t0 = time.perf_counter()
-        obs, _ = track_video(sc.video, cfg, k, s)
+        obs, _, _ = track_video(sc.video, cfg, k, s)
         ana.append(len(obs) / (time.perf_counter() - t0))
     d, a = np.array(dec), np.array(ana)
     print(f"  {k.width_px}x{k.height_px} {sc.video.name}: decode-only {np.median(d):.0f} fps, analyze "

@@ -80,6 +80,7 @@ class VideoAnalysis:
     decode_error: str | None
     notes: tuple[str, ...] = ()   # what a user should know about this video's results
     lens: SessionLens | None = None   # the camera it was measured with, and what the session said of it
+    steps: ImageSteps | None = None   # each frame's brightness and sharpness (not from a detection cache)
 
     @property
     def frames(self) -> int:
@@ -95,9 +96,10 @@ class VideoAnalysis:
 
 
 def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_survey: SurveyResult, *,
-                progress: Progress | None = None) -> tuple[list[Observation], str | None]:
-    """Every frame's observation, and what the decoder had to say (it stopped early, skipped
-    damaged packets, or had to put the container's timestamps in presentation order)."""
+                progress: Progress | None = None) -> tuple[list[Observation], str | None, ImageSteps]:
+    """Every frame's observation, what the decoder had to say (it stopped early, skipped damaged
+    packets, or had to put the container's timestamps in presentation order), and each frame's
+    brightness and sharpness."""
     tracker = tracker_for(cfg, camera_survey.camera)
     obs: list[Observation] = []
     looks: list[tuple[float, float]] = []   # each frame's brightness and sharpness
@@ -111,7 +113,7 @@ def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_s
                 progress(f.index + 1, max(total, f.index + 1))
     look = np.array(looks, dtype=np.float64).reshape(-1, 2)
     steps = image_steps(np.array([o.t_s for o in obs]), look[:, 0], look[:, 1])
-    return without_unsteady(obs, steps), reader.error
+    return without_unsteady(obs, steps), reader.error, steps
 
 
 def without_unsteady(obs: list[Observation], steps: ImageSteps) -> list[Observation]:
@@ -155,7 +157,7 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
         check_frame_size(*cached.size_px, intrinsics, cfg.camera_path, str(path))
         floor = cached.floor
         result = camera_survey or _solve_floor(cfg, intrinsics, floor, path, lens_note)
-        obs, error = replay(cached, result, cfg), cached.decode_error
+        obs, error, steps = replay(cached, result, cfg), cached.decode_error, None
     else:
         # The floor markers are needed to solve the camera, to refine the lens, or to be cached.
         refining = (cfg.lens.refine is LensRefinement.SESSION and lens_source is not None
@@ -165,7 +167,7 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
             floor = list(floor_detections(iter_source(path, max_frames=SURVEY_FRAMES), cfg, intrinsics)) \
                 if needed else []
         result = camera_survey or _solve_floor(cfg, intrinsics, floor, path, lens_note)
-        obs, error = track_video(path, cfg, intrinsics, result, progress=progress)
+        obs, error, steps = track_video(path, cfg, intrinsics, result, progress=progress)
         if cache is not None and obs:
             detcache.save(cache, obs, floor, error, (intrinsics.width_px, intrinsics.height_px))
     if not obs:
@@ -175,7 +177,7 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
     notes = (m.notes + survey_notes + ([lens_note] if lens_note else []) + lens_notes(m.lens)
              + silent_problems(cfg, m, obs))
     analysis = VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
-                             m.lens)
+                             m.lens, steps)
     if m.worst_run_sigma_mm > cfg.lens.max_sigma_mm:
         raise WeakLensError(analysis,
             f"{path}: the lens and the session's evidence leave {m.worst_run_sigma_mm:.2f} mm of expected "

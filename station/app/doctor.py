@@ -21,8 +21,8 @@ from station.core.camera import Intrinsics
 from station.errors import StationError
 from station.io.config import StationConfig
 from station.io.surveyfile import SavedSurvey
-from station.io.video import VideoReader, read_ahead
-from station.vision.steadiness import brightness, image_steps, sharpness
+from station.io.video import VideoReader, probe, read_ahead
+from station.vision.steadiness import ImageSteps, brightness, image_steps, sharpness
 
 
 class Level(enum.Enum):
@@ -60,41 +60,57 @@ def diagnose(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, lens_sou
              saved_survey: SavedSurvey | None = None) -> Diagnosis:
     """Inspect ``path`` with its config and lens; never raises for what it finds."""
     d = Diagnosis(path)
-    _video(d, path, intrinsics)
+    analysis: VideoAnalysis | None = None
+    problem: Finding | None = None
     try:
         analysis = analyze_video(path, cfg, intrinsics, set_name=cfg.set or "doctor", lens_source=lens_source,
                                  saved_survey=saved_survey)
     except WeakLensError as err:
-        d.add("lens", Level.PROBLEM, str(err))
-        analysis = err.analysis
+        analysis, problem = err.analysis, Finding("lens", Level.PROBLEM, str(err))
     except StationError as err:
-        d.add("analysis", Level.PROBLEM, str(err))
-        return d
-    _analysis(d, analysis, cfg)
+        problem = Finding("analysis", Level.PROBLEM, str(err))
+    _video(d, path, intrinsics, analysis)
+    if problem is not None:
+        d.findings.append(problem)
+    if analysis is not None:
+        _analysis(d, analysis, cfg)
     return d
 
 
-def _video(d: Diagnosis, path: Path, intrinsics: Intrinsics) -> None:
-    try:
-        reader = VideoReader(path)
-    except StationError as err:
-        d.add("video", Level.PROBLEM, str(err))
-        return
+def _frames(path: Path) -> tuple[list[float], ImageSteps, str | None]:
+    """Every frame's time, brightness and sharpness, read for themselves: when the analysis did
+    not get as far as the frames."""
     t, bright, sharp = [], [], []
-    with reader:
+    with VideoReader(path) as reader:
         for f in read_ahead(reader):
             t.append(f.t_s)
             bright.append(brightness(f.gray))
             sharp.append(sharpness(f.gray))
-    size_ok = (reader.width_px, reader.height_px) == (intrinsics.width_px, intrinsics.height_px)
+    ts = np.array(t)
+    return t, image_steps(ts, np.array(bright), np.array(sharp)), reader.error
+
+
+def _video(d: Diagnosis, path: Path, intrinsics: Intrinsics, analysis: VideoAnalysis | None) -> None:
+    """The recording itself: size and rate, timestamps, frames lost, exposure, focus and light,
+    from the analysis's pass over the frames when it made one."""
+    try:
+        info = probe(path)
+        if analysis is not None and analysis.steps is not None:
+            t, steps, error = [o.t_s for o in analysis.observations], analysis.steps, analysis.decode_error
+        else:
+            t, steps, error = _frames(path)
+    except StationError as err:
+        d.add("video", Level.PROBLEM, str(err))
+        return
+    size_ok = (info.width_px, info.height_px) == (intrinsics.width_px, intrinsics.height_px)
     d.add("video", Level.OK if size_ok else Level.PROBLEM,
-          f"{reader.width_px}x{reader.height_px}, {reader.fps:g} frames/s, {len(t)} frames over "
+          f"{info.width_px}x{info.height_px}, {info.fps:g} frames/s, {len(t)} frames over "
           f"{(t[-1] - t[0]) if t else 0:.1f} s" + ("" if size_ok else
           f"; the camera file is for {intrinsics.width_px}x{intrinsics.height_px}: calibrate this camera"))
-    if reader.error:
-        d.add("timestamps", Level.CHECK, reader.error)
+    if error:
+        d.add("timestamps", Level.CHECK, error)
     ts = np.array(t)
-    frame_s = 1.0 / reader.fps if reader.fps else float(np.median(np.diff(ts))) if ts.size > 1 else 0.0
+    frame_s = 1.0 / info.fps if info.fps else float(np.median(np.diff(ts))) if ts.size > 1 else 0.0
     gaps = np.diff(ts) if ts.size > 1 else np.zeros(0)
     lost = gaps[gaps > 1.5 * frame_s] if frame_s else gaps[:0]
     if lost.size:
@@ -104,7 +120,6 @@ def _video(d: Diagnosis, path: Path, intrinsics: Intrinsics) -> None:
               "only where the drive bridges the gap")
     else:
         d.add("frames", Level.OK, "no frame missing: the timestamps step evenly")
-    steps = image_steps(ts, np.array(bright), np.array(sharp))
     for name, jumps, what in (("exposure", steps.exposure_jumps_s, "brightness"),
                               ("focus", steps.focus_jumps_s, "sharpness")):
         if jumps:
@@ -113,12 +128,13 @@ def _video(d: Diagnosis, path: Path, intrinsics: Intrinsics) -> None:
                   "moves the marker's edges, and rests that span a jump are measured through it)")
         else:
             d.add(name, Level.OK, f"the {what} holds steady through the recording")
-    lo, hi = np.percentile(bright, (5, 95)) if bright else (math.nan, math.nan)
-    if bright and max(bright) < 60:
-        d.add("light", Level.CHECK, f"a dark recording (mean grey level {np.mean(bright):.0f} of 255): the "
+    bright = steps.brightness
+    if bright.size and bright.max() < 60:
+        d.add("light", Level.CHECK, f"a dark recording (mean grey level {bright.mean():.0f} of 255): the "
               "markers are found, but their corners are noisier; more light, or a longer exposure with "
               "the robot's speed in mind")
-    elif bright:
+    elif bright.size:
+        lo, hi = np.percentile(bright, (5, 95))
         d.add("light", Level.OK, f"mean grey level {lo:.0f} to {hi:.0f} of 255")
 
 

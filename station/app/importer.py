@@ -84,16 +84,18 @@ def import_runs(db: Path, path: Path, cfg: ImportConfig, set_name: str, command:
     sha = file_sha256(path)
     with RunLog(db) as log:
         before = log.set_of(sha)
-    if before not in (None, set_name) and not move:
-        raise InputFileError(path, f"its runs are in set {before!r} of {db} already; import it with --set "
-                             f"{before} to replace them there, or with --move to take them into {set_name!r}")
+    moved_from = before if before not in (None, set_name) else None
+    if moved_from is not None and not move:
+        raise InputFileError(path, f"its runs are in set {moved_from!r} of {db} already; import it with "
+                             f"--set {moved_from} to replace them there, or with --move to take them into "
+                             f"{set_name!r}")
     # The CSV's length is the one its runs were measured against: the snapshot says so, or the
     # calibration would take the config's (a 750 mm square computed as 1500 mm halves alpha).
     cfg = replace(cfg, protocol=replace(cfg.protocol, length_mm=length_mm))
     writer = SessionWriter(db, {config_path: import_snapshot(cfg)}, command)
     record = VideoRecord(sha, str(path), set_name, 0, 0, None, None, source="import")
     writer.store_runs(record, runs, [], config=config_path)
-    return Imported(runs, before if before not in (None, set_name) else None)
+    return Imported(runs, moved_from)
 
 
 def read_runs(path: Path, cfg: ImportConfig) -> tuple[list[RunResult], float]:

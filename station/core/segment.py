@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import enum
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -283,8 +283,7 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
                 return reject(f"the video has no frames for {t[j] - t[i]:.2f} s mid-run (dropped frames?) "
                               f"and {why}; at most {p.max_gap_s:g} s without the marker ([analysis] "
                               "max_gap_s) unless the drive bridges the gap")
-        motion = Motion(motion.t_start_s, motion.t_stop_s, start, stop, turned,
-                        bridged_s=float(sum(t[j] - t[i] for i, j in gaps)))
+        motion = replace(motion, bridged_s=float(sum(t[j] - t[i] for i, j in gaps)))
     if np.hypot(stop.x_mm - start.x_mm, stop.y_mm - start.y_mm) < p.min_travel_mm and abs(turned) < 0.05:
         return reject(f"no net motion (under {p.min_travel_mm:g} mm): a nudge, not a run")
     for name, (i0, i1) in (("before", rest_a), ("after", rest_b)):
