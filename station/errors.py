@@ -42,6 +42,8 @@ __all__ = [
     "CalibrationError",
     "ConfigError",
     "InputFileError",
+    "OutputError",
+    "ServeError",
     "StationError",
     "SurveyError",
     "VideoError",
@@ -58,3 +60,8 @@ class OutputError(StationError):
         self.path = Path(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
+
+
+class ServeError(StationError):
+    """A web view cannot listen where it was asked to (the port is taken, the address is not
+    this machine's, a token is missing for an address beyond this machine)."""

@@ -4,6 +4,7 @@ videos as other recorders write them."""
 from __future__ import annotations
 
 import math
+import socket
 from pathlib import Path
 from typing import Any
 
@@ -132,3 +133,19 @@ def runs_of_both(scene: Any, video: Path, tmp_path: Path, capsys: Any) -> tuple[
     assert main(["analyze", str(video), "--db", str(tmp_path / "b.db"), *args]) == 0
     out, err = capsys.readouterr()
     return own, json.loads(out)["runs"], err
+
+
+def config_with_true_lens(scene: Any, folder: Path) -> Path:
+    """The scene's station.toml in ``folder``, measuring with the true lens."""
+    lens = scene.out_dir / "truth" / "camera_true.toml"
+    text = (scene.out_dir / "station.toml").read_text()
+    cfg = folder / "station.toml"
+    cfg.write_text(text.replace('camera_file = "camera.toml"', f'camera_file = "{lens}"'))
+    return cfg
+
+
+def free_port() -> int:
+    """A loopback port nobody listens on (now)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])

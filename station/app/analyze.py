@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.app.checks import lens_notes, silent_problems, surveyed_before
+from station.app.liveview import LiveView
 from station.app.selfcal import LensSource, SessionLens, lens_warning, measure_with_session_lens
 from station.app.session import SessionPlan
 from station.app.steps import (
@@ -96,10 +97,11 @@ class VideoAnalysis:
 
 
 def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_survey: SurveyResult, *,
-                progress: Progress | None = None) -> tuple[list[Observation], str | None, ImageSteps]:
+                progress: Progress | None = None, view: LiveView | None = None,
+                ) -> tuple[list[Observation], str | None, ImageSteps]:
     """Every frame's observation, what the decoder had to say (it stopped early, skipped damaged
     packets, or had to put the container's timestamps in presentation order), and each frame's
-    brightness and sharpness."""
+    brightness and sharpness. ``view``: shown every frame as it is tracked."""
     tracker = tracker_for(cfg, camera_survey.camera)
     obs: list[Observation] = []
     looks: list[tuple[float, float]] = []   # each frame's brightness and sharpness
@@ -108,6 +110,8 @@ def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_s
         total = int(reader.fps * reader.duration_s) if reader.duration_s else 0
         for f in read_ahead(reader):
             obs.append(tracker.observe(f.index, f.t_s, f.gray))
+            if view is not None:
+                view.show(f.t_s, f.gray, obs[-1])
             looks.append((brightness(f.gray), sharpness(f.gray)))
             if progress is not None and f.index % 30 == 0:
                 progress(f.index + 1, max(total, f.index + 1))
@@ -129,10 +133,10 @@ def without_unsteady(obs: list[Observation], steps: ImageSteps) -> list[Observat
 def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set_name: str,
                   progress: Progress | None = None, camera_survey: SurveyResult | None = None,
                   cache: Path | None = None, lens_source: LensSource | None = None,
-                  saved_survey: SavedSurvey | None = None) -> VideoAnalysis:
+                  saved_survey: SavedSurvey | None = None, view: LiveView | None = None) -> VideoAnalysis:
     """Analyse one video; ``camera_survey``: its floor survey, if the caller solved it already;
     ``saved_survey``: a survey file made from another recording, checked against this video
-    (:func:`surveyed_before`).
+    (:func:`surveyed_before`); ``view``: a live view shown the tracking and then the runs.
 
     ``cache``: a detection cache file (:mod:`station.io.detcache`); read when it is there,
     written when not. ``lens_source``: what the camera file offers the session's
@@ -167,7 +171,9 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
             floor = list(floor_detections(iter_source(path, max_frames=SURVEY_FRAMES), cfg, intrinsics)) \
                 if needed else []
         result = camera_survey or _solve_floor(cfg, intrinsics, floor, path, lens_note)
-        obs, error, steps = track_video(path, cfg, intrinsics, result, progress=progress)
+        if view is not None:
+            view.set_survey(result, None)
+        obs, error, steps = track_video(path, cfg, intrinsics, result, progress=progress, view=view)
         if cache is not None and obs:
             detcache.save(cache, obs, floor, error, (intrinsics.width_px, intrinsics.height_px))
     if not obs:
@@ -185,6 +191,11 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
             "film the board again, tilted and in the part of the image the robot drives through, survey "
             "more floor markers there, or measure the printed robot marker's side with calipers and say so "
             f"([robot_marker] size_sigma_mm, now {cfg.robot_marker.size_sigma_mm:g} mm)")
+    if view is not None:
+        for i, run in enumerate(m.runs):
+            view.run_ended(i, run)
+        for note in notes:
+            view.note(f"{path.name}: {note}")
     return analysis
 
 
@@ -237,9 +248,10 @@ class WeakLensError(CalibrationError):
 
 def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
                  progress_for: Callable[[str], Progress | None] = lambda _: None,
-                 saved_survey: SavedSurvey | None = None) -> SessionAnalysis:
+                 saved_survey: SavedSurvey | None = None, view: LiveView | None = None) -> SessionAnalysis:
     """Analyse every video of ``plan`` into the run log ``db`` as one session; ``saved_survey``:
-    one survey file for all of them (:func:`surveyed_before`) instead of each video's floor markers.
+    one survey file for all of them (:func:`surveyed_before`) instead of each video's floor markers;
+    ``view``: a live view shown each video's tracking and runs as they are measured.
 
     A video that fails is a problem of the session when there are others (they still count);
     a single video's failure is raised. Raises :class:`StationError` when the robot marker was
@@ -251,12 +263,17 @@ def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
         cfg = plan.config_of(item)
         bar = progress_for(item.video.name)
         refused = False
+        if view is not None:
+            view.begin(item.video.name, cfg)
         try:
             result = analyze_video(item.video, cfg, plan.lens_of(item), set_name=item.set_name, progress=bar,
-                                   lens_source=plan.lens_source_of(item), saved_survey=saved_survey)
+                                   lens_source=plan.lens_source_of(item), saved_survey=saved_survey,
+                                   view=view)
         except WeakLensError as err:   # measured, but not to the limit: shown, said, not stored
             result, refused = err.analysis, True
             out.unstored.append(str(err))
+            if view is not None:
+                view.note(str(err))
         except StationError as err:
             if len(plan.videos) == 1:
                 raise

@@ -13,6 +13,7 @@ uncertainty), and at the end with every rest as well, as analyze does.
 
 from __future__ import annotations
 
+import contextlib
 import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -22,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.app.analyze import VideoAnalysis
+from station.app.liveview import LiveView, ViewStatus
 from station.app.selfcal import (
     LensSource,
     SessionLens,
@@ -135,6 +137,16 @@ class LiveAnalysis:
         self._motions = motions
         return runs
 
+    @property
+    def start_lens(self) -> SessionLens | None:
+        """The lens the runs reported live are measured with (refined from the start's evidence)."""
+        return self._start_lens
+
+    @property
+    def last(self) -> Observation | None:
+        """The latest frame's observation; None while the floor is being surveyed."""
+        return self.observations[-1] if self.tracker is not None and self.observations else None
+
     def so_far(self, path: Path, set_name: str) -> VideoAnalysis | None:
         """The runs reported so far, without segmenting again."""
         if self.survey is None:
@@ -178,9 +190,12 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
              record_dir: Path | None, realtime: bool, reconnects: int, command: str,
              on_run: Callable[[int, RunResult], None], on_message: Callable[[str], None],
              on_status: Callable[[LiveState, CaptureStats], None] | None = None,
-             lens_source: LensSource | None = None) -> LiveOutcome:
+             lens_source: LensSource | None = None, view: LiveView | None = None) -> LiveOutcome:
     """One live session into the run log ``db``: every run is stored the moment it is reported,
-    under a provisional key, and at the end the whole session under the recording's hash."""
+    under a provisional key, and at the end the whole session under the recording's hash.
+
+    ``view``: a live view (:mod:`station.app.liveview`) handed every frame, run and status.
+    """
     provisional = f"live:{uuid.uuid4()}"
     writer = SessionWriter(db, {cfg.path: snapshot(cfg)}, command)
 
@@ -189,6 +204,8 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
 
     def reported(i: int, run: RunResult) -> None:
         on_run(i, run)
+        if view is not None:
+            view.run_ended(i, run)
         partial = analysis.so_far(Path(source.url), set_name)
         if partial is not None:
             store(partial, provisional)
@@ -200,9 +217,14 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
     try:
         while (frame := capture.frames.get()) is not None:
             analysis.add(frame)
-            if on_status is not None and frame.t_s - last_status >= 0.5:
+            if view is not None:
+                _show(view, analysis, frame)
+            if frame.t_s - last_status >= 0.5:
                 last_status = frame.t_s
-                on_status(analysis.state, capture.stats)
+                if on_status is not None:
+                    on_status(analysis.state, capture.stats)
+                if view is not None:
+                    view.set_status(_view_status(capture.stats, source))
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -212,4 +234,26 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
     final = analysis.finish(recording or Path(source.url), set_name, capture.stats.error)
     if final is not None:
         store(final, file_sha256(recording) if recording is not None else provisional, replaces=provisional)
+    if view is not None:
+        view.set_status(_view_status(capture.stats, source))
+        if final is not None:
+            view.replace_runs(final.runs)
+            for note in final.notes:
+                view.note(note)
+        view.finished = True
     return LiveOutcome(final, capture.stats, interrupted)
+
+
+def _show(view: LiveView, analysis: LiveAnalysis, frame: Frame) -> None:
+    """Hand the view the frame; the survey once, when the analysis has solved it."""
+    if analysis.survey is not None and not view.has_survey:
+        view.set_survey(analysis.survey, analysis.start_lens)
+    view.show(frame.t_s, frame.gray, analysis.last)
+
+
+def _view_status(stats: CaptureStats, source: Source) -> ViewStatus:
+    size = 0
+    for p in stats.segments:
+        with contextlib.suppress(OSError):
+            size += p.stat().st_size
+    return ViewStatus(stats.dropped, size, stats.reconnects, source.url)

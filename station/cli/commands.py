@@ -7,9 +7,11 @@ as one ``ERROR:`` line.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -84,6 +86,26 @@ def cmd_targets(args: argparse.Namespace) -> int:
     for p in render_sheets(args.defs, args.out):
         print(p)
     return 0
+
+
+@contextlib.contextmanager
+def _served(args: argparse.Namespace, cfg: Any, title: str) -> Iterator[Any]:
+    """With ``--serve``: a live view, served for the length of the block; else None."""
+    if not getattr(args, "serve", False):
+        yield None
+        return
+    from station.app.liveview import LiveView
+    from station.app.web import FINAL_VIEW_S, access_for, serve_live
+
+    view = LiveView(cfg, title=title)
+    server = serve_live(view, access_for(args.host, args.port, args.token))
+    print(f"live view: {server.url}" + ("  (open to the network: the token is in the address)"
+                                       if server.access.open_to_network else ""), flush=True)
+    try:
+        yield view
+    finally:
+        view.finished = True
+        server.stop(linger_s=FINAL_VIEW_S)
 
 
 def _targets(*files: Path | None, folders: tuple[Path | None, ...] = ()) -> None:
@@ -186,8 +208,10 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     plan = plan_folder(args.path, config=args.config, camera=args.camera, set_name=args.set)
     saved = read_survey_file(args.survey) if args.survey else None
     db_path = args.db or (args.path if args.path.is_dir() else args.path.parent) / "station.db"
-    result = analyze_plan(plan, db_path, command=_command(args),
-                          progress_for=lambda label: _progress(label, args.json), saved_survey=saved)
+    with _served(args, next(iter(plan.configs.values())), str(args.path)) as view:
+        result = analyze_plan(plan, db_path, command=_command(args),
+                              progress_for=lambda label: _progress(label, args.json), saved_survey=saved,
+                              view=view)
     runs = [row for a in result.analyses for row in run_rows(a)]
     rejected = [row for a in result.analyses for row in rejected_rows(a)]
     if args.tum:
@@ -348,10 +372,12 @@ def cmd_live(args: argparse.Namespace) -> int:
           f"run log {args.db}; Ctrl-C ends the session", flush=True)
     if cfg.encoders is not None:
         print("  (encoder logs are not read live: station analyze the recording with its log beside it)")
-    out = run_live(source, cfg, intrinsics, db=args.db, set_name=args.set or cfg.set or "live",
-                   record_dir=record_dir, realtime=args.realtime, reconnects=args.reconnects,
-                   command=_command(args), on_run=announce, on_message=say,
-                   on_status=status if tty else None, lens_source=LensSource.read(camera_file, report))
+    with _served(args, cfg, source.url) as view:
+        out = run_live(source, cfg, intrinsics, db=args.db, set_name=args.set or cfg.set or "live",
+                       record_dir=record_dir, realtime=args.realtime, reconnects=args.reconnects,
+                       command=_command(args), on_run=announce, on_message=say,
+                       on_status=status if tty else None, lens_source=LensSource.read(camera_file, report),
+                       view=view)
     stats, final = out.stats, out.analysis
     print(("\n" if tty else "") + f"{'interrupted' if out.interrupted else 'ended'}: {stats.frames} frames "
           f"received, {stats.dropped} dropped by a busy analysis, {stats.reconnects} reconnect(s)")

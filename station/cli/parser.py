@@ -70,6 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--tum", type=Path, help="write each video's track in the TUM format into this folder")
     s.add_argument("--lens-map", type=Path, metavar="DIR",
                    help="draw each video's expected mapping error over the image (PNG) into this folder")
+    _serve_args(s, "watch the tracking in a browser while the videos are analysed")
     s.set_defaults(func=commands.cmd_analyze)
 
     s = sub.add_parser("doctor", help="inspect one recording and its config before recording a whole set: "
@@ -122,6 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     s.add_argument("--reconnects", type=int, default=3,
                    help="times to reopen a stream that drops (default 3)")
+    _serve_args(s, "show the camera image, the overlay, the runs and the status in a browser")
     s.set_defaults(func=commands.cmd_live)
 
     s = sub.add_parser("batch", help="re-analyse archived sessions (a folder or a run log) with the current "
@@ -149,3 +151,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, default=Path("out/demo"), help="where results go (default out/demo)")
     s.set_defaults(func=commands.cmd_demo)
     return p
+
+
+def _listen_args(s: argparse.ArgumentParser) -> None:
+    s.add_argument("--port", type=int, default=8750, help="port to listen on (default 8750; 0: any free)")
+    s.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1: this machine only; others need a token)")
+    s.add_argument("--token", help="access token for an address beyond this machine (default: a new one)")
+
+
+def _serve_args(s: argparse.ArgumentParser, what: str) -> None:
+    s.add_argument("--serve", action="store_true", help=f"{what} (http://127.0.0.1:8750/ by default)")
+    _listen_args(s)

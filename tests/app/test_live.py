@@ -5,25 +5,17 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+from helpers import config_with_true_lens, free_port
 
 from station.cli import main
 from station.io.stream import Capture, Source
 from station.synth.render import RenderedScene
-
-
-def _config(scene: RenderedScene, folder: Path) -> Path:
-    lens = scene.out_dir / "truth" / "camera_true.toml"
-    text = (scene.out_dir / "station.toml").read_text()
-    cfg = folder / "station.toml"
-    cfg.write_text(text.replace('camera_file = "camera.toml"', f'camera_file = "{lens}"'))
-    return cfg
 
 
 def _analyze(scene: RenderedScene, cfg: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
@@ -52,7 +44,7 @@ def _same_runs(live: list[tuple[float, float]], analysed: list[dict[str, float]]
 
 def test_a_file_at_real_time_gives_the_runs_analyze_finds(scene: RenderedScene, tmp_path: Path,
                                                           capsys: pytest.CaptureFixture[str]) -> None:
-    cfg = _config(scene, tmp_path)
+    cfg = config_with_true_lens(scene, tmp_path)
     analysed = _analyze(scene, cfg, tmp_path, capsys)
     t0 = time.monotonic()
     argv = ["live", "--source", str(scene.video), "--realtime", "--config", str(cfg), "--db",
@@ -70,18 +62,12 @@ def test_a_file_at_real_time_gives_the_runs_analyze_finds(scene: RenderedScene, 
     _same_runs([(r["x_e_mm"], r["y_e_mm"]) for r in again], analysed)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def test_a_stream_over_loopback(scene: RenderedScene, tmp_path: Path,
                                 capsys: pytest.CaptureFixture[str]) -> None:
     imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
-    cfg = _config(scene, tmp_path)
+    cfg = config_with_true_lens(scene, tmp_path)
     analysed = _analyze(scene, cfg, tmp_path, capsys)
-    port = _free_port()
+    port = free_port()
     sender = subprocess.Popen([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-re",
                                "-i", str(scene.video), "-c", "copy", "-f", "mpegts",
                                f"tcp://127.0.0.1:{port}?listen=1"])
@@ -98,7 +84,7 @@ def test_a_stream_over_loopback(scene: RenderedScene, tmp_path: Path,
 
 
 def test_ctrl_c_closes_the_recording_and_the_log(scene: RenderedScene, tmp_path: Path) -> None:
-    cfg = _config(scene, tmp_path)
+    cfg = config_with_true_lens(scene, tmp_path)
     proc = subprocess.Popen([sys.executable, "-m", "station.cli", "live", "--source", str(scene.video),
                              "--realtime", "--config", str(cfg), "--db", str(tmp_path / "live.db"),
                              "--record", str(tmp_path / "rec")], stdout=subprocess.PIPE, text=True,
@@ -136,8 +122,8 @@ def test_a_busy_consumer_drops_frames_and_counts_them(scene: RenderedScene) -> N
 
 def test_an_unreachable_stream_is_a_clear_error(scene: RenderedScene, tmp_path: Path,
                                                 capsys: pytest.CaptureFixture[str]) -> None:
-    cfg = _config(scene, tmp_path)
-    argv = ["live", "--source", f"tcp://127.0.0.1:{_free_port()}", "--config", str(cfg), "--db",
+    cfg = config_with_true_lens(scene, tmp_path)
+    argv = ["live", "--source", f"tcp://127.0.0.1:{free_port()}", "--config", str(cfg), "--db",
             str(tmp_path / "live.db"), "--no-record", "--reconnects", "0"]
     assert main(argv) == 2
     err = capsys.readouterr().err
@@ -160,8 +146,8 @@ def test_a_stream_that_drops_is_reopened(scene: RenderedScene, tmp_path: Path) -
             if f.t_s > 3.0:
                 break
             w.write(f.gray, f.t_s)
-    cfg = _config(scene, tmp_path)
-    port = _free_port()
+    cfg = config_with_true_lens(scene, tmp_path)
+    port = free_port()
 
     def send() -> subprocess.Popen[bytes]:
         return subprocess.Popen([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-re",

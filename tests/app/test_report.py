@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from browser import chromium
 from helpers import store_set
 
 from station.app.report import COLOURS
@@ -58,9 +58,7 @@ def _hex(colour: str) -> np.ndarray:
 
 
 def test_the_page_renders_in_headless_chromium(report: Path, tmp_path: Path) -> None:
-    browser = shutil.which("chromium") or shutil.which("chromium-browser")
-    if browser is None:
-        pytest.skip("no Chromium on this machine (Debian package chromium)")
+    browser = chromium()
     shot = tmp_path / "page.png"
     subprocess.run([browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
                     f"--screenshot={shot}", "--window-size=1000,1800", (report / "index.html").as_uri()],

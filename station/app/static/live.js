@@ -1,0 +1,62 @@
+// The live page: the MJPEG stream in an <img>, and the state polled four times a second. Each
+// run's row records when it first appeared (data-seen, ms) beside when the station reported it
+// (data-reported), so the delay can be read off the page.
+const token = document.body.dataset.token;
+const q = token ? "?token=" + encodeURIComponent(token) : "";
+document.getElementById("view").src = "stream.mjpg" + q;
+const shown = new Map();   // "video#run" -> reported time of the row on the page
+
+function row(r) {
+  const tr = document.createElement("tr");
+  tr.dataset.key = r.video + "#" + r.run;
+  tr.dataset.reported = r.reported_unix_ms;
+  tr.dataset.seen = Date.now();
+  const cells = [[r.video, "l"], [r.run, ""], [r.kind, "l"],
+                 [r.t_start_s.toFixed(1) + "-" + r.t_stop_s.toFixed(1), ""], [r.x_e_mm.toFixed(2), ""],
+                 [r.y_e_mm.toFixed(2), ""], [r.dtheta_deg.toFixed(3), ""], [r.sigma_mm.toFixed(2), ""]];
+  for (const [text, cls] of cells) {
+    const td = document.createElement("td");
+    td.textContent = text;
+    if (cls) td.className = cls;
+    tr.appendChild(td);
+  }
+  return tr;
+}
+
+function status(s) {
+  const mb = (s.recording_bytes / 1e6).toFixed(1);
+  return `${s.state} | t ${s.t_s.toFixed(1)} s | ${s.fps.toFixed(1)} frames/s | ${s.frames} frames, ` +
+    `${s.lost_frames} without the marker | ${s.frames_dropped} dropped | recording ${mb} MB | ` +
+    `${s.reconnects} reconnects` + (s.finished ? " | session ended" : "");
+}
+
+async function poll() {
+  try {
+    const s = await (await fetch("state.json" + q, {cache: "no-store"})).json();
+    document.getElementById("status").textContent = status(s);
+    const body = document.querySelector("#runs tbody");
+    const now = new Set();
+    for (const r of s.runs) {
+      const key = r.video + "#" + r.run;
+      now.add(key);
+      if (shown.get(key) === r.reported_unix_ms) continue;
+      const old = [...body.rows].find(tr => tr.dataset.key === key);
+      if (old) old.replaceWith(row(r)); else body.appendChild(row(r));
+      shown.set(key, r.reported_unix_ms);
+    }
+    for (const tr of [...body.rows]) {   // the final segmentation may merge or drop a run
+      if (!now.has(tr.dataset.key)) { tr.remove(); shown.delete(tr.dataset.key); }
+    }
+    const notes = document.getElementById("notes");
+    notes.replaceChildren(...s.notes.map(n => {
+      const p = document.createElement("p");
+      p.className = "warn";
+      p.textContent = n;
+      return p;
+    }));
+  } catch (e) {
+    document.getElementById("status").textContent = "the station is not answering (the session may have ended)";
+  }
+  setTimeout(poll, 250);
+}
+poll();

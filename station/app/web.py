@@ -1,0 +1,228 @@
+"""The station's pages in a browser: the live view of a session (``--serve``), served on a
+thread of its own beside the measurement, and the shared parts of every page: where it
+listens, who may ask, and how it stops.
+
+Bound to this machine (loopback) by default. Listening on any other address needs an access
+token: every request must carry it (``?token=`` or ``Authorization: Bearer``), and the page says
+that it is open to the network. The server is Starlette on uvicorn; the camera image is an MJPEG
+stream whose frames each viewer takes as fast as it can, so a slow viewer sees fewer frames and
+the measurement none the slower (:class:`station.app.liveview.LiveView`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import html
+import ipaddress
+import secrets
+import socket
+import threading
+from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
+from dataclasses import dataclass
+from importlib import resources
+from typing import Any
+
+import anyio.to_thread
+import uvicorn
+from starlette.applications import Starlette
+from starlette.requests import Request
+from starlette.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response, StreamingResponse
+from starlette.routing import Route
+
+from station.app.liveview import LiveView
+from station.errors import ServeError
+
+Scope = MutableMapping[str, Any]
+Receive = Callable[[], Awaitable[MutableMapping[str, Any]]]
+Send = Callable[[MutableMapping[str, Any]], Awaitable[None]]
+ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
+
+# How long a page is still served once its session ended: four of the page's polls, so every
+# open page shows the final runs before the station stops listening.
+FINAL_VIEW_S = 1.0
+
+
+@dataclass(frozen=True)
+class Access:
+    """Where a page listens and the token it asks for (None on loopback, where none is needed)."""
+
+    host: str
+    port: int
+    token: str | None
+
+    @property
+    def open_to_network(self) -> bool:
+        return self.token is not None
+
+
+def access_for(host: str, port: int, token: str | None) -> Access:
+    """Loopback needs no token; any other address gets the one given, or a new random one.
+
+    Raises :class:`ServeError` when ``host`` is not an address of this machine's kinds.
+    """
+    try:
+        addr = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)[0][4][0]
+    except (OSError, UnicodeError) as err:
+        raise ServeError(f"--host {host!r}: not an address to listen on ({err})") from err
+    loopback = ipaddress.ip_address(str(addr).split("%")[0]).is_loopback
+    if loopback:
+        return Access(host, port, token)
+    return Access(host, port, token or secrets.token_urlsafe(18))
+
+
+class TokenGuard:
+    """Refuses (403) every request without the token; pure ASGI, in front of any app."""
+
+    def __init__(self, app: ASGIApp, token: str) -> None:
+        self.app, self.token = app, token
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http":
+            request = Request(scope)
+            given = request.query_params.get("token") or \
+                request.headers.get("authorization", "").removeprefix("Bearer ").strip()
+            if not secrets.compare_digest(given.encode(), self.token.encode()):
+                response = PlainTextResponse(
+                    "403: this station page is open to the network and needs its access token "
+                    "(?token=... in the address, as the station printed it)", status_code=403)
+                await response(scope, receive, send)
+                return
+        await self.app(scope, receive, send)
+
+
+def guarded(app: Starlette, access: Access) -> ASGIApp:
+    return app if access.token is None else TokenGuard(app, access.token)
+
+
+class WebServer:
+    """uvicorn on a daemon thread: :meth:`start` returns once it listens, :meth:`stop` ends the
+    open streams and joins the thread. Ctrl-C stays with the main thread (the session)."""
+
+    def __init__(self, app: ASGIApp, access: Access, closing: threading.Event | None = None) -> None:
+        self.access = access
+        self.closing = closing or threading.Event()   # what the app's open streams watch
+        try:
+            info = socket.getaddrinfo(access.host, access.port, type=socket.SOCK_STREAM)[0]
+            self._socket = socket.socket(info[0], socket.SOCK_STREAM)
+            self._socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self._socket.bind(info[4])
+        except OSError as err:
+            raise ServeError(f"cannot listen on {access.host}:{access.port}: {err.strerror or err} "
+                             "(another station, or another program, may have the port: try --port)") from err
+        self.port = int(self._socket.getsockname()[1])
+        config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off",
+                                timeout_graceful_shutdown=2)
+        self._server = uvicorn.Server(config)
+        self._thread = threading.Thread(target=self._server.run, kwargs={"sockets": [self._socket]},
+                                        name="web", daemon=True)
+
+    @property
+    def url(self) -> str:
+        host = self.access.host if ":" not in self.access.host else f"[{self.access.host}]"
+        query = "" if self.access.token is None else f"?token={self.access.token}"
+        return f"http://{host}:{self.port}/{query}"
+
+    def start(self, timeout_s: float = 10.0) -> WebServer:
+        self._thread.start()
+        for _ in range(int(timeout_s / 0.02)):
+            if self._server.started or not self._thread.is_alive():
+                break
+            threading.Event().wait(0.02)
+        if not self._server.started:
+            raise ServeError(f"the web view on {self.access.host}:{self.port} did not start")
+        return self
+
+    def stop(self, *, linger_s: float = 0.0) -> None:
+        """Stop listening, ``linger_s`` from now (the pages' last look at a finished session)."""
+        if linger_s > 0 and self._thread.is_alive():
+            threading.Event().wait(linger_s)
+        self.closing.set()
+        self._server.should_exit = True
+        self._thread.join(timeout=10.0)
+        with contextlib.suppress(OSError):
+            self._socket.close()
+
+    def __enter__(self) -> WebServer:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def static(name: str) -> str:
+    """A file of the pages' own (``station/app/static``): HTML, CSS, JavaScript."""
+    return resources.files("station.app").joinpath("static", name).read_text(encoding="utf-8")
+
+
+def filled(name: str, **fields: str) -> str:
+    """A static page with its ``{field}`` places filled (the values are HTML already)."""
+    text = static(name)
+    for key, value in fields.items():
+        text = text.replace("{" + key + "}", value)
+    return text
+
+
+def open_banner(access: Access) -> str:
+    """What a page says when it is open beyond this machine."""
+    if not access.open_to_network:
+        return ""
+    return (f'<p class="open">This page is open to the network on {html.escape(access.host)}: every request '
+            "needs the access token the station printed. Share the address only with those who should see "
+            "it.</p>")
+
+
+def query(access: Access) -> str:
+    """The token, as a link on a page must carry it."""
+    return "" if access.token is None else f"?token={html.escape(access.token)}"
+
+
+def asset(name: str, media_type: str) -> Route:
+    async def endpoint(request: Request) -> Response:
+        return Response(static(name), media_type=media_type)
+
+    return Route(f"/{name}", endpoint)
+
+
+ASSETS = [asset("style.css", "text/css"), asset("live.js", "text/javascript")]
+
+
+def live_app(view: LiveView, access: Access, closing: threading.Event) -> ASGIApp:
+    """The live view's routes: the page, the MJPEG stream, one frame, and the state as JSON."""
+
+    async def page(request: Request) -> Response:
+        return HTMLResponse(filled("live.html", title=html.escape(view.title), banner=open_banner(access),
+                                   token=html.escape(access.token or ""), query=query(access)))
+
+    async def frame(request: Request) -> Response:
+        _, data = await anyio.to_thread.run_sync(view.jpeg)
+        if not data:
+            return PlainTextResponse("no frame yet", status_code=503)
+        return Response(data, media_type="image/jpeg", headers={"Cache-Control": "no-store"})
+
+    async def stream(request: Request) -> Response:
+        async def parts() -> AsyncIterator[bytes]:
+            last = -1
+            while not closing.is_set():
+                version, data = await anyio.to_thread.run_sync(view.jpeg)
+                if data and version != last:
+                    last = version
+                    yield b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: %d\r\n\r\n%s\r\n" % (
+                        len(data), data)
+                await asyncio.sleep(1.0 / view.max_fps)
+
+        return StreamingResponse(parts(), media_type="multipart/x-mixed-replace; boundary=frame",
+                                 headers={"Cache-Control": "no-store"})
+
+    async def state(request: Request) -> Response:
+        return JSONResponse(view.state_json(), headers={"Cache-Control": "no-store"})
+
+    app = Starlette(routes=[Route("/", page), Route("/frame.jpg", frame), Route("/stream.mjpg", stream),
+                            Route("/state.json", state), *ASSETS])
+    return guarded(app, access)
+
+
+def serve_live(view: LiveView, access: Access) -> WebServer:
+    """The live view of ``view``, listening (started) on ``access``."""
+    closing = threading.Event()
+    return WebServer(live_app(view, access, closing), access, closing).start()
