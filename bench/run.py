@@ -26,6 +26,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 import analysis
 import batch
 import closed_loop
+import liveview
 import selfcal
 from helpers import measured_poses
 
@@ -227,6 +228,7 @@ def main() -> None:
     closed_loop.run()
     batch.run(scene_dir.parent, scene_dir / "truth" / "camera_true.toml")
     selfcal.run()
+    liveview.run(scene_dir / "session.mp4")
 
 
 if __name__ == "__main__":

@@ -59,6 +59,18 @@ class Tab:
             raise RuntimeError(f"{expression}: {r['exceptionDetails']}")
         return r["result"].get("value")
 
+    def wait_loaded(self, url: str, timeout_s: float = 60.0) -> None:
+        """Until the page at ``url`` (a whole address, or a part of one without a scheme) has
+        loaded: a new tab is about:blank, and complete, before its page arrives."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            href = self.evaluate("location.href")
+            if (href == url if "://" in url else url in href) and \
+                    self.evaluate("document.readyState") == "complete":
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"the page {url} did not load in {timeout_s:g} s")
+
     def screenshot(self) -> NDArray[np.uint8]:
         """The visible page, RGB."""
         data = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
@@ -73,9 +85,12 @@ class Browser:
     """A headless Chromium with its own profile, stopped on exit."""
 
     def __init__(self, width: int = 1400, height: int = 1000) -> None:
-        self._profile = tempfile.TemporaryDirectory(prefix="station-chromium-")
+        self._profile = tempfile.TemporaryDirectory(prefix="station-chromium-", ignore_cleanup_errors=True)
         self._proc = subprocess.Popen(
             [chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--no-first-run",
+             # Every tab a viewer in its own right: no throttling of tabs in the background.
+             "--disable-background-timer-throttling", "--disable-renderer-backgrounding",
+             "--disable-backgrounding-occluded-windows",
              "--remote-debugging-port=0", f"--user-data-dir={self._profile.name}",
              f"--window-size={width},{height}", "about:blank"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

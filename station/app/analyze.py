@@ -49,6 +49,7 @@ from station.io.config import LensRefinement, StationConfig
 from station.io.frames import iter_source
 from station.io.surveyfile import SavedSurvey
 from station.io.video import VideoReader, read_ahead
+from station.vision.snapshots import RestSnapshots, Snapshot
 from station.vision.steadiness import ImageSteps, brightness, image_steps, sharpness
 from station.vision.survey import SurveyResult
 from station.vision.track import Miss, Observation, missing, observation_from_corners
@@ -82,6 +83,14 @@ class VideoAnalysis:
     notes: tuple[str, ...] = ()   # what a user should know about this video's results
     lens: SessionLens | None = None   # the camera it was measured with, and what the session said of it
     steps: ImageSteps | None = None   # each frame's brightness and sharpness (not from a detection cache)
+    snapshots: RestSnapshots | None = None   # pictures of the rests (not from a detection cache)
+
+    def pictures(self, run: RunResult) -> tuple[Snapshot | None, Snapshot | None]:
+        """The camera's picture of ``run``'s start and of its stop, when they were kept."""
+        if self.snapshots is None:
+            return None, None
+        return (self.snapshots.at_start(run.start.t_from_s, run.start.t_to_s),
+                self.snapshots.at_stop(run.stop.t_from_s, run.stop.t_to_s))
 
     @property
     def frames(self) -> int:
@@ -98,10 +107,12 @@ class VideoAnalysis:
 
 def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_survey: SurveyResult, *,
                 progress: Progress | None = None, view: LiveView | None = None,
+                snapshots: RestSnapshots | None = None,
                 ) -> tuple[list[Observation], str | None, ImageSteps]:
     """Every frame's observation, what the decoder had to say (it stopped early, skipped damaged
     packets, or had to put the container's timestamps in presentation order), and each frame's
-    brightness and sharpness. ``view``: shown every frame as it is tracked."""
+    brightness and sharpness. ``view``: shown every frame as it is tracked; ``snapshots``: offered
+    every frame, to keep pictures of the rests."""
     tracker = tracker_for(cfg, camera_survey.camera)
     obs: list[Observation] = []
     looks: list[tuple[float, float]] = []   # each frame's brightness and sharpness
@@ -112,6 +123,8 @@ def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_s
             obs.append(tracker.observe(f.index, f.t_s, f.gray))
             if view is not None:
                 view.show(f.t_s, f.gray, obs[-1])
+            if snapshots is not None:
+                snapshots.offer(f.index, f.t_s, f.gray, obs[-1].corners_px if obs[-1].seen else None)
             looks.append((brightness(f.gray), sharpness(f.gray)))
             if progress is not None and f.index % 30 == 0:
                 progress(f.index + 1, max(total, f.index + 1))
@@ -161,7 +174,7 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
         check_frame_size(*cached.size_px, intrinsics, cfg.camera_path, str(path))
         floor = cached.floor
         result = camera_survey or _solve_floor(cfg, intrinsics, floor, path, lens_note)
-        obs, error, steps = replay(cached, result, cfg), cached.decode_error, None
+        obs, error, steps, snapshots = replay(cached, result, cfg), cached.decode_error, None, None
     else:
         # The floor markers are needed to solve the camera, to refine the lens, or to be cached.
         refining = (cfg.lens.refine is LensRefinement.SESSION and lens_source is not None
@@ -173,7 +186,9 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
         result = camera_survey or _solve_floor(cfg, intrinsics, floor, path, lens_note)
         if view is not None:
             view.set_survey(result, None)
-        obs, error, steps = track_video(path, cfg, intrinsics, result, progress=progress, view=view)
+        snapshots = RestSnapshots()
+        obs, error, steps = track_video(path, cfg, intrinsics, result, progress=progress, view=view,
+                                        snapshots=snapshots)
         if cache is not None and obs:
             detcache.save(cache, obs, floor, error, (intrinsics.width_px, intrinsics.height_px))
     if not obs:
@@ -183,7 +198,7 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
     notes = (m.notes + survey_notes + ([lens_note] if lens_note else []) + lens_notes(m.lens)
              + silent_problems(cfg, m, obs))
     analysis = VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
-                             m.lens, steps)
+                             m.lens, steps, snapshots)
     if m.worst_run_sigma_mm > cfg.lens.max_sigma_mm:
         raise WeakLensError(analysis,
             f"{path}: the lens and the session's evidence leave {m.worst_run_sigma_mm:.2f} mm of expected "

@@ -47,6 +47,7 @@ from station.core.segment import Motion, extract_motions
 from station.io.config import StationConfig, snapshot
 from station.io.runlog import file_sha256
 from station.io.stream import Capture, CaptureStats, Frame, Source
+from station.vision.snapshots import RestSnapshots
 from station.vision.survey import SurveyResult
 from station.vision.track import MarkerTracker, Observation
 
@@ -82,6 +83,7 @@ class LiveAnalysis:
         self._last_segment_t = -1e9
         self._announced = 0
         self._motions: list[Motion] = []
+        self.snapshots = RestSnapshots()
 
     def add(self, frame: Frame) -> None:
         """Analyse one frame; the first ``SURVEY_FRAMES`` are kept to solve the camera's pose first.
@@ -115,6 +117,7 @@ class LiveAnalysis:
         assert self.tracker is not None
         o = self.tracker.observe(len(self.observations), frame.t_s, frame.gray)
         self.observations.append(o)
+        self.snapshots.offer(o.frame, frame.t_s, frame.gray, o.corners_px if o.seen else None)
         self.state.t_s, self.state.seen = frame.t_s, o.seen
         if frame.t_s - self._last_segment_t >= 0.5:
             self._last_segment_t = frame.t_s
@@ -152,7 +155,7 @@ class LiveAnalysis:
         if self.survey is None:
             return None
         return VideoAnalysis(path, set_name, self.survey, self.observations, self._motions, self.state.runs,
-                             None)
+                             None, snapshots=self.snapshots)
 
     def finish(self, path: Path, set_name: str, error: str | None) -> VideoAnalysis | None:
         """The whole track segmented once more, as station analyze does, and measured with the lens
@@ -172,7 +175,7 @@ class LiveAnalysis:
                          f"point, above [lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g}: film the board "
                          "again")
         return VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
-                             m.lens)
+                             m.lens, snapshots=self.snapshots)
 
 
 @dataclass(frozen=True)

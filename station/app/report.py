@@ -31,6 +31,8 @@ from station.app.sets import (
     factor_table,
 )  # fmt: skip
 from station.io.atomic import output_folder, replacing, write_text
+from station.io.config import floor_of_snapshot
+from station.io.runlog import Picture, RunLog
 
 COLOURS = {"before": "#c0392b", "after": "#1f5fa8"}
 
@@ -41,8 +43,9 @@ def write_report(db: Path, before: str, after: str | None, out: Path) -> Path:
     cal = calibrate_set(db, before, store=False)
     cmp = compare_sets(db, before, after, store=False) if after is not None else None
     sets = [("BF", cal.set_runs)] + ([("AF", cmp.after)] if cmp is not None else [])
-    figures = [_stop_points(sets, cmp, out / "stop_points.png"), _radial(sets, out / "radial_errors.png")]
-    tables = {"runs": _runs_table(sets), "factors": _factors_table(cal)}
+    figures = [_stop_points(sets, cmp, out / "stop_points.png"), _radial(sets, out / "radial_errors.png"),
+               _floor_map(sets, out / "floor_map.png")]
+    tables = {"runs": _runs_table(sets, db), "factors": _factors_table(cal)}
     if cmp is not None:
         tables["comparison"] = _comparison_table(cmp)
     for name, frame in tables.items():
@@ -52,8 +55,9 @@ def write_report(db: Path, before: str, after: str | None, out: Path) -> Path:
     write_text(out / "report.json", json.dumps(
         {"calibration": calibration_json(cal), "comparison": None if cmp is None else comparison_json(cmp),
          "station_version": __version__}, indent=2))
+    pictures = _pictures(sets, db)
     # The page last: an index.html that is there says the files it names are there too.
-    return write_text(out / "index.html", _html(cal, cmp, figures, tables, configs, db))
+    return write_text(out / "index.html", _html(cal, cmp, figures, tables, configs, db, pictures))
 
 
 def _ellipse(points: np.ndarray, k: float = 2.0) -> np.ndarray | None:
@@ -163,11 +167,82 @@ def _radial(sets: list[tuple[str, Any]], path: Path) -> Path:
     return path
 
 
-def _runs_table(sets: list[tuple[str, Any]]) -> pd.DataFrame:
+def _floor_map(sets: list[tuple[str, Any]], path: Path) -> Path:
+    """Every run's path on the floor, its start (circle, heading drawn) and stop (square), and
+    the floor markers the sets were surveyed with."""
+    fig = Figure(figsize=(7.5, 6.0), dpi=120)
+    ax = fig.subplots()
+    layouts: dict[tuple[tuple[float, ...], ...], dict[int, np.ndarray]] = {}
+    for _, sr in sets:
+        for name, snaps in sr.configs.items():
+            for snap in snaps:
+                corners = floor_of_snapshot(snap, f"config snapshot of set {name}").corners_mm()
+                layouts[tuple(tuple(np.round(c[:, :2].ravel(), 1)) for c in corners.values())] = corners
+    for i, corners in enumerate(layouts.values()):
+        for mid, c in corners.items():
+            ax.fill(c[:, 0], c[:, 1], color="0.25", alpha=0.8, lw=0,
+                    label="floor markers" if i == 0 and mid == min(corners) else None)
+            ax.annotate(f"{mid}", c[:, :2].mean(axis=0), color="white", fontsize=7, ha="center", va="center")
+    reach = 0.0
+    for tag, sr in sets:
+        colour = COLOURS["before" if tag == "BF" else "after"]
+        for k, r in enumerate(sr.runs):
+            pts = np.array(json.loads(r["path"])) if r.get("path") else np.zeros((0, 2))
+            if len(pts) >= 2:
+                ax.plot(pts[:, 0], pts[:, 1], color=colour, lw=0.9, alpha=0.75,
+                        label=f"{tag}: set {sr.label!r}, {len(sr.runs)} runs" if k == 0 else None)
+            x0, y0, h0 = r["start_x_mm"], r["start_y_mm"], r["start_heading_rad"]
+            reach = max(reach, math.hypot(r["stop_x_mm"] - x0, r["stop_y_mm"] - y0))
+            ax.plot(x0, y0, "o", color=colour, ms=5, mfc="white", mew=1.3)
+            ax.plot(r["stop_x_mm"], r["stop_y_mm"], "s", color=colour, ms=5, mew=1.3)
+            tick = 60.0
+            ax.plot([x0, x0 + tick * math.cos(h0)], [y0, y0 + tick * math.sin(h0)], color=colour, lw=1.4)
+    ax.plot([], [], "o", color="k", mfc="white", ls="none", label="start (with its heading)")
+    ax.plot([], [], "s", color="k", ls="none", label="stop")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("floor x (mm)")
+    ax.set_ylabel("floor y (mm)")
+    ax.set_title("The runs on the floor, in the floor markers' frame")
+    ax.legend(loc="best", fontsize=8, framealpha=0.9)
+    ax.grid(True, color="0.92")
+    fig.tight_layout()
+    with replacing(path) as tmp:
+        fig.savefig(tmp)
+    return path
+
+
+def shown_path(video: str, db: Path) -> str:
+    """A source's path as a table shows it: relative to the run log's folder when it lies below
+    it, else its folder and name (absolute paths overflow the page and say nothing new)."""
+    p = Path(video)
+    if not p.is_absolute():
+        return video
+    try:
+        return str(p.relative_to(db.resolve().parent))
+    except ValueError:
+        return str(Path(*p.parts[-2:]))
+
+
+def _pictures(sets: list[tuple[str, Any]], db: Path) -> list[tuple[str, Any, Picture | None, Picture | None]]:
+    """(tag, run, start picture, stop picture) for every run that has one."""
+    out = []
+    with RunLog(db) as log:
+        cache: dict[int, dict[tuple[int, str], Picture]] = {}
+        for tag, sr in sets:
+            for r in sr.runs:
+                pics = cache.setdefault(r["video_id"], log.pictures(r["video_id"]))
+                start, stop = pics.get((r["idx"], "start")), pics.get((r["idx"], "stop"))
+                if start is not None or stop is not None:
+                    out.append((tag, r, start, stop))
+    return out
+
+
+def _runs_table(sets: list[tuple[str, Any]], db: Path) -> pd.DataFrame:
     rows = []
     for tag, sr in sets:
         for r in sr.runs:
-            rows.append({"tag": tag, "set": sr.label, "video": r["video"], "run": r["idx"], "kind": r["kind"],
+            rows.append({"tag": tag, "set": sr.label, "video": shown_path(r["video"], db), "run": r["idx"],
+                         "kind": r["kind"],
                          "t_start_s": round(r["t_start_s"], 2), "t_stop_s": round(r["t_stop_s"], 2),
                          "x_e_mm": round(r["x_e_mm"], 2), "y_e_mm": round(r["y_e_mm"], 2),
                          "radial_mm": round(math.hypot(r["x_e_mm"], r["y_e_mm"]), 2),
@@ -212,12 +287,35 @@ STYLE = """body{font:15px/1.45 system-ui,sans-serif;max-width:960px;margin:2em a
 h1{font-size:1.5em}h2{font-size:1.15em;margin-top:1.6em;border-bottom:1px solid #ddd}
 .summary{background:#f5f7fa;border:1px solid #dde3ea;padding:.8em 1em;border-radius:6px}
 .warn{color:#9a5b00}table.t{border-collapse:collapse;font-size:13px}
-table.t td,table.t th{padding:2px 8px;border-bottom:1px solid #eee;text-align:right}
-figure{margin:1em 0}img{max-width:100%}pre{background:#f7f7f7;padding:.6em;font-size:12px;overflow:auto}"""
+table.t td,table.t th{padding:2px 6px;border-bottom:1px solid #eee;text-align:right;
+overflow-wrap:anywhere}table.t th{font-weight:600;word-break:break-word}
+figure{margin:1em 0}img{max-width:100%}pre{background:#f7f7f7;padding:.6em;font-size:12px;overflow:auto}
+.pics{display:flex;flex-wrap:wrap;gap:.6em}.pic{font-size:12px;text-align:center;border:1px solid #e3e3e3;
+padding:.3em;border-radius:4px}
+.pic img{width:150px;height:150px;object-fit:contain;background:#222;margin:1px}"""
+
+
+def _picture_html(pictures: list[tuple[str, Any, Picture | None, Picture | None]], db: Path) -> str:
+    if not pictures:
+        return ""
+    e = html.escape
+    cells = []
+    for tag, r, start, stop in pictures:
+        imgs = "".join(
+            f'<img src="data:image/jpeg;base64,{base64.b64encode(p.jpeg).decode("ascii")}" '
+            f'alt="{which} of run {r["idx"]}" title="{which}, t = {p.t_s:.2f} s">' if p is not None else
+            f'<img alt="no picture of the {which}">' for which, p in (("start", start), ("stop", stop)))
+        cells.append(f'<div class="pic">{imgs}<br>{e(tag)} {e(shown_path(r["video"], db))} run {r["idx"]}: '
+                     f'start, stop</div>')
+    return ('<h2 id="pictures">The camera at each start and stop</h2><p>The image round the robot\'s '
+            "marker at the end of the rest a run started from and at the beginning of the rest it stopped "
+            "in, with the marker's outline as the station found it (the dot: its first corner).</p>"
+            f'<div class="pics">{"".join(cells)}</div>')
 
 
 def _html(cal: SetCalibration, cmp: SetComparison | None, figures: list[Path],
-          tables: dict[str, pd.DataFrame], configs: dict[str, list[dict[str, Any]]], db: Path) -> str:
+          tables: dict[str, pd.DataFrame], configs: dict[str, list[dict[str, Any]]], db: Path,
+          pictures: list[tuple[str, Any, Picture | None, Picture | None]]) -> str:
     e = html.escape
     summary = []
     if cal.straight is not None:
@@ -241,7 +339,9 @@ def _html(cal: SetCalibration, cmp: SetComparison | None, figures: list[Path],
              *(f'<p class="warn">Warning: {e(w)}</p>' for w in warnings),
              _img(figures[0], "Stop points of the before (BF) and after (AF) sets"),
              _img(figures[1], "Radial errors per run"),
+             _img(figures[2], "The runs on the floor: paths, starts and stops, floor markers"),
              *(_table(frame, name) for name, frame in tables.items()),
+             _picture_html(pictures, db),
              "<h2>Provenance</h2>",
              f"<p>station {e(__version__)}; run log <code>{e(str(db))}</code>. The config snapshots that "
              "produced these runs:</p>"]

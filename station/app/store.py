@@ -15,7 +15,9 @@ from typing import TYPE_CHECKING, Any
 
 from station import __version__
 from station.core.measure import RunResult
-from station.io.runlog import RunLog, RunRow, VideoRecord, file_sha256
+from station.io.runlog import Picture, RunLog, RunRow, VideoRecord, file_sha256
+from station.vision.snapshots import in_rest
+from station.vision.track import Observation
 
 if TYPE_CHECKING:   # analyze stores through this module; the type is all it needs from there
     from station.app.analyze import VideoAnalysis
@@ -45,18 +47,61 @@ class SessionWriter:
         in the same breath (a live session's provisional record, once it has its recording).
         """
         rejected = [(m.t_start_s, m.t_stop_s, m.reason) for m in analysis.rejected]
-        record = video_record(analysis, key or file_sha256(analysis.path))
-        return self.store_runs(record, analysis.runs, rejected, config=config, replaces=replaces)
+        key = key or file_sha256(analysis.path)
+        record = video_record(analysis, key)
+        if analysis.snapshots is not None:
+            pictures = [Picture(i, at, snap.t_s, snap.jpeg) for i, r in enumerate(analysis.runs)
+                        for at, snap in zip(("start", "stop"), analysis.pictures(r), strict=True)
+                        if snap is not None]
+        else:   # measured again from cached corners: the pictures stored before still show the rests
+            pictures = kept_pictures(self.db, key, analysis.runs)
+        paths = [run_path(analysis.observations, r.t_start_s, r.t_stop_s) for r in analysis.runs]
+        return self.store_runs(record, analysis.runs, rejected, config=config, replaces=replaces,
+                               paths=paths, pictures=pictures)
 
     def store_runs(self, record: VideoRecord, runs: Sequence[RunResult],
                    rejected: Sequence[tuple[float, float, str]], *, config: Path,
-                   replaces: str | None = None) -> int:
-        """Store any source's runs (a video, an imported CSV); returns its id in the log."""
+                   replaces: str | None = None, paths: Sequence[str | None] = (),
+                   pictures: Sequence[Picture] = ()) -> int:
+        """Store any source's runs (a video, an imported CSV); returns its id in the log.
+        ``paths``: each run's path as :func:`run_path` gives it, when the source has one."""
+        rows = [db_row(i, r) for i, r in enumerate(runs)]
+        for row, path in zip(rows, paths, strict=False):
+            row["path"] = path
         with RunLog(self.db) as log:
             if replaces is not None:
                 log.delete_video(replaces)
-            return log.store_video(record, [db_row(i, r) for i, r in enumerate(runs)], list(rejected),
-                                   session_id=self.session_id, config_id=self.config_ids[config])
+            return log.store_video(record, rows, list(rejected), session_id=self.session_id,
+                                   config_id=self.config_ids[config], pictures=pictures)
+
+
+def kept_pictures(db: Path, key: str, runs: Sequence[RunResult]) -> list[Picture]:
+    """The pictures stored for source ``key``, given to the runs whose rests they were taken in."""
+    with RunLog(db) as log:
+        old = log.pictures_of(key)
+    out = []
+    for i, r in enumerate(runs):
+        for at, rest in (("start", r.start), ("stop", r.stop)):
+            p = in_rest(old, rest.t_from_s, rest.t_to_s, last=at == "start")
+            if p is not None:
+                out.append(Picture(i, at, p.t_s, p.jpeg))
+    return out
+
+
+PATH_STEP_MM = 2.0   # a run's path keeps a point every 2 mm: smooth on a floor map, ~1000 for 2 m
+
+
+def run_path(observations: Sequence[Observation], t_start_s: float, t_stop_s: float) -> str:
+    """The axle midpoint from a run's start to its stop, as JSON [[x_mm, y_mm], ...] (0.1 mm)."""
+    points: list[list[float]] = []
+    last = (math.inf, math.inf)
+    for o in observations:
+        if not (t_start_s <= o.t_s <= t_stop_s and o.seen):
+            continue
+        if math.hypot(o.x_mm - last[0], o.y_mm - last[1]) >= PATH_STEP_MM:
+            points.append([round(o.x_mm, 1), round(o.y_mm, 1)])
+            last = (o.x_mm, o.y_mm)
+    return json.dumps(points, separators=(",", ":"))
 
 
 def db_row(i: int, r: RunResult) -> RunRow:

@@ -4,9 +4,10 @@ listens, who may ask, and how it stops.
 
 Bound to this machine (loopback) by default. Listening on any other address needs an access
 token: every request must carry it (``?token=`` or ``Authorization: Bearer``), and the page says
-that it is open to the network. The server is Starlette on uvicorn; the camera image is an MJPEG
-stream whose frames each viewer takes as fast as it can, so a slow viewer sees fewer frames and
-the measurement none the slower (:class:`station.app.liveview.LiveView`).
+that it is open to the network. The server is Starlette on uvicorn. The page fetches the camera
+image afresh as soon as it has drawn the last one (``/stream.mjpg`` streams it as MJPEG for other
+players), so a slow viewer sees fewer frames and the measurement none the slower
+(:class:`station.app.liveview.LiveView`).
 """
 
 from __future__ import annotations
@@ -72,23 +73,39 @@ def access_for(host: str, port: int, token: str | None) -> Access:
 
 
 class TokenGuard:
-    """Refuses (403) every request without the token; pure ASGI, in front of any app."""
+    """Refuses (403) every request without the token; pure ASGI, in front of any app.
+
+    The token may come as ``?token=``, as ``Authorization: Bearer``, or as the cookie a page
+    given the token sets, so that the relative links of a page (a report's CSV files) work.
+    """
+
+    COOKIE = "station_token"
 
     def __init__(self, app: ASGIApp, token: str) -> None:
         self.app, self.token = app, token
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] == "http":
-            request = Request(scope)
-            given = request.query_params.get("token") or \
-                request.headers.get("authorization", "").removeprefix("Bearer ").strip()
-            if not secrets.compare_digest(given.encode(), self.token.encode()):
-                response = PlainTextResponse(
-                    "403: this station page is open to the network and needs its access token "
-                    "(?token=... in the address, as the station printed it)", status_code=403)
-                await response(scope, receive, send)
-                return
-        await self.app(scope, receive, send)
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        request = Request(scope)
+        given = request.query_params.get("token") or \
+            request.headers.get("authorization", "").removeprefix("Bearer ").strip() or \
+            request.cookies.get(self.COOKIE, "")
+        if not secrets.compare_digest(given.encode(), self.token.encode()):
+            response = PlainTextResponse(
+                "403: this station page is open to the network and needs its access token "
+                "(?token=... in the address, as the station printed it)", status_code=403)
+            await response(scope, receive, send)
+            return
+        cookie = f"{self.COOKIE}={self.token}; Path=/; HttpOnly; SameSite=Strict".encode()
+
+        async def with_cookie(message: MutableMapping[str, Any]) -> None:
+            if message["type"] == "http.response.start":
+                message["headers"] = [*message.get("headers", []), (b"set-cookie", cookie)]
+            await send(message)
+
+        await self.app(scope, receive, with_cookie)
 
 
 def guarded(app: Starlette, access: Access) -> ASGIApp:

@@ -11,6 +11,7 @@ import contextlib
 import json
 import math
 import sys
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -407,3 +408,20 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from station.cli.demo import run_demo
 
     return run_demo(args.folder, args.out)
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from station.app.logview import serve_log
+    from station.app.web import access_for
+
+    if not args.db.is_file():
+        raise StationError(f"{args.db}: no such run log (station analyze writes one; --db names another)")
+    server = serve_log(args.db, access_for(args.host, args.port, args.token))
+    print(f"run log {args.db}: {server.url}  (Ctrl-C stops)", flush=True)
+    try:
+        threading.Event().wait()
+    except KeyboardInterrupt:
+        print("stopped")
+    finally:
+        server.stop()
+    return 0

@@ -146,6 +146,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", type=Path, required=True, help="folder to write the report into")
     s.set_defaults(func=commands.cmd_report)
 
+    s = sub.add_parser("serve", help="the run log in a browser: sessions, sets, runs, calibrations, "
+                       "comparisons, and each report one click away")
+    s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
+    _listen_args(s)
+    s.set_defaults(func=commands.cmd_serve)
+
     s = sub.add_parser("demo", help="the main job on the bundled sample videos")
     s.add_argument("folder", type=Path, nargs="?", default=Path("sample_videos"))
     s.add_argument("--out", type=Path, default=Path("out/demo"), help="where results go (default out/demo)")

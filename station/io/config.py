@@ -92,6 +92,18 @@ class FloorConfig:
     outlier_mm: float = 8.0      # a marker further than this from the others' fit is named
     position_sigma_mm: float = 0.5   # how well each marker's position was measured (a tape: 0.3-1)
 
+    def corners_mm(self) -> dict[int, NDArray[np.float64]]:
+        """Surveyed corners of each marker, (4, 3), OpenCV's corner order, floor frame."""
+        out: dict[int, NDArray[np.float64]] = {}
+        for m in self.markers:
+            if m.corners_mm:
+                xy = np.asarray(m.corners_mm, dtype=np.float64)
+            else:
+                assert m.x_mm is not None and m.y_mm is not None
+                xy = marker_corners_xy(m.x_mm, m.y_mm, np.radians(m.yaw_deg), m.size_mm or self.size_mm)
+            out[m.id] = np.column_stack([xy, np.full(4, self.z_mm)])
+        return out
+
 
 @dataclass(frozen=True)
 class RobotConfig:
@@ -181,17 +193,7 @@ class StationConfig:
 
     def floor_corners_mm(self) -> dict[int, NDArray[np.float64]]:
         """Surveyed corners of each floor marker, (4, 3), OpenCV's corner order, floor frame."""
-        out: dict[int, NDArray[np.float64]] = {}
-        z = self.floor.z_mm
-        for m in self.floor.markers:
-            if m.corners_mm:
-                xy = np.asarray(m.corners_mm, dtype=np.float64)
-            else:
-                assert m.x_mm is not None and m.y_mm is not None
-                xy = marker_corners_xy(m.x_mm, m.y_mm, np.radians(m.yaw_deg),
-                                       m.size_mm or self.floor.size_mm)
-            out[m.id] = np.column_stack([xy, np.full(4, z)])
-        return out
+        return self.floor.corners_mm()
 
 
 def _check(cfg: StationConfig, path: Path) -> None:
@@ -246,6 +248,12 @@ def load_config(path: Path) -> StationConfig:
     cfg = StationConfig(**{**cfg.__dict__, "path": path.resolve()})
     _check(cfg, path)
     return cfg
+
+
+def floor_of_snapshot(data: dict[str, Any], where: str) -> FloorConfig:
+    """The ``[floor]`` of a config snapshot in the run log (``where``: which, for the errors);
+    empty for a source without one (runs imported from another instrument)."""
+    return read_dataclass(FloorConfig, Table(data.get("floor", {}), Path(where), "floor"))
 
 
 def load_applied_calibration(path: Path) -> AppliedCalibration:

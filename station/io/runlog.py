@@ -14,14 +14,14 @@ import json
 import sqlite3
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, NotRequired, TypedDict, cast
 
 from station.errors import InputFileError, OutputError
 
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 
 DDL = """
 CREATE TABLE schema_version (version INTEGER NOT NULL);
@@ -68,6 +68,7 @@ CREATE TABLE runs (
     odo_x_s_mm REAL, odo_y_s_mm REAL, odo_dtheta_rad REAL,   -- the robot's own odometry, run frame
     common_sigma_mm REAL,                    -- the part of sigma_mm all the video's runs share
     lateral_sigma_mm REAL,                   -- of y_e (sigma_mm is of x_e)
+    path TEXT,                               -- JSON [[x_mm, y_mm], ...]: the axle midpoint on the way
     UNIQUE (video_id, idx)
 );
 CREATE TABLE rejected (
@@ -77,6 +78,14 @@ CREATE TABLE rejected (
     reason TEXT NOT NULL
 );
 CREATE INDEX runs_by_video ON runs(video_id);
+CREATE TABLE pictures (
+    video_id INTEGER NOT NULL REFERENCES videos(id) ON DELETE CASCADE,
+    idx INTEGER NOT NULL,                -- the run's index in its source
+    at TEXT NOT NULL,                    -- start | stop
+    t_s REAL NOT NULL,
+    jpeg BLOB NOT NULL,                  -- the camera image round the marker, the detection drawn
+    PRIMARY KEY (video_id, idx, at)
+);
 CREATE TABLE calibrations (
     id INTEGER PRIMARY KEY,
     set_name TEXT NOT NULL,
@@ -121,13 +130,15 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
     ),
     3: ("ALTER TABLE videos ADD COLUMN lens TEXT",),
     4: tuple(f"ALTER TABLE runs ADD COLUMN {c} REAL" for c in ("common_sigma_mm", "lateral_sigma_mm")),
+    5: ("ALTER TABLE runs ADD COLUMN path TEXT",
+        *_statements(DDL[DDL.index("CREATE TABLE pictures"):DDL.index("CREATE TABLE calibrations")])),
 }
 
 RUN_COLUMNS = ("idx", "kind", "t_start_s", "t_stop_s", "start_x_mm", "start_y_mm", "start_heading_rad",
                "stop_x_mm", "stop_y_mm", "stop_heading_rad", "x_s_mm", "y_s_mm", "x_e_mm", "y_e_mm",
                "radial_mm", "dtheta_rad", "chord_rad", "turned_rad", "sigma_mm")
 OPTIONAL_RUN_COLUMNS = ("theta_left_rad", "theta_right_rad", "odo_x_s_mm", "odo_y_s_mm", "odo_dtheta_rad",
-                        "common_sigma_mm", "lateral_sigma_mm")
+                        "common_sigma_mm", "lateral_sigma_mm", "path")
 
 
 class RunRow(TypedDict):
@@ -159,6 +170,7 @@ class RunRow(TypedDict):
     odo_dtheta_rad: NotRequired[float | None]
     common_sigma_mm: NotRequired[float | None]    # None: a log from before it was kept
     lateral_sigma_mm: NotRequired[float | None]   # of y_e; None: before it was kept (sigma_mm then)
+    path: NotRequired[str | None]                 # JSON [[x_mm, y_mm], ...]; None: not kept (imports)
 
 
 class StoredRun(RunRow):
@@ -212,6 +224,16 @@ class VideoRecord:
     survey_rms_mm: float | None
     source: str = "video"
     lens: str | None = None     # JSON of the camera the video was measured with, and how it was refined
+
+
+@dataclass(frozen=True)
+class Picture:
+    """The camera's picture of a run's start or stop (JPEG)."""
+
+    idx: int
+    at: str          # start | stop
+    t_s: float
+    jpeg: bytes = field(repr=False)
 
 
 class RunLog:
@@ -331,8 +353,9 @@ class RunLog:
         return int(cur.lastrowid or 0)
 
     def store_video(self, video: VideoRecord, runs: Sequence[RunRow],
-                    rejected: list[tuple[float, float, str]], *, session_id: int, config_id: int) -> int:
-        """Insert or replace a video's results, all in one transaction."""
+                    rejected: list[tuple[float, float, str]], *, session_id: int, config_id: int,
+                    pictures: Sequence[Picture] = ()) -> int:
+        """Insert or replace a video's results (and its runs' pictures), all in one transaction."""
         with self._tx() as db:
             row = db.execute("SELECT id FROM videos WHERE sha256 = ?", (video.sha256,)).fetchone()
             values = (video.path, video.set_name, video.frames, video.frames_with_marker, video.decode_error,
@@ -348,6 +371,7 @@ class RunLog:
                 vid = int(row[0])
                 db.execute("DELETE FROM runs WHERE video_id = ?", (vid,))
                 db.execute("DELETE FROM rejected WHERE video_id = ?", (vid,))
+                db.execute("DELETE FROM pictures WHERE video_id = ?", (vid,))
                 db.execute("UPDATE videos SET path=?, set_name=?, frames=?, frames_with_marker=?, "
                            "decode_error=?, survey_rms_mm=?, source=?, lens=?, session_id=?, config_id=?, "
                            "analysed_utc=? WHERE id=?", (*values, vid))
@@ -358,7 +382,20 @@ class RunLog:
                              *_cells(r, OPTIONAL_RUN_COLUMNS, required=False)) for r in runs])
             db.executemany("INSERT INTO rejected (video_id, t_start_s, t_stop_s, reason) VALUES (?,?,?,?)",
                            [(vid, *rej) for rej in rejected])
+            db.executemany("INSERT INTO pictures (video_id, idx, at, t_s, jpeg) VALUES (?,?,?,?,?)",
+                           [(vid, p.idx, p.at, p.t_s, p.jpeg) for p in pictures])
         return vid
+
+    def pictures_of(self, sha256: str) -> list[Picture]:
+        """The pictures of a source, by its content hash (none when it is not stored)."""
+        cur = self._db.execute("SELECT p.idx, p.at, p.t_s, p.jpeg FROM pictures p JOIN videos v ON "
+                               "v.id = p.video_id WHERE v.sha256 = ? ORDER BY p.t_s", (sha256,))
+        return [Picture(int(i), str(at), float(t), bytes(j)) for i, at, t, j in cur]
+
+    def pictures(self, video_id: int) -> dict[tuple[int, str], Picture]:
+        """A source's pictures, by (run index, 'start' or 'stop')."""
+        cur = self._db.execute("SELECT idx, at, t_s, jpeg FROM pictures WHERE video_id = ?", (video_id,))
+        return {(int(i), str(at)): Picture(int(i), str(at), float(t), bytes(j)) for i, at, t, j in cur}
 
     def delete_video(self, sha256: str) -> None:
         """Forget a source and its runs (a live session's provisional record, once it has its file)."""
@@ -457,6 +494,24 @@ class RunLog:
         """The camera a source was measured with (its self-calibration), when one was stored."""
         row = self._db.execute("SELECT lens FROM videos WHERE sha256 = ?", (sha256,)).fetchone()
         return None if row is None or row[0] is None else dict(json.loads(row[0]))
+
+    def sessions(self) -> list[dict[str, Any]]:
+        """Every session, newest first: when, what ran, the station's version, its sources and runs."""
+        cur = self._db.execute(
+            "SELECT s.id, s.started_utc, s.command, s.station_version, COUNT(DISTINCT v.id) AS sources, "
+            "COUNT(r.id) AS runs FROM sessions s LEFT JOIN videos v ON v.session_id = s.id "
+            "LEFT JOIN runs r ON r.video_id = v.id GROUP BY s.id ORDER BY s.id DESC")
+        names = [d[0] for d in cur.description]
+        return [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
+
+    def set_summaries(self) -> list[dict[str, Any]]:
+        """Every set: its sources, runs, run kinds and when it was last analysed."""
+        cur = self._db.execute(
+            "SELECT v.set_name AS set_name, COUNT(DISTINCT v.id) AS sources, COUNT(r.id) AS runs, "
+            "GROUP_CONCAT(DISTINCT r.kind) AS kinds, MAX(v.analysed_utc) AS analysed_utc FROM videos v "
+            "LEFT JOIN runs r ON r.video_id = v.id GROUP BY v.set_name ORDER BY v.set_name")
+        names = [d[0] for d in cur.description]
+        return [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
 
     def sets(self) -> list[str]:
         """The set names in the log."""

@@ -47,6 +47,14 @@ def _runs(db: Path) -> list[tuple[str, int, float, float]]:
     return rows
 
 
+def _pictures(db: Path) -> list[tuple[str, int, str, float, int]]:
+    with sqlite3.connect(db) as con:
+        rows = con.execute("SELECT v.path, p.idx, p.at, p.t_s, length(p.jpeg) FROM pictures p JOIN videos v "
+                           "ON v.id = p.video_id ORDER BY v.path, p.idx, p.at").fetchall()
+    con.close()
+    return rows
+
+
 def test_a_new_lens_is_applied_from_the_cache(archive: Path, scene: RenderedScene, tmp_path: Path,
                                               capsys: pytest.CaptureFixture[str]) -> None:
     db = archive / "station.db"
@@ -54,6 +62,8 @@ def test_a_new_lens_is_applied_from_the_cache(archive: Path, scene: RenderedScen
     first = json.loads(capsys.readouterr().out)
     assert first["analysed"] == 2 and first["from_cache"] == 0 and first["failed"] == []
     assert len(_runs(db)) == 4
+    pictures = _pictures(db)
+    assert len(pictures) == 8   # each run's start and stop, in both videos
     # A "better" lens: 0.2 % longer focal length. The second batch re-maps the cached corners.
     lens = tmp_path / "lens.toml"
     lens.write_text((scene.out_dir / "truth" / "camera_true.toml").read_text().replace(
@@ -61,6 +71,7 @@ def test_a_new_lens_is_applied_from_the_cache(archive: Path, scene: RenderedScen
     assert main(["batch", str(archive), "--camera", str(lens), "--jobs", "1", "--json"]) == 0
     second = json.loads(capsys.readouterr().out)
     assert second["from_cache"] == 2 and len(second["run_deltas"]) == 4
+    assert _pictures(db) == pictures   # nothing decoded, nothing lost: the rests' pictures are kept
     assert any(abs(d["d_x_e_mm"]) > 0.01 for d in second["run_deltas"])
     assert set(second["factors"]["before"]) == {"F_lat", "F_lon"}
     # The same as decoding again with that lens.

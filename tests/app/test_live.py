@@ -56,6 +56,12 @@ def test_a_file_at_real_time_gives_the_runs_analyze_finds(scene: RenderedScene, 
     assert elapsed > duration   # played at its own pace
     assert "run 0 ended at" in out and "run 1 ended at" in out and " 0 dropped" in out
     _same_runs(_live_runs(tmp_path / "live.db"), analysed)
+    import sqlite3
+
+    with sqlite3.connect(tmp_path / "live.db") as con:   # the report's pictures of each start and stop
+        assert con.execute("SELECT idx, at FROM pictures ORDER BY idx, at").fetchall() == [
+            (0, "start"), (0, "stop"), (1, "start"), (1, "stop")]
+    con.close()
     # The recording is the stream itself: analysing it gives the same runs again.
     (recording,) = (tmp_path / "rec").glob("*.mkv")
     again = _analyze(scene, cfg, tmp_path, capsys, recording)

@@ -49,7 +49,7 @@ def _robot_on_screen(tab: Any) -> tuple[np.ndarray, float] | None:
     screen pixels have it; None before the image has any."""
     rect = tab.evaluate("(() => { const i = document.getElementById('view');"
                         " const r = i.getBoundingClientRect();"
-                        " return [r.left, r.top, r.width, r.height, i.naturalWidth]; })()")
+                        " return [r.left, r.top, r.width, r.height, drawn.width]; })()")
     left, top, width, height, natural = rect
     if not natural:
         return None
@@ -80,6 +80,7 @@ def test_the_live_page_shows_the_overlay_and_each_run_within_a_second(scene: Ren
                 assert time.monotonic() < deadline and proc.poll() is None, "the live view did not start"
                 time.sleep(0.1)
             tab = browser.open(base)
+            tab.wait_loaded(base)
             # From the first frame the station tracked (the page shows only the floor before that).
             while (s := _state(base)) is not None and s["robot_px"] is None:
                 time.sleep(0.05)
@@ -102,6 +103,7 @@ def test_the_live_page_shows_the_overlay_and_each_run_within_a_second(scene: Ren
                 proc.kill()
                 proc.communicate()
     assert proc.returncode == 0, out
+    assert " 0 dropped by a busy analysis" in out   # the page took no frame from the measurement
     assert [key for key, _, _ in rows] == [f"{scene.video}#1", f"{scene.video}#2"]
     late = [seen - reported for _, reported, seen in rows]
     print(f"overlay {delay:.2f} s after the first tracked frame; runs on the page {late} ms after reported")
@@ -117,17 +119,21 @@ def test_three_viewers_do_not_change_the_runs(scene: RenderedScene, tmp_path: Pa
     try:
         with Browser() as browser:
             tabs = [browser.open(server.url) for _ in range(3)]
-            for tab in tabs:   # every page is up and waiting on the stream before the analysis
-                deadline = time.monotonic() + 30
-                while tab.evaluate("document.readyState") == "loading" and time.monotonic() < deadline:
-                    time.sleep(0.05)
+            for tab in tabs:   # every page is up and asking for frames before the analysis
+                tab.wait_loaded(server.url)
             served = analyze_plan(plan, tmp_path / "served.db", command="test", view=view)
-            time.sleep(0.6)   # the pages' last poll
-            widths = [tab.evaluate("document.getElementById('view').naturalWidth") for tab in tabs]
-            rows = [tab.evaluate("document.querySelectorAll('#runs tbody tr').length") for tab in tabs]
+            deadline = time.monotonic() + 5.0   # the pages' next polls (on a loaded machine)
+            while True:
+                rows = [tab.evaluate("document.querySelectorAll('#runs tbody tr').length") for tab in tabs]
+                if rows == [2, 2, 2] or time.monotonic() > deadline:
+                    break
+                time.sleep(0.1)
+            drawn = [tab.evaluate("drawn") for tab in tabs]
     finally:
         server.stop()
-    assert widths == [scene.camera.intrinsics.width_px] * 3   # each viewer was sent frames
+    # Each viewer was shown the camera's frames (how many depends on the machine's load: a page
+    # takes what the measurement leaves).
+    assert all(d["frames"] >= 1 and d["width"] == scene.camera.intrinsics.width_px for d in drawn), drawn
     assert rows == [2, 2, 2]
     (a,), (b,) = plain.analyses, served.analyses
     assert [(r.x_e_mm, r.y_e_mm, r.dtheta_rad, r.sigma_mm) for r in a.runs] == \
@@ -153,10 +159,11 @@ def test_beyond_this_machine_every_request_needs_the_token(scene: RenderedScene,
         assert status == 200 and b"open to the network" in page
         with Browser() as browser:
             tab = browser.open(base)
-            time.sleep(0.5)
+            tab.wait_loaded(base)
             assert "403" in tab.evaluate("document.body.innerText")
             tab = browser.open(server.url)
-            time.sleep(1.0)
+            tab.wait_loaded(server.url)
+            time.sleep(0.5)   # its first poll
             assert "open to the network" in tab.evaluate("document.body.innerText")
             assert tab.evaluate("document.getElementById('status').textContent").startswith("surveying")
     finally:

@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import json
+import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
-from browser import chromium
-from helpers import store_set
+from browser import Browser, chromium
+from helpers import config_with_true_lens, store_set
 
 from station.app.report import COLOURS
 from station.cli import main
+from station.io.runlog import RunLog
+from station.synth.render import RenderedScene
 
 BEFORE = [(9.0, 44.0), (10.5, 46.0), (10.0, 43.5), (9.5, 45.5), (11.0, 44.8)]
 AFTER = [(1.0, -2.0), (-0.5, 1.5), (0.8, 2.2), (-1.2, -0.4), (0.3, 0.9)]
@@ -41,7 +45,8 @@ def test_the_report_writes_its_figures_and_tables(report: Path) -> None:
     f_lat = factors.loc["F_lat"]
     assert f_lat["ci95_low"] <= f_lat["value"] <= f_lat["ci95_high"]
     page = (report / "index.html").read_text(encoding="utf-8")
-    assert page.count("data:image/png;base64,") == 2 and "Improvement index" in page
+    assert page.count("data:image/png;base64,") == 3 and "Improvement index" in page
+    assert (report / "floor_map.png").stat().st_size > 0
     assert "&quot;wheel_separation_mm&quot;: 300.0" in page   # the config snapshot is on the page
 
 
@@ -70,3 +75,41 @@ def test_the_page_renders_in_headless_chromium(report: Path, tmp_path: Path) -> 
     for colour in COLOURS.values():
         close = np.linalg.norm(image - _hex(colour), axis=2) < 40
         assert close.sum() > 200, colour
+
+
+def test_a_measured_set_shows_its_paths_and_pictures_in_a_table_that_fits(scene: RenderedScene,
+                                                                          tmp_path: Path) -> None:
+    # A lab's folders: deep and long-named, the run log beside the videos.
+    session = tmp_path / ("robotics-lab-odometry-calibration-campaign-" * 3) / "session-2026-12-15"
+    session.mkdir(parents=True)
+    video = session / "session.mp4"
+    shutil.copy(scene.video, video)
+    cfg = config_with_true_lens(scene, session)
+    db = session / "station.db"
+    assert main(["analyze", str(video), "--config", str(cfg), "--db", str(db), "--set", "before"]) == 0
+    out = tmp_path / "report"
+    assert main(["report", "before", "--db", str(db), "--out", str(out)]) == 0
+    assert list(pd.read_csv(out / "runs.csv")["video"]) == ["session.mp4"] * 2   # relative to the log
+    with RunLog(db) as log:
+        runs = log.runs("before")
+        pictures = log.pictures(runs[0]["video_id"])
+    assert sorted(pictures) == [(0, "start"), (0, "stop"), (1, "start"), (1, "stop")]
+    for r in runs:
+        path = np.array(json.loads(r["path"]))
+        # Every frame's pose at least 2 mm from the last kept one: the whole way of a 400 mm run.
+        assert len(path) > 20
+        assert np.sum(np.hypot(*np.diff(path, axis=0).T)) == pytest.approx(
+            np.hypot(r["stop_x_mm"] - r["start_x_mm"], r["stop_y_mm"] - r["start_y_mm"]), rel=0.02)
+        # The path runs from the start rest to the stop rest.
+        assert np.hypot(*(path[0] - (r["start_x_mm"], r["start_y_mm"]))) < 10
+        assert np.hypot(*(path[-1] - (r["stop_x_mm"], r["stop_y_mm"]))) < 10
+        assert pictures[(r["idx"], "start")].t_s <= r["t_start_s"] <= r["t_stop_s"] <= \
+            pictures[(r["idx"], "stop")].t_s
+    page = (out / "index.html").read_text(encoding="utf-8")
+    assert page.count("data:image/jpeg;base64,") == 4
+    with Browser(width=1000, height=900) as browser:
+        tab = browser.open((out / "index.html").as_uri())
+        tab.wait_loaded("index.html")
+        assert tab.evaluate("document.documentElement.scrollWidth <= window.innerWidth")
+        assert tab.evaluate("[...document.querySelectorAll('.pic img')].every(i => i.naturalWidth > 0)")
+        assert tab.evaluate("document.querySelectorAll('.pic img').length") == 4

@@ -1,9 +1,24 @@
-// The live page: the MJPEG stream in an <img>, and the state polled four times a second. Each
-// run's row records when it first appeared (data-seen, ms) beside when the station reported it
-// (data-reported), so the delay can be read off the page.
+// The live page: the camera image fetched afresh as soon as the last one is drawn, and the
+// state polled four times a second. (Not the MJPEG stream: a browser keeps six connections to
+// one server, and a stream holds one for good in every tab.) Each run's row records when it
+// first appeared (data-seen, ms) beside when the station reported it (data-reported), so the
+// delay can be read off the page.
 const token = document.body.dataset.token;
 const q = token ? "?token=" + encodeURIComponent(token) : "";
-document.getElementById("view").src = "stream.mjpg" + q;
+const view = document.getElementById("view");
+let asked = 0;
+const drawn = {frames: 0, width: 0};   // what this page has shown (the tests read it)
+function nextFrame() {
+  asked += 1;
+  view.src = "frame.jpg?n=" + asked + (token ? "&token=" + encodeURIComponent(token) : "");
+}
+view.onload = () => {
+  drawn.frames += 1;
+  drawn.width = view.naturalWidth;
+  setTimeout(nextFrame, 50);
+};
+view.onerror = () => setTimeout(nextFrame, 500);   // no frame yet, or the station is busy
+nextFrame();
 const shown = new Map();   // "video#run" -> reported time of the row on the page
 
 function row(r) {
