@@ -104,11 +104,10 @@ class LiveView:
             self._version += 1
             self._arrivals.append(now)
             state = self._judge(t_s, obs)
-            if state is not ViewState.REST:
-                if self._state is ViewState.REST:
-                    self._path.clear()   # a new motion: the path starts again
-                if obs is not None and obs.seen:
-                    self._path.append((obs.x_mm, obs.y_mm))
+            if state is ViewState.MOVING and self._state is ViewState.REST:
+                self._path.clear()   # a new motion: the last run's path stays up until then
+            if state in (ViewState.MOVING, ViewState.CARRIED) and obs is not None:
+                self._path.append((obs.x_mm, obs.y_mm))
             self._state = state
             self._counts[state] += 1
 

@@ -25,6 +25,8 @@ from station.app.session import plan_folder
 from station.app.web import access_for, serve_live
 from station.io.config import load_config
 from station.synth.render import RenderedScene
+from station.vision.survey import SurveyResult
+from station.vision.track import Miss, Observation, missing
 
 ROBOT_RGB = np.array(ROBOT_BGR[::-1], dtype=float)
 
@@ -179,3 +181,32 @@ def _get_page_on_loopback(view: LiveView) -> str:
         return page.decode()
     finally:
         server.stop()
+
+
+def _seen(t_s: float, x_mm: float, *, ratio: float = 1.0) -> Observation:
+    return Observation(int(t_s * 30), t_s, x_mm, 0.0, 0.0, x_mm, 0.0, ratio, 0.0)
+
+
+def test_the_view_tells_rest_motion_carry_and_loss_and_keeps_the_last_path(scene: RenderedScene,
+                                                                           tmp_path: Path) -> None:
+    cfg = load_config(config_with_true_lens(scene, tmp_path))
+    view = LiveView(cfg, title="t")
+    view.show(0.0, np.zeros((8, 8), np.uint8), None)
+    assert view.state_json()["state"] == "surveying the floor"
+    view.set_survey(SurveyResult(scene.camera, (), (), 0.3, 0.2, 30), None)
+    frames = [(i / 30, 0.0) for i in range(60)]                              # 2 s at rest
+    frames += [(2 + i / 30, 400.0 * i / 60) for i in range(1, 61)]           # 400 mm in 2 s
+    frames += [(4 + i / 30, 400.0) for i in range(1, 61)]                    # at rest again
+    states = []
+    for t, x in frames:
+        view.show(t, np.zeros((8, 8), np.uint8), _seen(t, x))
+        states.append(view.state_json()["state"])
+    assert states[59] == "at rest" and states[90] == "moving" and states[-1] == "at rest"
+    path = list(view._path)
+    assert len(path) > 40 and path[-1][0] == pytest.approx(400.0, abs=20)
+    view.show(6.1, np.zeros((8, 8), np.uint8), missing(183, 6.1, Miss.NOT_FOUND))
+    assert view.state_json()["state"] == "marker lost"
+    assert list(view._path) == path   # the run's path stays up through a hand over the marker
+    # Lifted 5 % closer to the camera: well above [analysis] lift_mm.
+    view.show(6.2, np.zeros((8, 8), np.uint8), _seen(6.2, 400.0, ratio=1.05))
+    assert view.state_json()["state"] == "carried"
