@@ -206,7 +206,8 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
             "film the board again, tilted and in the part of the image the robot drives through, survey "
             "more floor markers there, or measure the printed robot marker's side with calipers and say so "
             f"([robot_marker] size_sigma_mm, now {cfg.robot_marker.size_sigma_mm:g} mm)")
-    if view is not None:
+    if view is not None:   # the floor and the working area as the session's lens sees them
+        view.set_survey(m.survey, m.lens)
         for i, run in enumerate(m.runs):
             view.run_ended(i, run)
         for note in notes:

@@ -109,7 +109,8 @@ def run_demo(folder: Path, out: Path | None = None) -> int:
     page = write_report(db, "before", "after", out / "report")
     print(f"wrote {out / 'camera.toml'}, {out / 'survey.toml'}, {db} and the report {page}")
     print(f"   in a browser: `station serve --db {db}`; a session as the lab sees it live: `station live "
-          f"--source {after / 'session.mp4'} --realtime --serve --no-record --db {out / 'live.db'}`")
+          f"--source {after / 'session.mp4'} --config {after / 'station.toml'} --realtime --serve "
+          f"--no-record --db {out / 'live.db'}`")
     return 0
 
 
