@@ -108,11 +108,18 @@ def _stop_points(sets: list[tuple[str, Any]], cmp: SetComparison | None, path: P
                 f"{c.improvement_ci95[1]:.1f})\nMann-Whitney p = {c.mann_whitney_p:.3g}")
         ax.text(0.02, 0.02, text, transform=ax.transAxes, fontsize=9, va="bottom",
                 bbox={"boxstyle": "round", "fc": "white", "ec": "0.7"})
+    return _finished(fig, ax, path, "Stop points in the run frame (dashed: 2-sigma spread)",
+                     "past the commanded end point, along the path  (-x_e, mm)",
+                     "left of the path  (y_e, mm)", legend="upper left")
+
+
+def _finished(fig: Figure, ax: Any, path: Path, title: str, xlabel: str, ylabel: str, *, legend: str) -> Path:
+    """A map-like figure (equal axes) titled, labelled and saved."""
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("past the commanded end point, along the path  (-x_e, mm)")
-    ax.set_ylabel("left of the path  (y_e, mm)")
-    ax.set_title("Stop points in the run frame (dashed: 2-sigma spread)")
-    ax.legend(loc="upper left", fontsize=8, framealpha=0.9)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.legend(loc=legend, fontsize=8, framealpha=0.9)
     ax.grid(True, color="0.92")
     fig.tight_layout()
     with replacing(path) as tmp:
@@ -199,16 +206,8 @@ def _floor_map(sets: list[tuple[str, Any]], path: Path) -> Path:
             ax.plot([x0, x0 + tick * math.cos(h0)], [y0, y0 + tick * math.sin(h0)], color=colour, lw=1.4)
     ax.plot([], [], "o", color="k", mfc="white", ls="none", label="start (with its heading)")
     ax.plot([], [], "s", color="k", ls="none", label="stop")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("floor x (mm)")
-    ax.set_ylabel("floor y (mm)")
-    ax.set_title("The runs on the floor, in the floor markers' frame")
-    ax.legend(loc="best", fontsize=8, framealpha=0.9)
-    ax.grid(True, color="0.92")
-    fig.tight_layout()
-    with replacing(path) as tmp:
-        fig.savefig(tmp)
-    return path
+    return _finished(fig, ax, path, "The runs on the floor, in the floor markers' frame", "floor x (mm)",
+                     "floor y (mm)", legend="best")
 
 
 def shown_path(video: str, db: Path) -> str:

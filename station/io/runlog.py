@@ -441,9 +441,7 @@ class RunLog:
             raise ValueError(table)
         sql = f"SELECT * FROM {table}" + ("".join(
             f" {'WHERE' if i == 0 else 'AND'} {k} = ?" for i, k in enumerate(where))) + " ORDER BY id"
-        cur = self._db.execute(sql, tuple(where.values()))
-        names = [d[0] for d in cur.description]
-        rows = [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
+        rows = self._rows(sql, tuple(where.values()))
         for r in rows:
             r["result"] = json.loads(r["result"])
         return rows
@@ -497,19 +495,21 @@ class RunLog:
 
     def sessions(self) -> list[dict[str, Any]]:
         """Every session, newest first: when, what ran, the station's version, its sources and runs."""
-        cur = self._db.execute(
+        return self._rows(
             "SELECT s.id, s.started_utc, s.command, s.station_version, COUNT(DISTINCT v.id) AS sources, "
             "COUNT(r.id) AS runs FROM sessions s LEFT JOIN videos v ON v.session_id = s.id "
             "LEFT JOIN runs r ON r.video_id = v.id GROUP BY s.id ORDER BY s.id DESC")
-        names = [d[0] for d in cur.description]
-        return [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
 
     def set_summaries(self) -> list[dict[str, Any]]:
         """Every set: its sources, runs, run kinds and when it was last analysed."""
-        cur = self._db.execute(
+        return self._rows(
             "SELECT v.set_name AS set_name, COUNT(DISTINCT v.id) AS sources, COUNT(r.id) AS runs, "
             "GROUP_CONCAT(DISTINCT r.kind) AS kinds, MAX(v.analysed_utc) AS analysed_utc FROM videos v "
             "LEFT JOIN runs r ON r.video_id = v.id GROUP BY v.set_name ORDER BY v.set_name")
+
+    def _rows(self, sql: str, params: tuple[Any, ...] = ()) -> list[dict[str, Any]]:
+        """A query's rows as dicts by column name."""
+        cur = self._db.execute(sql, params)
         names = [d[0] for d in cur.description]
         return [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
 
