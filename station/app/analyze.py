@@ -29,14 +29,14 @@ from station.app.steps import (
     check_frame_size,
     encoder_log,
     floor_detections,
+    motions_of,
     solve_floor,
-    track_of,
     tracker_for,
 )
 from station.app.store import SessionWriter
 from station.core.camera import Intrinsics
 from station.core.measure import RunResult
-from station.core.segment import Motion, extract_motions
+from station.core.segment import Motion
 from station.errors import (
     CalibrationError,
     OutputError,
@@ -193,7 +193,7 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
             detcache.save(cache, obs, floor, error, (intrinsics.width_px, intrinsics.height_px))
     if not obs:
         raise VideoError(path, error or "no frames could be decoded")
-    motions = extract_motions(track_of(obs, result, cfg), cfg.analysis)
+    motions = motions_of(obs, result, cfg)
     m = measure_with_session_lens(cfg, result, floor, obs, motions, lens_source or LensSource(), encoders)
     notes = (m.notes + survey_notes + ([lens_note] if lens_note else []) + lens_notes(m.lens)
              + silent_problems(cfg, m, obs))

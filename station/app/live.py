@@ -35,15 +35,15 @@ from station.app.steps import (
     SURVEY_FRAMES,
     check_frame_size,
     floor_detections,
+    motions_of,
     runs_from_motions,
     solve_floor,
-    track_of,
     tracker_for,
 )
 from station.app.store import SessionWriter
 from station.core.camera import Intrinsics
 from station.core.measure import RunResult
-from station.core.segment import Motion, extract_motions
+from station.core.segment import Motion
 from station.io.config import StationConfig, snapshot
 from station.io.runlog import file_sha256
 from station.io.stream import Capture, CaptureStats, Frame, Source
@@ -126,7 +126,7 @@ class LiveAnalysis:
     def _segment(self, *, final: bool) -> list[RunResult]:
         if self.survey is None or len(self.observations) < 3:
             return []
-        motions = extract_motions(track_of(self.observations, self.survey, self.cfg), self.cfg.analysis)
+        motions = motions_of(self.observations, self.survey, self.cfg)
         # A run is reported once its stop pose has been averaged over long enough.
         settled = None if final else self.observations[-1].t_s - self.announce_rest_s
         lens, h = self._start_lens, self.cfg.robot_marker.height_mm

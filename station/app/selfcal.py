@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from station.app.steps import runs_from_motions, track_of
+from station.app.steps import motions_of, runs_from_motions
 from station.core.bundle import (
     CORNER_FLOOR_PX,
     INTRINSIC_NAMES,
@@ -37,7 +37,7 @@ from station.core.camera import Camera, Intrinsics, folds_within_image
 from station.core.marker import marker_corners_xy, marker_on_plane
 from station.core.measure import RunResult
 from station.core.odometry import EncoderLog
-from station.core.segment import Motion, RestPose, extract_motions
+from station.core.segment import Motion, RestPose
 from station.io.camerafile import load_camera, load_views
 from station.io.config import LensRefinement, StationConfig
 from station.vision.survey import SurveyResult
@@ -306,7 +306,7 @@ def measure_with_session_lens(cfg: StationConfig, survey: SurveyResult,
     if lens.refined:
         survey = refined_survey(survey, lens)
         observations = remap(observations, lens.camera, cfg)
-        motions = extract_motions(track_of(observations, survey, cfg), cfg.analysis)
+        motions = motions_of(observations, survey, cfg)
     sigmas: list[float] = []
 
     def lens_sigma(start: RestPose, stop: RestPose) -> float:

@@ -60,6 +60,7 @@ class SetRuns:
     length_mm: float
     applied: AppliedCalibration | None
     configs: dict[str, list[dict[str, Any]]]   # by set: the config snapshots its runs were measured with
+    notes: tuple[str, ...] = ()                 # what was left out of it, and why
 
     @property
     def label(self) -> str:
@@ -110,14 +111,7 @@ def load_set(db: Path, names: tuple[str, ...]) -> SetRuns:
             by_set[name] = c
     configs = [c for snaps in by_set.values() for c in snaps]
     label = "+".join(names)
-    kinds = sorted({r["kind"] for r in runs})
-    if kinds == ["straight"]:
-        kind = SetKind.STRAIGHT
-    elif set(kinds) <= SQUARES:
-        kind = SetKind.SQUARE
-    else:
-        raise StationError(f"{db}: set {label!r} mixes protocols ({', '.join(kinds)}); a calibration takes "
-                           "straight runs of one length, or UMBmark squares")
+    runs, kind, notes = _one_protocol(db, runs, configs, label)
     geometry = {(c["robot"]["wheel_diameter_left_mm"], c["robot"]["wheel_diameter_right_mm"],
                  c["robot"]["wheel_separation_mm"], c.get("protocol", {}).get("length_mm", 1500.0))
                 for c in configs}
@@ -129,7 +123,32 @@ def load_set(db: Path, names: tuple[str, ...]) -> SetRuns:
         raise StationError(f"{db}: the runs of set {label!r} ran with different calibrations; a set is "
                            "one robot in one state")
     d_l, d_r, b, length = next(iter(geometry))
-    return SetRuns(names, runs, kind, d_l, d_r, b, length, next(iter(applied)), by_set)
+    return SetRuns(names, runs, kind, d_l, d_r, b, length, next(iter(applied)), by_set, notes)
+
+
+def _one_protocol(db: Path, runs: list[StoredRun], configs: list[dict[str, Any]],
+                  label: str) -> tuple[list[StoredRun], SetKind, tuple[str, ...]]:
+    """The runs a calibration takes from a set: its straight runs or its squares (both
+    directions). A set holding both (each run's kind is read from its path) keeps the kind its
+    config's ``[protocol]`` expects, or the more numerous; the others are named and left out."""
+    straight = [r for r in runs if r["kind"] == "straight"]
+    squares = [r for r in runs if r["kind"] in SQUARES]
+    others = sorted({r["kind"] for r in runs} - SQUARES - {"straight"})
+    if others:
+        raise StationError(f"{db}: set {label!r} holds runs of kind {', '.join(others)}, which no "
+                           "calibration takes")
+    if not straight:
+        return squares, SetKind.SQUARE, ()
+    if not squares:
+        return straight, SetKind.STRAIGHT, ()
+    expected = {c.get("protocol", {}).get("kind", "straight") for c in configs}
+    keep_squares = expected <= SQUARES if len(expected) == 1 else len(squares) > len(straight)
+    kept, left = (squares, straight) if keep_squares else (straight, squares)
+    what = ("squares", "straight runs") if keep_squares else ("straight runs", "squares")
+    where = ", ".join(f"{r['video']} run {r['idx']}" for r in left)
+    note = (f"set {label!r} holds {len(left)} {what[1]} beside its {len(kept)} {what[0]}: calibrated from "
+            f"the {what[0]}, the {what[1]} left out ({where})")
+    return kept, SetKind.SQUARE if keep_squares else SetKind.STRAIGHT, (note,)
 
 
 def _applied(snapshot: dict[str, Any]) -> AppliedCalibration | None:
@@ -143,7 +162,7 @@ def _applied(snapshot: dict[str, Any]) -> AppliedCalibration | None:
 def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True) -> SetCalibration:
     """The seed paper's factors for straight runs, UMBmark for CW and CCW squares; stored in the log."""
     sr = load_set(db, (names,) if isinstance(names, str) else names)
-    warnings: list[str] = []
+    warnings: list[str] = list(sr.notes)
     if sr.applied is not None:
         warnings.append(f"set {sr.label!r} ran with a calibration already (from set {sr.applied.from_set!r}, "
                         f"{sr.applied.date}): these factors are relative to it; the JSON's 'compounded' "
@@ -292,7 +311,7 @@ def compare_sets(db: Path, before: str, after: str, *, store: bool = True) -> Se
         raise StationError(f"{db}: sets {before!r} ({b.kind.value}, {b.length_mm:g} mm) and {after!r} "
                            f"({a.kind.value}, {a.length_mm:g} mm) ran different protocols; they cannot be "
                            "compared")
-    warnings = []
+    warnings = [*b.notes, *a.notes]
     if a.applied is None:
         warnings.append(f"set {after!r} records no calibration ([applied_calibration] in its station.toml): "
                         "nothing says what the robot ran with")

@@ -20,9 +20,10 @@ from numpy.typing import NDArray
 from station import __version__
 from station.core.bundle import CORNER_FLOOR_PX
 from station.core.camera import Camera, Intrinsics
-from station.core.measure import RunResult, measure_run, with_shared_corner_error
+from station.core.measure import RunKind, RunResult, measure_run, with_shared_corner_error
 from station.core.odometry import EncoderLog, odometry_run
-from station.core.segment import Motion, RestPose, Track
+from station.core.protocol import Shape
+from station.core.segment import Motion, RestPose, Track, extract_motions
 from station.errors import InputFileError
 from station.io import detcache
 from station.io.config import StationConfig
@@ -94,6 +95,28 @@ def track_of(observations: list[Observation], survey: SurveyResult, cfg: Station
                  height_mm * (1.0 - 1.0 / ratio))
 
 
+def motions_of(observations: list[Observation], survey: SurveyResult, cfg: StationConfig) -> list[Motion]:
+    """The motions of a track, each judged a run or not and its path's shape read."""
+    return extract_motions(track_of(observations, survey, cfg), cfg.analysis,
+                           wheel_separation_mm=cfg.robot.wheel_separation_mm)
+
+
+SHAPE_KINDS = {Shape.STRAIGHT: RunKind.STRAIGHT, Shape.SQUARE_CW: RunKind.SQUARE_CW,
+               Shape.SQUARE_CCW: RunKind.SQUARE_CCW}
+
+
+def run_kind(motion: Motion, cfg: StationConfig) -> tuple[RunKind, str | None]:
+    """What a run was: its path's shape when that is clear, else the config's ``[protocol] kind``;
+    and a note for the user when the two disagree (a lab's video of squares both ways)."""
+    expected = cfg.protocol.kind
+    found = SHAPE_KINDS.get(motion.shape.shape) if motion.shape is not None else None
+    if found is None or found is expected:
+        return expected, None
+    assert motion.shape is not None
+    return found, (f"the run at {motion.t_start_s:.1f}-{motion.t_stop_s:.1f} s is {motion.shape.describe()}, "
+                   f"where [protocol] kind is {expected.value}: measured as {found.value}")
+
+
 def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyResult,
                       encoders: EncoderLog | None = None, *, settled_by_s: float | None = None,
                       lens_sigma: Callable[[RestPose, RestPose], float] | None = None,
@@ -127,7 +150,10 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
         start, stop = (with_shared_corner_error(e, corner_sigma_px=rest_corner_sigma_px, mm_per_px=mm_per_px,
                                                 marker_size_mm=cfg.robot_marker.size_mm)
                        for e in (m.start, m.stop))
-        runs.append(measure_run(cfg.protocol.kind, start, stop, m.t_start_s, m.t_stop_s,
+        kind, note = run_kind(m, cfg)
+        if note is not None:
+            notes.append(note)
+        runs.append(measure_run(kind, start, stop, m.t_start_s, m.t_stop_s,
                                 length_mm=cfg.protocol.length_mm,
                                 survey_sigma_mm=math.hypot(survey.rms_mm, 0.0 if lens_sigma is None
                                                            else lens_sigma(m.start, m.stop)),

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.core.camera import wrap_angle
+from station.core.protocol import PathShape, Shape, path_shape
 
 Array = NDArray[np.float64]
 
@@ -120,6 +121,7 @@ class Motion:
     turned_rad: float          # unwrapped heading change through the motion
     reason: str = ""           # empty for a run
     bridged_s: float = 0.0     # time without frames (dropped from the recording) the run crosses
+    shape: PathShape | None = None   # what its path was (core.protocol); None when not read
 
     @property
     def is_run(self) -> bool:
@@ -217,8 +219,11 @@ def rest_pose(track: Track, i0: int, i1: int, settle_s: float) -> RestPose:
                     float(t[sel[0]]), float(t[sel[-1]]))
 
 
-def extract_motions(track: Track, p: SegmentParams) -> list[Motion]:
-    """Every motion between rests, each a run or rejected with its reason."""
+def extract_motions(track: Track, p: SegmentParams, *,
+                    wheel_separation_mm: float | None = None) -> list[Motion]:
+    """Every motion between rests, each a run or rejected with its reason. With the robot's
+    ``wheel_separation_mm``, each motion's path shape is read too (:mod:`station.core.protocol`),
+    and a rotation in place or an arc is not a run."""
     state, speed, lateral, floor_mm = classify(track, p)
     t = track.t_s
     rests = _runs_of(state == State.REST)
@@ -233,8 +238,22 @@ def extract_motions(track: Track, p: SegmentParams) -> list[Motion]:
             merged.append((a, b))
     motions: list[Motion] = []
     for (a0, a1), (b0, b1) in itertools.pairwise(merged):
-        motions.append(_judge(track, p, state, speed, lateral, floor_mm, (a0, a1), (b0, b1)))
+        motion = _judge(track, p, state, speed, lateral, floor_mm, (a0, a1), (b0, b1))
+        if wheel_separation_mm is not None:
+            motion = _with_shape(track, motion, a1 - 1, b0 + 1, wheel_separation_mm)
+        motions.append(motion)
     return motions
+
+
+def _with_shape(track: Track, motion: Motion, i0: int, i1: int, wheel_separation_mm: float) -> Motion:
+    """The motion with its path's shape; a run that is a rotation in place or an arc is not a run
+    (no calibration uses them, and measured as the config's kind they would be nonsense)."""
+    shape = path_shape(track.x_mm[i0:i1], track.y_mm[i0:i1], track.heading_rad[i0:i1],
+                       wheel_separation_mm=wheel_separation_mm)
+    motion = replace(motion, shape=shape)
+    if motion.is_run and shape.shape in (Shape.ROTATION, Shape.ARC):
+        return replace(motion, reason=f"not a test run: {shape.describe()}")
+    return motion
 
 
 def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array, lateral: Array,

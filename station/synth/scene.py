@@ -93,6 +93,9 @@ class ProtocolSpec:
     kind: RunKind = RunKind.STRAIGHT
     length_mm: float = 1500.0     # straight length, or the square's side
     runs: int = 5
+    # The kinds of the runs in turn (repeated as needed), for a video of several, such as UMBmark's
+    # squares both ways; empty: every run is ``kind`` (which the station.toml written names).
+    sequence: tuple[RunKind, ...] = ()
     start_mm: tuple[float, float] = (0.0, 0.0)
     start_heading_deg: float = 0.0
     rest_before_s: float = 2.0

@@ -144,19 +144,21 @@ def build_session(robot: RobotSpec, protocol: ProtocolSpec,
                                 applied.wheel_separation_mm or b_nom)
     actual = WheelGeometry(robot.wheel_diameter_left_mm, robot.wheel_diameter_right_mm,
                            robot.wheel_separation_mm)
-    if protocol.kind is RunKind.STRAIGHT:
-        program: list[Manoeuvre] = [Straight(protocol.length_mm)]
-    else:
-        program = square_program(protocol.length_mm, protocol.kind is RunKind.SQUARE_CW)
-    cmd_l, cmd_r = commanded_wheel_angles(
-        program, nominal, speed_mm_s=robot.speed_mm_s, accel_mm_s2=robot.accel_mm_s2,
-        turn_speed_rad_s=np.radians(robot.turn_speed_deg_s), pause_s=0.5, dt=DT_S,
-    )  # fmt: skip
+    commands: dict[RunKind, tuple[Array, Array]] = {}
+    for kind in set(protocol.sequence or (protocol.kind,)):
+        program: list[Manoeuvre] = [Straight(protocol.length_mm)] if kind is RunKind.STRAIGHT else \
+            square_program(protocol.length_mm, kind is RunKind.SQUARE_CW)
+        commands[kind] = commanded_wheel_angles(
+            program, nominal, speed_mm_s=robot.speed_mm_s, accel_mm_s2=robot.accel_mm_s2,
+            turn_speed_rad_s=np.radians(robot.turn_speed_deg_s), pause_s=0.5, dt=DT_S,
+        )  # fmt: skip
     home = PoseMM(*protocol.start_mm, np.radians(protocol.start_heading_deg))
     b = _Builder(home)
     runs: list[RunTruth] = []
     n_reach = max(2, round(protocol.hand_reach_s / DT_S))
     for index in range(protocol.runs):
+        kind = protocol.sequence[index % len(protocol.sequence)] if protocol.sequence else protocol.kind
+        cmd_l, cmd_r = commands[kind]
         b.rest(protocol.rest_before_s)
         start, t_start, w0 = b.pose, b.n * DT_S, b.wheels
         track = drive(cmd_l, cmd_r, actual, start=(start.x_mm, start.y_mm, start.heading_rad),
@@ -166,7 +168,7 @@ def build_session(robot: RobotSpec, protocol: ProtocolSpec,
         b.add(track.x_mm[1:], track.y_mm[1:], track.heading_rad[1:], np.zeros(n - 1),
               np.zeros(n - 1), Phase.RUN, w0[0] + track.wheel_left_rad[1:],
               w0[1] + track.wheel_right_rad[1:])
-        runs.append(RunTruth(index, protocol.kind, t_start, b.n * DT_S, start, b.pose,
+        runs.append(RunTruth(index, kind, t_start, b.n * DT_S, start, b.pose,
                              b.wheels[0] - w0[0], b.wheels[1] - w0[1]))
         b.rest(protocol.rest_after_s)
         if index == protocol.runs - 1:

@@ -56,7 +56,6 @@ def test_an_after_set_without_its_calibration_is_a_warning(tmp_path: Path,
 
 @pytest.mark.parametrize(("sets", "message"), [
     ([("before", BEFORE[:1], "straight")], "a calibration needs at least 2 runs; this set has 1"),
-    ([("before", BEFORE, "straight"), ("before", AFTER, "square_cw")], "mixes protocols"),
     ([("sq", BEFORE, "square_cw")], "UMBmark needs runs in both directions; got 5 CW and 0 CCW"),
 ])  # fmt: skip
 def test_sets_a_calibration_refuses(tmp_path: Path, capsys: pytest.CaptureFixture[str],
@@ -68,6 +67,20 @@ def test_sets_a_calibration_refuses(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert main(["calibrate", sets[0][0], "--db", str(db)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("ERROR:") and str(db) in err and message in err
+
+
+def test_a_set_of_mixed_kinds_is_calibrated_from_the_kind_its_protocol_expects(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    db = tmp_path / "log.db"
+    store_set(db, "before", BEFORE, source="a")
+    store_set(db, "before", AFTER[:2], kind="square_cw", source="b")   # recorded with a square config
+    store_set(db, "before", BEFORE[:1], source="c")
+    assert main(["calibrate", "before", "--db", str(db), "--json"]) == 0
+    out = capsys.readouterr().out
+    result = json.loads(out)
+    assert result["method"] == "seed" and result["n"] == 6   # the straight runs are the more numerous
+    assert any("holds 2 squares beside its 6 straight runs" in w and "before/b.mp4 run 0" in w
+               for w in result["warnings"])
 
 
 def test_different_protocols_are_not_compared(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -1,0 +1,57 @@
+"""Runs told apart by their paths: one video of UMBmark squares both ways, measured and
+calibrated without cutting it in two."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import TEST_PRESET, Render
+
+from station.app.analyze import analyze_plan
+from station.app.session import plan_folder
+from station.app.sets import calibrate_set
+from station.core.calibrator import umbmark
+from station.core.measure import RunKind
+from station.io.config import load_config
+from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, SceneSpec
+
+
+@pytest.mark.slow
+def test_one_video_of_squares_both_ways_gives_umbmark(rendered: Render, tmp_path: Path) -> None:
+    imaging = replace(ImagingSpec(), fps=15.0, blur_subframes=1, preset=TEST_PRESET)
+    cw, ccw = RunKind.SQUARE_CW, RunKind.SQUARE_CCW
+    spec = replace(SceneSpec(name="both-ways"), imaging=imaging,
+                   protocol=replace(ProtocolSpec(), kind=cw, sequence=(cw, ccw, ccw, cw), length_mm=400.0,
+                                    runs=4, start_mm=(500.0, 0.0), rest_before_s=1.5, rest_after_s=1.5),
+                   calibration_clip=replace(CalibrationClipSpec(), enabled=False))
+    scene = rendered(spec)
+    cfg = load_config(scene.out_dir / "station.toml")
+    assert cfg.protocol.kind is cw   # the config names one kind; the video holds both
+    camera = scene.out_dir / "truth" / "camera_true.toml"
+    plan = plan_folder(scene.video, config=None, camera=camera, set_name="squares")
+    db = tmp_path / "log.db"
+    (a,) = analyze_plan(plan, db, command="test").analyses
+    truth = json.loads((scene.out_dir / "truth" / "truth.json").read_text())["runs"]
+    kinds = [k.value for k in spec.protocol.sequence]
+    assert [r.kind.value for r in a.runs] == [t["kind"] for t in truth] == kinds
+    # The two counter-clockwise squares disagree with the config, and it says so.
+    said = [n for n in a.notes if "counter-clockwise square" in n and "measured as square_ccw" in n]
+    assert len(said) == 2, a.notes
+    # UMBmark from the one video, as from the true poses of the same runs.
+    cal = calibrate_set(db, "squares", store=False)
+    assert cal.umbmark is not None
+    eps: dict[str, list[tuple[float, float]]] = {"square_cw": [], "square_ccw": []}
+    for t in truth:
+        s, e = t["start"], t["stop"]
+        c, sn = np.cos(s["heading_rad"]), np.sin(s["heading_rad"])
+        dx, dy = e["x_mm"] - s["x_mm"], e["y_mm"] - s["y_mm"]
+        eps[t["kind"]].append((c * dx + sn * dy, -sn * dx + c * dy))
+    want = umbmark(np.array(eps["square_cw"]), np.array(eps["square_ccw"]), side_mm=400.0,
+                   separation_mm=cfg.robot.wheel_separation_mm)
+    # Measured here: 1.3e-5 and 2.7e-5 from the truth's.
+    assert cal.umbmark.e_d == pytest.approx(want.e_d, abs=1e-4)
+    assert cal.umbmark.e_b == pytest.approx(want.e_b, abs=1e-4)
