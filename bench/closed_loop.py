@@ -20,10 +20,11 @@ from analysis import CACHE
 from helpers import truth_calibration
 
 from station.cli import main
-from station.core.calibrator import AppliedCalibration
+from station.core.calibrator import AppliedCalibration, umbmark
 from station.core.compare import improvement_index
 from station.core.measure import RunKind, measure_run
 from station.core.segment import RestPose
+from station.io.config import load_config
 from station.io.records import to_plain
 from station.io.tomlio import dump_toml
 from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
@@ -118,6 +119,41 @@ def umbmark_loop(side_mm: float = 800.0, runs: int = 3) -> None:
           "(B&F claim at least tenfold)")
 
 
+def one_video_umbmark(side_mm: float = 800.0, runs: int = 5) -> None:
+    """Issue 13's acceptance: one video of squares both ways, each run's direction read from its
+    path, UMBmark from it without cutting it in two."""
+    print(f"\n== one video of {runs} CW and {runs} CCW squares of {side_mm:g} mm (the config names CW only)")
+    root = CACHE / "one_video_umbmark"
+    db = root / "station.db"
+    db.unlink(missing_ok=True)
+    cw, ccw = RunKind.SQUARE_CW, RunKind.SQUARE_CCW
+    spec = replace(SceneSpec(name="squares"), calibration_clip=replace(SceneSpec().calibration_clip, enabled=False),
+                   imaging=replace(ImagingSpec(), fps=15.0),
+                   robot=replace(RobotSpec(), wheel_diameter_left_mm=99.5, wheel_diameter_right_mm=100.5,
+                                 wheel_separation_mm=304.0),
+                   protocol=replace(ProtocolSpec(), kind=cw, sequence=(cw,) * runs + (ccw,) * runs,
+                                    runs=2 * runs, length_mm=side_mm, start_mm=(400.0, 50.0), start_jitter_mm=10.0))
+    folder = root / "squares"
+    _render(spec, folder)
+    out = _analyse(folder, db)
+    truth = json.loads((folder / "truth" / "truth.json").read_text())["runs"]
+    got = [r["kind"] for r in out["runs"]]
+    want = [t["kind"] for t in truth]
+    right = sum(g == w for g, w in zip(got, want, strict=False))
+    print(f"  runs found {len(got)} of {len(want)}; direction right for {right} of {len(want)}")
+    eps: dict[str, list[tuple[float, float]]] = {cw.value: [], ccw.value: []}
+    for t in truth:
+        st, en = t["start"], t["stop"]
+        c, sn = np.cos(st["heading_rad"]), np.sin(st["heading_rad"])
+        dx, dy = en["x_mm"] - st["x_mm"], en["y_mm"] - st["y_mm"]
+        eps[t["kind"]].append((c * dx + sn * dy, -sn * dx + c * dy))
+    nominal = load_config(folder / "station.toml").robot.wheel_separation_mm   # what the station computes with
+    true = umbmark(np.array(eps[cw.value]), np.array(eps[ccw.value]), side_mm=side_mm, separation_mm=nominal)
+    got_u = json.loads(_cli("calibrate", "squares", "--db", str(db), "--json"))["umbmark"]
+    print(f"  E_d {got_u['e_d']:.6f} (true poses give {true.e_d:.6f}, {abs(got_u['e_d'] - true.e_d):.1e} off), "
+          f"E_b {got_u['e_b']:.6f} ({true.e_b:.6f}, {abs(got_u['e_b'] - true.e_b):.1e} off)")
+
+
 def _true_radial(folder: Path) -> np.ndarray:
     """The end-point radial errors of a rendered set's true poses."""
     runs = json.loads((folder / "truth" / "truth.json").read_text())["runs"]
@@ -185,3 +221,4 @@ def run() -> None:
     seed_loop()
     own_lens_loop()
     umbmark_loop()
+    one_video_umbmark()

@@ -78,6 +78,12 @@ def _read_field(table: Table, f: dataclasses.Field[Any], hint: Any) -> Any:
                 shape = ", ".join(["number"] * width)
                 raise table.error(f.name, f"expected a list of [{shape}], got {raw!r}")
             return tuple(tuple(float(v) for v in r) for r in raw)
+        if isinstance(item, type) and issubclass(item, enum.Enum):
+            raw = table.raw(f.name)
+            names = {str(m.value) for m in item}
+            if not isinstance(raw, list) or not all(isinstance(v, str) and v in names for v in raw):
+                raise table.error(f.name, f"expected a list of {', '.join(sorted(names))}, got {raw!r}")
+            return tuple(item(v) for v in raw)
         if item is int:
             raw = table.raw(f.name)
             if not isinstance(raw, list) or not all(
