@@ -36,6 +36,7 @@ from station.app.steps import (
 from station.app.store import SessionWriter
 from station.core.camera import Intrinsics
 from station.core.measure import RunResult
+from station.core.odometry import EncoderLog
 from station.core.segment import Motion
 from station.errors import (
     CalibrationError,
@@ -84,6 +85,7 @@ class VideoAnalysis:
     lens: SessionLens | None = None   # the camera it was measured with, and what the session said of it
     steps: ImageSteps | None = None   # each frame's brightness and sharpness (not from a detection cache)
     snapshots: RestSnapshots | None = None   # pictures of the rests (not from a detection cache)
+    encoders: EncoderLog | None = None       # the robot's wheel log, when the config asks for one
 
     def pictures(self, run: RunResult) -> tuple[Snapshot | None, Snapshot | None]:
         """The camera's picture of ``run``'s start and of its stop, when they were kept."""
@@ -198,7 +200,7 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
     notes = (m.notes + survey_notes + ([lens_note] if lens_note else []) + lens_notes(m.lens)
              + silent_problems(cfg, m, obs))
     analysis = VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
-                             m.lens, steps, snapshots)
+                             m.lens, steps, snapshots, encoders)
     if m.worst_run_sigma_mm > cfg.lens.max_sigma_mm:
         raise WeakLensError(analysis,
             f"{path}: the lens and the session's evidence leave {m.worst_run_sigma_mm:.2f} mm of expected "

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import datetime as dt
 import enum
+import json
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -25,6 +26,7 @@ from station.core.calibrator import (
     umbmark,
 )
 from station.core.compare import Comparison, compare
+from station.core.wheelfit import RunTrack, WheelFit, fit_wheels
 from station.errors import InputFileError, OutputError, StationError
 from station.io.records import read_dataclass, to_plain
 from station.io.runlog import RunLog, StoredRun
@@ -83,6 +85,7 @@ class SetCalibration:
     umbmark: UMBmark | None
     theta_source: ThetaSource
     warnings: tuple[str, ...]
+    wheels: WheelFit | None = None   # the whole-trajectory fit, when every run has its wheel angles
 
 
 @dataclass(frozen=True)
@@ -173,13 +176,46 @@ def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True)
     except ValueError as err:
         raise StationError(f"{db}: set {sr.label!r}: {err}") from err
     theta = ThetaSource.ENCODERS if _has_encoders(sr) else ThetaSource.COMMANDED
+    wheels = _wheels(sr, warnings)
     result = SetCalibration(sr, Method.SEED if straight else Method.UMBMARK, straight, umb, theta,
-                            tuple(warnings))
+                            tuple(warnings), wheels)
     if not store:
         return result
     kept = _record(db, "calibrations", {"set_name": sr.label, "method": result.method.value},
                    calibration_json(result))
     return result if kept is None else replace(result, warnings=(*result.warnings, kept))
+
+
+def _wheels(sr: SetRuns, warnings: list[str]) -> WheelFit | None:
+    """The whole-trajectory fit over the set's runs, when each kept its track and wheel angles."""
+    tracks = [r.get("trajectory") for r in sr.runs]
+    if not all(tracks):
+        return None
+    runs = []
+    for text in tracks:
+        d = json.loads(str(text))   # a frame without the marker is null: NaN in the arrays
+        arrays = {k: np.array(d[k], dtype=np.float64) for k in (
+            "t_s", "x_mm", "y_mm", "heading_rad", "log_t_s", "log_left_rad", "log_right_rad")}
+        x0, y0, h0 = (float(v) for v in d["start"])
+        runs.append(RunTrack(**arrays, start=(x0, y0, h0)))
+    try:
+        fit = fit_wheels(runs, d_left_mm=sr.d_left_mm, d_right_mm=sr.d_right_mm,
+                         separation_mm=sr.separation_mm)
+    except ValueError as err:
+        warnings.append(f"no whole-trajectory fit: {err}")
+        return None
+    if not fit.separation_fitted:
+        warnings.append("the whole-trajectory fit holds the wheel separation at its nominal value: these "
+                        "runs do not turn on the spot, so they cannot tell it from the diameters")
+    return fit
+
+
+def wheels_json(fit: WheelFit) -> dict[str, Any]:
+    return {"wheel_diameter_left_mm": fit.d_left_mm, "wheel_diameter_right_mm": fit.d_right_mm,
+            "wheel_separation_mm": fit.separation_mm, "sd_wheel_diameter_left_mm": fit.sigma_d_left_mm,
+            "sd_wheel_diameter_right_mm": fit.sigma_d_right_mm,
+            "sd_wheel_separation_mm": fit.sigma_separation_mm, "separation_fitted": fit.separation_fitted,
+            "clock_offset_s": fit.clock_offset_s, "rms_mm": fit.rms_mm, "frames": fit.frames}
 
 
 def _has_encoders(sr: SetRuns) -> bool:
@@ -241,6 +277,8 @@ def calibration_json(sc: SetCalibration) -> dict[str, Any]:
     if sc.umbmark is not None:
         out["umbmark"] = to_plain(sc.umbmark) | {"alpha_deg": math.degrees(sc.umbmark.alpha_rad),
                                                  "beta_deg": math.degrees(sc.umbmark.beta_rad)}
+    if sc.wheels is not None:
+        out["whole_trajectory"] = wheels_json(sc.wheels)
     if sr.applied is not None:
         c_l, c_r = factors_of(sc)
         out["compounded"] = {"c_left": sr.applied.c_left * c_l, "c_right": sr.applied.c_right * c_r}

@@ -13,8 +13,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from station import __version__
 from station.core.measure import RunResult
+from station.core.odometry import EncoderLog
 from station.io.runlog import Picture, RunLog, RunRow, VideoRecord, file_sha256
 from station.vision.snapshots import in_rest
 from station.vision.track import Observation
@@ -56,18 +60,24 @@ class SessionWriter:
         else:   # measured again from cached corners: the pictures stored before still show the rests
             pictures = kept_pictures(self.db, key, analysis.runs)
         paths = [run_path(analysis.observations, r.t_start_s, r.t_stop_s) for r in analysis.runs]
+        enc = analysis.encoders
+        tracks = [None if enc is None else run_trajectory(analysis.observations, enc, r)
+                  for r in analysis.runs]
         return self.store_runs(record, analysis.runs, rejected, config=config, replaces=replaces,
-                               paths=paths, pictures=pictures)
+                               paths=paths, pictures=pictures, trajectories=tracks)
 
     def store_runs(self, record: VideoRecord, runs: Sequence[RunResult],
                    rejected: Sequence[tuple[float, float, str]], *, config: Path,
                    replaces: str | None = None, paths: Sequence[str | None] = (),
-                   pictures: Sequence[Picture] = ()) -> int:
+                   pictures: Sequence[Picture] = (), trajectories: Sequence[str | None] = ()) -> int:
         """Store any source's runs (a video, an imported CSV); returns its id in the log.
-        ``paths``: each run's path as :func:`run_path` gives it, when the source has one."""
+        ``paths``, ``trajectories``: each run's, as :func:`run_path` and :func:`run_trajectory`
+        give them, when the source has them."""
         rows = [db_row(i, r) for i, r in enumerate(runs)]
         for row, path in zip(rows, paths, strict=False):
             row["path"] = path
+        for row, track in zip(rows, trajectories, strict=False):
+            row["trajectory"] = track
         with RunLog(self.db) as log:
             if replaces is not None:
                 log.delete_video(replaces)
@@ -102,6 +112,32 @@ def run_path(observations: Sequence[Observation], t_start_s: float, t_stop_s: fl
             points.append([round(o.x_mm, 1), round(o.y_mm, 1)])
             last = (o.x_mm, o.y_mm)
     return json.dumps(points, separators=(",", ":"))
+
+
+LOG_MARGIN_S = 1.0   # encoder samples kept beyond the run's rests: room for a clock offset
+
+
+def run_trajectory(observations: Sequence[Observation], encoders: EncoderLog, run: RunResult) -> str | None:
+    """What the whole-trajectory fit (core.wheelfit) needs of a run, as JSON: every frame's pose
+    from its start rest to its stop rest, the encoder samples over that time, and the start
+    pose; None when the log does not cover the run."""
+    t0, t1 = run.start.t_from_s, run.stop.t_to_s
+    if not encoders.covers(t0, t1):
+        return None
+    frames = [o for o in observations if t0 <= o.t_s <= t1]
+    inside = (encoders.t_s >= t0 - LOG_MARGIN_S) & (encoders.t_s <= t1 + LOG_MARGIN_S)
+
+    def rounded(values: Sequence[float] | NDArray[np.float64], digits: int) -> list[float | None]:
+        return [None if not math.isfinite(v) else round(float(v), digits) for v in values]
+
+    return json.dumps({
+        "t_s": rounded([o.t_s for o in frames], 4), "x_mm": rounded([o.x_mm for o in frames], 2),
+        "y_mm": rounded([o.y_mm for o in frames], 2),
+        "heading_rad": rounded([o.heading_rad for o in frames], 6),
+        "log_t_s": rounded(encoders.t_s[inside], 4), "log_left_rad": rounded(encoders.left_rad[inside], 6),
+        "log_right_rad": rounded(encoders.right_rad[inside], 6),
+        "start": [run.start.x_mm, run.start.y_mm, run.start.heading_rad],
+    }, separators=(",", ":"))
 
 
 def db_row(i: int, r: RunResult) -> RunRow:

@@ -124,6 +124,15 @@ def calibration_lines(sc: SetCalibration) -> list[str]:
             f"  E_d = D_R/D_L {u.e_d:.6f}   E_b {u.e_b:.6f}: wheelbase {u.wheel_separation_mm:.2f} mm",
             f"  odometry diameter factors: c_L {u.c_left:.6f}   c_R {u.c_right:.6f}",
         ]
+    if sc.wheels is not None:
+        w = sc.wheels
+        b = (f"separation {w.separation_mm:.2f} +- {w.sigma_separation_mm:.2f} mm" if w.separation_fitted
+             else f"separation held at {w.separation_mm:g} mm")
+        lines += [
+            f"  whole-trajectory fit ({w.frames} frames, residual {w.rms_mm:.2f} mm RMS, encoder clock "
+            f"{w.clock_offset_s * 1000:+.0f} ms): wheel diameters left {w.d_left_mm:.3f} +- "
+            f"{w.sigma_d_left_mm:.3f}, right {w.d_right_mm:.3f} +- {w.sigma_d_right_mm:.3f} mm; {b}",
+        ]
     return lines + [f"  WARNING: {w}" for w in sc.warnings]
 
 

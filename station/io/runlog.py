@@ -69,6 +69,7 @@ CREATE TABLE runs (
     common_sigma_mm REAL,                    -- the part of sigma_mm all the video's runs share
     lateral_sigma_mm REAL,                   -- of y_e (sigma_mm is of x_e)
     path TEXT,                               -- JSON [[x_mm, y_mm], ...]: the axle midpoint on the way
+    trajectory TEXT,                         -- JSON: tracked poses and wheel angles, for wheelfit
     UNIQUE (video_id, idx)
 );
 CREATE TABLE rejected (
@@ -130,7 +131,7 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
     ),
     3: ("ALTER TABLE videos ADD COLUMN lens TEXT",),
     4: tuple(f"ALTER TABLE runs ADD COLUMN {c} REAL" for c in ("common_sigma_mm", "lateral_sigma_mm")),
-    5: ("ALTER TABLE runs ADD COLUMN path TEXT",
+    5: ("ALTER TABLE runs ADD COLUMN path TEXT", "ALTER TABLE runs ADD COLUMN trajectory TEXT",
         *_statements(DDL[DDL.index("CREATE TABLE pictures"):DDL.index("CREATE TABLE calibrations")])),
 }
 
@@ -138,7 +139,7 @@ RUN_COLUMNS = ("idx", "kind", "t_start_s", "t_stop_s", "start_x_mm", "start_y_mm
                "stop_x_mm", "stop_y_mm", "stop_heading_rad", "x_s_mm", "y_s_mm", "x_e_mm", "y_e_mm",
                "radial_mm", "dtheta_rad", "chord_rad", "turned_rad", "sigma_mm")
 OPTIONAL_RUN_COLUMNS = ("theta_left_rad", "theta_right_rad", "odo_x_s_mm", "odo_y_s_mm", "odo_dtheta_rad",
-                        "common_sigma_mm", "lateral_sigma_mm", "path")
+                        "common_sigma_mm", "lateral_sigma_mm", "path", "trajectory")
 
 
 class RunRow(TypedDict):
@@ -171,6 +172,7 @@ class RunRow(TypedDict):
     common_sigma_mm: NotRequired[float | None]    # None: a log from before it was kept
     lateral_sigma_mm: NotRequired[float | None]   # of y_e; None: before it was kept (sigma_mm then)
     path: NotRequired[str | None]                 # JSON [[x_mm, y_mm], ...]; None: not kept (imports)
+    trajectory: NotRequired[str | None]           # JSON (app.store.run_trajectory); None: no encoder log
 
 
 class StoredRun(RunRow):

@@ -57,4 +57,14 @@ def test_the_station_closes_the_loop(rendered: Render, tmp_path: Path,
     assert measured["f_lat"]["value"] == pytest.approx(truth.f_lat.value, abs=4e-4)
     assert measured["f_lon"]["value"] == pytest.approx(truth.f_lon.value, abs=4e-4)
     assert cmp["improvement_pct"] >= 85.0, cmp
+    # The whole-trajectory fit of the same straight runs: the separation is held (nothing turns on
+    # the spot), and the diameters carry the heading through (D_R - D_L) / b.
+    robot = json.loads((folders["before"] / "truth" / "truth.json").read_text())["robot"]
+    w = measured["whole_trajectory"]
+    assert not w["separation_fitted"] and w["wheel_separation_mm"] == 300.0
+    d_l, d_r, b = (robot[k] for k in ("wheel_diameter_left_mm", "wheel_diameter_right_mm",
+                                      "wheel_separation_mm"))
+    assert w["wheel_diameter_left_mm"] + w["wheel_diameter_right_mm"] == pytest.approx(d_l + d_r, rel=1e-3)
+    assert (w["wheel_diameter_right_mm"] - w["wheel_diameter_left_mm"]) / 300.0 == pytest.approx(
+        (d_r - d_l) / b, rel=0.05)
     assert cmp["warnings"] == [] and cmp["after"]["applied_calibration"]["from_set"] == "before"

@@ -17,7 +17,7 @@ from station.app.sets import calibrate_set
 from station.core.calibrator import umbmark
 from station.core.measure import RunKind
 from station.io.config import load_config
-from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, SceneSpec
+from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
 
 
 @pytest.mark.slow
@@ -25,6 +25,7 @@ def test_one_video_of_squares_both_ways_gives_umbmark(rendered: Render, tmp_path
     imaging = replace(ImagingSpec(), fps=15.0, blur_subframes=1, preset=TEST_PRESET)
     cw, ccw = RunKind.SQUARE_CW, RunKind.SQUARE_CCW
     spec = replace(SceneSpec(name="both-ways"), imaging=imaging,
+                   robot=replace(RobotSpec(), encoder_ticks_per_rev=2048),
                    protocol=replace(ProtocolSpec(), kind=cw, sequence=(cw, ccw, ccw, cw), length_mm=400.0,
                                     runs=4, start_mm=(500.0, 0.0), rest_before_s=1.5, rest_after_s=1.5),
                    calibration_clip=replace(CalibrationClipSpec(), enabled=False))
@@ -52,6 +53,16 @@ def test_one_video_of_squares_both_ways_gives_umbmark(rendered: Render, tmp_path
         eps[t["kind"]].append((c * dx + sn * dy, -sn * dx + c * dy))
     want = umbmark(np.array(eps["square_cw"]), np.array(eps["square_ccw"]), side_mm=400.0,
                    separation_mm=cfg.robot.wheel_separation_mm)
-    # Measured here: 1.3e-5 and 2.7e-5 from the truth's.
     assert cal.umbmark.e_d == pytest.approx(want.e_d, abs=1e-4)
     assert cal.umbmark.e_b == pytest.approx(want.e_b, abs=1e-4)
+    # The whole-trajectory fit over the same runs and the robot's wheel log: the squares turn on
+    # the spot, so the separation is fitted too.
+    robot = json.loads((scene.out_dir / "truth" / "truth.json").read_text())["robot"]
+    w = cal.wheels
+    assert w is not None and w.separation_fitted
+    print(f"E_d {cal.umbmark.e_d:.6f} (truth {want.e_d:.6f}), E_b {cal.umbmark.e_b:.6f} ({want.e_b:.6f}); "
+          f"fit D_L {w.d_left_mm:.4f} ({robot['wheel_diameter_left_mm']}), D_R {w.d_right_mm:.4f} "
+          f"({robot['wheel_diameter_right_mm']}), b {w.separation_mm:.3f} ({robot['wheel_separation_mm']})")
+    assert w.d_left_mm == pytest.approx(robot["wheel_diameter_left_mm"], rel=1e-3)
+    assert w.d_right_mm == pytest.approx(robot["wheel_diameter_right_mm"], rel=1e-3)
+    assert w.separation_mm == pytest.approx(robot["wheel_separation_mm"], abs=0.5)
