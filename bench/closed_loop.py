@@ -87,6 +87,22 @@ def seed_loop() -> None:
           f"improvement index {cmp['improvement_pct']:.1f} % (95 % {cmp['improvement_ci95'][0]:.1f} to "
           f"{cmp['improvement_ci95'][1]:.1f}; target 90 %, the seed paper reports 83 %); "
           f"Mann-Whitney p {cmp['mann_whitney_p']:.4f}")
+    # The same before set, calibrated from its whole trajectories instead, and run again.
+    w = cal["whole_trajectory"]
+    robot = json.loads((root / "before" / "truth" / "truth.json").read_text())["robot"]
+    print(f"  whole-trajectory fit of the same runs: D_L {w['wheel_diameter_left_mm']:.4f} (true "
+          f"{robot['wheel_diameter_left_mm']}), D_R {w['wheel_diameter_right_mm']:.4f} (true "
+          f"{robot['wheel_diameter_right_mm']}), b held at {w['wheel_separation_mm']:g} (true "
+          f"{robot['wheel_separation_mm']}; straight runs cannot tell it)")
+    fitted = root / "applied_trajectory.toml"
+    _cli("calibrate", "before", "--db", str(db), "--json", "--method", "trajectory", "--toml", str(fitted))
+    _render(replace(base, name="after_trajectory", imaging=replace(ImagingSpec(), seed=2),
+                    protocol=replace(ProtocolSpec(), seed=8)), root / "after_trajectory", fitted)
+    _analyse(root / "after_trajectory", db)
+    traj = json.loads(_cli("compare", "before", "after_trajectory", "--db", str(db), "--json"))
+    print(f"  closed loop with the fit's diameters: mean radial error {traj['before']['mean_radial_mm']:.2f} -> "
+          f"{traj['after']['mean_radial_mm']:.2f} mm, improvement {traj['improvement_pct']:.1f} % "
+          f"(seed's factors: {cmp['improvement_pct']:.1f} %)")
 
 
 def umbmark_loop(side_mm: float = 800.0, runs: int = 3) -> None:

@@ -322,13 +322,30 @@ def factors_of(sc: SetCalibration) -> tuple[float, float]:
     return sc.umbmark.c_left, sc.umbmark.c_right
 
 
-def applied_calibration(sc: SetCalibration, date: dt.date | None = None) -> AppliedCalibration:
-    """What the after set's station.toml records: the factors the robot will run with."""
+def applied_calibration(sc: SetCalibration, date: dt.date | None = None,
+                        method: Method | None = None) -> AppliedCalibration:
+    """What the after set's station.toml records: the factors the robot will run with; by
+    ``method`` (default: the set's own, the seed's or UMBmark's), or the whole-trajectory fit's.
+
+    Raises :class:`StationError` when the set has no calibration of that method."""
+    day = (date or dt.datetime.now(dt.UTC).date()).isoformat()
+    if method is Method.TRAJECTORY:
+        w = sc.wheels
+        if w is None:
+            raise StationError(f"set {sc.set_runs.label!r} has no whole-trajectory fit: it needs the robot's "
+                               "encoder log beside every video ([encoders] in station.toml)")
+        # Absolute diameters: whatever the robot ran with, the fit measured its wheels themselves.
+        d = (sc.set_runs.d_left_mm + sc.set_runs.d_right_mm) / 2
+        return AppliedCalibration(sc.set_runs.label, day, round(w.d_left_mm / d, 6),
+                                  round(w.d_right_mm / d, 6), Method.TRAJECTORY,
+                                  wheel_separation_mm=round(w.separation_mm, 3))
+    if method is not None and method is not sc.method:
+        raise StationError(f"set {sc.set_runs.label!r} gives a {sc.method.value} calibration, not "
+                           f"{method.value}")
     c_l, c_r = factors_of(sc)
     applied = sc.set_runs.applied
     if applied is not None:   # calibrating an after set: the robot needs the totals
         c_l, c_r = applied.c_left * c_l, applied.c_right * c_r
-    day = (date or dt.datetime.now(dt.UTC).date()).isoformat()
     # Six decimals, as a person types them into firmware: 1e-6 of 1.5 m is 1.5 um.
     c_l, c_r = round(c_l, 6), round(c_r, 6)
     if sc.straight is not None:

@@ -261,7 +261,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     else:
         _print(calibration_lines(result))
     if args.toml:
-        table = {k: v for k, v in to_plain(applied_calibration(result)).items() if v is not None}
+        from station.core.calibrator import Method
+
+        chosen = None if args.method is None else Method(args.method)
+        applied = applied_calibration(result, method=chosen)
+        table = {k: v for k, v in to_plain(applied).items() if v is not None}
         dump_toml({"applied_calibration": table}, args.toml, header=(
             f"The calibration from set {result.set_runs.label!r}, for the robot to run with. Append this\n"
             "table to the after set's station.toml, so that its results say what the robot ran with."))

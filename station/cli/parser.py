@@ -89,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--toml", type=Path, help="write the [applied_calibration] table for the after set")
+    s.add_argument("--method", choices=["seed", "umbmark", "trajectory"],
+                   help="which calibration --toml writes (default: the set's own, seed for straight runs, "
+                   "umbmark for squares; trajectory: the whole-trajectory fit, with an encoder log)")
     s.set_defaults(func=commands.cmd_calibrate)
 
     s = sub.add_parser("compare", help="before against after: improvement index (eq. 7) and its tests")

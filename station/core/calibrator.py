@@ -60,6 +60,7 @@ class Method(enum.Enum):
 
     SEED = "seed"          # the seed paper's F_lat, F_lon: per-wheel speed command multipliers
     UMBMARK = "umbmark"    # Borenstein & Feng: corrected wheel diameters and wheelbase for odometry
+    TRAJECTORY = "trajectory"   # core.wheelfit: the diameters and wheelbase the whole tracks give
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,8 @@ class AppliedCalibration:
     """The calibration a robot ran with during a set: ``[applied_calibration]`` in station.toml.
 
     ``c_left``, ``c_right`` are what the robot applied: speed command multipliers for the seed
-    method, diameter factors in the odometry for UMBmark.
+    method, diameter factors (of the nominal diameter) in the odometry for UMBmark and the
+    whole-trajectory fit.
     """
 
     from_set: str
@@ -77,7 +79,7 @@ class AppliedCalibration:
     method: Method = Method.SEED
     f_lat: float | None = None
     f_lon: float | None = None
-    wheel_separation_mm: float | None = None   # UMBmark's corrected b
+    wheel_separation_mm: float | None = None   # UMBmark's or the fit's corrected b
 
     def __post_init__(self) -> None:
         for name in ("c_left", "c_right"):

@@ -13,9 +13,10 @@ from conftest import TEST_PRESET, Render
 
 from station.app.analyze import analyze_plan
 from station.app.session import plan_folder
-from station.app.sets import calibrate_set
-from station.core.calibrator import umbmark
+from station.app.sets import applied_calibration, calibrate_set
+from station.core.calibrator import Method, umbmark
 from station.core.measure import RunKind
+from station.errors import StationError
 from station.io.config import load_config
 from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
 
@@ -66,3 +67,10 @@ def test_one_video_of_squares_both_ways_gives_umbmark(rendered: Render, tmp_path
     assert w.d_left_mm == pytest.approx(robot["wheel_diameter_left_mm"], rel=1e-3)
     assert w.d_right_mm == pytest.approx(robot["wheel_diameter_right_mm"], rel=1e-3)
     assert w.separation_mm == pytest.approx(robot["wheel_separation_mm"], abs=0.5)
+    # What the robot is given to run with: the fitted wheels as factors of the nominal diameter.
+    applied = applied_calibration(cal, method=Method.TRAJECTORY)
+    assert applied.method is Method.TRAJECTORY
+    assert applied.wheel_separation_mm == pytest.approx(w.separation_mm, abs=1e-3)   # to the micrometre
+    assert applied.c_left == pytest.approx(w.d_left_mm / cfg.robot.wheel_diameter_left_mm, abs=1e-6)
+    with pytest.raises(StationError, match="gives a umbmark calibration, not seed"):
+        applied_calibration(cal, method=Method.SEED)

@@ -83,6 +83,16 @@ def test_a_set_of_mixed_kinds_is_calibrated_from_the_kind_its_protocol_expects(
                for w in result["warnings"])
 
 
+def test_a_trajectory_calibration_needs_the_wheel_log(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    db = tmp_path / "log.db"
+    store_set(db, "before", BEFORE)
+    assert main(["calibrate", "before", "--db", str(db), "--method", "trajectory",
+                 "--toml", str(tmp_path / "a.toml")]) == 2
+    assert "has no whole-trajectory fit: it needs the robot's encoder log" in capsys.readouterr().err
+    assert not (tmp_path / "a.toml").exists()
+
+
 def test_different_protocols_are_not_compared(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     db = tmp_path / "log.db"
     store_set(db, "before", BEFORE)
