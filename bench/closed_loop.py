@@ -135,9 +135,10 @@ def umbmark_loop(side_mm: float = 800.0, runs: int = 3) -> None:
           "(B&F claim at least tenfold)")
 
 
-def one_video_umbmark(side_mm: float = 800.0, runs: int = 5) -> None:
+def one_video_umbmark(side_mm: float = 600.0, runs: int = 5) -> None:
     """Issue 13's acceptance: one video of squares both ways, each run's direction read from its
-    path, UMBmark from it without cutting it in two."""
+    path, UMBmark from it without cutting it in two. Both ways from one start: a side the camera
+    sees to either side (an 800 mm square to the left leaves the view)."""
     print(f"\n== one video of {runs} CW and {runs} CCW squares of {side_mm:g} mm (the config names CW only)")
     root = CACHE / "one_video_umbmark"
     db = root / "station.db"
@@ -148,7 +149,7 @@ def one_video_umbmark(side_mm: float = 800.0, runs: int = 5) -> None:
                    robot=replace(RobotSpec(), wheel_diameter_left_mm=99.5, wheel_diameter_right_mm=100.5,
                                  wheel_separation_mm=304.0),
                    protocol=replace(ProtocolSpec(), kind=cw, sequence=(cw,) * runs + (ccw,) * runs,
-                                    runs=2 * runs, length_mm=side_mm, start_mm=(400.0, 50.0), start_jitter_mm=10.0))
+                                    runs=2 * runs, length_mm=side_mm, start_mm=(450.0, 0.0), start_jitter_mm=10.0))
     folder = root / "squares"
     _render(spec, folder)
     out = _analyse(folder, db)
