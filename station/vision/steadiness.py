@@ -5,6 +5,10 @@ does, the marker's edges move (focus breathing moved one lab's marker by 3 px) a
 averaged through it is off. Each frame's mean brightness and sharpness are judged against
 their median over the ``STEADY_S`` around it: the slow change of a lab's light, or a robot
 driving through the view, is not a step; a camera settling is.
+
+Only a drop in sharpness is focus moving (the image blurs while the lens hunts). A frame
+sharper than those around it is the encoder's: an H.264 keyframe carries a quarter more fine
+detail than the predicted frames before it (measured on rendered video, every 250 frames).
 """
 
 from __future__ import annotations
@@ -57,13 +61,14 @@ def image_steps(t_s: NDArray[np.float64], bright: NDArray[np.float64],
                 sharp: NDArray[np.float64]) -> ImageSteps:
     """The frames whose brightness or sharpness stands out from the frames within ``STEADY_S``
     of them (their median) by more than ``EXPOSURE_STEP`` or ``FOCUS_STEP``."""
-    def outstanding(v: NDArray[np.float64], step: float) -> NDArray[np.bool_]:
+    def outstanding(v: NDArray[np.float64], step: float, *, rises: bool = True) -> NDArray[np.bool_]:
         if v.size < 3:
             return np.zeros(v.size, dtype=bool)
         span = float(np.median(np.diff(t_s)))
         n = max(3, round(STEADY_S / max(span, 1e-6)) | 1)
         level = pd.Series(v).rolling(n, center=True, min_periods=1).median().to_numpy()
-        return np.asarray(np.abs(v - level) > step * np.maximum(level, 1e-9))
-    exposure, focus = outstanding(bright, EXPOSURE_STEP), outstanding(sharp, FOCUS_STEP)
+        departure = (v - level) if rises else np.minimum(v - level, 0.0)
+        return np.asarray(np.abs(departure) > step * np.maximum(level, 1e-9))
+    exposure, focus = outstanding(bright, EXPOSURE_STEP), outstanding(sharp, FOCUS_STEP, rises=False)
     return ImageSteps(t_s, bright, sharp, tuple(float(t) for t in t_s[exposure]),
                       tuple(float(t) for t in t_s[focus]), exposure | focus)

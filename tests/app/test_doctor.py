@@ -85,6 +85,7 @@ def test_steps_stand_out_from_the_level_around_them() -> None:
     settling[:4] *= 1.2                                 # too bright for the first 0.4 s
     blur = np.full(100, 8.0)
     blur[50:53] = 5.0                                   # focus hunting at 5 s
+    blur[[25, 75]] = 10.0                               # H.264 keyframes: sharper, not a focus step
     jumped = image_steps(t, settling, blur)
     assert jumped.exposure_jumps_s == (0.0, 0.1, 0.2, 0.3) and jumped.focus_jumps_s == (5.0, 5.1, 5.2)
 
