@@ -109,8 +109,13 @@ def batch_key(p: SessionPlan) -> str:
 
 
 def run_batch(p: SessionPlan, db: Path, *, cache_dir: Path | None = None, jobs: int = 1,
-              command: str = "batch", progress: Progress | None = None) -> BatchReport:
-    """Re-analyse the plan's videos into the run log ``db``; the plan's problems are failures."""
+              command: str = "batch", progress: Progress | None = None,
+              scheduler: str | None = None) -> BatchReport:
+    """Re-analyse the plan's videos into the run log ``db``; the plan's problems are failures.
+
+    ``scheduler``: analyse on Dask distributed instead of local processes: ``"local"`` starts a
+    local cluster of ``jobs`` workers, anything else is a scheduler's address. Either way only
+    this process writes the run log (:mod:`station.app.cluster`)."""
     t0 = time.perf_counter()
     items = list(p.videos)
     report = BatchReport(db, len(items), failed=list(p.problems))
@@ -138,14 +143,20 @@ def run_batch(p: SessionPlan, db: Path, *, cache_dir: Path | None = None, jobs: 
         if progress is not None:
             progress(report.analysed + len(report.failed), len(todo))
 
-    if jobs <= 1:
+    def work(it: VideoPlan) -> tuple[Any, ...]:
+        return it, p.config_of(it), p.lens_of(it), p.lens_source_of(it), cache_for(it)
+
+    if scheduler is not None:
+        from station.app.cluster import on_cluster
+
+        for it, result in on_cluster(scheduler, jobs, _analyse, [(it, work(it)) for it in todo]):
+            finished(it, *result)
+    elif jobs <= 1:
         for it in todo:
-            finished(it, *_analyse(it, p.config_of(it), p.lens_of(it), p.lens_source_of(it), cache_for(it)))
+            finished(it, *_analyse(*work(it)))
     else:
         with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(_analyse, it, p.config_of(it), p.lens_of(it), p.lens_source_of(it),
-                                   cache_for(it)): it
-                       for it in todo}
+            futures = {pool.submit(_analyse, *work(it)): it for it in todo}
             for fut in as_completed(futures):
                 finished(futures[fut], *fut.result())
     with RunLog(db) as log:

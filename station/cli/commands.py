@@ -317,7 +317,8 @@ def cmd_batch(args: argparse.Namespace) -> int:
     cache = None if args.no_cache else (args.cache or db.parent / ".station-cache")
     bar = _progress("batch", args.json, unit="video")
     try:
-        report = run_batch(session, db, cache_dir=cache, jobs=args.jobs, command=_command(args), progress=bar)
+        report = run_batch(session, db, cache_dir=cache, jobs=args.jobs, command=_command(args), progress=bar,
+                           scheduler=args.scheduler)
     finally:
         if bar is not None:
             bar.close()

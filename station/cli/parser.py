@@ -139,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--cache", type=Path,
                    help="detection cache folder (default: .station-cache beside the log)")
     s.add_argument("--no-cache", action="store_true", help="decode every video again")
+    s.add_argument("--scheduler", metavar="ADDRESS",
+                   help="analyse on Dask distributed: 'local' for a local cluster of --jobs workers, or a "
+                   "scheduler's address (tcp://host:8786); only this process writes the run log")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.set_defaults(func=commands.cmd_batch)
 

@@ -122,3 +122,30 @@ def test_a_run_log_is_an_archive_too(archive: Path, capsys: pytest.CaptureFixtur
     (archive / "before" / "b.mkv").unlink()   # an archived video that has gone
     assert main(["batch", str(db), "--jobs", "1"]) == 2
     assert "b.mkv: archived video not found" in capsys.readouterr().err
+
+
+def test_a_batch_on_a_dask_cluster_is_the_plain_batch(archive: Path, tmp_path: Path,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("distributed")
+    plain = tmp_path / "plain.db"
+    assert main(["batch", str(archive), "--db", str(plain), "--jobs", "1", "--no-cache", "--json"]) == 0
+    capsys.readouterr()
+    db = tmp_path / "dask.db"
+    assert main(["batch", str(archive), "--db", str(db), "--scheduler", "local", "--jobs", "2", "--no-cache",
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["analysed"] == 2 and out["failed"] == []
+    # The workers analysed, this process stored: the same runs, once each, and pictures with them.
+    assert _runs(db) == _runs(plain) and len(_runs(db)) == 4
+    assert len(_pictures(db)) == len(_pictures(plain)) == 8
+    # Done again: each video's runs replaced, never added twice.
+    assert main(["batch", str(archive), "--db", str(db), "--scheduler", "local", "--jobs", "2", "--no-cache",
+                 "--json"]) == 0
+    again = json.loads(capsys.readouterr().out)
+    assert again["analysed"] == 2 and _runs(db) == _runs(plain)
+
+
+def test_an_unreachable_scheduler_is_a_clear_error(archive: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("distributed")
+    assert main(["batch", str(archive), "--scheduler", "tcp://127.0.0.1:9", "--no-cache"]) == 2
+    assert "cannot reach the Dask scheduler" in capsys.readouterr().err
