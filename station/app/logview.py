@@ -34,9 +34,10 @@ def _e(value: Any) -> str:
     return html.escape("" if value is None else str(value))
 
 
-def _table(head: list[str], rows: list[list[str]], left: int = 0) -> str:
-    """An HTML table; the first ``left`` columns (names, paths) left-aligned."""
-    cls = [' class="l"' if i < left else "" for i in range(len(head))]
+def _table(head: list[str], rows: list[list[str]], left: int = 0, path: int | None = None) -> str:
+    """An HTML table; the first ``left`` columns (names, paths) left-aligned, column ``path``
+    (a file's path, a command) broken anywhere rather than widening the page."""
+    cls = [(' class="l path"' if i == path else ' class="l"') if i < left else "" for i in range(len(head))]
     th = "".join(f"<th{c}>{h}</th>" for c, h in zip(cls, head, strict=True))
     body = "".join("<tr>" + "".join(f"<td{c}>{v}</td>" for c, v in zip(cls, row, strict=True)) + "</tr>"
                    for row in rows)
@@ -98,7 +99,7 @@ def index_page(db: Path, access: Access) -> str:
             "<h2>Sets</h2>" + _table(["set", "kinds", "sources", "runs", "last analysed", ""], set_rows, 2)
             + "<h2>Comparisons</h2>" + comparisons_html + "<h2>Calibrations</h2>" + calibrations_html
             + "<h2>Sessions</h2>" + _table(["#", "started (UTC)", "command", "station", "sources", "runs"],
-                                           ses_rows, 3))
+                                           ses_rows, 3, path=2))
     return _page("station run log", access, body)
 
 
@@ -113,7 +114,7 @@ def set_page(db: Path, name: str, access: Access) -> str | None:
             for r in runs]
     body = (f"<p>{len(runs)} runs; {_link(_report_path(name, None), access, 'its report')}</p>"
             + _table(["source", "run", "kind", "t (s)", "x_e (mm)", "y_e (mm)", "radial (mm)",
-                      "&Delta;&theta; (&deg;)", "&sigma; (mm)"], rows, 1))
+                      "&Delta;&theta; (&deg;)", "&sigma; (mm)"], rows, 1, path=0))
     return _page(f"set {name}", access, body)
 
 

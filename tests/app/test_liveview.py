@@ -98,6 +98,7 @@ def test_the_live_page_shows_the_overlay_and_each_run_within_a_second(scene: Ren
             # marker sides between the screenshot and the state read just after).
             assert np.linalg.norm(found[0] - np.array(s["robot_px"])) < 150, (found, s["robot_px"])
             out, _ = proc.communicate(timeout=120)
+            assert tab.evaluate("document.documentElement.scrollWidth <= window.innerWidth")   # fits
             rows = tab.evaluate("[...document.querySelectorAll('#runs tbody tr')].map(tr => "
                                 "[tr.dataset.key, +tr.dataset.reported, +tr.dataset.seen])")
         finally:

@@ -26,7 +26,7 @@ function row(r) {
   tr.dataset.key = r.video + "#" + r.run;
   tr.dataset.reported = r.reported_unix_ms;
   tr.dataset.seen = Date.now();
-  const cells = [[r.video, "l"], [r.run, ""], [r.kind, "l"],
+  const cells = [[r.video, "l path"], [r.run, ""], [r.kind, "l"],
                  [r.t_start_s.toFixed(1) + "-" + r.t_stop_s.toFixed(1), ""], [r.x_e_mm.toFixed(2), ""],
                  [r.y_e_mm.toFixed(2), ""], [r.dtheta_deg.toFixed(3), ""], [r.sigma_mm.toFixed(2), ""]];
   for (const [text, cls] of cells) {
