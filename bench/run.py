@@ -227,6 +227,7 @@ def main() -> None:
     analysis.run(scene_dir, k)
     closed_loop.run()
     batch.run(scene_dir.parent, scene_dir / "truth" / "camera_true.toml")
+    batch.per_core(scene_dir.parent)
     selfcal.run()
     liveview.run(scene_dir / "session.mp4")
 

@@ -135,7 +135,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", type=Path, help="station.toml for every video (default: each video's own)")
     s.add_argument("--camera", type=Path, help="camera file for every video (e.g. a better lens calibration)")
     s.add_argument("--db", type=Path, help="run log to write (default: the archive's)")
-    s.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2)), help="worker processes")
+    # Each video's analysis keeps two cores busy already (decoding on a thread beside the tracking):
+    # a worker per core made a batch slower on 2 cores (bench/batch.py per_core: 0.88x).
+    s.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2) // 2),
+                   help="worker processes (default: one per two cores; each analysis decodes on a thread "
+                   "of its own)")
     s.add_argument("--cache", type=Path,
                    help="detection cache folder (default: .station-cache beside the log)")
     s.add_argument("--no-cache", action="store_true", help="decode every video again")
