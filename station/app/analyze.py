@@ -50,7 +50,7 @@ from station.io.config import LensRefinement, StationConfig
 from station.io.frames import iter_source
 from station.io.surveyfile import SavedSurvey
 from station.io.video import VideoReader, read_ahead
-from station.vision.snapshots import RestSnapshots, Snapshot
+from station.vision.snapshots import RestSnapshots
 from station.vision.steadiness import ImageSteps, brightness, image_steps, sharpness
 from station.vision.survey import SurveyResult
 from station.vision.track import Miss, Observation, missing, observation_from_corners
@@ -86,13 +86,6 @@ class VideoAnalysis:
     steps: ImageSteps | None = None   # each frame's brightness and sharpness (not from a detection cache)
     snapshots: RestSnapshots | None = None   # pictures of the rests (not from a detection cache)
     encoders: EncoderLog | None = None       # the robot's wheel log, when the config asks for one
-
-    def pictures(self, run: RunResult) -> tuple[Snapshot | None, Snapshot | None]:
-        """The camera's picture of ``run``'s start and of its stop, when they were kept."""
-        if self.snapshots is None:
-            return None, None
-        return (self.snapshots.at_start(run.start.t_from_s, run.start.t_to_s),
-                self.snapshots.at_stop(run.stop.t_from_s, run.stop.t_to_s))
 
     @property
     def frames(self) -> int:

@@ -87,7 +87,7 @@ def _factors(db: Path, sets: set[str]) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     for name in sorted(sets):
         try:
-            c = calibrate_set(db, name, store=False)
+            c = calibrate_set(db, name, store=False, wheels=False)   # the factors alone are compared
         except StationError:
             continue
         if c.straight is not None:

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from station.app.lensmap import lens_map
+from station.app.lensmap import video_lens_map
 from station.app.overlay import OverlayScene, ViewState, draw_overlay, overlay_scene
 from station.app.selfcal import SessionLens
 from station.core.measure import RunResult
@@ -61,7 +61,7 @@ class LiveView:
         self._path: deque[tuple[float, float]] = deque(maxlen=MAX_PATH_POINTS)
         self._recent: deque[tuple[float, float, float, float]] = deque()   # (t, x, y, heading)
         self._arrivals: deque[float] = deque(maxlen=120)   # wall-clock times of frames shown
-        self._counts = {s: 0 for s in ViewState}
+        self._lost = 0                    # frames without the marker
         self._runs: list[dict[str, Any]] = []
         self._status = ViewStatus()
         self._notes: list[str] = []
@@ -81,13 +81,10 @@ class LiveView:
     def set_survey(self, survey: SurveyResult, lens: SessionLens | None) -> None:
         """The session's floor markers and, when the lens was refined, its working area."""
         h = self.cfg.robot_marker.height_mm
-        corners = self.cfg.floor_corners_mm()
-        grid = None
-        if lens is not None and lens.bundle is not None:
-            centres = survey.camera.project(np.array([c.mean(axis=0) for c in corners.values()]))
-            m = lens_map(lens, h, centres, np.median(centres, axis=0))
-            grid = None if m is None else (m.u_px, m.v_px, m.sigma_mm)
-        scene = overlay_scene(survey, corners, h, working_sigma_mm=grid, limit_mm=self.cfg.lens.max_sigma_mm)
+        m = video_lens_map(lens, self.cfg, [])   # no rests yet: about the floor markers' middle
+        grid = None if m is None else (m.map.u_px, m.map.v_px, m.map.sigma_mm)
+        scene = overlay_scene(survey, self.cfg.floor_corners_mm(), h, working_sigma_mm=grid,
+                              limit_mm=self.cfg.lens.max_sigma_mm)
         with self._lock:
             self._scene = scene
             self._camera_z_mm = float(survey.camera.pose.center_mm[2])
@@ -109,7 +106,7 @@ class LiveView:
             if state in (ViewState.MOVING, ViewState.CARRIED) and obs is not None:
                 self._path.append((obs.x_mm, obs.y_mm))
             self._state = state
-            self._counts[state] += 1
+            self._lost += state is ViewState.LOST
 
     def _judge(self, t_s: float, obs: Observation | None) -> ViewState:
         """Rest, moving, carried or lost, from the last ``window_s`` of poses: a display's
@@ -196,7 +193,7 @@ class LiveView:
                     "fps": round(fps, 1), "state": self._state.value,
                     "frames_dropped": s.frames_dropped, "recording_bytes": s.recording_bytes,
                     "reconnects": s.reconnects, "source": s.source,
-                    "lost_frames": self._counts[ViewState.LOST], "runs": list(self._runs),
+                    "lost_frames": self._lost, "runs": list(self._runs),
                     "notes": list(self._notes), "finished": self.finished,
                     "working_area": self._scene is not None and bool(self._scene.working_area_px),
                     "limit_mm": self.cfg.lens.max_sigma_mm, "robot_px": robot_px}

@@ -40,7 +40,7 @@ COLOURS = {"before": "#c0392b", "after": "#1f5fa8"}
 def write_report(db: Path, before: str, after: str | None, out: Path) -> Path:
     """Write ``out/index.html`` with figures and CSV files for one set, or a before/after pair."""
     output_folder(out)
-    cal = calibrate_set(db, before, store=False)
+    cal = calibrate_set(db, before, store=False, wheels=False)   # the page does not show the fit
     cmp = compare_sets(db, before, after, store=False) if after is not None else None
     sets = [("BF", cal.set_runs)] + ([("AF", cmp.after)] if cmp is not None else [])
     figures = [_stop_points(sets, cmp, out / "stop_points.png"), _radial(sets, out / "radial_errors.png"),
@@ -190,7 +190,6 @@ def _floor_map(sets: list[tuple[str, Any]], path: Path) -> Path:
             ax.fill(c[:, 0], c[:, 1], color="0.25", alpha=0.8, lw=0,
                     label="floor markers" if i == 0 and mid == min(corners) else None)
             ax.annotate(f"{mid}", c[:, :2].mean(axis=0), color="white", fontsize=7, ha="center", va="center")
-    reach = 0.0
     for tag, sr in sets:
         colour = COLOURS["before" if tag == "BF" else "after"]
         for k, r in enumerate(sr.runs):
@@ -199,7 +198,6 @@ def _floor_map(sets: list[tuple[str, Any]], path: Path) -> Path:
                 ax.plot(pts[:, 0], pts[:, 1], color=colour, lw=0.9, alpha=0.75,
                         label=f"{tag}: set {sr.label!r}, {len(sr.runs)} runs" if k == 0 else None)
             x0, y0, h0 = r["start_x_mm"], r["start_y_mm"], r["start_heading_rad"]
-            reach = max(reach, math.hypot(r["stop_x_mm"] - x0, r["stop_y_mm"] - y0))
             ax.plot(x0, y0, "o", color=colour, ms=5, mfc="white", mew=1.3)
             ax.plot(r["stop_x_mm"], r["stop_y_mm"], "s", color=colour, ms=5, mew=1.3)
             tick = 60.0

@@ -162,8 +162,11 @@ def _applied(snapshot: dict[str, Any]) -> AppliedCalibration | None:
                                                     "applied_calibration"))
 
 
-def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True) -> SetCalibration:
-    """The seed paper's factors for straight runs, UMBmark for CW and CCW squares; stored in the log."""
+def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True,
+                  wheels: bool = True) -> SetCalibration:
+    """The seed paper's factors for straight runs, UMBmark for CW and CCW squares; stored in the log.
+    ``wheels``: fit the whole trajectories too, where the runs kept them (a fit over every frame:
+    a caller that shows only the factors leaves it out)."""
     sr = load_set(db, (names,) if isinstance(names, str) else names)
     warnings: list[str] = list(sr.notes)
     if sr.applied is not None:
@@ -176,9 +179,9 @@ def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True)
     except ValueError as err:
         raise StationError(f"{db}: set {sr.label!r}: {err}") from err
     theta = ThetaSource.ENCODERS if _has_encoders(sr) else ThetaSource.COMMANDED
-    wheels = _wheels(sr, warnings)
+    fit = _wheels(sr, warnings) if wheels else None
     result = SetCalibration(sr, Method.SEED if straight else Method.UMBMARK, straight, umb, theta,
-                            tuple(warnings), wheels)
+                            tuple(warnings), fit)
     if not store:
         return result
     kept = _record(db, "calibrations", {"set_name": sr.label, "method": result.method.value},

@@ -20,7 +20,7 @@ from station import __version__
 from station.core.measure import RunResult
 from station.core.odometry import EncoderLog
 from station.io.runlog import Picture, RunLog, RunRow, VideoRecord, file_sha256
-from station.vision.snapshots import in_rest
+from station.vision.snapshots import Snapshot, in_rest
 from station.vision.track import Observation
 
 if TYPE_CHECKING:   # analyze stores through this module; the type is all it needs from there
@@ -54,11 +54,11 @@ class SessionWriter:
         key = key or file_sha256(analysis.path)
         record = video_record(analysis, key)
         if analysis.snapshots is not None:
-            pictures = [Picture(i, at, snap.t_s, snap.jpeg) for i, r in enumerate(analysis.runs)
-                        for at, snap in zip(("start", "stop"), analysis.pictures(r), strict=True)
-                        if snap is not None]
+            taken: Sequence[Snapshot | Picture] = analysis.snapshots.pictures
         else:   # measured again from cached corners: the pictures stored before still show the rests
-            pictures = kept_pictures(self.db, key, analysis.runs)
+            with RunLog(self.db) as log:
+                taken = log.pictures_of(key)
+        pictures = run_pictures(taken, analysis.runs)
         paths = [run_path(analysis.observations, r.t_start_s, r.t_stop_s) for r in analysis.runs]
         enc = analysis.encoders
         tracks = [None if enc is None else run_trajectory(analysis.observations, enc, r)
@@ -85,14 +85,13 @@ class SessionWriter:
                                    config_id=self.config_ids[config], pictures=pictures)
 
 
-def kept_pictures(db: Path, key: str, runs: Sequence[RunResult]) -> list[Picture]:
-    """The pictures stored for source ``key``, given to the runs whose rests they were taken in."""
-    with RunLog(db) as log:
-        old = log.pictures_of(key)
+def run_pictures(taken: Sequence[Snapshot | Picture], runs: Sequence[RunResult]) -> list[Picture]:
+    """Each run's picture of its start (the last taken in the rest it left) and of its stop (the
+    first taken in the rest it reached), from pictures taken while tracking or stored before."""
     out = []
     for i, r in enumerate(runs):
         for at, rest in (("start", r.start), ("stop", r.stop)):
-            p = in_rest(old, rest.t_from_s, rest.t_to_s, last=at == "start")
+            p = in_rest(taken, rest.t_from_s, rest.t_to_s, last=at == "start")
             if p is not None:
                 out.append(Picture(i, at, p.t_s, p.jpeg))
     return out

@@ -160,12 +160,6 @@ class WebServer:
         with contextlib.suppress(OSError):
             self._socket.close()
 
-    def __enter__(self) -> WebServer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
 
 def static(name: str) -> str:
     """A file of the pages' own (``station/app/static``): HTML, CSS, JavaScript."""

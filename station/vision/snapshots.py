@@ -128,15 +128,8 @@ class RestSnapshots:
 
     @property
     def pictures(self) -> list[Snapshot]:
+        """Every picture kept, in time order (pick a rest's with :func:`in_rest`)."""
         return [p for s in self.stretches for p in s.pictures]
-
-    def at_start(self, t_from_s: float, t_to_s: float) -> Snapshot | None:
-        """The last picture of the rest (t_from_s .. t_to_s) a run started from."""
-        return in_rest(self.pictures, t_from_s, t_to_s, last=True)
-
-    def at_stop(self, t_from_s: float, t_to_s: float) -> Snapshot | None:
-        """The first picture of the rest (t_from_s .. t_to_s) a run stopped in."""
-        return in_rest(self.pictures, t_from_s, t_to_s, last=False)
 
     @property
     def bytes(self) -> int:
