@@ -39,8 +39,10 @@ def scenes() -> dict[str, SceneSpec]:
     hd = replace(base, name="1080p", calibration_clip=no_clip,
                  camera=replace(k, width_px=1920, height_px=1080, fx=k.fx * 1.5, fy=k.fy * 1.5,
                                 cx=(k.cx + 0.5) * 1.5 - 0.5, cy=(k.cy + 0.5) * 1.5 - 0.5),
-                 imaging=replace(ImagingSpec(), crf=20), protocol=replace(ProtocolSpec(), runs=1))
-    return {"slow": slow, "fast": fast, "1080p": hd}
+                 imaging=replace(ImagingSpec(), crf=20), protocol=replace(ProtocolSpec(), runs=3))
+    # Three runs (about 50 s): long enough that a process's fixed costs (start, survey, lens
+    # refinement, storing) weigh on its throughput as they would in a lab's session, not more.
+    return {"slow": slow, "fast": fast, "1080p-3": hd}
 
 
 def rendered(name: str, spec: SceneSpec) -> Path:
@@ -112,4 +114,4 @@ def run(sample_dir: Path, calibrated: Intrinsics | None) -> None:
             accuracy(d, calibrated, "calibrated")
     print("\n== analyze throughput, side by side with decode-only on the same file")
     throughput(sample_dir)
-    throughput(rendered("1080p", specs["1080p"]))
+    throughput(rendered("1080p-3", specs["1080p-3"]))

@@ -15,13 +15,12 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from station.app.checks import lens_notes, silent_problems, surveyed_before
-from station.app.liveview import LiveView
 from station.app.selfcal import LensSource, SessionLens, lens_warning, measure_with_session_lens
 from station.app.session import SessionPlan
 from station.app.steps import (
@@ -51,9 +50,12 @@ from station.io.frames import iter_source
 from station.io.surveyfile import SavedSurvey
 from station.io.video import VideoReader, read_ahead
 from station.vision.snapshots import RestSnapshots
-from station.vision.steadiness import ImageSteps, brightness, image_steps, sharpness
+from station.vision.steadiness import ImageSteps, image_steps, look
 from station.vision.survey import SurveyResult
 from station.vision.track import Miss, Observation, missing, observation_from_corners
+
+if TYPE_CHECKING:   # the live view's stack (matplotlib, cv2 drawing) loads only when a page is served
+    from station.app.liveview import LiveView
 
 MAX_UNSTEADY_SHARE = 0.25
 
@@ -120,11 +122,11 @@ def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_s
                 view.show(f.t_s, f.gray, obs[-1])
             if snapshots is not None:
                 snapshots.offer(f.index, f.t_s, f.gray, obs[-1].corners_px if obs[-1].seen else None)
-            looks.append((brightness(f.gray), sharpness(f.gray)))
+            looks.append(look(f.gray))
             if progress is not None and f.index % 30 == 0:
                 progress(f.index + 1, max(total, f.index + 1))
-    look = np.array(looks, dtype=np.float64).reshape(-1, 2)
-    steps = image_steps(np.array([o.t_s for o in obs]), look[:, 0], look[:, 1])
+    seen = np.array(looks, dtype=np.float64).reshape(-1, 2)
+    steps = image_steps(np.array([o.t_s for o in obs]), seen[:, 0], seen[:, 1])
     return without_unsteady(obs, steps), reader.error, steps
 
 

@@ -22,7 +22,7 @@ from station.errors import StationError
 from station.io.config import StationConfig
 from station.io.surveyfile import SavedSurvey
 from station.io.video import VideoReader, probe, read_ahead
-from station.vision.steadiness import ImageSteps, brightness, image_steps, sharpness
+from station.vision.steadiness import ImageSteps, image_steps, look
 
 
 class Level(enum.Enum):
@@ -84,8 +84,9 @@ def _frames(path: Path) -> tuple[list[float], ImageSteps, str | None]:
     with VideoReader(path) as reader:
         for f in read_ahead(reader):
             t.append(f.t_s)
-            bright.append(brightness(f.gray))
-            sharp.append(sharpness(f.gray))
+            b, s = look(f.gray)
+            bright.append(b)
+            sharp.append(s)
     ts = np.array(t)
     return t, image_steps(ts, np.array(bright), np.array(sharp)), reader.error
 

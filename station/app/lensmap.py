@@ -17,10 +17,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.spatial
-from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from station.app.selfcal import SessionLens
@@ -29,6 +29,9 @@ from station.core.segment import RestPose
 from station.io.atomic import output_folder, replacing
 from station.io.config import StationConfig
 from station.vision.lens import REGIONS
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 Array = NDArray[np.float64]
 
@@ -114,6 +117,8 @@ def _within_hull(area: Array, px: Array) -> NDArray[np.bool_]:
 def lens_map_figure(m: LensMap, rests_px: Array, floor_px: Array, *, title: str, limit_mm: float) -> Figure:
     """The map as a heat image with contours in mm, the rests and floor markers on it, the
     ninths of the image drawn, and the advice written under it."""
+    from matplotlib.figure import Figure  # only for a map drawn: it takes a third of a second to load
+
     fig = Figure(figsize=(8.0, 6.4 * m.height_px / m.width_px + 2.0), dpi=110)
     ax = fig.subplots()
     finite = m.sigma_mm[np.isfinite(m.sigma_mm)]

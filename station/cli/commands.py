@@ -194,8 +194,6 @@ def cmd_survey(args: argparse.Namespace) -> int:
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
-    import pandas as pd
-
     from station.app.analyze import analyze_plan
     from station.app.lensmap import video_lens_map
     from station.app.rows import flat_run, rejected_rows, run_rows
@@ -225,6 +223,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     written = {path: m.write(args.lens_map / f"{path.stem}.lens_map.png", title=path.name)
                for path, m in maps.items() if m is not None and args.lens_map}
     if args.csv:
+        import pandas as pd
+
         with replacing(args.csv) as tmp:
             pd.DataFrame([flat_run(r) for r in runs]).to_csv(tmp, index=False)
     lenses = [{"video": str(a.path), **a.lens.as_json()} for a in result.analyses if a.lens is not None]

@@ -34,10 +34,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse
+import scipy.sparse.linalg
 from numpy.typing import NDArray
 
 from station.core.camera import Camera, Intrinsics, Pose, rodrigues
-from station.core.marker import marker_corners_xy, marker_on_plane
+from station.core.marker import marker_on_plane
 
 Array = NDArray[np.float64]
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
@@ -230,9 +231,14 @@ class _Problem:
                                           or [np.zeros(0, int)])
         # Corner refinement shrinks every marker a little, symmetrically (0.05 % was seen), which
         # the fit would read as the camera's height: the floor markers share a size factor.
-        self._floor_centres = [f.corners_mm[:, :2].mean(axis=0) for f in ev.floor]
+        corners = np.array([f.corners_mm for f in ev.floor], dtype=np.float64).reshape(-1, 4, 3)
+        self._floor_centres = corners[:, :, :2].mean(axis=1)
+        self._floor_rel = corners[:, :, :2] - self._floor_centres[:, None, :]
+        self._floor_z = corners[:, :, 2:]
+        self._floor_px = np.array([f.pixels for f in ev.floor], dtype=np.float64).reshape(-1, 4, 2)
+        self._rest_px = np.array([r.pixels for r in ev.rests], dtype=np.float64).reshape(-1, 4, 2)
         # Half a side: turns a yaw offset into mm at the corners.
-        self._floor_half = [_half_side(f.corners_mm) for f in ev.floor]
+        self._floor_half = np.array([_half_side(f.corners_mm) for f in ev.floor])
 
     def x0(self) -> Array:
         x = np.zeros(self.n_params)
@@ -259,18 +265,25 @@ class _Problem:
     def camera(self, x: Array) -> Camera:
         return _vector_camera(x[: self.i_views], self.start, self.free)
 
-    def floor_corners(self, x: Array, m: int) -> Array:
-        dx, dy, dyaw = x[self.i_floor + 3 * m: self.i_floor + 3 * m + 3]
-        c, s = math.cos(dyaw), math.sin(dyaw)
-        centre = self._floor_centres[m]
-        rel = (self.ev.floor[m].corners_mm[:, :2] - centre) * x[self.i_floor_scale]
-        xy = centre + np.array([dx, dy]) + rel @ np.array([[c, s], [-s, c]])
-        return np.column_stack([xy, self.ev.floor[m].corners_mm[:, 2]])
+    def floor_corners(self, x: Array) -> Array:
+        """(M, 4, 3) mm: every floor marker's corners, moved by its offset and the shared size."""
+        off = x[self.i_floor: self.i_rests].reshape(-1, 3)
+        c, s = np.cos(off[:, 2]), np.sin(off[:, 2])
+        rel = self._floor_rel * x[self.i_floor_scale]                 # (M, 4, 2) about the centre
+        xy = np.stack([c[:, None] * rel[..., 0] - s[:, None] * rel[..., 1],
+                       s[:, None] * rel[..., 0] + c[:, None] * rel[..., 1]], axis=-1)
+        xy += (self._floor_centres + off[:, :2])[:, None, :]
+        return np.concatenate([xy, self._floor_z], axis=-1)
 
-    def rest_corners(self, x: Array, r: int) -> Array:
-        cx, cy, yaw = x[self.i_rests + 3 * r: self.i_rests + 3 * r + 3]
-        xy = marker_corners_xy(cx, cy, yaw, self.ev.marker_size_mm * x[self.i_scale])
-        return np.column_stack([xy, np.full(4, self.ev.marker_height_mm)])
+    def rest_corners(self, x: Array) -> Array:
+        """(R, 4, 3) mm: the robot marker's corners at every rest, on its plane."""
+        pose = x[self.i_rests: self.i_scale].reshape(-1, 3)
+        h = self.ev.marker_size_mm * x[self.i_scale] / 2.0 if self.ev.rests else 0.0
+        fwd_left = h * np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
+        c, s = np.cos(pose[:, 2])[:, None], np.sin(pose[:, 2])[:, None]
+        xy = np.stack([pose[:, :1] + c * fwd_left[:, 0] - s * fwd_left[:, 1],
+                       pose[:, 1:2] + s * fwd_left[:, 0] + c * fwd_left[:, 1]], axis=-1)
+        return np.concatenate([xy, np.full((*xy.shape[:2], 1), self.ev.marker_height_mm)], axis=-1)
 
     def board_residuals(self, x: Array, k: Array) -> Array:
         """(N, 2) px: every board corner's projection minus its detection."""
@@ -281,31 +294,31 @@ class _Problem:
         cam = np.einsum("nij,nj->ni", rot, self._board_pts) + poses[self._board_view, 3:]
         return _project(k, np.eye(3), np.zeros(3), cam) - self._board_px
 
-    def _parts(self, x: Array) -> tuple[Array, list[Array], list[Array]]:
-        """Unweighted pixel residuals: board (N, 2), floor centres [(2,)], rest corners [(4, 2)]."""
+    def _parts(self, x: Array) -> tuple[Array, Array, Array]:
+        """Unweighted pixel residuals: board (N, 2), floor markers' corners (M, 4, 2), rests'
+        corners (R, 4, 2)."""
         k = self.intrinsics(x)
         rc = rodrigues(x[self.i_pose: self.i_pose + 3])
         tc = x[self.i_pose + 3: self.i_views]
-        floor = [_project(k, rc, tc, self.floor_corners(x, m)) - f.pixels
-                 for m, f in enumerate(self.ev.floor)]
-        rests = [_project(k, rc, tc, self.rest_corners(x, r)) - rest.pixels
-                 for r, rest in enumerate(self.ev.rests)]
+        m, r = len(self.ev.floor), len(self.ev.rests)
+        points = np.concatenate([self.floor_corners(x).reshape(-1, 3), self.rest_corners(x).reshape(-1, 3)])
+        px = _project(k, rc, tc, points) if len(points) else np.zeros((0, 2))
+        floor = px[: 4 * m].reshape(m, 4, 2) - self._floor_px
+        rests = px[4 * m:].reshape(r, 4, 2) - self._rest_px
         return self.board_residuals(x, k), floor, rests
 
     def residuals(self, x: Array) -> Array:
         board, floor, rests = self._parts(x)
         sb, sf, sr = self.sigma["board"], self.sigma["floor"], self.sigma["rest"]
         out = [(board / sb).ravel()]
-        prior = self.ev.floor_sigma_mm
         # A median over a rest's frames is one observation, not n: its error is mostly what the
         # frames share (corner-refinement bias, H.264's correlated noise), which averaging keeps.
         # Its noise is the scatter of the medians about the fit, estimated round by round.
-        for m in range(len(self.ev.floor)):
-            out.append((floor[m] / sf).ravel())
-            dx, dy, dyaw = x[self.i_floor + 3 * m: self.i_floor + 3 * m + 3]
-            out.append(np.array([dx, dy, dyaw * self._floor_half[m]]) / prior)
-        for r in range(len(self.ev.rests)):
-            out.append((rests[r] / sr).ravel())
+        if self.ev.floor:
+            off = x[self.i_floor: self.i_rests].reshape(-1, 3)
+            prior = np.column_stack([off[:, :2], off[:, 2] * self._floor_half]) / self.ev.floor_sigma_mm
+            out.append(np.concatenate([floor.reshape(-1, 8) / sf, prior], axis=1).ravel())
+        out.append((rests / sr).ravel())
         if self.ev.rests:
             out.append(np.array([(x[self.i_scale] - 1.0) / self.ev.marker_size_sigma]))
         if self.ev.floor:
@@ -352,12 +365,9 @@ class _Problem:
         """Each source's residual RMS (px) and its count of points (board and rest corners,
         floor-marker centres)."""
         board, floor, rests = self._parts(x)
-        res: dict[str, list[Array]] = {"board": [board] if self.ev.views else [], "floor": floor,
-                                       "rest": rests}
         rms, n = {}, {}
-        for name, parts in res.items():
-            if parts:
-                d = np.concatenate([np.ravel(q) for q in parts])
+        for name, d in (("board", board), ("floor", floor), ("rest", rests)):
+            if d.size:
                 rms[name] = float(np.sqrt(np.mean(d * d)))
                 n[name] = d.size // 2
         return rms, n
@@ -384,36 +394,63 @@ def _column_groups(sparsity: scipy.sparse.csc_matrix) -> list[list[int]]:
 
 
 def _jacobian(fun: Callable[[Array], Array], x: Array, groups: list[list[int]],
-              rows_of: list[NDArray[np.int32]], shape: tuple[int, int]) -> Array:
+              rows_of: list[NDArray[np.int32]], shape: tuple[int, int]) -> scipy.sparse.csr_matrix:
     """Central differences, one pair of evaluations per column group (columns that share no
-    row); dense, since the problem is small enough (a few hundred unknowns) for a direct solve."""
-    jac = np.zeros(shape)
-    for cols in groups:
-        h = 1e-6 * np.maximum(np.abs(x[cols]), 1.0)
+    row). Sparse: a clip's hundred board views make the dense matrix 5000 x 900, whose normal
+    equations cost seconds while its few non-zeros cost milliseconds."""
+    rows, cols, values = [], [], []
+    for group in groups:
+        h = 1e-6 * np.maximum(np.abs(x[group]), 1.0)
         up, down = x.copy(), x.copy()
-        up[cols] += h
-        down[cols] -= h
+        up[group] += h
+        down[group] -= h
         diff = fun(up) - fun(down)
-        for c, hc in zip(cols, h, strict=True):
-            rows = rows_of[c]
-            jac[rows, c] = diff[rows] / (2 * hc)
-    return jac
+        for c, hc in zip(group, h, strict=True):
+            r = rows_of[c]
+            rows.append(r)
+            cols.append(np.full(r.size, c))
+            values.append(diff[r] / (2 * hc))
+    return scipy.sparse.csr_matrix((np.concatenate(values), (np.concatenate(rows), np.concatenate(cols))),
+                                   shape=shape)
+
+
+def _normal_solve(jtj: scipy.sparse.csc_matrix, rhs: Array) -> Array:
+    """Solve the (sparse, symmetric positive definite) normal equations; LinAlgError when singular."""
+    try:
+        return np.asarray(scipy.sparse.linalg.splu(jtj).solve(rhs))
+    except RuntimeError as err:   # SuperLU: "Factor is exactly singular"
+        raise np.linalg.LinAlgError(str(err)) from err
+
+
+def _covariance_block(jtj: scipy.sparse.csc_matrix, n: int) -> Array:
+    """The top-left n x n block of the normal matrix's inverse: the covariance of the camera's
+    parameters with every other unknown marginalised out. The pseudo-inverse of the whole matrix
+    when it is singular (a direction the evidence does not fix gets no variance from it)."""
+    try:
+        rhs = np.zeros((jtj.shape[0], n))
+        rhs[np.arange(n), np.arange(n)] = 1.0
+        block = _normal_solve(jtj, rhs)[:n]
+        return np.asarray((block + block.T) / 2.0)
+    except np.linalg.LinAlgError:
+        return np.asarray(np.linalg.pinv(jtj.toarray())[:n, :n])
 
 
 @dataclass(frozen=True, eq=False)
 class _Solution:
     x: Array
     fun: Array
-    jac: Array
+    jac: scipy.sparse.csr_matrix
 
 
-def _levenberg_marquardt(fun: Callable[[Array], Array], x0: Array, jac: Callable[[Array], Array], *,
+def _levenberg_marquardt(fun: Callable[[Array], Array], x0: Array,
+                         jac: Callable[[Array], scipy.sparse.csr_matrix], *,
                          max_iter: int = 50, tol: float = 1e-10) -> _Solution:
-    """Levenberg-Marquardt on the normal equations, scaled by the Jacobian's column norms.
+    """Levenberg-Marquardt on the sparse normal equations, damped by their diagonal.
 
     scipy's solvers spend their time factorising the whole Jacobian at every step (an SVD of a
-    clip's 5000 x 400 took a second, MINPACK's QR longer); the 400 x 400 normal equations take
-    milliseconds, and for a problem this well scaled they lose nothing that matters.
+    clip's 5000 x 400 took a second, MINPACK's QR longer); the sparse normal equations take
+    milliseconds (each board view's pose touches only its own corners), and for a problem this
+    well scaled they lose nothing that matters.
     """
     x = x0.copy()
     r = fun(x)
@@ -421,13 +458,15 @@ def _levenberg_marquardt(fun: Callable[[Array], Array], x0: Array, jac: Callable
     lam = 1e-3
     j = jac(x)
     for _ in range(max_iter):
-        jtj, g = j.T @ j, j.T @ r
-        d = np.maximum(np.diag(jtj), 1e-12)
+        jtj, g = (j.T @ j).tocsc(), j.T @ r
+        d = scipy.sparse.diags(np.maximum(jtj.diagonal(), 1e-12), format="csc")
         while True:
             try:
-                step = -np.linalg.solve(jtj + lam * np.diag(d), g)
+                step = -_normal_solve((jtj + lam * d).tocsc(), g)
             except np.linalg.LinAlgError:
                 lam *= 10.0
+                if lam > 1e12:
+                    return _Solution(x, r, j)
                 continue
             r_new = fun(x + step)
             new = float(r_new @ r_new)
@@ -479,16 +518,15 @@ def refine(evidence: Evidence, start: Camera, *, free: tuple[str, ...] = INTRINS
             k: problem.sigma[k] for k in problem.sigma if k not in raw}
     assert sol is not None
     jac = sol.jac
-    jtj = jac.T @ jac
     dof = max(jac.shape[0] - jac.shape[1], 1)
     scale = float(np.sum(sol.fun**2)) / dof
-    cov_all = np.linalg.pinv(jtj) * max(scale, 1.0)
     n_cam = problem.i_views
+    cov_cam = _covariance_block((jac.T @ jac).tocsc(), n_cam) * max(scale, 1.0)
     names = (*problem.free, "rx", "ry", "rz", "tx_mm", "ty_mm", "tz_mm")
     raw, counts = problem.raw_rms(x)
     offsets = {f.marker_id: (float(x[problem.i_floor + 3 * m]), float(x[problem.i_floor + 3 * m + 1]))
                for m, f in enumerate(evidence.floor)}
-    return BundleResult(problem.camera(x), names, cov_all[:n_cam, :n_cam], dict(problem.sigma), raw, counts,
+    return BundleResult(problem.camera(x), names, cov_cam, dict(problem.sigma), raw, counts,
                         offsets)
 
 

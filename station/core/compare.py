@@ -16,7 +16,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import stats
 
 SIGNIFICANCE = 0.05
 
@@ -89,6 +88,8 @@ def compare(before_x_e_mm: ArrayLike, before_y_e_mm: ArrayLike, after_x_e_mm: Ar
     ia = ra[rng.integers(0, ra.size, (bootstrap, ra.size))].mean(axis=1)
     boot = (ib - ia) / ib * 100.0
     lo, hi = np.percentile(boot, [2.5, 97.5])
+    from scipy import stats  # loads in a third of a second: only when sets are compared
+
     welch = stats.ttest_ind(ra, rb, equal_var=False, alternative="less")
     mw = stats.mannwhitneyu(ra, rb, alternative="less", method="exact")
     p_mw = float(mw.pvalue)

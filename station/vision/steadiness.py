@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import pandas as pd
 from numpy.typing import NDArray
 
 # Auto-exposure and autofocus settle or hunt within a second; a lit lab's brightness and a fixed
@@ -27,17 +26,17 @@ EXPOSURE_STEP = 0.04      # relative departure of the mean brightness from its l
 FOCUS_STEP = 0.15         # relative departure of the image's sharpness from its level
 
 
-def brightness(gray: NDArray[np.uint8]) -> float:
-    """Mean grey level (0-255), over every fourth pixel of every fourth row."""
-    return float(cv2.mean(np.ascontiguousarray(gray[::4, ::4]))[0])
+def look(gray: NDArray[np.uint8]) -> tuple[float, float]:
+    """The frame's mean grey level (0-255) and sharpness (the mean absolute Laplacian, which a
+    blur of one pixel lowers by a fifth), over every fourth pixel of every fourth row.
 
-
-def sharpness(gray: NDArray[np.uint8]) -> float:
-    """Mean absolute Laplacian over every fourth pixel of every fourth row: a blur of one pixel
-    lowers it by a fifth. About 0.1 ms for a 720p frame with :func:`brightness`, a few per cent
-    of the tracking's time (averaging the image down first cost four times as much)."""
-    small = np.ascontiguousarray(gray[::4, ::4]).astype(np.float32)
-    return float(np.mean(np.abs(cv2.Laplacian(small, cv2.CV_32F))))
+    About 0.1 ms for a 720p frame, a few per cent of the tracking's time: the frame is read once
+    (it comes cold from the decoder, so reading it twice cost twice), and the Laplacian is taken
+    in 16-bit integers (float cost twice as much; averaging the image down first, four times).
+    """
+    small = np.ascontiguousarray(gray[::4, ::4])
+    laplacian = np.abs(cv2.Laplacian(small, cv2.CV_16S))
+    return float(cv2.mean(small)[0]), float(cv2.mean(laplacian)[0])
 
 
 @dataclass(frozen=True)
@@ -57,6 +56,19 @@ class ImageSteps:
         return float(self.unsteady.mean()) if self.unsteady.size else 0.0
 
 
+def rolling_median(v: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    """The median of each value's centred window of ``n`` (odd), shortened at the ends to the
+    values there are."""
+    h = n // 2
+    if v.size <= 2 * h:
+        return np.array([np.median(v[max(0, i - h): i + h + 1]) for i in range(v.size)])
+    out = np.empty_like(v)
+    out[h: v.size - h] = np.median(np.lib.stride_tricks.sliding_window_view(v, n), axis=1)
+    for i in (*range(h), *range(v.size - h, v.size)):
+        out[i] = np.median(v[max(0, i - h): i + h + 1])
+    return out
+
+
 def image_steps(t_s: NDArray[np.float64], bright: NDArray[np.float64],
                 sharp: NDArray[np.float64]) -> ImageSteps:
     """The frames whose brightness or sharpness stands out from the frames within ``STEADY_S``
@@ -66,7 +78,7 @@ def image_steps(t_s: NDArray[np.float64], bright: NDArray[np.float64],
             return np.zeros(v.size, dtype=bool)
         span = float(np.median(np.diff(t_s)))
         n = max(3, round(STEADY_S / max(span, 1e-6)) | 1)
-        level = pd.Series(v).rolling(n, center=True, min_periods=1).median().to_numpy()
+        level = rolling_median(v, n)
         departure = (v - level) if rises else np.minimum(v - level, 0.0)
         return np.asarray(np.abs(departure) > step * np.maximum(level, 1e-9))
     exposure, focus = outstanding(bright, EXPOSURE_STEP), outstanding(sharp, FOCUS_STEP, rises=False)

@@ -29,7 +29,7 @@ class Miss(enum.Enum):
     UNSTEADY = "camera settling"          # its exposure or focus stood out (vision.steadiness)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)   # one per frame: 54 000 in a 30-minute session
 class Observation:
     """One frame. Poses in the floor frame, mm and rad; NaN when the marker was not seen."""
 
