@@ -48,7 +48,7 @@ from station.io import detcache
 from station.io.config import LensRefinement, StationConfig
 from station.io.frames import iter_source
 from station.io.surveyfile import SavedSurvey
-from station.io.video import VideoReader, read_ahead
+from station.io.video import VideoReader, probe, read_ahead
 from station.vision.snapshots import RestSnapshots
 from station.vision.steadiness import ImageSteps, image_steps, look
 from station.vision.survey import SurveyResult
@@ -259,6 +259,28 @@ class WeakLensError(CalibrationError):
         self.analysis = analysis
 
 
+class _Stretch:
+    """One video's share of a progress display over several: its frames follow those of the
+    videos before it, and those after it still count toward the total."""
+
+    def __init__(self, display: Progress, before: int, after: int) -> None:
+        self.display, self.before, self.after = display, before, after
+
+    def __call__(self, done: int, total: int) -> None:
+        self.display(self.before + done, self.before + total + self.after)
+
+    def close(self) -> None:
+        """The display outlives its videos: closed once, after the last (by analyze_plan)."""
+
+
+def _expected_frames(path: Path) -> int:
+    """The frames a video's container declares (0 when it cannot be read: its analysis says why)."""
+    try:
+        return probe(path).expected_frames
+    except VideoError:
+        return 0
+
+
 def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
                  progress_for: Callable[[str], Progress | None] = lambda _: None,
                  saved_survey: SavedSurvey | None = None, view: LiveView | None = None) -> SessionAnalysis:
@@ -272,44 +294,49 @@ def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
     """
     writer = SessionWriter(db, plan.snapshots(), command)
     out = SessionAnalysis(problems=[f"{video}: {why}" for video, why in plan.problems])
-    for item in plan.videos:
-        cfg = plan.config_of(item)
-        bar = progress_for(item.video.name)
-        refused = False
-        if view is not None:
-            view.begin(item.video.name, cfg)
-        try:
-            result = analyze_video(item.video, cfg, plan.lens_of(item), set_name=item.set_name, progress=bar,
-                                   lens_source=plan.lens_source_of(item), saved_survey=saved_survey,
-                                   view=view)
-        except WeakLensError as err:   # measured, but not to the limit: shown, said, not stored
-            result, refused = err.analysis, True
-            out.unstored.append(str(err))
+    # One display over the whole folder, so that its time left is the session's, not one video's.
+    names = plan.videos[0].video.name if len(plan.videos) == 1 else f"{len(plan.videos)} videos"
+    display = progress_for(names) if plan.videos else None
+    expected = [_expected_frames(item.video) for item in plan.videos]
+    try:
+        for i, item in enumerate(plan.videos):
+            cfg = plan.config_of(item)
+            bar = None if display is None else _Stretch(display, sum(expected[:i]), sum(expected[i + 1:]))
+            refused = False
             if view is not None:
-                view.note(str(err))
-        except StationError as err:
-            if len(plan.videos) == 1:
-                raise
-            # In a folder, say which video first (a lens for another image size names the camera file).
-            text = str(err)
-            out.problems.append(text if text.startswith(str(item.video)) else f"{item.video}: {text}")
-            continue
-        finally:
-            if bar is not None:
-                bar.close()
-        try:
-            if not refused:
-                writer.store(result, config=item.config, key=item.sha256)
-        except OutputError as err:   # measured but not stored: shown all the same, and said
-            out.unstored.append(str(err))
-        out.analyses.append(result)
-        out.problems.extend(f"{item.video}: {note}" for note in result.notes)
-        if result.decode_error:
-            out.problems.append(f"{item.video}: {result.decode_error}")
-        if result.frames_with_marker == 0:
-            rm = cfg.robot_marker
-            out.problems.append(f"{item.video}: robot marker {rm.id} ({rm.dictionary}) not seen in any of "
-                                f"{result.frames} frames")
+                view.begin(item.video.name, cfg)
+            try:
+                result = analyze_video(item.video, cfg, plan.lens_of(item), set_name=item.set_name,
+                                       progress=bar, lens_source=plan.lens_source_of(item),
+                                       saved_survey=saved_survey, view=view)
+            except WeakLensError as err:   # measured, but not to the limit: shown, said, not stored
+                result, refused = err.analysis, True
+                out.unstored.append(str(err))
+                if view is not None:
+                    view.note(str(err))
+            except StationError as err:
+                if len(plan.videos) == 1:
+                    raise
+                # In a folder, say which video first (a lens for another image size names the camera file).
+                text = str(err)
+                out.problems.append(text if text.startswith(str(item.video)) else f"{item.video}: {text}")
+                continue
+            try:
+                if not refused:
+                    writer.store(result, config=item.config, key=item.sha256)
+            except OutputError as err:   # measured but not stored: shown all the same, and said
+                out.unstored.append(str(err))
+            out.analyses.append(result)
+            out.problems.extend(f"{item.video}: {note}" for note in result.notes)
+            if result.decode_error:
+                out.problems.append(f"{item.video}: {result.decode_error}")
+            if result.frames_with_marker == 0:
+                rm = cfg.robot_marker
+                out.problems.append(f"{item.video}: robot marker {rm.id} ({rm.dictionary}) not seen in any "
+                                    f"of {result.frames} frames")
+    finally:
+        if display is not None:
+            display.close()
     if out.frames and out.frames_with_marker == 0:
         rm = next(iter(plan.configs.values())).robot_marker
         raise StationError(f"robot marker {rm.id} ({rm.dictionary}, {rm.size_mm:g} mm) not seen in any of "

@@ -59,9 +59,12 @@ class SessionWriter:
             with RunLog(self.db) as log:
                 taken = log.pictures_of(key)
         pictures = run_pictures(taken, analysis.runs)
-        paths = [run_path(analysis.observations, r.t_start_s, r.t_stop_s) for r in analysis.runs]
+        frames = Timeline(analysis.observations)
+        paths = [run_path(frames.between(r.t_start_s, r.t_stop_s), r.t_start_s, r.t_stop_s)
+                 for r in analysis.runs]
         enc = analysis.encoders
-        tracks = [None if enc is None else run_trajectory(analysis.observations, enc, r)
+        tracks = [None if enc is None else
+                  run_trajectory(frames.between(r.start.t_from_s, r.stop.t_to_s), enc, r)
                   for r in analysis.runs]
         return self.store_runs(record, analysis.runs, rejected, config=config, replaces=replaces,
                                paths=paths, pictures=pictures, trajectories=tracks)
@@ -83,6 +86,24 @@ class SessionWriter:
                 log.delete_video(replaces)
             return log.store_video(record, rows, list(rejected), session_id=self.session_id,
                                    config_id=self.config_ids[config], pictures=pictures)
+
+
+class Timeline:
+    """A video's observations, taken by time span: by bisection when they are in time order (a
+    long session's hundred runs would each scan its 50 000 frames), by a scan when they are not."""
+
+    def __init__(self, observations: Sequence[Observation]) -> None:
+        self.observations = observations
+        self.t_s = np.array([o.t_s for o in observations], dtype=np.float64)
+        self.ordered = bool(np.all(np.diff(self.t_s) >= 0))
+
+    def between(self, t0_s: float, t1_s: float) -> Sequence[Observation]:
+        """The observations from ``t0_s`` to ``t1_s``, both included."""
+        if not self.ordered:
+            return [o for o in self.observations if t0_s <= o.t_s <= t1_s]
+        lo = int(np.searchsorted(self.t_s, t0_s, side="left"))
+        hi = int(np.searchsorted(self.t_s, t1_s, side="right"))
+        return self.observations[lo:hi]
 
 
 def run_pictures(taken: Sequence[Snapshot | Picture], runs: Sequence[RunResult]) -> list[Picture]:

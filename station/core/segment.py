@@ -7,7 +7,8 @@ the heading rate below ``rest_turn_deg_s``), and the robot is visible and not li
 
 A run is rest, motion, rest. A motion is not a run, and is reported with the reason, when the
 marker was lifted above its height (a carry: the apparent marker grows), moved sideways (a
-differential drive cannot), moved faster than ``max_drive_speed_mm_s``, or was lost for more
+differential drive cannot), moved faster than ``max_drive_speed_mm_s`` (over the window, or
+from one frame to the next: a jump is two recordings joined, not a motion), or was lost for more
 than ``max_gap_s``; or when a rest around it was shorter than ``min_rest_s``. Frames missing
 from the recording altogether (dropped by the camera or the recorder) are bridged, up to
 ``max_dropped_s``, when the robot reappears where its drive on both sides of the gap puts it:
@@ -278,6 +279,12 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
     if np.any(st == State.LIFTED):
         top = float(np.nanmax(track.lift_mm[m0:m1])) - floor_mm
         return reject(f"carry-back: lifted about {top:.0f} mm above the marker's height")
+    jump = _jump(track, a1 - 1, b0 + 1)
+    if jump is not None and jump[2] > p.max_drive_speed_mm_s:
+        at_s, step_mm, v = jump
+        return reject(f"the marker jumped {step_mm:.0f} mm from one frame to the next at {at_s:.2f} s "
+                      f"({v:.0f} mm/s, faster than a drive): a cut in the video (recordings joined?), "
+                      "not a motion")
     longest = longest_gap_s(t, track.seen, a1 - 1, b0)
     moving = st == State.MOTION
     if moving.any():
@@ -310,6 +317,26 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
         if dur < p.min_rest_s:
             return reject(f"rest {name} the run too short ({dur:.1f} s, at least {p.min_rest_s:g} s)")
     return motion
+
+
+def _jump(track: Track, i0: int, i1: int) -> tuple[float, float, float] | None:
+    """The fastest step between consecutive frames i0..i1 that both saw the marker, as (time s,
+    step mm, speed mm/s); None without two such frames. The positions are the median of three
+    frames first: a tracking glitch in one frame is not a step, the robot being elsewhere is."""
+    t, x, y, seen = track.t_s[i0:i1], track.x_mm[i0:i1], track.y_mm[i0:i1], track.seen[i0:i1]
+    both = np.flatnonzero(seen[:-1] & seen[1:])
+    if both.size < 3:
+        return None
+    idx = np.flatnonzero(seen)
+    def smooth(v: Array) -> Array:
+        out = v.copy()
+        out[idx[1:-1]] = np.median(np.stack([v[idx[:-2]], v[idx[1:-1]], v[idx[2:]]]), axis=0)
+        return out
+    xs, ys = smooth(x), smooth(y)
+    step = np.hypot(xs[both + 1] - xs[both], ys[both + 1] - ys[both])
+    dt = np.maximum(t[both + 1] - t[both], 1e-6)
+    k = int(np.argmax(step / dt))
+    return float(t[both[k] + 1]), float(step[k]), float(step[k] / dt[k])
 
 
 def longest_gap_s(t: Array, seen: NDArray[np.bool_], i0: int, i1: int) -> float:

@@ -29,6 +29,13 @@ log = logging.getLogger(__name__)
 # Frames whose container times are weighed together when they are out of order: more than the
 # frames any encoder holds back for B-frames (x264: 16 at most).
 REORDER_DEPTH = 16
+# Containers that store each frame's presentation time: their frames need no such window, and
+# holding 16 decoded frames for it cost 50 MB at 1080p. Any other (AVI stores decoding order;
+# raw streams store nothing) gets the window.
+PRESENTATION_TIMED = frozenset({"mov", "mp4", "matroska", "webm", "mpegts"})
+# What the decoding thread may have ready ahead of the analysis: enough frames to ride out a
+# full-frame search (tens of ms), few enough that a 4K stream does not hold a gigabyte.
+READ_AHEAD_BYTES = 32 * 2**20
 
 VIDEO_SUFFIXES = (".mp4", ".mkv", ".avi", ".mov", ".ts", ".m4v", ".webm")
 
@@ -51,6 +58,12 @@ class VideoInfo:
     height_px: int
     fps: float
     frames: int | None  # as the container claims; None when it does not say
+    duration_s: float = 0.0   # as the container claims; 0 when it does not say
+
+    @property
+    def expected_frames(self) -> int:
+        """The frames to expect: the container's count, or its duration at its rate (0: unknown)."""
+        return self.frames or round(self.fps * self.duration_s)
 
 
 def probe(path: Path) -> VideoInfo:
@@ -62,7 +75,7 @@ def probe(path: Path) -> VideoInfo:
         stream = container.streams.video[0]
         rate = stream.average_rate or stream.guessed_rate or 0
         return VideoInfo(path, stream.codec_context.width, stream.codec_context.height,
-                         float(rate), stream.frames or None)
+                         float(rate), stream.frames or None, _duration_s(container, stream))
 
 
 def absent(path: Path) -> str:
@@ -118,6 +131,15 @@ def _open(path: Path) -> av.container.InputContainer:
     return container
 
 
+def _duration_s(container: av.container.InputContainer, stream: av.VideoStream) -> float:
+    """The stream's duration as the container declares it (s; 0 when it does not)."""
+    if stream.duration is not None and stream.time_base is not None:
+        return float(stream.duration * stream.time_base)
+    if container.duration is not None:
+        return container.duration / 1e6  # microseconds (FFmpeg's AV_TIME_BASE)
+    return 0.0
+
+
 _PLANAR_YUV = {"yuv420p", "yuvj420p", "yuv422p", "yuvj422p", "yuv444p", "yuvj444p", "nv12", "gray"}
 
 
@@ -150,14 +172,11 @@ class VideoReader:
         stream.thread_type = "AUTO"
         self.width_px = stream.codec_context.width
         self.height_px = stream.codec_context.height
+        formats = set(self._container.format.name.split(","))
+        self.reorder_depth = 0 if formats & PRESENTATION_TIMED else REORDER_DEPTH
         rate = stream.average_rate or stream.guessed_rate
         self.fps = float(rate) if rate else 0.0
-        if stream.duration is not None and stream.time_base is not None:
-            self.duration_s = float(stream.duration * stream.time_base)
-        elif self._container.duration is not None:
-            self.duration_s = self._container.duration / 1e6  # microseconds (FFmpeg's AV_TIME_BASE)
-        else:
-            self.duration_s = 0.0
+        self.duration_s = _duration_s(self._container, stream)
 
     def __enter__(self) -> VideoReader:
         return self
@@ -194,7 +213,7 @@ class VideoReader:
         for index, t, gray in self._decoded():
             pending.append((index, t, gray))
             heapq.heappush(times, t)
-            if len(pending) > REORDER_DEPTH:
+            if len(pending) > self.reorder_depth:
                 yield timed(heapq.heappop(times))
         while pending:
             yield timed(heapq.heappop(times))
@@ -250,12 +269,15 @@ class VideoReader:
                              "are kept")
 
 
-def read_ahead(reader: VideoReader, depth: int = 16) -> Iterator[VideoFrame]:
-    """Decode in a thread while the caller works on earlier frames.
+def read_ahead(reader: VideoReader, depth: int | None = None) -> Iterator[VideoFrame]:
+    """Decode in a thread while the caller works on earlier frames, at most ``depth`` ahead
+    (default: as many as fit in ``READ_AHEAD_BYTES``, 4 to 16).
 
     FFmpeg decodes without the interpreter lock; a child process instead (shared-memory
     frames) was measured slower here, its copies and queues costing more than the lock.
     """
+    if depth is None:   # a decoded frame holds its colour planes too: 1.5 bytes a pixel
+        depth = int(np.clip(READ_AHEAD_BYTES // max(int(1.5 * reader.width_px * reader.height_px), 1), 4, 16))
     q: queue.Queue[VideoFrame | BaseException | None] = queue.Queue(maxsize=depth)
     stop = threading.Event()
 

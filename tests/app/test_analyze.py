@@ -9,8 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from conftest import TEST_PRESET, Render
+from helpers import config_with_true_lens
 
-from station.app.analyze import VideoAnalysis, analyze_video
+from station.app.analyze import VideoAnalysis, analyze_plan, analyze_video
+from station.app.session import plan_folder
 from station.cli import main
 from station.io.config import load_config
 from station.io.video import VideoReader, VideoWriter
@@ -203,3 +205,35 @@ def test_a_marker_that_looks_lifted_in_every_frame_is_said_so(analysis: VideoAna
     held = [replace(o, size_ratio=1.06) if o.seen else o for o in analysis.observations]
     notes = silent_problems(cfg, Measured(analysis.survey, held, [], [], [], analysis.lens, 0.0), held)
     assert any("robot marker looks 6.0% larger in every frame it was seen" in n for n in notes), notes
+
+
+def test_one_progress_display_counts_the_whole_folder(scene: RenderedScene, tmp_path: Path) -> None:
+    """A folder's time left is the folder's: one display, its total every video's frames."""
+    folder = tmp_path / "session"
+    folder.mkdir()
+    config_with_true_lens(scene, folder)
+    with VideoReader(scene.video) as r, VideoWriter(folder / "b.mkv", r.width_px, r.height_px, r.fps) as w:
+        for f in r:
+            if f.index < 90:
+                w.write(f.gray, f.t_s)
+    (folder / "a.mp4").write_bytes(scene.video.read_bytes())
+    shown: list[tuple[int, int]] = []
+    labels: list[str] = []
+    closed = []
+
+    class Display:
+        def __call__(self, done: int, total: int) -> None:
+            shown.append((done, total))
+
+        def close(self) -> None:
+            closed.append(True)
+
+    def display(label: str) -> Display:
+        labels.append(label)
+        return Display()
+
+    analyze_plan(plan_folder(folder), tmp_path / "log.db", command="test", progress_for=display)
+    assert labels == ["2 videos"] and closed == [True]
+    done = [d for d, _ in shown]
+    assert done == sorted(done) and done[-1] > scene.frames      # the second video follows the first
+    assert all(abs(total - (scene.frames + 90)) <= 2 for _, total in shown), shown

@@ -151,3 +151,24 @@ def test_a_marker_printed_larger_than_typed_still_tells_runs_from_carries() -> N
     (carry,) = extract_motions(on_floor(_track([(3.0, "rest", 0), (0.5, "lift", 80.0), (2.0, "lost", 0),
                                                 (0.5, "lift", 80.0), (3.0, "rest", 0)])), SegmentParams())
     assert not carry.is_run and "lifted about 80 mm" in carry.reason
+
+
+def _jumped(tr: Track, at_s: float, dx_mm: float) -> Track:
+    """The track with everything from ``at_s`` on moved by ``dx_mm``: two recordings joined."""
+    x = np.where(tr.t_s >= at_s, tr.x_mm + dx_mm, tr.x_mm)
+    return Track(tr.t_s, x, tr.y_mm, tr.heading_rad, tr.lift_mm)
+
+
+def test_a_jump_between_two_frames_is_a_cut_not_a_run() -> None:
+    tr = _jumped(_track([(3.0, "rest", 0), (3.0, "rest", 0)]), 3.0, -1500.0)
+    (motion,) = extract_motions(tr, SegmentParams())
+    assert not motion.is_run and "jumped 1500 mm" in motion.reason and "cut in the video" in motion.reason
+
+
+def test_one_frame_of_a_run_off_its_path_does_not_make_it_a_cut() -> None:
+    tr = _track([(3.0, "rest", 0), (2.0, "drive", 300.0), (3.0, "rest", 0)])
+    glitch = np.flatnonzero(tr.t_s > 4.0)[0]
+    x = tr.x_mm.copy()
+    x[glitch] += 150.0          # one frame 150 mm off: 4500 mm/s out and back
+    (motion,) = extract_motions(Track(tr.t_s, x, tr.y_mm, tr.heading_rad, tr.lift_mm), SegmentParams())
+    assert motion.is_run, motion.reason

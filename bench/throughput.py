@@ -1,0 +1,171 @@
+"""Whole-process throughput and memory of `station analyze`, against decoding alone.
+
+    .venv/bin/python bench/throughput.py [--pairs N] [--long-minutes M]   (part of make bench)
+
+Each pair runs two processes one after the other on the same file: bench/decode_only.py
+(PyAV, the decoder's threads on, the Y plane only) and `station analyze` (with a fresh run
+log). The ratio of their wall times is taken per pair and the median printed with every pair's
+value, since this machine is shared and noisy. Fixed costs (start-up, survey, the lens
+refinement, storing) are part of a whole process; sessions of several lengths show how they
+weigh. The long session (30 minutes of 1080p by default) is made by repeating a rendered one
+(its packets copied, timestamps shifted: nothing is decoded or encoded again) and analysed
+once, for its peak memory, its time against decoding alone, and its runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import av
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+
+import analysis
+
+from station.io.tomlio import dump_toml
+
+BIN = Path(sys.executable).parent
+DECODE = [sys.executable, str(ROOT / "bench" / "decode_only.py")]
+
+
+@dataclass(frozen=True)
+class Process:
+    wall_s: float
+    cpu_s: float        # user and system, every thread
+    peak_mb: float
+    stdout: str
+
+
+def process(cmd: list[str]) -> Process:
+    """Run ``cmd`` to its end: its wall time and its own peak resident memory (wait4's rusage
+    is the child's alone, not the largest of all children so far)."""
+    t0 = time.perf_counter()
+    with tempfile.TemporaryFile() as out:
+        child = subprocess.Popen(cmd, stdout=out, stderr=subprocess.DEVNULL)
+        _, status, usage = os.wait4(child.pid, 0)
+        wall = time.perf_counter() - t0
+        child.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        text = out.read().decode(errors="replace")
+    if child.returncode not in (0,):
+        raise SystemExit(f"{' '.join(cmd)} exited with {child.returncode}:\n{text[-2000:]}")
+    return Process(wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0, text)   # Linux: ru_maxrss in KiB
+
+
+def analyze_cmd(video: Path, config: Path, camera: Path, db: Path) -> list[str]:
+    return [str(BIN / "station"), "analyze", str(video), "--config", str(config), "--camera", str(camera),
+            "--db", str(db), "--json"]
+
+
+def looped(video: Path, out: Path, minutes: float) -> Path:
+    """``video`` repeated until it lasts ``minutes``: packets copied with shifted timestamps."""
+    if out.exists():
+        return out
+    tmp = out.with_suffix(".part.mp4")
+    with av.open(str(video)) as src, av.open(str(tmp), "w") as dst:
+        ins = src.streams.video[0]
+        outs = dst.add_stream_from_template(ins)
+        packets = [p for p in src.demux(ins) if p.dts is not None]
+        last = max(int(p.pts) for p in packets if p.pts is not None)
+        step = int(packets[1].pts - packets[0].pts) if len(packets) > 1 else 1
+        span = last - min(int(p.pts) for p in packets if p.pts is not None) + abs(step)
+        seconds = float(span * ins.time_base)
+        for i in range(max(1, round(minutes * 60.0 / seconds))):
+            for p in packets:
+                q = av.Packet(bytes(p))
+                q.pts, q.dts = p.pts + i * span, p.dts + i * span
+                q.time_base, q.stream, q.is_keyframe = p.time_base, outs, p.is_keyframe
+                dst.mux(q)
+    tmp.rename(out)
+    return out
+
+
+def without_encoders(config: Path, out: Path) -> Path:
+    """``config`` without its [encoders] table, for a repeated video that has no wheel log."""
+    table = tomllib.loads(config.read_text())
+    table.pop("encoders", None)
+    dump_toml(table, out)
+    return out
+
+
+def pairs(label: str, video: Path, config: Path, camera: Path, n: int) -> None:
+    ratios, dec, ana, peaks, cpu = [], [], [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(n):
+            d = process([*DECODE, str(video)])
+            db = Path(tmp) / f"{i}.db"
+            a = process(analyze_cmd(video, config, camera, db))
+            ratios.append(d.wall_s / a.wall_s)
+            dec.append(d.wall_s)
+            ana.append(a.wall_s)
+            peaks.append(a.peak_mb)
+            cpu.append((d.cpu_s, a.cpu_s))
+    frames = int(d.stdout.split()[-1])
+    d_cpu, a_cpu = np.median(np.array(cpu), axis=0)
+    print(f"  {label:34s} {frames:6d} frames: decode-only {np.median(dec):6.2f} s, analyze {np.median(ana):6.2f} s; "
+          f"speed ratio median {np.median(ratios):.2f} (pairs: {', '.join(f'{r:.2f}' for r in ratios)}; "
+          f"target 0.9); analyze peak {max(peaks):.0f} MB")
+    # On a machine whose cores decoding alone keeps busy, the CPU the analysis adds is what slows it.
+    print(f"  {'':34s} CPU: decode-only {d_cpu:.1f} s ({d_cpu / np.median(dec):.1f} cores busy), analyze "
+          f"{a_cpu:.1f} s: {(a_cpu - d_cpu) / frames * 1e3:.2f} ms a frame beyond decoding, on "
+          f"{os.cpu_count()} cores")
+
+
+def long_session(video: Path, config: Path, camera: Path, minutes: float) -> None:
+    long = looped(video, analysis.CACHE / f"{video.parent.name}-{minutes:g}min.mp4", minutes)
+    with av.open(str(long)) as c:
+        s = c.streams.video[0]
+        size = f"{s.codec_context.width}x{s.codec_context.height}"
+        length_s = float(c.duration or 0) / 1e6
+    with tempfile.TemporaryDirectory() as tmp:
+        d = process([*DECODE, str(long)])
+        a = process(analyze_cmd(long, config, camera, Path(tmp) / "long.db"))
+    import json
+    runs = len(json.loads(a.stdout)["runs"])
+    print(f"  {size} session of {length_s / 60:.1f} min ({int(d.stdout.split()[-1])} frames, {video.name} "
+          f"repeated): analyze {a.wall_s:.0f} s against decode-only {d.wall_s:.0f} s (ratio {d.wall_s / a.wall_s:.2f}); "
+          f"peak memory {a.peak_mb:.0f} MB (target < 300; decode-only {d.peak_mb:.0f} MB); {runs} runs")
+
+
+def run(sample_dir: Path, *, n_pairs: int = 5, long_minutes: float = 30.0) -> None:
+    print("\n== whole-process analyze against decode-only, alternating pairs (wall time ratio)")
+    specs = analysis.scenes()
+    hd = analysis.rendered("1080p-3", specs["1080p-3"])
+    hd_camera = hd / "truth" / "camera_true.toml"
+    sample_camera = sample_dir.parent / "camera.toml"
+    sample = sample_dir / "session.mp4"
+    five = looped(sample, analysis.CACHE / "sample-5min.mp4", 5.0)
+    pairs(f"720p sample, own lens ({sample_camera.name})", sample, sample_dir / "station.toml", sample_camera,
+          n_pairs)
+    five_config = without_encoders(sample_dir / "station.toml", analysis.CACHE / "sample-5min.toml")
+    pairs("720p sample repeated to 5 min", five, five_config, sample_camera, max(3, n_pairs // 2))
+    pairs("1080p, 3 runs, true lens", hd / "session.mp4", hd / "station.toml", hd_camera, n_pairs)
+    print(f"\n== a long session: memory and time left ({long_minutes:g} minutes of 1080p)")
+    long_config = without_encoders(hd / "station.toml", analysis.CACHE / "1080p-3-long.toml")
+    long_session(hd / "session.mp4", long_config, hd_camera, long_minutes)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--pairs", type=int, default=5)
+    parser.add_argument("--long-minutes", type=float, default=30.0)
+    parser.add_argument("sample", nargs="?", type=Path, default=ROOT / "sample_videos" / "before")
+    args = parser.parse_args()
+    if shutil.which(str(BIN / "station")) is None:
+        raise SystemExit(f"{BIN / 'station'} not found: run make first")
+    run(args.sample, n_pairs=args.pairs, long_minutes=args.long_minutes)
+
+
+if __name__ == "__main__":
+    main()
