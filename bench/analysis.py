@@ -112,6 +112,6 @@ def run(sample_dir: Path, calibrated: Intrinsics | None) -> None:
         accuracy(d, None, "true lens")
         if calibrated is not None:
             accuracy(d, calibrated, "calibrated")
-    print("\n== analyze throughput, side by side with decode-only on the same file")
+    print("\n== the tracking loop's throughput, side by side with decode-only on the same file, in one process")
     throughput(sample_dir)
     throughput(rendered("1080p-3", specs["1080p-3"]))

@@ -28,6 +28,7 @@ import batch
 import closed_loop
 import liveview
 import selfcal
+import throughput
 from helpers import measured_poses
 
 from station.app.lens import calibrate_camera
@@ -225,6 +226,7 @@ def main() -> None:
     survey_error(scene_dir, k, spec)
     lens_spread(spec)
     analysis.run(scene_dir, k)
+    throughput.run(scene_dir)
     closed_loop.run()
     batch.run(scene_dir.parent, scene_dir / "truth" / "camera_true.toml")
     batch.per_core(scene_dir.parent)

@@ -44,6 +44,12 @@ def check_frame_size(width_px: int, height_px: int, intrinsics: Intrinsics, came
                              f"{intrinsics.height_px} images but {what} is {width_px}x{height_px}")
 
 
+# Floor markers do not move: a full-frame search every tenth survey frame finds any that a
+# passer-by hid at first, and in between each is looked for where it was (a full search of a 720p
+# frame took 11 ms, a window round each marker a tenth of that).
+FULL_SEARCH_EVERY = 10
+
+
 def floor_detections(frames: Iterable[tuple[str, NDArray[np.uint8]]], cfg: StationConfig,
                      intrinsics: Intrinsics) -> Iterator[dict[int, NDArray[np.float64]]]:
     """Edge-refined corners of the floor markers in each frame.
@@ -54,15 +60,34 @@ def floor_detections(frames: Iterable[tuple[str, NDArray[np.uint8]]], cfg: Stati
     """
     detector = MarkerDetector(cfg.floor.dictionary, cfg.detector.corner_refinement)
     wanted = {m.id for m in cfg.floor.markers}
-    for label, gray in frames:
+    known: dict[int, NDArray[np.float64]] = {}   # where each marker was last found
+    for i, (label, gray) in enumerate(frames):
         check_frame_size(gray.shape[1], gray.shape[0], intrinsics, cfg.camera_path, label)
+        if i % FULL_SEARCH_EVERY == 0:
+            seen = {mid: c for mid, c in detector.detect(gray).as_dict().items() if mid in wanted}
+        else:
+            seen = {}
+            for mid, c in known.items():
+                x0, y0, x1, y1 = _around(c, gray.shape)
+                hit = detector.detect(gray[y0:y1, x0:x1], (x0, y0)).get(mid)
+                if hit is not None:
+                    seen[mid] = hit
         found: dict[int, NDArray[np.float64]] = {}
-        for mid, c in detector.detect(gray).as_dict().items():
-            if mid not in wanted:
-                continue
+        for mid, c in seen.items():
             refined = refine_marker_corners(gray, c, intrinsics)
             found[mid] = refined if refined is not None else c
+        known |= found
         yield found
+
+
+def _around(corners_px: NDArray[np.float64], shape: tuple[int, ...]) -> tuple[int, int, int, int]:
+    """A window round a marker's corners with half its side to spare (the detector needs the
+    white margin round it), clipped to the image: x0, y0, x1, y1."""
+    lo, hi = corners_px.min(axis=0), corners_px.max(axis=0)
+    pad = 0.5 * float(np.max(hi - lo)) + 8.0
+    h, w = shape[:2]
+    return (max(int(lo[0] - pad), 0), max(int(lo[1] - pad), 0),
+            min(int(hi[0] + pad) + 1, w), min(int(hi[1] + pad) + 1, h))
 
 
 def solve_floor(cfg: StationConfig, intrinsics: Intrinsics,

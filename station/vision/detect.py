@@ -61,7 +61,9 @@ def stretched(gray: NDArray[np.uint8]) -> NDArray[np.uint8]:
     ``LOW_CONTRAST_LEVELS``, mapped linearly onto 0-255. A linear map moves no edge: corners found
     in the stretched image are where they are in the original."""
     sample = gray[::4, ::4] if gray.size > 40_000 else gray
-    lo, hi = np.percentile(sample, (0.5, 99.5))
+    # From the histogram (to the grey level): a tenth of a percentile's time, on every search.
+    cdf = np.cumsum(cv2.calcHist([np.ascontiguousarray(sample)], [0], None, [256], [0, 256]).ravel())
+    lo, hi = np.searchsorted(cdf, (0.005 * cdf[-1], 0.995 * cdf[-1]))
     if hi - lo >= LOW_CONTRAST_LEVELS or hi - lo < 1:
         return gray
     scale = 255.0 / float(hi - lo)
