@@ -98,15 +98,16 @@ class SetComparison:
     warnings: tuple[str, ...]
 
 
-def load_set(db: Path, names: tuple[str, ...]) -> SetRuns:
-    """The runs of the named sets; refuses mixed protocols and mixed robots with a reason."""
+def load_set(db: Path, names: tuple[str, ...], *, trajectories: bool = False) -> SetRuns:
+    """The runs of the named sets (``trajectories``: with each run's, for the whole-trajectory
+    fit); refuses mixed protocols and mixed robots with a reason."""
     if not db.exists():
         raise InputFileError(db, "run log not found (station analyze or station import writes it)")
     runs: list[StoredRun] = []
     by_set: dict[str, list[dict[str, Any]]] = {}
     with RunLog(db) as log:
         for name in names:
-            r, c = log.set_runs(name)
+            r, c = log.set_runs(name, trajectories=trajectories)
             if not r:
                 raise StationError(f"{db}: set {name!r} has no runs (sets in this log: "
                                    f"{', '.join(log.sets()) or 'none'})")
@@ -167,7 +168,7 @@ def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True,
     """The seed paper's factors for straight runs, UMBmark for CW and CCW squares; stored in the log.
     ``wheels``: fit the whole trajectories too, where the runs kept them (a fit over every frame:
     a caller that shows only the factors leaves it out)."""
-    sr = load_set(db, (names,) if isinstance(names, str) else names)
+    sr = load_set(db, (names,) if isinstance(names, str) else names, trajectories=wheels)
     warnings: list[str] = list(sr.notes)
     if sr.applied is not None:
         warnings.append(f"set {sr.label!r} ran with a calibration already (from set {sr.applied.from_set!r}, "
@@ -208,8 +209,11 @@ def _wheels(sr: SetRuns, warnings: list[str]) -> WheelFit | None:
         warnings.append(f"no whole-trajectory fit: {err}")
         return None
     if not fit.separation_fitted:
+        dl, dr = fit.d_per_separation
         warnings.append("the whole-trajectory fit holds the wheel separation at its nominal value: these "
-                        "runs do not turn on the spot, so they cannot tell it from the diameters")
+                        "runs do not turn on the spot, so they cannot tell it from the diameters. Its "
+                        "intervals leave out what an error in the nominal separation costs: each mm "
+                        f"moves D_L by {dl:+.4f} and D_R by {dr:+.4f} mm")
     return fit
 
 
@@ -218,7 +222,8 @@ def wheels_json(fit: WheelFit) -> dict[str, Any]:
             "wheel_separation_mm": fit.separation_mm, "sd_wheel_diameter_left_mm": fit.sigma_d_left_mm,
             "sd_wheel_diameter_right_mm": fit.sigma_d_right_mm,
             "sd_wheel_separation_mm": fit.sigma_separation_mm, "separation_fitted": fit.separation_fitted,
-            "clock_offset_s": fit.clock_offset_s, "rms_mm": fit.rms_mm, "frames": fit.frames}
+            "clock_offset_s": fit.clock_offset_s, "rms_mm": fit.rms_mm, "frames": fit.frames,
+            "d_per_separation_mm": list(fit.d_per_separation)}
 
 
 def _has_encoders(sr: SetRuns) -> bool:

@@ -75,6 +75,9 @@ class WheelFit:
     clock_offset_s: float    # added to a video time to read the encoder log at it (log behind: < 0)
     rms_mm: float            # of the position residuals
     frames: int
+    # With b held: how far each mm of error in the nominal b moves (D_L, D_R), mm/mm. The
+    # diameters' sigmas do not include it: b's own error is the lab's to state.
+    d_per_separation: tuple[float, float] = (0.0, 0.0)
 
 
 def dead_reckoned(run: RunTrack, d_left_mm: float, d_right_mm: float, separation_mm: float,
@@ -102,17 +105,39 @@ def fit_wheels(runs: Sequence[RunTrack], *, d_left_mm: float, d_right_mm: float,
     runs = [r for r in runs if r.t_s.size >= 3]
     if not runs:
         raise ValueError("a whole-trajectory fit needs runs with tracked frames and wheel angles")
-    pivot = sum(_pivot_rad(r) for r in runs)
-    with_b = pivot >= PIVOT_MIN_RAD
-    nominal = [d_left_mm, d_right_mm] + ([separation_mm] if with_b else []) + [0.0]
+    with_b = sum(_pivot_rad(r) for r in runs) >= PIVOT_MIN_RAD
+    fit, parts, jac, residual = _fit(runs, (d_left_mm, d_right_mm), separation_mm, with_b,
+                                     position_sigma_mm, heading_sigma_rad)
+    n, k = residual.size, fit.size
+    variance = float(residual @ residual) / max(n - k, 1)
+    inflation = _correlation_factor([ex for ex, _, _ in parts])
+    covariance = np.linalg.pinv(jac.T @ jac) * variance * inflation
+    sd = np.sqrt(np.maximum(np.diag(covariance), 0.0))
+    d_l, d_r = float(fit[0]), float(fit[1])
+    b = float(fit[2]) if with_b else separation_mm
+    slope = (0.0, 0.0)
+    if not with_b:   # what the held b costs: refit from this solution with b 1 mm longer
+        moved, *_ = _fit(runs, (d_l, d_r), separation_mm + 1.0, False, position_sigma_mm, heading_sigma_rad,
+                         offset_s=float(fit[-1]))
+        slope = (float(moved[0]) - d_l, float(moved[1]) - d_r)
+    positions = np.concatenate([np.concatenate([ex, ey]) for ex, ey, _ in parts])
+    return WheelFit(d_l, d_r, b, float(sd[0]), float(sd[1]), float(sd[2]) if with_b else 0.0, with_b,
+                    float(fit[-1]), float(np.sqrt(np.mean(np.square(positions)))),
+                    int(sum(ex.size for ex, _, _ in parts)), slope)
 
-    def geometry(p: Array) -> tuple[float, float, float, float]:
-        return float(p[0]), float(p[1]), float(p[2]) if with_b else separation_mm, float(p[-1])
+
+def _fit(runs: Sequence[RunTrack], diameters_mm: tuple[float, float], separation_mm: float, with_b: bool,
+         position_sigma_mm: float, heading_sigma_rad: float, offset_s: float = 0.0,
+         ) -> tuple[Array, list[tuple[Array, Array, Array]], Array, Array]:
+    """Least squares from (D_L, D_R[, b], clock offset) = the start given: the solution, each
+    run's (x, y, heading) errors at it, the Jacobian and the weighted residuals."""
+    start = np.array([*diameters_mm, *([separation_mm] if with_b else []), offset_s])
 
     def errors(p: Array) -> list[tuple[Array, Array, Array]]:
         out = []
         for r in runs:
-            x, y, h = dead_reckoned(r, *geometry(p))
+            x, y, h = dead_reckoned(r, float(p[0]), float(p[1]), float(p[2]) if with_b else separation_mm,
+                                    float(p[-1]))
             ok = np.isfinite(r.x_mm) & np.isfinite(r.heading_rad)
             turned = np.angle(np.exp(1j * (h[ok] - r.heading_rad[ok])))
             out.append((x[ok] - r.x_mm[ok], y[ok] - r.y_mm[ok], turned))
@@ -122,19 +147,9 @@ def fit_wheels(runs: Sequence[RunTrack], *, d_left_mm: float, d_right_mm: float,
         return np.concatenate([np.concatenate([ex / position_sigma_mm, ey / position_sigma_mm,
                                                eh / heading_sigma_rad]) for ex, ey, eh in errors(p)])
 
-    start = np.array(nominal)
-    scale = np.array([abs(v) * 1e-3 for v in nominal[:-1]] + [0.01])
+    scale = np.array([abs(v) * 1e-3 for v in start[:-1]] + [0.01])
     fit = scipy.optimize.least_squares(residuals, start, x_scale=scale, method="lm")
-    n, k = fit.fun.size, fit.x.size
-    variance = float(fit.fun @ fit.fun) / max(n - k, 1)
-    parts = errors(fit.x)
-    inflation = _correlation_factor([ex for ex, _, _ in parts])
-    covariance = np.linalg.pinv(fit.jac.T @ fit.jac) * variance * inflation
-    sd = np.sqrt(np.maximum(np.diag(covariance), 0.0))
-    d_l, d_r, b, offset = geometry(fit.x)
-    positions = np.concatenate([np.concatenate([ex, ey]) for ex, ey, _ in parts])
-    return WheelFit(d_l, d_r, b, float(sd[0]), float(sd[1]), float(sd[2]) if with_b else 0.0, with_b, offset,
-                    float(np.sqrt(np.mean(np.square(positions)))), int(sum(ex.size for ex, _, _ in parts)))
+    return fit.x, errors(fit.x), fit.jac, fit.fun
 
 
 def _pivot_rad(run: RunTrack) -> float:

@@ -142,6 +142,13 @@ OPTIONAL_RUN_COLUMNS = ("theta_left_rad", "theta_right_rad", "odo_x_s_mm", "odo_
                         "common_sigma_mm", "lateral_sigma_mm", "path", "trajectory")
 
 
+def _run_columns(*, trajectories: bool) -> str:
+    """The runs table's columns for a SELECT over ``runs r``: a run's trajectory (tens of kB of
+    JSON) only when asked for, since only the whole-trajectory fit reads it."""
+    names = ("id", "video_id", *RUN_COLUMNS, *OPTIONAL_RUN_COLUMNS)
+    return ", ".join(f"r.{n}" for n in names if trajectories or n != "trajectory")
+
+
 class RunRow(TypedDict):
     """One run as the run log stores it: floor frame and run frame, mm and rad (see DESIGN §2)."""
 
@@ -405,18 +412,21 @@ class RunLog:
             db.execute("DELETE FROM videos WHERE sha256 = ?", (sha256,))
 
     def runs(self, set_name: str | None = None) -> list[StoredRun]:
-        """Every run (of one set, if given), ordered by source and index."""
-        sql = ("SELECT v.path AS video, v.set_name AS set_name, r.* FROM runs r "
-               "JOIN videos v ON v.id = r.video_id"
+        """Every run (of one set, if given), ordered by source and index; without trajectories."""
+        sql = (f"SELECT v.path AS video, v.set_name AS set_name, {_run_columns(trajectories=False)} "
+               "FROM runs r JOIN videos v ON v.id = r.video_id"
                + (" WHERE v.set_name = ?" if set_name is not None else "") + " ORDER BY v.path, r.idx")
         cur = self._db.execute(sql, (set_name,) if set_name is not None else ())
         names = [d[0] for d in cur.description]
         return [cast(StoredRun, dict(zip(names, row, strict=True))) for row in cur.fetchall()]
 
-    def set_runs(self, set_name: str) -> tuple[list[StoredRun], list[dict[str, Any]]]:
-        """The runs of a set, and the distinct config snapshots that produced them."""
+    def set_runs(self, set_name: str, *, trajectories: bool = False,
+                 ) -> tuple[list[StoredRun], list[dict[str, Any]]]:
+        """The runs of a set (``trajectories``: with each run's), and the distinct config
+        snapshots that produced them."""
         cur = self._db.execute(
-            "SELECT v.path AS video, v.config_id AS config_id, r.* FROM runs r "
+            f"SELECT v.path AS video, v.config_id AS config_id, {_run_columns(trajectories=trajectories)} "
+            "FROM runs r "
             "JOIN videos v ON v.id = r.video_id WHERE v.set_name = ? ORDER BY v.path, r.idx", (set_name,))
         names = [d[0] for d in cur.description]
         runs = [cast(StoredRun, dict(zip(names, row, strict=True))) for row in cur.fetchall()]
@@ -484,9 +494,9 @@ class RunLog:
         return None if row is None else str(row[0])
 
     def runs_of(self, sha256: str) -> list[StoredRun]:
-        """The runs of one source, by its content hash."""
-        cur = self._db.execute("SELECT r.* FROM runs r JOIN videos v ON v.id = r.video_id WHERE v.sha256 = ? "
-                               "ORDER BY r.idx", (sha256,))
+        """The runs of one source, by its content hash; without trajectories."""
+        cur = self._db.execute(f"SELECT {_run_columns(trajectories=False)} FROM runs r JOIN videos v "
+                               "ON v.id = r.video_id WHERE v.sha256 = ? ORDER BY r.idx", (sha256,))
         names = [d[0] for d in cur.description]
         return [cast(StoredRun, dict(zip(names, row, strict=True))) for row in cur.fetchall()]
 

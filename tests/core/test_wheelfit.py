@@ -78,6 +78,12 @@ def test_straight_runs_hold_the_separation_and_fit_the_diameters() -> None:
     assert (fit.d_left_mm + fit.d_right_mm) == pytest.approx(TRUE[0] + TRUE[1], rel=1e-3)
     ratio = (TRUE[1] - TRUE[0]) / TRUE[2]
     assert (fit.d_right_mm - fit.d_left_mm) / fit.separation_mm == pytest.approx(ratio, rel=0.02)
+    # What the held b costs is stated: with the true b's 4 mm added along it, the diameters are true.
+    dl, dr = fit.d_per_separation
+    assert dl == pytest.approx(-ratio / 2, rel=0.05) and dr == pytest.approx(ratio / 2, rel=0.05)
+    miss = TRUE[2] - NOMINAL[2]
+    assert fit.d_left_mm + miss * dl == pytest.approx(TRUE[0], abs=2e-3)
+    assert fit.d_right_mm + miss * dr == pytest.approx(TRUE[1], abs=2e-3)
 
 
 def test_nothing_to_fit() -> None:

@@ -65,3 +65,19 @@ def test_storing_a_source_again_replaces_its_runs(tmp_path: Path) -> None:
         assert [r["x_e_mm"] for r in log.runs()] == [7.0]
         assert log.runs()[0]["theta_left_rad"] == 30.1
         assert log.count("rejected") == 0 and log.count("videos") == 1
+
+
+def test_a_runs_trajectory_is_read_only_when_asked_for(tmp_path: Path) -> None:
+    with RunLog(tmp_path / "log.db") as log:
+        cid = log.add_config({"robot": {}})
+        sid = log.start_session("test", cid, "0")
+        track = '{"t_s": [0.0, 0.1]}'
+        log.store_video(VideoRecord("aa", "a.mp4", "before", 10, 10, None, 0.2),
+                        [_run(0, 5.0) | {"path": "[[0,0]]", "trajectory": track}], [], session_id=sid,
+                        config_id=cid)
+        plain, _ = log.set_runs("before")
+        full, _ = log.set_runs("before", trajectories=True)
+        assert "trajectory" not in plain[0] and "trajectory" not in log.runs()[0]
+        assert "trajectory" not in log.runs_of("aa")[0]
+        assert full[0]["trajectory"] == track and plain[0]["path"] == "[[0,0]]"
+        assert {k: v for k, v in full[0].items() if k != "trajectory"} == plain[0]
