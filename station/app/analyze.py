@@ -116,13 +116,13 @@ def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_s
     with VideoReader(path) as reader:
         check_frame_size(reader.width_px, reader.height_px, intrinsics, cfg.camera_path, str(path))
         total = int(reader.fps * reader.duration_s) if reader.duration_s else 0
-        for f in read_ahead(reader):
+        for f, seen_look in read_ahead(reader, look):
             obs.append(tracker.observe(f.index, f.t_s, f.gray))
             if view is not None:
                 view.show(f.t_s, f.gray, obs[-1])
             if snapshots is not None:
                 snapshots.offer(f.index, f.t_s, f.gray, obs[-1].corners_px if obs[-1].seen else None)
-            looks.append(look(f.gray))
+            looks.append(seen_look)
             if progress is not None and f.index % 30 == 0:
                 progress(f.index + 1, max(total, f.index + 1))
     seen = np.array(looks, dtype=np.float64).reshape(-1, 2)

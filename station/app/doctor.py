@@ -82,9 +82,8 @@ def _frames(path: Path) -> tuple[list[float], ImageSteps, str | None]:
     not get as far as the frames."""
     t, bright, sharp = [], [], []
     with VideoReader(path) as reader:
-        for f in read_ahead(reader):
+        for f, (b, s) in read_ahead(reader, look):
             t.append(f.t_s)
-            b, s = look(f.gray)
             bright.append(b)
             sharp.append(s)
     ts = np.array(t)

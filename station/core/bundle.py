@@ -379,17 +379,21 @@ def _half_side(corners_mm: Array) -> float:
 
 
 def _column_groups(sparsity: scipy.sparse.csc_matrix) -> list[list[int]]:
-    """Columns that share no residual row, perturbed together (board views, rests, markers)."""
-    groups: list[tuple[list[int], set[int]]] = []
+    """Columns that share no residual row, perturbed together (board views, rests, markers).
+    Greedy: each column joins the first group none of whose rows it touches (rows marked in a
+    boolean array per group: sets of row numbers cost a second for a long session's 1000)."""
+    groups: list[tuple[list[int], NDArray[np.bool_]]] = []
     for col in range(sparsity.shape[1]):
-        rows = set(sparsity.indices[sparsity.indptr[col]: sparsity.indptr[col + 1]].tolist())
+        rows = sparsity.indices[sparsity.indptr[col]: sparsity.indptr[col + 1]]
         for members, used in groups:
-            if not used & rows:
+            if not used[rows].any():
                 members.append(col)
-                used |= rows
+                used[rows] = True
                 break
         else:
-            groups.append(([col], rows))
+            used = np.zeros(sparsity.shape[0], dtype=bool)
+            used[rows] = True
+            groups.append(([col], used))
     return [members for members, _ in groups]
 
 

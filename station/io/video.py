@@ -12,11 +12,12 @@ import logging
 import queue
 import threading
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
 from types import TracebackType
+from typing import TypeVar
 
 import av
 import numpy as np
@@ -25,6 +26,7 @@ from numpy.typing import NDArray
 from station.errors import VideoError
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 # Frames whose container times are weighed together when they are out of order: more than the
 # frames any encoder holds back for B-frames (x264: 16 at most).
@@ -269,24 +271,29 @@ class VideoReader:
                              "are kept")
 
 
-def read_ahead(reader: VideoReader, depth: int | None = None) -> Iterator[VideoFrame]:
+def read_ahead(reader: VideoReader, per_frame: Callable[[NDArray[np.uint8]], T],
+               depth: int | None = None) -> Iterator[tuple[VideoFrame, T]]:
     """Decode in a thread while the caller works on earlier frames, at most ``depth`` ahead
-    (default: as many as fit in ``READ_AHEAD_BYTES``, 4 to 16).
+    (default: as many as fit in ``READ_AHEAD_BYTES``, 4 to 16). Each frame comes with
+    ``per_frame`` of its image, computed on the decoding thread while the frame is fresh in the
+    cache: the caller's thread is the one that limits an analysis (the frame read there again,
+    cold, cost 0.2 ms at 720p).
 
     FFmpeg decodes without the interpreter lock; a child process instead (shared-memory
     frames) was measured slower here, its copies and queues costing more than the lock.
     """
     if depth is None:   # a decoded frame holds its colour planes too: 1.5 bytes a pixel
         depth = int(np.clip(READ_AHEAD_BYTES // max(int(1.5 * reader.width_px * reader.height_px), 1), 4, 16))
-    q: queue.Queue[VideoFrame | BaseException | None] = queue.Queue(maxsize=depth)
+    q: queue.Queue[tuple[VideoFrame, T] | BaseException | None] = queue.Queue(maxsize=depth)
     stop = threading.Event()
 
     def work() -> None:
         try:
             for f in reader:
+                item = (f, per_frame(f.gray))
                 while not stop.is_set():
                     try:
-                        q.put(f, timeout=0.1)
+                        q.put(item, timeout=0.1)
                         break
                     except queue.Full:
                         continue
@@ -299,10 +306,10 @@ def read_ahead(reader: VideoReader, depth: int | None = None) -> Iterator[VideoF
     thread = threading.Thread(target=work, name=f"decode {reader.path.name}", daemon=True)
     thread.start()
     try:
-        while (item := q.get()) is not None:
-            if isinstance(item, BaseException):
-                raise item
-            yield item
+        while (got := q.get()) is not None:
+            if isinstance(got, BaseException):
+                raise got
+            yield got
     finally:
         stop.set()
         thread.join(timeout=5)
