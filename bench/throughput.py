@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -35,8 +34,7 @@ import analysis
 
 from station.io.tomlio import dump_toml
 
-BIN = Path(sys.executable).parent
-DECODE = [sys.executable, str(ROOT / "bench" / "decode_only.py")]
+DECODE = [str(ROOT / "bench" / "decode_only.py")]
 
 
 @dataclass(frozen=True)
@@ -48,23 +46,26 @@ class Process:
 
 
 def process(cmd: list[str]) -> Process:
-    """Run ``cmd`` to its end: its wall time and its own peak resident memory (wait4's rusage
-    is the child's alone, not the largest of all children so far)."""
+    """Run ``cmd`` (``station ...`` or a script) to its end in a process of its own, through
+    bench/peak.py: its wall time, its CPU time and its own peak resident memory."""
     t0 = time.perf_counter()
-    with tempfile.TemporaryFile() as out:
-        child = subprocess.Popen(cmd, stdout=out, stderr=subprocess.DEVNULL)
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryDirectory() as tmp:
+        peak = Path(tmp) / "peak_kb"
+        child = subprocess.Popen([sys.executable, str(ROOT / "bench" / "peak.py"), str(peak), *cmd],
+                                 stdout=out, stderr=subprocess.DEVNULL)
         _, status, usage = os.wait4(child.pid, 0)
         wall = time.perf_counter() - t0
         child.returncode = os.waitstatus_to_exitcode(status)
         out.seek(0)
         text = out.read().decode(errors="replace")
-    if child.returncode not in (0,):
+        peak_mb = int(peak.read_text()) / 1024.0 if peak.exists() else float("nan")
+    if child.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} exited with {child.returncode}:\n{text[-2000:]}")
-    return Process(wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 1024.0, text)   # Linux: ru_maxrss in KiB
+    return Process(wall, usage.ru_utime + usage.ru_stime, peak_mb, text)
 
 
 def analyze_cmd(video: Path, config: Path, camera: Path, db: Path) -> list[str]:
-    return [str(BIN / "station"), "analyze", str(video), "--config", str(config), "--camera", str(camera),
+    return ["station", "analyze", str(video), "--config", str(config), "--camera", str(camera),
             "--db", str(db), "--json"]
 
 
@@ -162,8 +163,6 @@ def main() -> None:
     parser.add_argument("--long-minutes", type=float, default=30.0)
     parser.add_argument("sample", nargs="?", type=Path, default=ROOT / "sample_videos" / "before")
     args = parser.parse_args()
-    if shutil.which(str(BIN / "station")) is None:
-        raise SystemExit(f"{BIN / 'station'} not found: run make first")
     run(args.sample, n_pairs=args.pairs, long_minutes=args.long_minutes)
 
 
