@@ -15,6 +15,7 @@ once, for its peak memory, its time against decoding alone, and its runs.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -132,7 +133,6 @@ def long_session(video: Path, config: Path, camera: Path, minutes: float) -> Non
     with tempfile.TemporaryDirectory() as tmp:
         d = process([*DECODE, str(long)])
         a = process(analyze_cmd(long, config, camera, Path(tmp) / "long.db"))
-    import json
     runs = len(json.loads(a.stdout)["runs"])
     print(f"  {size} session of {length_s / 60:.1f} min ({int(d.stdout.split()[-1])} frames, {video.name} "
           f"repeated): analyze {a.wall_s:.0f} s against decode-only {d.wall_s:.0f} s (ratio {d.wall_s / a.wall_s:.2f}); "

@@ -60,8 +60,7 @@ class SessionWriter:
                 taken = log.pictures_of(key)
         pictures = run_pictures(taken, analysis.runs)
         frames = Timeline(analysis.observations)
-        paths = [run_path(frames.between(r.t_start_s, r.t_stop_s), r.t_start_s, r.t_stop_s)
-                 for r in analysis.runs]
+        paths = [run_path(frames.between(r.t_start_s, r.t_stop_s)) for r in analysis.runs]
         enc = analysis.encoders
         tracks = [None if enc is None else
                   run_trajectory(frames.between(r.start.t_from_s, r.stop.t_to_s), enc, r)
@@ -121,12 +120,13 @@ def run_pictures(taken: Sequence[Snapshot | Picture], runs: Sequence[RunResult])
 PATH_STEP_MM = 2.0   # a run's path keeps a point every 2 mm: smooth on a floor map, ~1000 for 2 m
 
 
-def run_path(observations: Sequence[Observation], t_start_s: float, t_stop_s: float) -> str:
-    """The axle midpoint from a run's start to its stop, as JSON [[x_mm, y_mm], ...] (0.1 mm)."""
+def run_path(frames: Sequence[Observation]) -> str:
+    """The axle midpoint through a run's frames (:meth:`Timeline.between` its start and stop), as
+    JSON [[x_mm, y_mm], ...] (0.1 mm)."""
     points: list[list[float]] = []
     last = (math.inf, math.inf)
-    for o in observations:
-        if not (t_start_s <= o.t_s <= t_stop_s and o.seen):
+    for o in frames:
+        if not o.seen:
             continue
         if math.hypot(o.x_mm - last[0], o.y_mm - last[1]) >= PATH_STEP_MM:
             points.append([round(o.x_mm, 1), round(o.y_mm, 1)])
@@ -137,14 +137,13 @@ def run_path(observations: Sequence[Observation], t_start_s: float, t_stop_s: fl
 LOG_MARGIN_S = 1.0   # encoder samples kept beyond the run's rests: room for a clock offset
 
 
-def run_trajectory(observations: Sequence[Observation], encoders: EncoderLog, run: RunResult) -> str | None:
+def run_trajectory(frames: Sequence[Observation], encoders: EncoderLog, run: RunResult) -> str | None:
     """What the whole-trajectory fit (core.wheelfit) needs of a run, as JSON: every frame's pose
-    from its start rest to its stop rest, the encoder samples over that time, and the start
-    pose; None when the log does not cover the run."""
+    from its start rest to its stop rest (``frames``: :meth:`Timeline.between` the two), the
+    encoder samples over that time, and the start pose; None when the log does not cover the run."""
     t0, t1 = run.start.t_from_s, run.stop.t_to_s
     if not encoders.covers(t0, t1):
         return None
-    frames = [o for o in observations if t0 <= o.t_s <= t1]
     inside = (encoders.t_s >= t0 - LOG_MARGIN_S) & (encoders.t_s <= t1 + LOG_MARGIN_S)
 
     def rounded(values: Sequence[float] | NDArray[np.float64], digits: int) -> list[float | None]:

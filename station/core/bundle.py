@@ -431,9 +431,7 @@ def _covariance_block(jtj: scipy.sparse.csc_matrix, n: int) -> Array:
     parameters with every other unknown marginalised out. The pseudo-inverse of the whole matrix
     when it is singular (a direction the evidence does not fix gets no variance from it)."""
     try:
-        rhs = np.zeros((jtj.shape[0], n))
-        rhs[np.arange(n), np.arange(n)] = 1.0
-        block = _normal_solve(jtj, rhs)[:n]
+        block = _normal_solve(jtj, np.eye(jtj.shape[0], n))[:n]
         return np.asarray((block + block.T) / 2.0)
     except np.linalg.LinAlgError:
         return np.asarray(np.linalg.pinv(jtj.toarray())[:n, :n])

@@ -416,20 +416,16 @@ class RunLog:
         sql = (f"SELECT v.path AS video, v.set_name AS set_name, {_run_columns(trajectories=False)} "
                "FROM runs r JOIN videos v ON v.id = r.video_id"
                + (" WHERE v.set_name = ?" if set_name is not None else "") + " ORDER BY v.path, r.idx")
-        cur = self._db.execute(sql, (set_name,) if set_name is not None else ())
-        names = [d[0] for d in cur.description]
-        return [cast(StoredRun, dict(zip(names, row, strict=True))) for row in cur.fetchall()]
+        return cast(list[StoredRun], self._rows(sql, (set_name,) if set_name is not None else ()))
 
     def set_runs(self, set_name: str, *, trajectories: bool = False,
                  ) -> tuple[list[StoredRun], list[dict[str, Any]]]:
         """The runs of a set (``trajectories``: with each run's), and the distinct config
         snapshots that produced them."""
-        cur = self._db.execute(
+        runs = cast(list[StoredRun], self._rows(
             f"SELECT v.path AS video, v.config_id AS config_id, {_run_columns(trajectories=trajectories)} "
-            "FROM runs r "
-            "JOIN videos v ON v.id = r.video_id WHERE v.set_name = ? ORDER BY v.path, r.idx", (set_name,))
-        names = [d[0] for d in cur.description]
-        runs = [cast(StoredRun, dict(zip(names, row, strict=True))) for row in cur.fetchall()]
+            "FROM runs r JOIN videos v ON v.id = r.video_id WHERE v.set_name = ? ORDER BY v.path, r.idx",
+            (set_name,)))
         ids = sorted({r["config_id"] for r in runs})
         sql = "SELECT snapshot FROM configs WHERE id = ?"
         configs = [json.loads(self._db.execute(sql, (i,)).fetchone()[0]) for i in ids]
@@ -495,10 +491,9 @@ class RunLog:
 
     def runs_of(self, sha256: str) -> list[StoredRun]:
         """The runs of one source, by its content hash; without trajectories."""
-        cur = self._db.execute(f"SELECT {_run_columns(trajectories=False)} FROM runs r JOIN videos v "
-                               "ON v.id = r.video_id WHERE v.sha256 = ? ORDER BY r.idx", (sha256,))
-        names = [d[0] for d in cur.description]
-        return [cast(StoredRun, dict(zip(names, row, strict=True))) for row in cur.fetchall()]
+        return cast(list[StoredRun], self._rows(f"SELECT {_run_columns(trajectories=False)} FROM runs r "
+                                                "JOIN videos v ON v.id = r.video_id WHERE v.sha256 = ? "
+                                                "ORDER BY r.idx", (sha256,)))
 
     def lens_of(self, sha256: str) -> dict[str, Any] | None:
         """The camera a source was measured with (its self-calibration), when one was stored."""

@@ -30,9 +30,10 @@ def look(gray: NDArray[np.uint8]) -> tuple[float, float]:
     """The frame's mean grey level (0-255) and sharpness (the mean absolute Laplacian, which a
     blur of one pixel lowers by a fifth), over every fourth pixel of every fourth row.
 
-    About 0.1 ms for a 720p frame, a few per cent of the tracking's time: the frame is read once
-    (it comes cold from the decoder, so reading it twice cost twice), and the Laplacian is taken
-    in 16-bit integers (float cost twice as much; averaging the image down first, four times).
+    About 0.1 ms for a 720p frame: the frame is read once (each read of a frame the decoder
+    wrote a while ago costs as much as the arithmetic), and the Laplacian is taken in 16-bit
+    integers (float cost twice as much; averaging the image down first, four times). Analyze
+    runs it on the decoding thread (:func:`station.io.video.read_ahead`).
     """
     small = np.ascontiguousarray(gray[::4, ::4])
     laplacian = np.abs(cv2.Laplacian(small, cv2.CV_16S))
