@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from station.app.selfcal import Measured, SessionLens
 from station.core.camera import Camera, Intrinsics
+from station.core.marker import marker_on_plane
 from station.core.segment import Motion
 from station.errors import InputFileError, SurveyError
 from station.io.config import StationConfig
@@ -24,6 +25,9 @@ from station.vision.track import Miss, Observation
 # A camera moved by half a pixel moves the floor map by more than the station's accuracy, and is
 # well above what the check resolves (floor-marker corners: hundredths of a px; the view: a tenth).
 MOVED_PX = 0.5
+# A target's markers placed on the robot with a ruler: within about half a millimetre and a tenth
+# of a degree. Twice that is a layout typed or measured wrong.
+LAYOUT_MM, LAYOUT_DEG = 1.0, 0.25
 
 
 def surveyed_before(saved: SavedSurvey, cfg: StationConfig, intrinsics: Intrinsics, path: Path,
@@ -84,6 +88,7 @@ def silent_problems(cfg: StationConfig, m: Measured, obs: list[Observation]) -> 
     size_note = marker_size_note(cfg, m.survey, m.observations, m.motions)
     if size_note:
         notes.append(size_note)
+    notes += target_notes(cfg, m.survey.camera, m.observations)
     settling = [o.t_s for o in obs if o.miss is Miss.UNSTEADY]
     if settling:
         notes.append(f"{len(settling)} frame(s) left out while the camera's exposure or focus moved "
@@ -125,6 +130,45 @@ def marker_size_note(cfg: StationConfig, survey: SurveyResult, obs: list[Observa
             f"{rm.size_mm:g} at height_mm = {rm.height_mm:g} say (as if {lift_mm:+.0f} mm off its plane): "
             f"measure the printed marker's side, or check height_mm (a wrong height scales every "
             f"position); in {cfg.path}. Carries are judged against the marker's size at rest")
+
+
+def target_notes(cfg: StationConfig, camera: Camera, obs: list[Observation]) -> list[str]:
+    """For a target of several markers: a marker that no frame saw (a wrong id, or covered), and
+    markers that sit apart or turned otherwise than ``[robot_marker]`` says (a pose then jumps
+    whenever one of them is hidden). Judged on the frames that saw every marker."""
+    markers = cfg.robot_marker.markers
+    seen = [o.corners_px for o in obs if o.seen and o.corners_px is not None]
+    if len(markers) < 2 or not seen:
+        return []
+    quads = np.stack(seen).reshape(len(seen), -1, 4, 2)        # (F, M, 4, 2)
+    visible = ~np.isnan(quads[:, :, 0, 0])
+    notes = []
+    for i, k in enumerate(markers):
+        n = int(visible[:, i].sum())
+        if n == 0:
+            notes.append(f"robot marker {k.id} of the target was in none of the {len(seen)} frames that "
+                         f"saw the target: check its id and that it is not covered ([robot_marker] in "
+                         f"{cfg.path}); the poses came from the other markers")
+    every = np.flatnonzero(visible.all(axis=1))
+    if every.size < 10:
+        return notes
+    pick = every[np.linspace(0, every.size - 1, min(every.size, 200)).astype(int)]
+    first = markers[0]
+    for i, k in enumerate(markers[1:], start=1):
+        seen_d, seen_yaw = [], []
+        for f in pick:
+            a, b = (marker_on_plane(camera, quads[f, j], markers[j].height_mm) for j in (0, i))
+            seen_d.append(math.dist(a.center_mm, b.center_mm))
+            seen_yaw.append(math.remainder(b.heading_rad - a.heading_rad, math.tau))
+        want_d = math.hypot(k.forward_mm - first.forward_mm, k.left_mm - first.left_mm)
+        d, yaw = float(np.median(seen_d)), math.degrees(float(np.median(seen_yaw)))
+        want_yaw = k.yaw_deg - first.yaw_deg
+        if abs(d - want_d) > LAYOUT_MM or abs(yaw - want_yaw) > LAYOUT_DEG:
+            notes.append(f"robot markers {first.id} and {k.id} are {d:.1f} mm apart and turned {yaw:+.2f} "
+                         f"deg to each other, where [robot_marker] in {cfg.path} says {want_d:.1f} mm and "
+                         f"{want_yaw:+.2f} deg: measure their places on the robot again (the pose jumps by "
+                         "about half the difference whenever one of them is hidden)")
+    return notes
 
 
 def lens_notes(lens: SessionLens) -> list[str]:

@@ -49,7 +49,7 @@ from station.io.runlog import file_sha256
 from station.io.stream import Capture, CaptureStats, Frame, Source
 from station.vision.snapshots import RestSnapshots
 from station.vision.survey import SurveyResult
-from station.vision.track import MarkerTracker, Observation
+from station.vision.track import Observation, TargetTracker
 
 
 @dataclass
@@ -76,7 +76,7 @@ class LiveAnalysis:
         self.survey: SurveyResult | None = None        # with the lens refined at the start
         self._file_survey: SurveyResult | None = None   # with the camera file's lens
         self._start_lens: SessionLens | None = None
-        self.tracker: MarkerTracker | None = None
+        self.tracker: TargetTracker | None = None
         self.observations: list[Observation] = []
         self.state = LiveState()
         self._pending: list[Frame] = []

@@ -188,7 +188,7 @@ class LiveView:
                 arrivals[-1] > arrivals[0] else 0.0
             s, obs = self._status, self._obs
             robot_px = None if obs is None or obs.corners_px is None else \
-                [round(float(v), 1) for v in obs.corners_px.mean(axis=0)]
+                [round(float(v), 1) for v in np.nanmean(obs.corners_px, axis=0)]
             return {"title": self.title, "t_s": round(self._t_s, 2), "frames": self._version,
                     "fps": round(fps, 1), "state": self._state.value,
                     "frames_dropped": s.frames_dropped, "recording_bytes": s.recording_bytes,

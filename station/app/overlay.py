@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from station.core.camera import Camera
 from station.vision.survey import SurveyResult
-from station.vision.track import Observation
+from station.vision.track import Observation, seen_quads
 
 Array = NDArray[np.float64]
 
@@ -115,8 +115,8 @@ def draw_overlay(gray: NDArray[np.uint8], scene: OverlayScene | None, obs: Obser
             cv2.polylines(img, [np.round(pts[ok]).astype(np.int32)], False, PATH_BGR, line + 1, cv2.LINE_AA)
         if obs is not None and obs.seen:
             if obs.corners_px is not None:
-                cv2.polylines(img, [np.round(obs.corners_px).astype(np.int32)], True, ROBOT_BGR, line + 2,
-                              cv2.LINE_AA)
+                cv2.polylines(img, [np.round(q).astype(np.int32) for q in seen_quads(obs.corners_px)], True,
+                              ROBOT_BGR, line + 2, cv2.LINE_AA)
             base = scene.camera.project(np.array([[obs.x_mm, obs.y_mm, h]]))[0]
             tip = scene.camera.project(np.array([[obs.x_mm + ARROW_MM * math.cos(obs.heading_rad),
                                                   obs.y_mm + ARROW_MM * math.sin(obs.heading_rad), h]]))[0]

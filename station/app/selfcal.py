@@ -34,7 +34,7 @@ from station.core.bundle import (
     spread_of_mapping_mm,
 )
 from station.core.camera import Camera, Intrinsics, folds_within_image
-from station.core.marker import marker_corners_xy, marker_on_plane
+from station.core.marker import RobotMarker, marker_corners_xy, marker_on_plane
 from station.core.measure import RunResult
 from station.core.odometry import EncoderLog
 from station.core.segment import Motion, RestPose
@@ -173,21 +173,26 @@ def evidence(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dict[int,
         seen = [d[mid] for d in floor if mid in d]
         if seen:
             markers.append(FloorMarkerSeen(mid, surveyed[mid], np.median(np.stack(seen), axis=0), len(seen)))
-    rests = tuple(rests_seen(observations, motions))
+    rests = tuple(rests_seen(observations, motions, cfg.robot_marker))
     m = cfg.robot_marker
     return Evidence(tuple(views), tuple(markers), rests, m.size_mm, m.height_mm,
                     floor_sigma_mm=cfg.floor.position_sigma_mm, marker_size_sigma=m.size_sigma_mm / m.size_mm)
 
 
-def rests_seen(observations: Sequence[Observation], motions: Sequence[Motion]) -> list[RestSeen]:
-    """The robot marker's corners at each rest: the median over the rest's frames."""
+def rests_seen(observations: Sequence[Observation], motions: Sequence[Motion],
+               target: RobotMarker) -> list[RestSeen]:
+    """Each marker of the robot's target at each rest: its corners' median over the rest's
+    frames that saw it."""
     t = np.array([o.t_s for o in observations])
     rests = []
     for r in rests_of(motions):
         sel = [observations[int(i)] for i in np.flatnonzero((t >= r.t_from_s) & (t <= r.t_to_s))]
-        corners = [o.corners_px for o in sel if o.seen and o.corners_px is not None]
-        if len(corners) >= MIN_REST_FRAMES:
-            rests.append(RestSeen(np.median(np.stack(corners), axis=0), len(corners)))
+        seen = [o.corners_px.reshape(-1, 4, 2) for o in sel if o.seen and o.corners_px is not None]
+        for i, m in enumerate(target.markers):
+            corners = [c[i] for c in seen if not np.isnan(c[i, 0, 0])]
+            if len(corners) >= MIN_REST_FRAMES:
+                rests.append(RestSeen(np.median(np.stack(corners), axis=0), len(corners), m.size_mm,
+                                      m.height_mm))
     return rests
 
 
@@ -198,9 +203,10 @@ def rest_corner_sigma_px(camera: Camera, rests: Sequence[RestSeen], height_mm: f
     for those), never below the edge refinement's floor."""
     d = []
     for r in rests:
-        m = marker_on_plane(camera, r.pixels, height_mm)
+        z = height_mm if r.height_mm is None else r.height_mm
+        m = marker_on_plane(camera, r.pixels, z)
         square = marker_corners_xy(m.center_mm[0], m.center_mm[1], m.heading_rad, m.side_mm)
-        d.append(camera.project(np.column_stack([square, np.full(4, height_mm)])) - r.pixels)
+        d.append(camera.project(np.column_stack([square, np.full(4, z)])) - r.pixels)
     if not d:
         return CORNER_FLOOR_PX
     rms = float(np.sqrt(np.mean(np.square(np.concatenate(d)))))
@@ -317,7 +323,7 @@ def measure_with_session_lens(cfg: StationConfig, survey: SurveyResult,
         sigmas.append(lens.run_sigma_mm(start, stop, h))   # kept: the worst decides a refusal
         return sigmas[-1]
 
-    rest_sigma = rest_corner_sigma_px(lens.camera, rests_seen(observations, motions), h)
+    rest_sigma = rest_corner_sigma_px(lens.camera, rests_seen(observations, motions, cfg.robot_marker), h)
     runs, notes = runs_from_motions(motions, cfg, survey, encoders, lens_sigma=lens_sigma,
                                     rest_corner_sigma_px=rest_sigma)
     return Measured(survey, observations, motions, runs, notes, lens, max(sigmas, default=0.0))

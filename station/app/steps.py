@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from station import __version__
 from station.core.bundle import CORNER_FLOOR_PX
 from station.core.camera import Camera, Intrinsics
+from station.core.marker import marker_corners_xy
 from station.core.measure import RunKind, RunResult, measure_run, with_shared_corner_error
 from station.core.odometry import EncoderLog, odometry_run
 from station.core.protocol import Shape
@@ -31,7 +32,7 @@ from station.io.encoders import read_encoder_log
 from station.vision.detect import MarkerDetector
 from station.vision.refine import refine_marker_corners
 from station.vision.survey import SurveyResult, solve_survey
-from station.vision.track import MarkerTracker, Observation
+from station.vision.track import Observation, TargetTracker
 
 SURVEY_FRAMES = 30   # the first frames of a video, in which the floor markers are found
 
@@ -104,10 +105,10 @@ def solve_floor(cfg: StationConfig, intrinsics: Intrinsics,
                         z_mm=cfg.floor.z_mm, source=str(source), points=points)
 
 
-def tracker_for(cfg: StationConfig, camera: Camera) -> MarkerTracker:
-    """The robot-marker tracker for this config, mapping with ``camera``."""
+def tracker_for(cfg: StationConfig, camera: Camera) -> TargetTracker:
+    """The tracker of the robot's target for this config, mapping with ``camera``."""
     rm = cfg.robot_marker
-    return MarkerTracker(camera, rm, MarkerDetector(rm.dictionary, cfg.detector.corner_refinement),
+    return TargetTracker(camera, rm, MarkerDetector(rm.dictionary, cfg.detector.corner_refinement),
                          max_speed_mm_s=cfg.analysis.max_drive_speed_mm_s)
 
 
@@ -159,6 +160,8 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
     """
     r = cfg.robot
     mm_per_px = survey.camera.mm_per_px(cfg.robot_marker.height_mm)
+    target_corners = np.concatenate([marker_corners_xy(k.forward_mm, k.left_mm, math.radians(k.yaw_deg),
+                                                       k.size_mm) for k in cfg.robot_marker.markers])
     runs: list[RunResult] = []
     notes: list[str] = []
     for m in motions:
@@ -173,7 +176,7 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
             notes.append(f"the encoder log does not cover the run at {m.t_start_s:.1f}-{m.t_stop_s:.1f} s: "
                          "it has no wheel rotations or odometry")
         start, stop = (with_shared_corner_error(e, corner_sigma_px=rest_corner_sigma_px, mm_per_px=mm_per_px,
-                                                marker_size_mm=cfg.robot_marker.size_mm)
+                                                corners_mm=target_corners)
                        for e in (m.start, m.stop))
         kind, note = run_kind(m, cfg)
         if note is not None:
@@ -205,7 +208,7 @@ def encoder_log(video: Path, cfg: StationConfig) -> EncoderLog | None:
 def cache_file(cache_dir: Path, video_sha256: str, cfg: StationConfig) -> Path:
     """Where a video's detections are cached: keyed by its content and what changes a detection.
 
-    The key holds the settings the image alone decides with (marker dictionary, id, size and
+    The key holds the settings the image alone decides with (marker dictionary, ids, sizes and
     quiet zone, corner refinement, tracker speed limit, floor markers, the station's version);
     a new lens, survey or threshold re-uses the cache.
     """
@@ -213,6 +216,7 @@ def cache_file(cache_dir: Path, video_sha256: str, cfg: StationConfig) -> Path:
     settings: dict[str, Any] = {
         "format": detcache.FORMAT, "station": __version__, "video": video_sha256,
         "survey_frames": SURVEY_FRAMES, "marker": [rm.dictionary, rm.id, rm.size_mm, rm.quiet_zone_mm],
+        **({"others": [[k.id, k.size_mm] for k in rm.markers[1:]]} if rm.others else {}),
         "refinement": cfg.detector.corner_refinement.value, "max_speed": cfg.analysis.max_drive_speed_mm_s,
         "floor": [f.dictionary, sorted(m.id for m in f.markers)],
     }

@@ -74,10 +74,14 @@ class FloorMarkerSeen:
 
 @dataclass(frozen=True, eq=False)
 class RestSeen:
-    """The robot marker at one rest: its corners (4, 2) px, the median over ``frames`` frames."""
+    """A robot marker at one rest: its corners (4, 2) px, the median over ``frames`` frames;
+    its printed side and its plane's height (None: the evidence's ``marker_size_mm`` and
+    ``marker_height_mm``; a target of several markers gives one rest of each it saw)."""
 
     pixels: Array
     frames: int
+    size_mm: float | None = None
+    height_mm: float | None = None
 
 
 @dataclass(frozen=True)
@@ -237,6 +241,10 @@ class _Problem:
         self._floor_z = corners[:, :, 2:]
         self._floor_px = np.array([f.pixels for f in ev.floor], dtype=np.float64).reshape(-1, 4, 2)
         self._rest_px = np.array([r.pixels for r in ev.rests], dtype=np.float64).reshape(-1, 4, 2)
+        self._rest_half = np.array([(ev.marker_size_mm if r.size_mm is None else r.size_mm) / 2.0
+                                    for r in ev.rests]).reshape(-1, 1)
+        self._rest_z = np.array([ev.marker_height_mm if r.height_mm is None else r.height_mm
+                                 for r in ev.rests])
         # Half a side: turns a yaw offset into mm at the corners.
         self._floor_half = np.array([_half_side(f.corners_mm) for f in ev.floor])
 
@@ -247,9 +255,8 @@ class _Problem:
         x[self.i_pose + 3: self.i_views] = self.start.pose.translation_mm
         for j, v in enumerate(self.ev.views):
             x[self.i_views + 6 * j: self.i_views + 6 * j + 6] = [*np.ravel(v.rvec), *np.ravel(v.tvec_mm)]
-        h = self.ev.marker_height_mm
         for r, rest in enumerate(self.ev.rests):
-            m = marker_on_plane(self.start, rest.pixels, h)
+            m = marker_on_plane(self.start, rest.pixels, float(self._rest_z[r]))
             x[self.i_rests + 3 * r: self.i_rests + 3 * r + 3] = [*m.center_mm, m.heading_rad]
         if self.ev.rests:
             x[self.i_scale] = 1.0
@@ -278,12 +285,12 @@ class _Problem:
     def rest_corners(self, x: Array) -> Array:
         """(R, 4, 3) mm: the robot marker's corners at every rest, on its plane."""
         pose = x[self.i_rests: self.i_scale].reshape(-1, 3)
-        h = self.ev.marker_size_mm * x[self.i_scale] / 2.0 if self.ev.rests else 0.0
-        fwd_left = h * np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
+        scale = x[self.i_scale] if self.ev.rests else 0.0
+        unit = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
+        fwd, left = self._rest_half * scale * unit[:, 0], self._rest_half * scale * unit[:, 1]   # (R, 4)
         c, s = np.cos(pose[:, 2])[:, None], np.sin(pose[:, 2])[:, None]
-        xy = np.stack([pose[:, :1] + c * fwd_left[:, 0] - s * fwd_left[:, 1],
-                       pose[:, 1:2] + s * fwd_left[:, 0] + c * fwd_left[:, 1]], axis=-1)
-        return np.concatenate([xy, np.full((*xy.shape[:2], 1), self.ev.marker_height_mm)], axis=-1)
+        xy = np.stack([pose[:, :1] + c * fwd - s * left, pose[:, 1:2] + s * fwd + c * left], axis=-1)
+        return np.concatenate([xy, np.broadcast_to(self._rest_z[:, None, None], (*xy.shape[:2], 1))], axis=-1)
 
     def board_residuals(self, x: Array, k: Array) -> Array:
         """(N, 2) px: every board corner's projection minus its detection."""

@@ -4,12 +4,17 @@ Corners are mapped onto the plane z = h of the marker (not the floor: DESIGN §3
 centre is the intersection of the mapped diagonals (immune to a symmetric shrink of the
 square by corner refinement), the heading is the direction of the marker's "up" edge, and the
 axle midpoint follows by subtracting the marker's offset in the robot frame.
+
+A robot target may hold several markers, rigidly: then one pose is fitted to the corners of
+every marker seen (:func:`target_pose`). Heading precision grows with the baseline: two
+markers 300 mm apart pin it about three times better than one 100 mm marker.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,9 +25,24 @@ Array = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class RobotMarker:
-    """The robot's marker: which one, how big, and where on the robot (``[robot_marker]``)."""
+class OtherMarker:
+    """A further marker of the robot's target (``[[robot_marker.others]]``): rigid with the first.
 
+    ``size_mm`` and ``height_mm``: the first marker's unless given.
+    """
+
+    id: int
+    forward_mm: float = 0.0
+    left_mm: float = 0.0
+    yaw_deg: float = 0.0
+    size_mm: float | None = None
+    height_mm: float | None = None
+
+
+@dataclass(frozen=True)
+class RobotMarker:
+    """The robot's marker: which one, how big, and where on the robot (``[robot_marker]``);
+    ``others``: more markers of the same rigid target, in the same dictionary."""
 
     id: int
     size_mm: float
@@ -36,6 +56,20 @@ class RobotMarker:
     # lens refinement reads the camera's height from the marker's apparent size on its plane, and
     # a size error is amplified Z / h times: a 4 times better figure halved x_e's lens error.
     size_sigma_mm: float = 0.2
+    others: tuple[OtherMarker, ...] = ()
+
+    @cached_property   # read for every frame
+    def markers(self) -> tuple[RobotMarker, ...]:
+        """Every marker of the target as a one-marker target of its own, this one first."""
+        first = replace(self, others=())
+        return (first, *(replace(first, id=o.id, forward_mm=o.forward_mm, left_mm=o.left_mm,
+                                 yaw_deg=o.yaw_deg, size_mm=self.size_mm if o.size_mm is None else o.size_mm,
+                                 height_mm=self.height_mm if o.height_mm is None else o.height_mm)
+                         for o in self.others))
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        return tuple(m.id for m in self.markers)
 
 
 @dataclass(frozen=True)
@@ -74,10 +108,18 @@ def marker_on_plane(camera: Camera, corners_px: Array, z_mm: float, *,
 
     ``ideal``: the same corners already undistorted (normalised coordinates), if at hand.
     """
+    return marker_of_corners(plane_corners(camera, corners_px, z_mm, ideal=ideal))
+
+
+def plane_corners(camera: Camera, corners_px: Array, z_mm: float, *, ideal: Array | None = None) -> Array:
+    """A marker's four image corners on the plane z = ``z_mm`` (4, 2) mm."""
     if ideal is not None:
-        c = camera.normalized_to_plane(np.asarray(ideal, dtype=np.float64).reshape(4, 2), z_mm)
-    else:
-        c = camera.pixels_to_plane(np.asarray(corners_px, dtype=np.float64).reshape(4, 2), z_mm)
+        return camera.normalized_to_plane(np.asarray(ideal, dtype=np.float64).reshape(4, 2), z_mm)
+    return camera.pixels_to_plane(np.asarray(corners_px, dtype=np.float64).reshape(4, 2), z_mm)
+
+
+def marker_of_corners(c: Array) -> MarkerOnPlane:
+    """A marker's centre, heading, side and skew from its corners on its plane (4, 2) mm."""
     centre = diagonal_intersection(c)
     # Four points: plain floats are several times faster than numpy calls on (4, 2) arrays, and
     # this runs for every frame.
@@ -110,3 +152,47 @@ def marker_corners_xy(x_mm: float, y_mm: float, yaw_rad: float, size_mm: float) 
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     return np.column_stack([x_mm + c * fwd_left[:, 0] - s * fwd_left[:, 1],
                             y_mm + s * fwd_left[:, 0] + c * fwd_left[:, 1]])
+
+
+@dataclass(frozen=True)
+class TargetOnPlanes:
+    """A target fitted to the markers seen: the robot's pose, and what the lift and flatness
+    checks read (the seen markers' mean side over their printed side, and mean skew)."""
+
+    pose: RobotPose
+    size_ratio: float
+    skew: float
+    seen: int                   # markers that took part
+
+
+def target_pose(markers: tuple[RobotMarker, ...],
+                seen: list[tuple[int, MarkerOnPlane, Array]]) -> TargetOnPlanes:
+    """The robot's pose from several markers of one rigid target.
+
+    ``seen``: (index into ``markers``, the marker on its own plane, its four corners there (4, 2)
+    mm). One marker gives today's pose (diagonals and edge directions); two or more give the
+    rigid motion that carries the target's corners (robot frame) onto the corners seen, by a
+    weighted least-squares (Procrustes) fit. Each corner is weighted by its marker's side: a
+    corner is the meeting of two edge lines, and a line fitted over a longer edge is surer.
+    """
+    if len(seen) == 1:
+        i, m, _ = seen[0]
+        k = markers[i]
+        pose = robot_pose_from_marker(m, forward_mm=k.forward_mm, left_mm=k.left_mm,
+                                      yaw_rad=math.radians(k.yaw_deg))
+        return TargetOnPlanes(pose, m.side_mm / k.size_mm, m.skew, 1)
+    used = [markers[i] for i, _, _ in seen]
+    model = np.concatenate([marker_corners_xy(k.forward_mm, k.left_mm, math.radians(k.yaw_deg), k.size_mm)
+                            for k in used])
+    found = np.concatenate([c for _, _, c in seen])
+    w = np.repeat([k.size_mm for k in used], 4)
+    w = w / w.sum()
+    pm, qm = w @ model, w @ found
+    p, q = model - pm, found - qm
+    heading = math.atan2(float(w @ (p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0])),
+                         float(w @ (p[:, 0] * q[:, 0] + p[:, 1] * q[:, 1])))
+    c, s = math.cos(heading), math.sin(heading)
+    pose = RobotPose(float(qm[0] - (c * pm[0] - s * pm[1])), float(qm[1] - (s * pm[0] + c * pm[1])),
+                     float(wrap_angle(heading)))
+    ratio = float(np.mean([m.side_mm / k.size_mm for k, (_, m, _) in zip(used, seen, strict=True)]))
+    return TargetOnPlanes(pose, ratio, float(np.mean([m.skew for _, m, _ in seen])), len(seen))

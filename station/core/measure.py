@@ -16,6 +16,9 @@ import enum
 import math
 from dataclasses import dataclass, replace
 
+import numpy as np
+from numpy.typing import NDArray
+
 from station.core.camera import wrap_angle
 from station.core.odometry import OdometryRun
 from station.core.segment import RestPose
@@ -89,17 +92,20 @@ def measure_run(kind: RunKind, start: RestPose, stop: RestPose, t_start_s: float
                      odometry, survey_sigma_mm, sigma_y)
 
 
-def with_shared_corner_error(rest: RestPose, *, corner_sigma_px: float, marker_size_mm: float,
+def with_shared_corner_error(rest: RestPose, *, corner_sigma_px: float, corners_mm: NDArray[np.float64],
                              mm_per_px: float) -> RestPose:
     """The rest's uncertainty with what its frames share added: each corner off by
     ``corner_sigma_px`` (refinement bias, H.264's noise correlated from frame to frame) for the
     whole rest, which its frames' scatter does not show and their average does not remove.
 
-    Four corners at the half-diagonal r of the marker: its centre is off by sigma / sqrt(2) px
-    (in 2D: sigma sqrt(2) / sqrt(4)), its heading by sigma / (2 r) rad.
+    ``corners_mm``: the target's corners (N, 2) in the robot frame (4 for one marker). A rigid
+    fit to N corners puts its centre off by sigma sqrt(2 / N) px (2D), and its heading off by
+    sigma / sqrt(sum of the corners' squared distances from their centroid) rad; for one
+    marker, corners at its half-diagonal r: sigma / sqrt(2) and sigma / (2 r).
     """
-    r_px = marker_size_mm / math.sqrt(2.0) / mm_per_px
-    position_mm = corner_sigma_px / math.sqrt(2.0) * mm_per_px
-    heading_rad = corner_sigma_px / (2.0 * r_px)
+    c = np.asarray(corners_mm, dtype=np.float64).reshape(-1, 2)
+    spread_px = math.sqrt(float(np.sum((c - c.mean(axis=0)) ** 2))) / mm_per_px
+    position_mm = corner_sigma_px * math.sqrt(2.0 / c.shape[0]) * mm_per_px
+    heading_rad = corner_sigma_px / spread_px
     return replace(rest, sigma_mm=math.hypot(rest.sigma_mm, position_mm),
                    sigma_heading_rad=math.hypot(rest.sigma_heading_rad, heading_rad))

@@ -6,7 +6,9 @@ Every result the station produces carries a snapshot of the config that produced
     camera_file = "camera.toml"     # lens intrinsics (station calibrate-camera)
     set = "before"                   # optional; otherwise the folder name says
     [robot_marker]  dictionary, id, size_mm, height_mm, forward_mm, left_mm, yaw_deg, quiet_zone_mm,
-                    size_sigma_mm (how well the printed side was measured: ruler 0.2, calipers 0.05)
+                    size_sigma_mm (how well the printed side was measured: ruler 0.2, calipers 0.05);
+                    [[robot_marker.others]] id, forward_mm, left_mm, yaw_deg, size_mm, height_mm:
+                    more markers of one rigid target (same dictionary; size and height: the first's)
     [floor]         dictionary, size_mm, z_mm, outlier_mm, position_sigma_mm (the tape's
                     uncertainty); [[floor.markers]] id, x_mm, y_mm, yaw_deg; [[floor.points]]
                     x_mm, y_mm, u_px, v_px (a surveyed point's pixel in the survey image)
@@ -200,10 +202,21 @@ def _check(cfg: StationConfig, path: Path) -> None:
     for where, name in (("robot_marker", cfg.robot_marker.dictionary), ("floor", cfg.floor.dictionary)):
         if name not in DICTIONARIES:
             raise ConfigError(path, f"[{where}.dictionary] unknown ArUco dictionary {name!r}")
-    if not 0 <= cfg.robot_marker.id < dictionary_size(cfg.robot_marker.dictionary):
-        raise ConfigError(
-            path, f"[robot_marker.id] {cfg.robot_marker.id} is not in {cfg.robot_marker.dictionary}"
-        )
+    rm = cfg.robot_marker
+    for i, m in enumerate(rm.markers):
+        def named(name: str, i: int = i) -> str:
+            return f"[robot_marker.{name}]" if i == 0 else f"[robot_marker.others] entry {i}: {name}"
+
+        if not 0 <= m.id < dictionary_size(rm.dictionary):
+            raise ConfigError(path, f"{named('id')} {m.id} is not in {rm.dictionary}")
+        if m.size_mm <= 0:
+            raise ConfigError(path, f"{named('size_mm')} must be positive")
+        # Zero is a height: a tag on a low platform, a sheet on the floor.
+        if not 0 <= m.height_mm < 10_000:
+            raise ConfigError(path, f"{named('height_mm')} = {m.height_mm:g}: the marker's plane above the "
+                                    "floor, mm, zero or more (0 for a marker lying on the floor)")
+    if len(set(rm.ids)) != len(rm.ids):
+        raise ConfigError(path, f"[robot_marker] the target's marker ids repeat: {sorted(rm.ids)}")
     if not cfg.floor.markers and len(cfg.floor.points) < 4:
         raise ConfigError(path, f"[floor] has no markers and {len(cfg.floor.points)} points: survey at least "
                                 "two floor markers ([[floor.markers]]) or four points ([[floor.points]], "
@@ -211,14 +224,8 @@ def _check(cfg: StationConfig, path: Path) -> None:
     ids = [m.id for m in cfg.floor.markers]
     if len(set(ids)) != len(ids):
         raise ConfigError(path, f"[floor.markers] ids repeat: {sorted(ids)}")
-    if cfg.robot_marker.dictionary == cfg.floor.dictionary and cfg.robot_marker.id in ids:
-        raise ConfigError(path, f"[floor.markers] id {cfg.robot_marker.id} is the robot marker's id")
-    if cfg.robot_marker.size_mm <= 0:
-        raise ConfigError(path, "[robot_marker.size_mm] must be positive")
-    # Zero is a height: a tag on a low platform, a sheet on the floor.
-    if not 0 <= cfg.robot_marker.height_mm < 10_000:
-        raise ConfigError(path, f"[robot_marker.height_mm] = {cfg.robot_marker.height_mm:g}: the marker's "
-                                "plane above the floor, mm, zero or more (0 for a marker lying on the floor)")
+    if rm.dictionary == cfg.floor.dictionary and set(rm.ids) & set(ids):
+        raise ConfigError(path, f"[floor.markers] id {min(set(rm.ids) & set(ids))} is a robot marker's id")
     r = cfg.robot
     for key in ("wheel_diameter_left_mm", "wheel_diameter_right_mm", "wheel_separation_mm"):
         if getattr(r, key) <= 0:
@@ -278,7 +285,7 @@ def save_config(cfg: StationConfig | dict[str, Any], path: Path, *, header: str 
 
 def _drop_none(v: Any) -> Any:
     if isinstance(v, dict):
-        return {k: _drop_none(x) for k, x in v.items() if x is not None and x != ()}
+        return {k: _drop_none(x) for k, x in v.items() if x is not None and x not in ((), [])}
     if isinstance(v, list):
         return [_drop_none(x) for x in v]
     return v

@@ -30,7 +30,7 @@ class CachedDetections:
 
     frame: NDArray[np.int64]
     t_s: NDArray[np.float64]
-    corners_px: NDArray[np.float64]              # (n, 4, 2), NaN where the marker was not seen
+    corners_px: NDArray[np.float64]              # (n, 4 M, 2) for M markers, NaN where one was not seen
     miss: list[Miss]
     floor: list[dict[int, NDArray[np.float64]]]  # per survey frame: marker id -> (4, 2) pixels
     decode_error: str | None
@@ -40,7 +40,8 @@ class CachedDetections:
 def save(path: Path, observations: list[Observation], floor: list[dict[int, NDArray[np.float64]]],
          decode_error: str | None, size_px: tuple[int, int]) -> None:
     """Cache the robot marker's corners of every frame and the floor markers' of the survey frames."""
-    corners = np.full((len(observations), 4, 2), np.nan)
+    rows = next((o.corners_px.shape[0] for o in observations if o.corners_px is not None), 4)
+    corners = np.full((len(observations), rows, 2), np.nan)
     for i, o in enumerate(observations):
         if o.corners_px is not None:
             corners[i] = o.corners_px

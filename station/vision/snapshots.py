@@ -20,6 +20,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from station.vision.track import seen_quads
+
 SAMPLE_EVERY_S = 0.2        # often enough for the shortest rest the segmentation accepts
 STILL_PX = 0.5              # the corners' centre moves less than this between samples: still
 PER_STRETCH = 16
@@ -52,10 +54,15 @@ class _Stretch:
 
 
 def picture(gray: NDArray[np.uint8], corners_px: NDArray[np.float64], *, quality: int = 85) -> bytes:
-    """The image round the marker with its detected outline, as JPEG bytes."""
-    centre = corners_px.mean(axis=0)
-    side = float(np.mean(np.linalg.norm(np.roll(corners_px, -1, axis=0) - corners_px, axis=1)))
-    half = max(24, round(CROP_SIDES * side / 2))
+    """The image round the target with each marker's detected outline, as JPEG bytes.
+
+    ``corners_px``: (4 M, 2), NaN rows for a marker not seen."""
+    quads = seen_quads(corners_px)
+    every = np.concatenate(quads)
+    centre = every.mean(axis=0)
+    side = float(np.mean([np.linalg.norm(np.roll(q, -1, axis=0) - q, axis=1) for q in quads]))
+    reach = float(np.max(np.abs(every - centre)))
+    half = max(24, round(CROP_SIDES * side / 2), round(reach + side))
     h, w = gray.shape
     x0, y0 = max(0, round(centre[0]) - half), max(0, round(centre[1]) - half)
     x1, y1 = min(w, round(centre[0]) + half), min(h, round(centre[1]) + half)
@@ -63,12 +70,12 @@ def picture(gray: NDArray[np.uint8], corners_px: NDArray[np.float64], *, quality
     scale = max(1, round(240 / max(1, min(x1 - x0, y1 - y0))))   # small markers drawn legibly
     if scale > 1:
         crop = cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
-    pts = (corners_px - np.array([x0, y0]) + 0.5) * scale - 0.5
     shift = 4   # cv2 draws with sub-pixel precision in fixed point
-    fixed = np.round(pts * (1 << shift)).astype(np.int32)
-    cv2.polylines(crop, [fixed], True, OUTLINE_BGR, max(1, scale), cv2.LINE_AA, shift)
-    first = (int(fixed[0][0]), int(fixed[0][1]))
-    cv2.circle(crop, first, 3 * max(1, scale) << shift, OUTLINE_BGR, -1, cv2.LINE_AA, shift)
+    for q in quads:
+        fixed = np.round(((q - np.array([x0, y0]) + 0.5) * scale - 0.5) * (1 << shift)).astype(np.int32)
+        cv2.polylines(crop, [fixed], True, OUTLINE_BGR, max(1, scale), cv2.LINE_AA, shift)
+        first = (int(fixed[0][0]), int(fixed[0][1]))
+        cv2.circle(crop, first, 3 * max(1, scale) << shift, OUTLINE_BGR, -1, cv2.LINE_AA, shift)
     ok, buf = cv2.imencode(".jpg", crop, [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
         raise RuntimeError("JPEG encoding failed")
@@ -110,7 +117,7 @@ class RestSnapshots:
         if t_s - self._last_t < self.every_s:
             return
         self._last_t = t_s
-        centre = corners_px.mean(axis=0)
+        centre = np.nanmean(corners_px, axis=0)
         still = self._last_centre is not None and \
             float(np.linalg.norm(centre - self._last_centre)) < self.still_px
         self._last_centre = centre

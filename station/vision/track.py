@@ -1,9 +1,11 @@
-"""Per-frame tracking of the robot marker: detection, refinement, mapping to the floor.
+"""Per-frame tracking of the robot's target: detection, refinement, mapping to the floor.
 
-The marker is searched in a window around where it was last seen (sized from the fastest
+Each marker is searched in a window around where it was last seen (sized from the fastest
 motion the station accepts), with a full-frame search when it is lost and at intervals.
 Each frame gives an :class:`Observation`: the axle-midpoint pose on the floor, or the reason
-there is none. A frame without the marker is an expected value, counted, never raised.
+there is none. A frame without the target is an expected value, counted, never raised. A
+target of several markers is one rigid body: its pose comes from every marker seen, and it
+is tracked while any of them is.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.core.camera import Camera
-from station.core.marker import RobotMarker, marker_on_plane, robot_pose_from_marker
+from station.core.marker import RobotMarker, marker_of_corners, plane_corners, target_pose
 from station.vision.detect import MarkerDetector
 from station.vision.refine import refine_marker_corners_ideal
 
@@ -43,11 +45,18 @@ class Observation:
     size_ratio: float           # side on the plane z = h over the printed side: > 1 when lifted
     skew: float                 # diagonal ratio - 1: nonzero when the marker is not flat at z = h
     miss: Miss = Miss.NONE
-    corners_px: NDArray[np.float64] | None = field(default=None, compare=False, repr=False)  # refined
+    # The refined corners (4 M, 2) of the target's M markers in its order, NaN for a marker not seen.
+    corners_px: NDArray[np.float64] | None = field(default=None, compare=False, repr=False)
 
     @property
     def seen(self) -> bool:
         return self.miss is Miss.NONE
+
+
+def seen_quads(corners_px: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+    """The corners (4, 2) of each marker seen, from an observation's (4 M, 2) with NaN rows."""
+    quads = corners_px.reshape(-1, 4, 2)
+    return [q for q in quads if not np.isnan(q[0, 0])]
 
 
 def missing(frame: int, t_s: float, why: Miss) -> Observation:
@@ -149,24 +158,34 @@ class MarkerTracker:
         Returns the axle-midpoint pose in the floor frame, or an observation whose ``miss`` says
         why there is none; never raises for a frame without the marker.
         """
+        found = self.locate(gray, t_s)
+        if isinstance(found, Miss):
+            return missing(frame, t_s, found)
+        return observation_from_corners(self.camera, self.marker, frame, t_s, *found)
+
+    def locate(self, gray: NDArray[np.uint8],
+               t_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]] | Miss:
+        """The marker's refined corners (4, 2) px and their undistorted (normalised) twins in one
+        grey frame, or why there are none."""
         followed = self._follow(gray, t_s)
         if followed is not None:
             self._since_detection += 1
-            return self._accept(frame, t_s, *followed)
+            self._accept(*followed, t_s)
+            return followed
         corners = self._find(gray, t_s)
         self._since_detection = 0
         if corners is None:
             self._refined_px = None
             self._last_px = None if t_s - self._last_t > 1.0 else self._last_px
-            return missing(frame, t_s, Miss.NOT_FOUND)
+            return Miss.NOT_FOUND
         found = refine_marker_corners_ideal(gray, corners, self.camera.intrinsics,
                                             quiet_zone_px=self.quiet_px)
         if found is None:
             self._refined_px = None
             self._update_motion(corners, t_s)
-            return missing(frame, t_s, Miss.EDGES)
-        refined, ideal = found
-        return self._accept(frame, t_s, refined, ideal)
+            return Miss.EDGES
+        self._accept(*found, t_s)
+        return found
 
     def _update_motion(self, corners: NDArray[np.float64], t_s: float) -> None:
         if self._last_px is not None and 0 < t_s - self._last_t <= 0.5:
@@ -175,19 +194,56 @@ class MarkerTracker:
             self._velocity_px_s = np.zeros(2)
         self._last_px, self._last_t = corners, t_s
 
-    def _accept(self, frame: int, t_s: float, refined: NDArray[np.float64],
-                ideal: NDArray[np.float64]) -> Observation:
+    def _accept(self, refined: NDArray[np.float64], ideal: NDArray[np.float64], t_s: float) -> None:
         self._update_motion(refined, t_s)
         self._refined_px = refined
-        return observation_from_corners(self.camera, self.marker, frame, t_s, refined, ideal)
 
 
-def observation_from_corners(camera: Camera, marker: RobotMarker, frame: int, t_s: float,
+class TargetTracker:
+    """Tracks the robot's target, one :class:`MarkerTracker` per marker, as one rigid body."""
+
+    def __init__(self, camera: Camera, target: RobotMarker, detector: MarkerDetector, *,
+                 max_speed_mm_s: float = 2500.0) -> None:
+        self.camera = camera
+        self.target = target
+        self.trackers = [MarkerTracker(camera, m, detector, max_speed_mm_s=max_speed_mm_s)
+                         for m in target.markers]
+
+    @property
+    def full_searches(self) -> int:
+        return sum(t.full_searches for t in self.trackers)
+
+    def observe(self, frame: int, t_s: float, gray: NDArray[np.uint8]) -> Observation:
+        """Track the target in one grey frame: see :meth:`MarkerTracker.observe`. The pose comes
+        from every marker found; a frame is missed only when none is."""
+        if len(self.trackers) == 1:
+            return self.trackers[0].observe(frame, t_s, gray)
+        found = [t.locate(gray, t_s) for t in self.trackers]
+        hits = [f for f in found if not isinstance(f, Miss)]
+        if not hits:
+            return missing(frame, t_s, Miss.EDGES if Miss.EDGES in found else Miss.NOT_FOUND)
+        nan = np.full((4, 2), np.nan)
+        refined = np.concatenate([nan if isinstance(f, Miss) else f[0] for f in found])
+        ideal = np.concatenate([nan if isinstance(f, Miss) else f[1] for f in found])
+        return observation_from_corners(self.camera, self.target, frame, t_s, refined, ideal)
+
+
+def observation_from_corners(camera: Camera, target: RobotMarker, frame: int, t_s: float,
                              refined: NDArray[np.float64],
                              ideal: NDArray[np.float64] | None = None) -> Observation:
-    """The robot's pose from the marker's refined corners (pixels; ideal: undistorted, if known)."""
-    m = marker_on_plane(camera, refined, marker.height_mm, ideal=ideal)
-    pose = robot_pose_from_marker(m, forward_mm=marker.forward_mm, left_mm=marker.left_mm,
-                                  yaw_rad=np.radians(marker.yaw_deg))
-    return Observation(frame, t_s, pose.x_mm, pose.y_mm, pose.heading_rad, m.center_mm[0], m.center_mm[1],
-                       m.side_mm / marker.size_mm, m.skew, corners_px=refined)
+    """The robot's pose from its target's refined corners (4 M, 2) px, NaN for a marker not
+    seen; ``ideal``: the same undistorted (normalised), if known."""
+    markers = target.markers
+    seen = []
+    for i, k in enumerate(markers):
+        px = refined[4 * i:4 * i + 4]
+        if np.isnan(px[0, 0]):
+            continue
+        c = plane_corners(camera, px, k.height_mm, ideal=None if ideal is None else ideal[4 * i:4 * i + 4])
+        seen.append((i, marker_of_corners(c), c))
+    if not seen:
+        raise ValueError(f"frame {frame}: no marker's corners to take a pose from")
+    fit = target_pose(markers, seen)
+    first = seen[0][1]
+    return Observation(frame, t_s, fit.pose.x_mm, fit.pose.y_mm, fit.pose.heading_rad, first.center_mm[0],
+                       first.center_mm[1], fit.size_ratio, fit.skew, corners_px=refined)

@@ -3,8 +3,10 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
+from station.core.marker import marker_corners_xy
 from station.core.measure import RunKind, measure_run, with_shared_corner_error
 from station.core.segment import RestPose
 
@@ -51,9 +53,17 @@ def test_the_start_headings_uncertainty_widens_y_e_by_the_runs_length() -> None:
 def test_a_rests_shared_corner_error_sets_its_floor() -> None:
     rest = RestPose(0.0, 0.0, 0.0, 0.0, 0.0, 40, 0.0, 2.0)   # forty frames that agree exactly
     # A 100 mm marker at 2.5 mm/px: 40 px a side, corners 28.3 px from its centre.
-    got = with_shared_corner_error(rest, corner_sigma_px=0.05, marker_size_mm=100.0, mm_per_px=2.5)
+    one = marker_corners_xy(40.0, -15.0, 0.0, 100.0)
+    got = with_shared_corner_error(rest, corner_sigma_px=0.05, corners_mm=one, mm_per_px=2.5)
     assert got.sigma_heading_rad == pytest.approx(0.05 / (2 * 20 * math.sqrt(2)))
     assert got.sigma_mm == pytest.approx(0.05 / math.sqrt(2) * 2.5)
     noisy = replace(rest, sigma_mm=1.0, sigma_heading_rad=0.01)   # scatter far above it: kept
-    assert with_shared_corner_error(noisy, corner_sigma_px=0.05, marker_size_mm=100.0,
+    assert with_shared_corner_error(noisy, corner_sigma_px=0.05, corners_mm=one,
                                     mm_per_px=2.5).sigma_mm == pytest.approx(1.0, rel=0.01)
+    # Two such markers 300 mm apart: eight corners, their centres 150 mm from the centroid.
+    two = np.concatenate([one, marker_corners_xy(-260.0, -15.0, 0.0, 100.0)])
+    both = with_shared_corner_error(rest, corner_sigma_px=0.05, corners_mm=two, mm_per_px=2.5)
+    spread_px = math.sqrt(8 * (150**2 + 2 * 50**2)) / 2.5
+    assert both.sigma_heading_rad == pytest.approx(0.05 / spread_px)
+    assert both.sigma_heading_rad < got.sigma_heading_rad / 3
+    assert both.sigma_mm == pytest.approx(0.05 / 2 * 2.5)

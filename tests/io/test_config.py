@@ -8,7 +8,7 @@ import pytest
 from station.core.marker import marker_corners_xy
 from station.core.measure import RunKind
 from station.errors import ConfigError, InputFileError
-from station.io.config import load_config, snapshot
+from station.io.config import load_config, save_config, snapshot
 from station.synth.scene import load_scene
 from station.vision.detect import CornerRefinement
 
@@ -66,6 +66,42 @@ def test_typed_survey_points_may_stand_in_for_floor_markers(tmp_path: Path) -> N
         load_config(_write(tmp_path, GOOD.replace(markers, three)))
 
 
+TWO = GOOD.replace("height_mm = 225\n", """height_mm = 225
+forward_mm = 150
+
+[[robot_marker.others]]
+id = 1
+forward_mm = -150
+yaw_deg = 90
+""", 1)
+
+
+def test_a_target_of_two_markers_loads_and_round_trips(tmp_path: Path) -> None:
+    cfg = load_config(_write(tmp_path, TWO))
+    _, second = cfg.robot_marker.markers
+    assert (second.id, second.forward_mm, second.yaw_deg, second.size_mm, second.height_mm) == \
+        (1, -150.0, 90.0, 100.0, 225.0)
+    save_config(cfg, tmp_path / "again.toml")
+    assert load_config(tmp_path / "again.toml").robot_marker == cfg.robot_marker
+    # A one-marker config writes no empty list of others.
+    save_config(load_config(_write(tmp_path, GOOD)), tmp_path / "one.toml")
+    assert "others" not in (tmp_path / "one.toml").read_text()
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    (("id = 1\n", "id = 0\n"), r"the target's marker ids repeat: \[0, 0\]"),
+    (("id = 1\n", "id = 11\n"), r"id 11 is a robot marker's id"),
+    (("id = 1\n", "id = 60\n"), r"\[robot_marker.others\] entry 1: id 60 is not in DICT_4X4_50"),
+    (("yaw_deg = 90\n", "yaw_deg = 90\nsize_mm = -80\n"), r"entry 1: size_mm must be positive"),
+    (("yaw_deg = 90\n", "yaw_deg = 90\nheigth_mm = 80\n"), r"unknown key\(s\): robot_marker.others"),
+])
+def test_a_bad_target_names_the_marker(tmp_path: Path, change: tuple[str, str], message: str) -> None:
+    path = _write(tmp_path, TWO.replace(*change, 1))
+    with pytest.raises(ConfigError, match=message) as info:
+        load_config(path)
+    assert str(path) in str(info.value)
+
+
 def test_a_marker_lying_on_the_floor_has_height_zero(tmp_path: Path) -> None:
     assert load_config(_write(tmp_path, GOOD.replace("height_mm = 225", "height_mm = 0", 1))) \
         .robot_marker.height_mm == 0.0
@@ -80,7 +116,7 @@ def test_a_marker_lying_on_the_floor_has_height_zero(tmp_path: Path) -> None:
      r"\[robot.wheel_separation_mm\] must be positive"),
     (("{ id = 10, x_mm = 0, y_mm = 0 }", "{ id = 10, x_mm = 0 }"), "give either x_mm and y_mm or corners_mm"),
     (("id = 11,", "id = 10,"), r"ids repeat"),
-    (("id = 0\n", "id = 10\n"), "is the robot marker's id"),
+    (("id = 0\n", "id = 10\n"), "is a robot marker's id"),
     (("size_mm = 100\n", "size_mm = 100\nsize_sigma_mm = 0\n"),
      r"\[robot_marker.size_sigma_mm\] = 0: how well"),
     (("height_mm = 225", "height_mm = -5"), r"\[robot_marker.height_mm\] = -5: .* zero or more"),
