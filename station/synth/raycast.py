@@ -123,6 +123,12 @@ def robot_boxes(robot: RobotSpec, state: RobotState, *, grip_forward_mm: float) 
     half_l, half_w = robot.body_length_mm / 2.0, robot.body_width_mm / 2.0
     cf, top = robot.body_center_forward_mm, state.lift_mm + robot.height_mm
     boxes = [Box((cf - half_l, -half_w, state.lift_mm), (cf + half_l, half_w, top), "robot")]
+    if state.cover >= 0:
+        # A card held just above one marker and its quiet zone (a hand, a cable, a shadow's edge).
+        m = robot.markers()[state.cover]
+        half = m.size_mm / 2.0 + robot.quiet_zone_mm + 5.0
+        boxes.append(Box((m.forward_mm - half, m.left_mm - half, top + 15.0),
+                         (m.forward_mm + half, m.left_mm + half, top + 18.0), "hand"))
     if state.hand > 0.0:
         # The hand comes in from behind the robot: fully out of view at hand == 0.
         back = (1.0 - state.hand) * 900.0
@@ -158,8 +164,8 @@ class RobotPainter:
                  *, grip_forward_mm: float) -> None:
         self.grid, self.bg, self.robot = grid, background, robot
         self.grip = grip_forward_mm
-        self.cells = marker_cells(robot.marker_dictionary, robot.marker_id)
         get_dictionary(robot.marker_dictionary)
+        self.markers = [(m, marker_cells(robot.marker_dictionary, m.id)) for m in robot.markers()]
 
     def _to_world(self, state: RobotState, pts: F64) -> F64:
         c, s = np.cos(state.heading_rad), np.sin(state.heading_rad)
@@ -232,16 +238,19 @@ class RobotPainter:
 
     def _plate(self, fwd: F64, left: F64) -> F64:
         r = self.robot
-        yaw = np.radians(r.marker_yaw_deg)
-        dx, dy = fwd - r.marker_forward_mm, left - r.marker_left_mm
-        mf = np.cos(yaw) * dx + np.sin(yaw) * dy
-        ml = -np.sin(yaw) * dx + np.cos(yaw) * dy
-        half = r.marker_size_mm / 2.0
-        n = self.cells.shape[0]
-        mk = _marker_lookup(self.cells, (half - ml) / (2 * half) * n, (half - mf) / (2 * half) * n)
-        quiet = half + r.quiet_zone_mm
-        in_quiet = (np.abs(mf) <= quiet) & (np.abs(ml) <= quiet)
-        return np.where(np.isnan(mk), np.where(in_quiet, PAPER, r.plate_level), mk)
+        out = np.full(fwd.shape, r.plate_level)
+        for m, cells in self.markers:
+            yaw = np.radians(m.yaw_deg)
+            dx, dy = fwd - m.forward_mm, left - m.left_mm
+            mf = np.cos(yaw) * dx + np.sin(yaw) * dy
+            ml = -np.sin(yaw) * dx + np.cos(yaw) * dy
+            half = m.size_mm / 2.0
+            n = cells.shape[0]
+            mk = _marker_lookup(cells, (half - ml) / (2 * half) * n, (half - mf) / (2 * half) * n)
+            quiet = half + r.quiet_zone_mm
+            in_quiet = (np.abs(mf) <= quiet) & (np.abs(ml) <= quiet)
+            out = np.where(np.isnan(mk), np.where(in_quiet, PAPER, out), mk)
+        return out
 
 
 class BoardPainter:

@@ -138,7 +138,7 @@ def _render_session(spec: SceneSpec, camera: Camera, grid: RayGrid, background: 
             st = session.state_at(t)
             rows.append({"frame": i, "source_frame": k, "t_s": t, "x_mm": st.x_mm, "y_mm": st.y_mm,
                          "heading_rad": st.heading_rad, "lift_mm": st.lift_mm, "hand": st.hand,
-                         "phase": Phase(st.phase).name.lower(),
+                         "cover": st.cover, "phase": Phase(st.phase).name.lower(),
                          "run": int(run_of[min(round(t * 1000), run_of.size - 1)])})
             if progress:
                 progress(i + 1, len(times))
@@ -275,13 +275,17 @@ def _write_station_toml(spec: SceneSpec, path: Path) -> None:
         ex, ey = rng.normal(0.0, f.survey_noise_mm, 2) if f.survey_noise_mm > 0 else (0.0, 0.0)
         markers.append({"id": m.id, "x_mm": round(m.x_mm + ex, 2), "y_mm": round(m.y_mm + ey, 2),
                         "yaw_deg": m.yaw_deg})
+    robot_marker: dict[str, Any] = {
+        "id": r.marker_id, "dictionary": r.marker_dictionary, "size_mm": r.marker_size_mm,
+        "height_mm": r.height_mm, "forward_mm": r.marker_forward_mm, "left_mm": r.marker_left_mm,
+        "yaw_deg": r.marker_yaw_deg, "quiet_zone_mm": r.quiet_zone_mm}
+    if r.more_markers:
+        robot_marker["others"] = [{"id": m.id, "forward_mm": m.forward_mm, "left_mm": m.left_mm,
+                                   "yaw_deg": m.yaw_deg, "size_mm": m.size_mm} for m in r.more_markers]
     data = {
         "camera_file": spec.camera_file,
         "set": spec.name,
-        "robot_marker": {"id": r.marker_id, "dictionary": r.marker_dictionary,
-                         "size_mm": r.marker_size_mm, "height_mm": r.height_mm,
-                         "forward_mm": r.marker_forward_mm, "left_mm": r.marker_left_mm,
-                         "yaw_deg": r.marker_yaw_deg, "quiet_zone_mm": r.quiet_zone_mm},
+        "robot_marker": robot_marker,
         "floor": {"dictionary": f.marker_dictionary, "size_mm": f.marker_size_mm, "markers": markers},
         "robot": {"wheel_diameter_left_mm": r.nominal_wheel_diameter_mm,
                   "wheel_diameter_right_mm": r.nominal_wheel_diameter_mm,

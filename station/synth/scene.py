@@ -61,6 +61,17 @@ class ImagingSpec:
 
 
 @dataclass(frozen=True)
+class MarkerSpec:
+    """A further marker on the robot's top plate, rigid with the first (same dictionary)."""
+
+    id: int
+    forward_mm: float = 0.0       # its centre relative to the axle midpoint
+    left_mm: float = 0.0
+    yaw_deg: float = 0.0
+    size_mm: float = 100.0
+
+
+@dataclass(frozen=True)
 class RobotSpec:
     nominal_wheel_diameter_mm: float = 100.0
     nominal_wheel_separation_mm: float = 300.0
@@ -86,6 +97,13 @@ class RobotSpec:
     marker_yaw_deg: float = 0.0
     quiet_zone_mm: float = 12.0
     plate_level: float = 0.22             # top plate luminance (0..1); the quiet zone is white
+    more_markers: tuple[MarkerSpec, ...] = ()   # a target of several markers
+
+    def markers(self) -> tuple[MarkerSpec, ...]:
+        """Every marker on the plate, the first one first."""
+        first = MarkerSpec(self.marker_id, self.marker_forward_mm, self.marker_left_mm, self.marker_yaw_deg,
+                           self.marker_size_mm)
+        return (first, *self.more_markers)
 
 
 @dataclass(frozen=True)
@@ -105,6 +123,11 @@ class ProtocolSpec:
     hand_reach_s: float = 0.6     # the hand comes in this long before the lift, leaves as long after
     start_jitter_mm: float = 25.0  # where the operator puts it back, scatter
     start_jitter_deg: float = 2.0
+    # A card over one marker of the target (its index, 0 the first; -1: none) while the robot drives,
+    # from and to these fractions of each run's time, in the runs listed (empty: every run).
+    cover_marker: int = -1
+    cover_span: tuple[float, float] = (0.25, 0.75)
+    cover_runs: tuple[int, ...] = ()
     seed: int = 7
 
 

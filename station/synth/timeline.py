@@ -62,6 +62,7 @@ class RobotState:
     lift_mm: float
     hand: float        # 0: no hand in view; 1: gripping; between: reaching in or out
     phase: Phase
+    cover: int = -1    # the marker a card covers (index in the target), -1: none
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,6 +77,7 @@ class SessionTrack:
     wheel_left_rad: Array
     wheel_right_rad: Array
     runs: tuple[RunTruth, ...]
+    cover: NDArray[np.int8] | None = None
 
     @property
     def duration_s(self) -> float:
@@ -86,6 +88,7 @@ class SessionTrack:
         return RobotState(
             float(self.x_mm[i]), float(self.y_mm[i]), float(self.heading_rad[i]),
             float(self.lift_mm[i]), float(self.hand[i]), Phase(int(self.phase[i])),
+            -1 if self.cover is None else int(self.cover[i]),
         )  # fmt: skip
 
 
@@ -185,7 +188,22 @@ def build_session(robot: RobotSpec, protocol: ProtocolSpec,
     cols = {k: np.concatenate(v).astype(np.float64) for k, v in b.cols.items()}
     t = (DT_S * np.arange(cols["x"].size)).astype(np.float64)
     return SessionTrack(t, cols["x"], cols["y"], cols["h"], cols["lift"], cols["hand"],
-                        cols["phase"].astype(np.int8), cols["wl"], cols["wr"], tuple(runs))
+                        cols["phase"].astype(np.int8), cols["wl"], cols["wr"], tuple(runs),
+                        _cover(t, runs, protocol))
+
+
+def _cover(t: Array, runs: list[RunTruth], protocol: ProtocolSpec) -> NDArray[np.int8] | None:
+    """Which marker a card covers at each instant (-1: none)."""
+    if protocol.cover_marker < 0:
+        return None
+    cover = np.full(t.size, -1, dtype=np.int8)
+    a, z = protocol.cover_span
+    for r in runs:
+        if protocol.cover_runs and r.index not in protocol.cover_runs:
+            continue
+        span = r.t_stop_s - r.t_start_s
+        cover[(t >= r.t_start_s + a * span) & (t <= r.t_start_s + z * span)] = protocol.cover_marker
+    return cover
 
 
 def _carry(b: _Builder, target: PoseMM, protocol: ProtocolSpec) -> None:

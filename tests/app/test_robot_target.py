@@ -1,0 +1,95 @@
+"""A robot carrying two markers 300 mm apart, tracked as one rigid target, one of them covered
+by a card for half of a run (rendered; the true lens)."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import TEST_PRESET, Render
+
+from station.app.analyze import VideoAnalysis, analyze_video
+from station.core.marker import OtherMarker
+from station.io.config import StationConfig, load_config
+from station.synth.render import RenderedScene
+from station.synth.scene import (
+    CalibrationClipSpec,
+    ImagingSpec,
+    MarkerSpec,
+    ProtocolSpec,
+    RobotSpec,
+    SceneSpec,
+)
+
+
+@pytest.fixture(scope="module")
+def two(rendered: Render) -> RenderedScene:
+    robot = replace(RobotSpec(), body_length_mm=440.0, marker_forward_mm=150.0,
+                    more_markers=(MarkerSpec(1, forward_mm=-150.0, left_mm=-15.0),))
+    return rendered(replace(
+        SceneSpec(name="two-markers"), robot=robot,
+        imaging=replace(ImagingSpec(), fps=15.0, preset=TEST_PRESET),
+        protocol=replace(ProtocolSpec(), runs=2, length_mm=500.0, rest_before_s=1.0, rest_after_s=1.2,
+                         hand_reach_s=0.5, cover_marker=0, cover_runs=(1,), cover_span=(0.2, 0.7)),
+        calibration_clip=replace(CalibrationClipSpec(), enabled=False)))
+
+
+def analysed(scene: RenderedScene, cfg: StationConfig, cache: Path | None = None) -> VideoAnalysis:
+    return analyze_video(scene.video, cfg, scene.camera.intrinsics, set_name="two", cache=cache)
+
+
+def errors(scene: RenderedScene, a: VideoAnalysis) -> tuple[list[float], list[float]]:
+    """Position (mm) and heading (deg) errors of every start and stop, against truth."""
+    truth = json.loads((scene.out_dir / "truth" / "truth.json").read_text())["runs"]
+    assert len(a.runs) == len(truth)
+    pos, head = [], []
+    for r, t in zip(a.runs, truth, strict=True):
+        for end in ("start", "stop"):
+            got, want = getattr(r, end), t[end]
+            pos.append(math.hypot(got.x_mm - want["x_mm"], got.y_mm - want["y_mm"]))
+            head.append(math.degrees(math.remainder(got.heading_rad - want["heading_rad"], math.tau)))
+    return pos, head
+
+
+@pytest.mark.slow
+def test_a_run_with_one_marker_covered_is_kept_and_measured(two: RenderedScene, tmp_path: Path) -> None:
+    cfg = load_config(two.out_dir / "station.toml")
+    assert cfg.robot_marker.ids == (0, 1)
+    frames = np.genfromtxt(two.out_dir / "truth" / "frames.csv", delimiter=",", names=True, dtype=None,
+                           encoding="utf-8")
+    assert (frames["cover"] == 0).sum() > 10           # the card is there, over the first marker
+    a = analysed(two, cfg, cache=tmp_path / "cache.npz")
+    pos, head = errors(two, a)
+    assert max(pos) < 0.3, pos
+    assert max(abs(h) for h in head) < 0.02, head
+    # Frames under the card had the pose from the second marker alone.
+    covered = [o for o in a.observations
+               if o.seen and o.corners_px is not None and np.isnan(o.corners_px[0, 0])]
+    assert len(covered) > 10
+    assert not [n for n in a.notes if "robot marker" in n], a.notes
+    # The first marker alone loses the robot under the card: the covered run is not measured.
+    alone = analysed(two, replace(cfg, robot_marker=replace(cfg.robot_marker, others=())))
+    assert len(alone.runs) < len(a.runs)
+    # Re-analysis from the detection cache gives the same runs.
+    again = analysed(two, cfg, cache=tmp_path / "cache.npz")
+    assert np.allclose([(r.x_e_mm, r.y_e_mm) for r in again.runs], [(r.x_e_mm, r.y_e_mm) for r in a.runs],
+                       rtol=0, atol=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("other", "said"), [
+    (OtherMarker(1, forward_mm=-146.0, left_mm=-15.0), r"are 300\.\d mm apart .* says 296\.0 mm"),
+    (OtherMarker(7, forward_mm=-150.0, left_mm=-15.0), r"robot marker 7 of the target was in none of the"),
+])
+def test_a_target_layout_the_video_contradicts_is_named(two: RenderedScene, other: OtherMarker,
+                                                        said: str) -> None:
+    cfg = load_config(two.out_dir / "station.toml")
+    a = analysed(two, replace(cfg, robot_marker=replace(cfg.robot_marker, others=(other,))))
+    notes = [n for n in a.notes if "robot marker" in n]
+    assert len(notes) == 1 and str(cfg.path) in notes[0], a.notes
+    assert re.search(said, notes[0]), notes[0]
