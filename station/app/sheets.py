@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
-from matplotlib.patches import Rectangle
+from matplotlib.patches import FancyArrow, Polygon, Rectangle
 
 from station.errors import InputFileError
 from station.io.atomic import output_folder, replacing
 from station.io.targetfile import load_target, targets_dir
-from station.vision.targets import CharucoSpec, MarkerSet, marker_cells
+from station.vision.targets import CharucoSpec, MarkerSet, PlacedMarker, RobotTargetSpec, marker_cells
 
 ISO_A_MM = [(841.0, 1189.0), (594.0, 841.0), (420.0, 594.0), (297.0, 420.0), (210.0, 297.0)]
 MARGIN_MM = 12.0
@@ -121,6 +121,62 @@ def board_sheet(spec: CharucoSpec, out: Path) -> list[Path]:
     return _save(fig, out, spec.name)
 
 
+def _placed(ax: Axes, dictionary: str, m: PlacedMarker, origin: tuple[float, float]) -> None:
+    """A marker at its place in the robot frame; the page's up is the robot's forward."""
+    cells = marker_cells(dictionary, m.id)
+    n, h = cells.shape[0], m.size_mm / 2
+    s = m.size_mm / n
+    c, sn = np.cos(np.radians(m.yaw_deg)), np.sin(np.radians(m.yaw_deg))
+
+    def page(f: float, left: float) -> tuple[float, float]:   # marker frame -> page (mm)
+        fwd, lft = m.forward_mm + c * f - sn * left, m.left_mm + sn * f + c * left
+        return origin[0] - lft, origin[1] + fwd
+
+    for row, col in zip(*np.nonzero(~cells), strict=True):
+        f0, l0 = h - row * s, h - col * s
+        ax.add_patch(Polygon([page(f0, l0), page(f0, l0 - s), page(f0 - s, l0 - s), page(f0 - s, l0)],
+                             closed=True, facecolor="black", edgecolor="none", linewidth=0,
+                             antialiased=False))
+
+
+def robot_target_sheet(spec: RobotTargetSpec, out: Path) -> list[Path]:
+    """The robot's target on one sheet at true size, with its axle midpoint and forward marked,
+    and the ``[robot_marker]`` lines that describe it; the PDF and PNG paths written."""
+    reach = [m.size_mm / 2 ** 0.5 + spec.quiet_zone_mm for m in spec.markers]
+    placed = list(zip(spec.markers, reach, strict=True))
+    xs = [v for m, r in placed for v in (-m.left_mm - r, -m.left_mm + r, 0.0)]
+    ys = [v for m, r in placed for v in (m.forward_mm - r, m.forward_mm + r, 0.0)]
+    width, height = max(xs) - min(xs), max(ys) - min(ys)
+    text_mm = TEXT_MM + 4.0 * (len(spec.markers) + 6)
+    paper = paper_for(width, height + text_mm - TEXT_MM)
+    fig, ax = _page(paper)
+    _, w, h = paper
+    origin = ((w - width) / 2 - min(xs), h - MARGIN_MM - max(ys))
+    for m in spec.markers:
+        _placed(ax, spec.dictionary, m, origin)
+    # The axle midpoint: where the robot frame's origin goes (over the wheels' axis, between them).
+    ox, oy = origin
+    for dx, dy in ((8.0, 0.0), (0.0, 8.0)):
+        ax.plot([ox - dx, ox + dx], [oy - dy, oy + dy], color="0.3", linewidth=0.4)
+    ax.add_patch(FancyArrow(ox, oy, 0.0, 30.0, width=0.4, head_width=4.0, head_length=5.0, color="0.3"))
+    ax.text(ox + 3, oy - 4, "axle midpoint; arrow: forward", fontsize=6, va="top", color="0.3")
+    y_text = oy + min(ys) - 7
+    first, others = spec.markers[0], spec.markers[1:]
+    lines = [f"{spec.name}: {len(spec.markers)} ArUco {spec.dictionary} markers, one rigid target. Print at "
+             f"100 % ({paper[0]}) and glue the sheet flat on the top plate, the cross over the axle "
+             "midpoint.", "In station.toml (height_mm: the plate's height above the floor):",
+             f"  [robot_marker]  id = {first.id}, size_mm = {first.size_mm:g}, forward_mm = "
+             f"{first.forward_mm:g}, left_mm = {first.left_mm:g}, yaw_deg = {first.yaw_deg:g}, "
+             f"quiet_zone_mm = {spec.quiet_zone_mm:g}, dictionary = \"{spec.dictionary}\""]
+    lines += [f"  [[robot_marker.others]]  id = {m.id}, size_mm = {m.size_mm:g}, forward_mm = "
+              f"{m.forward_mm:g}, left_mm = {m.left_mm:g}, yaw_deg = {m.yaw_deg:g}" for m in others]
+    for i, line in enumerate(lines):
+        ax.text(MARGIN_MM, y_text - 5.0 * i, line, fontsize=6.5 if i else 8, va="top",
+                family="monospace" if line.startswith("  ") else None)
+    _scale_bar(ax, MARGIN_MM, y_text - 5.0 * len(lines) - 8)
+    return _save(fig, out, spec.name)
+
+
 def render_sheets(defs: Path | None, out: Path) -> list[Path]:
     """Sheets for one target file or every ``*.toml`` in a folder (default: calibration_targets)."""
     source = defs if defs is not None else targets_dir()
@@ -133,5 +189,10 @@ def render_sheets(defs: Path | None, out: Path) -> list[Path]:
     written: list[Path] = []
     for f in files:
         spec = load_target(f)
-        written += board_sheet(spec, out) if isinstance(spec, CharucoSpec) else marker_sheets(spec, out)
+        if isinstance(spec, CharucoSpec):
+            written += board_sheet(spec, out)
+        elif isinstance(spec, RobotTargetSpec):
+            written += robot_target_sheet(spec, out)
+        else:
+            written += marker_sheets(spec, out)
     return written

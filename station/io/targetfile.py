@@ -1,7 +1,8 @@
-"""Target definition files: ArUco marker sets and ChArUco boards (see ``calibration_targets/``).
+"""Target definition files: ArUco marker sets, robot targets and ChArUco boards (see
+``calibration_targets/``).
 
-A file holds a ``[board]`` (ChArUco) or a ``[markers]`` table; every key is checked against
-what OpenCV's dictionaries can decode, and a mistake names the file and the key.
+A file holds a ``[board]`` (ChArUco), a ``[markers]`` or a ``[robot_target]`` table; every key
+is checked against what OpenCV's dictionaries can decode, and a mistake names the file and the key.
 """
 
 from __future__ import annotations
@@ -11,7 +12,16 @@ from pathlib import Path
 
 from station.errors import ConfigError, InputFileError
 from station.io.tomlio import Table, load_toml
-from station.vision.targets import DICTIONARIES, CharucoSpec, MarkerSet, dictionary_size
+from station.vision.targets import (
+    DICTIONARIES,
+    CharucoSpec,
+    MarkerSet,
+    PlacedMarker,
+    RobotTargetSpec,
+    dictionary_size,
+)
+
+Target = MarkerSet | CharucoSpec | RobotTargetSpec
 
 
 def targets_dir() -> Path:
@@ -53,6 +63,34 @@ def read_marker_set(t: Table, *, name: str = "markers") -> MarkerSet:
     return MarkerSet(dictionary, size, tuple(raw_ids), quiet, name)
 
 
+def read_robot_target(t: Table, *, name: str = "robot_target") -> RobotTargetSpec:
+    """A ``[robot_target]`` table: dictionary, quiet_zone_mm, and ``[[robot_target.markers]]``
+    each with id, size_mm, forward_mm, left_mm, yaw_deg; markers may not overlap."""
+    dictionary = _dictionary_name(t)
+    quiet = t.get_float("quiet_zone_mm", 10.0, min_value=0.0)
+    limit = dictionary_size(dictionary)
+    markers = []
+    for m in t.tables("markers", required=True):
+        marker_id = m.get_int("id", min_value=0)
+        if marker_id >= limit:
+            raise m.error("id", f"{marker_id} is outside {dictionary} (0..{limit - 1})")
+        size = m.get_float("size_mm", positive=True)
+        markers.append(PlacedMarker(marker_id, size, m.get_float("forward_mm"), m.get_float("left_mm"),
+                                    m.get_float("yaw_deg", 0.0)))
+        m.finish()
+    ids = [m.id for m in markers]
+    if len(set(ids)) != len(ids):
+        raise t.error("markers", f"ids repeat: {sorted(ids)}")
+    for i, a in enumerate(markers):
+        for b in markers[i + 1:]:
+            # Circles round each marker and its quiet zone: apart enough whatever their yaw.
+            reach = (a.size_mm + b.size_mm) / 2 ** 0.5 / 2 + quiet
+            if ((a.forward_mm - b.forward_mm) ** 2 + (a.left_mm - b.left_mm) ** 2) ** 0.5 < reach:
+                raise t.error("markers", f"markers {a.id} and {b.id} overlap (with their quiet zones)")
+    t.finish()
+    return RobotTargetSpec(dictionary, tuple(markers), quiet, name)
+
+
 def read_charuco(t: Table, *, name: str = "charuco") -> CharucoSpec:
     """A ``[board]`` table: squares, square_mm, marker_mm, dictionary; checked to be decodable."""
     sx, sy = t.get_int("squares_x", min_value=3), t.get_int("squares_y", min_value=3)
@@ -74,19 +112,21 @@ def read_charuco(t: Table, *, name: str = "charuco") -> CharucoSpec:
     return spec
 
 
-def load_target(path: Path) -> MarkerSet | CharucoSpec:
-    """Read a target definition file: a ``[board]`` (ChArUco) or a ``[markers]`` table."""
+def load_target(path: Path) -> Target:
+    """Read a target definition file: a ``[board]`` (ChArUco), ``[markers]`` or ``[robot_target]``."""
     root = Table(load_toml(path), path)
     name = path.stem
     if "board" in root:
         board = root.table("board")
         kind = board.get_str("kind", "charuco", choices=("charuco",))
         del kind
-        spec: MarkerSet | CharucoSpec = read_charuco(board, name=name)
+        spec: Target = read_charuco(board, name=name)
     elif "markers" in root:
         spec = read_marker_set(root.table("markers"), name=name)
+    elif "robot_target" in root:
+        spec = read_robot_target(root.table("robot_target"), name=name)
     else:
-        raise ConfigError(path, "expected a [board] or a [markers] table")
+        raise ConfigError(path, "expected a [board], a [markers] or a [robot_target] table")
     root.finish()
     return spec
 
@@ -95,5 +135,6 @@ def load_board(path: Path) -> CharucoSpec:
     """A ChArUco board definition file; ConfigError when it holds markers or is malformed."""
     spec = load_target(path)
     if not isinstance(spec, CharucoSpec):
-        raise ConfigError(path, "expected a ChArUco [board] definition, found [markers]")
+        found = "[markers]" if isinstance(spec, MarkerSet) else "[robot_target]"
+        raise ConfigError(path, f"expected a ChArUco [board] definition, found {found}")
     return spec

@@ -61,6 +61,29 @@ class MarkerSet:
 
 
 @dataclass(frozen=True)
+class PlacedMarker:
+    """A marker of a robot target, placed in the robot frame: its centre relative to the axle
+    midpoint (forward, left), its "up" edge turned ``yaw_deg`` from forward."""
+
+    id: int
+    size_mm: float
+    forward_mm: float
+    left_mm: float
+    yaw_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class RobotTargetSpec:
+    """Several markers printed on one sheet for the robot's top plate, so that their places on
+    the robot are the printer's, not a ruler's."""
+
+    dictionary: str
+    markers: tuple[PlacedMarker, ...]
+    quiet_zone_mm: float = 10.0
+    name: str = "robot_target"
+
+
+@dataclass(frozen=True)
 class CharucoSpec:
     """A ChArUco board: ``squares_x`` columns by ``squares_y`` rows of ``square_mm`` squares."""
 

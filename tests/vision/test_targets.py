@@ -10,14 +10,15 @@ from station.app.sheets import render_sheets
 from station.errors import ConfigError
 from station.io.targetfile import load_board, load_target
 from station.vision.lens import CharucoFinder
-from station.vision.targets import CharucoSpec, MarkerSet, get_dictionary, marker_cells
+from station.vision.targets import CharucoSpec, MarkerSet, RobotTargetSpec, get_dictionary, marker_cells
 
 TARGETS = Path(__file__).resolve().parents[2] / "calibration_targets"
 
 
 def test_bundled_targets_load() -> None:
     kinds = {p.stem: type(load_target(p)) for p in TARGETS.glob("*.toml")}
-    assert kinds == {"charuco_a3": CharucoSpec, "robot_marker": MarkerSet, "floor_markers": MarkerSet}
+    assert kinds == {"charuco_a3": CharucoSpec, "robot_marker": MarkerSet, "floor_markers": MarkerSet,
+                     "robot_target_pair": RobotTargetSpec}
 
 
 @pytest.mark.parametrize(("body", "message"), [
@@ -62,3 +63,45 @@ def test_sheets_print_at_true_scale(tmp_path: Path) -> None:
                           / np.linalg.norm(np.diff(obj, axis=0), axis=1))
     assert px_per_mm == pytest.approx(300 / 25.4, rel=2e-3)
     assert (tmp_path / "robot_marker_id0.pdf").read_bytes().startswith(b"%PDF")
+
+
+def test_a_robot_target_prints_its_markers_where_the_robot_frame_puts_them(tmp_path: Path) -> None:
+    target = tmp_path / "turned.toml"
+    target.write_text("""[robot_target]
+dictionary = "DICT_4X4_50"
+[[robot_target.markers]]
+id = 3
+size_mm = 80
+forward_mm = 120
+left_mm = 40
+[[robot_target.markers]]
+id = 4
+size_mm = 60
+forward_mm = -130
+left_mm = -20
+yaw_deg = 90
+""")
+    (png,) = [p for p in render_sheets(target, tmp_path) if p.suffix == ".png"]
+    img = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
+    corners, ids, _ = cv2.aruco.ArucoDetector(get_dictionary("DICT_4X4_50")).detectMarkers(img)
+    assert ids is not None and sorted(ids.ravel().tolist()) == [3, 4]
+    found = {int(i): np.asarray(c).reshape(4, 2) / (300 / 25.4)
+             for i, c in zip(ids.ravel(), corners, strict=True)}
+    # The page's up is the robot's forward, its left the robot's left (image y grows downward).
+    offset = found[3].mean(axis=0) - found[4].mean(axis=0)
+    assert offset == pytest.approx([-(40 - -20), -(120 - -130)], abs=0.3)
+    side = np.linalg.norm(found[3][1] - found[3][0])
+    assert side == pytest.approx(80.0, abs=0.3)
+    up3 = (found[3][0] + found[3][1]) / 2 - found[3].mean(axis=0)     # marker 3 faces forward: up
+    up4 = (found[4][0] + found[4][1]) / 2 - found[4].mean(axis=0)     # marker 4, yaw 90: to the left
+    assert up3 / np.linalg.norm(up3) == pytest.approx([0.0, -1.0], abs=0.01)
+    assert up4 / np.linalg.norm(up4) == pytest.approx([-1.0, 0.0], abs=0.01)
+
+
+def test_overlapping_markers_of_a_target_are_refused(tmp_path: Path) -> None:
+    p = tmp_path / "overlap.toml"
+    p.write_text("[robot_target]\ndictionary = 'DICT_4X4_50'\n"
+                 "[[robot_target.markers]]\nid = 0\nsize_mm = 100\nforward_mm = 40\nleft_mm = 0\n"
+                 "[[robot_target.markers]]\nid = 1\nsize_mm = 100\nforward_mm = -40\nleft_mm = 0\n")
+    with pytest.raises(ConfigError, match="markers 0 and 1 overlap"):
+        load_target(p)
