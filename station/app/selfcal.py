@@ -275,8 +275,9 @@ def remap(observations: Sequence[Observation], camera: Camera, cfg: StationConfi
     """The same corners mapped with another camera (the session's refined one). The corners are
     undistorted all at once: one by one, that cost as much as the lens refinement."""
     seen = [o for o in observations if o.seen and o.corners_px is not None]
+    rows = 4 * len(cfg.robot_marker.markers)    # every observation holds the target's M markers
     ideal = iter(camera.intrinsics.undistort(np.concatenate([o.corners_px for o in seen]).reshape(-1, 2))
-                 .reshape(-1, 4, 2) if seen else ())
+                 .reshape(-1, rows, 2) if seen else ())
     return [observation_from_corners(camera, cfg.robot_marker, o.frame, o.t_s, o.corners_px, next(ideal))
             if o.seen and o.corners_px is not None else o for o in observations]
 

@@ -14,6 +14,8 @@ import pytest
 from conftest import TEST_PRESET, Render
 
 from station.app.analyze import VideoAnalysis, analyze_video
+from station.app.selfcal import remap
+from station.core.camera import Camera, Intrinsics, Pose
 from station.core.marker import OtherMarker
 from station.io.config import StationConfig, load_config
 from station.synth.render import RenderedScene
@@ -25,6 +27,7 @@ from station.synth.scene import (
     RobotSpec,
     SceneSpec,
 )
+from station.vision.track import observation_from_corners
 
 
 @pytest.fixture(scope="module")
@@ -93,3 +96,19 @@ def test_a_target_layout_the_video_contradicts_is_named(two: RenderedScene, othe
     notes = [n for n in a.notes if "robot marker" in n]
     assert len(notes) == 1 and str(cfg.path) in notes[0], a.notes
     assert re.search(said, notes[0]), notes[0]
+
+
+def test_a_targets_corners_are_mapped_again_with_the_sessions_lens(two: RenderedScene) -> None:
+    cfg = load_config(two.out_dir / "station.toml")
+    k = Intrinsics(1280, 720, 915.0, 915.0, 643.7, 356.4, (-0.25, 0.08, 0.0006, -0.0004, -0.012))
+    before = Camera(k, Pose.look_at(np.array([750.0, 30.0, 2600.0]), np.array([760.0, 0.0, 0.0])))
+    after = Camera(replace(k, fx=918.0, fy=917.0, cx=645.0), before.pose)
+    rng = np.random.default_rng(1)
+    corners = [rng.uniform(300, 900, (8, 2)) for _ in range(3)]
+    corners[1][:4] = np.nan                       # the first marker hidden in one frame
+    obs = [observation_from_corners(before, cfg.robot_marker, i, i / 15, c) for i, c in enumerate(corners)]
+    again = remap(obs, after, cfg)
+    for o, c in zip(again, corners, strict=True):
+        want = observation_from_corners(after, cfg.robot_marker, o.frame, o.t_s, c)
+        assert (o.x_mm, o.y_mm, o.heading_rad) == pytest.approx((want.x_mm, want.y_mm, want.heading_rad),
+                                                                abs=1e-6)
