@@ -27,6 +27,7 @@ import analysis
 import batch
 import closed_loop
 import liveview
+import robot_targets
 import selfcal
 import throughput
 from helpers import measured_poses
@@ -231,6 +232,7 @@ def main() -> None:
     batch.run(scene_dir.parent, scene_dir / "truth" / "camera_true.toml")
     batch.per_core(scene_dir.parent)
     selfcal.run()
+    robot_targets.run()
     liveview.run(scene_dir / "session.mp4")
 
 

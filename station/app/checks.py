@@ -28,6 +28,8 @@ MOVED_PX = 0.5
 # A target's markers placed on the robot with a ruler: within about half a millimetre and a tenth
 # of a degree. Twice that is a layout typed or measured wrong.
 LAYOUT_MM, LAYOUT_DEG = 1.0, 0.25
+# A marker's side, measured with a ruler: 0.2 mm; a print at another scale is a millimetre off.
+SIDE_MM = 0.6
 
 
 def surveyed_before(saved: SavedSurvey, cfg: StationConfig, intrinsics: Intrinsics, path: Path,
@@ -126,16 +128,19 @@ def marker_size_note(cfg: StationConfig, survey: SurveyResult, obs: list[Observa
         return None
     where = "at rest" if sample is at_rest else "in every frame it was seen (no rest found)"
     bigger = "larger" if ratio > 1 else "smaller"
-    return (f"the robot marker looks {abs(ratio - 1):.1%} {bigger} {where} than [robot_marker] size_mm = "
+    what = "the robot marker looks" if not rm.others else "the robot's markers look, on average,"
+    return (f"{what} {abs(ratio - 1):.1%} {bigger} {where} than [robot_marker] size_mm = "
             f"{rm.size_mm:g} at height_mm = {rm.height_mm:g} say (as if {lift_mm:+.0f} mm off its plane): "
             f"measure the printed marker's side, or check height_mm (a wrong height scales every "
             f"position); in {cfg.path}. Carries are judged against the marker's size at rest")
 
 
 def target_notes(cfg: StationConfig, camera: Camera, obs: list[Observation]) -> list[str]:
-    """For a target of several markers: a marker that no frame saw (a wrong id, or covered), and
-    markers that sit apart or turned otherwise than ``[robot_marker]`` says (a pose then jumps
-    whenever one of them is hidden). Judged on the frames that saw every marker."""
+    """For a target of several markers: a marker that no frame saw (a wrong id, or covered), one
+    that looks another size than the others say it is (printed at another scale: the pose
+    then leans toward it), and markers that sit apart or turned otherwise than ``[robot_marker]``
+    says (a pose then jumps whenever one of them is hidden). Judged on the frames that saw every
+    marker."""
     markers = cfg.robot_marker.markers
     seen = [o.corners_px for o in obs if o.seen and o.corners_px is not None]
     if len(markers) < 2 or not seen:
@@ -153,11 +158,23 @@ def target_notes(cfg: StationConfig, camera: Camera, obs: list[Observation]) -> 
     if every.size < 10:
         return notes
     pick = every[np.linspace(0, every.size - 1, min(every.size, 200)).astype(int)]
+    planes = [[marker_on_plane(camera, quads[f, j], k.height_mm) for j, k in enumerate(markers)]
+              for f in pick]
+    # The markers' sides against each other (the first's scale): the camera's height and the
+    # print's scale cancel, what is left is a side typed or printed wrong.
+    ratio = np.median([[m.side_mm / k.size_mm for m, k in zip(row, markers, strict=True)]
+                       for row in planes], axis=0)
+    sides = [(k, k.size_mm * r / ratio[0]) for k, r in zip(markers, ratio, strict=True)]
+    if any(abs(s - k.size_mm) > SIDE_MM for k, s in sides):
+        said = ", ".join(f"{k.id}: {s:.1f} mm (says {k.size_mm:g})" for k, s in sides)
+        notes.append(f"the robot markers' sides, measured against marker {markers[0].id}'s, are {said}: one "
+                     f"of them is printed at another scale or its size_mm in {cfg.path} is wrong (the pose "
+                     "leans toward it); measure their printed sides")
     first = markers[0]
     for i, k in enumerate(markers[1:], start=1):
         seen_d, seen_yaw = [], []
-        for f in pick:
-            a, b = (marker_on_plane(camera, quads[f, j], markers[j].height_mm) for j in (0, i))
+        for row in planes:
+            a, b = row[0], row[i]
             seen_d.append(math.dist(a.center_mm, b.center_mm))
             seen_yaw.append(math.remainder(b.heading_rad - a.heading_rad, math.tau))
         want_d = math.hypot(k.forward_mm - first.forward_mm, k.left_mm - first.left_mm)

@@ -158,8 +158,9 @@ def _analysis(d: Diagnosis, a: VideoAnalysis, cfg: StationConfig) -> None:
         d.add("lens", Level.CHECK, f"its millimetres are not known: {lens.note or 'not refined'}")
     share = a.frames_with_marker / a.frames if a.frames else 0.0
     rm = cfg.robot_marker
+    which = ", ".join(f"{k.id} ({k.size_mm:g} mm at {k.height_mm:g} mm)" for k in rm.markers)
     d.add("robot marker", Level.OK if share >= 0.5 else Level.CHECK,
-          f"marker {rm.id} ({rm.dictionary}, {rm.size_mm:g} mm at {rm.height_mm:g} mm) seen in "
+          f"{'marker' if len(rm.markers) == 1 else 'target of markers'} {which}, {rm.dictionary}, seen in "
           f"{a.frames_with_marker} of {a.frames} frames ({share:.0%})")
     for note in a.notes:
         d.add("analysis", Level.CHECK, note)

@@ -74,7 +74,7 @@ def test_a_run_with_one_marker_covered_is_kept_and_measured(two: RenderedScene, 
     covered = [o for o in a.observations
                if o.seen and o.corners_px is not None and np.isnan(o.corners_px[0, 0])]
     assert len(covered) > 10
-    assert not [n for n in a.notes if "robot marker" in n], a.notes
+    assert not [n for n in a.notes if "robot marker" in n or "robot's markers" in n], a.notes
     # The first marker alone loses the robot under the card: the covered run is not measured.
     alone = analysed(two, replace(cfg, robot_marker=replace(cfg.robot_marker, others=())))
     assert len(alone.runs) < len(a.runs)
@@ -88,14 +88,15 @@ def test_a_run_with_one_marker_covered_is_kept_and_measured(two: RenderedScene, 
 @pytest.mark.parametrize(("other", "said"), [
     (OtherMarker(1, forward_mm=-146.0, left_mm=-15.0), r"are 300\.\d mm apart .* says 296\.0 mm"),
     (OtherMarker(7, forward_mm=-150.0, left_mm=-15.0), r"robot marker 7 of the target was in none of the"),
+    (OtherMarker(1, forward_mm=-150.0, left_mm=-15.0, size_mm=103.0),
+     r"sides, measured against marker 0's, are 0: 100\.0 mm \(says 100\), 1: 100\.\d mm \(says 103\)"),
 ])
 def test_a_target_layout_the_video_contradicts_is_named(two: RenderedScene, other: OtherMarker,
                                                         said: str) -> None:
     cfg = load_config(two.out_dir / "station.toml")
     a = analysed(two, replace(cfg, robot_marker=replace(cfg.robot_marker, others=(other,))))
-    notes = [n for n in a.notes if "robot marker" in n]
+    notes = [n for n in a.notes if re.search(said, n)]
     assert len(notes) == 1 and str(cfg.path) in notes[0], a.notes
-    assert re.search(said, notes[0]), notes[0]
 
 
 def test_a_targets_corners_are_mapped_again_with_the_sessions_lens(two: RenderedScene) -> None:
