@@ -12,7 +12,7 @@ run or not -> :func:`~station.core.measure.measure_run` for each run.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol
@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from station.app.checks import lens_notes, silent_problems, surveyed_before
 from station.app.selfcal import LensSource, SessionLens, lens_warning, measure_with_session_lens
-from station.app.session import SessionPlan
+from station.app.session import SessionPlan, VideoPlan
 from station.app.steps import (
     SURVEY_FRAMES,
     check_frame_size,
@@ -45,7 +45,7 @@ from station.errors import (
     VideoError,
 )
 from station.io import detcache
-from station.io.config import LensRefinement, StationConfig
+from station.io.config import FleetMember, LensRefinement, StationConfig
 from station.io.frames import iter_source
 from station.io.surveyfile import SavedSurvey
 from station.io.video import VideoReader, probe, read_ahead
@@ -88,6 +88,9 @@ class VideoAnalysis:
     steps: ImageSteps | None = None   # each frame's brightness and sharpness (not from a detection cache)
     snapshots: RestSnapshots | None = None   # pictures of the rests (not from a detection cache)
     encoders: EncoderLog | None = None       # the robot's wheel log, when the config asks for one
+    robot: str = ""               # which robot of the arena ([robot] name, [[robots]] name)
+    # Why its runs may not be stored (the lens's error in a run's end point is above the limit).
+    refused: str | None = None
 
     @property
     def frames(self) -> int:
@@ -106,28 +109,42 @@ def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_s
                 progress: Progress | None = None, view: LiveView | None = None,
                 snapshots: RestSnapshots | None = None,
                 ) -> tuple[list[Observation], str | None, ImageSteps]:
-    """Every frame's observation, what the decoder had to say (it stopped early, skipped damaged
-    packets, or had to put the container's timestamps in presentation order), and each frame's
-    brightness and sharpness. ``view``: shown every frame as it is tracked; ``snapshots``: offered
-    every frame, to keep pictures of the rests."""
-    tracker = tracker_for(cfg, camera_survey.camera)
-    obs: list[Observation] = []
+    """Every frame's observation of the robot of ``cfg``: see :func:`track_fleet`."""
+    (obs,), error, steps = track_fleet(path, [cfg], intrinsics, camera_survey, progress=progress, view=view,
+                                       snapshots=None if snapshots is None else [snapshots])
+    return obs, error, steps
+
+
+def track_fleet(path: Path, cfgs: Sequence[StationConfig], intrinsics: Intrinsics,
+                camera_survey: SurveyResult, *, progress: Progress | None = None,
+                view: LiveView | None = None,
+                snapshots: Sequence[RestSnapshots] | None = None,
+                ) -> tuple[list[list[Observation]], str | None, ImageSteps]:
+    """Every frame's observation of each robot (one config each, decoded once), what the decoder
+    had to say (it stopped early, skipped damaged packets, or had to put the container's
+    timestamps in presentation order), and each frame's brightness and sharpness. ``view``: shown
+    the first robot in every frame as it is tracked; ``snapshots``: one per robot, offered every
+    frame, to keep pictures of the rests."""
+    trackers = [tracker_for(c, camera_survey.camera) for c in cfgs]
+    obs: list[list[Observation]] = [[] for _ in cfgs]
     looks: list[tuple[float, float]] = []   # each frame's brightness and sharpness
     with VideoReader(path) as reader:
-        check_frame_size(reader.width_px, reader.height_px, intrinsics, cfg.camera_path, str(path))
+        check_frame_size(reader.width_px, reader.height_px, intrinsics, cfgs[0].camera_path, str(path))
         total = int(reader.fps * reader.duration_s) if reader.duration_s else 0
         for f, seen_look in read_ahead(reader, look):
-            obs.append(tracker.observe(f.index, f.t_s, f.gray))
+            for tracker, robot_obs in zip(trackers, obs, strict=True):
+                robot_obs.append(tracker.observe(f.index, f.t_s, f.gray))
             if view is not None:
-                view.show(f.t_s, f.gray, obs[-1])
-            if snapshots is not None:
-                snapshots.offer(f.index, f.t_s, f.gray, obs[-1].corners_px if obs[-1].seen else None)
+                view.show(f.t_s, f.gray, obs[0][-1])
+            for pictures, robot_obs in zip(snapshots or (), obs, strict=False):
+                o = robot_obs[-1]
+                pictures.offer(f.index, f.t_s, f.gray, o.corners_px if o.seen else None)
             looks.append(seen_look)
             if progress is not None and f.index % 30 == 0:
                 progress(f.index + 1, max(total, f.index + 1))
     seen = np.array(looks, dtype=np.float64).reshape(-1, 2)
-    steps = image_steps(np.array([o.t_s for o in obs]), seen[:, 0], seen[:, 1])
-    return without_unsteady(obs, steps), reader.error, steps
+    steps = image_steps(np.array([o.t_s for o in obs[0]]), seen[:, 0], seen[:, 1])
+    return [without_unsteady(o, steps) for o in obs], reader.error, steps
 
 
 def without_unsteady(obs: list[Observation], steps: ImageSteps) -> list[Observation]:
@@ -144,20 +161,43 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
                   progress: Progress | None = None, camera_survey: SurveyResult | None = None,
                   cache: Path | None = None, lens_source: LensSource | None = None,
                   saved_survey: SavedSurvey | None = None, view: LiveView | None = None) -> VideoAnalysis:
-    """Analyse one video; ``camera_survey``: its floor survey, if the caller solved it already;
-    ``saved_survey``: a survey file made from another recording, checked against this video
-    (:func:`surveyed_before`); ``view``: a live view shown the tracking and then the runs.
+    """Analyse one video of one robot; ``camera_survey``: its floor survey, if the caller solved it
+    already; ``saved_survey``: a survey file made from another recording, checked against this
+    video (:func:`surveyed_before`); ``view``: a live view shown the tracking and then the runs.
 
     ``cache``: a detection cache file (:mod:`station.io.detcache`); read when it is there,
     written when not. ``lens_source``: what the camera file offers the session's
     self-calibration (its board views, or its stated uncertainty; :mod:`station.app.selfcal`).
     Raises :class:`InputFileError` for a bad encoder log or a lens for another image size,
     :class:`SurveyError` when the floor markers do not give the camera's pose,
-    :class:`CalibrationError` when the lens error a run's end point inherits is above
+    :class:`WeakLensError` when the lens error a run's end point inherits is above
     ``[lens] max_sigma_mm``, and :class:`VideoError` when no frame decodes. A marker never seen
-    is not an error: the analysis has no runs, and ``frames_with_marker`` says why.
+    is not an error: the analysis has no runs, and ``frames_with_marker`` says why. A config of
+    several robots ([[robots]]) is :func:`analyze_fleet`'s.
     """
-    encoders = encoder_log(path, cfg)   # a bad log fails before the video is decoded
+    if cfg.robots:
+        raise StationError(f"{cfg.path} names {len(cfg.robots) + 1} robots ([[robots]]): station analyze "
+                           "measures an arena of several; batch, doctor and live measure one robot")
+    (analysis,) = analyze_fleet(path, cfg, intrinsics, set_name=set_name, progress=progress,
+                                camera_survey=camera_survey, cache=cache, lens_source=lens_source,
+                                saved_survey=saved_survey, view=view)
+    if analysis.refused is not None:
+        raise WeakLensError(analysis, analysis.refused)
+    return analysis
+
+
+def analyze_fleet(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set_name: str,
+                  progress: Progress | None = None, camera_survey: SurveyResult | None = None,
+                  cache: Path | None = None, lens_source: LensSource | None = None,
+                  saved_survey: SavedSurvey | None = None,
+                  view: LiveView | None = None) -> list[VideoAnalysis]:
+    """Analyse one video of every robot in the arena (``cfg.fleet()``), decoded once: one
+    analysis per robot, each in its own set, each ``refused`` when the lens error its runs'
+    end points inherit is above ``[lens] max_sigma_mm``. The arguments and errors are
+    :func:`analyze_video`'s; ``cache`` holds the first robot's detections, the others' go beside
+    it (``<stem>-<robot>.npz``)."""
+    members = cfg.fleet()
+    encoders = [encoder_log(path, m.cfg) for m in members]   # a bad log fails before the video is decoded
     lens_note = lens_warning(intrinsics)
     survey_notes: list[str] = []
     floor: list[dict[int, NDArray[np.float64]]] | None = None
@@ -166,12 +206,17 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
         floor = list(floor_detections(frames, cfg, intrinsics))
         first = frames[0][1] if frames else None
         camera_survey, survey_notes = surveyed_before(saved_survey, cfg, intrinsics, path, floor, first)
-    cached = detcache.load(cache) if cache is not None else None
-    if cached is not None:
-        check_frame_size(*cached.size_px, intrinsics, cfg.camera_path, str(path))
-        floor = cached.floor
+    caches = [None if cache is None else cache if i == 0 else cache.with_name(f"{cache.stem}-{m.name}.npz")
+              for i, m in enumerate(members)]
+    cached = [detcache.load(c) if c is not None else None for c in caches]
+    snapshots: list[RestSnapshots] | list[None]
+    if all(c is not None for c in cached):
+        loaded = [c for c in cached if c is not None]
+        check_frame_size(*loaded[0].size_px, intrinsics, cfg.camera_path, str(path))
+        floor = loaded[0].floor
         result = camera_survey or _solve_floor(cfg, intrinsics, floor, path, lens_note)
-        obs, error, steps, snapshots = replay(cached, result, cfg), cached.decode_error, None, None
+        obs = [replay(c, result, m.cfg) for c, m in zip(loaded, members, strict=True)]
+        error, steps, snapshots = loaded[0].decode_error, None, [None] * len(members)
     else:
         # The floor markers are needed to solve the camera, to refine the lens, or to be cached.
         refining = (cfg.lens.refine is LensRefinement.SESSION and lens_source is not None
@@ -183,33 +228,47 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
         result = camera_survey or _solve_floor(cfg, intrinsics, floor, path, lens_note)
         if view is not None:
             view.set_survey(result, None)
-        snapshots = RestSnapshots()
-        obs, error, steps = track_video(path, cfg, intrinsics, result, progress=progress, view=view,
-                                        snapshots=snapshots)
-        if cache is not None and obs:
-            detcache.save(cache, obs, floor, error, (intrinsics.width_px, intrinsics.height_px))
-    if not obs:
+        snapshots = [RestSnapshots() for _ in members]
+        obs, error, steps = track_fleet(path, [m.cfg for m in members], intrinsics, result, progress=progress,
+                                        view=view, snapshots=snapshots)
+        for c, robot_obs in zip(caches, obs, strict=True):
+            if c is not None and robot_obs:
+                detcache.save(c, robot_obs, floor, error, (intrinsics.width_px, intrinsics.height_px))
+    if not obs[0]:
         raise VideoError(path, error or "no frames could be decoded")
+    video_notes = survey_notes + ([lens_note] if lens_note else [])
+    out = [_measured(path, member, set_name, result, floor, robot_obs, enc, lens_source, steps, pictures,
+                     error, video_notes)
+           for member, robot_obs, enc, pictures in zip(members, obs, encoders, snapshots, strict=True)]
+    if view is not None:   # the floor and the working area as the session's lens sees them
+        view.set_survey(out[0].survey, out[0].lens)
+        for i, run in enumerate(out[0].runs):
+            view.run_ended(i, run)
+        for a in out:
+            for note in a.notes:
+                view.note(f"{path.name}: {note}")
+    return out
+
+
+def _measured(path: Path, member: FleetMember, session_set: str, result: SurveyResult,
+              floor: list[dict[int, NDArray[np.float64]]], obs: list[Observation],
+              encoders: EncoderLog | None, lens_source: LensSource | None, steps: ImageSteps | None,
+              snapshots: RestSnapshots | None, error: str | None, video_notes: list[str]) -> VideoAnalysis:
+    """One robot's runs in one video, measured with the lens the session refines."""
+    cfg = member.cfg
     motions = motions_of(obs, result, cfg)
     m = measure_with_session_lens(cfg, result, floor, obs, motions, lens_source or LensSource(), encoders)
-    notes = (m.notes + survey_notes + ([lens_note] if lens_note else []) + lens_notes(m.lens)
-             + silent_problems(cfg, m, obs))
-    analysis = VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
-                             m.lens, steps, snapshots, encoders)
+    notes = m.notes + video_notes + lens_notes(m.lens) + silent_problems(cfg, m, obs)
+    refused = None
     if m.worst_run_sigma_mm > cfg.lens.max_sigma_mm:
-        raise WeakLensError(analysis,
-            f"{path}: the lens and the session's evidence leave {m.worst_run_sigma_mm:.2f} mm of expected "
-            f"error in a run's end point ([lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g} in {cfg.path}); "
-            "film the board again, tilted and in the part of the image the robot drives through, survey "
-            "more floor markers there, or measure the printed robot marker's side with calipers and say so "
-            f"([robot_marker] size_sigma_mm, now {cfg.robot_marker.size_sigma_mm:g} mm)")
-    if view is not None:   # the floor and the working area as the session's lens sees them
-        view.set_survey(m.survey, m.lens)
-        for i, run in enumerate(m.runs):
-            view.run_ended(i, run)
-        for note in notes:
-            view.note(f"{path.name}: {note}")
-    return analysis
+        refused = (f"{path}: the lens and the session's evidence leave {m.worst_run_sigma_mm:.2f} mm of "
+                   f"expected error in a run's end point ([lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g} in "
+                   f"{cfg.path}); film the board again, tilted and in the part of the image the robot "
+                   "drives through, survey more floor markers there, or measure the printed robot marker's "
+                   "side with calipers and say so ([robot_marker] size_sigma_mm, now "
+                   f"{cfg.robot_marker.size_sigma_mm:g} mm)")
+    return VideoAnalysis(path, member.set_in(session_set), m.survey, m.observations, m.motions, m.runs, error,
+                         tuple(notes), m.lens, steps, snapshots, encoders, member.name, refused)
 
 
 def _solve_floor(cfg: StationConfig, intrinsics: Intrinsics, floor: list[dict[int, NDArray[np.float64]]],
@@ -281,6 +340,32 @@ def _expected_frames(path: Path) -> int:
         return 0
 
 
+def _keep(result: VideoAnalysis, item: VideoPlan, cfg: StationConfig, writer: SessionWriter,
+          out: SessionAnalysis, view: LiveView | None, *, several: bool) -> None:
+    """Store one robot's analysis of a video (unless refused: then shown and said), and collect
+    what the session says of it. With several robots in the arena each is stored under the video's
+    hash and its name, so that analysing the video again replaces each robot's runs."""
+    if result.refused is not None:   # measured, but not to the limit: shown, said, not stored
+        out.unstored.append(result.refused)
+        if view is not None:
+            view.note(result.refused)
+    else:
+        try:
+            key = f"{item.sha256}#{result.robot}" if several else item.sha256
+            writer.store(result, config=item.config, key=key)
+        except OutputError as err:   # measured but not stored: shown all the same, and said
+            out.unstored.append(str(err))
+    out.analyses.append(result)
+    who = f"{item.video} ({result.robot})" if several else str(item.video)
+    out.problems.extend(f"{who}: {note}" for note in result.notes)
+    if result.decode_error:
+        out.problems.append(f"{who}: {result.decode_error}")
+    if result.frames_with_marker == 0:
+        rm = next(m.cfg.robot_marker for m in cfg.fleet() if m.name == result.robot)
+        out.problems.append(f"{who}: robot marker {rm.id} ({rm.dictionary}) not seen in any of "
+                            f"{result.frames} frames")
+
+
 def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
                  progress_for: Callable[[str], Progress | None] = lambda _: None,
                  saved_survey: SavedSurvey | None = None, view: LiveView | None = None) -> SessionAnalysis:
@@ -302,18 +387,12 @@ def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
         for i, item in enumerate(plan.videos):
             cfg = plan.config_of(item)
             bar = None if display is None else _Stretch(display, sum(expected[:i]), sum(expected[i + 1:]))
-            refused = False
             if view is not None:
                 view.begin(item.video.name, cfg)
             try:
-                result = analyze_video(item.video, cfg, plan.lens_of(item), set_name=item.set_name,
-                                       progress=bar, lens_source=plan.lens_source_of(item),
-                                       saved_survey=saved_survey, view=view)
-            except WeakLensError as err:   # measured, but not to the limit: shown, said, not stored
-                result, refused = err.analysis, True
-                out.unstored.append(str(err))
-                if view is not None:
-                    view.note(str(err))
+                results = analyze_fleet(item.video, cfg, plan.lens_of(item), set_name=item.set_name,
+                                        progress=bar, lens_source=plan.lens_source_of(item),
+                                        saved_survey=saved_survey, view=view)
             except StationError as err:
                 if len(plan.videos) == 1:
                     raise
@@ -321,19 +400,8 @@ def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
                 text = str(err)
                 out.problems.append(text if text.startswith(str(item.video)) else f"{item.video}: {text}")
                 continue
-            try:
-                if not refused:
-                    writer.store(result, config=item.config, key=item.sha256)
-            except OutputError as err:   # measured but not stored: shown all the same, and said
-                out.unstored.append(str(err))
-            out.analyses.append(result)
-            out.problems.extend(f"{item.video}: {note}" for note in result.notes)
-            if result.decode_error:
-                out.problems.append(f"{item.video}: {result.decode_error}")
-            if result.frames_with_marker == 0:
-                rm = cfg.robot_marker
-                out.problems.append(f"{item.video}: robot marker {rm.id} ({rm.dictionary}) not seen in any "
-                                    f"of {result.frames} frames")
+            for result in results:
+                _keep(result, item, cfg, writer, out, view, several=len(results) > 1)
     finally:
         if display is not None:
             display.close()

@@ -44,6 +44,7 @@ from station.app.store import SessionWriter
 from station.core.camera import Intrinsics
 from station.core.measure import RunResult
 from station.core.segment import Motion
+from station.errors import StationError
 from station.io.config import StationConfig, snapshot
 from station.io.runlog import file_sha256
 from station.io.stream import Capture, CaptureStats, Frame, Source
@@ -68,6 +69,9 @@ class LiveAnalysis:
     def __init__(self, cfg: StationConfig, intrinsics: Intrinsics, *, announce_rest_s: float = 1.5,
                  on_run: Callable[[int, RunResult], None] = lambda i, r: None,
                  lens_source: LensSource | None = None) -> None:
+        if cfg.robots:
+            raise StationError(f"{cfg.path} names {len(cfg.robots) + 1} robots ([[robots]]): station live "
+                               "measures one robot; analyse a recording of the arena with station analyze")
         self.cfg, self.intrinsics = cfg, intrinsics
         self.lens_source = lens_source or LensSource()
         self._floor: list[dict[int, NDArray[np.float64]]] = []

@@ -248,6 +248,11 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     return 0 if result.frames else EXIT_BAD_INPUT
 
 
+def _of_robot(set_name: str, robot: str | None) -> str:
+    """A set's name for one robot of several (``--robot``): ``<set>-<robot>``, as analyze names it."""
+    return set_name if robot is None else f"{set_name}-{robot}"
+
+
 def cmd_calibrate(args: argparse.Namespace) -> int:
     from station.app.sets import applied_calibration, calibrate_set, calibration_json
     from station.cli.text import calibration_lines
@@ -255,7 +260,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from station.io.tomlio import dump_toml
 
     _targets(args.toml)
-    result = calibrate_set(args.db, tuple(args.set))
+    result = calibrate_set(args.db, tuple(_of_robot(name, args.robot) for name in args.set))
     if args.json:
         _print_json(calibration_json(result))
     else:
@@ -278,7 +283,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from station.app.sets import compare_sets, comparison_json
     from station.cli.text import comparison_lines
 
-    result = compare_sets(args.db, args.before, args.after)
+    result = compare_sets(args.db, _of_robot(args.before, args.robot), _of_robot(args.after, args.robot))
     if args.json:
         _print_json(comparison_json(result))
     else:
@@ -404,7 +409,8 @@ def cmd_live(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from station.app.report import write_report
 
-    page = write_report(args.db, args.before, args.after, args.out)
+    after = None if args.after is None else _of_robot(args.after, args.robot)
+    page = write_report(args.db, _of_robot(args.before, args.robot), after, args.out)
     print(f"wrote {page} (figures and CSV tables beside it)")
     return 0
 

@@ -89,6 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--toml", type=Path, help="write the [applied_calibration] table for the after set")
+    _robot_arg(s)
     s.add_argument("--method", choices=["seed", "umbmark", "trajectory"],
                    help="which calibration --toml writes (default: the set's own, seed for straight runs, "
                    "umbmark for squares; trajectory: the whole-trajectory fit, with an encoder log)")
@@ -99,6 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("after", help="the after set's name")
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
+    _robot_arg(s)
     s.set_defaults(func=commands.cmd_compare)
 
     s = sub.add_parser("import", help="runs measured by another instrument (CSV of true start and stop "
@@ -154,6 +156,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("after", nargs="?", help="the after set, to compare against")
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     s.add_argument("--out", type=Path, required=True, help="folder to write the report into")
+    _robot_arg(s)
     s.set_defaults(func=commands.cmd_report)
 
     s = sub.add_parser("serve", help="the run log in a browser: sessions, sets, runs, calibrations, "
@@ -174,6 +177,11 @@ def _listen_args(s: argparse.ArgumentParser) -> None:
     s.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only; others need a token)")
     s.add_argument("--token", help="access token for an address beyond this machine (default: a new one)")
+
+
+def _robot_arg(s: argparse.ArgumentParser) -> None:
+    s.add_argument("--robot", metavar="NAME",
+                   help="one robot of an arena of several: its sets, <set>-<NAME>, as analyze names them")
 
 
 def _serve_args(s: argparse.ArgumentParser, what: str) -> None:

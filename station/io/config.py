@@ -29,7 +29,7 @@ Every result the station produces carries a snapshot of the config that produced
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +114,21 @@ class RobotConfig:
     wheel_diameter_left_mm: float
     wheel_diameter_right_mm: float
     wheel_separation_mm: float   # full distance between the wheels; the paper's l is half of it
+    name: str = ""               # needed when the arena holds several robots ([[robots]])
+
+
+@dataclass(frozen=True)
+class OtherRobot:
+    """``[[robots]]``: a further robot in the same arena, with its own target and geometry.
+
+    ``set``: the set its runs go to (default: the session's set and the robot's name,
+    ``before-beta``); its encoder log is ``<video stem>.<name><suffix>``.
+    """
+
+    name: str
+    robot_marker: RobotMarker
+    robot: RobotConfig
+    set: str = ""
 
 
 @dataclass(frozen=True)
@@ -165,6 +180,22 @@ class EncoderConfig:
 
 
 @dataclass(frozen=True)
+class FleetMember:
+    """One robot of the arena: its name, its own config, and the set its runs go to (``set_in``)."""
+
+    name: str
+    cfg: StationConfig
+    set: str = ""       # [[robots]] set; empty: the session's set and the robot's name
+    alone: bool = False  # the only robot: its runs keep the session's set
+
+    def set_in(self, session_set: str) -> str:
+        """The set this robot's runs go to when the session's videos are in ``session_set``."""
+        if self.alone:
+            return session_set
+        return self.set or f"{session_set}-{self.name}"
+
+
+@dataclass(frozen=True)
 class StationConfig:
     """The whole of ``station.toml``; ``[analysis]`` holds :class:`SegmentParams`."""
 
@@ -179,7 +210,24 @@ class StationConfig:
     encoders: EncoderConfig | None = None
     applied_calibration: AppliedCalibration | None = None
     set: str = ""
+    robots: tuple[OtherRobot, ...] = ()
     path: Path = field(default=Path("station.toml"), compare=False, metadata={"toml": False})
+
+    def fleet(self) -> list[FleetMember]:
+        """Every robot in the arena, this config's own first: each with a config of its own
+        (its target, geometry and encoder log, ``<video stem>.<name><suffix>``; no other robots)."""
+        if not self.robots:
+            return [FleetMember(self.robot.name, self, alone=True)]
+        first = replace(self, robots=())
+        members = [(self.robot.name, first.robot_marker, first.robot, "")]
+        members += [(r.name, r.robot_marker, replace(r.robot, name=r.name), r.set) for r in self.robots]
+        out = []
+        for name, marker, robot, set_name in members:
+            enc = None if self.encoders is None else \
+                replace(self.encoders, suffix=f".{name}{self.encoders.suffix}")
+            own = replace(first, robot_marker=marker, robot=robot, encoders=enc)
+            out.append(FleetMember(name, own, set_name))
+        return out
 
     @property
     def camera_path(self) -> Path:
@@ -198,14 +246,13 @@ class StationConfig:
         return self.floor.corners_mm()
 
 
-def _check(cfg: StationConfig, path: Path) -> None:
-    for where, name in (("robot_marker", cfg.robot_marker.dictionary), ("floor", cfg.floor.dictionary)):
-        if name not in DICTIONARIES:
-            raise ConfigError(path, f"[{where}.dictionary] unknown ArUco dictionary {name!r}")
-    rm = cfg.robot_marker
+def _check_target(rm: RobotMarker, where: str, path: Path) -> None:
+    """One robot's target: its dictionary, and each marker's id, side and height."""
+    if rm.dictionary not in DICTIONARIES:
+        raise ConfigError(path, f"[{where}.dictionary] unknown ArUco dictionary {rm.dictionary!r}")
     for i, m in enumerate(rm.markers):
         def named(name: str, i: int = i) -> str:
-            return f"[robot_marker.{name}]" if i == 0 else f"[robot_marker.others] entry {i}: {name}"
+            return f"[{where}.{name}]" if i == 0 else f"[{where}.others] entry {i}: {name}"
 
         if not 0 <= m.id < dictionary_size(rm.dictionary):
             raise ConfigError(path, f"{named('id')} {m.id} is not in {rm.dictionary}")
@@ -216,7 +263,16 @@ def _check(cfg: StationConfig, path: Path) -> None:
             raise ConfigError(path, f"{named('height_mm')} = {m.height_mm:g}: the marker's plane above the "
                                     "floor, mm, zero or more (0 for a marker lying on the floor)")
     if len(set(rm.ids)) != len(rm.ids):
-        raise ConfigError(path, f"[robot_marker] the target's marker ids repeat: {sorted(rm.ids)}")
+        raise ConfigError(path, f"[{where}] the target's marker ids repeat: {sorted(rm.ids)}")
+    size_sd = rm.size_sigma_mm
+    if not 0 < size_sd < rm.size_mm / 10:
+        raise ConfigError(path, f"[{where}.size_sigma_mm] = {size_sd:g}: how well the printed side was "
+                                "measured, mm, positive and well under the side (a ruler: 0.2)")
+
+
+def _check(cfg: StationConfig, path: Path) -> None:
+    if cfg.floor.dictionary not in DICTIONARIES:
+        raise ConfigError(path, f"[floor.dictionary] unknown ArUco dictionary {cfg.floor.dictionary!r}")
     if not cfg.floor.markers and len(cfg.floor.points) < 4:
         raise ConfigError(path, f"[floor] has no markers and {len(cfg.floor.points)} points: survey at least "
                                 "two floor markers ([[floor.markers]]) or four points ([[floor.points]], "
@@ -224,18 +280,30 @@ def _check(cfg: StationConfig, path: Path) -> None:
     ids = [m.id for m in cfg.floor.markers]
     if len(set(ids)) != len(ids):
         raise ConfigError(path, f"[floor.markers] ids repeat: {sorted(ids)}")
-    if rm.dictionary == cfg.floor.dictionary and set(rm.ids) & set(ids):
-        raise ConfigError(path, f"[floor.markers] id {min(set(rm.ids) & set(ids))} is a robot marker's id")
-    r = cfg.robot
-    for key in ("wheel_diameter_left_mm", "wheel_diameter_right_mm", "wheel_separation_mm"):
-        if getattr(r, key) <= 0:
-            raise ConfigError(path, f"[robot.{key}] must be positive")
+    if cfg.robots and not cfg.robot.name:
+        raise ConfigError(path, "[robot.name] is needed when [[robots]] names more robots: every robot in "
+                                "the arena is named, its runs go to sets of its name")
+    names = [m.name for m in cfg.fleet()]
+    if len(set(names)) != len(names):
+        raise ConfigError(path, f"[[robots]] names repeat: {sorted(names)}")
+    taken: dict[tuple[str, int], str] = {(cfg.floor.dictionary, i): "a floor marker's" for i in ids}
+    for i, member in enumerate(cfg.fleet()):
+        where = "robot_marker" if i == 0 else f"robots] entry {i} ({member.name}) [robot_marker"
+        rm, r = member.cfg.robot_marker, member.cfg.robot
+        _check_target(rm, where, path)
+        for marker_id in rm.ids:
+            other = taken.get((rm.dictionary, marker_id))
+            if other is not None:
+                # Two markers of one id in view: a robot's pose could be taken from another's marker.
+                raise ConfigError(path, f"[{where}] id {marker_id} is {other} id too")
+            taken[(rm.dictionary, marker_id)] = f"robot {member.name}'s" if member.name else \
+                "a robot marker's"
+        for key in ("wheel_diameter_left_mm", "wheel_diameter_right_mm", "wheel_separation_mm"):
+            if getattr(r, key) <= 0:
+                robot_where = "robot" if i == 0 else f"robots] entry {i} ({member.name}) [robot"
+                raise ConfigError(path, f"[{robot_where}.{key}] must be positive")
     if cfg.floor.position_sigma_mm <= 0:
         raise ConfigError(path, "[floor.position_sigma_mm] must be positive (how well the tape measured)")
-    size_sd = cfg.robot_marker.size_sigma_mm
-    if not 0 < size_sd < cfg.robot_marker.size_mm / 10:
-        raise ConfigError(path, f"[robot_marker.size_sigma_mm] = {size_sd:g}: how well the printed side was "
-                                "measured, mm, positive and well under the side (a ruler: 0.2)")
     if cfg.lens.max_sigma_mm <= 0:
         raise ConfigError(path, "[lens.max_sigma_mm] must be positive")
     if cfg.lens.bootstrap != 0 and not 10 <= cfg.lens.bootstrap <= 1000:

@@ -12,6 +12,7 @@ Luminance is linear, 0 (ink) to 1 (white paper); :mod:`station.synth.imaging` tu
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -158,14 +159,17 @@ def _roi(camera: Camera, world_pts: F64, shape: tuple[int, int]) -> tuple[int, i
 
 
 class RobotPainter:
-    """Paints the robot (and the operator's hand) over the background, with motion blur."""
+    """Paints the robots (and the operators' hands) over the background, with motion blur. Several
+    robots share one depth test, so one passing close to another hides it where it should."""
 
-    def __init__(self, grid: RayGrid, background: Background, robot: RobotSpec,
+    def __init__(self, grid: RayGrid, background: Background, robots: Sequence[RobotSpec],
                  *, grip_forward_mm: float) -> None:
-        self.grid, self.bg, self.robot = grid, background, robot
+        self.grid, self.bg, self.robots = grid, background, list(robots)
         self.grip = grip_forward_mm
-        get_dictionary(robot.marker_dictionary)
-        self.markers = [(m, marker_cells(robot.marker_dictionary, m.id)) for m in robot.markers()]
+        for r in self.robots:
+            get_dictionary(r.marker_dictionary)
+        self.markers = [[(m, marker_cells(r.marker_dictionary, m.id)) for m in r.markers()]
+                        for r in self.robots]
 
     def _to_world(self, state: RobotState, pts: F64) -> F64:
         c, s = np.cos(state.heading_rad), np.sin(state.heading_rad)
@@ -173,73 +177,77 @@ class RobotPainter:
         y = state.y_mm + s * pts[:, 0] + c * pts[:, 1]
         return np.stack([x, y, pts[:, 2]], axis=1)
 
-    def roi(self, states: list[RobotState]) -> tuple[int, int, int, int] | None:
-        pts = [self._to_world(st, _box_corners(b)) for st in states
-               for b in robot_boxes(self.robot, st, grip_forward_mm=self.grip)]
+    def roi(self, states: Sequence[Sequence[RobotState]]) -> tuple[int, int, int, int] | None:
+        """The image window holding every robot at every instant: ``states[robot][instant]``."""
+        pts = [self._to_world(st, _box_corners(b)) for robot, at in zip(self.robots, states, strict=True)
+               for st in at for b in robot_boxes(robot, st, grip_forward_mm=self.grip)]
         return _roi(self.grid.camera, np.concatenate(pts), self.grid.shape)
 
-    def paint(self, frame: F32, states: list[RobotState]) -> None:
-        """Average the scene over ``states`` (sub-exposure instants) inside their ROI."""
+    def paint(self, frame: F32, states: Sequence[Sequence[RobotState]]) -> None:
+        """Average the scene over the sub-exposure instants inside their ROI: ``states[robot]``
+        holds each robot's states at the same instants."""
         roi = self.roi(states)
         if roi is None:
             return
         v0, v1, u0, u1 = roi
         sub = self.bg.sub[v0:v1, u0:u1]
         acc = np.zeros(sub.shape, dtype=np.float32)
-        distinct = list(dict.fromkeys(states))  # at rest every sub-exposure instant is the same
-        for st in distinct:
-            acc += self._shade(st, roi) * np.float32(states.count(st))
-        frame[v0:v1, u0:u1] = (acc / len(states)).mean(axis=2)
+        instants = list(zip(*states, strict=True))   # one tuple of robot states per instant
+        distinct = list(dict.fromkeys(instants))     # at rest every sub-exposure instant is the same
+        for at in distinct:
+            acc += self._shade(at, roi) * np.float32(instants.count(at))
+        frame[v0:v1, u0:u1] = (acc / len(instants)).mean(axis=2)
 
-    def _shade(self, st: RobotState, roi: tuple[int, int, int, int]) -> F32:
+    def _shade(self, at: Sequence[RobotState], roi: tuple[int, int, int, int]) -> F32:
         v0, v1, u0, u1 = roi
         lum = self.bg.sub[v0:v1, u0:u1].copy()
         best_t = np.full(lum.shape, np.inf, dtype=np.float32)
-        c, s = np.cos(st.heading_rad), np.sin(st.heading_rad)
-        rot_t = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> robot
-        o = (rot_t @ (self.grid.origin - np.array([st.x_mm, st.y_mm, 0.0]))).astype(np.float32)
-        for box in robot_boxes(self.robot, st, grip_forward_mm=self.grip):
-            # Each box is cast only inside its own projected outline: the arm is long.
-            box_roi = _roi(self.grid.camera, self._to_world(st, _box_corners(box)), self.grid.shape)
-            if box_roi is None:
-                continue
-            bv0, bv1 = max(box_roi[0], v0), min(box_roi[1], v1)
-            bu0, bu1 = max(box_roi[2], u0), min(box_roi[3], u1)
-            if bv0 >= bv1 or bu0 >= bu1:
-                continue
-            win = (slice(bv0 - v0, bv1 - v0), slice(bu0 - u0, bu1 - u0))
-            d = self.grid.dirs[bv0:bv1, bu0:bu1] @ rot_t.T.astype(np.float32)
-            # Slab test, one axis at a time (reductions over a length-3 axis are slow in numpy).
-            t_near = np.full(d.shape[:-1], -np.inf, dtype=np.float32)
-            t_far = np.full(d.shape[:-1], np.inf, dtype=np.float32)
-            axis = np.zeros(d.shape[:-1], dtype=np.int8)
-            for k in range(3):
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    inv = np.float32(1.0) / d[..., k]
-                    t1 = (np.float32(box.lo[k]) - o[k]) * inv
-                    t2 = (np.float32(box.hi[k]) - o[k]) * inv
-                lo_t, hi_t = np.minimum(t1, t2), np.maximum(t1, t2)
-                axis[lo_t > t_near] = k
-                np.maximum(t_near, lo_t, out=t_near)
-                np.minimum(t_far, hi_t, out=t_far)
-            hit = (t_near <= t_far) & (t_near > 0) & (t_near < best_t[win])
-            if not np.any(hit):
-                continue
-            best_t[win] = np.where(hit, t_near, best_t[win])
-            if box.kind == "hand":
-                shade = np.where(axis == 2, HAND_TOP, HAND_SIDE)
-            else:
-                # Plate coordinates in float64: they carry the sub-pixel geometry.
-                p = o.astype(np.float64) + t_near[..., None].astype(np.float64) * d
-                shade = np.where(axis == 2, self._plate(p[..., 0], p[..., 1]),
-                                 np.where(axis == 0, WALL_LEVELS[0], WALL_LEVELS[1]))
-            lum[win] = np.where(hit, shade, lum[win])
+        for index, (robot, st) in enumerate(zip(self.robots, at, strict=True)):
+            c, s = np.cos(st.heading_rad), np.sin(st.heading_rad)
+            rot_t = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> robot
+            o = (rot_t @ (self.grid.origin - np.array([st.x_mm, st.y_mm, 0.0]))).astype(np.float32)
+            for box in robot_boxes(robot, st, grip_forward_mm=self.grip):
+                # Each box is cast only inside its own projected outline: the arm is long.
+                box_roi = _roi(self.grid.camera, self._to_world(st, _box_corners(box)), self.grid.shape)
+                if box_roi is None:
+                    continue
+                bv0, bv1 = max(box_roi[0], v0), min(box_roi[1], v1)
+                bu0, bu1 = max(box_roi[2], u0), min(box_roi[3], u1)
+                if bv0 >= bv1 or bu0 >= bu1:
+                    continue
+                win = (slice(bv0 - v0, bv1 - v0), slice(bu0 - u0, bu1 - u0))
+                d = self.grid.dirs[bv0:bv1, bu0:bu1] @ rot_t.T.astype(np.float32)
+                # Slab test, one axis at a time (reductions over a length-3 axis are slow in numpy).
+                t_near = np.full(d.shape[:-1], -np.inf, dtype=np.float32)
+                t_far = np.full(d.shape[:-1], np.inf, dtype=np.float32)
+                axis = np.zeros(d.shape[:-1], dtype=np.int8)
+                for k in range(3):
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        inv = np.float32(1.0) / d[..., k]
+                        t1 = (np.float32(box.lo[k]) - o[k]) * inv
+                        t2 = (np.float32(box.hi[k]) - o[k]) * inv
+                    lo_t, hi_t = np.minimum(t1, t2), np.maximum(t1, t2)
+                    axis[lo_t > t_near] = k
+                    np.maximum(t_near, lo_t, out=t_near)
+                    np.minimum(t_far, hi_t, out=t_far)
+                hit = (t_near <= t_far) & (t_near > 0) & (t_near < best_t[win])
+                if not np.any(hit):
+                    continue
+                best_t[win] = np.where(hit, t_near, best_t[win])
+                if box.kind == "hand":
+                    shade = np.where(axis == 2, HAND_TOP, HAND_SIDE)
+                else:
+                    # Plate coordinates in float64: they carry the sub-pixel geometry.
+                    p = o.astype(np.float64) + t_near[..., None].astype(np.float64) * d
+                    shade = np.where(axis == 2, self._plate(index, p[..., 0], p[..., 1]),
+                                     np.where(axis == 0, WALL_LEVELS[0], WALL_LEVELS[1]))
+                lum[win] = np.where(hit, shade, lum[win])
         return lum
 
-    def _plate(self, fwd: F64, left: F64) -> F64:
-        r = self.robot
+    def _plate(self, index: int, fwd: F64, left: F64) -> F64:
+        r = self.robots[index]
         out = np.full(fwd.shape, r.plate_level)
-        for m, cells in self.markers:
+        for m, cells in self.markers[index]:
             yaw = np.radians(m.yaw_deg)
             dx, dy = fwd - m.forward_mm, left - m.left_mm
             mf = np.cos(yaw) * dx + np.sin(yaw) * dy

@@ -35,7 +35,7 @@ from station.io.tomlio import Table, dump_toml, load_toml
 from station.io.video import VideoWriter
 from station.synth.imaging import Sensor
 from station.synth.raycast import Background, BoardPainter, RayGrid, RobotPainter
-from station.synth.scene import SceneSpec
+from station.synth.scene import RobotSpec, SceneSpec
 from station.synth.timeline import Phase, SessionTrack, build_session
 from station.vision.targets import CharucoSpec
 
@@ -90,9 +90,10 @@ def render_scene(spec: SceneSpec, out_dir: Path, *, scene_dir: Path | None = Non
     camera = true_camera(spec)
     grid = RayGrid(camera, spec.imaging.supersample)
     background = Background(grid, spec.floor)
-    session = build_session(spec.robot, spec.protocol, spec.applied_calibration)
+    sessions = [build_session(robot, protocol, spec.applied_calibration if i == 0 else None)
+                for i, (robot, protocol) in enumerate(spec.fleet())]
     video = out_dir / "session.mp4"
-    n = _render_session(spec, camera, grid, background, session, video, out_dir / "truth", progress)
+    n = _render_session(spec, camera, grid, background, sessions, video, out_dir / "truth", progress)
     clip = None
     if spec.calibration_clip.enabled:
         board_path = resolve_board(spec.calibration_clip.board, scene_dir)
@@ -105,7 +106,7 @@ def render_scene(spec: SceneSpec, out_dir: Path, *, scene_dir: Path | None = Non
             grid = RayGrid(camera, spec.imaging.clip_supersample, seed=1)
             background = Background(grid, spec.floor)
         render_calibration_clip(spec, camera, grid, background, board, clip)
-    _write_truth(spec, camera, session, out_dir)
+    _write_truth(spec, camera, sessions, out_dir)
     _write_station_toml(spec, out_dir / "station.toml")
     return RenderedScene(out_dir, video, clip, n, camera)
 
@@ -117,12 +118,14 @@ def frame_times(duration_s: float, fps: float, drop: tuple[int, ...]) -> list[tu
 
 
 def _render_session(spec: SceneSpec, camera: Camera, grid: RayGrid, background: Background,
-                    session: SessionTrack, video: Path, truth_dir: Path,
+                    sessions: list[SessionTrack], video: Path, truth_dir: Path,
                     progress: Progress | None) -> int:
     im = spec.imaging
-    painter = RobotPainter(grid, background, spec.robot, grip_forward_mm=20.0)
+    robots = [robot for robot, _ in spec.fleet()]
+    painter = RobotPainter(grid, background, robots, grip_forward_mm=20.0)
     sensor = Sensor(im, grid.shape, seed=im.seed)
-    times = frame_times(session.duration_s, im.fps, im.drop_frames)
+    session = sessions[0]
+    times = frame_times(max(s.duration_s for s in sessions), im.fps, im.drop_frames)
     offsets = (np.arange(im.blur_subframes) + 0.5) / im.blur_subframes - 0.5
     rows: list[dict[str, Any]] = []
     run_of = np.full(session.t_s.size, -1)
@@ -131,7 +134,7 @@ def _render_session(spec: SceneSpec, camera: Camera, grid: RayGrid, background: 
     with VideoWriter(video, camera.intrinsics.width_px, camera.intrinsics.height_px, im.fps,
                      crf=im.crf, preset=im.preset) as writer:
         for i, (k, t) in enumerate(times):
-            states = [session.state_at(t + o * im.exposure_s) for o in offsets]
+            states = [[s.state_at(t + o * im.exposure_s) for o in offsets] for s in sessions]
             lum = background.mean.copy()
             painter.paint(lum, states)
             writer.write(sensor.expose(lum, t), t)
@@ -143,18 +146,9 @@ def _render_session(spec: SceneSpec, camera: Camera, grid: RayGrid, background: 
             if progress:
                 progress(i + 1, len(times))
     pd.DataFrame(rows).to_csv(truth_dir / "frames.csv", index=False, float_format="%.6f")
-    step = 10  # 1 kHz -> 100 Hz
-    pd.DataFrame({"t_s": session.t_s[::step], "left_rad": session.wheel_left_rad[::step],
-                  "right_rad": session.wheel_right_rad[::step]}).to_csv(
-        truth_dir / "encoders.csv", index=False, float_format="%.6f")
-    ticks = spec.robot.encoder_ticks_per_rev
-    if ticks > 0:   # what the robot itself logs: whole ticks
-        scale = ticks / (2.0 * math.pi)
-        left, right = (np.floor(w[::step] * scale).astype(np.int64)
-                       for w in (session.wheel_left_rad, session.wheel_right_rad))
-        log = pd.DataFrame({"t_s": np.round(session.t_s[::step], 3), "left_ticks": left,
-                            "right_ticks": right})
-        log.to_csv(video.with_name(video.stem + ".encoders.csv"), index=False)
+    several = len(sessions) > 1
+    for robot, track in zip(robots, sessions, strict=True):
+        _write_wheels(robot, track, truth_dir, video, named=several)
     return len(times)
 
 
@@ -248,23 +242,71 @@ def render_calibration_clip(spec: SceneSpec, camera: Camera, grid: RayGrid, back
     return n
 
 
-def _write_truth(spec: SceneSpec, camera: Camera, session: SessionTrack, out_dir: Path) -> None:
+def _write_wheels(robot: RobotSpec, session: SessionTrack, truth_dir: Path, video: Path, *,
+                  named: bool) -> None:
+    """The true wheel angles (truth/encoders.csv) and, when the robot logs them, its own log in
+    whole ticks beside the video; with several robots each file carries the robot's name."""
+    infix = f".{robot.name}" if named else ""
+    step = 10  # 1 kHz -> 100 Hz
+    pd.DataFrame({"t_s": session.t_s[::step], "left_rad": session.wheel_left_rad[::step],
+                  "right_rad": session.wheel_right_rad[::step]}).to_csv(
+        truth_dir / f"encoders{infix}.csv", index=False, float_format="%.6f")
+    ticks = robot.encoder_ticks_per_rev
+    if ticks > 0:   # what the robot itself logs: whole ticks
+        scale = ticks / (2.0 * math.pi)
+        left, right = (np.floor(w[::step] * scale).astype(np.int64)
+                       for w in (session.wheel_left_rad, session.wheel_right_rad))
+        log = pd.DataFrame({"t_s": np.round(session.t_s[::step], 3), "left_ticks": left,
+                            "right_ticks": right})
+        log.to_csv(video.with_name(f"{video.stem}{infix}.encoders.csv"), index=False)
+
+
+def _runs_truth(session: SessionTrack) -> list[dict[str, Any]]:
     def pose(p: Any) -> dict[str, float]:
         return {"x_mm": p.x_mm, "y_mm": p.y_mm, "heading_rad": p.heading_rad}
+
+    return [{"index": r.index, "kind": r.kind.value, "t_start_s": r.t_start_s, "t_stop_s": r.t_stop_s,
+             "start": pose(r.start), "stop": pose(r.stop), "wheel_left_rad": r.wheel_left_rad,
+             "wheel_right_rad": r.wheel_right_rad} for r in session.runs]
+
+
+def _write_truth(spec: SceneSpec, camera: Camera, sessions: list[SessionTrack], out_dir: Path) -> None:
 
     truth = {
         "station_version": __version__,
         "camera": {"intrinsics": intrinsics_to_dict(camera.intrinsics), "pose": pose_to_dict(camera.pose)},
         "robot": to_plain(spec.robot),
-        "runs": [{"index": r.index, "kind": r.kind.value, "t_start_s": r.t_start_s,
-                  "t_stop_s": r.t_stop_s, "start": pose(r.start), "stop": pose(r.stop),
-                  "wheel_left_rad": r.wheel_left_rad, "wheel_right_rad": r.wheel_right_rad}
-                 for r in session.runs],
+        "runs": _runs_truth(sessions[0]),
+        # Every robot of the arena by name, the first too (its runs are the "runs" above).
+        "robots": {} if len(sessions) == 1 else
+        {robot.name: {"robot": to_plain(robot), "runs": _runs_truth(track)}
+         for (robot, _), track in zip(spec.fleet(), sessions, strict=True)},
         "scene": to_plain(spec),
     }
     (out_dir / "truth" / "truth.json").write_text(json.dumps(truth, indent=2), encoding="utf-8")
     save_camera(out_dir / "truth" / "camera_true.toml", camera.intrinsics,
                 {"source": "true lens of the rendered scene"})
+
+
+def _robot_marker_table(r: RobotSpec) -> dict[str, Any]:
+    table: dict[str, Any] = {
+        "id": r.marker_id, "dictionary": r.marker_dictionary, "size_mm": r.marker_size_mm,
+        "height_mm": r.height_mm, "forward_mm": r.marker_forward_mm, "left_mm": r.marker_left_mm,
+        "yaw_deg": r.marker_yaw_deg, "quiet_zone_mm": r.quiet_zone_mm}
+    if r.more_markers:
+        table["others"] = [{"id": m.id, "forward_mm": m.forward_mm, "left_mm": m.left_mm,
+                            "yaw_deg": m.yaw_deg, "size_mm": m.size_mm} for m in r.more_markers]
+    return table
+
+
+def _robot_table(r: RobotSpec) -> dict[str, Any]:
+    """What the lab types in: the nominal geometry (the renderer's robot has other wheels)."""
+    table: dict[str, Any] = {"wheel_diameter_left_mm": r.nominal_wheel_diameter_mm,
+                             "wheel_diameter_right_mm": r.nominal_wheel_diameter_mm,
+                             "wheel_separation_mm": r.nominal_wheel_separation_mm}
+    if r.name:
+        table["name"] = r.name
+    return table
 
 
 def _write_station_toml(spec: SceneSpec, path: Path) -> None:
@@ -275,23 +317,17 @@ def _write_station_toml(spec: SceneSpec, path: Path) -> None:
         ex, ey = rng.normal(0.0, f.survey_noise_mm, 2) if f.survey_noise_mm > 0 else (0.0, 0.0)
         markers.append({"id": m.id, "x_mm": round(m.x_mm + ex, 2), "y_mm": round(m.y_mm + ey, 2),
                         "yaw_deg": m.yaw_deg})
-    robot_marker: dict[str, Any] = {
-        "id": r.marker_id, "dictionary": r.marker_dictionary, "size_mm": r.marker_size_mm,
-        "height_mm": r.height_mm, "forward_mm": r.marker_forward_mm, "left_mm": r.marker_left_mm,
-        "yaw_deg": r.marker_yaw_deg, "quiet_zone_mm": r.quiet_zone_mm}
-    if r.more_markers:
-        robot_marker["others"] = [{"id": m.id, "forward_mm": m.forward_mm, "left_mm": m.left_mm,
-                                   "yaw_deg": m.yaw_deg, "size_mm": m.size_mm} for m in r.more_markers]
-    data = {
+    data: dict[str, Any] = {
         "camera_file": spec.camera_file,
         "set": spec.name,
-        "robot_marker": robot_marker,
+        "robot_marker": _robot_marker_table(r),
         "floor": {"dictionary": f.marker_dictionary, "size_mm": f.marker_size_mm, "markers": markers},
-        "robot": {"wheel_diameter_left_mm": r.nominal_wheel_diameter_mm,
-                  "wheel_diameter_right_mm": r.nominal_wheel_diameter_mm,
-                  "wheel_separation_mm": r.nominal_wheel_separation_mm},
+        "robot": _robot_table(r),
         "protocol": {"kind": spec.protocol.kind.value, "length_mm": spec.protocol.length_mm},
     }
+    if spec.more_robots:
+        data["robots"] = [{"name": m.robot.name, "robot_marker": _robot_marker_table(m.robot),
+                           "robot": _robot_table(m.robot)} for m in spec.more_robots]
     if r.encoder_ticks_per_rev > 0:
         data["encoders"] = {"unit": "ticks", "ticks_per_rev": r.encoder_ticks_per_rev}
     if spec.applied_calibration is not None:

@@ -98,6 +98,7 @@ class RobotSpec:
     quiet_zone_mm: float = 12.0
     plate_level: float = 0.22             # top plate luminance (0..1); the quiet zone is white
     more_markers: tuple[MarkerSpec, ...] = ()   # a target of several markers
+    name: str = ""                        # needed when the scene has several robots
 
     def markers(self) -> tuple[MarkerSpec, ...]:
         """Every marker on the plate, the first one first."""
@@ -177,6 +178,14 @@ class CalibrationClipSpec:
 
 
 @dataclass(frozen=True)
+class FleetRobotSpec:
+    """A further robot in the arena, driving its own protocol at the same time (its ``name`` set)."""
+
+    robot: RobotSpec
+    protocol: ProtocolSpec = field(default_factory=ProtocolSpec)
+
+
+@dataclass(frozen=True)
 class SceneSpec:
     name: str = "session"
     camera_file: str = "camera.toml"   # what the lab's station.toml names as its lens file
@@ -187,11 +196,19 @@ class SceneSpec:
     floor: FloorSpec = field(default_factory=FloorSpec)
     calibration_clip: CalibrationClipSpec = field(default_factory=CalibrationClipSpec)
     applied_calibration: AppliedCalibration | None = None   # an after set: what the robot runs with
+    more_robots: tuple[FleetRobotSpec, ...] = ()             # robots driving beside the first
 
     def __post_init__(self) -> None:
         commands = (self.robot.command_left, self.robot.command_right)
         if self.applied_calibration is not None and commands != (1.0, 1.0):
             raise ValueError("give either [applied_calibration] or robot.command_left/right, not both")
+        names = [self.robot.name, *(r.robot.name for r in self.more_robots)]
+        if self.more_robots and (not all(names) or len(set(names)) != len(names)):
+            raise ValueError(f"every robot of a scene with several needs a name of its own: {names}")
+
+    def fleet(self) -> list[tuple[RobotSpec, ProtocolSpec]]:
+        """Every robot with what it drives, the first robot first."""
+        return [(self.robot, self.protocol), *((r.robot, r.protocol) for r in self.more_robots)]
 
 
 def load_scene(path: Path) -> SceneSpec:

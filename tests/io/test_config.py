@@ -90,7 +90,7 @@ def test_a_target_of_two_markers_loads_and_round_trips(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("change", "message"), [
     (("id = 1\n", "id = 0\n"), r"the target's marker ids repeat: \[0, 0\]"),
-    (("id = 1\n", "id = 11\n"), r"id 11 is a robot marker's id"),
+    (("id = 1\n", "id = 11\n"), r"\[robot_marker\] id 11 is a floor marker's id too"),
     (("id = 1\n", "id = 60\n"), r"\[robot_marker.others\] entry 1: id 60 is not in DICT_4X4_50"),
     (("yaw_deg = 90\n", "yaw_deg = 90\nsize_mm = -80\n"), r"entry 1: size_mm must be positive"),
     (("yaw_deg = 90\n", "yaw_deg = 90\nheigth_mm = 80\n"), r"unknown key\(s\): robot_marker.others"),
@@ -100,6 +100,54 @@ def test_a_bad_target_names_the_marker(tmp_path: Path, change: tuple[str, str], 
     with pytest.raises(ConfigError, match=message) as info:
         load_config(path)
     assert str(path) in str(info.value)
+
+
+FLEET = GOOD.replace("wheel_separation_mm = 300\n", """wheel_separation_mm = 300
+name = "alpha"
+
+[[robots]]
+name = "beta"
+[robots.robot_marker]
+id = 3
+size_mm = 80
+height_mm = 150
+[robots.robot]
+wheel_diameter_left_mm = 60
+wheel_diameter_right_mm = 60
+wheel_separation_mm = 200
+
+[encoders]
+unit = "deg"
+""", 1)
+
+
+def test_an_arena_of_two_robots_gives_each_its_config_and_set(tmp_path: Path) -> None:
+    cfg = load_config(_write(tmp_path, FLEET))
+    alpha, beta = cfg.fleet()
+    assert (alpha.name, beta.name) == ("alpha", "beta")
+    assert (beta.cfg.robot_marker.id, beta.cfg.robot_marker.size_mm, beta.cfg.robot.wheel_separation_mm) == \
+        (3, 80.0, 200.0)
+    assert alpha.cfg.robot_marker.id == 0 and not alpha.cfg.robots and not beta.cfg.robots
+    assert (alpha.set_in("before"), beta.set_in("before")) == ("before-alpha", "before-beta")
+    assert beta.cfg.encoders is not None
+    assert beta.cfg.encoders.log_for(Path("run.mp4")) == Path("run.beta.encoders.csv")
+    # One robot alone keeps the session's set, named or not.
+    (alone,) = load_config(_write(tmp_path, GOOD)).fleet()
+    assert alone.set_in("before") == "before"
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    (('name = "alpha"\n', ""), r"\[robot.name\] is needed when \[\[robots\]\] names more robots"),
+    (('name = "beta"', 'name = "alpha"'), r"\[\[robots\]\] names repeat: \['alpha', 'alpha'\]"),
+    (("id = 3\n", "id = 0\n"), r"\[robots\] entry 1 \(beta\) \[robot_marker\] id 0 is robot alpha's id too"),
+    (("id = 3\n", "id = 11\n"), r"id 11 is a floor marker's id too"),
+    (("wheel_separation_mm = 200", "wheel_separation_mm = 0"),
+     r"\[robots\] entry 1 \(beta\) \[robot.wheel_separation_mm\] must be positive"),
+])
+def test_a_bad_arena_names_the_robot(tmp_path: Path, change: tuple[str, str], message: str) -> None:
+    path = _write(tmp_path, FLEET.replace(*change, 1))
+    with pytest.raises(ConfigError, match=message):
+        load_config(path)
 
 
 def test_a_marker_lying_on_the_floor_has_height_zero(tmp_path: Path) -> None:
@@ -116,7 +164,7 @@ def test_a_marker_lying_on_the_floor_has_height_zero(tmp_path: Path) -> None:
      r"\[robot.wheel_separation_mm\] must be positive"),
     (("{ id = 10, x_mm = 0, y_mm = 0 }", "{ id = 10, x_mm = 0 }"), "give either x_mm and y_mm or corners_mm"),
     (("id = 11,", "id = 10,"), r"ids repeat"),
-    (("id = 0\n", "id = 10\n"), "is a robot marker's id"),
+    (("id = 0\n", "id = 10\n"), "id 10 is a floor marker's id too"),
     (("size_mm = 100\n", "size_mm = 100\nsize_sigma_mm = 0\n"),
      r"\[robot_marker.size_sigma_mm\] = 0: how well"),
     (("height_mm = 225", "height_mm = -5"), r"\[robot_marker.height_mm\] = -5: .* zero or more"),

@@ -1,0 +1,89 @@
+"""Two robots in one arena, driving at the same time and passing each other (rendered; the true
+lens): each robot's runs found, in its own set, none swapped, none counted twice."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from conftest import TEST_PRESET, Render
+
+from station.app.analyze import analyze_plan, analyze_video
+from station.app.live import LiveAnalysis
+from station.app.session import plan_folder
+from station.app.sets import calibrate_set
+from station.cli import main
+from station.errors import StationError
+from station.io.config import load_config
+from station.io.runlog import RunLog
+from station.synth.render import RenderedScene
+from station.synth.scene import (
+    CalibrationClipSpec,
+    FleetRobotSpec,
+    ImagingSpec,
+    ProtocolSpec,
+    RobotSpec,
+    SceneSpec,
+)
+
+
+@pytest.fixture(scope="module")
+def fleet(rendered: Render) -> RenderedScene:
+    # beta starts later and drives the other way, so the two pass each other with about 100 mm
+    # between their bodies, and each stands still while the other drives.
+    beta = replace(RobotSpec(), name="beta", marker_id=2, wheel_diameter_left_mm=100.5,
+                   wheel_diameter_right_mm=99.6)
+    protocol = replace(ProtocolSpec(), runs=2, length_mm=700.0, rest_before_s=1.0, rest_after_s=1.2,
+                       hand_reach_s=0.5)
+    return rendered(replace(
+        SceneSpec(name="fleet"), robot=replace(RobotSpec(), name="alpha"),
+        imaging=replace(ImagingSpec(), fps=15.0, preset=TEST_PRESET),
+        protocol=replace(protocol, start_mm=(0.0, -200.0)),
+        more_robots=(FleetRobotSpec(beta, replace(protocol, start_mm=(900.0, 250.0), start_heading_deg=180.0,
+                                                  rest_before_s=2.5, seed=9)),),
+        calibration_clip=replace(CalibrationClipSpec(), enabled=False)))
+
+
+def test_two_robots_are_each_measured_into_their_own_set(fleet: RenderedScene, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    camera = fleet.out_dir / "truth" / "camera_true.toml"
+    plan = plan_folder(fleet.video, config=None, camera=camera, set_name="before")
+    db = tmp_path / "log.db"
+    out = analyze_plan(plan, db, command="test")
+    truth = json.loads((fleet.out_dir / "truth" / "truth.json").read_text())["robots"]
+    assert sorted(a.robot for a in out.analyses) == ["alpha", "beta"]
+    for a in out.analyses:
+        want = truth[a.robot]["runs"]
+        assert a.set_name == f"before-{a.robot}"
+        assert len(a.runs) == len(want), (a.robot, [m.reason for m in a.rejected])
+        for run, t in zip(a.runs, want, strict=True):   # each run is its own robot's: none swapped
+            for end in ("start", "stop"):
+                got, true = getattr(run, end), t[end]
+                assert math.hypot(got.x_mm - true["x_mm"], got.y_mm - true["y_mm"]) < 0.5
+            assert run.t_start_s < t["t_start_s"] < t["t_stop_s"] < run.t_stop_s
+    # While one drove the other stood still: no motion of the one standing is taken for a run.
+    assert all(m.reason.startswith("carry-back") for a in out.analyses for m in a.rejected)
+    # Analysed again, each robot's runs are replaced, not added; each set calibrates on its own.
+    analyze_plan(plan, db, command="test")
+    with RunLog(db) as log:
+        assert {s: len(log.runs(s)) for s in ("before-alpha", "before-beta")} == {"before-alpha": 2,
+                                                                                   "before-beta": 2}
+    alpha, beta = (calibrate_set(db, s, store=False).straight for s in ("before-alpha", "before-beta"))
+    assert alpha is not None and beta is not None
+    assert (alpha.f_lat.value - 1) * (beta.f_lat.value - 1) < 0   # their wheels are off opposite ways
+    # The command line names one robot's sets by the robot.
+    assert main(["calibrate", "before", "--robot", "beta", "--db", str(db), "--json"]) == 0
+    said = json.loads(capsys.readouterr().out)
+    assert said["set"] == "before-beta" and said["f_lat"]["value"] == pytest.approx(beta.f_lat.value)
+
+
+def test_one_robots_analysis_refuses_a_config_of_several(fleet: RenderedScene) -> None:
+    cfg = load_config(fleet.out_dir / "station.toml")
+    assert [m.name for m in cfg.fleet()] == ["alpha", "beta"]
+    with pytest.raises(StationError, match=r"names 2 robots .*station analyze measures an arena of several"):
+        analyze_video(fleet.video, cfg, fleet.camera.intrinsics, set_name="x")
+    with pytest.raises(StationError, match=r"names 2 robots .*station live measures one robot"):
+        LiveAnalysis(cfg, fleet.camera.intrinsics)
