@@ -9,15 +9,21 @@ the scene has a hurried board clip, with the station's own lens refined by the s
 runs found, start-heading RMS (deg), start/stop position RMS, run-frame x_e and y_e RMS (mm)
 against truth, and the mean stated sigma of y_e. In "cover" a card hides the first marker for the
 middle half of every run.
+
+Then two robots in one arena driving at the same time and passing each other about 100 mm apart
+(``fleet_run``): per robot, the runs found, how many were another robot's (swapped) or found
+twice, and the pose, x_e and y_e RMS against its own truth.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -27,7 +33,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from selfcal import _truth_runs, full_hd
 
-from station.app.analyze import VideoAnalysis, analyze_video
+from station.app.analyze import VideoAnalysis, analyze_fleet, analyze_video
 from station.app.lens import calibrate_camera
 from station.app.selfcal import LensSource
 from station.core.measure import in_run_frame
@@ -40,6 +46,7 @@ from station.synth.render import render_scene
 from station.synth.scene import (
     CalibrationClipSpec,
     CameraSpec,
+    FleetRobotSpec,
     ImagingSpec,
     MarkerSpec,
     ProtocolSpec,
@@ -138,5 +145,57 @@ def run(only: list[str] | None = None) -> None:
                 print(f"  {name:17s} {target:12s} {label:15s} {_row(folder, a, cfg.protocol.length_mm)}", flush=True)
 
 
+def fleet_scene() -> SceneSpec:
+    """alpha and beta, 1 m straight runs the opposite ways, beta starting later: they pass each
+    other with about 100 mm between their bodies, and each stands still while the other drives."""
+    protocol = replace(ProtocolSpec(), runs=4, length_mm=1000.0, rest_before_s=1.2, rest_after_s=1.5,
+                       hand_reach_s=0.5, start_mm=(0.0, -200.0), seed=31)
+    beta = replace(RobotSpec(), name="beta", marker_id=2, wheel_diameter_left_mm=100.5, wheel_diameter_right_mm=99.6)
+    return SceneSpec(name="fleet-720p", robot=replace(RobotSpec(), name="alpha"),
+                     imaging=replace(ImagingSpec(), fps=15.0, seed=31), protocol=protocol,
+                     more_robots=(FleetRobotSpec(beta, replace(protocol, start_mm=(1200.0, 250.0),
+                                                               start_heading_deg=180.0, rest_before_s=2.7,
+                                                               seed=32)),),
+                     calibration_clip=replace(CalibrationClipSpec(), enabled=False))
+
+
+def fleet_run() -> None:
+    print("\n== two robots in one arena, driving at the same time (issue 12), true lens")
+    print("   per robot: runs found of its truth; swapped: a run nearer another robot's true start than its own;")
+    print("   twice: runs found twice; RMS against its own truth: start/stop position, x_e, y_e (mm)")
+    spec = fleet_scene()
+    folder = rendered(spec)
+    cfg = load_config(folder / "station.toml")
+    k, _ = load_camera(folder / "truth" / "camera_true.toml")
+    truth = _truth_robots(folder)
+    for a in analyze_fleet(folder / "session.mp4", cfg, k, set_name="fleet", lens_source=LensSource()):
+        own = truth[a.robot]
+        others = [t for name, runs in truth.items() if name != a.robot for t in runs]
+        swapped = sum(1 for r in a.runs if min(_start_distance(r, t) for t in others) <
+                      min(_start_distance(r, t) for t in own))
+        twice = len(a.runs) - len({round(r.t_start_s, 1) for r in a.runs})
+        pose, x_err, y_err = [], [], []
+        for r, t in zip(a.runs, own, strict=False):
+            for end in ("start", "stop"):
+                got, want = getattr(r, end), t[end]
+                pose.append(math.hypot(got.x_mm - want["x_mm"], got.y_mm - want["y_mm"]))
+            s, p = (RestPose(t[e]["x_mm"], t[e]["y_mm"], t[e]["heading_rad"], 0, 0, 1, 0, 0) for e in ("start", "stop"))
+            x_s, y_s = in_run_frame(s, p)
+            x_err.append(r.x_e_mm - (cfg.protocol.length_mm - x_s))
+            y_err.append(r.y_e_mm - y_s)
+        print(f"  {a.robot:6s} set {a.set_name:12s} runs {len(a.runs)} of {len(own)}  swapped {swapped}  twice {twice}  "
+              f"pose {_rms(pose):.2f}  x_e {_rms(x_err):.2f}  y_e {_rms(y_err):.2f}", flush=True)
+
+
+def _truth_robots(folder: Path) -> dict[str, list[dict[str, Any]]]:
+    data = json.loads((folder / "truth" / "truth.json").read_text())
+    return {name: robot["runs"] for name, robot in data["robots"].items()}
+
+
+def _start_distance(r: Any, t: dict[str, Any]) -> float:
+    return math.hypot(r.start.x_mm - t["start"]["x_mm"], r.start.y_mm - t["start"]["y_mm"])
+
+
 if __name__ == "__main__":
     run(sys.argv[1:])
+    fleet_run()

@@ -233,6 +233,7 @@ def main() -> None:
     batch.per_core(scene_dir.parent)
     selfcal.run()
     robot_targets.run()
+    robot_targets.fleet_run()
     liveview.run(scene_dir / "session.mp4")
 
 

@@ -176,8 +176,8 @@ def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
     several robots ([[robots]]) is :func:`analyze_fleet`'s.
     """
     if cfg.robots:
-        raise StationError(f"{cfg.path} names {len(cfg.robots) + 1} robots ([[robots]]): station analyze "
-                           "measures an arena of several; batch, doctor and live measure one robot")
+        raise StationError(f"{cfg.path} names {len(cfg.robots) + 1} robots ([[robots]]): this measures one "
+                           "robot; station analyze and station batch measure an arena of several")
     (analysis,) = analyze_fleet(path, cfg, intrinsics, set_name=set_name, progress=progress,
                                 camera_survey=camera_survey, cache=cache, lens_source=lens_source,
                                 saved_survey=saved_survey, view=view)

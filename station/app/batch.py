@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from station.app.analyze import VideoAnalysis, analyze_video
+from station.app.analyze import VideoAnalysis, analyze_fleet
 from station.app.selfcal import LensSource
 from station.app.session import SessionPlan, VideoPlan, plan_archive, plan_folder
 from station.app.sets import calibrate_set
@@ -73,14 +73,20 @@ def plan(archive: Path, *, config: Path | None = None, camera: Path | None = Non
 
 
 def _analyse(item: VideoPlan, cfg: StationConfig, intrinsics: Intrinsics, source: LensSource,
-             cache: Path | None) -> tuple[VideoAnalysis | None, str | None, bool]:
-    """One video in a worker: (analysis, error, came from the cache)."""
+             cache: Path | None) -> tuple[list[VideoAnalysis], str | None, bool]:
+    """One video in a worker: (an analysis per robot of the arena, error, came from the cache)."""
     hit = cache is not None and cache.exists()
     try:
-        return analyze_video(item.video, cfg, intrinsics, set_name=item.set_name, cache=cache,
+        return analyze_fleet(item.video, cfg, intrinsics, set_name=item.set_name, cache=cache,
                              lens_source=source), None, hit
     except StationError as err:
-        return None, str(err), hit
+        return [], str(err), hit
+
+
+def record_keys(it: VideoPlan, cfg: StationConfig) -> list[str]:
+    """Where a video's runs are kept in the run log: its hash, or with several robots in the
+    arena its hash and each robot's name."""
+    return [it.sha256] if not cfg.robots else [f"{it.sha256}#{m.name}" for m in cfg.fleet()]
 
 
 def _factors(db: Path, sets: set[str]) -> dict[str, dict[str, float]]:
@@ -119,10 +125,11 @@ def run_batch(p: SessionPlan, db: Path, *, cache_dir: Path | None = None, jobs: 
     t0 = time.perf_counter()
     items = list(p.videos)
     report = BatchReport(db, len(items), failed=list(p.problems))
-    sets = {it.set_name for it in items}
+    sets = {m.set_in(it.set_name) for it in items for m in p.config_of(it).fleet()}
     before = _factors(db, sets) if db.exists() else {}
+    keys = {it.sha256: record_keys(it, p.config_of(it)) for it in items}
     with RunLog(db) as log:
-        previous = {it.sha256: log.runs_of(it.sha256) for it in items}
+        previous = {k: log.runs_of(k) for it in items for k in keys[it.sha256]}
         batch_id, done = log.open_batch(batch_key(p), [it.sha256 for it in items])
     writer = SessionWriter(db, p.snapshots(), command) if p.configs else None
     todo = [it for it in items if it.sha256 not in done]
@@ -131,12 +138,19 @@ def run_batch(p: SessionPlan, db: Path, *, cache_dir: Path | None = None, jobs: 
     def cache_for(it: VideoPlan) -> Path | None:
         return None if cache_dir is None else cache_file(cache_dir, it.sha256, p.config_of(it))
 
-    def finished(it: VideoPlan, analysis: VideoAnalysis | None, error: str | None, hit: bool) -> None:
-        if analysis is not None and writer is not None:
-            writer.store(analysis, config=it.config, key=it.sha256)
+    def finished(it: VideoPlan, analyses: list[VideoAnalysis], error: str | None, hit: bool) -> None:
+        several = len(analyses) > 1
+        for analysis in analyses:
+            who = f"{it.video} ({analysis.robot})" if several else str(it.video)
+            if analysis.refused is not None:   # measured, not to the limit: not stored, said
+                report.failed.append((who, analysis.refused))
+            elif writer is not None:
+                key = f"{it.sha256}#{analysis.robot}" if several else it.sha256
+                writer.store(analysis, config=it.config, key=key)
+        if analyses and any(a.refused is None for a in analyses):
             report.analysed += 1
             report.from_cache += hit
-        else:
+        elif not analyses:
             report.failed.append((str(it.video), error or "failed"))
         with RunLog(db) as log:
             log.batch_item_done(batch_id, it.sha256, error)
@@ -162,14 +176,16 @@ def run_batch(p: SessionPlan, db: Path, *, cache_dir: Path | None = None, jobs: 
     with RunLog(db) as log:
         log.finish_batch(batch_id)
         for it in items:
-            old, new = previous[it.sha256], log.runs_of(it.sha256)
-            if not old:
-                continue
-            if len(old) != len(new):
-                report.run_count_changes.append((str(it.video), len(old), len(new)))
-            for o, n in zip(old, new, strict=False):
-                report.run_deltas.append(RunDelta(str(it.video), int(n["idx"]), n["x_e_mm"] - o["x_e_mm"],
-                                                  n["y_e_mm"] - o["y_e_mm"]))
+            for key in keys[it.sha256]:
+                old, new = previous[key], log.runs_of(key)
+                if not old:
+                    continue
+                who = str(it.video) if "#" not in key else f"{it.video} ({key.partition('#')[2]})"
+                if len(old) != len(new):
+                    report.run_count_changes.append((who, len(old), len(new)))
+                for o, n in zip(old, new, strict=False):
+                    report.run_deltas.append(RunDelta(who, int(n["idx"]), n["x_e_mm"] - o["x_e_mm"],
+                                                      n["y_e_mm"] - o["y_e_mm"]))
     after = _factors(db, sets)
     for name in sorted(set(before) | set(after)):
         was, now = before.get(name, {}), after.get(name, {})

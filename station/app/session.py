@@ -100,12 +100,21 @@ def plan_archive(db: Path, *, config: Path | None = None, camera: Path | None = 
     with RunLog(db) as log:
         known = log.videos()
     videos, problems = [], []
+    planned: set[Path] = set()
     for v in known:
         path = Path(v["path"])
         if not path.is_absolute():   # written by an older station: relative to where it ran
             path = next((p for p in (Path.cwd() / path, db.parent / path) if p.exists()), Path.cwd() / path)
+        # A video of several robots is stored once per robot (its hash and the robot's name), each
+        # in the robot's set <session set>-<name>: it is planned once, in the session's set.
+        set_name, robot = v["set_name"], v["sha256"].partition("#")[2]
+        if robot:
+            if path in planned:
+                continue
+            set_name = set_name.removesuffix(f"-{robot}") if set_name.endswith(f"-{robot}") else ""
+        planned.add(path)
         if path.exists():
-            videos.append((path, v["set_name"]))
+            videos.append((path, set_name))
         else:
             problems.append((str(path), "archived video not found (moved or deleted?)"))
     plan = _plan(videos, None, config=config, camera=camera)

@@ -217,6 +217,8 @@ def cache_file(cache_dir: Path, video_sha256: str, cfg: StationConfig) -> Path:
         "format": detcache.FORMAT, "station": __version__, "video": video_sha256,
         "survey_frames": SURVEY_FRAMES, "marker": [rm.dictionary, rm.id, rm.size_mm, rm.quiet_zone_mm],
         **({"others": [[k.id, k.size_mm] for k in rm.markers[1:]]} if rm.others else {}),
+        **({"robots": [[m.name, m.cfg.robot_marker.dictionary, *m.cfg.robot_marker.ids,
+                        m.cfg.robot_marker.size_mm] for m in cfg.fleet()]} if cfg.robots else {}),
         "refinement": cfg.detector.corner_refinement.value, "max_speed": cfg.analysis.max_drive_speed_mm_s,
         "floor": [f.dictionary, sorted(m.id for m in f.markers)],
     }

@@ -12,6 +12,7 @@ import pytest
 from conftest import TEST_PRESET, Render
 
 from station.app.analyze import analyze_plan, analyze_video
+from station.app.batch import plan, run_batch
 from station.app.live import LiveAnalysis
 from station.app.session import plan_folder
 from station.app.sets import calibrate_set
@@ -83,7 +84,30 @@ def test_two_robots_are_each_measured_into_their_own_set(fleet: RenderedScene, t
 def test_one_robots_analysis_refuses_a_config_of_several(fleet: RenderedScene) -> None:
     cfg = load_config(fleet.out_dir / "station.toml")
     assert [m.name for m in cfg.fleet()] == ["alpha", "beta"]
-    with pytest.raises(StationError, match=r"names 2 robots .*station analyze measures an arena of several"):
+    with pytest.raises(StationError, match=r"names 2 robots .*analyze and station batch measure an arena"):
         analyze_video(fleet.video, cfg, fleet.camera.intrinsics, set_name="x")
     with pytest.raises(StationError, match=r"names 2 robots .*station live measures one robot"):
         LiveAnalysis(cfg, fleet.camera.intrinsics)
+
+
+def test_a_batch_re_analyses_every_robot_of_the_arena(fleet: RenderedScene, tmp_path: Path) -> None:
+    folder = tmp_path / "before"
+    folder.mkdir()
+    (folder / "session.mp4").symlink_to(fleet.video)
+    # The rendered config, its set left to the folder's name, with the true lens.
+    lens = fleet.out_dir / "truth" / "camera_true.toml"
+    cfg = (fleet.out_dir / "station.toml").read_text().replace('set = "fleet"\n', "")
+    (folder / "station.toml").write_text(cfg.replace('camera_file = "camera.toml"',
+                                                     f'camera_file = "{lens}"'))
+    items, db = plan(folder)
+    first = run_batch(items, db, cache_dir=tmp_path / "cache", jobs=1)
+    assert (first.analysed, first.failed) == (1, [])
+    with RunLog(db) as log:
+        counts = {s: len(log.runs(s)) for s in ("before-alpha", "before-beta")}
+    assert counts == {"before-alpha": 2, "before-beta": 2}
+    # Again from the run log, from the cache: each robot's runs replaced, compared run by run.
+    again = run_batch(plan(db, config=folder / "station.toml")[0], db, cache_dir=tmp_path / "cache", jobs=1)
+    assert (again.analysed, again.from_cache, again.failed) == (1, 1, [])
+    assert len(again.run_deltas) == 4 and max(abs(d.d_x_e_mm) for d in again.run_deltas) < 1e-6
+    with RunLog(db) as log:
+        assert {s: len(log.runs(s)) for s in counts} == counts
