@@ -31,6 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 sys.path.insert(0, str(ROOT / "tests"))
 
+import selfcal
 from selfcal import _truth_runs, full_hd
 
 from station.app.analyze import VideoAnalysis, analyze_fleet, analyze_video
@@ -42,7 +43,6 @@ from station.errors import StationError
 from station.io.camerafile import load_camera
 from station.io.config import StationConfig, load_config
 from station.io.targetfile import load_board
-from station.synth.render import render_scene
 from station.synth.scene import (
     CalibrationClipSpec,
     CameraSpec,
@@ -81,12 +81,7 @@ def scenes() -> dict[str, SceneSpec]:
 
 
 def rendered(spec: SceneSpec) -> Path:
-    out = CACHE / spec.name
-    if not (out / "complete").exists():
-        print(f"  rendering {spec.name} into {out} (once) ...", flush=True)
-        render_scene(spec, out)
-        (out / "complete").touch()
-    return out
+    return selfcal.rendered(spec, CACHE)
 
 
 def _rms(v: list[float]) -> float:

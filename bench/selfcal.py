@@ -110,8 +110,9 @@ def full_hd(k: CameraSpec) -> CameraSpec:
     return replace(k, width_px=1920, height_px=1080, fx=k.fx * 1.5, fy=k.fy * 1.5, cx=k.cx * 1.5, cy=k.cy * 1.5)
 
 
-def rendered(spec: SceneSpec) -> Path:
-    out = CACHE / spec.name
+def rendered(spec: SceneSpec, cache: Path = CACHE) -> Path:
+    """The scene rendered into ``cache``, once."""
+    out = cache / spec.name
     if not (out / "complete").exists():
         print(f"  rendering {spec.name} into {out} (once) ...", flush=True)
         render_scene(spec, out)
