@@ -16,7 +16,7 @@ from __future__ import annotations
 import contextlib
 import uuid
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -69,9 +69,9 @@ class LiveAnalysis:
     def __init__(self, cfg: StationConfig, intrinsics: Intrinsics, *, announce_rest_s: float = 1.5,
                  on_run: Callable[[int, RunResult], None] = lambda i, r: None,
                  lens_source: LensSource | None = None) -> None:
-        if cfg.robots:
-            raise StationError(f"{cfg.path} names {len(cfg.robots) + 1} robots ([[robots]]): station live "
-                               "measures one robot; analyse a recording of the arena with station analyze")
+        if cfg.robots:   # a programming error: run_live gives each robot an analysis of its own
+            raise StationError(f"{cfg.path} names {len(cfg.robots) + 1} robots ([[robots]]): one live "
+                               "analysis per robot (StationConfig.fleet)")
         self.cfg, self.intrinsics = cfg, intrinsics
         self.lens_source = lens_source or LensSource()
         self._floor: list[dict[int, NDArray[np.float64]]] = []
@@ -185,45 +185,63 @@ class LiveAnalysis:
 @dataclass(frozen=True)
 class LiveOutcome:
     """How a live session ended: its final analysis (None when no frame was analysed), the
-    capture's statistics, and whether Ctrl-C ended it.
+    capture's statistics, and whether Ctrl-C ended it; ``analyses``: with several robots in the
+    arena, each robot's (the first is ``analysis``).
     """
 
     analysis: VideoAnalysis | None     # None when no frame was analysed
     stats: CaptureStats
     interrupted: bool
+    analyses: tuple[VideoAnalysis, ...] = ()
 
 
 def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: Path, set_name: str,
              record_dir: Path | None, realtime: bool, reconnects: int, command: str,
-             on_run: Callable[[int, RunResult], None], on_message: Callable[[str], None],
+             on_run: Callable[[str, int, RunResult], None], on_message: Callable[[str], None],
              on_status: Callable[[LiveState, CaptureStats], None] | None = None,
              lens_source: LensSource | None = None, view: LiveView | None = None) -> LiveOutcome:
     """One live session into the run log ``db``: every run is stored the moment it is reported,
     under a provisional key, and at the end the whole session under the recording's hash.
 
-    ``view``: a live view (:mod:`station.app.liveview`) handed every frame, run and status.
+    Every robot of the arena (``cfg.fleet()``) has an analysis of its own, fed every frame: its
+    runs go to its set and are stored under the key and its name; ``on_run`` is told the
+    robot's name ("" for a robot alone). ``view``: a live view (:mod:`station.app.liveview`)
+    handed every frame, and the first robot's runs and status.
     """
-    provisional = f"live:{uuid.uuid4()}"
+    session = f"live:{uuid.uuid4()}"
     writer = SessionWriter(db, {cfg.path: snapshot(cfg)}, command)
+    members = cfg.fleet()
+    several = len(members) > 1
+
+    def key_of(base: str, robot: str) -> str:
+        return f"{base}#{robot}" if several else base
 
     def store(result: VideoAnalysis, key: str, replaces: str | None = None) -> None:
         writer.store(result, config=cfg.path, key=key, replaces=replaces)
 
-    def reported(i: int, run: RunResult) -> None:
-        on_run(i, run)
-        if view is not None:
-            view.run_ended(i, run)
-        partial = analysis.so_far(Path(source.url), set_name)
-        if partial is not None:
-            store(partial, provisional)
+    def reporter(index: int) -> Callable[[int, RunResult], None]:
+        member = members[index]
+
+        def reported(i: int, run: RunResult) -> None:
+            on_run(member.name, i, run)
+            if view is not None and index == 0:
+                view.run_ended(i, run)
+            partial = analyses[index].so_far(Path(source.url), member.set_in(set_name))
+            if partial is not None:
+                store(partial, key_of(session, member.name))
+        return reported
 
     capture = Capture(source, record_dir, realtime=realtime, reconnects=reconnects, on_message=on_message)
-    analysis = LiveAnalysis(cfg, intrinsics, on_run=reported, lens_source=lens_source)
+    # One analysis per robot of the arena, each fed every frame; the view shows the first.
+    analyses = [LiveAnalysis(m.cfg, intrinsics, on_run=reporter(i), lens_source=lens_source)
+                for i, m in enumerate(members)]
+    analysis = analyses[0]
     capture.start()
     last_status, interrupted = -1.0, False
     try:
         while (frame := capture.frames.get()) is not None:
-            analysis.add(frame)
+            for a in analyses:
+                a.add(frame)
             if view is not None:
                 _show(view, analysis, frame)
             if frame.t_s - last_status >= 0.5:
@@ -238,17 +256,24 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
         capture.stop()
         capture.join(timeout=10.0)
     recording = capture.stats.segments[0] if capture.stats.segments else None
-    final = analysis.finish(recording or Path(source.url), set_name, capture.stats.error)
-    if final is not None:
-        store(final, file_sha256(recording) if recording is not None else provisional, replaces=provisional)
+    finals = []
+    for member, a in zip(members, analyses, strict=True):
+        final = a.finish(recording or Path(source.url), member.set_in(set_name), capture.stats.error)
+        if final is not None:
+            final = replace(final, robot=member.name)
+            base = file_sha256(recording) if recording is not None else session
+            store(final, key_of(base, member.name), replaces=key_of(session, member.name))
+            finals.append(final)
+    first = finals[0] if finals and finals[0].robot == members[0].name else None
     if view is not None:
         view.set_status(_view_status(capture.stats, source))
-        if final is not None:
-            view.replace_runs(final.runs)
+        if first is not None:
+            view.replace_runs(first.runs)
+        for final in finals:
             for note in final.notes:
                 view.note(note)
         view.finished = True
-    return LiveOutcome(final, capture.stats, interrupted)
+    return LiveOutcome(first, capture.stats, interrupted, tuple(finals))
 
 
 def _show(view: LiveView, analysis: LiveAnalysis, frame: Frame) -> None:

@@ -370,9 +370,10 @@ def cmd_live(args: argparse.Namespace) -> int:
     def say(text: str) -> None:
         print(("\n" if tty else "") + f"  {text}", flush=True)
 
-    def announce(i: int, r: RunResult) -> None:
-        say(f"run {i} ended at {r.t_stop_s:.1f} s: x_e {r.x_e_mm:+.2f} mm, y_e {r.y_e_mm:+.2f} mm, radial "
-            f"{r.radial_mm:.2f} mm, heading change {math.degrees(r.dtheta_rad):+.3f} deg")
+    def announce(robot: str, i: int, r: RunResult) -> None:
+        who = f"{robot}: " if robot else ""
+        say(f"{who}run {i} ended at {r.t_stop_s:.1f} s: x_e {r.x_e_mm:+.2f} mm, y_e {r.y_e_mm:+.2f} mm, "
+            f"radial {r.radial_mm:.2f} mm, heading change {math.degrees(r.dtheta_rad):+.3f} deg")
 
     def status(s: LiveState, stats: CaptureStats) -> None:
         print(f"\r  t {s.t_s:7.1f} s | marker {'seen' if s.seen else 'LOST'} | "
@@ -390,15 +391,19 @@ def cmd_live(args: argparse.Namespace) -> int:
                        on_status=status if tty else None, lens_source=LensSource.read(camera_file, report),
                        view=view)
     stats, final = out.stats, out.analysis
+    finals = out.analyses or ((final,) if final is not None else ())
     print(("\n" if tty else "") + f"{'interrupted' if out.interrupted else 'ended'}: {stats.frames} frames "
           f"received, {stats.dropped} dropped by a busy analysis, {stats.reconnects} reconnect(s)")
     for p in stats.segments:
         print(f"  recording: {p}")
-    if final is not None:
-        _print(runs_lines(run_rows(final), rejected_rows(final), final.frames, final.frames_with_marker,
-                          args.db) + session_lens_lines(final.lens))
-        for note in final.notes:
-            print(f"WARNING: {note}", file=sys.stderr)
+    for a in finals:
+        if len(finals) > 1:
+            print(f"robot {a.robot}, set {a.set_name}:")
+        _print(runs_lines(run_rows(a), rejected_rows(a), a.frames, a.frames_with_marker, args.db)
+               + session_lens_lines(a.lens))
+        for note in a.notes:
+            print(f"WARNING: {a.robot + ': ' if len(finals) > 1 else ''}{note}", file=sys.stderr)
+    final = final or (finals[0] if finals else None)
     if stats.error and final is None:
         raise StationError(stats.error)
     if stats.error:

@@ -86,7 +86,7 @@ def test_one_robots_analysis_refuses_a_config_of_several(fleet: RenderedScene) -
     assert [m.name for m in cfg.fleet()] == ["alpha", "beta"]
     with pytest.raises(StationError, match=r"names 2 robots .*analyze and station batch measure an arena"):
         analyze_video(fleet.video, cfg, fleet.camera.intrinsics, set_name="x")
-    with pytest.raises(StationError, match=r"names 2 robots .*station live measures one robot"):
+    with pytest.raises(StationError, match=r"names 2 robots .*one live analysis per robot"):
         LiveAnalysis(cfg, fleet.camera.intrinsics)
 
 
@@ -111,3 +111,26 @@ def test_a_batch_re_analyses_every_robot_of_the_arena(fleet: RenderedScene, tmp_
     assert len(again.run_deltas) == 4 and max(abs(d.d_x_e_mm) for d in again.run_deltas) < 1e-6
     with RunLog(db) as log:
         assert {s: len(log.runs(s)) for s in counts} == counts
+
+
+@pytest.mark.slow
+def test_live_measures_every_robot_of_the_arena(fleet: RenderedScene, tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    db = tmp_path / "live.db"
+    cfg, lens = fleet.out_dir / "station.toml", fleet.out_dir / "truth" / "camera_true.toml"
+    argv = ["live", "--source", str(fleet.video), "--realtime", "--config", str(cfg), "--camera", str(lens),
+            "--db", str(db), "--no-record"]
+    assert main(argv) == 0
+    said = capsys.readouterr().out
+    assert "alpha: run 0 ended" in said and "beta: run 1 ended" in said
+    assert "robot alpha, set fleet-alpha:" in said and "robot beta, set fleet-beta:" in said
+    truth = json.loads((fleet.out_dir / "truth" / "truth.json").read_text())["robots"]
+    with RunLog(db) as log:
+        for robot in ("alpha", "beta"):
+            runs = log.runs(f"fleet-{robot}")
+            assert len(runs) == 2, robot
+            for run, t in zip(runs, truth[robot]["runs"], strict=True):
+                # Its own robot's run: the robots drive at other times (and their wheels are off
+                # the opposite ways, so their y_e have opposite signs).
+                assert run["t_start_s"] < t["t_start_s"] < t["t_stop_s"] < run["t_stop_s"]
+                assert abs(run["x_e_mm"]) < 5.0
