@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from station.app.analyze import VideoAnalysis, WeakLensError, analyze_video
+from station.app.analyze import VideoAnalysis, analyze_fleet
 from station.app.selfcal import LensSource
 from station.core.camera import Intrinsics
 from station.errors import StationError
@@ -60,20 +60,25 @@ def diagnose(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, lens_sou
              saved_survey: SavedSurvey | None = None) -> Diagnosis:
     """Inspect ``path`` with its config and lens; never raises for what it finds."""
     d = Diagnosis(path)
-    analysis: VideoAnalysis | None = None
+    analyses: list[VideoAnalysis] = []
     problem: Finding | None = None
     try:
-        analysis = analyze_video(path, cfg, intrinsics, set_name=cfg.set or "doctor", lens_source=lens_source,
+        analyses = analyze_fleet(path, cfg, intrinsics, set_name=cfg.set or "doctor", lens_source=lens_source,
                                  saved_survey=saved_survey)
-    except WeakLensError as err:
-        analysis, problem = err.analysis, Finding("lens", Level.PROBLEM, str(err))
     except StationError as err:
         problem = Finding("analysis", Level.PROBLEM, str(err))
-    _video(d, path, intrinsics, analysis)
+    _video(d, path, intrinsics, analyses[0] if analyses else None)
     if problem is not None:
         d.findings.append(problem)
-    if analysis is not None:
-        _analysis(d, analysis, cfg)
+    configs = {m.name: m.cfg for m in cfg.fleet()}
+    for a in analyses:
+        own = Diagnosis(path)
+        if a.refused is not None:
+            own.add("lens", Level.PROBLEM, a.refused)
+        _analysis(own, a, configs[a.robot])
+        # With several robots in the arena each finding names its robot.
+        who = f"{a.robot}: " if len(analyses) > 1 else ""
+        d.findings += [replace(f, topic=f"{who}{f.topic}") for f in own.findings]
     return d
 
 

@@ -13,7 +13,9 @@ from conftest import TEST_PRESET, Render
 
 from station.app.analyze import analyze_plan, analyze_video
 from station.app.batch import plan, run_batch
+from station.app.doctor import diagnose
 from station.app.live import LiveAnalysis
+from station.app.selfcal import LensSource
 from station.app.session import plan_folder
 from station.app.sets import calibrate_set
 from station.cli import main
@@ -81,8 +83,13 @@ def test_two_robots_are_each_measured_into_their_own_set(fleet: RenderedScene, t
     assert said["set"] == "before-beta" and said["f_lat"]["value"] == pytest.approx(beta.f_lat.value)
 
 
-def test_one_robots_analysis_refuses_a_config_of_several(fleet: RenderedScene) -> None:
+def test_doctor_names_each_robot_and_one_robots_analysis_refuses_several(fleet: RenderedScene) -> None:
     cfg = load_config(fleet.out_dir / "station.toml")
+    # station doctor looks at every robot, each finding naming its robot.
+    found = diagnose(fleet.video, cfg, fleet.camera.intrinsics, lens_source=LensSource())
+    runs = {f.topic: f for f in found.findings if f.topic.endswith("runs") and "run(s) found" in f.text}
+    assert sorted(runs) == ["alpha: runs", "beta: runs"]
+    assert all(f.text.startswith("2 run(s)") for f in runs.values())
     assert [m.name for m in cfg.fleet()] == ["alpha", "beta"]
     with pytest.raises(StationError, match=r"names 2 robots .*analyze and station batch measure an arena"):
         analyze_video(fleet.video, cfg, fleet.camera.intrinsics, set_name="x")
