@@ -45,7 +45,7 @@ from station.errors import (
     VideoError,
 )
 from station.io import detcache
-from station.io.config import FleetMember, LensRefinement, StationConfig
+from station.io.config import FleetMember, LensRefinement, StationConfig, member_key
 from station.io.frames import iter_source
 from station.io.surveyfile import SavedSurvey
 from station.io.video import VideoReader, probe, read_ahead
@@ -352,7 +352,8 @@ def _keep(result: VideoAnalysis, item: VideoPlan, cfg: StationConfig, writer: Se
     else:
         try:
             key = f"{item.sha256}#{result.robot}" if several else item.sha256
-            writer.store(result, config=item.config, key=key)
+            config = member_key(item.config, result.robot) if several else item.config
+            writer.store(result, config=config, key=key)
         except OutputError as err:   # measured but not stored: shown all the same, and said
             out.unstored.append(str(err))
     out.analyses.append(result)

@@ -27,7 +27,7 @@ from station.app.steps import cache_file
 from station.app.store import SessionWriter
 from station.core.camera import Intrinsics
 from station.errors import InputFileError, StationError
-from station.io.config import StationConfig, snapshot
+from station.io.config import StationConfig, member_key, snapshot
 from station.io.runlog import RunLog
 
 Progress = Callable[[int, int], None]
@@ -146,7 +146,8 @@ def run_batch(p: SessionPlan, db: Path, *, cache_dir: Path | None = None, jobs: 
                 report.failed.append((who, analysis.refused))
             elif writer is not None:
                 key = f"{it.sha256}#{analysis.robot}" if several else it.sha256
-                writer.store(analysis, config=it.config, key=key)
+                config = member_key(it.config, analysis.robot) if several else it.config
+                writer.store(analysis, config=config, key=key)
         if analyses and any(a.refused is None for a in analyses):
             report.analysed += 1
             report.from_cache += hit

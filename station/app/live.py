@@ -45,7 +45,7 @@ from station.core.camera import Intrinsics
 from station.core.measure import RunResult
 from station.core.segment import Motion
 from station.errors import StationError
-from station.io.config import StationConfig, snapshot
+from station.io.config import StationConfig, config_snapshots, member_key
 from station.io.runlog import file_sha256
 from station.io.stream import Capture, CaptureStats, Frame, Source
 from station.vision.snapshots import RestSnapshots
@@ -209,7 +209,7 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
     handed every frame, and the first robot's runs and status.
     """
     session = f"live:{uuid.uuid4()}"
-    writer = SessionWriter(db, {cfg.path: snapshot(cfg)}, command)
+    writer = SessionWriter(db, config_snapshots(cfg.path, cfg), command)
     members = cfg.fleet()
     several = len(members) > 1
 
@@ -217,7 +217,8 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
         return f"{base}#{robot}" if several else base
 
     def store(result: VideoAnalysis, key: str, replaces: str | None = None) -> None:
-        writer.store(result, config=cfg.path, key=key, replaces=replaces)
+        writer.store(result, config=member_key(cfg.path, result.robot) if several else cfg.path, key=key,
+                     replaces=replaces)
 
     def reporter(index: int) -> Callable[[int, RunResult], None]:
         member = members[index]
@@ -228,7 +229,7 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
                 view.run_ended(i, run)
             partial = analyses[index].so_far(Path(source.url), member.set_in(set_name))
             if partial is not None:
-                store(partial, key_of(session, member.name))
+                store(replace(partial, robot=member.name), key_of(session, member.name))
         return reported
 
     capture = Capture(source, record_dir, realtime=realtime, reconnects=reconnects, on_message=on_message)

@@ -17,7 +17,7 @@ from station.app.selfcal import LensSource
 from station.core.camera import Intrinsics
 from station.errors import InputFileError
 from station.io.camerafile import load_camera
-from station.io.config import StationConfig, find_config, load_config, snapshot
+from station.io.config import StationConfig, config_snapshots, find_config, load_config
 from station.io.runlog import RunLog, file_sha256
 from station.io.video import VIDEO_SUFFIXES, absent
 
@@ -57,7 +57,7 @@ class SessionPlan:
 
     def snapshots(self) -> dict[Path, dict[str, Any]]:
         """Each config as the run log stores it beside the runs it produced."""
-        return {p: snapshot(c) for p, c in self.configs.items()}
+        return {k: s for p, c in self.configs.items() for k, s in config_snapshots(p, c).items()}
 
 
 def find_videos(path: Path) -> list[Path]:

@@ -246,6 +246,21 @@ class StationConfig:
         return self.floor.corners_mm()
 
 
+def config_snapshots(path: Path, cfg: StationConfig) -> dict[Path, dict[str, Any]]:
+    """The snapshots the run log keeps of a config, keyed as results name them (``member_key``):
+    the config itself, and with several robots each robot's own (its target and geometry, as
+    its set's calibration reads them)."""
+    out = {path: snapshot(cfg)}
+    if cfg.robots:
+        out |= {member_key(path, m.name): snapshot(m.cfg) for m in cfg.fleet()}
+    return out
+
+
+def member_key(path: Path, robot: str) -> Path:
+    """The key of one robot's config snapshot, of the arena config ``path``."""
+    return path.with_name(f"{path.name}#{robot}")
+
+
 def _check_target(rm: RobotMarker, where: str, path: Path) -> None:
     """One robot's target: its dictionary, and each marker's id, side and height."""
     if rm.dictionary not in DICTIONARIES:

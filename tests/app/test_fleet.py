@@ -38,7 +38,7 @@ def fleet(rendered: Render) -> RenderedScene:
     # beta starts later and drives the other way, so the two pass each other with about 100 mm
     # between their bodies, and each stands still while the other drives.
     beta = replace(RobotSpec(), name="beta", marker_id=2, wheel_diameter_left_mm=100.5,
-                   wheel_diameter_right_mm=99.6)
+                   wheel_diameter_right_mm=99.6, nominal_wheel_separation_mm=280.0, wheel_separation_mm=281.0)
     protocol = replace(ProtocolSpec(), runs=2, length_mm=700.0, rest_before_s=1.0, rest_after_s=1.2,
                        hand_reach_s=0.5)
     return rendered(replace(
@@ -74,7 +74,10 @@ def test_two_robots_are_each_measured_into_their_own_set(fleet: RenderedScene, t
     with RunLog(db) as log:
         assert {s: len(log.runs(s)) for s in ("before-alpha", "before-beta")} == {"before-alpha": 2,
                                                                                    "before-beta": 2}
-    alpha, beta = (calibrate_set(db, s, store=False).straight for s in ("before-alpha", "before-beta"))
+    calibrations = [calibrate_set(db, s, store=False) for s in ("before-alpha", "before-beta")]
+    # Each set is calibrated with its own robot's nominal geometry (beta's wheels are 280 mm apart).
+    assert [c.set_runs.separation_mm for c in calibrations] == [300.0, 280.0]
+    alpha, beta = (c.straight for c in calibrations)
     assert alpha is not None and beta is not None
     assert (alpha.f_lat.value - 1) * (beta.f_lat.value - 1) < 0   # their wheels are off opposite ways
     # The command line names one robot's sets by the robot.
