@@ -122,13 +122,16 @@ class OtherRobot:
     """``[[robots]]``: a further robot in the same arena, with its own target and geometry.
 
     ``set``: the set its runs go to (default: the session's set and the robot's name,
-    ``before-beta``); its encoder log is ``<video stem>.<name><suffix>``.
+    ``before-beta``); its encoder log is ``<video stem>.<name><suffix>``;
+    ``applied_calibration``: what it runs with in an after set (the top-level table is the
+    first robot's).
     """
 
     name: str
     robot_marker: RobotMarker
     robot: RobotConfig
     set: str = ""
+    applied_calibration: AppliedCalibration | None = None
 
 
 @dataclass(frozen=True)
@@ -219,13 +222,14 @@ class StationConfig:
         if not self.robots:
             return [FleetMember(self.robot.name, self, alone=True)]
         first = replace(self, robots=())
-        members = [(self.robot.name, first.robot_marker, first.robot, "")]
-        members += [(r.name, r.robot_marker, replace(r.robot, name=r.name), r.set) for r in self.robots]
+        members = [(self.robot.name, first.robot_marker, first.robot, "", first.applied_calibration)]
+        members += [(r.name, r.robot_marker, replace(r.robot, name=r.name), r.set, r.applied_calibration)
+                    for r in self.robots]
         out = []
-        for name, marker, robot, set_name in members:
+        for name, marker, robot, set_name, applied in members:
             enc = None if self.encoders is None else \
                 replace(self.encoders, suffix=f".{name}{self.encoders.suffix}")
-            own = replace(first, robot_marker=marker, robot=robot, encoders=enc)
+            own = replace(first, robot_marker=marker, robot=robot, encoders=enc, applied_calibration=applied)
             out.append(FleetMember(name, own, set_name))
         return out
 

@@ -131,6 +131,18 @@ def test_an_arena_of_two_robots_gives_each_its_config_and_set(tmp_path: Path) ->
     assert (alpha.set_in("before"), beta.set_in("before")) == ("before-alpha", "before-beta")
     assert beta.cfg.encoders is not None
     assert beta.cfg.encoders.log_for(Path("run.mp4")) == Path("run.beta.encoders.csv")
+    # In an after set each robot says what it runs with; the top-level table is the first robot's.
+    after = load_config(_write(tmp_path, FLEET.replace("[encoders]", """[robots.applied_calibration]
+from_set = "before-beta"
+date = "2026-12-15"
+method = "seed"
+c_left = 1.01
+c_right = 0.99
+
+[encoders]""")))
+    first, second = after.fleet()
+    assert first.cfg.applied_calibration is None
+    assert second.cfg.applied_calibration is not None and second.cfg.applied_calibration.c_left == 1.01
     # One robot alone keeps the session's set, named or not.
     (alone,) = load_config(_write(tmp_path, GOOD)).fleet()
     assert alone.set_in("before") == "before"
