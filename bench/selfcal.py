@@ -265,7 +265,7 @@ def run(only: list[str] | None = None, *, bootstrap: int = 30, size_sigma_mm: fl
             if a.lens is not None and a.lens.refined:
                 parts = [a.lens.run_sigma_parts_mm(r.start, r.stop, c.robot_marker.height_mm) for r in a.runs]
                 worst_run = max(p[0] for p in parts)   # the default ([lens] bootstrap = 0) decides on this
-                note = (f"fx {a.lens.focal_change:+.2%}; lens sd of a run: covariance "
+                note = (f"session moved fx {a.lens.focal_change:+.2%}; lens sd of a run: covariance "
                         f"{np.mean([p[0] for p in parts]):.2f}, bootstrap {np.mean([p[1] for p in parts]):.2f} mm")
                 if worst_run > limit:
                     note += f"; REFUSED by default ({worst_run:.2f} mm > {limit:g} mm)"
