@@ -21,7 +21,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.app.checks import lens_notes, silent_problems, surveyed_before
-from station.app.selfcal import LensSource, SessionLens, lens_warning, measure_with_session_lens
+from station.app.selfcal import (
+    LensSource,
+    SessionLens,
+    lens_warning,
+    measure_with_session_lens,
+    rests_seen,
+    self_calibrate,
+)
 from station.app.session import SessionPlan, VideoPlan
 from station.app.steps import (
     SURVEY_FRAMES,
@@ -237,8 +244,9 @@ def analyze_fleet(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
     if not obs[0]:
         raise VideoError(path, error or "no frames could be decoded")
     video_notes = survey_notes + ([lens_note] if lens_note else [])
+    lens = None if len(members) == 1 else _arena_lens(members, result, floor, obs, lens_source)
     out = [_measured(path, member, set_name, result, floor, robot_obs, enc, lens_source, steps, pictures,
-                     error, video_notes)
+                     error, video_notes, lens)
            for member, robot_obs, enc, pictures in zip(members, obs, encoders, snapshots, strict=True)]
     if view is not None:   # the floor and the working area as the session's lens sees them
         view.set_survey(out[0].survey, out[0].lens)
@@ -250,14 +258,28 @@ def analyze_fleet(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
     return out
 
 
+def _arena_lens(members: list[FleetMember], result: SurveyResult, floor: list[dict[int, NDArray[np.float64]]],
+                obs: list[list[Observation]], lens_source: LensSource | None) -> SessionLens:
+    """One lens for the whole video, refined with every robot's rests: each robot drives through
+    its own part of the image, and one camera filmed them all."""
+    rests = [rests_seen(robot_obs, motions_of(robot_obs, result, m.cfg), m.cfg.robot_marker)
+             for m, robot_obs in zip(members, obs, strict=True)]
+    first = members[0].cfg
+    return self_calibrate(first, result, floor, obs[0], motions_of(obs[0], result, first),
+                          lens_source or LensSource(), other_rests=[r for more in rests[1:] for r in more])
+
+
 def _measured(path: Path, member: FleetMember, session_set: str, result: SurveyResult,
               floor: list[dict[int, NDArray[np.float64]]], obs: list[Observation],
               encoders: EncoderLog | None, lens_source: LensSource | None, steps: ImageSteps | None,
-              snapshots: RestSnapshots | None, error: str | None, video_notes: list[str]) -> VideoAnalysis:
-    """One robot's runs in one video, measured with the lens the session refines."""
+              snapshots: RestSnapshots | None, error: str | None, video_notes: list[str],
+              lens: SessionLens | None = None) -> VideoAnalysis:
+    """One robot's runs in one video, measured with the lens the session refines (``lens``:
+    refined already, from every robot's rests)."""
     cfg = member.cfg
     motions = motions_of(obs, result, cfg)
-    m = measure_with_session_lens(cfg, result, floor, obs, motions, lens_source or LensSource(), encoders)
+    m = measure_with_session_lens(cfg, result, floor, obs, motions, lens_source or LensSource(), encoders,
+                                  lens=lens)
     notes = m.notes + video_notes + lens_notes(m.lens) + silent_problems(cfg, m, obs)
     refused = None
     if m.worst_run_sigma_mm > cfg.lens.max_sigma_mm:

@@ -215,15 +215,18 @@ def rest_corner_sigma_px(camera: Camera, rests: Sequence[RestSeen], height_mm: f
 
 def self_calibrate(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dict[int, NDArray[np.float64]]],
                    observations: Sequence[Observation], motions: Sequence[Motion],
-                   source: LensSource) -> SessionLens:
+                   source: LensSource, *, other_rests: Sequence[RestSeen] = ()) -> SessionLens:
     """Refine the lens and the camera pose with the session's evidence; never raises for weak
-    evidence (the lens is then kept as it was, and ``note`` says why).
+    evidence (the lens is then kept as it was, and ``note`` says why). ``other_rests``: the
+    rests of the arena's other robots (:func:`rests_seen` with their targets), which pin the
+    lens where they drive.
 
     A lens of unknown quality (no board views, no stated uncertainty: a lens typed in, or a
     rendered scene's true one) is taken as it is: nothing says how far the session may move it.
     """
     start = survey.camera
     ev = evidence(cfg, survey, floor, observations, motions, source.views)
+    ev = replace(ev, rests=(*ev.rests, *other_rests))
     if not ev.views and source.std is not None:
         ev = replace(ev, lens_sigma=tuple(PRIOR_WIDENING * s for s in source.std))
     corners = {"board": sum(v.points_mm.shape[0] for v in ev.views), "floor": 4 * len(ev.floor),
@@ -306,13 +309,15 @@ class Measured:
 def measure_with_session_lens(cfg: StationConfig, survey: SurveyResult,
                               floor: Sequence[dict[int, NDArray[np.float64]]],
                               observations: list[Observation], motions: list[Motion], source: LensSource,
-                              encoders: EncoderLog | None = None) -> Measured:
+                              encoders: EncoderLog | None = None, *,
+                              lens: SessionLens | None = None) -> Measured:
     """Refine the lens with the session's evidence, map the corners again, segment and measure.
 
     What analyze and live both do once a video's track is complete; the caller decides what a
     run's lens error above ``[lens] max_sigma_mm`` means (analyze refuses, live warns).
+    ``lens``: the session's lens refined already (from every robot of an arena's rests).
     """
-    lens = self_calibrate(cfg, survey, floor, observations, motions, source)
+    lens = lens or self_calibrate(cfg, survey, floor, observations, motions, source)
     h = cfg.robot_marker.height_mm
     if lens.refined:
         survey = refined_survey(survey, lens)

@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 from conftest import TEST_PRESET, Render
 
-from station.app.analyze import analyze_plan, analyze_video
+from station.app.analyze import analyze_fleet, analyze_plan, analyze_video
 from station.app.batch import plan, run_batch
 from station.app.doctor import diagnose
 from station.app.live import LiveAnalysis
-from station.app.selfcal import LensSource
+from station.app.selfcal import LensSource, rests_of
 from station.app.session import plan_folder
 from station.app.sets import calibrate_set
 from station.cli import main
@@ -144,3 +144,16 @@ def test_live_measures_every_robot_of_the_arena(fleet: RenderedScene, tmp_path: 
                 # the opposite ways, so their y_e have opposite signs).
                 assert run["t_start_s"] < t["t_start_s"] < t["t_stop_s"] < run["t_stop_s"]
                 assert abs(run["x_e_mm"]) < 5.0
+
+
+def test_one_lens_is_refined_from_every_robots_rests(fleet: RenderedScene) -> None:
+    cfg = load_config(fleet.out_dir / "station.toml")
+    # A lens stated to 0.2 % in f and 1 px in the principal point: the session may refine it.
+    stated = LensSource(std=(2.0, 2.0, 1.0, 1.0, 0.005, 0.005, 0.0002, 0.0002, 0.005))
+    alpha, beta = analyze_fleet(fleet.video, cfg, fleet.camera.intrinsics, set_name="t", lens_source=stated)
+    assert alpha.lens is not None and beta.lens is not None and alpha.lens.refined
+    assert alpha.lens is beta.lens                         # one camera filmed both
+    rests = len(rests_of(alpha.motions)) + len(rests_of(beta.motions))
+    assert rests >= 6 and alpha.lens.corners["rest"] == 4 * rests   # both robots' rests, four corners each
+    for a in (alpha, beta):
+        assert all(run.sigma_mm > 0 for run in a.runs)
