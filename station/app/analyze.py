@@ -52,7 +52,7 @@ from station.errors import (
     VideoError,
 )
 from station.io import detcache
-from station.io.config import FleetMember, LensRefinement, StationConfig, member_key
+from station.io.config import FleetMember, LensRefinement, StationConfig
 from station.io.frames import iter_source
 from station.io.surveyfile import SavedSurvey
 from station.io.video import VideoReader, probe, read_ahead
@@ -244,10 +244,12 @@ def analyze_fleet(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
     if not obs[0]:
         raise VideoError(path, error or "no frames could be decoded")
     video_notes = survey_notes + ([lens_note] if lens_note else [])
-    lens = None if len(members) == 1 else _arena_lens(members, result, floor, obs, lens_source)
-    out = [_measured(path, member, set_name, result, floor, robot_obs, enc, lens_source, steps, pictures,
-                     error, video_notes, lens)
-           for member, robot_obs, enc, pictures in zip(members, obs, encoders, snapshots, strict=True)]
+    motions = [motions_of(robot_obs, result, m.cfg) for m, robot_obs in zip(members, obs, strict=True)]
+    lens = None if len(members) == 1 else _arena_lens(members, result, floor, obs, motions, lens_source)
+    out = [_measured(path, member, set_name, result, floor, robot_obs, robot_motions, enc, lens_source, steps,
+                     pictures, error, video_notes, lens)
+           for member, robot_obs, robot_motions, enc, pictures
+           in zip(members, obs, motions, encoders, snapshots, strict=True)]
     if view is not None:   # the floor and the working area as the session's lens sees them
         view.set_survey(out[0].survey, out[0].lens)
         for i, run in enumerate(out[0].runs):
@@ -259,25 +261,24 @@ def analyze_fleet(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
 
 
 def _arena_lens(members: list[FleetMember], result: SurveyResult, floor: list[dict[int, NDArray[np.float64]]],
-                obs: list[list[Observation]], lens_source: LensSource | None) -> SessionLens:
+                obs: list[list[Observation]], motions: list[list[Motion]],
+                lens_source: LensSource | None) -> SessionLens:
     """One lens for the whole video, refined with every robot's rests: each robot drives through
     its own part of the image, and one camera filmed them all."""
-    rests = [rests_seen(robot_obs, motions_of(robot_obs, result, m.cfg), m.cfg.robot_marker)
-             for m, robot_obs in zip(members, obs, strict=True)]
-    first = members[0].cfg
-    return self_calibrate(first, result, floor, obs[0], motions_of(obs[0], result, first),
-                          lens_source or LensSource(), other_rests=[r for more in rests[1:] for r in more])
+    others = [r for m, robot_obs, robot_motions in zip(members[1:], obs[1:], motions[1:], strict=True)
+              for r in rests_seen(robot_obs, robot_motions, m.cfg.robot_marker)]
+    return self_calibrate(members[0].cfg, result, floor, obs[0], motions[0], lens_source or LensSource(),
+                          other_rests=others)
 
 
 def _measured(path: Path, member: FleetMember, session_set: str, result: SurveyResult,
-              floor: list[dict[int, NDArray[np.float64]]], obs: list[Observation],
+              floor: list[dict[int, NDArray[np.float64]]], obs: list[Observation], motions: list[Motion],
               encoders: EncoderLog | None, lens_source: LensSource | None, steps: ImageSteps | None,
               snapshots: RestSnapshots | None, error: str | None, video_notes: list[str],
               lens: SessionLens | None = None) -> VideoAnalysis:
     """One robot's runs in one video, measured with the lens the session refines (``lens``:
     refined already, from every robot's rests)."""
     cfg = member.cfg
-    motions = motions_of(obs, result, cfg)
     m = measure_with_session_lens(cfg, result, floor, obs, motions, lens_source or LensSource(), encoders,
                                   lens=lens)
     notes = m.notes + video_notes + lens_notes(m.lens) + silent_problems(cfg, m, obs)
@@ -373,9 +374,7 @@ def _keep(result: VideoAnalysis, item: VideoPlan, cfg: StationConfig, writer: Se
             view.note(result.refused)
     else:
         try:
-            key = f"{item.sha256}#{result.robot}" if several else item.sha256
-            config = member_key(item.config, result.robot) if several else item.config
-            writer.store(result, config=config, key=key)
+            writer.store(result, config=item.config, key=item.sha256, robot=result.robot if several else None)
         except OutputError as err:   # measured but not stored: shown all the same, and said
             out.unstored.append(str(err))
     out.analyses.append(result)

@@ -24,10 +24,10 @@ from station.app.selfcal import LensSource
 from station.app.session import SessionPlan, VideoPlan, plan_archive, plan_folder
 from station.app.sets import calibrate_set
 from station.app.steps import cache_file
-from station.app.store import SessionWriter
+from station.app.store import SessionWriter, record_key, robot_of_key
 from station.core.camera import Intrinsics
 from station.errors import InputFileError, StationError
-from station.io.config import StationConfig, member_key, snapshot
+from station.io.config import StationConfig, snapshot
 from station.io.runlog import RunLog
 
 Progress = Callable[[int, int], None]
@@ -86,7 +86,7 @@ def _analyse(item: VideoPlan, cfg: StationConfig, intrinsics: Intrinsics, source
 def record_keys(it: VideoPlan, cfg: StationConfig) -> list[str]:
     """Where a video's runs are kept in the run log: its hash, or with several robots in the
     arena its hash and each robot's name."""
-    return [it.sha256] if not cfg.robots else [f"{it.sha256}#{m.name}" for m in cfg.fleet()]
+    return [it.sha256] if not cfg.robots else [record_key(it.sha256, m.name) for m in cfg.fleet()]
 
 
 def _factors(db: Path, sets: set[str]) -> dict[str, dict[str, float]]:
@@ -145,9 +145,8 @@ def run_batch(p: SessionPlan, db: Path, *, cache_dir: Path | None = None, jobs: 
             if analysis.refused is not None:   # measured, not to the limit: not stored, said
                 report.failed.append((who, analysis.refused))
             elif writer is not None:
-                key = f"{it.sha256}#{analysis.robot}" if several else it.sha256
-                config = member_key(it.config, analysis.robot) if several else it.config
-                writer.store(analysis, config=config, key=key)
+                writer.store(analysis, config=it.config, key=it.sha256,
+                             robot=analysis.robot if several else None)
         if analyses and any(a.refused is None for a in analyses):
             report.analysed += 1
             report.from_cache += hit
@@ -181,7 +180,7 @@ def run_batch(p: SessionPlan, db: Path, *, cache_dir: Path | None = None, jobs: 
                 old, new = previous[key], log.runs_of(key)
                 if not old:
                     continue
-                who = str(it.video) if "#" not in key else f"{it.video} ({key.partition('#')[2]})"
+                who = f"{it.video} ({robot_of_key(key)})" if robot_of_key(key) else str(it.video)
                 if len(old) != len(new):
                     report.run_count_changes.append((who, len(old), len(new)))
                 for o, n in zip(old, new, strict=False):

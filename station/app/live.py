@@ -45,7 +45,7 @@ from station.core.camera import Intrinsics
 from station.core.measure import RunResult
 from station.core.segment import Motion
 from station.errors import StationError
-from station.io.config import StationConfig, config_snapshots, member_key
+from station.io.config import StationConfig, config_snapshots
 from station.io.runlog import file_sha256
 from station.io.stream import Capture, CaptureStats, Frame, Source
 from station.vision.snapshots import RestSnapshots
@@ -213,12 +213,9 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
     members = cfg.fleet()
     several = len(members) > 1
 
-    def key_of(base: str, robot: str) -> str:
-        return f"{base}#{robot}" if several else base
-
     def store(result: VideoAnalysis, key: str, replaces: str | None = None) -> None:
-        writer.store(result, config=member_key(cfg.path, result.robot) if several else cfg.path, key=key,
-                     replaces=replaces)
+        writer.store(result, config=cfg.path, key=key, replaces=replaces,
+                     robot=result.robot if several else None)
 
     def reporter(index: int) -> Callable[[int, RunResult], None]:
         member = members[index]
@@ -229,7 +226,7 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
                 view.run_ended(i, run)
             partial = analyses[index].so_far(Path(source.url), member.set_in(set_name))
             if partial is not None:
-                store(replace(partial, robot=member.name), key_of(session, member.name))
+                store(replace(partial, robot=member.name), session)
         return reported
 
     capture = Capture(source, record_dir, realtime=realtime, reconnects=reconnects, on_message=on_message)
@@ -263,7 +260,7 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
         if final is not None:
             final = replace(final, robot=member.name)
             base = file_sha256(recording) if recording is not None else session
-            store(final, key_of(base, member.name), replaces=key_of(session, member.name))
+            store(final, base, replaces=session)
             finals.append(final)
     first = finals[0] if finals and finals[0].robot == members[0].name else None
     if view is not None:

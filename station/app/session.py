@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from station.app.selfcal import LensSource
+from station.app.store import robot_of_key
 from station.core.camera import Intrinsics
 from station.errors import InputFileError
 from station.io.camerafile import load_camera
@@ -107,7 +108,7 @@ def plan_archive(db: Path, *, config: Path | None = None, camera: Path | None = 
             path = next((p for p in (Path.cwd() / path, db.parent / path) if p.exists()), Path.cwd() / path)
         # A video of several robots is stored once per robot (its hash and the robot's name), each
         # in the robot's set <session set>-<name>: it is planned once, in the session's set.
-        set_name, robot = v["set_name"], v["sha256"].partition("#")[2]
+        set_name, robot = v["set_name"], robot_of_key(v["sha256"])
         if robot:
             if path in planned:
                 continue

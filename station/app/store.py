@@ -19,12 +19,24 @@ from numpy.typing import NDArray
 from station import __version__
 from station.core.measure import RunResult
 from station.core.odometry import EncoderLog
+from station.io.config import member_key
 from station.io.runlog import Picture, RunLog, RunRow, VideoRecord, file_sha256
 from station.vision.snapshots import Snapshot, in_rest
 from station.vision.track import Observation
 
 if TYPE_CHECKING:   # analyze stores through this module; the type is all it needs from there
     from station.app.analyze import VideoAnalysis
+
+
+def record_key(key: str, robot: str | None) -> str:
+    """The run log's key of a source's runs: the source's own, or with several robots in the
+    arena (``robot`` given) the source's and the robot's name."""
+    return key if robot is None else f"{key}#{robot}"
+
+
+def robot_of_key(key: str) -> str:
+    """The robot a run log key names (:func:`record_key`); empty for a robot alone."""
+    return key.partition("#")[2]
 
 
 class SessionWriter:
@@ -44,14 +56,19 @@ class SessionWriter:
             self.session_id = log.start_session(command, next(iter(self.config_ids.values())), __version__)
 
     def store(self, analysis: VideoAnalysis, *, config: Path, key: str | None = None,
-              replaces: str | None = None) -> int:
+              replaces: str | None = None, robot: str | None = None) -> int:
         """Store one video's analysis under ``key`` (default: the file's content hash).
 
         An earlier analysis under the same key is replaced; ``replaces``: another key to forget
         in the same breath (a live session's provisional record, once it has its recording).
+        ``robot``: one robot of an arena of several, stored under the key and its name
+        (:func:`record_key`) with its own config snapshot (:func:`member_key`).
         """
         rejected = [(m.t_start_s, m.t_stop_s, m.reason) for m in analysis.rejected]
-        key = key or file_sha256(analysis.path)
+        key = record_key(key or file_sha256(analysis.path), robot)
+        if robot is not None:
+            config = member_key(config, robot)
+            replaces = None if replaces is None else record_key(replaces, robot)
         record = video_record(analysis, key)
         if analysis.snapshots is not None:
             taken: Sequence[Snapshot | Picture] = analysis.snapshots.pictures
