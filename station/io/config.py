@@ -302,11 +302,12 @@ def _check(cfg: StationConfig, path: Path) -> None:
     if cfg.robots and not cfg.robot.name:
         raise ConfigError(path, "[robot.name] is needed when [[robots]] names more robots: every robot in "
                                 "the arena is named, its runs go to sets of its name")
-    names = [m.name for m in cfg.fleet()]
+    fleet = cfg.fleet()
+    names = [m.name for m in fleet]
     if len(set(names)) != len(names):
         raise ConfigError(path, f"[[robots]] names repeat: {sorted(names)}")
     taken: dict[tuple[str, int], str] = {(cfg.floor.dictionary, i): "a floor marker's" for i in ids}
-    for i, member in enumerate(cfg.fleet()):
+    for i, member in enumerate(fleet):
         where = "robot_marker" if i == 0 else f"robots] entry {i} ({member.name}) [robot_marker"
         rm, r = member.cfg.robot_marker, member.cfg.robot
         _check_target(rm, where, path)

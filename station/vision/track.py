@@ -209,10 +209,6 @@ class TargetTracker:
         self.trackers = [MarkerTracker(camera, m, detector, max_speed_mm_s=max_speed_mm_s)
                          for m in target.markers]
 
-    @property
-    def full_searches(self) -> int:
-        return sum(t.full_searches for t in self.trackers)
-
     def observe(self, frame: int, t_s: float, gray: NDArray[np.uint8]) -> Observation:
         """Track the target in one grey frame: see :meth:`MarkerTracker.observe`. The pose comes
         from every marker found; a frame is missed only when none is."""
