@@ -203,46 +203,52 @@ class RobotPainter:
         lum = self.bg.sub[v0:v1, u0:u1].copy()
         best_t = np.full(lum.shape, np.inf, dtype=np.float32)
         for index, (robot, st) in enumerate(zip(self.robots, at, strict=True)):
-            c, s = np.cos(st.heading_rad), np.sin(st.heading_rad)
-            rot_t = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> robot
-            o = (rot_t @ (self.grid.origin - np.array([st.x_mm, st.y_mm, 0.0]))).astype(np.float32)
             for box in robot_boxes(robot, st, grip_forward_mm=self.grip):
-                # Each box is cast only inside its own projected outline: the arm is long.
-                box_roi = _roi(self.grid.camera, self._to_world(st, _box_corners(box)), self.grid.shape)
-                if box_roi is None:
-                    continue
-                bv0, bv1 = max(box_roi[0], v0), min(box_roi[1], v1)
-                bu0, bu1 = max(box_roi[2], u0), min(box_roi[3], u1)
-                if bv0 >= bv1 or bu0 >= bu1:
-                    continue
-                win = (slice(bv0 - v0, bv1 - v0), slice(bu0 - u0, bu1 - u0))
-                d = self.grid.dirs[bv0:bv1, bu0:bu1] @ rot_t.T.astype(np.float32)
-                # Slab test, one axis at a time (reductions over a length-3 axis are slow in numpy).
-                t_near = np.full(d.shape[:-1], -np.inf, dtype=np.float32)
-                t_far = np.full(d.shape[:-1], np.inf, dtype=np.float32)
-                axis = np.zeros(d.shape[:-1], dtype=np.int8)
-                for k in range(3):
-                    with np.errstate(divide="ignore", invalid="ignore"):
-                        inv = np.float32(1.0) / d[..., k]
-                        t1 = (np.float32(box.lo[k]) - o[k]) * inv
-                        t2 = (np.float32(box.hi[k]) - o[k]) * inv
-                    lo_t, hi_t = np.minimum(t1, t2), np.maximum(t1, t2)
-                    axis[lo_t > t_near] = k
-                    np.maximum(t_near, lo_t, out=t_near)
-                    np.minimum(t_far, hi_t, out=t_far)
-                hit = (t_near <= t_far) & (t_near > 0) & (t_near < best_t[win])
-                if not np.any(hit):
-                    continue
-                best_t[win] = np.where(hit, t_near, best_t[win])
-                if box.kind == "hand":
-                    shade = np.where(axis == 2, HAND_TOP, HAND_SIDE)
-                else:
-                    # Plate coordinates in float64: they carry the sub-pixel geometry.
-                    p = o.astype(np.float64) + t_near[..., None].astype(np.float64) * d
-                    shade = np.where(axis == 2, self._plate(index, p[..., 0], p[..., 1]),
-                                     np.where(axis == 0, WALL_LEVELS[0], WALL_LEVELS[1]))
-                lum[win] = np.where(hit, shade, lum[win])
+                self._cast(box, index, st, roi, lum, best_t)
         return lum
+
+    def _cast(self, box: Box, index: int, st: RobotState, roi: tuple[int, int, int, int], lum: F32,
+              best_t: F32) -> None:
+        """Shade where one box of robot ``index`` is the nearest surface yet (``best_t``)."""
+        v0, v1, u0, u1 = roi
+        c, s = np.cos(st.heading_rad), np.sin(st.heading_rad)
+        rot_t = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> robot
+        o = (rot_t @ (self.grid.origin - np.array([st.x_mm, st.y_mm, 0.0]))).astype(np.float32)
+        # Each box is cast only inside its own projected outline: the arm is long.
+        box_roi = _roi(self.grid.camera, self._to_world(st, _box_corners(box)), self.grid.shape)
+        if box_roi is None:
+            return
+        bv0, bv1 = max(box_roi[0], v0), min(box_roi[1], v1)
+        bu0, bu1 = max(box_roi[2], u0), min(box_roi[3], u1)
+        if bv0 >= bv1 or bu0 >= bu1:
+            return
+        win = (slice(bv0 - v0, bv1 - v0), slice(bu0 - u0, bu1 - u0))
+        d = self.grid.dirs[bv0:bv1, bu0:bu1] @ rot_t.T.astype(np.float32)
+        # Slab test, one axis at a time (reductions over a length-3 axis are slow in numpy).
+        t_near = np.full(d.shape[:-1], -np.inf, dtype=np.float32)
+        t_far = np.full(d.shape[:-1], np.inf, dtype=np.float32)
+        axis = np.zeros(d.shape[:-1], dtype=np.int8)
+        for k in range(3):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv = np.float32(1.0) / d[..., k]
+                t1 = (np.float32(box.lo[k]) - o[k]) * inv
+                t2 = (np.float32(box.hi[k]) - o[k]) * inv
+            lo_t, hi_t = np.minimum(t1, t2), np.maximum(t1, t2)
+            axis[lo_t > t_near] = k
+            np.maximum(t_near, lo_t, out=t_near)
+            np.minimum(t_far, hi_t, out=t_far)
+        hit = (t_near <= t_far) & (t_near > 0) & (t_near < best_t[win])
+        if not np.any(hit):
+            return
+        best_t[win] = np.where(hit, t_near, best_t[win])
+        if box.kind == "hand":
+            shade = np.where(axis == 2, HAND_TOP, HAND_SIDE)
+        else:
+            # Plate coordinates in float64: they carry the sub-pixel geometry.
+            p = o.astype(np.float64) + t_near[..., None].astype(np.float64) * d
+            shade = np.where(axis == 2, self._plate(index, p[..., 0], p[..., 1]),
+                             np.where(axis == 0, WALL_LEVELS[0], WALL_LEVELS[1]))
+        lum[win] = np.where(hit, shade, lum[win])
 
     def _plate(self, index: int, fwd: F64, left: F64) -> F64:
         r = self.robots[index]
