@@ -6,7 +6,8 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test lint bench clean samples
 
-$(STAMP): pyproject.toml
+# setup.py builds the C kernel (station/vision/_edges.c) in place: a change to it installs again.
+$(STAMP): pyproject.toml setup.py station/vision/_edges.c
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'

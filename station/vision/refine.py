@@ -8,6 +8,13 @@ undistorted, a straight line is fitted to each side in the ideal (pinhole) image
 corners are the lines' intersections, distorted back to pixels. The mid-level crossing of a
 step blurred by any symmetric point-spread function sits on the true edge, so a symmetric
 blur does not shrink the square.
+
+Two implementations compute the same numbers: a C kernel (``_edges.c``, built at install where
+a C compiler is found) and numpy (:func:`refine_marker_corners_numpy`, the reference the
+kernel is tested against, and what runs without it). The kernel exists for speed alone: it
+runs on every frame beside a decoder that keeps the cores busy, and the numpy version's
+hundred small array calls cost more in Python overhead than the arithmetic. ``KERNEL`` says
+which one this process uses.
 """
 
 from __future__ import annotations
@@ -19,7 +26,13 @@ from numpy.typing import NDArray
 
 from station.core.camera import Intrinsics
 
+try:
+    from station.vision import _edges
+except ImportError:   # built without a C compiler: the numpy version below does the same work
+    _edges = None  # type: ignore[assignment]
+
 Array = NDArray[np.float64]
+KERNEL = "C" if _edges is not None else "numpy"
 _NEXT = np.array([1, 2, 3, 0])
 _PREV = np.array([3, 0, 1, 2])
 
@@ -87,6 +100,30 @@ def refine_marker_corners_ideal(
     min_contrast: float = 20.0,
 ) -> tuple[Array, Array] | None:
     """Refined corners as (pixels (4, 2), ideal normalised coordinates (4, 2)), or None."""
+    if _edges is None or gray.ndim != 2 or gray.dtype != np.uint8 or gray.strides[1] != 1:
+        return refine_marker_corners_numpy(gray, corners_px, intrinsics, samples_per_side=samples_per_side,
+                                           search_px=search_px, quiet_zone_px=quiet_zone_px,
+                                           min_contrast=min_contrast)
+    out = np.empty(16)
+    found = _edges.refine(gray, np.ascontiguousarray(corners_px, dtype=np.float64), _lens(intrinsics),
+                          samples_per_side, search_px, -1.0 if quiet_zone_px is None else quiet_zone_px,
+                          min_contrast, out)
+    return (out[:8].reshape(4, 2), out[8:].reshape(4, 2)) if found else None
+
+
+@functools.lru_cache(maxsize=16)
+def _lens(k: Intrinsics) -> bytes:
+    """The kernel's view of a lens: fx, fy, cx, cy and the five distortion coefficients."""
+    return np.array([k.fx, k.fy, k.cx, k.cy, *k.dist], dtype=np.float64).tobytes()
+
+
+def refine_marker_corners_numpy(
+    gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
+    samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_px: float | None = None,
+    min_contrast: float = 20.0,
+) -> tuple[Array, Array] | None:
+    """:func:`refine_marker_corners_ideal` in numpy: the reference the C kernel is tested
+    against, and what runs where it was not built."""
     # Sums over fixed counts instead of .mean(): numpy's mean costs microseconds per call in
     # Python overhead, and this runs for every frame.
     c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
