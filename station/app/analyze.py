@@ -59,7 +59,7 @@ from station.io.video import VideoReader, probe, read_ahead
 from station.vision.snapshots import RestSnapshots
 from station.vision.steadiness import ImageSteps, image_steps, look
 from station.vision.survey import SurveyResult
-from station.vision.track import Miss, Observation, missing, observation_from_corners
+from station.vision.track import Miss, Observation, missing, observations_of
 
 if TYPE_CHECKING:   # the live view's stack (matplotlib, cv2 drawing) loads only when a page is served
     from station.app.liveview import LiveView
@@ -132,25 +132,41 @@ def track_fleet(path: Path, cfgs: Sequence[StationConfig], intrinsics: Intrinsic
     timestamps in presentation order), and each frame's brightness and sharpness. ``view``: shown
     the first robot in every frame as it is tracked; ``snapshots``: one per robot, offered every
     frame, to keep pictures of the rests."""
-    trackers = [tracker_for(c, camera_survey.camera) for c in cfgs]
-    obs: list[list[Observation]] = [[] for _ in cfgs]
+    camera = camera_survey.camera
+    trackers = [tracker_for(c, camera) for c in cfgs]
+    # Each frame's corners per robot (NaN rows for a marker not seen) and why a frame had none:
+    # mapped to poses for the whole video at once after decoding, unless a view shows them live.
+    corners: list[list[NDArray[np.float64]]] = [[] for _ in cfgs]
+    misses: list[list[Miss]] = [[] for _ in cfgs]
+    frames: list[int] = []
+    times: list[float] = []
     looks: list[tuple[float, float]] = []   # each frame's brightness and sharpness
     with VideoReader(path) as reader:
         check_frame_size(reader.width_px, reader.height_px, intrinsics, cfgs[0].camera_path, str(path))
         total = int(reader.fps * reader.duration_s) if reader.duration_s else 0
+        nan = [np.full((4 * len(c.robot_marker.markers), 2), np.nan) for c in cfgs]
         for f, seen_look in read_ahead(reader, look):
-            for tracker, robot_obs in zip(trackers, obs, strict=True):
-                robot_obs.append(tracker.observe(f.index, f.t_s, f.gray))
+            frames.append(f.index)
+            times.append(f.t_s)
+            for r, tracker in enumerate(trackers):
+                found = tracker.locate(f.gray, f.t_s)
+                px = None if isinstance(found, Miss) else found[0]
+                corners[r].append(nan[r] if px is None else px)
+                misses[r].append(found if isinstance(found, Miss) else Miss.NONE)
+                if snapshots is not None:
+                    snapshots[r].offer(f.index, f.t_s, f.gray, px)
             if view is not None:
-                view.show(f.t_s, f.gray, obs[0][-1])
-            for pictures, robot_obs in zip(snapshots or (), obs, strict=False):
-                o = robot_obs[-1]
-                pictures.offer(f.index, f.t_s, f.gray, o.corners_px if o.seen else None)
+                shown = observations_of(camera, cfgs[0].robot_marker, [f.index], [f.t_s],
+                                        corners[0][-1][None], misses[0][-1:])
+                view.show(f.t_s, f.gray, shown[0])
             looks.append(seen_look)
             if progress is not None and f.index % 30 == 0:
                 progress(f.index + 1, max(total, f.index + 1))
+    obs = [observations_of(camera, c.robot_marker, frames, times,
+                           np.array(k) if k else np.empty((0, 4 * len(c.robot_marker.markers), 2)), m)
+           for c, k, m in zip(cfgs, corners, misses, strict=True)]
     seen = np.array(looks, dtype=np.float64).reshape(-1, 2)
-    steps = image_steps(np.array([o.t_s for o in obs[0]]), seen[:, 0], seen[:, 1])
+    steps = image_steps(np.array(times), seen[:, 0], seen[:, 1])
     return [without_unsteady(o, steps) for o in obs], reader.error, steps
 
 
@@ -308,10 +324,8 @@ def _solve_floor(cfg: StationConfig, intrinsics: Intrinsics, floor: list[dict[in
 def replay(cached: detcache.CachedDetections, camera_survey: SurveyResult,
            cfg: StationConfig) -> list[Observation]:
     """Observations from cached corners, mapped with this survey's camera."""
-    camera = camera_survey.camera
-    return [observation_from_corners(camera, cfg.robot_marker, int(f), float(t), c) if miss is Miss.NONE
-            else missing(int(f), float(t), miss)
-            for f, t, c, miss in zip(cached.frame, cached.t_s, cached.corners_px, cached.miss, strict=True)]
+    return observations_of(camera_survey.camera, cfg.robot_marker, cached.frame.tolist(), cached.t_s.tolist(),
+                           cached.corners_px, cached.miss)
 
 
 @dataclass

@@ -41,7 +41,7 @@ from station.core.segment import Motion, RestPose
 from station.io.camerafile import load_camera, load_views
 from station.io.config import LensRefinement, StationConfig
 from station.vision.survey import SurveyResult
-from station.vision.track import Observation, observation_from_corners
+from station.vision.track import Observation, observations_from_corners
 
 MIN_REST_FRAMES = 3
 MAX_FOCAL_CHANGE = 0.10   # a session that disagrees with the lens by more is not believed
@@ -275,14 +275,16 @@ def self_calibrate(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dic
 
 
 def remap(observations: Sequence[Observation], camera: Camera, cfg: StationConfig) -> list[Observation]:
-    """The same corners mapped with another camera (the session's refined one). The corners are
-    undistorted all at once: one by one, that cost as much as the lens refinement."""
-    seen = [o for o in observations if o.seen and o.corners_px is not None]
-    rows = 4 * len(cfg.robot_marker.markers)    # every observation holds the target's M markers
-    ideal = iter(camera.intrinsics.undistort(np.concatenate([o.corners_px for o in seen]).reshape(-1, 2))
-                 .reshape(-1, rows, 2) if seen else ())
-    return [observation_from_corners(camera, cfg.robot_marker, o.frame, o.t_s, o.corners_px, next(ideal))
-            if o.seen and o.corners_px is not None else o for o in observations]
+    """The same corners mapped with another camera (the session's refined one), all frames at
+    once: one by one, that cost as much as the lens refinement."""
+    hit = [j for j, o in enumerate(observations) if o.seen and o.corners_px is not None]
+    seen = observations_from_corners(camera, cfg.robot_marker, [observations[j].frame for j in hit],
+                                     [observations[j].t_s for j in hit],
+                                     np.array([observations[j].corners_px for j in hit])) if hit else []
+    out = list(observations)
+    for j, o in zip(hit, seen, strict=True):
+        out[j] = o
+    return out
 
 
 def refined_survey(survey: SurveyResult, lens: SessionLens) -> SurveyResult:

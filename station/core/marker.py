@@ -91,15 +91,23 @@ class RobotPose:
     heading_rad: float
 
 
+def diagonal_intersections(c: Array) -> Array:
+    """Intersections of the diagonals 0-2 and 1-3 of quadrilaterals (N, 4, 2): (N, 2)."""
+    p, r = c[:, 0], c[:, 2] - c[:, 0]
+    q, s = c[:, 1], c[:, 3] - c[:, 1]
+    denom = r[:, 0] * s[:, 1] - r[:, 1] * s[:, 0]
+    flat = np.abs(denom) < 1e-12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = ((q[:, 0] - p[:, 0]) * s[:, 1] - (q[:, 1] - p[:, 1]) * s[:, 0]) / denom
+    out = p + t[:, None] * r
+    if np.any(flat):
+        out[flat] = c[flat].mean(axis=1)
+    return np.asarray(out)
+
+
 def diagonal_intersection(c: Array) -> Array:
     """Intersection of the diagonals 0-2 and 1-3 of a quadrilateral (4, 2)."""
-    p, r = c[0], c[2] - c[0]
-    q, s = c[1], c[3] - c[1]
-    denom = r[0] * s[1] - r[1] * s[0]
-    if abs(denom) < 1e-12:
-        return np.asarray(c.mean(axis=0))
-    t = ((q[0] - p[0]) * s[1] - (q[1] - p[1]) * s[0]) / denom
-    return np.asarray(p + t * r)
+    return np.asarray(diagonal_intersections(np.asarray(c, dtype=np.float64)[None])[0])
 
 
 def marker_on_plane(camera: Camera, corners_px: Array, z_mm: float, *,
@@ -118,31 +126,59 @@ def plane_corners(camera: Camera, corners_px: Array, z_mm: float, *, ideal: Arra
     return camera.pixels_to_plane(np.asarray(corners_px, dtype=np.float64).reshape(4, 2), z_mm)
 
 
+@dataclass(frozen=True, eq=False)
+class MarkersOnPlane:
+    """N markers' corners mapped onto their plane: what :class:`MarkerOnPlane` holds, as arrays."""
+
+    center_mm: Array            # (N, 2)
+    heading_rad: Array          # (N,)
+    side_mm: Array
+    skew: Array
+
+    def __getitem__(self, i: int) -> MarkerOnPlane:
+        return MarkerOnPlane((float(self.center_mm[i, 0]), float(self.center_mm[i, 1])),
+                             float(self.heading_rad[i]), float(self.side_mm[i]), float(self.skew[i]))
+
+
+def markers_of_corners(c: Array) -> MarkersOnPlane:
+    """Markers' centres, headings, sides and skews from their corners on their plane (N, 4, 2) mm.
+
+    Whole sessions at once: a per-frame loop of small array calls cost more than the session's
+    lens refinement."""
+    centre = diagonal_intersections(c)
+    x, y = c[..., 0], c[..., 1]
+    ux, uy = (x[:, 0] + x[:, 1]) - (x[:, 3] + x[:, 2]), (y[:, 0] + y[:, 1]) - (y[:, 3] + y[:, 2])
+    rx, ry = (x[:, 1] + x[:, 2]) - (x[:, 0] + x[:, 3]), (y[:, 1] + y[:, 2]) - (y[:, 0] + y[:, 3])
+    # Average the two edge directions (up, and right turned left by 90 deg) for a steadier angle.
+    nu, nr = np.hypot(ux, uy), np.hypot(rx, ry)
+    vx, vy = ux / nu - ry / nr, uy / nu + rx / nr
+    nxt = c[:, [1, 2, 3, 0]]
+    side = np.hypot(nxt[..., 0] - x, nxt[..., 1] - y).sum(axis=1) / 4.0
+    d1 = np.hypot(x[:, 2] - x[:, 0], y[:, 2] - y[:, 0])
+    d2 = np.hypot(x[:, 3] - x[:, 1], y[:, 3] - y[:, 1])
+    return MarkersOnPlane(centre, np.arctan2(vy, vx), side, d1 / d2 - 1.0)
+
+
 def marker_of_corners(c: Array) -> MarkerOnPlane:
     """A marker's centre, heading, side and skew from its corners on its plane (4, 2) mm."""
-    centre = diagonal_intersection(c)
-    # Four points: plain floats are several times faster than numpy calls on (4, 2) arrays, and
-    # this runs for every frame.
-    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = c.tolist()
-    ux, uy = (x0 + x1) - (x3 + x2), (y0 + y1) - (y3 + y2)
-    rx, ry = (x1 + x2) - (x0 + x3), (y1 + y2) - (y0 + y3)
-    # Average the two edge directions (up, and right turned left by 90 deg) for a steadier angle.
-    nu, nr = math.hypot(ux, uy), math.hypot(rx, ry)
-    vx, vy = ux / nu - ry / nr, uy / nu + rx / nr
-    side = (math.hypot(x1 - x0, y1 - y0) + math.hypot(x2 - x1, y2 - y1) + math.hypot(x3 - x2, y3 - y2)
-            + math.hypot(x0 - x3, y0 - y3)) / 4.0
-    d1, d2 = math.hypot(x2 - x0, y2 - y0), math.hypot(x3 - x1, y3 - y1)
-    return MarkerOnPlane((float(centre[0]), float(centre[1])), math.atan2(vy, vx), side, d1 / d2 - 1.0)
+    return markers_of_corners(np.asarray(c, dtype=np.float64).reshape(1, 4, 2))[0]
+
+
+def robot_poses_from_markers(centre_mm: Array, heading_rad: Array, *, forward_mm: float, left_mm: float,
+                             yaw_rad: float) -> tuple[Array, Array, Array]:
+    """The axle midpoints x, y and headings (N,) given where the marker sits on the robot."""
+    heading = wrap_angle(heading_rad - yaw_rad)
+    c, s = np.cos(heading), np.sin(heading)
+    return (centre_mm[:, 0] - (c * forward_mm - s * left_mm),
+            centre_mm[:, 1] - (s * forward_mm + c * left_mm), heading)
 
 
 def robot_pose_from_marker(m: MarkerOnPlane, *, forward_mm: float, left_mm: float,
                            yaw_rad: float) -> RobotPose:
     """The axle midpoint and heading, given where the marker sits on the robot."""
-    heading = float(wrap_angle(m.heading_rad - yaw_rad))
-    c, s = np.cos(heading), np.sin(heading)
-    x = m.center_mm[0] - (c * forward_mm - s * left_mm)
-    y = m.center_mm[1] - (s * forward_mm + c * left_mm)
-    return RobotPose(float(x), float(y), heading)
+    x, y, heading = robot_poses_from_markers(np.array([m.center_mm]), np.array([m.heading_rad]),
+                                             forward_mm=forward_mm, left_mm=left_mm, yaw_rad=yaw_rad)
+    return RobotPose(float(x[0]), float(y[0]), float(heading[0]))
 
 
 def marker_corners_xy(x_mm: float, y_mm: float, yaw_rad: float, size_mm: float) -> NDArray[np.float64]:

@@ -11,13 +11,14 @@ is tracked while any of them is.
 from __future__ import annotations
 
 import enum
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from station.core.camera import Camera
-from station.core.marker import RobotMarker, marker_of_corners, plane_corners, target_pose
+from station.core.marker import RobotMarker, markers_of_corners, robot_poses_from_markers, target_pose
 from station.vision.detect import MarkerDetector
 from station.vision.refine import refine_marker_corners_ideal
 
@@ -212,16 +213,24 @@ class TargetTracker:
     def observe(self, frame: int, t_s: float, gray: NDArray[np.uint8]) -> Observation:
         """Track the target in one grey frame: see :meth:`MarkerTracker.observe`. The pose comes
         from every marker found; a frame is missed only when none is."""
+        found = self.locate(gray, t_s)
+        if isinstance(found, Miss):
+            return missing(frame, t_s, found)
+        return observation_from_corners(self.camera, self.target, frame, t_s, *found)
+
+    def locate(self, gray: NDArray[np.uint8],
+               t_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]] | Miss:
+        """The target's refined corners (4 M, 2) px and their undistorted twins, NaN for a marker
+        not seen, or why none was: what :meth:`observe` maps, for a caller that maps a whole
+        session's frames at once (:func:`observations_of`)."""
         if len(self.trackers) == 1:
-            return self.trackers[0].observe(frame, t_s, gray)
+            return self.trackers[0].locate(gray, t_s)
         found = [t.locate(gray, t_s) for t in self.trackers]
-        hits = [f for f in found if not isinstance(f, Miss)]
-        if not hits:
-            return missing(frame, t_s, Miss.EDGES if Miss.EDGES in found else Miss.NOT_FOUND)
+        if all(isinstance(f, Miss) for f in found):
+            return Miss.EDGES if Miss.EDGES in found else Miss.NOT_FOUND
         nan = np.full((4, 2), np.nan)
-        refined = np.concatenate([nan if isinstance(f, Miss) else f[0] for f in found])
-        ideal = np.concatenate([nan if isinstance(f, Miss) else f[1] for f in found])
-        return observation_from_corners(self.camera, self.target, frame, t_s, refined, ideal)
+        return (np.concatenate([nan if isinstance(f, Miss) else f[0] for f in found]),
+                np.concatenate([nan if isinstance(f, Miss) else f[1] for f in found]))
 
 
 def observation_from_corners(camera: Camera, target: RobotMarker, frame: int, t_s: float,
@@ -229,17 +238,63 @@ def observation_from_corners(camera: Camera, target: RobotMarker, frame: int, t_
                              ideal: NDArray[np.float64] | None = None) -> Observation:
     """The robot's pose from its target's refined corners (4 M, 2) px, NaN for a marker not
     seen; ``ideal``: the same undistorted (normalised), if known."""
+    return observations_from_corners(camera, target, [frame], [t_s], refined[None],
+                                     None if ideal is None else ideal[None])[0]
+
+
+def observations_from_corners(camera: Camera, target: RobotMarker, frames: Sequence[int],
+                              t_s: Sequence[float], refined: NDArray[np.float64],
+                              ideal: NDArray[np.float64] | None = None) -> list[Observation]:
+    """:func:`observation_from_corners` of N frames at once: ``refined`` (N, 4 M, 2) px, each
+    frame with at least one marker seen. A session's frames are mapped in a few array calls."""
+    n = len(frames)
     markers = target.markers
-    seen = []
+    refined = np.asarray(refined, dtype=np.float64).reshape(n, 4 * len(markers), 2)
+    seen = ~np.isnan(refined[:, ::4, 0])                    # (N, M)
+    if not np.all(seen.any(axis=1)):
+        bad = frames[int(np.argmin(seen.any(axis=1)))]
+        raise ValueError(f"frame {bad}: no marker's corners to take a pose from")
+    planes = []
     for i, k in enumerate(markers):
-        px = refined[4 * i:4 * i + 4]
-        if np.isnan(px[0, 0]):
-            continue
-        c = plane_corners(camera, px, k.height_mm, ideal=None if ideal is None else ideal[4 * i:4 * i + 4])
-        seen.append((i, marker_of_corners(c), c))
-    if not seen:
-        raise ValueError(f"frame {frame}: no marker's corners to take a pose from")
-    fit = target_pose(markers, seen)
-    first = seen[0][1]
-    return Observation(frame, t_s, fit.pose.x_mm, fit.pose.y_mm, fit.pose.heading_rad, first.center_mm[0],
-                       first.center_mm[1], fit.size_ratio, fit.skew, corners_px=refined)
+        rows = seen[:, i]
+        corners = np.full((n, 4, 2), np.nan)
+        if rows.any():
+            px = refined[rows, 4 * i:4 * i + 4].reshape(-1, 2)
+            xy = camera.intrinsics.undistort(px) if ideal is None else \
+                np.asarray(ideal, dtype=np.float64).reshape(n, -1, 2)[rows, 4 * i:4 * i + 4].reshape(-1, 2)
+            corners[rows] = camera.normalized_to_plane(xy, k.height_mm).reshape(-1, 4, 2)
+        planes.append((corners, markers_of_corners(corners)))
+    first = markers[0]
+    if len(markers) == 1:
+        corners, m = planes[0]
+        x, y, heading = robot_poses_from_markers(m.center_mm, m.heading_rad, forward_mm=first.forward_mm,
+                                                 left_mm=first.left_mm, yaw_rad=np.radians(first.yaw_deg))
+        ratio = m.side_mm / first.size_mm
+        return [Observation(int(f), float(t), float(x[j]), float(y[j]), float(heading[j]),
+                            float(m.center_mm[j, 0]), float(m.center_mm[j, 1]), float(ratio[j]),
+                            float(m.skew[j]), corners_px=refined[j])
+                for j, (f, t) in enumerate(zip(frames, t_s, strict=True))]
+    out = []
+    for j, (f, t) in enumerate(zip(frames, t_s, strict=True)):
+        found = [(i, planes[i][1][j], planes[i][0][j]) for i in range(len(markers)) if seen[j, i]]
+        fit = target_pose(markers, found)
+        centre = found[0][1].center_mm
+        out.append(Observation(int(f), float(t), fit.pose.x_mm, fit.pose.y_mm, fit.pose.heading_rad,
+                               centre[0], centre[1], fit.size_ratio, fit.skew, corners_px=refined[j]))
+    return out
+
+
+def observations_of(camera: Camera, target: RobotMarker, frames: Sequence[int], t_s: Sequence[float],
+                    corners_px: NDArray[np.float64], misses: Sequence[Miss],
+                    ideal: NDArray[np.float64] | None = None) -> list[Observation]:
+    """Every frame's observation from its corners (N, 4 M, 2) px and why a frame has none
+    (``misses``, :attr:`Miss.NONE` where the target was seen); ``ideal``: the corners undistorted."""
+    hit = [j for j, miss in enumerate(misses) if miss is Miss.NONE]
+    seen = observations_from_corners(camera, target, [frames[j] for j in hit], [t_s[j] for j in hit],
+                                     np.asarray(corners_px, dtype=np.float64)[hit],
+                                     None if ideal is None else np.asarray(ideal)[hit]) if hit else []
+    out = [missing(int(f), float(t), miss) if miss is not Miss.NONE else None
+           for f, t, miss in zip(frames, t_s, misses, strict=True)]
+    for j, o in zip(hit, seen, strict=True):
+        out[j] = o
+    return [o for o in out if o is not None]
