@@ -101,46 +101,22 @@ static void linspace(double start, double stop, int num, double *out)
     out[num - 1] = stop;
 }
 
-/* refine(gray, corners, lens, samples_per_side, search_px, quiet_zone_px, min_contrast, out) -> bool
- *   gray: 2-D uint8 image (rows may be padded); corners: 8 float64 (4 corners, x y);
- *   lens: 9 float64 (fx fy cx cy k1 k2 p1 p2 k3); quiet_zone_px < 0: not known;
- *   out: 16 writable float64, the refined pixels then the ideal normalised corners.
- *   False when an edge cannot be located; out is then left as it was. */
-static PyObject *refine(PyObject *self, PyObject *args)
-{
-    PyObject *gray;
-    Py_buffer img, cb, lb, ob;
-    int samples;
-    double search_px, quiet_px, min_contrast;
-    if (!PyArg_ParseTuple(args, "Oy*y*idddw*", &gray, &cb, &lb, &samples, &search_px, &quiet_px,
-                          &min_contrast, &ob))
-        return NULL;
-    PyObject *result = NULL;
-    double *prof = NULL;
-    int have_img = 0;
-    if (cb.len != 8 * (Py_ssize_t)sizeof(double) || lb.len != 9 * (Py_ssize_t)sizeof(double)
-        || ob.len != 16 * (Py_ssize_t)sizeof(double)) {
-        PyErr_SetString(PyExc_ValueError, "corners: 8 float64, lens: 9 float64, out: 16 float64");
-        goto done;
-    }
-    if (samples < 2 || samples > MAX_SAMPLES) {
-        PyErr_Format(PyExc_ValueError, "samples_per_side %d: 2 to %d", samples, MAX_SAMPLES);
-        goto done;
-    }
-    if (PyObject_GetBuffer(gray, &img, PyBUF_STRIDED_RO) < 0) goto done;
-    have_img = 1;
-    if (img.ndim != 2 || img.itemsize != 1 || img.strides[1] != 1 || img.shape[0] < 2 || img.shape[1] < 2) {
-        PyErr_SetString(PyExc_ValueError, "gray: a 2-D uint8 image with contiguous rows");
-        goto done;
-    }
-    const unsigned char *pix = (const unsigned char *)img.buf;
-    int h = (int)img.shape[0], w = (int)img.shape[1];
-    Py_ssize_t stride = img.strides[0];
-    const double *c = (const double *)cb.buf;
-    const double *lv = (const double *)lb.buf;
-    Lens k = {lv[0], lv[1], lv[2], lv[3], lv[4], lv[5], lv[6], lv[7], lv[8]};
-    double *out = (double *)ob.buf;
+typedef enum { FOUND, REFUSED, TOO_WIDE, NO_MEMORY } Outcome;
 
+typedef struct {
+    const unsigned char *pix;
+    int w, h;
+    Py_ssize_t stride;   /* bytes from one row to the next */
+} Image;
+
+/* The refinement itself: plain C on memory the caller holds, so it runs without the
+ * interpreter lock (the decoding thread's Python parts go on meanwhile). out: the refined
+ * pixels (8) then the ideal normalised corners (8), written only when FOUND. */
+static Outcome refine_corners(const Image *im, const double *c, const Lens *k, int samples, double search_px,
+                              double quiet_px, double min_contrast, double *out)
+{
+    Outcome outcome = FOUND;
+    double *prof = NULL;
     double along[4][2], length[4], side_px = 0.0;
     for (int i = 0; i < 4; i++) {
         int j = (i + 1) % 4;
@@ -151,8 +127,8 @@ static PyObject *refine(PyObject *self, PyObject *args)
     }
     side_px /= 4.0;
     if (!(side_px >= 8.0)) {   /* also NaN corners */
-        result = Py_NewRef(Py_False);
-        goto done;
+        outcome = REFUSED;
+        goto end;
     }
     /* Scan a little more than half a border cell inwards and outwards (cells are side/6 or
      * less); outwards the white quiet zone may be thin with a dark plate beyond: stay inside. */
@@ -165,8 +141,8 @@ static PyObject *refine(PyObject *self, PyObject *args)
     }
     int n_off = (int)ceil((reach_in + reach_out) * 6.0) + 1;
     if (n_off > MAX_OFFSETS || n_off < 7) {
-        PyErr_Format(PyExc_ValueError, "search %g px: outside the kernel's range", search_px);
-        goto done;
+        outcome = TOO_WIDE;
+        goto end;
     }
     double offsets[MAX_OFFSETS], ts[MAX_SAMPLES];
     linspace(-reach_in, reach_out, n_off, offsets);
@@ -185,10 +161,10 @@ static PyObject *refine(PyObject *self, PyObject *args)
         }
     }
     /* Each sample's profile across its edge: its dark and bright levels, then its contrast. */
-    prof = PyMem_Malloc(sizeof(double) * 4 * samples * n_off);
+    prof = malloc(sizeof(double) * 4 * samples * n_off);
     if (prof == NULL) {
-        PyErr_NoMemory();
-        goto done;
+        outcome = NO_MEMORY;
+        goto end;
     }
 #define PROF(q, o) prof[(q) * n_off + (o)]
     double lo[4 * MAX_SAMPLES], contrast[4 * MAX_SAMPLES], sorted[4 * MAX_SAMPLES];
@@ -200,7 +176,7 @@ static PyObject *refine(PyObject *self, PyObject *args)
             pts[q][0] = px;
             pts[q][1] = py;
             for (int o = 0; o < n_off; o++)
-                PROF(q, o) = bilinear(pix, stride, w, h, px + offsets[o] * normal[i][0],
+                PROF(q, o) = bilinear(im->pix, im->stride, im->w, im->h, px + offsets[o] * normal[i][0],
                                       py + offsets[o] * normal[i][1]);
             lo[q] = (PROF(q, 0) + PROF(q, 1) + PROF(q, 2)) / 3.0;
             double hi = (PROF(q, n_off - 3) + PROF(q, n_off - 2) + PROF(q, n_off - 1)) / 3.0;
@@ -223,8 +199,8 @@ static PyObject *refine(PyObject *self, PyObject *args)
             count += ok[q];
         }
         if (count < samples / 2) {
-            result = Py_NewRef(Py_False);
-            goto done;
+            outcome = REFUSED;
+            goto end;
         }
     }
     /* Area estimator: the edge sits where a sharp step of the same area would (trapezoid rule). */
@@ -244,7 +220,7 @@ static PyObject *refine(PyObject *self, PyObject *args)
             edge[2 * q + 1] = pts[q][1] + at * normal[i][1];
         }
     }
-    undistort(&k, n, edge, ideal);
+    undistort(k, n, edge, ideal);
     /* A line through each side's good samples: total least squares, as refine._fit_lines with
      * the bad samples replaced by the good ones' mean. */
     double centres[4][2], dirs[4][2];
@@ -286,27 +262,76 @@ static PyObject *refine(PyObject *self, PyObject *args)
         int p = (i + 3) % 4;
         double denom = dirs[p][0] * dirs[i][1] - dirs[p][1] * dirs[i][0];
         if (fabs(denom) < 1e-9) {
-            result = Py_NewRef(Py_False);
-            goto done;
+            outcome = REFUSED;
+            goto end;
         }
         double t = ((centres[i][0] - centres[p][0]) * dirs[i][1] - (centres[i][1] - centres[p][1]) * dirs[i][0])
                    / denom;
         double ix = centres[p][0] + t * dirs[p][0], iy = centres[p][1] + t * dirs[p][1];
         double xd, yd;
-        distort(&k, ix, iy, &xd, &yd);
-        double u = xd * k.fx + k.cx, v = yd * k.fy + k.cy;
+        distort(k, ix, iy, &xd, &yd);
+        double u = xd * k->fx + k->cx, v = yd * k->fy + k->cy;
         if (hypot(u - c[2 * i], v - c[2 * i + 1]) > 0.25 * side_px) {   /* a wild fit */
-            result = Py_NewRef(Py_False);
-            goto done;
+            outcome = REFUSED;
+            goto end;
         }
         out[2 * i] = u;
         out[2 * i + 1] = v;
         out[8 + 2 * i] = ix;
         out[8 + 2 * i + 1] = iy;
     }
-    result = Py_NewRef(Py_True);
+end:
+    free(prof);
+    return outcome;
+}
+
+/* refine(gray, corners, lens, samples_per_side, search_px, quiet_zone_px, min_contrast, out) -> bool
+ *   gray: 2-D uint8 image (rows may be padded); corners: 8 float64 (4 corners, x y);
+ *   lens: 9 float64 (fx fy cx cy k1 k2 p1 p2 k3); quiet_zone_px < 0: not known;
+ *   out: 16 writable float64, the refined pixels then the ideal normalised corners.
+ *   False when an edge cannot be located; out is then left as it was. */
+static PyObject *refine(PyObject *self, PyObject *args)
+{
+    (void)self;
+    PyObject *gray;
+    Py_buffer img, cb, lb, ob;
+    int samples;
+    double search_px, quiet_px, min_contrast;
+    if (!PyArg_ParseTuple(args, "Oy*y*idddw*", &gray, &cb, &lb, &samples, &search_px, &quiet_px,
+                          &min_contrast, &ob))
+        return NULL;
+    PyObject *result = NULL;
+    int have_img = 0;
+    if (cb.len != 8 * (Py_ssize_t)sizeof(double) || lb.len != 9 * (Py_ssize_t)sizeof(double)
+        || ob.len != 16 * (Py_ssize_t)sizeof(double)) {
+        PyErr_SetString(PyExc_ValueError, "corners: 8 float64, lens: 9 float64, out: 16 float64");
+        goto done;
+    }
+    if (samples < 2 || samples > MAX_SAMPLES) {
+        PyErr_Format(PyExc_ValueError, "samples_per_side %d: 2 to %d", samples, MAX_SAMPLES);
+        goto done;
+    }
+    if (PyObject_GetBuffer(gray, &img, PyBUF_STRIDED_RO) < 0) goto done;
+    have_img = 1;
+    if (img.ndim != 2 || img.itemsize != 1 || img.strides[1] != 1 || img.shape[0] < 2 || img.shape[1] < 2) {
+        PyErr_SetString(PyExc_ValueError, "gray: a 2-D uint8 image with contiguous rows");
+        goto done;
+    }
+    Image im = {(const unsigned char *)img.buf, (int)img.shape[1], (int)img.shape[0], img.strides[0]};
+    const double *lv = (const double *)lb.buf;
+    Lens k = {lv[0], lv[1], lv[2], lv[3], lv[4], lv[5], lv[6], lv[7], lv[8]};
+    Outcome outcome;
+    Py_BEGIN_ALLOW_THREADS
+    outcome = refine_corners(&im, (const double *)cb.buf, &k, samples, search_px, quiet_px, min_contrast,
+                             (double *)ob.buf);
+    Py_END_ALLOW_THREADS
+    switch (outcome) {
+    case FOUND: result = Py_NewRef(Py_True); break;
+    case REFUSED: result = Py_NewRef(Py_False); break;
+    case TOO_WIDE: PyErr_Format(PyExc_ValueError, "search %g px: outside the kernel's range", search_px); break;
+    case NO_MEMORY: PyErr_NoMemory(); break;
+    }
 done:
-    PyMem_Free(prof);
     if (have_img) PyBuffer_Release(&img);
     PyBuffer_Release(&cb);
     PyBuffer_Release(&lb);
@@ -320,6 +345,6 @@ static PyMethodDef methods[] = {
     {NULL, NULL, 0, NULL},
 };
 
-static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_edges", NULL, -1, methods};
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_edges", NULL, -1, methods, NULL, NULL, NULL, NULL};
 
 PyMODINIT_FUNC PyInit__edges(void) { return PyModule_Create(&module); }
