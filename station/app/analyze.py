@@ -12,6 +12,7 @@ run or not -> :func:`~station.core.measure.measure_run` for each run.
 
 from __future__ import annotations
 
+from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,7 +60,7 @@ from station.io.video import VideoReader, probe, read_ahead
 from station.vision.snapshots import RestSnapshots
 from station.vision.steadiness import ImageSteps, image_steps, look
 from station.vision.survey import SurveyResult
-from station.vision.track import Miss, Observation, missing, observations_of
+from station.vision.track import Miss, Observation, Rows, missing, observations_of
 
 if TYPE_CHECKING:   # the live view's stack (matplotlib, cv2 drawing) loads only when a page is served
     from station.app.liveview import LiveView
@@ -134,36 +135,33 @@ def track_fleet(path: Path, cfgs: Sequence[StationConfig], intrinsics: Intrinsic
     frame, to keep pictures of the rests."""
     camera = camera_survey.camera
     trackers = [tracker_for(c, camera) for c in cfgs]
-    # Each frame's corners per robot (NaN rows for a marker not seen) and why a frame had none:
-    # mapped to poses for the whole video at once after decoding, unless a view shows them live.
-    corners: list[list[NDArray[np.float64]]] = [[] for _ in cfgs]
+    # Each frame's corners per robot (NaN rows for a marker not seen) and why a frame had none,
+    # mapped to poses for the whole video at once after decoding (unless a view shows them live).
+    corners = [Rows((4 * len(c.robot_marker.markers), 2)) for c in cfgs]
     misses: list[list[Miss]] = [[] for _ in cfgs]
-    frames: list[int] = []
-    times: list[float] = []
+    frames, times = array("q"), array("d")
     looks: list[tuple[float, float]] = []   # each frame's brightness and sharpness
     with VideoReader(path) as reader:
         check_frame_size(reader.width_px, reader.height_px, intrinsics, cfgs[0].camera_path, str(path))
         total = int(reader.fps * reader.duration_s) if reader.duration_s else 0
-        nan = [np.full((4 * len(c.robot_marker.markers), 2), np.nan) for c in cfgs]
         for f, seen_look in read_ahead(reader, look):
             frames.append(f.index)
             times.append(f.t_s)
             for r, tracker in enumerate(trackers):
                 found = tracker.locate(f.gray, f.t_s)
                 px = None if isinstance(found, Miss) else found[0]
-                corners[r].append(nan[r] if px is None else px)
+                corners[r].append(px)
                 misses[r].append(found if isinstance(found, Miss) else Miss.NONE)
                 if snapshots is not None:
                     snapshots[r].offer(f.index, f.t_s, f.gray, px)
             if view is not None:
                 shown = observations_of(camera, cfgs[0].robot_marker, [f.index], [f.t_s],
-                                        corners[0][-1][None], misses[0][-1:])
+                                        corners[0].last(), misses[0][-1:])
                 view.show(f.t_s, f.gray, shown[0])
             looks.append(seen_look)
             if progress is not None and f.index % 30 == 0:
                 progress(f.index + 1, max(total, f.index + 1))
-    obs = [observations_of(camera, c.robot_marker, frames, times,
-                           np.array(k) if k else np.empty((0, 4 * len(c.robot_marker.markers), 2)), m)
+    obs = [observations_of(camera, c.robot_marker, frames, times, k.array(), m)
            for c, k, m in zip(cfgs, corners, misses, strict=True)]
     seen = np.array(looks, dtype=np.float64).reshape(-1, 2)
     steps = image_steps(np.array(times), seen[:, 0], seen[:, 1])

@@ -22,6 +22,7 @@ from station.errors import StationError
 from station.io.config import StationConfig
 from station.io.surveyfile import SavedSurvey
 from station.io.video import VideoReader, probe, read_ahead
+from station.vision.refine import KERNEL
 from station.vision.steadiness import ImageSteps, image_steps, look
 
 
@@ -68,6 +69,7 @@ def diagnose(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, lens_sou
     except StationError as err:
         problem = Finding("analysis", Level.PROBLEM, str(err))
     _video(d, path, intrinsics, analyses[0] if analyses else None)
+    _speed(d)
     if problem is not None:
         d.findings.append(problem)
     configs = {m.name: m.cfg for m in cfg.fleet()}
@@ -141,6 +143,17 @@ def _video(d: Diagnosis, path: Path, intrinsics: Intrinsics, analysis: VideoAnal
     elif bright.size:
         lo, hi = np.percentile(bright, (5, 95))
         d.add("light", Level.OK, f"mean grey level {lo:.0f} to {hi:.0f} of 255")
+
+
+def _speed(d: Diagnosis) -> None:
+    """Whether the per-frame edge refinement runs in its C kernel or in numpy (a station
+    installed where no C compiler was found): the same numbers, ten times the CPU."""
+    if KERNEL == "C":
+        d.add("speed", Level.OK, "the marker edges are refined by the compiled kernel")
+    else:
+        d.add("speed", Level.CHECK, "the marker edges are refined in numpy, at about ten times the CPU of "
+              "the compiled kernel (no C compiler was found when station was installed): install one "
+              "(build-essential, Xcode's command-line tools or MSVC) and install station again")
 
 
 def _analysis(d: Diagnosis, a: VideoAnalysis, cfg: StationConfig) -> None:

@@ -66,6 +66,27 @@ def missing(frame: int, t_s: float, why: Miss) -> Observation:
     return Observation(frame, t_s, nan, nan, nan, nan, nan, nan, nan, why)
 
 
+class Rows:
+    """Per-frame corners (or NaN where none), appended frame by frame into one array that
+    doubles as it fills: a 30-minute session's in 3.5 MB, where a list of small arrays took 20."""
+
+    def __init__(self, shape: tuple[int, ...]) -> None:
+        self._rows = np.empty((1024, *shape))
+        self.n = 0
+
+    def append(self, row: NDArray[np.float64] | None) -> None:
+        if self.n == len(self._rows):
+            self._rows = np.concatenate([self._rows, np.empty_like(self._rows)])
+        self._rows[self.n] = np.nan if row is None else row
+        self.n += 1
+
+    def array(self) -> NDArray[np.float64]:
+        return self._rows[: self.n]
+
+    def last(self) -> NDArray[np.float64]:
+        return self._rows[self.n - 1: self.n]
+
+
 class MarkerTracker:
     """Tracks one robot marker through a stream of grey frames."""
 
@@ -242,12 +263,22 @@ def observation_from_corners(camera: Camera, target: RobotMarker, frame: int, t_
                                      None if ideal is None else ideal[None])[0]
 
 
+_CHUNK = 4096
+
+
 def observations_from_corners(camera: Camera, target: RobotMarker, frames: Sequence[int],
                               t_s: Sequence[float], refined: NDArray[np.float64],
                               ideal: NDArray[np.float64] | None = None) -> list[Observation]:
     """:func:`observation_from_corners` of N frames at once: ``refined`` (N, 4 M, 2) px, each
-    frame with at least one marker seen. A session's frames are mapped in a few array calls."""
+    frame with at least one marker seen. A session's frames are mapped in a few array calls, a
+    few thousand frames at a time (the undistortion's temporaries of a whole 30-minute session
+    took 40 MB)."""
     n = len(frames)
+    if n > _CHUNK:
+        return [o for i in range(0, n, _CHUNK)
+                for o in observations_from_corners(camera, target, frames[i:i + _CHUNK], t_s[i:i + _CHUNK],
+                                                   refined[i:i + _CHUNK],
+                                                   None if ideal is None else ideal[i:i + _CHUNK])]
     markers = target.markers
     refined = np.asarray(refined, dtype=np.float64).reshape(n, 4 * len(markers), 2)
     seen = ~np.isnan(refined[:, ::4, 0])                    # (N, M)

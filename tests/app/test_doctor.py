@@ -29,7 +29,7 @@ def _doctor(scene: RenderedScene, video: Path, capsys: pytest.CaptureFixture[str
 def test_a_good_recording_is_ready(scene: RenderedScene, capsys: pytest.CaptureFixture[str]) -> None:
     code, found = _doctor(scene, scene.video, capsys)
     assert code == 0
-    for topic in ("video", "frames", "exposure", "focus", "light", "floor markers", "robot marker"):
+    for topic in ("video", "frames", "exposure", "focus", "light", "floor markers", "robot marker", "speed"):
         assert all(f.startswith("ok") for f in found[topic]), (topic, found[topic])
     assert found["runs"][0] == "ok: 2 run(s) found; 1 motion(s) not runs:"
 
