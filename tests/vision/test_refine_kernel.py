@@ -103,3 +103,13 @@ def test_kernel_names_what_it_cannot_take() -> None:
     with pytest.raises(ValueError, match="search"):
         big = np.array([[0.0, 0.0], [2000.0, 0.0], [2000.0, 2000.0], [0.0, 2000.0]])   # a 2000 px marker
         refine.refine_marker_corners_ideal(img, big, k, search_px=1e6)
+
+
+def test_without_the_kernel_the_numpy_version_answers(monkeypatch: pytest.MonkeyPatch) -> None:
+    img, k, found = _floor_image()
+    c = next(iter(found.values()))
+    want = refine.refine_marker_corners_numpy(img, c, k)
+    monkeypatch.setattr(refine, "_edges", None)
+    got = refine.refine_marker_corners_ideal(img, c, k)
+    _agree(got, want)
+    assert got is not None
