@@ -464,7 +464,10 @@ def _levenberg_marquardt(fun: Callable[[Array], Array], x0: Array,
     x = x0.copy()
     r = fun(x)
     cost = float(r @ r)
-    lam = 1e-3
+    # Started nearly undamped: a step too long costs one residual evaluation (half a millisecond)
+    # and a tenfold damping, a step too short a Jacobian (30 ms). From 1e-3 the sample's three
+    # rounds took 18 Jacobians, from 1e-7 twelve, to the same minimum.
+    lam = 1e-7
     j = jac(x)
     for _ in range(max_iter):
         jtj, g = (j.T @ j).tocsc(), j.T @ r
@@ -486,7 +489,7 @@ def _levenberg_marquardt(fun: Callable[[Array], Array], x0: Array,
                 return _Solution(x, r, j)
         x, r = x + step, r_new
         converged = cost - new <= tol * cost or float(np.max(np.abs(step) / (np.abs(x) + 1e-9))) < tol
-        cost, lam = new, max(lam / 10.0, 1e-9)
+        cost, lam = new, max(lam / 10.0, 1e-12)
         j = jac(x)
         if converged:
             break
