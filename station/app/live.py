@@ -6,16 +6,20 @@ every frame it gets, re-segments the track twice a second and reports each run o
 rest is long enough to average; the run log always holds the runs so far, and at the end the
 whole track is segmented once more, exactly as ``station analyze`` would.
 
-The lens is refined twice: once the survey frames are in, with the camera file's board views
-and the floor markers (the runs reported as they end are measured with that lens and carry its
-uncertainty), and at the end with every rest as well, as analyze does.
+The lens is refined once the survey frames are in, with the camera file's board views and the
+floor markers; again after each run, with the rests so far, on a thread of its own so that no
+frame waits for it (the runs reported after it are measured with that lens and carry its
+uncertainty; the table of runs so far is measured again with it); and at the end with every
+rest, as analyze does.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import uuid
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -29,6 +33,7 @@ from station.app.selfcal import (
     SessionLens,
     measure_with_session_lens,
     refined_survey,
+    remap,
     self_calibrate,
 )
 from station.app.steps import (
@@ -45,12 +50,14 @@ from station.core.camera import Intrinsics
 from station.core.measure import RunResult
 from station.core.segment import Motion
 from station.errors import StationError
-from station.io.config import StationConfig, config_snapshots
+from station.io.config import LensRefinement, StationConfig, config_snapshots
 from station.io.runlog import file_sha256
 from station.io.stream import Capture, CaptureStats, Frame, Source
 from station.vision.snapshots import RestSnapshots
 from station.vision.survey import SurveyResult
 from station.vision.track import Observation, TargetTracker
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -77,9 +84,13 @@ class LiveAnalysis:
         self._floor: list[dict[int, NDArray[np.float64]]] = []
         self.announce_rest_s = max(announce_rest_s, cfg.analysis.min_rest_s + cfg.analysis.settle_s)
         self.on_run = on_run
-        self.survey: SurveyResult | None = None        # with the lens refined at the start
+        self.survey: SurveyResult | None = None        # with the lens the runs are measured with
         self._file_survey: SurveyResult | None = None   # with the camera file's lens
         self._start_lens: SessionLens | None = None
+        self._lens: SessionLens | None = None           # the start's, then each run's refinement
+        self._refiner: ThreadPoolExecutor | None = None
+        self._refining: Future[SessionLens] | None = None
+        self._refined_runs = 0                          # runs whose rests the current lens has seen
         self.tracker: TargetTracker | None = None
         self.observations: list[Observation] = []
         self.state = LiveState()
@@ -111,6 +122,7 @@ class LiveAnalysis:
         self._file_survey = solve_floor(self.cfg, self.intrinsics, self._floor, Path("live"))
         # No rest yet: the board views and the floor markers refine the lens for the runs to come.
         self._start_lens = self_calibrate(self.cfg, self._file_survey, self._floor, [], [], self.lens_source)
+        self._lens = self._start_lens
         self.survey = refined_survey(self._file_survey, self._start_lens)
         self.tracker = tracker_for(self.cfg, self.survey.camera)
         pending, self._pending = self._pending, []
@@ -119,6 +131,8 @@ class LiveAnalysis:
 
     def _observe(self, frame: Frame) -> None:
         assert self.tracker is not None
+        if self._refining is not None and self._refining.done():
+            self._adopt(self._refining)
         o = self.tracker.observe(len(self.observations), frame.t_s, frame.gray)
         self.observations.append(o)
         self.snapshots.offer(o.frame, frame.t_s, frame.gray, o.corners_px if o.seen else None)
@@ -133,7 +147,7 @@ class LiveAnalysis:
         motions = motions_of(self.observations, self.survey, self.cfg)
         # A run is reported once its stop pose has been averaged over long enough.
         settled = None if final else self.observations[-1].t_s - self.announce_rest_s
-        lens, h = self._start_lens, self.cfg.robot_marker.height_mm
+        lens, h = self._lens, self.cfg.robot_marker.height_mm
         sigma = None if lens is None else lambda a, b: lens.run_sigma_mm(a, b, h)
         runs, _ = runs_from_motions(motions, self.cfg, self.survey, settled_by_s=settled, lens_sigma=sigma)
         self.state.moving = bool(motions) and motions[-1].stop is None
@@ -142,12 +156,54 @@ class LiveAnalysis:
             self.on_run(self._announced, runs[self._announced])
             self._announced += 1
         self._motions = motions
+        if not final and self._announced > self._refined_runs:
+            self._refine_in_background()
         return runs
+
+    def _refine_in_background(self) -> None:
+        """Refine the lens with the rests so far on the refiner's thread, one refinement at a time
+        (a run that ends meanwhile is taken in by the next)."""
+        if self._refining is not None or self._file_survey is None or not self.lens_source.usable \
+                or self.cfg.lens.refine is not LensRefinement.SESSION:
+            return
+        if self._refiner is None:
+            self._refiner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="live lens")
+        self._refined_runs = self._announced
+        self._refining = self._refiner.submit(self_calibrate, self.cfg, self._file_survey, self._floor,
+                                              list(self.observations), list(self._motions), self.lens_source)
+
+    def _adopt(self, done: Future[SessionLens]) -> None:
+        """The lens a background refinement gave: the frames so far mapped again with it, the
+        frames to come mapped with it (their corners are still refined with the start's lens, as
+        analyze refines with the camera file's and maps with the session's)."""
+        self._refining = None
+        try:
+            lens = done.result()
+        except (StationError, ValueError, np.linalg.LinAlgError) as err:   # the start's lens stays
+            log.warning("live: the lens refinement after run %d failed (%s); the runs go on with the "
+                        "lens before it", self._refined_runs - 1, err)
+            return
+        if not lens.refined or self._file_survey is None or self.tracker is None:
+            return
+        self._lens = lens
+        self.survey = refined_survey(self._file_survey, lens)
+        self.tracker.camera = lens.camera
+        self.observations = remap(self.observations, lens.camera, self.cfg)
+
+    def settle(self) -> None:
+        """Wait for a lens refinement under way and take its lens (the next frame would)."""
+        if self._refining is not None:
+            self._adopt(self._refining)
 
     @property
     def start_lens(self) -> SessionLens | None:
-        """The lens the runs reported live are measured with (refined from the start's evidence)."""
+        """The lens refined from the start's evidence (the board views and the floor markers)."""
         return self._start_lens
+
+    @property
+    def lens(self) -> SessionLens | None:
+        """The lens the runs reported now are measured with: the start's, refined after each run."""
+        return self._lens
 
     @property
     def last(self) -> Observation | None:
@@ -167,6 +223,9 @@ class LiveAnalysis:
         seen."""
         if self.tracker is None and self._pending:
             self._start()
+        if self._refiner is not None:   # the final refinement below takes in every rest
+            self._refiner.shutdown(wait=True, cancel_futures=True)
+            self._refiner, self._refining = None, None
         if self.survey is None or self._file_survey is None:
             return None
         self._segment(final=True)   # the live state's last word

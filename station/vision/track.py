@@ -226,7 +226,7 @@ class TargetTracker:
 
     def __init__(self, camera: Camera, target: RobotMarker, detector: MarkerDetector, *,
                  max_speed_mm_s: float = 2500.0) -> None:
-        self.camera = camera
+        self.camera = camera   # what the corners are mapped with; may be set to a refined lens
         self.target = target
         self.trackers = [MarkerTracker(camera, m, detector, max_speed_mm_s=max_speed_mm_s)
                          for m in target.markers]
@@ -237,7 +237,13 @@ class TargetTracker:
         found = self.locate(gray, t_s)
         if isinstance(found, Miss):
             return missing(frame, t_s, found)
-        return observation_from_corners(self.camera, self.target, frame, t_s, *found)
+        refined, ideal_px = found
+        ideal: NDArray[np.float64] | None = ideal_px
+        # The corners are undistorted with the lens they were refined with; a camera given since
+        # (``camera`` set to a lens the session refined) maps them with its own.
+        if self.camera.intrinsics != self.trackers[0].camera.intrinsics:
+            ideal = None
+        return observation_from_corners(self.camera, self.target, frame, t_s, refined, ideal)
 
     def locate(self, gray: NDArray[np.uint8],
                t_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]] | Miss:

@@ -12,9 +12,10 @@ import pytest
 
 from station.app.analyze import analyze_video
 from station.app.lensmap import video_lens_map
-from station.app.selfcal import LensSource, lens_warning, rests_of
+from station.app.selfcal import LensSource, SessionLens, lens_warning, rests_of
 from station.app.store import SessionWriter
 from station.core.camera import plane_mapping_error
+from station.core.measure import RunResult
 from station.io.camerafile import load_camera, load_views
 from station.io.config import LensConfig, LensRefinement, load_config
 from station.io.runlog import RunLog
@@ -138,13 +139,26 @@ def test_a_live_session_ends_measured_with_the_refined_lens(
     _, camera_file = scene_lens
     cfg = load_config(scene.out_dir / "station.toml")
     k, _ = load_camera(camera_file)
-    live = LiveAnalysis(cfg, k, lens_source=LensSource.read(camera_file))
+    reported: list[tuple[object, object]] = []   # each run as reported, and the lens it was measured with
+    live = LiveAnalysis(cfg, k, lens_source=LensSource.read(camera_file),
+                        on_run=lambda i, r: reported.append((r, live.lens)))
     with VideoReader(scene.video) as reader:
         for f in reader:
             live.add(Frame(f.t_s, f.gray))
-    # The runs reported as they ended were measured with the lens the board views and the floor
-    # markers refined at the start, and carry its uncertainty.
-    assert live.survey is not None and live.state.runs
+            if reported and live.lens is reported[0][1]:
+                live.settle()   # as if the refinement after the first run had taken its time
+    # The first run was reported with the lens the board views and the floor markers refined at
+    # the start; after it the lens was refined again on a thread, with its two rests.
+    first, lens = reported[0]
+    assert live.start_lens is not None and lens is live.start_lens and "rest" not in lens.corners
+    later = live.lens
+    assert later is not live.start_lens and isinstance(later, SessionLens) and later.refined
+    assert later.corners["rest"] >= 8    # two rests' four corners
+    # The runs so far are measured again with it, and carry its uncertainty.
+    assert live.survey is not None and live.survey.camera is later.camera and live.state.runs
+    again = live.state.runs[0]
+    assert isinstance(first, RunResult) and again.t_start_s == first.t_start_s
+    assert again.common_sigma_mm != first.common_sigma_mm
     assert all(r.common_sigma_mm > live.survey.rms_mm for r in live.state.runs)
     final = live.finish(scene.video, "t", None)
     offline = analyze_video(scene.video, cfg, k, set_name="t", lens_source=LensSource.read(camera_file))
