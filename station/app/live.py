@@ -179,7 +179,7 @@ class LiveAnalysis:
         self._refining = None
         try:
             lens = done.result()
-        except (StationError, ValueError, np.linalg.LinAlgError) as err:   # the start's lens stays
+        except Exception as err:   # a refinement that fails must not end a live session: the lens stays
             log.warning("live: the lens refinement after run %d failed (%s); the runs go on with the "
                         "lens before it", self._refined_runs - 1, err)
             return
