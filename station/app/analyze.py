@@ -4,8 +4,9 @@ For each video: solve the camera's floor pose from its own first frames (a camer
 bumped between sessions), track the robot marker in every frame while another thread decodes
 ahead, extract runs and rejected motions, and measure each run. Nothing here prints.
 
-How a frame becomes a run: decoded grey frame -> :class:`~station.vision.track.MarkerTracker`
-(window search, edge refinement, mapping onto the marker's plane) -> an Observation ->
+How a frame becomes a run: decoded grey frame -> :class:`~station.vision.track.TargetTracker`
+(window search, edge refinement) -> corners, mapped onto the marker's plane for the whole video
+at once -> Observations ->
 the pose Track -> rest/motion segmentation (:mod:`station.core.segment`) -> Motions, judged
 run or not -> :func:`~station.core.measure.measure_run` for each run.
 """

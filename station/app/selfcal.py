@@ -277,14 +277,14 @@ def self_calibrate(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dic
 def remap(observations: Sequence[Observation], camera: Camera, cfg: StationConfig) -> list[Observation]:
     """The same corners mapped with another camera (the session's refined one), all frames at
     once: one by one, that cost as much as the lens refinement."""
-    hit = [j for j, o in enumerate(observations) if o.seen and o.corners_px is not None]
-    seen = observations_from_corners(camera, cfg.robot_marker, [observations[j].frame for j in hit],
-                                     [observations[j].t_s for j in hit],
-                                     np.array([observations[j].corners_px for j in hit])) if hit else []
-    out = list(observations)
-    for j, o in zip(hit, seen, strict=True):
-        out[j] = o
-    return out
+    def mapped(o: Observation) -> bool:
+        return o.seen and o.corners_px is not None
+
+    hit = [o for o in observations if mapped(o)]
+    seen = iter(observations_from_corners(camera, cfg.robot_marker, [o.frame for o in hit],
+                                          [o.t_s for o in hit], np.array([o.corners_px for o in hit]))
+                if hit else [])
+    return [next(seen) if mapped(o) else o for o in observations]
 
 
 def refined_survey(survey: SurveyResult, lens: SessionLens) -> SurveyResult:

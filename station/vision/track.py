@@ -174,17 +174,6 @@ class MarkerTracker:
             return None
         return refined, ideal
 
-    def observe(self, frame: int, t_s: float, gray: NDArray[np.uint8]) -> Observation:
-        """Track the marker in one grey frame (H, W uint8) at time ``t_s``.
-
-        Returns the axle-midpoint pose in the floor frame, or an observation whose ``miss`` says
-        why there is none; never raises for a frame without the marker.
-        """
-        found = self.locate(gray, t_s)
-        if isinstance(found, Miss):
-            return missing(frame, t_s, found)
-        return observation_from_corners(self.camera, self.marker, frame, t_s, *found)
-
     def locate(self, gray: NDArray[np.uint8],
                t_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]] | Miss:
         """The marker's refined corners (4, 2) px and their undistorted (normalised) twins in one
@@ -232,8 +221,10 @@ class TargetTracker:
                          for m in target.markers]
 
     def observe(self, frame: int, t_s: float, gray: NDArray[np.uint8]) -> Observation:
-        """Track the target in one grey frame: see :meth:`MarkerTracker.observe`. The pose comes
-        from every marker found; a frame is missed only when none is."""
+        """Track the target in one grey frame (H, W uint8) at time ``t_s``: the axle-midpoint pose
+        in the floor frame, from every marker found, or an observation whose ``miss`` says why
+        there is none (a frame is missed only when no marker is found); never raises for a frame
+        without the target."""
         found = self.locate(gray, t_s)
         if isinstance(found, Miss):
             return missing(frame, t_s, found)
@@ -327,11 +318,8 @@ def observations_of(camera: Camera, target: RobotMarker, frames: Sequence[int], 
     """Every frame's observation from its corners (N, 4 M, 2) px and why a frame has none
     (``misses``, :attr:`Miss.NONE` where the target was seen); ``ideal``: the corners undistorted."""
     hit = [j for j, miss in enumerate(misses) if miss is Miss.NONE]
-    seen = observations_from_corners(camera, target, [frames[j] for j in hit], [t_s[j] for j in hit],
-                                     np.asarray(corners_px, dtype=np.float64)[hit],
-                                     None if ideal is None else np.asarray(ideal)[hit]) if hit else []
-    out = [missing(int(f), float(t), miss) if miss is not Miss.NONE else None
-           for f, t, miss in zip(frames, t_s, misses, strict=True)]
-    for j, o in zip(hit, seen, strict=True):
-        out[j] = o
-    return [o for o in out if o is not None]
+    seen = iter(observations_from_corners(camera, target, [frames[j] for j in hit], [t_s[j] for j in hit],
+                                          np.asarray(corners_px, dtype=np.float64)[hit],
+                                          None if ideal is None else np.asarray(ideal)[hit]) if hit else [])
+    return [next(seen) if miss is Miss.NONE else missing(int(f), float(t), miss)
+            for f, t, miss in zip(frames, t_s, misses, strict=True)]
