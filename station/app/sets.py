@@ -37,7 +37,6 @@ from station.io.runlog import RunLog, StoredRun
 from station.io.tomlio import Table
 
 SQUARES = {"square_cw", "square_ccw"}
-TRANSLATION_SQUARES = {RunKind.TRANSLATION_SQUARE_CW.value, RunKind.TRANSLATION_SQUARE_CCW.value}
 
 
 class SetKind(enum.Enum):
@@ -319,7 +318,7 @@ def _end_fit(sr: SetRuns, warnings: list[str]) -> EndFit:
     kinds = {r["kind"] for r in sr.runs}
     directions = {round(r.get("direction_deg") or 0.0, 3) for r in sr.runs
                   if r["kind"] == RunKind.TRANSLATION.value}
-    if len(directions) < 2 and not kinds & (SQUARES | TRANSLATION_SQUARES):
+    if len(directions) < 2 and not any(RunKind(k).square for k in kinds):
         ways = ", ".join(f"{d:g}" for d in sorted(directions))
         warnings.append(f"the translations all went one way ({ways} "
                         "deg): the wheels are told apart only by runs in two directions or more")

@@ -123,9 +123,12 @@ class WheelFit:
         return self.d_per_size
 
 
-def dead_reckoned(run: RunTrack, model: WheelModel, offset_s: float = 0.0) -> tuple[Array, Array, Array]:
-    """The robot's own pose at each frame of the run, from its wheel angles and this model."""
-    return dead_reckon(model, run.wheels(offset_s), run.start)
+def dead_reckoned(run: RunTrack, model: WheelModel, offset_s: float = 0.0,
+                  start_shift: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> tuple[Array, Array, Array]:
+    """The robot's own pose at each frame of the run, from its wheel angles and this model, from
+    the run's start pose moved by ``start_shift`` (dx mm, dy mm, dheading rad)."""
+    start = tuple(a + b for a, b in zip(run.start, start_shift, strict=True))
+    return dead_reckon(model, run.wheels(offset_s), (start[0], start[1], start[2]))
 
 
 def fit_wheels(runs: Sequence[RunTrack], nominal: WheelModel, *, position_sigma_mm: float = 0.3,
@@ -185,9 +188,8 @@ def _fit(runs: Sequence[RunTrack], nominal: WheelModel, with_size: bool, positio
         model = _model(nominal, p, with_size)
         out = []
         for i, r in enumerate(runs):
-            dx, dy, dh = p[core + 1 + 3 * i: core + 4 + 3 * i]
-            x, y, h = dead_reckon(model, r.wheels(float(p[core])),
-                                  (r.start[0] + dx, r.start[1] + dy, r.start[2] + dh))
+            dx, dy, dh = (float(v) for v in p[core + 1 + 3 * i: core + 4 + 3 * i])
+            x, y, h = dead_reckoned(r, model, float(p[core]), (dx, dy, dh))
             ok = np.isfinite(r.x_mm) & np.isfinite(r.heading_rad)
             turned = np.angle(np.exp(1j * (h[ok] - r.heading_rad[ok])))
             out.append((x[ok] - r.x_mm[ok], y[ok] - r.y_mm[ok], turned))
