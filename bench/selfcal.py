@@ -32,6 +32,7 @@ from helpers import truth_calibration
 from station.app.analyze import analyze_video
 from station.app.lens import calibrate_camera
 from station.app.selfcal import LensSource
+from station.core.bundle import WHAT_IF
 from station.core.calibrator import calibrate_straight
 from station.core.measure import RunKind, in_run_frame
 from station.core.segment import RestPose
@@ -265,8 +266,10 @@ def run(only: list[str] | None = None, *, bootstrap: int = 30, size_sigma_mm: fl
             if a.lens is not None and a.lens.refined:
                 parts = [a.lens.run_sigma_parts_mm(r.start, r.stop, c.robot_marker.height_mm) for r in a.runs]
                 worst_run = max(p[0] for p in parts)   # the default ([lens] bootstrap = 0) decides on this
+                budget = a.lens.budget_mm([(r.start, r.stop) for r in a.runs], c.robot_marker.height_mm)
                 note = (f"session moved fx {a.lens.focal_change:+.2%}; lens sd of a run: covariance "
-                        f"{np.mean([p[0] for p in parts]):.2f}, bootstrap {np.mean([p[1] for p in parts]):.2f} mm")
+                        f"{np.mean([p[0] for p in parts]):.2f}, bootstrap {np.mean([p[1] for p in parts]):.2f} mm"
+                        "; exact survey/print/lens/all " + "/".join(f"{budget[k]:.2f}" for k in WHAT_IF))
                 if worst_run > limit:
                     note += f"; REFUSED by default ({worst_run:.2f} mm > {limit:g} mm)"
             inside = [np.mean(sc.within(e, s)) for e, s in ((sc.pose_err, sc.pose_sigma), (sc.x_err, sc.x_sigma),

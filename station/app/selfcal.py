@@ -23,6 +23,7 @@ from station.app.steps import motions_of, runs_from_motions
 from station.core.bundle import (
     CORNER_FLOOR_PX,
     INTRINSIC_NAMES,
+    WHAT_IF,
     BoardView,
     BundleResult,
     Evidence,
@@ -116,6 +117,18 @@ class SessionLens:
             return analytic, math.nan
         return analytic, float(spread_of_displacement_mm(self.replicas, self.camera, ends[:1], ends[1:],
                                                          height_mm)[0])
+
+    def budget_mm(self, ends: Sequence[tuple[RestPose, RestPose]], height_mm: float) -> dict[str, float]:
+        """What a run inherits from the lens by the covariance (the median over the runs'
+        ``ends``), as it is ("now") and had each of :data:`WHAT_IF` been exact: which of the
+        lab's measurements would shrink it. Empty when the lens was not refined or without runs."""
+        if self.bundle is None or not ends:
+            return {}
+        h = height_mm
+        px = [self.camera.project(np.array([[a.x_mm, a.y_mm, h], [b.x_mm, b.y_mm, h]])) for a, b in ends]
+        start, stop = np.array([p[0] for p in px]), np.array([p[1] for p in px])
+        fits = {"now": self.bundle} | {k: self.bundle.had(k) for k in WHAT_IF if k in self.bundle.what_if}
+        return {k: float(np.median(b.displacement_sigma_mm(start, stop, h))) for k, b in fits.items()}
 
     def run_sigma_mm(self, start: RestPose, stop: RestPose, height_mm: float) -> float:
         """The larger of :meth:`run_sigma_parts_mm`: the covariance unless the data scatter more."""

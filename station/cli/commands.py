@@ -198,7 +198,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from station.app.lensmap import video_lens_map
     from station.app.rows import flat_run, rejected_rows, run_rows
     from station.app.session import plan_folder
-    from station.cli.text import runs_lines, session_lens_lines
+    from station.cli.text import lens_budget_lines, runs_lines, session_lens_lines
     from station.io.atomic import replacing
     from station.io.surveyfile import read_survey_file
     from station.io.tum import write_tum
@@ -227,7 +227,12 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
         with replacing(args.csv) as tmp:
             pd.DataFrame([flat_run(r) for r in runs]).to_csv(tmp, index=False)
-    lenses = [{"video": str(a.path), **a.lens.as_json()} for a in result.analyses if a.lens is not None]
+    # What limits a run's end point, per video: which of the lab's measurements to make better.
+    budgets = {a.path: a.lens.budget_mm([(r.start, r.stop) for r in a.runs],
+                                        configs[a.path].robot_marker.height_mm)
+               for a in result.analyses if a.lens is not None and a.path in configs}
+    lenses = [{"video": str(a.path), **a.lens.as_json(), "run_budget_mm": budgets.get(a.path, {})}
+              for a in result.analyses if a.lens is not None]
     if args.json:
         _print_json({"runs": runs, "rejected": rejected, "frames": result.frames,
                      "frames_with_marker": result.frames_with_marker, "lenses": lenses})
@@ -235,6 +240,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         _print(runs_lines(runs, rejected, result.frames, result.frames_with_marker, db_path))
         for a in result.analyses:
             _print(session_lens_lines(a.lens, a.path.name))
+            lengths = [math.hypot(r.stop.x_mm - r.start.x_mm, r.stop.y_mm - r.start.y_mm) for r in a.runs]
+            _print(lens_budget_lines(budgets.get(a.path, {}), max(lengths, default=None)))
             m = maps.get(a.path)
             if m is not None:
                 print(f"    {m.advice}")

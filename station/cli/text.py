@@ -7,13 +7,14 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from station.app.rows import RejectedJson, RunJson
 from station.app.selfcal import SessionLens
 from station.app.sets import SetCalibration, SetComparison
+from station.core.bundle import WHAT_IF
 from station.vision.lens import LensCalibration
 from station.vision.survey import SurveyResult
 
@@ -49,6 +50,18 @@ def session_lens_lines(lens: SessionLens | None, name: str = "") -> list[str]:
             f"fx {lens.focal_change:+.2%}, principal point ({k.cx - k0.cx:+.1f}, {k.cy - k0.cy:+.1f}) px; "
             f"expected mapping error {lens.working_sigma_mm:.2f} mm "
             f"{'where the robot rested' if lens.corners.get('rest') else 'over the floor markers'}"]
+
+
+def lens_budget_lines(budget: Mapping[str, float], length_mm: float | None = None) -> list[str]:
+    """What limits a run's end point, from :meth:`SessionLens.budget_mm`: the lens's share now,
+    and what it would be with each of the lab's measurements made exact. ``length_mm``: the
+    runs' length, to say it per metre (F_lon's share: a run's length is its scale)."""
+    if "now" not in budget:
+        return []
+    per = f" ({budget['now'] / length_mm:.1e} of its length, which F_lon inherits)" if length_mm else ""
+    better = ", ".join(f"{budget[k]:.2f} with {text}" for k, text in WHAT_IF.items() if k in budget)
+    return [f"    a run's end point inherits {budget['now']:.2f} mm from the lens and the survey{per}; "
+            f"it would be {better}"]
 
 
 def survey_lines(result: SurveyResult) -> list[str]:

@@ -46,6 +46,16 @@ INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 # positions (0.03 px RMS, station.vision.refine): a source that fits better than that is not
 # thereby better known, and must not take all the weight.
 CORNER_FLOOR_PX = 0.03
+# What a lab could know better than the fit did, each read as exact in BundleResult.what_if:
+# where a run's uncertainty comes from, and so what to improve.
+WHAT_IF = {
+    "survey": "the floor markers surveyed exactly",
+    "print": "the markers' printed sides measured exactly",
+    "lens": "the lens known exactly (board views tilted 30-50 deg, reaching where the robot drives)",
+    "all": "all three",
+}
+# A prior read as exact: its rows weighted this many times more (its variance 1e-6 of itself).
+_EXACT = 1e3
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,6 +129,9 @@ class BundleResult:
     rms_px: dict[str, float]
     n: dict[str, int]
     floor_offsets_mm: dict[int, tuple[float, float]] = field(default_factory=dict)
+    # The covariance had one piece of knowledge been exact (a key of WHAT_IF): what a run's
+    # uncertainty would become with a better survey, a measured print or a better board clip.
+    what_if: dict[str, Array] = field(default_factory=dict)
 
     def std(self, name: str) -> float:
         """The standard deviation of one parameter (px for fx..cy, unitless for k1..k3)."""
@@ -149,6 +162,11 @@ class BundleResult:
         d = jac[n:] - jac[:n]
         cov = np.einsum("nij,jk,nlk->nil", d, self.covariance, d)
         return np.asarray(np.sqrt(np.maximum(cov[:, 0, 0] + cov[:, 1, 1], 0.0)))
+
+    def had(self, knowledge: str) -> BundleResult:
+        """This result with the covariance it would have had were ``knowledge`` (a key of
+        :data:`WHAT_IF`) exact."""
+        return replace(self, covariance=self.what_if[knowledge], what_if={})
 
     def mapping_sigma_mm(self, pixels: Array, z_mm: float) -> Array:
         """The expected error (1 sigma, mm) of mapping each pixel (N, 2) onto the plane z = ``z_mm``.
@@ -368,6 +386,15 @@ class _Problem:
                 s[row + i, i] = 1
         return s
 
+    def prior_rows(self) -> dict[str, NDArray[np.int64]]:
+        """The rows of the priors a lab's measurement sets: the floor markers' survey (3 a
+        marker), the printed sides (the robot marker's and the floor markers' size factors)."""
+        row = 2 * self._board_pts.shape[0]
+        survey = [row + 11 * m + k for m in range(len(self.ev.floor)) for k in (8, 9, 10)]
+        row += 11 * len(self.ev.floor) + 8 * len(self.ev.rests)
+        sizes = list(range(row, row + (1 if self.ev.rests else 0) + (1 if self.ev.floor else 0)))
+        return {"survey": np.array(survey, dtype=np.int64), "print": np.array(sizes, dtype=np.int64)}
+
     def raw_rms(self, x: Array) -> tuple[dict[str, float], dict[str, int]]:
         """Each source's residual RMS (px) and its count of points (board and rest corners,
         floor-marker centres)."""
@@ -534,12 +561,39 @@ def refine(evidence: Evidence, start: Camera, *, free: tuple[str, ...] = INTRINS
     scale = float(np.sum(sol.fun**2)) / dof
     n_cam = problem.i_views
     cov_cam = _covariance_block((jac.T @ jac).tocsc(), n_cam) * max(scale, 1.0)
+    what_if = _what_if(jac, cov_cam, problem.prior_rows(), len(problem.free), max(scale, 1.0))
     names = (*problem.free, "rx", "ry", "rz", "tx_mm", "ty_mm", "tz_mm")
     raw, counts = problem.raw_rms(x)
     offsets = {f.marker_id: (float(x[problem.i_floor + 3 * m]), float(x[problem.i_floor + 3 * m + 1]))
                for m, f in enumerate(evidence.floor)}
     return BundleResult(problem.camera(x), names, cov_cam, dict(problem.sigma), raw, counts,
-                        offsets)
+                        offsets, what_if)
+
+
+def _what_if(jac: scipy.sparse.csr_matrix, cov_cam: Array, prior_rows: Mapping[str, NDArray[np.int64]],
+             n_lens: int, scale: float) -> dict[str, Array]:
+    """The camera block's covariance had each piece of :data:`WHAT_IF` been exact: a prior's rows
+    weighted as exact, or the lens's columns conditioned on (the pose's covariance given the
+    intrinsics, which then carry none)."""
+    def with_exact(rows: NDArray[np.int64]) -> Array:
+        w = np.ones(jac.shape[0])
+        w[rows] = _EXACT
+        j = scipy.sparse.diags(w) @ jac
+        return _covariance_block((j.T @ j).tocsc(), cov_cam.shape[0]) * scale
+
+    def lens_known(cov: Array) -> Array:
+        if n_lens == 0:
+            return cov.copy()
+        k, p = slice(0, n_lens), slice(n_lens, None)
+        out = np.zeros_like(cov)
+        gain = np.linalg.lstsq(cov[k, k], cov[k, p], rcond=None)[0]
+        out[p, p] = cov[p, p] - cov[p, k] @ gain
+        return out
+
+    survey, printed = prior_rows["survey"], prior_rows["print"]
+    both = with_exact(np.concatenate([survey, printed]))
+    return {"survey": with_exact(survey), "print": with_exact(printed), "lens": lens_known(cov_cam),
+            "all": lens_known(both)}
 
 
 

@@ -47,7 +47,12 @@ def test_the_clip_lens_is_refined_and_its_uncertainty_enters_every_run(
     assert 0.0 < a.lens.working_sigma_mm < cfg.lens.max_sigma_mm
     h = cfg.robot_marker.height_mm
     assert all(r.sigma_mm >= a.lens.run_sigma_mm(r.start, r.stop, h) > 0.0 for r in a.runs)
-    h = cfg.robot_marker.height_mm
+    # What limits a run: each of the lab's measurements made exact shrinks it, all three the most.
+    budget = a.lens.budget_mm([(r.start, r.stop) for r in a.runs], h)
+    assert set(budget) == {"now", "survey", "print", "lens", "all"}
+    assert budget["all"] <= min(budget["survey"], budget["print"], budget["lens"]) <= budget["now"]
+    assert budget["now"] == pytest.approx(np.median([a.lens.run_sigma_parts_mm(r.start, r.stop, h)[0]
+                                                     for r in a.runs]))
     after = plane_mapping_error(a.lens.camera, scene.camera, h, margin=0.1)
     # A careful clip's lens is good already: refined, it stays within the target and within
     # what the session says of it.
@@ -180,6 +185,7 @@ def test_analyze_draws_the_lens_map_and_says_where_board_views_would_help(
     out = capsys.readouterr().out
     assert f"map: {maps / (scene.video.stem + '.lens_map.png')}" in out
     assert "board views would help most" in out or "no more board views needed" in out
+    assert "a run's end point inherits" in out and "with the floor markers surveyed exactly" in out
     assert (maps / f"{scene.video.stem}.lens_map.png").read_bytes()[:4] == b"\x89PNG"
 
 

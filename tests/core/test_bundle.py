@@ -173,3 +173,26 @@ def test_frames_of_one_held_board_pose_are_one_hold() -> None:
             views.append(BoardView(grid, np.zeros((12, 2)), *tremor))
     views.append(BoardView(grid, np.zeros((12, 2)), np.array([0.2, 0.0, 0.0]), np.array([0.0, 0.0, 800.0])))
     assert holds(views) == [[0, 1, 2, 6, 7, 8], [3, 4, 5], [9]]
+
+
+def test_what_a_run_would_inherit_with_better_knowledge_is_what_a_refit_with_it_gives() -> None:
+    # The what-ifs are read off the one fit's Jacobian (a prior's rows weighted as exact; the
+    # pose given the intrinsics): they must be what fitting again with that knowledge says.
+    rng = np.random.default_rng(31)
+    ev, start = _evidence(rng, _lazy_lens(), tape_mm=0.0)
+    ev = replace(ev, floor_sigma_mm=0.5)   # surveyed exactly, stated as a tape's: the refit may know better
+    fit = refine(ev, start)
+    ends = fit.camera.project(np.array([[x, y, HEIGHT] for x, y in ((-900, -200), (100, 200), (-400, 0))]))
+    stops = fit.camera.project(np.array([[x, y, HEIGHT] for x, y in ((100, -200), (1100, 200), (600, 0))]))
+    now = fit.displacement_sigma_mm(ends, stops, HEIGHT)
+    refits = {"survey": refine(replace(ev, floor_sigma_mm=1e-4), fit.camera, sigma_px=fit.sigma_px),
+              "print": refine(replace(ev, marker_size_sigma=1e-7), fit.camera, sigma_px=fit.sigma_px),
+              "lens": refine(ev, fit.camera, free=(), sigma_px=fit.sigma_px)}
+    for knowledge, refit in refits.items():
+        said = fit.had(knowledge).displacement_sigma_mm(ends, stops, HEIGHT)
+        assert np.all(said < now), knowledge
+        np.testing.assert_allclose(said, refit.displacement_sigma_mm(ends, stops, HEIGHT), rtol=0.02,
+                                   err_msg=knowledge)
+    every = fit.had("all").displacement_sigma_mm(ends, stops, HEIGHT)
+    singles = [fit.had(k).displacement_sigma_mm(ends, stops, HEIGHT) for k in refits]
+    assert np.all(every <= np.min(singles, axis=0))
