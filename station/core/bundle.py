@@ -35,10 +35,16 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import scipy.sparse
 import scipy.sparse.linalg
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from station.core.camera import Camera, Intrinsics, Pose, rodrigues
 from station.core.marker import marker_on_plane
+from station.core.projection import (
+    project_camera_points,
+    projection_jacobians,
+    rodrigues_derivatives,
+    rodrigues_many,
+)
 
 Array = NDArray[np.float64]
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
@@ -197,37 +203,14 @@ def _vector_camera(x: Array, like: Camera, names: tuple[str, ...]) -> Camera:
     return Camera(intr, Pose(rodrigues(pose[:3]), pose[3:].copy()))
 
 
-def _rodrigues_many(rvecs: Array) -> Array:
-    """(V, 3) rotation vectors -> (V, 3, 3) matrices, as :func:`rodrigues` one by one."""
-    theta = np.linalg.norm(rvecs, axis=1)
-    safe = np.where(theta < 1e-15, 1.0, theta)
-    k = rvecs / safe[:, None]
-    kx = np.zeros((len(rvecs), 3, 3))
-    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    kx[:, 1, 0], kx[:, 2, 0], kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    s, c = np.sin(theta)[:, None, None], (1.0 - np.cos(theta))[:, None, None]
-    return np.asarray(np.eye(3) + s * kx + c * (kx @ kx))
-
-
-def _project(k: Array, rotation: Array, t: Array, points: Array) -> Array:
-    """(N, 3) points -> (N, 2) pixels with intrinsics vector ``k`` (all nine)."""
-    p = points @ rotation.T + t
-    x, y = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
-    fx, fy, cx, cy, k1, k2, p1, p2, k3 = k
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-    return np.column_stack([fx * xd + cx, fy * yd + cy])
-
-
 class _Problem:
-    """The parameter vector's layout, the residuals and their sparsity.
+    """The parameter vector's layout, the residuals and their Jacobian.
 
-    Layout: free intrinsics | camera pose (rvec, tvec) | 6 a board view | (dx, dy) a floor
-    marker | (x, y, yaw) a rest | the robot marker's size factor (when there are rests).
-    Rows: 2 a board corner | 2 a floor marker's centre, 2 its prior | 8 a rest's corners |
-    1 the size factor's prior | 1 a free intrinsic's prior (without board views).
+    Layout: free intrinsics | camera pose (rvec, tvec) | 6 a board view | (dx, dy, yaw) a floor
+    marker | (x, y, yaw) a rest | the robot marker's size factor (when there are rests) | the
+    floor markers' size factor (when there are floor markers).
+    Rows: 2 a board corner | 8 a floor marker's corners, 3 its prior | 8 a rest's corners |
+    1 each size factor's prior | 1 a free intrinsic's prior (without board views).
     """
 
     def __init__(self, ev: Evidence, start: Camera, free: tuple[str, ...]) -> None:
@@ -246,6 +229,9 @@ class _Problem:
         self.sigma = {"board": 0.3, "floor": 0.1, "rest": 0.05}
         self.prior_sigma = None if ev.lens_sigma is None else np.maximum(
             np.asarray(ev.lens_sigma, dtype=np.float64)[self.k_index], 1e-9)
+        self.n_rows = (2 * sum(v.points_mm.shape[0] for v in ev.views) + 11 * len(ev.floor)
+                       + 8 * len(ev.rests) + (1 if ev.rests else 0) + (1 if ev.floor else 0)
+                       + (0 if self.prior_sigma is None else n_k))
         # All board corners in one array, each with its view's index: one projection for all.
         self._board_pts = np.concatenate([v.points_mm for v in ev.views]) if ev.views else np.zeros((0, 3))
         self._board_px = np.concatenate([v.pixels for v in ev.views]) if ev.views else np.zeros((0, 2))
@@ -315,9 +301,9 @@ class _Problem:
         if not self.ev.views:
             return np.zeros((0, 2))
         poses = x[self.i_views: self.i_floor].reshape(-1, 6)
-        rot = _rodrigues_many(poses[:, :3])[self._board_view]
+        rot = rodrigues_many(poses[:, :3])[self._board_view]
         cam = np.einsum("nij,nj->ni", rot, self._board_pts) + poses[self._board_view, 3:]
-        return _project(k, np.eye(3), np.zeros(3), cam) - self._board_px
+        return project_camera_points(k, cam) - self._board_px
 
     def _parts(self, x: Array) -> tuple[Array, Array, Array]:
         """Unweighted pixel residuals: board (N, 2), floor markers' corners (M, 4, 2), rests'
@@ -327,7 +313,7 @@ class _Problem:
         tc = x[self.i_pose + 3: self.i_views]
         m, r = len(self.ev.floor), len(self.ev.rests)
         points = np.concatenate([self.floor_corners(x).reshape(-1, 3), self.rest_corners(x).reshape(-1, 3)])
-        px = _project(k, rc, tc, points) if len(points) else np.zeros((0, 2))
+        px = project_camera_points(k, points @ rc.T + tc) if len(points) else np.zeros((0, 2))
         floor = px[: 4 * m].reshape(m, 4, 2) - self._floor_px
         rests = px[4 * m:].reshape(r, 4, 2) - self._rest_px
         return self.board_residuals(x, k), floor, rests
@@ -352,39 +338,107 @@ class _Problem:
             out.append((x[: self.i_pose] - self.k_all[self.k_index]) / self.prior_sigma)
         return np.concatenate(out)
 
-    def sparsity(self) -> scipy.sparse.lil_matrix:
-        nk = self.i_pose
-        rows = (2 * self._board_pts.shape[0] + 11 * len(self.ev.floor) + 8 * len(self.ev.rests)
-                + (1 if self.ev.rests else 0) + (1 if self.ev.floor else 0)
-                + (0 if self.prior_sigma is None else nk))
-        s = scipy.sparse.lil_matrix((rows, self.n_params), dtype=np.int8)
-        row = 0
-        for j, v in enumerate(self.ev.views):
-            n = v.points_mm.shape[0] * 2
-            s[row: row + n, :nk] = 1
-            s[row: row + n, self.i_views + 6 * j: self.i_views + 6 * j + 6] = 1
-            row += n
-        for m in range(len(self.ev.floor)):
-            cols = slice(self.i_floor + 3 * m, self.i_floor + 3 * m + 3)
-            s[row: row + 8, : self.i_views] = 1
-            s[row: row + 11, cols] = 1
-            s[row: row + 8, self.i_floor_scale] = 1
-            row += 11
-        for r in range(len(self.ev.rests)):
-            s[row: row + 8, : self.i_views] = 1
-            s[row: row + 8, self.i_rests + 3 * r: self.i_rests + 3 * r + 3] = 1
-            s[row: row + 8, self.i_scale] = 1
-            row += 8
-        if self.ev.rests:
-            s[row, self.i_scale] = 1
+    def jacobian(self, x: Array) -> scipy.sparse.csr_matrix:
+        """d(residuals)/dx, analytic (:mod:`station.core.projection`), in the layout of
+        :meth:`residuals` and :meth:`sparsity`."""
+        k = self.intrinsics(x)
+        nk, ip = self.i_pose, self.i_pose
+        sb, sf, sr = self.sigma["board"], self.sigma["floor"], self.sigma["rest"]
+        rows: list[Array] = []
+        cols: list[Array] = []
+        vals: list[Array] = []
+
+        def put(r: ArrayLike, c: ArrayLike, v: ArrayLike) -> None:
+            """Entries at rows ``r``, columns ``c`` (broadcast together)."""
+            rb, cb, vb = np.broadcast_arrays(np.asarray(r), np.asarray(c), np.asarray(v, dtype=np.float64))
+            rows.append(rb.ravel())
+            cols.append(cb.ravel())
+            vals.append(vb.ravel())
+
+        def pixel_rows(first: int, n: int) -> Array:
+            """(n, 2) row numbers of n points' (u, v) residuals from row ``first``."""
+            return np.asarray(first + np.arange(2 * n).reshape(n, 2))
+
+        lens_cols = np.arange(nk)
+        # Board corners: in the camera frame by each view's pose.
+        n_board = self._board_pts.shape[0]
+        if n_board:
+            poses = x[self.i_views: self.i_floor].reshape(-1, 6)
+            rot = rodrigues_many(poses[:, :3])
+            d_rot = rodrigues_derivatives(poses[:, :3])[self._board_view]          # (N, 3, 3, 3)
+            at = self._board_view
+            cam = np.einsum("nij,nj->ni", rot[at], self._board_pts) + poses[at, 3:]
+            dk, dp = projection_jacobians(k, cam)
+            r = pixel_rows(0, n_board)
+            put(r[:, :, None], lens_cols[None, None, :], dk[:, :, self.k_index] / sb)
+            d_rvec = np.einsum("nij,nkjl,nl->nik", dp, d_rot, self._board_pts)       # (N, 2, 3)
+            view_cols = self.i_views + 6 * self._board_view[:, None] + np.arange(6)  # (N, 6)
+            put(r[:, :, None], view_cols[:, None, :], np.concatenate([d_rvec, dp], axis=2) / sb)
+        # Floor markers' and rests' corners: in the floor frame, through the camera's pose.
+        rvec_c = x[ip: ip + 3]
+        rc = rodrigues_many(rvec_c[None])[0]
+        d_rc = rodrigues_derivatives(rvec_c[None])[0]                                # (3, 3, 3)
+        tc = x[ip + 3: self.i_views]
+        pose_cols = ip + np.arange(6)
+
+        def through_camera(world: Array, first: int, sigma: float) -> Array:
+            """Rows of points ``world`` (n, 3): their lens and camera-pose columns; returns
+            d(pixel)/d(world point) / sigma (n, 2, 3) for the points' own parameters."""
+            dk, dp = projection_jacobians(k, world @ rc.T + tc)
+            r = pixel_rows(first, len(world))
+            put(r[:, :, None], lens_cols[None, None, :], dk[:, :, self.k_index] / sigma)
+            d_rvec = np.einsum("nij,kjl,nl->nik", dp, d_rc, world)
+            put(r[:, :, None], pose_cols[None, None, :], np.concatenate([d_rvec, dp], axis=2) / sigma)
+            return np.asarray(np.einsum("nij,jk->nik", dp, rc) / sigma)
+
+        row = 2 * n_board
+        m_count = len(self.ev.floor)
+        if m_count:
+            corners = self.floor_corners(x)                                          # (M, 4, 3)
+            off = x[self.i_floor: self.i_rests].reshape(-1, 3)
+            c, s = np.cos(off[:, 2])[:, None], np.sin(off[:, 2])[:, None]
+            rel = self._floor_rel * x[self.i_floor_scale]
+            d_yaw = np.stack([-s * rel[..., 0] - c * rel[..., 1], c * rel[..., 0] - s * rel[..., 1]], axis=-1)
+            d_scale = np.stack([c * self._floor_rel[..., 0] - s * self._floor_rel[..., 1],
+                                s * self._floor_rel[..., 0] + c * self._floor_rel[..., 1]], axis=-1)
+            for m in range(m_count):
+                first = row + 11 * m
+                g = through_camera(corners[m], first, sf)[:, :, :2]                  # (4, 2, 2): d/d(x, y)
+                r = pixel_rows(first, 4)
+                marker = self.i_floor + 3 * m
+                put(r[:, :, None], marker + np.arange(2)[None, None, :], g)
+                put(r, marker + 2, np.einsum("nij,nj->ni", g, d_yaw[m]))
+                put(r, self.i_floor_scale, np.einsum("nij,nj->ni", g, d_scale[m]))
+                put(first + 8 + np.arange(3), marker + np.arange(3),
+                    np.array([1.0, 1.0, self._floor_half[m]]) / self.ev.floor_sigma_mm)
+            row += 11 * m_count
+        n_rest = len(self.ev.rests)
+        if n_rest:
+            pose = x[self.i_rests: self.i_scale].reshape(-1, 3)
+            scale = x[self.i_scale]
+            unit = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
+            fwd, left = self._rest_half * unit[:, 0], self._rest_half * unit[:, 1]   # (R, 4) a unit scale
+            c, s = np.cos(pose[:, 2])[:, None], np.sin(pose[:, 2])[:, None]
+            d_yaw = np.stack([-s * fwd - c * left, c * fwd - s * left], axis=-1) * scale
+            d_scale = np.stack([c * fwd - s * left, s * fwd + c * left], axis=-1)
+            g = through_camera(self.rest_corners(x).reshape(-1, 3), row, sr)[:, :, :2]
+            g = g.reshape(n_rest, 4, 2, 2)
+            r = pixel_rows(row, 4 * n_rest).reshape(n_rest, 4, 2)
+            rest_cols = self.i_rests + 3 * np.arange(n_rest)
+            put(r[..., None], rest_cols[:, None, None, None] + np.arange(2), g)
+            put(r, rest_cols[:, None, None] + 2, np.einsum("rnij,rnj->rni", g, d_yaw))
+            put(r, self.i_scale, np.einsum("rnij,rnj->rni", g, d_scale))
+            row += 8 * n_rest
+            put(np.array([row]), np.array([self.i_scale]), np.array([1.0 / self.ev.marker_size_sigma]))
             row += 1
-        if self.ev.floor:
-            s[row, self.i_floor_scale] = 1
+        if m_count:
+            put(np.array([row]), np.array([self.i_floor_scale]), np.array([1.0 / self.ev.marker_size_sigma]))
             row += 1
         if self.prior_sigma is not None:
-            for i in range(nk):
-                s[row + i, i] = 1
-        return s
+            put(row + np.arange(nk), np.arange(nk), 1.0 / self.prior_sigma)
+            row += nk
+        return scipy.sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                                       shape=(row, self.n_params))
 
     def prior_rows(self) -> dict[str, NDArray[np.int64]]:
         """The rows of the priors a lab's measurement sets: the floor markers' survey (3 a
@@ -410,46 +464,6 @@ class _Problem:
 def _half_side(corners_mm: Array) -> float:
     """Half a square marker's side, from its diagonal (corners 0 and 2)."""
     return float(np.linalg.norm(corners_mm[0, :2] - corners_mm[2, :2])) / (2.0 * math.sqrt(2.0))
-
-
-def _column_groups(sparsity: scipy.sparse.csc_matrix) -> list[list[int]]:
-    """Columns that share no residual row, perturbed together (board views, rests, markers).
-    Greedy: each column joins the first group none of whose rows it touches (rows marked in a
-    boolean array per group: sets of row numbers cost a second for a long session's 1000)."""
-    groups: list[tuple[list[int], NDArray[np.bool_]]] = []
-    for col in range(sparsity.shape[1]):
-        rows = sparsity.indices[sparsity.indptr[col]: sparsity.indptr[col + 1]]
-        for members, used in groups:
-            if not used[rows].any():
-                members.append(col)
-                used[rows] = True
-                break
-        else:
-            used = np.zeros(sparsity.shape[0], dtype=bool)
-            used[rows] = True
-            groups.append(([col], used))
-    return [members for members, _ in groups]
-
-
-def _jacobian(fun: Callable[[Array], Array], x: Array, groups: list[list[int]],
-              rows_of: list[NDArray[np.int32]], shape: tuple[int, int]) -> scipy.sparse.csr_matrix:
-    """Central differences, one pair of evaluations per column group (columns that share no
-    row). Sparse: a clip's hundred board views make the dense matrix 5000 x 900, whose normal
-    equations cost seconds while its few non-zeros cost milliseconds."""
-    rows, cols, values = [], [], []
-    for group in groups:
-        h = 1e-6 * np.maximum(np.abs(x[group]), 1.0)
-        up, down = x.copy(), x.copy()
-        up[group] += h
-        down[group] -= h
-        diff = fun(up) - fun(down)
-        for c, hc in zip(group, h, strict=True):
-            r = rows_of[c]
-            rows.append(r)
-            cols.append(np.full(r.size, c))
-            values.append(diff[r] / (2 * hc))
-    return scipy.sparse.csr_matrix((np.concatenate(values), (np.concatenate(rows), np.concatenate(cols))),
-                                   shape=shape)
 
 
 def _normal_solve(jtj: scipy.sparse.csc_matrix, rhs: Array) -> Array:
@@ -537,17 +551,12 @@ def refine(evidence: Evidence, start: Camera, *, free: tuple[str, ...] = INTRINS
     problem = _Problem(evidence, start, tuple(n for n in INTRINSIC_NAMES if n in free))
     if sigma_px is not None:
         problem.sigma |= dict(sigma_px)
-    sparsity = problem.sparsity()
-    if sparsity.shape[0] < problem.n_params:
-        raise ValueError(f"{sparsity.shape[0]} equations for {problem.n_params} unknowns")
+    if problem.n_rows < problem.n_params:
+        raise ValueError(f"{problem.n_rows} equations for {problem.n_params} unknowns")
     x = problem.x0()
     sol = None
-    csc = sparsity.tocsc()
-    groups = _column_groups(csc)
-    rows_of = [csc.indices[csc.indptr[c]: csc.indptr[c + 1]] for c in range(csc.shape[1])]
     for _ in range(max(1, rounds)):
-        sol = _levenberg_marquardt(problem.residuals, x,
-                                   lambda v: _jacobian(problem.residuals, v, groups, rows_of, csc.shape))
+        sol = _levenberg_marquardt(problem.residuals, x, problem.jacobian)
         x = sol.x
         if sigma_px is not None:
             break

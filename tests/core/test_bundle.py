@@ -14,10 +14,12 @@ import numpy as np
 import pytest
 
 from station.core.bundle import (
+    INTRINSIC_NAMES,
     BoardView,
     Evidence,
     FloorMarkerSeen,
     RestSeen,
+    _Problem,
     bootstrap,
     holds,
     refine,
@@ -196,3 +198,25 @@ def test_what_a_run_would_inherit_with_better_knowledge_is_what_a_refit_with_it_
     every = fit.had("all").displacement_sigma_mm(ends, stops, HEIGHT)
     singles = [fit.had(k).displacement_sigma_mm(ends, stops, HEIGHT) for k in refits]
     assert np.all(every <= np.min(singles, axis=0))
+
+
+@pytest.mark.parametrize("with_views", [True, False])
+def test_the_analytic_jacobian_is_the_residuals_differences(with_views: bool) -> None:
+    rng = np.random.default_rng(41)
+    ev, start = _evidence(rng, _lazy_lens())
+    free: tuple[str, ...] = INTRINSIC_NAMES
+    if not with_views:   # the session alone: fewer free terms, a prior on them
+        ev = replace(ev, views=ev.views[:0], lens_sigma=(3.0, 3.0, 2.0, 2.0, 0.01, 0.01, 0.001, 0.001, 0.01))
+        free = ("fx", "fy", "cx", "cy", "k1", "k2")
+    problem = _Problem(ev, start, free)
+    x = problem.x0() + rng.normal(0, 1e-3, problem.n_params)   # away from any symmetric point
+    analytic = problem.jacobian(x).toarray()
+    assert analytic.shape == (problem.n_rows, problem.n_params) == (problem.residuals(x).size, x.size)
+    h = 1e-6 * np.maximum(np.abs(x), 1.0)
+    for i in range(x.size):
+        up, down = x.copy(), x.copy()
+        up[i] += h[i]
+        down[i] -= h[i]
+        num = (problem.residuals(up) - problem.residuals(down)) / (2 * h[i])
+        np.testing.assert_allclose(analytic[:, i], num, rtol=1e-5, atol=1e-6 * max(np.abs(num).max(), 1.0),
+                                   err_msg=f"column {i}")
