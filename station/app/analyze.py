@@ -13,6 +13,8 @@ run or not -> :func:`~station.core.measure.measure_run` for each run.
 
 from __future__ import annotations
 
+import importlib
+import threading
 from array import array
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -67,6 +69,19 @@ if TYPE_CHECKING:   # the live view's stack (matplotlib, cv2 drawing) loads only
     from station.app.liveview import LiveView
 
 MAX_UNSTEADY_SHARE = 0.25
+# What an analysis needs only once a video is decoded (the lens refinement's sparse solver takes
+# 0.4 s to load): loaded on a thread while the decoder works, not at start-up or after it.
+AFTER_DECODING = ("scipy.sparse", "scipy.sparse.linalg")
+
+
+def load_in_background(*modules: str) -> None:
+    """Import ``modules`` on a daemon thread (an import the main thread reaches first, or at the
+    same time, simply waits for it: Python's import lock)."""
+    def load() -> None:
+        for name in modules:
+            importlib.import_module(name)
+
+    threading.Thread(target=load, name="imports", daemon=True).start()
 
 
 class Progress(Protocol):
@@ -136,6 +151,7 @@ def track_fleet(path: Path, cfgs: Sequence[StationConfig], intrinsics: Intrinsic
     frame, to keep pictures of the rests."""
     camera = camera_survey.camera
     trackers = [tracker_for(c, camera) for c in cfgs]
+    load_in_background(*AFTER_DECODING)
     # Each frame's corners per robot (NaN rows for a marker not seen) and why a frame had none,
     # mapped to poses for the whole video at once after decoding (unless a view shows them live).
     corners = [Rows((4 * len(c.robot_marker.markers), 2)) for c in cfgs]

@@ -14,13 +14,14 @@ stated beside the map, not drawn.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import cv2
 import numpy as np
-import scipy.spatial
 from numpy.typing import NDArray
 
 from station.app.selfcal import SessionLens
@@ -104,14 +105,18 @@ def lens_map(lens: SessionLens, height_mm: float, area_px: Array, reference_px: 
 
 def _within_hull(area: Array, px: Array) -> NDArray[np.bool_]:
     """Which pixels lie in the convex hull of ``area`` (the working area: where the robot and
-    the floor markers are); all of them when the area is too small to have a hull."""
+    the floor markers are); all of them when the area is too small or too thin to have a hull."""
     if area.shape[0] < 3:
         return np.ones(px.shape[0], dtype=bool)
-    try:
-        hull = scipy.spatial.Delaunay(area)
-    except scipy.spatial.QhullError:   # collinear: a line of rests and no floor markers
+    hull = cv2.convexHull(np.asarray(area, dtype=np.float32)).reshape(-1, 2).astype(np.float64)
+    edges = np.roll(hull, -1, axis=0) - hull
+    twice_area = float(np.sum(hull[:, 0] * np.roll(hull[:, 1], -1) - np.roll(hull[:, 0], -1) * hull[:, 1]))
+    if len(hull) < 3 or abs(twice_area) < 1.0:   # collinear: a line of rests and no floor markers
         return np.ones(px.shape[0], dtype=bool)
-    return np.asarray(hull.find_simplex(px) >= 0)
+    rel = px[:, None, :] - hull[None, :, :]
+    cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]   # (N, edges)
+    # Inside: on the inner side of every edge, whichever way the hull turns (and on the edge).
+    return np.asarray(np.all(cross * math.copysign(1.0, twice_area) >= -1e-9, axis=1))
 
 
 def lens_map_figure(m: LensMap, rests_px: Array, floor_px: Array, *, title: str, limit_mm: float) -> Figure:

@@ -31,10 +31,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse
-import scipy.sparse.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from station.core.camera import Camera, Intrinsics, Pose, rodrigues
@@ -45,6 +44,13 @@ from station.core.projection import (
     rodrigues_derivatives,
     rodrigues_many,
 )
+
+if TYPE_CHECKING:
+    import scipy.sparse
+
+# scipy.sparse takes 0.4 s to load, and an analysis needs it only once decoding is over: each
+# function that solves imports it (a cached lookup after the first), and station.app.analyze
+# loads it on a thread while the decoder works.
 
 Array = NDArray[np.float64]
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
@@ -340,7 +346,8 @@ class _Problem:
 
     def jacobian(self, x: Array) -> scipy.sparse.csr_matrix:
         """d(residuals)/dx, analytic (:mod:`station.core.projection`), in the layout of
-        :meth:`residuals` and :meth:`sparsity`."""
+        :meth:`residuals`."""
+        import scipy.sparse
         k = self.intrinsics(x)
         nk, ip = self.i_pose, self.i_pose
         sb, sf, sr = self.sigma["board"], self.sigma["floor"], self.sigma["rest"]
@@ -468,6 +475,7 @@ def _half_side(corners_mm: Array) -> float:
 
 def _normal_solve(jtj: scipy.sparse.csc_matrix, rhs: Array) -> Array:
     """Solve the (sparse, symmetric positive definite) normal equations; LinAlgError when singular."""
+    import scipy.sparse.linalg
     try:
         return np.asarray(scipy.sparse.linalg.splu(jtj).solve(rhs))
     except RuntimeError as err:   # SuperLU: "Factor is exactly singular"
@@ -502,6 +510,7 @@ def _levenberg_marquardt(fun: Callable[[Array], Array], x0: Array,
     milliseconds (each board view's pose touches only its own corners), and for a problem this
     well scaled they lose nothing that matters.
     """
+    import scipy.sparse
     x = x0.copy()
     r = fun(x)
     cost = float(r @ r)
@@ -584,6 +593,7 @@ def _what_if(jac: scipy.sparse.csr_matrix, cov_cam: Array, prior_rows: Mapping[s
     """The camera block's covariance had each piece of :data:`WHAT_IF` been exact: a prior's rows
     weighted as exact, or the lens's columns conditioned on (the pose's covariance given the
     intrinsics, which then carry none)."""
+    import scipy.sparse
     def with_exact(rows: NDArray[np.int64]) -> Array:
         w = np.ones(jac.shape[0])
         w[rows] = _EXACT

@@ -41,7 +41,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-import scipy.optimize
 from numpy.typing import NDArray
 
 from station.core.kinematics import (
@@ -171,6 +170,8 @@ def fit_end_points(runs: Sequence[EndRun], nominal: WheelModel,
 
     def residuals(p: Array) -> Array:
         return np.concatenate([np.concatenate([m.ravel(), prior]) for m, prior in per_run(p)])
+
+    import scipy.optimize  # a quarter of a second to load: only when a set is fitted
 
     fit = scipy.optimize.least_squares(residuals, np.zeros(k + len(turned)), method="lm",
                                        x_scale=np.array([1e-3] * k + [1e-4] * len(turned)))

@@ -34,7 +34,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-import scipy.optimize
 from numpy.typing import NDArray
 
 from station.core.kinematics import WheelModel, dead_reckon, widened_by_scale
@@ -200,6 +199,8 @@ def _fit(runs: Sequence[RunTrack], nominal: WheelModel, with_size: bool, positio
                                                eh / heading_sigma_rad]) for ex, ey, eh in errors(p)])
 
     scale = np.array([1e-3] * core + [0.01] + [0.1, 0.1, 1e-4] * len(runs))
+    import scipy.optimize  # a quarter of a second to load: only when a set is fitted
+
     fit = scipy.optimize.least_squares(residuals, start, x_scale=scale, method="lm")
     return fit.x, errors(fit.x), fit.jac, fit.fun
 
