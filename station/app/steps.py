@@ -47,9 +47,12 @@ def check_frame_size(width_px: int, height_px: int, intrinsics: Intrinsics, came
 
 
 # Floor markers do not move: a full-frame search every tenth survey frame finds any that a
-# passer-by hid at first, and in between each is looked for where it was (a full search of a 720p
-# frame took 11 ms, a window round each marker a tenth of that).
+# passer-by hid at first, and in between each is found again by refining its last corners (a
+# full search of a 720p frame took 11 ms, a window round a marker a tenth of that, the edge
+# refinement 0.04 ms), or, when that fails or moves them further than a still marker moves, by
+# a search of a window round it.
 FULL_SEARCH_EVERY = 10
+STILL_PX = 0.5
 
 
 def floor_detections(frames: Iterable[tuple[str, NDArray[np.uint8]]], cfg: StationConfig,
@@ -67,16 +70,20 @@ def floor_detections(frames: Iterable[tuple[str, NDArray[np.uint8]]], cfg: Stati
         check_frame_size(gray.shape[1], gray.shape[0], intrinsics, cfg.camera_path, label)
         if i % FULL_SEARCH_EVERY == 0:
             seen = {mid: c for mid, c in detector.detect(gray).as_dict().items() if mid in wanted}
-        else:
+        found: dict[int, NDArray[np.float64]] = {}
+        if i % FULL_SEARCH_EVERY:
             seen = {}
             for mid, c in known.items():
+                again = refine_marker_corners(gray, c, intrinsics)
+                if again is not None and float(np.max(np.linalg.norm(again - c, axis=1))) < STILL_PX:
+                    found[mid] = again
+                    continue
                 x0, y0, x1, y1 = _around(c, gray.shape)
                 hit = detector.detect(gray[y0:y1, x0:x1], (x0, y0)).get(mid)
                 if hit is not None:
                     seen[mid] = hit
-        found: dict[int, NDArray[np.float64]] = {}
         for mid, c in seen.items():
-            refined = refine_marker_corners(gray, c, intrinsics)
+            refined = refine_marker_corners(gray, c, intrinsics, passes=2)   # from a detector's corners
             found[mid] = refined if refined is not None else c
         known |= found
         yield found

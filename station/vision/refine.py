@@ -85,21 +85,43 @@ _NOISE_FLOOR_LEVELS = 4.0
 def refine_marker_corners(
     gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
     samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_px: float | None = None,
-    min_contrast: float = 20.0,
+    min_contrast: float = 20.0, passes: int = 1,
 ) -> Array | None:
     """Refined (4, 2) corners, or None when an edge cannot be located (occlusion, blur)."""
     found = refine_marker_corners_ideal(gray, corners_px, intrinsics, samples_per_side=samples_per_side,
                                         search_px=search_px, quiet_zone_px=quiet_zone_px,
-                                        min_contrast=min_contrast)
+                                        min_contrast=min_contrast, passes=passes)
     return None if found is None else found[0]
 
 
 def refine_marker_corners_ideal(
     gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
     samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_px: float | None = None,
-    min_contrast: float = 20.0,
+    min_contrast: float = 20.0, passes: int = 1,
 ) -> tuple[Array, Array] | None:
-    """Refined corners as (pixels (4, 2), ideal normalised coordinates (4, 2)), or None."""
+    """Refined corners as (pixels (4, 2), ideal normalised coordinates (4, 2)), or None.
+
+    ``passes``: refinements in a row, each from the corners of the one before. Each edge's
+    profiles are sampled about the line between the start's corners, and on a blurred, noisy
+    image a start a few tenths of a pixel off (a detector's corners) leaves a trace: starts
+    0.8 px apart end 0.025-0.035 px apart after one pass, 0.001-0.002 px after two
+    (tests/vision/test_refine.py). On rendered H.264 sessions the trace was mostly a shrink: the
+    floor markers' median corners sat 0.015-0.022 px inside the truth after one pass from the
+    detector's, 0.002-0.005 px after two. Corners followed from a frame's refined ones need only
+    one pass. A later pass that fails keeps the one before.
+    """
+    settings = (samples_per_side, search_px, quiet_zone_px, min_contrast)
+    found = _refine_once(gray, corners_px, intrinsics, *settings)
+    for _ in range(passes - 1):
+        if found is None:
+            break
+        found = _refine_once(gray, found[0], intrinsics, *settings) or found
+    return found
+
+
+def _refine_once(gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, samples_per_side: int,
+                 search_px: float, quiet_zone_px: float | None,
+                 min_contrast: float) -> tuple[Array, Array] | None:
     if _edges is None or gray.ndim != 2 or gray.dtype != np.uint8 or gray.strides[1] != 1:
         return refine_marker_corners_numpy(gray, corners_px, intrinsics, samples_per_side=samples_per_side,
                                            search_px=search_px, quiet_zone_px=quiet_zone_px,

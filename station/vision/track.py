@@ -189,8 +189,9 @@ class MarkerTracker:
             self._refined_px = None
             self._last_px = None if t_s - self._last_t > 1.0 else self._last_px
             return Miss.NOT_FOUND
+        # From a detector's corners: two passes (see refine_marker_corners_ideal).
         found = refine_marker_corners_ideal(gray, corners, self.camera.intrinsics,
-                                            quiet_zone_px=self.quiet_px)
+                                            quiet_zone_px=self.quiet_px, passes=2)
         if found is None:
             self._refined_px = None
             self._update_motion(corners, t_s)

@@ -63,3 +63,29 @@ def test_a_dark_image_is_found_and_refined_where_a_bright_one_is() -> None:
         assert refined is not None, m.id
         worst = max(worst, float(np.abs(refined - truth).max()))
     assert worst < 0.3
+
+
+def test_a_second_pass_takes_the_start_out_of_the_corners() -> None:
+    # Each edge is sampled about the line between the start's corners: on a blurred, noisy image
+    # two starts 0.8 px apart (a detector's corners are a few tenths off) end up a few hundredths
+    # apart after one pass, and agree after two.
+    import cv2
+
+    spec = SceneSpec()
+    cam: Camera = true_camera(spec)
+    mean = Background(RayGrid(cam, 3), spec.floor).mean * 235
+    rng = np.random.default_rng(0)
+    img = np.clip(cv2.GaussianBlur(mean.astype(np.float32), (0, 0), 0.5) + rng.normal(0, 1.5, mean.shape),
+                  0, 255).astype(np.uint8)
+    apart: dict[int, list[float]] = {1: [], 2: []}
+    for m in spec.floor.markers:
+        xy = marker_corners_xy(m.x_mm, m.y_mm, np.radians(m.yaw_deg), spec.floor.marker_size_mm)
+        truth = cam.project(np.column_stack([xy, np.zeros(4)]))
+        out = (truth - truth.mean(axis=0)) / np.linalg.norm(truth - truth.mean(axis=0), axis=1)[:, None]
+        for passes, found in apart.items():
+            a = refine_marker_corners(img, truth + 0.4 * out, cam.intrinsics, passes=passes)
+            b = refine_marker_corners(img, truth - 0.4 * out, cam.intrinsics, passes=passes)
+            assert a is not None and b is not None
+            found.append(float(np.abs(a - b).max()))
+    assert max(apart[1]) > 0.01
+    assert max(apart[2]) < 0.005 and max(apart[2]) < max(apart[1]) / 5
