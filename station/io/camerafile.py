@@ -72,12 +72,17 @@ def views_file(camera_file: Path) -> Path:
 
 
 def save_views(camera_file: Path, views: tuple[BoardView, ...]) -> Path:
-    """Keep the board views a lens was fitted to, so that a session can fit them again."""
+    """Keep the board views a lens was fitted to, so that a session can fit them again.
+
+    All views' corners in one array and their counts beside it: a file member per view (as v0.2
+    wrote them, and still read) cost 0.1 s to read for a clip's 143 views, each run of analyze.
+    """
     path = views_file(camera_file)
-    arrays: dict[str, np.ndarray] = {"count": np.array(len(views))}
-    for i, v in enumerate(views):
-        arrays |= {f"points_{i}": v.points_mm, f"pixels_{i}": v.pixels, f"rvec_{i}": np.ravel(v.rvec),
-                   f"tvec_{i}": np.ravel(v.tvec_mm)}
+    arrays = {"counts": np.array([v.points_mm.shape[0] for v in views], dtype=np.int64),
+              "points": np.concatenate([v.points_mm for v in views]) if views else np.zeros((0, 3)),
+              "pixels": np.concatenate([v.pixels for v in views]) if views else np.zeros((0, 2)),
+              "rvecs": np.array([np.ravel(v.rvec) for v in views]).reshape(-1, 3),
+              "tvecs": np.array([np.ravel(v.tvec_mm) for v in views]).reshape(-1, 3)}
     with replacing(path) as tmp, tmp.open("wb") as fh:
         np.savez_compressed(fh, allow_pickle=False, **arrays)
     return path
@@ -93,8 +98,19 @@ def load_views(camera_file: Path) -> tuple[BoardView, ...]:
         return ()
     try:
         with path.open("rb") as fh, np.load(fh, allow_pickle=False) as z:
-            return tuple(BoardView(z[f"points_{i}"].astype(np.float64), z[f"pixels_{i}"].astype(np.float64),
-                                   z[f"rvec_{i}"].astype(np.float64), z[f"tvec_{i}"].astype(np.float64))
-                         for i in range(int(z["count"])))
+            if "counts" not in z:   # one member per view (v0.2)
+                return tuple(BoardView(*(z[f"{key}_{i}"].astype(np.float64)
+                                         for key in ("points", "pixels", "rvec", "tvec")))
+                             for i in range(int(z["count"])))
+            counts = z["counts"].astype(np.int64)
+            points, pixels = z["points"].astype(np.float64), z["pixels"].astype(np.float64)
+            rvecs, tvecs = z["rvecs"].astype(np.float64), z["tvecs"].astype(np.float64)
+        if points.shape != (int(counts.sum()), 3) or pixels.shape != (points.shape[0], 2) \
+                or rvecs.shape != (len(counts), 3) or tvecs.shape != rvecs.shape:
+            raise ValueError(f"{len(counts)} views of {int(counts.sum())} corners, but arrays of "
+                             f"{points.shape}, {pixels.shape}, {rvecs.shape}, {tvecs.shape}")
+        ends = np.cumsum(counts)
+        return tuple(BoardView(points[e - n: e], pixels[e - n: e], rvecs[i], tvecs[i])
+                     for i, (n, e) in enumerate(zip(counts, ends, strict=True)))
     except (OSError, KeyError, ValueError, EOFError) as err:
         raise ConfigError(path, f"cannot read the board views ({err}); calibrate the lens again") from err
