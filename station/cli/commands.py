@@ -198,7 +198,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from station.app.lensmap import video_lens_map
     from station.app.rows import flat_run, rejected_rows, run_rows
     from station.app.session import plan_folder
-    from station.cli.text import lens_budget_lines, runs_lines, session_lens_lines
+    from station.cli.text import measured_lens_lines, runs_lines
     from station.io.atomic import replacing
     from station.io.surveyfile import read_survey_file
     from station.io.tum import write_tum
@@ -239,9 +239,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     else:
         _print(runs_lines(runs, rejected, result.frames, result.frames_with_marker, db_path))
         for a in result.analyses:
-            _print(session_lens_lines(a.lens, a.path.name))
-            lengths = [math.hypot(r.stop.x_mm - r.start.x_mm, r.stop.y_mm - r.start.y_mm) for r in a.runs]
-            _print(lens_budget_lines(budgets.get(a.path, {}), max(lengths, default=None)))
+            _print(measured_lens_lines(a.lens, a.runs, configs[a.path].robot_marker.height_mm, a.path.name))
             m = maps.get(a.path)
             if m is not None:
                 print(f"    {m.advice}")
@@ -361,7 +359,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     from station.app.live import LiveState, run_live
     from station.app.rows import rejected_rows, run_rows
     from station.app.selfcal import LensSource
-    from station.cli.text import runs_lines, session_lens_lines
+    from station.cli.text import measured_lens_lines, runs_lines
     from station.core.measure import RunResult
     from station.io.camerafile import load_camera
     from station.io.config import find_config, load_config
@@ -403,11 +401,13 @@ def cmd_live(args: argparse.Namespace) -> int:
           f"received, {stats.dropped} dropped by a busy analysis, {stats.reconnects} reconnect(s)")
     for p in stats.segments:
         print(f"  recording: {p}")
+    heights = {m.name: m.cfg.robot_marker.height_mm for m in cfg.fleet()}
     for a in finals:
         if len(finals) > 1:
             print(f"robot {a.robot}, set {a.set_name}:")
+        height = heights.get(a.robot, cfg.robot_marker.height_mm)
         _print(runs_lines(run_rows(a), rejected_rows(a), a.frames, a.frames_with_marker, args.db)
-               + session_lens_lines(a.lens))
+               + measured_lens_lines(a.lens, a.runs, height))
         for note in a.notes:
             print(f"WARNING: {a.robot + ': ' if len(finals) > 1 else ''}{note}", file=sys.stderr)
     final = final or (finals[0] if finals else None)

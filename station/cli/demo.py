@@ -23,7 +23,7 @@ from station.app.selfcal import LensSource
 from station.app.sets import calibrate_set, compare_sets, factors_of
 from station.app.store import SessionWriter
 from station.app.survey import survey
-from station.cli.text import calibration_lines, comparison_lines, runs_lines, session_lens_lines
+from station.cli.text import calibration_lines, comparison_lines, measured_lens_lines, runs_lines
 from station.core.camera import Intrinsics, plane_mapping_error
 from station.errors import InputFileError
 from station.io.config import StationConfig, load_config, snapshot
@@ -126,7 +126,8 @@ def _analyse(folder: Path, cfg: StationConfig, k: Intrinsics, db: Path, source: 
     analysis = analyze_video(video, cfg, k, set_name=cfg.set or folder.name, camera_survey=camera_survey,
                              lens_source=source)
     print("\n".join(runs_lines(run_rows(analysis), rejected_rows(analysis), analysis.frames,
-                               analysis.frames_with_marker, db) + session_lens_lines(analysis.lens)))
+                               analysis.frames_with_marker, db)
+                    + measured_lens_lines(analysis.lens, analysis.runs, cfg.robot_marker.height_mm)))
     for note in analysis.notes:
         print(f"   note: {note}")
     SessionWriter(db, {cfg.path: snapshot(cfg)}, "demo").store(analysis, config=cfg.path)

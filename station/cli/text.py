@@ -15,6 +15,7 @@ from station.app.rows import RejectedJson, RunJson
 from station.app.selfcal import SessionLens
 from station.app.sets import SetCalibration, SetComparison
 from station.core.bundle import WHAT_IF
+from station.core.measure import RunResult
 from station.vision.lens import LensCalibration
 from station.vision.survey import SurveyResult
 
@@ -50,6 +51,17 @@ def session_lens_lines(lens: SessionLens | None, name: str = "") -> list[str]:
             f"fx {lens.focal_change:+.2%}, principal point ({k.cx - k0.cx:+.1f}, {k.cy - k0.cy:+.1f}) px; "
             f"expected mapping error {lens.working_sigma_mm:.2f} mm "
             f"{'where the robot rested' if lens.corners.get('rest') else 'over the floor markers'}"]
+
+
+def measured_lens_lines(lens: SessionLens | None, runs: Sequence[RunResult], height_mm: float,
+                        name: str = "") -> list[str]:
+    """The lens a video's runs were measured with (:func:`session_lens_lines`), and what limits
+    those runs (:func:`lens_budget_lines`)."""
+    if lens is None:
+        return []
+    budget = lens.budget_mm([(r.start, r.stop) for r in runs], height_mm)
+    lengths = [math.hypot(r.stop.x_mm - r.start.x_mm, r.stop.y_mm - r.start.y_mm) for r in runs]
+    return session_lens_lines(lens, name) + lens_budget_lines(budget, max(lengths, default=None))
 
 
 def lens_budget_lines(budget: Mapping[str, float], length_mm: float | None = None) -> list[str]:

@@ -37,7 +37,8 @@ def test_views_written_one_member_each_are_read_too(tmp_path: Path) -> None:
     views = _views(np.random.default_rng(1))
     arrays: dict[str, np.ndarray] = {"count": np.array(len(views))}
     for i, v in enumerate(views):
-        arrays |= {f"points_{i}": v.points_mm, f"pixels_{i}": v.pixels, f"rvec_{i}": v.rvec, f"tvec_{i}": v.tvec_mm}
+        arrays |= {f"points_{i}": v.points_mm, f"pixels_{i}": v.pixels, f"rvec_{i}": v.rvec,
+                   f"tvec_{i}": v.tvec_mm}
     np.savez_compressed(views_file(tmp_path / "camera.toml"), **arrays)
     assert _same(load_views(tmp_path / "camera.toml"), views)
 
@@ -46,5 +47,5 @@ def test_views_that_do_not_add_up_are_refused_naming_the_file(tmp_path: Path) ->
     path = views_file(tmp_path / "camera.toml")
     np.savez_compressed(path, counts=np.array([5, 5]), points=np.zeros((9, 3)), pixels=np.zeros((9, 2)),
                         rvecs=np.zeros((2, 3)), tvecs=np.zeros((2, 3)))
-    with pytest.raises(ConfigError, match="camera.views.npz.*2 views of 10 corners"):
+    with pytest.raises(ConfigError, match=r"camera\.views\.npz.*2 views of 10 corners"):
         load_views(tmp_path / "camera.toml")
