@@ -108,7 +108,7 @@ def test_ctrl_c_closes_the_recording_and_the_log(scene: RenderedScene, tmp_path:
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == 0, out
-    assert "interrupted:" in out
+    assert "interrupted:" in out, out   # whole, so that a rare miss under CI's load says what it saw
     (recording,) = (tmp_path / "rec").glob("*.mkv")
     from station.io.video import VideoReader
 
