@@ -89,9 +89,18 @@ def test_a_stream_over_loopback(scene: RenderedScene, tmp_path: Path,
     _same_runs(_live_runs(tmp_path / "live.db"), analysed)
 
 
+# The station's command line with Ctrl-C as a terminal delivers it. A process that ignores SIGINT
+# hands that on to its children, and Python then installs no handler: in CI a test worker did
+# (twice the child played its clip to the end and said "ended"), as `nohup` does on purpose,
+# which the station respects.
+STATION_WITH_CTRL_C = ["-c", "import runpy, signal, sys; "
+                       "signal.signal(signal.SIGINT, signal.default_int_handler); "
+                       "sys.argv[0] = 'station'; runpy.run_module('station.cli', run_name='__main__')"]
+
+
 def test_ctrl_c_closes_the_recording_and_the_log(scene: RenderedScene, tmp_path: Path) -> None:
     cfg = config_with_true_lens(scene, tmp_path)
-    proc = subprocess.Popen([sys.executable, "-m", "station.cli", "live", "--source", str(scene.video),
+    proc = subprocess.Popen([sys.executable, *STATION_WITH_CTRL_C, "live", "--source", str(scene.video),
                              "--realtime", "--config", str(cfg), "--db", str(tmp_path / "live.db"),
                              "--record", str(tmp_path / "rec")], stdout=subprocess.PIPE, text=True,
                             cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[2])})
