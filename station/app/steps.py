@@ -68,10 +68,10 @@ def floor_detections(frames: Iterable[tuple[str, NDArray[np.uint8]]], cfg: Stati
     known: dict[int, NDArray[np.float64]] = {}   # where each marker was last found
     for i, (label, gray) in enumerate(frames):
         check_frame_size(gray.shape[1], gray.shape[0], intrinsics, cfg.camera_path, label)
+        found: dict[int, NDArray[np.float64]] = {}
         if i % FULL_SEARCH_EVERY == 0:
             seen = {mid: c for mid, c in detector.detect(gray).as_dict().items() if mid in wanted}
-        found: dict[int, NDArray[np.float64]] = {}
-        if i % FULL_SEARCH_EVERY:
+        else:
             seen = {}
             for mid, c in known.items():
                 again = refine_marker_corners(gray, c, intrinsics)
