@@ -25,6 +25,15 @@ def _print_json(data: Any) -> None:
     print(json.dumps(data, indent=2))
 
 
+def _marker_height_mm(cfg: Any, robot: str) -> float | None:
+    """The height of ``robot``'s marker plane (``cfg``'s own robot, or one of its arena's), what
+    its runs' lens figures are taken at; None without a config."""
+    if cfg is None:
+        return None
+    return next((float(m.cfg.robot_marker.height_mm) for m in cfg.fleet() if m.name == robot),
+                float(cfg.robot_marker.height_mm))
+
+
 def _print(lines: list[str]) -> None:
     print("\n".join(lines))
 
@@ -227,19 +236,21 @@ def cmd_analyze(args: argparse.Namespace) -> int:
 
         with replacing(args.csv) as tmp:
             pd.DataFrame([flat_run(r) for r in runs]).to_csv(tmp, index=False)
-    # What limits a run's end point, per video: which of the lab's measurements to make better.
-    budgets = {a.path: a.lens.budget_mm([(r.start, r.stop) for r in a.runs],
-                                        configs[a.path].robot_marker.height_mm)
-               for a in result.analyses if a.lens is not None and a.path in configs}
-    lenses = [{"video": str(a.path), **a.lens.as_json(), "run_budget_mm": budgets.get(a.path, {})}
-              for a in result.analyses if a.lens is not None]
     if args.json:
+        # With each lens, what limits a run's end point: which of the lab's measurements to improve.
+        def budget(a: Any) -> dict[str, float]:
+            height = _marker_height_mm(configs.get(a.path), a.robot)
+            return {} if height is None else a.lens.budget_mm([(r.start, r.stop) for r in a.runs], height)
+
+        lenses = [{"video": str(a.path), **a.lens.as_json(), "run_budget_mm": budget(a)}
+                  for a in result.analyses if a.lens is not None]
         _print_json({"runs": runs, "rejected": rejected, "frames": result.frames,
                      "frames_with_marker": result.frames_with_marker, "lenses": lenses})
     else:
         _print(runs_lines(runs, rejected, result.frames, result.frames_with_marker, db_path))
         for a in result.analyses:
-            _print(measured_lens_lines(a.lens, a.runs, configs[a.path].robot_marker.height_mm, a.path.name))
+            _print(measured_lens_lines(a.lens, a.runs, _marker_height_mm(configs.get(a.path), a.robot),
+                                       a.path.name))
             m = maps.get(a.path)
             if m is not None:
                 print(f"    {m.advice}")
@@ -401,13 +412,11 @@ def cmd_live(args: argparse.Namespace) -> int:
           f"received, {stats.dropped} dropped by a busy analysis, {stats.reconnects} reconnect(s)")
     for p in stats.segments:
         print(f"  recording: {p}")
-    heights = {m.name: m.cfg.robot_marker.height_mm for m in cfg.fleet()}
     for a in finals:
         if len(finals) > 1:
             print(f"robot {a.robot}, set {a.set_name}:")
-        height = heights.get(a.robot, cfg.robot_marker.height_mm)
         _print(runs_lines(run_rows(a), rejected_rows(a), a.frames, a.frames_with_marker, args.db)
-               + measured_lens_lines(a.lens, a.runs, height))
+               + measured_lens_lines(a.lens, a.runs, _marker_height_mm(cfg, a.robot)))
         for note in a.notes:
             print(f"WARNING: {a.robot + ': ' if len(finals) > 1 else ''}{note}", file=sys.stderr)
     final = final or (finals[0] if finals else None)

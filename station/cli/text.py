@@ -53,13 +53,14 @@ def session_lens_lines(lens: SessionLens | None, name: str = "") -> list[str]:
             f"{'where the robot rested' if lens.corners.get('rest') else 'over the floor markers'}"]
 
 
-def measured_lens_lines(lens: SessionLens | None, runs: Sequence[RunResult], height_mm: float,
+def measured_lens_lines(lens: SessionLens | None, runs: Sequence[RunResult], height_mm: float | None,
                         name: str = "") -> list[str]:
     """The lens a video's runs were measured with (:func:`session_lens_lines`), and what limits
-    those runs (:func:`lens_budget_lines`)."""
+    those runs on their marker's plane, ``height_mm`` up (:func:`lens_budget_lines`; not said
+    when the height is not known)."""
     if lens is None:
         return []
-    budget = lens.budget_mm([(r.start, r.stop) for r in runs], height_mm)
+    budget = {} if height_mm is None else lens.budget_mm([(r.start, r.stop) for r in runs], height_mm)
     lengths = [math.hypot(r.stop.x_mm - r.start.x_mm, r.stop.y_mm - r.start.y_mm) for r in runs]
     return session_lens_lines(lens, name) + lens_budget_lines(budget, max(lengths, default=None))
 
