@@ -235,9 +235,13 @@ class _Problem:
         self.sigma = {"board": 0.3, "floor": 0.1, "rest": 0.05}
         self.prior_sigma = None if ev.lens_sigma is None else np.maximum(
             np.asarray(ev.lens_sigma, dtype=np.float64)[self.k_index], 1e-9)
-        self.n_rows = (2 * sum(v.points_mm.shape[0] for v in ev.views) + 11 * len(ev.floor)
-                       + 8 * len(ev.rests) + (1 if ev.rests else 0) + (1 if ev.floor else 0)
-                       + (0 if self.prior_sigma is None else n_k))
+        # Where each source's rows start (the layout above, the order :meth:`residuals` stacks
+        # them in): the Jacobian and the priors' rows read it from here.
+        self.r_floor = 2 * sum(v.points_mm.shape[0] for v in ev.views)
+        self.r_rests = self.r_floor + 11 * len(ev.floor)
+        self.r_sizes = self.r_rests + 8 * len(ev.rests)
+        self.r_lens = self.r_sizes + (1 if ev.rests else 0) + (1 if ev.floor else 0)
+        self.n_rows = self.r_lens + (0 if self.prior_sigma is None else n_k)
         # All board corners in one array, each with its view's index: one projection for all.
         self._board_pts = np.concatenate([v.points_mm for v in ev.views]) if ev.views else np.zeros((0, 3))
         self._board_px = np.concatenate([v.pixels for v in ev.views]) if ev.views else np.zeros((0, 2))
@@ -349,7 +353,7 @@ class _Problem:
         :meth:`residuals`."""
         import scipy.sparse
         k = self.intrinsics(x)
-        nk, ip = self.i_pose, self.i_pose
+        nk, ip = len(self.free), self.i_pose
         sb, sf, sr = self.sigma["board"], self.sigma["floor"], self.sigma["rest"]
         rows: list[Array] = []
         cols: list[Array] = []
@@ -398,7 +402,6 @@ class _Problem:
             put(r[:, :, None], pose_cols[None, None, :], np.concatenate([d_rvec, dp], axis=2) / sigma)
             return np.asarray(np.einsum("nij,jk->nik", dp, rc) / sigma)
 
-        row = 2 * n_board
         m_count = len(self.ev.floor)
         if m_count:
             corners = self.floor_corners(x)                                          # (M, 4, 3)
@@ -409,7 +412,7 @@ class _Problem:
             d_scale = np.stack([c * self._floor_rel[..., 0] - s * self._floor_rel[..., 1],
                                 s * self._floor_rel[..., 0] + c * self._floor_rel[..., 1]], axis=-1)
             for m in range(m_count):
-                first = row + 11 * m
+                first = self.r_floor + 11 * m
                 g = through_camera(corners[m], first, sf)[:, :, :2]                  # (4, 2, 2): d/d(x, y)
                 r = pixel_rows(first, 4)
                 marker = self.i_floor + 3 * m
@@ -418,7 +421,6 @@ class _Problem:
                 put(r, self.i_floor_scale, np.einsum("nij,nj->ni", g, d_scale[m]))
                 put(first + 8 + np.arange(3), marker + np.arange(3),
                     np.array([1.0, 1.0, self._floor_half[m]]) / self.ev.floor_sigma_mm)
-            row += 11 * m_count
         n_rest = len(self.ev.rests)
         if n_rest:
             pose = x[self.i_rests: self.i_scale].reshape(-1, 3)
@@ -428,33 +430,28 @@ class _Problem:
             c, s = np.cos(pose[:, 2])[:, None], np.sin(pose[:, 2])[:, None]
             d_yaw = np.stack([-s * fwd - c * left, c * fwd - s * left], axis=-1) * scale
             d_scale = np.stack([c * fwd - s * left, s * fwd + c * left], axis=-1)
-            g = through_camera(self.rest_corners(x).reshape(-1, 3), row, sr)[:, :, :2]
+            g = through_camera(self.rest_corners(x).reshape(-1, 3), self.r_rests, sr)[:, :, :2]
             g = g.reshape(n_rest, 4, 2, 2)
-            r = pixel_rows(row, 4 * n_rest).reshape(n_rest, 4, 2)
+            r = pixel_rows(self.r_rests, 4 * n_rest).reshape(n_rest, 4, 2)
             rest_cols = self.i_rests + 3 * np.arange(n_rest)
             put(r[..., None], rest_cols[:, None, None, None] + np.arange(2), g)
             put(r, rest_cols[:, None, None] + 2, np.einsum("rnij,rnj->rni", g, d_yaw))
             put(r, self.i_scale, np.einsum("rnij,rnj->rni", g, d_scale))
-            row += 8 * n_rest
-            put(np.array([row]), np.array([self.i_scale]), np.array([1.0 / self.ev.marker_size_sigma]))
-            row += 1
-        if m_count:
-            put(np.array([row]), np.array([self.i_floor_scale]), np.array([1.0 / self.ev.marker_size_sigma]))
-            row += 1
+        # The size factors' priors: the robot marker's, then the floor markers'.
+        sizes = [c for c, there in ((self.i_scale, n_rest), (self.i_floor_scale, m_count)) if there]
+        put(self.r_sizes + np.arange(len(sizes)), np.array(sizes, dtype=np.int64),
+            1.0 / self.ev.marker_size_sigma)
         if self.prior_sigma is not None:
-            put(row + np.arange(nk), np.arange(nk), 1.0 / self.prior_sigma)
-            row += nk
+            put(self.r_lens + np.arange(nk), np.arange(nk), 1.0 / self.prior_sigma)
         return scipy.sparse.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                                       shape=(row, self.n_params))
+                                       shape=(self.n_rows, self.n_params))
 
     def prior_rows(self) -> dict[str, NDArray[np.int64]]:
         """The rows of the priors a lab's measurement sets: the floor markers' survey (3 a
         marker), the printed sides (the robot marker's and the floor markers' size factors)."""
-        row = 2 * self._board_pts.shape[0]
-        survey = [row + 11 * m + k for m in range(len(self.ev.floor)) for k in (8, 9, 10)]
-        row += 11 * len(self.ev.floor) + 8 * len(self.ev.rests)
-        sizes = list(range(row, row + (1 if self.ev.rests else 0) + (1 if self.ev.floor else 0)))
-        return {"survey": np.array(survey, dtype=np.int64), "print": np.array(sizes, dtype=np.int64)}
+        survey = [self.r_floor + 11 * m + k for m in range(len(self.ev.floor)) for k in (8, 9, 10)]
+        return {"survey": np.array(survey, dtype=np.int64),
+                "print": np.arange(self.r_sizes, self.r_lens, dtype=np.int64)}
 
     def raw_rms(self, x: Array) -> tuple[dict[str, float], dict[str, int]]:
         """Each source's residual RMS (px) and its count of points (board and rest corners,
