@@ -36,13 +36,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from station.core.camera import Camera, Intrinsics, Pose, rodrigues
+from station.core.camera import Camera, Intrinsics, Pose, rodrigues, rodrigues_many
 from station.core.marker import marker_on_plane
 from station.core.projection import (
     project_camera_points,
     projection_jacobians,
     rodrigues_derivatives,
-    rodrigues_many,
 )
 
 if TYPE_CHECKING:

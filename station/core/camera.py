@@ -217,12 +217,19 @@ def folds_within_image(k: Intrinsics) -> bool:
 
 def rodrigues(rvec: Array) -> Array:
     """Rotation vector -> 3x3 rotation matrix (same as cv2.Rodrigues, without cv2)."""
-    theta = float(np.linalg.norm(rvec))
-    if theta < 1e-15:
-        return np.eye(3)
-    k = np.asarray(rvec, dtype=np.float64) / theta
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.asarray(np.eye(3) + np.sin(theta) * kx + (1.0 - np.cos(theta)) * (kx @ kx))
+    return np.asarray(rodrigues_many(np.asarray(rvec, dtype=np.float64).reshape(1, 3))[0])
+
+
+def rodrigues_many(rvecs: Array) -> Array:
+    """(V, 3) rotation vectors -> (V, 3, 3) matrices: :func:`rodrigues` of each."""
+    theta = np.linalg.norm(rvecs, axis=1)
+    safe = np.where(theta < 1e-15, 1.0, theta)
+    k = rvecs / safe[:, None]
+    kx = np.zeros((len(rvecs), 3, 3))
+    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
+    kx[:, 1, 0], kx[:, 2, 0], kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
+    s, c = np.sin(theta)[:, None, None], (1.0 - np.cos(theta))[:, None, None]
+    return np.asarray(np.eye(3) + s * kx + c * (kx @ kx))
 
 
 def rotation_to_rvec(rotation: Array) -> Array:

@@ -14,19 +14,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from station.core.camera import rodrigues_many
+
 Array = NDArray[np.float64]
-
-
-def rodrigues_many(rvecs: Array) -> Array:
-    """(V, 3) rotation vectors -> (V, 3, 3) matrices."""
-    theta = np.linalg.norm(rvecs, axis=1)
-    safe = np.where(theta < 1e-15, 1.0, theta)
-    k = rvecs / safe[:, None]
-    kx = np.zeros((len(rvecs), 3, 3))
-    kx[:, 0, 1], kx[:, 0, 2], kx[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    kx[:, 1, 0], kx[:, 2, 0], kx[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    s, c = np.sin(theta)[:, None, None], (1.0 - np.cos(theta))[:, None, None]
-    return np.asarray(np.eye(3) + s * kx + c * (kx @ kx))
 
 
 def rodrigues_derivatives(rvecs: Array) -> Array:

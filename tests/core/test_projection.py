@@ -5,11 +5,11 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from station.core.camera import rodrigues_many
 from station.core.projection import (
     project_camera_points,
     projection_jacobians,
     rodrigues_derivatives,
-    rodrigues_many,
 )
 
 # A strong lens, all five terms non-zero: every branch of the chain rule carries weight.
