@@ -150,7 +150,7 @@ def lens(scene_dir: Path, spec: SceneSpec) -> Intrinsics | None:
     if REAL.is_dir():
         board = CharucoSpec(5, 7, 40.0, 20.0, "DICT_6X6_250")
         imgs = [(f"img_0{i}", cv2.imread(str(REAL / "images" / f"img_0{i}.jpg"), 0)) for i in range(4)]
-        r = calibrate_from_frames(imgs, board, consecutive=False, min_coverage=0.25).intrinsics
+        r = calibrate_from_frames(lambda: imgs, board, consecutive=False, min_coverage=0.25).intrinsics
         ref = (452.51, 456.77, 317.70, 277.75)
         print(f"  real photos img_00..03: fx {r.fx:.1f} ({(r.fx / ref[0] - 1) * 100:+.2f} %), "
               f"fy {r.fy:.1f} ({(r.fy / ref[1] - 1) * 100:+.2f} %), cx {r.cx:.1f}, cy {r.cy:.1f} "

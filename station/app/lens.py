@@ -26,9 +26,9 @@ def calibrate_camera(source: Path, board: CharucoSpec, out: Path | None, *, max_
     """
     video = source.is_file() and is_video(source)
     stride = max(1, (probe(source).frames or 0) // CLIP_FRAMES) if video else 1
-    frames = iter_source(source, stride=stride)
-    cal = calibrate_from_frames(frames, board, consecutive=video and stride <= 2, max_views=max_views,
-                                min_views=min_views, min_coverage=min_coverage, source=str(source))
+    cal = calibrate_from_frames(lambda: iter_source(source, stride=stride), board,
+                                consecutive=video and stride <= 2, max_views=max_views, min_views=min_views,
+                                min_coverage=min_coverage, source=str(source))
     if out is not None:
         report = {"source": str(source), "board": board.name, "station_version": __version__,
                   "date": datetime.now(UTC).isoformat(timespec="seconds"), **cal.report()}

@@ -7,13 +7,16 @@ farthest-point selection over image position, apparent size and tilt picks up to
 ``max_views`` varied views. The calibration says how many distinct poses the clip held (sharp
 frames grouped by where the board was: :func:`holds`) and which ninths of the image no board
 corner reached, since near-duplicate frames of a few holds are not many independent views.
-Views whose reprojection error stands out are dropped and the calibration repeated.
+Views whose reprojection error stands out are dropped and the calibration repeated. Then each
+chosen view's corners are located again from the black squares' edges with that first lens
+(:mod:`station.vision.boardcorners`, two to four times nearer the truth than OpenCV's saddle
+points) and the lens is calibrated again on them.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 
 import cv2
@@ -23,10 +26,18 @@ from numpy.typing import ArrayLike, NDArray
 from station.core.bundle import BoardView as FittedView
 from station.core.camera import Intrinsics, folds_within_image
 from station.errors import CalibrationError
+from station.vision.boardcorners import refine_board_corners, square_layout
 from station.vision.targets import CharucoSpec
 
 log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
+Frames = Iterable[tuple[str, NDArray[np.uint8]]]
+# Frames read twice: once to find and choose the views, once to locate the chosen views' corners
+# again with the first lens (a clip's frames are too many to keep).
+FrameSource = Callable[[], Frames]
+# A view's corners are taken from the squares' edges when the squares located this share of
+# them; otherwise it keeps OpenCV's, so that a view's corners are all of one kind.
+MIN_SQUARE_SHARE = 0.75
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,6 +91,10 @@ class LensCalibration:
     warnings: tuple[str, ...] = field(default=())
     distinct_poses: int = 0                  # holds of a clip (or images): independent views
     uncovered: tuple[str, ...] = field(default=())   # image ninths no board corner reached
+    # Views whose corners were located from the black squares' edges, and the reprojection RMS
+    # of the first calibration, on OpenCV's corners (NaN when there was no second).
+    square_views: int = 0
+    detector_rms_px: float = float("nan")
 
     def report(self) -> dict[str, object]:
         """The calibration's figures for the camera file and ``--json``."""
@@ -92,7 +107,9 @@ class LensCalibration:
             "std_dev": dict(zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"),
                                 [round(s, 6) for s in self.std_devs], strict=False)),
             "warnings": list(self.warnings), "distinct_poses": self.distinct_poses,
-            "uncovered_regions": list(self.uncovered),
+            "uncovered_regions": list(self.uncovered), "views_from_squares": self.square_views,
+            "detector_corners_rms_px": (None if np.isnan(self.detector_rms_px)
+                                        else round(self.detector_rms_px, 4)),
         }
 
 
@@ -307,11 +324,13 @@ def calibrate(views: list[BoardView], width_px: int, height_px: int, spec: Charu
 
 
 def calibrate_from_frames(
-    frames: Iterable[tuple[str, NDArray[np.uint8]]], spec: CharucoSpec, *, consecutive: bool,
+    frames: FrameSource, spec: CharucoSpec, *, consecutive: bool,
     max_views: int = 150, max_motion_px: float = 1.0, min_views: int = 4, min_coverage: float = 0.3,
-    source: str = "",
+    source: str = "", from_squares: bool = True,
 ) -> LensCalibration:
-    """Calibrate the lens from (label, grey image) frames showing the ChArUco ``board``.
+    """Calibrate the lens from (label, grey image) frames showing the ChArUco ``board``;
+    ``frames()`` gives them, and is called twice when ``from_squares`` (the chosen views'
+    corners are then located again from the black squares' edges, and the lens calibrated again).
 
     Near-duplicate views of one held pose are left out (``consecutive``: the frames are a
     video's, in order); at most ``max_views`` are kept, spread over the image. Raises
@@ -320,16 +339,46 @@ def calibrate_from_frames(
     deviation above 5 %).
     """
     finder = CharucoFinder(spec)
-    views, shape = views_from_frames(finder, frames, consecutive=consecutive)
+    views, shape = views_from_frames(finder, frames(), consecutive=consecutive)
     if shape is None:
         raise CalibrationError(f"{source}: no images to calibrate from")
     if not views:
         raise CalibrationError(
             f"{source}: the board ({spec.squares_x}x{spec.squares_y} squares of {spec.square_mm:g} mm, "
             f"{spec.marker_mm:g} mm markers, {spec.dictionary}) was not found in any image")
-    chosen = select_views(views, shape[0], shape[1], spec, max_views=max_views,
+    width_px, height_px = shape
+    chosen = select_views(views, width_px, height_px, spec, max_views=max_views,
                           max_motion_px=max_motion_px if consecutive else None)
-    cal = calibrate(chosen, shape[0], shape[1], spec, candidates=len(views), min_views=min_views,
-                    min_coverage=min_coverage, source=source)
+
+    def fit(these: list[BoardView]) -> LensCalibration:
+        return calibrate(these, width_px, height_px, spec, candidates=len(views), min_views=min_views,
+                         min_coverage=min_coverage, source=source)
+
+    cal = fit(chosen)
+    if from_squares:
+        again = views_from_squares(frames(), chosen, cal, spec)
+        squares = sum(a is not b for a, b in zip(again, chosen, strict=True))
+        if squares:
+            cal = replace(fit(again), square_views=squares, detector_rms_px=cal.rms_px)
     distinct = len(holds(views, max_motion_px)) if consecutive else len(views)
-    return replace(cal, distinct_poses=distinct, uncovered=uncovered_regions(views, shape[0], shape[1]))
+    return replace(cal, distinct_poses=distinct, uncovered=uncovered_regions(views, width_px, height_px))
+
+
+def views_from_squares(frames: Frames, views: list[BoardView], cal: LensCalibration,
+                       spec: CharucoSpec) -> list[BoardView]:
+    """``views`` with their corners located from the black squares' edges, with the lens and
+    board poses of ``cal`` (a view it dropped, or whose squares gave too few corners, is
+    returned as it was)."""
+    poses = {r.source: (v.rvec, v.tvec_mm) for v, r in zip(cal.fitted_views, cal.views, strict=True)}
+    wanted = {v.source: v for v in views if v.source in poses}
+    layout = square_layout(spec)
+    located: dict[str, BoardView] = {}
+    for label, gray in frames:
+        view = wanted.pop(label, None)
+        if view is not None:
+            ids, corners = refine_board_corners(gray, view.ids, cal.intrinsics, *poses[label], layout)
+            if ids.size >= max(MIN_SQUARE_SHARE * view.ids.size, 4):
+                located[label] = BoardView(view.source, ids, corners, view.motion_px)
+        if not wanted:
+            break
+    return [located.get(v.source, v) for v in views]

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from helpers import true_camera
 
+from station.cli.text import lens_lines
 from station.errors import CalibrationError
 from station.io.frames import iter_source
 from station.synth.render import RenderedScene
@@ -32,18 +33,32 @@ def test_rendered_clip_recovers_the_true_lens(scene: RenderedScene,
     assert cal.rms_px < 0.5
     # It chose views rather than taking every frame.
     assert len(cal.views) < cal.candidates
+    # Their corners were located again from the squares' edges, which the lens fits more closely.
+    assert cal.square_views >= 0.9 * len(cal.views)
+    assert cal.rms_px < 0.7 * cal.detector_rms_px
+    assert any("black squares' edges" in line for line in lens_lines(cal))
     assert camera_file.read_text().count("per_view_rms_px") == 1
 
 
 def test_real_tutorial_photos_land_near_the_reference(real_data: Path) -> None:
+    # The reference is OpenCV's own calibration of these four photos from its saddle-point
+    # corners, so it is compared with the station's on those corners. Four photos do not pin this
+    # lens (fx goes from 326 to 660 px as k2 and k3 are freed or held, either corners): the
+    # squares' corners move fx within its stated deviation and are checked on 17 photos in
+    # tests/vision/test_boardcorners.py.
     images = _tutorial_images(real_data, [f"img_0{i}.jpg" for i in range(4)])
-    cal = calibrate_from_frames(images, TUTORIAL_BOARD, consecutive=False, min_coverage=0.25)
+    cal = calibrate_from_frames(lambda: images, TUTORIAL_BOARD, consecutive=False, min_coverage=0.25,
+                                from_squares=False)
     k = cal.intrinsics
     # Reference: samples/tutorial_camera_charuco.yml (fx 452.5, fy 456.8, cx 317.7, cy 277.8).
     assert k.fx == pytest.approx(452.51, rel=0.02)
     assert k.fy == pytest.approx(456.77, rel=0.02)
     assert abs(k.cx - 317.70) < 6 and abs(k.cy - 277.75) < 6
     assert cal.rms_px < 0.5
+    squares = calibrate_from_frames(lambda: images, TUTORIAL_BOARD, consecutive=False, min_coverage=0.25)
+    assert squares.square_views == 4 and squares.detector_rms_px == pytest.approx(cal.rms_px)
+    assert abs(squares.intrinsics.fx - k.fx) < 2 * squares.std_devs[0]
+    assert squares.rms_px < 0.5
 
 
 def test_real_photo_with_occlusion_still_gives_corners(real_data: Path) -> None:
@@ -57,13 +72,13 @@ def test_real_photo_with_occlusion_still_gives_corners(real_data: Path) -> None:
 def test_too_few_views_is_refused(real_data: Path) -> None:
     images = _tutorial_images(real_data, ["img_00.jpg", "img_01.jpg"])
     with pytest.raises(CalibrationError, match=r"found in 2 usable view\(s\); at least 4"):
-        calibrate_from_frames(images, TUTORIAL_BOARD, consecutive=False, source="two.jpg")
+        calibrate_from_frames(lambda: images, TUTORIAL_BOARD, consecutive=False, source="two.jpg")
 
 
 def test_poor_coverage_is_a_warning_the_session_can_answer(real_data: Path) -> None:
     # Coverage alone does not refuse: a session's floor markers and rests may make up for it.
     images = _tutorial_images(real_data, [f"img_0{i}.jpg" for i in range(4)])
-    cal = calibrate_from_frames(images, TUTORIAL_BOARD, consecutive=False, min_coverage=0.9)
+    cal = calibrate_from_frames(lambda: images, TUTORIAL_BOARD, consecutive=False, min_coverage=0.9)
     assert len(cal.warnings) == 1 and "cover" in cal.warnings[0] and "less than 90%" in cal.warnings[0]
     assert len(cal.fitted_views) == len(cal.views) == 4
     v = cal.fitted_views[0]
@@ -73,15 +88,17 @@ def test_poor_coverage_is_a_warning_the_session_can_answer(real_data: Path) -> N
 def test_wrong_board_is_not_found(scene: RenderedScene) -> None:
     assert scene.calibration_clip is not None
     wrong = CharucoSpec(5, 7, 40.0, 20.0, "DICT_6X6_250")
-    frames = iter_source(scene.calibration_clip, max_frames=20)
+    clip = scene.calibration_clip
     with pytest.raises(CalibrationError, match="was not found in any image"):
-        calibrate_from_frames(frames, wrong, consecutive=True, source="clip")
+        calibrate_from_frames(lambda: iter_source(clip, max_frames=20), wrong, consecutive=True,
+                              source="clip")
 
 
 def test_views_that_do_not_pin_the_lens_down_are_refused(real_data: Path) -> None:
     images = _tutorial_images(real_data, [f"img_0{i}.jpg" for i in range(3)])
     with pytest.raises(CalibrationError, match="do not pin the lens down: standard deviation"):
-        calibrate_from_frames(images, TUTORIAL_BOARD, consecutive=False, min_views=3, min_coverage=0.2)
+        calibrate_from_frames(lambda: images, TUTORIAL_BOARD, consecutive=False, min_views=3,
+                              min_coverage=0.2)
 
 
 def test_frames_of_one_held_pose_count_as_one_pose_and_unreached_regions_are_named() -> None:
