@@ -21,7 +21,9 @@ focal-length/height trade-off without trusting the print beyond what it is.
 A rest's or a survey's corners are medians over many frames, but one observation each: what
 the frames share (refinement bias, H.264's correlated noise) does not average away. Each
 source's pixel noise is estimated from its own residuals (the fit is repeated with the new
-weights), never below the edge refinement's measured accuracy. The covariance of the
+weights), never below the edge refinement's measured accuracy; the board's is split into a
+frame's own and what the frames of one held pose share, so that a hold of many frames counts
+for what it knows (:meth:`_Problem.board_noise`). The covariance of the
 intrinsics and the camera pose gives the expected mapping error in mm. The maths, the unknowns
 and what each source can and cannot pin down: docs/self_calibration.md.
 """
@@ -231,7 +233,9 @@ class _Problem:
         self.i_scale = self.i_rests + 3 * len(ev.rests)
         self.i_floor_scale = self.i_scale + (1 if ev.rests else 0)
         self.n_params = self.i_floor_scale + (1 if ev.floor else 0)
-        self.sigma = {"board": 0.3, "floor": 0.1, "rest": 0.05}
+        # "board": a board corner's own noise in one frame; "board_hold": what the frames of one
+        # held pose share (:meth:`board_noise`).
+        self.sigma = {"board": 0.3, "board_hold": 0.0, "floor": 0.1, "rest": 0.05}
         self.prior_sigma = None if ev.lens_sigma is None else np.maximum(
             np.asarray(ev.lens_sigma, dtype=np.float64)[self.k_index], 1e-9)
         # Where each source's rows start (the layout above, the order :meth:`residuals` stacks
@@ -246,6 +250,17 @@ class _Problem:
         self._board_px = np.concatenate([v.pixels for v in ev.views]) if ev.views else np.zeros((0, 2))
         self._board_view = np.concatenate([np.full(v.points_mm.shape[0], j) for j, v in enumerate(ev.views)]
                                           or [np.zeros(0, int)])
+        # The frames of one held pose share most of a corner's error (the same corner at the same
+        # place, H.264's noise correlated from frame to frame): each corner's hold, how many
+        # frames that hold has, and the (hold, corner) group it belongs to.
+        hold_of_view = np.zeros(len(ev.views), dtype=np.int64)
+        frames_in_hold = np.zeros(len(ev.views))
+        for h, members in enumerate(holds(ev.views)):
+            hold_of_view[members], frames_in_hold[members] = h, len(members)
+        self._board_hold_frames = frames_in_hold[self._board_view]
+        key = np.column_stack([hold_of_view[self._board_view], np.round(self._board_pts, 3)])
+        self._board_group = np.unique(key, axis=0, return_inverse=True)[1].ravel() if len(key) else \
+            np.zeros(0, dtype=np.int64)
         # Corner refinement shrinks every marker a little, symmetrically (0.05 % was seen), which
         # the fit would read as the camera's height: the floor markers share a size factor.
         corners = np.array([f.corners_mm for f in ev.floor], dtype=np.float64).reshape(-1, 4, 3)
@@ -329,8 +344,8 @@ class _Problem:
 
     def residuals(self, x: Array) -> Array:
         board, floor, rests = self._parts(x)
-        sb, sf, sr = self.sigma["board"], self.sigma["floor"], self.sigma["rest"]
-        out = [(board / sb).ravel()]
+        sf, sr = self.sigma["floor"], self.sigma["rest"]
+        out = [(board / self.board_sigma()[:, None]).ravel()]
         # A median over a rest's frames is one observation, not n: its error is mostly what the
         # frames share (corner-refinement bias, H.264's correlated noise), which averaging keeps.
         # Its noise is the scatter of the medians about the fit, estimated round by round.
@@ -353,7 +368,7 @@ class _Problem:
         import scipy.sparse
         k = self.intrinsics(x)
         nk, ip = len(self.free), self.i_pose
-        sb, sf, sr = self.sigma["board"], self.sigma["floor"], self.sigma["rest"]
+        sf, sr = self.sigma["floor"], self.sigma["rest"]
         rows: list[Array] = []
         cols: list[Array] = []
         vals: list[Array] = []
@@ -380,6 +395,7 @@ class _Problem:
             cam = np.einsum("nij,nj->ni", rot[at], self._board_pts) + poses[at, 3:]
             dk, dp = projection_jacobians(k, cam)
             r = pixel_rows(0, n_board)
+            sb = self.board_sigma()[:, None, None]
             put(r[:, :, None], lens_cols[None, None, :], dk[:, :, self.k_index] / sb)
             d_rvec = np.einsum("nij,nkjl,nl->nik", dp, d_rot, self._board_pts)       # (N, 2, 3)
             view_cols = self.i_views + 6 * self._board_view[:, None] + np.arange(6)  # (N, 6)
@@ -451,6 +467,30 @@ class _Problem:
         survey = [self.r_floor + 11 * m + k for m in range(len(self.ev.floor)) for k in (8, 9, 10)]
         return {"survey": np.array(survey, dtype=np.int64),
                 "print": np.arange(self.r_sizes, self.r_lens, dtype=np.int64)}
+
+    def board_sigma(self) -> Array:
+        """(N,) px: each board corner's weight as a standard deviation. A hold of n frames tells
+        what n independent frames with a corner noise of sqrt(board^2 + n board_hold^2) would:
+        its frames' own noise averages away, what they share does not."""
+        own, shared = self.sigma["board"], self.sigma["board_hold"]
+        return np.asarray(np.sqrt(own**2 + self._board_hold_frames * shared**2))
+
+    def board_noise(self, x: Array) -> tuple[float, float]:
+        """The board corners' residual noise (px) split into a frame's own (the scatter of one
+        corner over the frames of its hold) and what the hold's frames share (the scatter of
+        those means, less the part of it the frames' own noise leaves); (RMS, 0) when no hold
+        has two frames to tell them apart."""
+        board = self.board_residuals(x, self.intrinsics(x))
+        g = self._board_group
+        counts = np.bincount(g).astype(np.float64)
+        means = np.column_stack([np.bincount(g, board[:, 0]), np.bincount(g, board[:, 1])]) / counts[:, None]
+        within_dof = float(np.sum(counts - 1.0))
+        if within_dof < 1:
+            return float(np.sqrt(np.mean(board * board))), 0.0
+        own = float(np.sum((board - means[g]) ** 2)) / (2.0 * within_dof)
+        several = counts > 1
+        shared = float(np.mean(means[several] ** 2)) - own * float(np.mean(1.0 / counts[several]))
+        return math.sqrt(own), math.sqrt(max(shared, 0.0))
 
     def raw_rms(self, x: Array) -> tuple[dict[str, float], dict[str, int]]:
         """Each source's residual RMS (px) and its count of points (board and rest corners,
@@ -569,6 +609,9 @@ def refine(evidence: Evidence, start: Camera, *, free: tuple[str, ...] = INTRINS
         # Degrees of freedom are shared; the residual RMS is close enough to each source's noise.
         problem.sigma = {k: max(v, CORNER_FLOOR_PX) for k, v in raw.items()} | {
             k: problem.sigma[k] for k in problem.sigma if k not in raw}
+        if evidence.views:
+            own, shared = problem.board_noise(x)
+            problem.sigma |= {"board": max(own, CORNER_FLOOR_PX), "board_hold": shared}
     assert sol is not None
     jac = sol.jac
     dof = max(jac.shape[0] - jac.shape[1], 1)

@@ -177,6 +177,43 @@ def test_frames_of_one_held_board_pose_are_one_hold() -> None:
     assert holds(views) == [[0, 1, 2, 6, 7, 8], [3, 4, 5], [9]]
 
 
+def _held(ev: Evidence, k: Intrinsics, rng: np.random.Generator, *, frames: int, own_px: float,
+          shared_px: float) -> Evidence:
+    """``ev`` with each board view held for ``frames`` frames: a hand's tremor moves the board a
+    millimetre, each frame has its own corner noise and the hold's frames share more of it."""
+    camera = Camera(TRUE.intrinsics, Pose(np.eye(3), np.zeros(3)))
+    views = []
+    for v in ev.views:
+        rot, t = cv2.Rodrigues(np.asarray(v.rvec, dtype=np.float64))[0], np.ravel(v.tvec_mm)
+        shared = rng.normal(0, shared_px, v.pixels.shape)
+        for _ in range(frames):
+            t_frame = t + rng.normal(0, 0.3, 3)
+            own = rng.normal(0, own_px, v.pixels.shape)
+            px = camera.project(v.points_mm @ rot.T + t_frame) + shared + own
+            views.append(BoardView(v.points_mm, px, *_pnp(k, v.points_mm, px)))
+    return replace(ev, views=tuple(views))
+
+
+def test_a_holds_frames_count_as_what_they_share_not_as_independent_views() -> None:
+    # Six holds of eight frames, each frame with 0.04 px of its own noise and 0.06 px its hold
+    # shares: the fit tells the two apart, and the lens is as uncertain as six views with the
+    # noise of a hold's mean, not as 48 independent views.
+    rng = np.random.default_rng(5)
+    ev, start = _evidence(rng, _lazy_lens())
+    held = _held(ev, start.intrinsics, rng, frames=8, own_px=0.04, shared_px=0.06)
+    assert [len(h) for h in holds(held.views)] == [8] * 6
+    fit = refine(held, start)
+    assert fit.sigma_px["board"] == pytest.approx(0.04, rel=0.25)
+    assert fit.sigma_px["board_hold"] == pytest.approx(0.06, rel=0.35)
+    naive = refine(held, start, sigma_px={**fit.sigma_px, "board": fit.rms_px["board"], "board_hold": 0.0})
+    mean_px = float(np.hypot(0.06, 0.04 / 8**0.5))   # the noise of a hold's mean
+    one_each = _held(ev, start.intrinsics, rng, frames=1, own_px=0.0, shared_px=mean_px)
+    single = refine(one_each, start, sigma_px={**fit.sigma_px, "board": mean_px, "board_hold": 0.0})
+    for name in ("fx", "cx", "k1"):
+        assert fit.std(name) == pytest.approx(single.std(name), rel=0.3), name
+    assert fit.std("fx") > 1.5 * naive.std("fx")
+
+
 def test_what_a_run_would_inherit_with_better_knowledge_is_what_a_refit_with_it_gives() -> None:
     # The what-ifs are read off the one fit's Jacobian (a prior's rows weighted as exact; the
     # pose given the intrinsics): they must be what fitting again with that knowledge says.
