@@ -150,11 +150,18 @@ def lens(scene_dir: Path, spec: SceneSpec) -> Intrinsics | None:
     if REAL.is_dir():
         board = CharucoSpec(5, 7, 40.0, 20.0, "DICT_6X6_250")
         imgs = [(f"img_0{i}", cv2.imread(str(REAL / "images" / f"img_0{i}.jpg"), 0)) for i in range(4)]
-        r = calibrate_from_frames(lambda: imgs, board, consecutive=False, min_coverage=0.25).intrinsics
+        # The reference is OpenCV's calibration on its own saddle-point corners: compared on those.
+        # Four photos do not pin this lens (fx 326-660 px as k2, k3 are held or freed), so the
+        # squares' corners are shown beside it with their stated deviation.
         ref = (452.51, 456.77, 317.70, 277.75)
-        print(f"  real photos img_00..03: fx {r.fx:.1f} ({(r.fx / ref[0] - 1) * 100:+.2f} %), "
-              f"fy {r.fy:.1f} ({(r.fy / ref[1] - 1) * 100:+.2f} %), cx {r.cx:.1f}, cy {r.cy:.1f} "
-              "vs reference 452.5 / 456.8 / 317.7 / 277.8 (target 2 %)")
+        for label, squares in (("detector's corners", False), ("squares' corners", True)):
+            c = calibrate_from_frames(lambda: imgs, board, consecutive=False, min_coverage=0.25,
+                                      from_squares=squares)
+            r = c.intrinsics
+            print(f"  real photos img_00..03, {label}: fx {r.fx:.1f} ({(r.fx / ref[0] - 1) * 100:+.2f} %, "
+                  f"sd {c.std_devs[0]:.1f} px), fy {r.fy:.1f} ({(r.fy / ref[1] - 1) * 100:+.2f} %), cx {r.cx:.1f}, "
+                  f"cy {r.cy:.1f}, RMS {c.rms_px:.3f} px vs reference 452.5 / 456.8 / 317.7 / 277.8 (target 2 % "
+                  "on the detector's corners)")
     return cal.intrinsics if cal else None
 
 

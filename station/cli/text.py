@@ -29,10 +29,10 @@ def lens_lines(cal: LensCalibration) -> list[str]:
              "  k1 {:+.5f}  k2 {:+.5f}  p1 {:+.6f}  p2 {:+.6f}  k3 {:+.5f}".format(*k.dist),
              f"  reprojection RMS {cal.rms_px:.3f} px (worst view {worst.source}: {worst.rms_px:.3f} px); "
              f"corners cover {cal.coverage:.0%} of the image"]
-    if cal.square_views:
-        lines.append(f"  corners located again from the black squares' edges in {cal.square_views} of "
-                     f"{len(cal.views)} views (reprojection RMS {cal.detector_rms_px:.3f} px on the "
-                     "detector's corners)")
+    if cal.square_corners:
+        total = sum(v.corners for v in cal.views)
+        lines.append(f"  {cal.square_corners} of {total} corners located again from the black squares' edges "
+                     f"(reprojection RMS {cal.detector_rms_px:.3f} px on the detector's corners alone)")
     if cal.distinct_poses:
         lines.append(f"  the board was held at {cal.distinct_poses} distinct pose(s); "
                      + (f"no board corner reached the image's {', '.join(cal.uncovered)}" if cal.uncovered

@@ -77,10 +77,10 @@ def square_layout(spec: CharucoSpec) -> SquareLayout:
 def refine_board_corners(gray: NDArray[np.uint8], ids: NDArray[np.int64], intrinsics: Intrinsics,
                          rvec: Array, tvec: Array, layout: SquareLayout) -> tuple[NDArray[np.int64], Array]:
     """The corners ``ids`` of one view located from the black squares' edges: (ids (M,),
-    corners (M, 2) px), M <= N, for the corners both their black squares located and agreed
-    on. ``rvec``, ``tvec``: the board's pose in this view, with ``intrinsics`` (a first
-    calibration's), to start each square's edge search from; ``layout``: the board's black
-    squares (:func:`square_layout`)."""
+    corners (M, 2) px), M <= N, in the order of ``ids``, for the corners both their black
+    squares located and agreed on. ``rvec``, ``tvec``: the board's pose in this view, with
+    ``intrinsics`` (a first calibration's), to start each square's edge search from;
+    ``layout``: the board's black squares (:func:`square_layout`)."""
     wanted = np.zeros(layout.n_corners, dtype=bool)
     wanted[ids] = True
     # Only squares with a corner the detector found: the others may be off the image or hidden.

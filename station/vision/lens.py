@@ -35,9 +35,10 @@ Frames = Iterable[tuple[str, NDArray[np.uint8]]]
 # Frames read twice: once to find and choose the views, once to locate the chosen views' corners
 # again with the first lens (a clip's frames are too many to keep).
 FrameSource = Callable[[], Frames]
-# A view's corners are taken from the squares' edges when the squares located this share of
-# them; otherwise it keeps OpenCV's, so that a view's corners are all of one kind.
-MIN_SQUARE_SHARE = 0.75
+# A view whose reprojection error is this many times the views' median (or this floor) is
+# dropped as an outlier (motion blur, a misdetected corner) and the lens calibrated again.
+OUTLIER_FACTOR = 3.0
+NOISE_FLOOR_PX = 0.05
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,6 +49,7 @@ class BoardView:
     ids: NDArray[np.int64]    # (N,) ChArUco corner ids
     corners_px: Array         # (N, 2)
     motion_px: float = 0.0    # median corner motion since the previous frame (videos)
+    from_squares: int = 0     # of its corners, how many the black squares' edges located
 
     def features(self, width_px: int, height_px: int, spec: CharucoSpec) -> Array:
         """Where the board is, how big, and how tilted: the axes of view diversity."""
@@ -91,9 +93,9 @@ class LensCalibration:
     warnings: tuple[str, ...] = field(default=())
     distinct_poses: int = 0                  # holds of a clip (or images): independent views
     uncovered: tuple[str, ...] = field(default=())   # image ninths no board corner reached
-    # Views whose corners were located from the black squares' edges, and the reprojection RMS
-    # of the first calibration, on OpenCV's corners (NaN when there was no second).
-    square_views: int = 0
+    # Corners located from the black squares' edges (the others are OpenCV's), and the
+    # reprojection RMS of the first calibration, on OpenCV's corners (NaN when there was no second).
+    square_corners: int = 0
     detector_rms_px: float = float("nan")
 
     def report(self) -> dict[str, object]:
@@ -107,7 +109,7 @@ class LensCalibration:
             "std_dev": dict(zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"),
                                 [round(s, 6) for s in self.std_devs], strict=False)),
             "warnings": list(self.warnings), "distinct_poses": self.distinct_poses,
-            "uncovered_regions": list(self.uncovered), "views_from_squares": self.square_views,
+            "uncovered_regions": list(self.uncovered), "corners_from_squares": self.square_corners,
             "detector_corners_rms_px": (None if np.isnan(self.detector_rms_px)
                                         else round(self.detector_rms_px, 4)),
         }
@@ -251,8 +253,8 @@ def _intrinsics(k: ArrayLike, dist: ArrayLike, width_px: int, height_px: int) ->
 
 def calibrate(views: list[BoardView], width_px: int, height_px: int, spec: CharucoSpec, *,
               candidates: int, min_views: int = 4, min_coverage: float = 0.3,
-              outlier_factor: float = 3.0, max_focal_sd: float = 0.05, max_pp_sd: float = 0.05,
-              source: str = "") -> LensCalibration:
+              outlier_factor: float = OUTLIER_FACTOR, noise_floor_px: float = NOISE_FLOOR_PX,
+              max_focal_sd: float = 0.05, max_pp_sd: float = 0.05, source: str = "") -> LensCalibration:
     """Calibrate the lens; refuse (CalibrationError) when the result could not be trusted.
 
     Poor coverage is a warning of the result, not a refusal: a session can make up for it.
@@ -297,7 +299,7 @@ def calibrate(views: list[BoardView], width_px: int, height_px: int, spec: Charu
             per_view.append(float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - i) ** 2, axis=1)))))
         errs = np.array(per_view)
         worst = int(np.argmax(errs))
-        limit = outlier_factor * max(float(np.median(errs)), 0.05)
+        limit = outlier_factor * max(float(np.median(errs)), noise_floor_px)
         if errs[worst] <= limit or len(current) <= min_views:
             break
         log.info("dropping view %s: reprojection %.3f px > %.3f px", current[worst].source,
@@ -350,25 +352,31 @@ def calibrate_from_frames(
     chosen = select_views(views, width_px, height_px, spec, max_views=max_views,
                           max_motion_px=max_motion_px if consecutive else None)
 
-    def fit(these: list[BoardView]) -> LensCalibration:
+    def fit(these: list[BoardView], noise_floor_px: float = NOISE_FLOOR_PX) -> LensCalibration:
         return calibrate(these, width_px, height_px, spec, candidates=len(views), min_views=min_views,
-                         min_coverage=min_coverage, source=source)
+                         min_coverage=min_coverage, noise_floor_px=noise_floor_px, source=source)
 
     cal = fit(chosen)
     if from_squares:
         again = views_from_squares(frames(), chosen, cal, spec)
-        squares = sum(a is not b for a, b in zip(again, chosen, strict=True))
-        if squares:
-            cal = replace(fit(again), square_views=squares, detector_rms_px=cal.rms_px)
+        located = {v.source: v.from_squares for v in again}
+        if any(located.values()):
+            # An outlier is one by the detector's corners' standard: views whose corners the
+            # squares could not reach (the board half off the image, where the distortion is
+            # learnt) keep OpenCV's, and must not be dropped for being noisier than the rest.
+            detector_px = float(np.median([v.rms_px for v in cal.views]))
+            second = fit(again, max(NOISE_FLOOR_PX, detector_px))
+            cal = replace(second, square_corners=sum(located[v.source] for v in second.views),
+                          detector_rms_px=cal.rms_px)
     distinct = len(holds(views, max_motion_px)) if consecutive else len(views)
     return replace(cal, distinct_poses=distinct, uncovered=uncovered_regions(views, width_px, height_px))
 
 
 def views_from_squares(frames: Frames, views: list[BoardView], cal: LensCalibration,
                        spec: CharucoSpec) -> list[BoardView]:
-    """``views`` with their corners located from the black squares' edges, with the lens and
-    board poses of ``cal`` (a view it dropped, or whose squares gave too few corners, is
-    returned as it was)."""
+    """``views`` with the corners the black squares' edges located (with the lens and board
+    poses of ``cal``) in place of the detector's; the others, and the views ``cal`` dropped,
+    as they were."""
     poses = {r.source: (v.rvec, v.tvec_mm) for v, r in zip(cal.fitted_views, cal.views, strict=True)}
     wanted = {v.source: v for v in views if v.source in poses}
     layout = square_layout(spec)
@@ -377,8 +385,10 @@ def views_from_squares(frames: Frames, views: list[BoardView], cal: LensCalibrat
         view = wanted.pop(label, None)
         if view is not None:
             ids, corners = refine_board_corners(gray, view.ids, cal.intrinsics, *poses[label], layout)
-            if ids.size >= max(MIN_SQUARE_SHARE * view.ids.size, 4):
-                located[label] = BoardView(view.source, ids, corners, view.motion_px)
+            if ids.size:
+                merged = view.corners_px.copy()
+                merged[np.isin(view.ids, ids)] = corners   # in the order of view.ids
+                located[label] = BoardView(view.source, view.ids, merged, view.motion_px, int(ids.size))
         if not wanted:
             break
     return [located.get(v.source, v) for v in views]

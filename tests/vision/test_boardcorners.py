@@ -56,11 +56,11 @@ def test_squares_put_the_corners_nearer_the_truth_than_opencv() -> None:
     opencv, squares, kept, total = [], [], 0, 0
     for img, ids, corners, truth, pose in views:
         got_ids, got = refine_board_corners(img, ids, cam.intrinsics, pose[:3], pose[3:], layout)
-        assert set(got_ids) <= set(ids)
+        assert list(got_ids) == [i for i in ids if i in set(got_ids)]   # a subsequence of ids
         kept += got_ids.size
         total += ids.size
         opencv.append(corners - truth)
-        squares.append(got - truth[np.searchsorted(ids, got_ids)])
+        squares.append(got - truth[np.isin(ids, got_ids)])
     rms = {k: float(np.sqrt(np.mean(np.concatenate(v) ** 2))) for k, v in
            (("opencv", opencv), ("squares", squares))}
     assert kept >= 0.8 * total
@@ -79,7 +79,7 @@ def test_black_squares_that_look_smaller_cancel_in_the_two_squares_mean() -> Non
         bloomed = (255.0 * (img / 255.0) ** 0.5).astype(np.uint8)
         got_ids, got = refine_board_corners(bloomed, ids, cam.intrinsics, pose[:3], pose[3:], layout)
         assert got_ids.size >= 0.8 * ids.size
-        errors.append(got - truth[np.searchsorted(ids, got_ids)])
+        errors.append(got - truth[np.isin(ids, got_ids)])
         k = cam.intrinsics
         true_square = cv2.projectPoints(layout.corners_mm[middle], pose[:3], pose[3:], k.matrix,
                                         k.dist_array)[0].reshape(4, 2)
