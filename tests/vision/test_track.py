@@ -53,3 +53,31 @@ def test_replayed_corners_give_the_same_observation(scene: RenderedScene,
     replay = observation_from_corners(scene.camera, cfg.robot_marker, o.frame, o.t_s, o.corners_px)
     assert replay.x_mm == pytest.approx(o.x_mm, abs=1e-6) and replay.y_mm == pytest.approx(o.y_mm, abs=1e-6)
     assert replay.heading_rad == pytest.approx(o.heading_rad, abs=1e-9)
+
+
+def test_a_lost_marker_is_searched_for_where_it_can_have_gone(
+        scene: RenderedScene, frames: list[tuple[int, float, np.ndarray]]) -> None:
+    # Seen, then 400 px away (the image shifted): the lost-marker search looks as far as a hand
+    # can carry it since (2.5 m/s), not over the whole frame, and finds it once that reaches.
+    tracker = tracker_for(load_config(scene.out_dir / "station.toml"), scene.camera)
+    one = tracker.trackers[0]
+    (i0, t0, g0), *_ = frames
+    assert tracker.observe(i0, t0, g0).seen
+    searched: list[tuple[int, int]] = []
+    detect = one.window_detector.detect
+
+    def spy(gray: np.ndarray, offset_px: tuple[int, int] = (0, 0)) -> object:
+        searched.append(gray.shape)
+        return detect(gray, offset_px)
+
+    one.window_detector.detect = spy   # type: ignore[method-assign]
+    moved = np.roll(g0, 400, axis=1)
+    found_at = None
+    for k in range(1, 40):
+        t = t0 + 0.3 + 0.05 * k
+        if tracker.observe(i0 + k, t, moved).seen:
+            found_at = t - t0
+            break
+    assert found_at is not None and found_at <= 1.0, found_at
+    assert one.full_searches >= 2   # the first search, 0.35 s after it was seen, could not reach it
+    assert min(h * w for h, w in searched) < 0.6 * g0.size   # the first searches were not the whole frame
