@@ -14,7 +14,6 @@ import enum
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -23,12 +22,6 @@ from station.core.marker import RobotMarker, markers_of_corners, robot_poses_fro
 from station.vision.detect import MarkerDetector
 from station.vision.refine import refine_marker_corners_ideal
 
-# A lost marker is first looked for in the image shrunk to half its size when its side stays at
-# least this many pixels (ArUco still reads a 4x4 marker's cells at 3 px), then detected at full
-# size where it was found: a third (720p) to a quarter (1080p) of the time of a full-size search,
-# and on rendered sessions, bright and dark, the same markers found but for 4 of 119 blurred by
-# motion (found a search later). A third of the size saved nothing more.
-LOST_MARKER_PX = 16.0
 # A hand carrying the robot moves it this fast: how far a lost marker is looked for.
 CARRY_SPEED_MM_S = 2500.0
 
@@ -122,8 +115,6 @@ class MarkerTracker:
         self.quiet_px = marker.quiet_zone_mm / mm_px
         self.full_searches = 0
         self.window_detector = detector.tuned_for(self.marker_px)
-        self.shrink = 2 if self.marker_px >= 2 * LOST_MARKER_PX else 1
-        self.shrunk_detector = detector.tuned_for(self.marker_px / self.shrink)
         # Between detections the marker is followed by refining its predicted corners; the
         # detector, which checks the marker's identity, runs every ``verify_every`` frames.
         self.verify_every = verify_every
@@ -169,20 +160,7 @@ class MarkerTracker:
         # in the image (a third less time than OpenCV's three).
         h, w = gray.shape
         x0, y0, x1, y1 = self._reach(gray.shape, t_s) or (0, 0, w, h)
-        crop = gray[y0:y1, x0:x1]
-        if self.shrink == 1:
-            return self.window_detector.detect(crop, (x0, y0)).get(self.marker.id)
-        s = self.shrink
-        small = cv2.resize(crop, (crop.shape[1] // s, crop.shape[0] // s), interpolation=cv2.INTER_AREA)
-        found = self.shrunk_detector.detect(np.asarray(small, dtype=np.uint8)).get(self.marker.id)
-        if found is None:
-            return None
-        at = (found + 0.5) * s - 0.5 + (x0, y0)   # a pixel's centre, back in the full image
-        margin = 0.25 * self.marker_px + self.quiet_px + 2 * s + 6
-        lo, hi = at.min(axis=0) - margin, at.max(axis=0) + margin
-        u0, v0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
-        u1, v1 = min(int(hi[0]) + 1, w), min(int(hi[1]) + 1, h)
-        return self.window_detector.detect(gray[v0:v1, u0:u1], (u0, v0)).get(self.marker.id)
+        return self.window_detector.detect(gray[y0:y1, x0:x1], (x0, y0)).get(self.marker.id)
 
     def _reach(self, shape: tuple[int, int], t_s: float) -> tuple[int, int, int, int] | None:
         """The part of the image the marker can have reached since it was last seen, driven or
