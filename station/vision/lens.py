@@ -10,7 +10,7 @@ corner reached, since near-duplicate frames of a few holds are not many independ
 Views whose reprojection error stands out are dropped and the calibration repeated. Then each
 chosen view's corners are located again from the black squares' edges with that first lens
 (:mod:`station.vision.boardcorners`, two to four times nearer the truth than OpenCV's saddle
-points) and the lens is calibrated again on them.
+points) and the lens is calibrated again on them, twice.
 """
 
 from __future__ import annotations
@@ -39,6 +39,11 @@ FrameSource = Callable[[], Frames]
 # dropped as an outlier (motion blur, a misdetected corner) and the lens calibrated again.
 OUTLIER_FACTOR = 3.0
 NOISE_FLOOR_PX = 0.05
+# The squares' edges are straight in the undistorted image, so they are located with a lens: the
+# first from OpenCV's corners, the second from the squares' own. On the sample scene's clip the
+# second pass took the reprojection RMS from 0.071 to 0.061 px and the survey's worst mapping
+# error (at the image's corners) from 1.08 to 0.93 mm; a third changed nothing.
+SQUARE_PASSES = 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -331,8 +336,9 @@ def calibrate_from_frames(
     source: str = "", from_squares: bool = True,
 ) -> LensCalibration:
     """Calibrate the lens from (label, grey image) frames showing the ChArUco ``board``;
-    ``frames()`` gives them, and is called twice when ``from_squares`` (the chosen views'
-    corners are then located again from the black squares' edges, and the lens calibrated again).
+    ``frames()`` gives them, and is called again for each of the :data:`SQUARE_PASSES` when
+    ``from_squares`` (the chosen views' corners are then located again from the black squares'
+    edges, with the lens of the pass before, and the lens calibrated again).
 
     Near-duplicate views of one held pose are left out (``consecutive``: the frames are a
     video's, in order); at most ``max_views`` are kept, spread over the image. Raises
@@ -357,17 +363,19 @@ def calibrate_from_frames(
                          min_coverage=min_coverage, noise_floor_px=noise_floor_px, source=source)
 
     cal = fit(chosen)
-    if from_squares:
+    detector = cal
+    # An outlier is one by the detector's corners' standard: views whose corners the squares
+    # could not reach (the board half off the image, where the distortion is learnt) keep
+    # OpenCV's, and must not be dropped for being noisier than the rest.
+    floor_px = max(NOISE_FLOOR_PX, float(np.median([v.rms_px for v in cal.views])))
+    for _ in range(SQUARE_PASSES if from_squares else 0):
         again = views_from_squares(frames(), chosen, cal, spec)
         located = {v.source: v.from_squares for v in again}
-        if any(located.values()):
-            # An outlier is one by the detector's corners' standard: views whose corners the
-            # squares could not reach (the board half off the image, where the distortion is
-            # learnt) keep OpenCV's, and must not be dropped for being noisier than the rest.
-            detector_px = float(np.median([v.rms_px for v in cal.views]))
-            second = fit(again, max(NOISE_FLOOR_PX, detector_px))
-            cal = replace(second, square_corners=sum(located[v.source] for v in second.views),
-                          detector_rms_px=cal.rms_px)
+        if not any(located.values()):
+            break
+        cal = fit(again, floor_px)
+        cal = replace(cal, square_corners=sum(located[v.source] for v in cal.views),
+                      detector_rms_px=detector.rms_px)
     distinct = len(holds(views, max_motion_px)) if consecutive else len(views)
     return replace(cal, distinct_poses=distinct, uncovered=uncovered_regions(views, width_px, height_px))
 
