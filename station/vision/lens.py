@@ -32,8 +32,9 @@ from station.vision.targets import CharucoSpec
 log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
 Frames = Iterable[tuple[str, NDArray[np.uint8]]]
-# Frames read twice: once to find and choose the views, once to locate the chosen views' corners
-# again with the first lens (a clip's frames are too many to keep).
+# Frames read more than once: to find and choose the views, then in each pass that locates the
+# chosen views' corners again with the lens of the pass before (a clip's frames are too many to
+# keep).
 FrameSource = Callable[[], Frames]
 # A view whose reprojection error is this many times the views' median (or this floor) is
 # dropped as an outlier (motion blur, a misdetected corner) and the lens calibrated again.
