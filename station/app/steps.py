@@ -30,7 +30,7 @@ from station.errors import InputFileError
 from station.io import detcache
 from station.io.config import StationConfig
 from station.io.encoders import read_encoder_log
-from station.vision.detect import MarkerDetector
+from station.vision.detect import MarkerDetector, window_round
 from station.vision.refine import refine_marker_corners
 from station.vision.survey import SurveyResult, solve_survey
 from station.vision.track import Observation, TargetTracker
@@ -92,11 +92,8 @@ def floor_detections(frames: Iterable[tuple[str, NDArray[np.uint8]]], cfg: Stati
 def _around(corners_px: NDArray[np.float64], shape: tuple[int, ...]) -> tuple[int, int, int, int]:
     """A window round a marker's corners with half its side to spare (the detector needs the
     white margin round it), clipped to the image: x0, y0, x1, y1."""
-    lo, hi = corners_px.min(axis=0), corners_px.max(axis=0)
-    pad = 0.5 * float(np.max(hi - lo)) + 8.0
-    h, w = shape[:2]
-    return (max(int(lo[0] - pad), 0), max(int(lo[1] - pad), 0),
-            min(int(hi[0] + pad) + 1, w), min(int(hi[1] + pad) + 1, h))
+    pad = 0.5 * float(np.max(np.ptp(corners_px, axis=0))) + 8.0
+    return window_round(corners_px, pad, shape)
 
 
 def solve_floor(cfg: StationConfig, intrinsics: Intrinsics,

@@ -56,6 +56,15 @@ class Detections:
 LOW_CONTRAST_LEVELS = 128
 
 
+def window_round(points_px: NDArray[np.float64], margin_px: float,
+                 shape: tuple[int, ...]) -> tuple[int, int, int, int]:
+    """The box round ``points_px`` (N, 2) with ``margin_px`` to spare on every side, clipped to an
+    image of ``shape``: x0, y0, x1, y1, for a detection in ``gray[y0:y1, x0:x1]``."""
+    lo, hi = points_px.min(axis=0) - margin_px, points_px.max(axis=0) + margin_px
+    h, w = shape[:2]
+    return max(int(lo[0]), 0), max(int(lo[1]), 0), min(int(hi[0]) + 1, w), min(int(hi[1]) + 1, h)
+
+
 def stretched(gray: NDArray[np.uint8]) -> NDArray[np.uint8]:
     """``gray`` itself, or, when its levels (0.5 to 99.5 %) span less than
     ``LOW_CONTRAST_LEVELS``, mapped linearly onto 0-255. A linear map moves no edge: corners found

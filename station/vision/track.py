@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from station.core.camera import Camera
 from station.core.marker import RobotMarker, markers_of_corners, robot_poses_from_markers, target_pose
-from station.vision.detect import MarkerDetector
+from station.vision.detect import MarkerDetector, window_round
 from station.vision.refine import refine_marker_corners_ideal
 
 # A hand carrying the robot moves it this fast: how far a lost marker is looked for.
@@ -136,11 +136,7 @@ class MarkerTracker:
         predicted = self._last_px + self._velocity_px_s * dt
         surprise = 0.5 * float(np.linalg.norm(self._velocity_px_s)) * dt + 0.5 * 1000.0 * dt * dt / mm_px
         reach = surprise + 0.25 * self.marker_px + self.quiet_px + 6
-        lo = predicted.min(axis=0) - reach
-        hi = predicted.max(axis=0) + reach
-        h, w = shape
-        x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
-        x1, y1 = min(int(hi[0]) + 1, w), min(int(hi[1]) + 1, h)
+        x0, y0, x1, y1 = window_round(predicted, reach, shape)
         if x1 - x0 < 16 or y1 - y0 < 16:
             return None
         return x0, y0, x1, y1
@@ -172,9 +168,7 @@ class MarkerTracker:
         h, w = shape
         speed = max(self.max_speed, CARRY_SPEED_MM_S)
         reach = speed * (t_s - self._seen_t) / self.mm_px + 0.5 * self.marker_px + self.quiet_px + 6
-        lo, hi = self._seen_px.min(axis=0) - reach, self._seen_px.max(axis=0) + reach
-        x0, y0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
-        x1, y1 = min(int(hi[0]) + 1, w), min(int(hi[1]) + 1, h)
+        x0, y0, x1, y1 = window_round(self._seen_px, reach, shape)
         if x1 - x0 < 16 or y1 - y0 < 16 or (x1 - x0) * (y1 - y0) > 0.6 * w * h:
             return None
         return x0, y0, x1, y1
