@@ -119,7 +119,6 @@ def refine_board_corners(gray: NDArray[np.uint8], ids: NDArray[np.int64], intrin
     apart = np.array([a[0] - b[0] for _, (a, b) in pairs])            # first square's minus second's
     outward = np.array([a[1] for _, (a, b) in pairs])
     grown = float(np.median(np.einsum("ij,ij->i", apart, outward)))   # the view's common part
-    odd = np.linalg.norm(apart - grown * outward, axis=1) > MAX_DISAGREEMENT_PX
-    kept = np.array([k for (k, _), bad in zip(pairs, odd, strict=True) if not bad], dtype=np.int64)
-    corners = np.array([(a[0] + b[0]) / 2.0 for (_, (a, b)), bad in zip(pairs, odd, strict=True) if not bad])
-    return kept, corners.reshape(-1, 2)
+    agree = np.linalg.norm(apart - grown * outward, axis=1) <= MAX_DISAGREEMENT_PX
+    means = np.array([(a[0] + b[0]) / 2.0 for _, (a, b) in pairs])
+    return np.array([k for k, _ in pairs], dtype=np.int64)[agree], means[agree]
