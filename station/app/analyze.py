@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from station.app.checks import lens_notes, silent_problems, surveyed_before
+from station.app.checks import lens_notes, session_effect, silent_problems, surveyed_before
 from station.app.selfcal import (
     LensSource,
     SessionLens,
@@ -115,6 +115,8 @@ class VideoAnalysis:
     robot: str = ""               # which robot of the arena ([robot] name, [[robots]] name)
     # Why its runs may not be stored (the lens's error in a run's end point is above the limit).
     refused: str | None = None
+    # Its runs as the camera file's lens alone measured them, when the session refined the lens.
+    camera_file_runs: tuple[RunResult, ...] = ()
 
     @property
     def frames(self) -> int:
@@ -312,17 +314,19 @@ def _measured(path: Path, member: FleetMember, session_set: str, result: SurveyR
     cfg = member.cfg
     m = measure_with_session_lens(cfg, result, floor, obs, motions, lens_source or LensSource(), encoders,
                                   lens=lens)
-    notes = m.notes + video_notes + lens_notes(m.lens) + silent_problems(cfg, m, obs)
+    notes = m.notes + video_notes + lens_notes(m) + silent_problems(cfg, m, obs)
     refused = None
     if m.worst_run_sigma_mm > cfg.lens.max_sigma_mm:
+        effect = session_effect(m.lens, m.runs, m.camera_file_runs)
         refused = (f"{path}: the lens and the session's evidence leave {m.worst_run_sigma_mm:.2f} mm of "
                    f"expected error in a run's end point ([lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g} in "
-                   f"{cfg.path}); film the board again, tilted and in the part of the image the robot "
-                   "drives through, survey more floor markers there, or measure the printed robot marker's "
-                   "side with calipers and say so ([robot_marker] size_sigma_mm, now "
-                   f"{cfg.robot_marker.size_sigma_mm:g} mm)")
+                   f"{cfg.path}){'; ' + effect if effect else ''}; film the board again, tilted and in the "
+                   "part of the image the robot drives through, survey more floor markers there, or measure "
+                   "the printed robot marker's side with calipers and say so ([robot_marker] "
+                   f"size_sigma_mm, now {cfg.robot_marker.size_sigma_mm:g} mm)")
     return VideoAnalysis(path, member.set_in(session_set), m.survey, m.observations, m.motions, m.runs, error,
-                         tuple(notes), m.lens, steps, snapshots, encoders, member.name, refused)
+                         tuple(notes), m.lens, steps, snapshots, encoders, member.name, refused,
+                         tuple(m.camera_file_runs))
 
 
 def _solve_floor(cfg: StationConfig, intrinsics: Intrinsics, floor: list[dict[int, NDArray[np.float64]]],

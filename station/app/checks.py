@@ -7,14 +7,16 @@ earlier still holds for a video. Nothing here prints; each check returns its not
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from station.app.selfcal import Measured, SessionLens
+from station.app.selfcal import Measured, SessionLens, session_changes_mm
 from station.core.camera import Camera, Intrinsics
 from station.core.marker import marker_on_plane
+from station.core.measure import RunResult
 from station.core.segment import Motion
 from station.errors import InputFileError, SurveyError
 from station.io.config import StationConfig
@@ -188,17 +190,38 @@ def target_notes(cfg: StationConfig, camera: Camera, obs: list[Observation]) -> 
     return notes
 
 
-def lens_notes(lens: SessionLens) -> list[str]:
-    """A warning when the session moved the lens by more than the lens's own uncertainty allows."""
-    b = lens.bundle
+def lens_notes(m: Measured) -> list[str]:
+    """A warning when the session moved the lens by more than the lens's own uncertainty allows,
+    and what that did to the runs."""
+    lens, b = m.lens, m.lens.bundle
     if b is None:
         return []
     k, k0 = lens.camera.intrinsics, lens.start.intrinsics
     moved_pp = math.hypot(k.cx - k0.cx, k.cy - k0.cy)
     if abs(k.fx - k0.fx) <= 2 * b.std("fx") and moved_pp <= 2 * math.hypot(b.std("cx"), b.std("cy")):
         return []
+    effect = session_effect(m.lens, m.runs, m.camera_file_runs)
     return [f"the session's own evidence moved the lens: fx {lens.focal_change:+.2%} "
-            f"(+- {b.std('fx') / k.fx:.2%}), principal point ({k.cx - k0.cx:+.1f}, {k.cy - k0.cy:+.1f}) px; "
+            f"(+- {b.std('fx') / k.fx:.2%}), principal point ({k.cx - k0.cx:+.1f}, {k.cy - k0.cy:+.1f}) px"
+            f"{'; ' + effect if effect else ''}; "
             f"measured with the refined lens (expected mapping error {lens.working_sigma_mm:.2f} mm where "
             "the robot rested). The camera file alone would have been off: calibrate the lens again with the "
             "board in more places"]
+
+
+def session_effect(lens: SessionLens | None, runs: Sequence[RunResult], before: Sequence[RunResult]) -> str:
+    """What the session's refinement did to the ``runs``: how far the camera file's lens alone
+    would have put their x_e and y_e (``before``: the runs measured with it); empty when the lens
+    was not refined or without runs."""
+    moved = session_changes_mm(runs, before)
+    if lens is None or not lens.refined or not moved:
+        return ""
+    dx, dy = np.array(moved).T
+    return (f"the camera file's lens alone would have put x_e {_span(dx)} mm and y_e {_span(dy)} mm from "
+            f"where the session measured them ({len(moved)} run(s))")
+
+
+def _span(values: NDArray[np.float64]) -> str:
+    """'+1.23' for one value (or all alike to the hundredth), '+1.20 to +1.31' for a range."""
+    lo, hi = float(np.min(values)), float(np.max(values))
+    return f"{lo:+.2f}" if f"{lo:+.2f}" == f"{hi:+.2f}" else f"{lo:+.2f} to {hi:+.2f}"

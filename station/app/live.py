@@ -238,7 +238,7 @@ class LiveAnalysis:
                          f"point, above [lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g}: film the board "
                          "again")
         return VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
-                             m.lens, snapshots=self.snapshots)
+                             m.lens, snapshots=self.snapshots, camera_file_runs=tuple(m.camera_file_runs))
 
 
 @dataclass(frozen=True)

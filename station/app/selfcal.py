@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -319,6 +319,9 @@ class Measured:
     notes: list[str]
     lens: SessionLens
     worst_run_sigma_mm: float     # the largest lens error a run's end point inherits
+    # The same runs measured with the camera file's lens (the survey's camera), when the session
+    # refined it: what the session contributed, run by run (:func:`session_changes_mm`).
+    camera_file_runs: list[RunResult] = field(default_factory=list)
 
 
 def measure_with_session_lens(cfg: StationConfig, survey: SurveyResult,
@@ -334,7 +337,9 @@ def measure_with_session_lens(cfg: StationConfig, survey: SurveyResult,
     """
     lens = lens or self_calibrate(cfg, survey, floor, observations, motions, source)
     h = cfg.robot_marker.height_mm
+    camera_file_runs: list[RunResult] = []
     if lens.refined:
+        camera_file_runs, _ = runs_from_motions(motions, cfg, survey, encoders)
         survey = refined_survey(survey, lens)
         observations = remap(observations, lens.camera, cfg)
         motions = motions_of(observations, survey, cfg)
@@ -347,4 +352,19 @@ def measure_with_session_lens(cfg: StationConfig, survey: SurveyResult,
     rest_sigma = rest_corner_sigma_px(lens.camera, rests_seen(observations, motions, cfg.robot_marker), h)
     runs, notes = runs_from_motions(motions, cfg, survey, encoders, lens_sigma=lens_sigma,
                                     rest_corner_sigma_px=rest_sigma)
-    return Measured(survey, observations, motions, runs, notes, lens, max(sigmas, default=0.0))
+    return Measured(survey, observations, motions, runs, notes, lens, max(sigmas, default=0.0),
+                    camera_file_runs)
+
+
+def session_changes_mm(runs: Sequence[RunResult], before: Sequence[RunResult]) -> list[tuple[float, float]]:
+    """How far each of ``runs`` had its (x_e, y_e) moved by the session's lens (mm): the run of
+    ``before`` (measured with the camera file's) that overlaps it most in time, minus it. A run
+    with no counterpart (the segmentation drew it differently) is left out."""
+    out = []
+    for r in runs:
+        overlap = [(min(r.t_stop_s, b.t_stop_s) - max(r.t_start_s, b.t_start_s), b) for b in before]
+        best = max(overlap, key=lambda o: o[0], default=None)
+        if best is not None and best[0] > 0.5 * (r.t_stop_s - r.t_start_s):
+            b = best[1]
+            out.append((b.x_e_mm - r.x_e_mm, b.y_e_mm - r.y_e_mm))
+    return out

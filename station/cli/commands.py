@@ -206,6 +206,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from station.app.analyze import analyze_plan
     from station.app.lensmap import video_lens_map
     from station.app.rows import flat_run, rejected_rows, run_rows
+    from station.app.selfcal import session_changes_mm
     from station.app.session import plan_folder
     from station.cli.text import measured_lens_lines, runs_lines
     from station.io.atomic import replacing
@@ -242,7 +243,11 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             height = _marker_height_mm(configs.get(a.path), a.robot)
             return {} if height is None else a.lens.budget_mm([(r.start, r.stop) for r in a.runs], height)
 
-        lenses = [{"video": str(a.path), **a.lens.as_json(), "run_budget_mm": budget(a)}
+        # And what the session's lens changed in each run: (x_e, y_e) by the camera file's lens alone,
+        # minus as measured.
+        lenses = [{"video": str(a.path), **a.lens.as_json(), "run_budget_mm": budget(a),
+                   "camera_file_minus_session_mm": [list(d) for d in
+                                                    session_changes_mm(a.runs, a.camera_file_runs)]}
                   for a in result.analyses if a.lens is not None]
         _print_json({"runs": runs, "rejected": rejected, "frames": result.frames,
                      "frames_with_marker": result.frames_with_marker, "lenses": lenses})
@@ -250,7 +255,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         _print(runs_lines(runs, rejected, result.frames, result.frames_with_marker, db_path))
         for a in result.analyses:
             _print(measured_lens_lines(a.lens, a.runs, _marker_height_mm(configs.get(a.path), a.robot),
-                                       a.path.name))
+                                       a.path.name, a.camera_file_runs))
             m = maps.get(a.path)
             if m is not None:
                 print(f"    {m.advice}")
@@ -416,7 +421,8 @@ def cmd_live(args: argparse.Namespace) -> int:
         if len(finals) > 1:
             print(f"robot {a.robot}, set {a.set_name}:")
         _print(runs_lines(run_rows(a), rejected_rows(a), a.frames, a.frames_with_marker, args.db)
-               + measured_lens_lines(a.lens, a.runs, _marker_height_mm(cfg, a.robot)))
+               + measured_lens_lines(a.lens, a.runs, _marker_height_mm(cfg, a.robot),
+                                     camera_file_runs=a.camera_file_runs))
         for note in a.notes:
             print(f"WARNING: {a.robot + ': ' if len(finals) > 1 else ''}{note}", file=sys.stderr)
     final = final or (finals[0] if finals else None)

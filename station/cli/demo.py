@@ -127,7 +127,8 @@ def _analyse(folder: Path, cfg: StationConfig, k: Intrinsics, db: Path, source: 
                              lens_source=source)
     print("\n".join(runs_lines(run_rows(analysis), rejected_rows(analysis), analysis.frames,
                                analysis.frames_with_marker, db)
-                    + measured_lens_lines(analysis.lens, analysis.runs, cfg.robot_marker.height_mm)))
+                    + measured_lens_lines(analysis.lens, analysis.runs, cfg.robot_marker.height_mm,
+                                          camera_file_runs=analysis.camera_file_runs)))
     for note in analysis.notes:
         print(f"   note: {note}")
     SessionWriter(db, {cfg.path: snapshot(cfg)}, "demo").store(analysis, config=cfg.path)

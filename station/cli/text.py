@@ -11,6 +11,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from station.app.checks import session_effect
 from station.app.rows import RejectedJson, RunJson
 from station.app.selfcal import SessionLens
 from station.app.sets import SetCalibration, SetComparison
@@ -58,15 +59,18 @@ def session_lens_lines(lens: SessionLens | None, name: str = "") -> list[str]:
 
 
 def measured_lens_lines(lens: SessionLens | None, runs: Sequence[RunResult], height_mm: float | None,
-                        name: str = "") -> list[str]:
-    """The lens a video's runs were measured with (:func:`session_lens_lines`), and what limits
-    those runs on their marker's plane, ``height_mm`` up (:func:`lens_budget_lines`; not said
-    when the height is not known)."""
+                        name: str = "", camera_file_runs: Sequence[RunResult] = ()) -> list[str]:
+    """The lens a video's runs were measured with (:func:`session_lens_lines`), what the session
+    changed in them (``camera_file_runs``: the runs as the camera file's lens measured them), and
+    what limits them on their marker's plane, ``height_mm`` up (:func:`lens_budget_lines`; not
+    said when the height is not known)."""
     if lens is None:
         return []
     budget = {} if height_mm is None else lens.budget_mm([(r.start, r.stop) for r in runs], height_mm)
     lengths = [math.hypot(r.stop.x_mm - r.start.x_mm, r.stop.y_mm - r.start.y_mm) for r in runs]
-    return session_lens_lines(lens, name) + lens_budget_lines(budget, max(lengths, default=None))
+    effect = session_effect(lens, runs, camera_file_runs)
+    return (session_lens_lines(lens, name) + ([f"    {effect}"] if effect else [])
+            + lens_budget_lines(budget, max(lengths, default=None)))
 
 
 def lens_budget_lines(budget: Mapping[str, float], length_mm: float | None = None) -> list[str]:

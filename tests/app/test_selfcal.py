@@ -12,7 +12,7 @@ import pytest
 
 from station.app.analyze import analyze_video
 from station.app.lensmap import video_lens_map
-from station.app.selfcal import LensSource, SessionLens, lens_warning, rests_of
+from station.app.selfcal import LensSource, SessionLens, lens_warning, rests_of, session_changes_mm
 from station.app.store import SessionWriter
 from station.core.camera import plane_mapping_error
 from station.core.measure import RunResult
@@ -122,6 +122,9 @@ def test_analyze_shows_a_refused_videos_runs_and_stores_none(
                  "--db", str(db), "--json"]) == 2
     out, err = capsys.readouterr()
     assert len(json.loads(out)["runs"]) == 2 and "ERROR: measured but not stored" in err
+    # What the session contributed, said with the refusal and given per run.
+    assert "the camera file's lens alone would have put x_e" in err
+    assert len(json.loads(out)["lenses"][0]["camera_file_minus_session_mm"]) == 2
     with RunLog(db) as log:
         assert log.runs() == []
 
@@ -208,3 +211,30 @@ def test_survey_says_what_the_lens_is_worth_before_any_run(
     out = capsys.readouterr().out
     assert "expected mapping error" in out and "over the floor markers" in out and f"map: {png}" in out
     assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_the_session_says_what_it_changed_in_each_run(scene: RenderedScene,
+                                                      scene_lens: tuple[LensCalibration, Path]) -> None:
+    from station.app.checks import session_effect
+
+    _, camera_file = scene_lens
+    cfg = load_config(scene.out_dir / "station.toml")
+    k, _ = load_camera(camera_file)
+    # A camera file whose focal length and k1 are off: its own board views pull them back.
+    k = dataclasses.replace(k, fx=k.fx * 1.005, fy=k.fy * 1.005, dist=(k.dist[0] + 0.01, *k.dist[1:]))
+    source = LensSource.read(camera_file)
+    refined = analyze_video(scene.video, cfg, k, set_name="t", lens_source=source)
+    off = analyze_video(scene.video, dataclasses.replace(cfg, lens=LensConfig(refine=LensRefinement.OFF)), k,
+                        set_name="t", lens_source=source)
+    assert refined.lens is not None and refined.lens.refined and len(refined.runs) == len(off.runs) == 2
+    # Measured with the camera file's lens alone, the runs are as the off analysis has them; the
+    # session says how far its lens moved them.
+    before = [r.x_e_mm for r in refined.camera_file_runs]
+    assert before == pytest.approx([r.x_e_mm for r in off.runs], abs=1e-9)
+    moved = session_changes_mm(refined.runs, refined.camera_file_runs)
+    assert np.array(moved) == pytest.approx(np.array([(b.x_e_mm - a.x_e_mm, b.y_e_mm - a.y_e_mm)
+                                                      for a, b in zip(refined.runs, off.runs, strict=True)]))
+    assert max(abs(dx) for dx, _ in moved) > 0.2   # 0.5 % of fx and 0.01 of k1 do show
+    said = session_effect(refined.lens, refined.runs, refined.camera_file_runs)
+    assert said.startswith("the camera file's lens alone would have put x_e ") and "(2 run(s))" in said
+    assert session_effect(off.lens, off.runs, off.camera_file_runs) == "" and not off.camera_file_runs
