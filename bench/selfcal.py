@@ -98,6 +98,11 @@ def scenes() -> dict[str, SceneSpec]:
                                   camera=full_hd(replace(k, dist=(-0.15, 0.03, 0.0002, 0.0003, 0.0))),
                                   calibration_clip=replace(lazy, poses=4, seed=16),
                                   robot=replace(RobotSpec(), height_mm=90.0)),
+        # A camera on a wall bracket, 25 deg off vertical: the floor's perspective pins the focal
+        # length, and the far side of the image is seen at half the resolution of the near.
+        "tilted-25deg": replace(five(base, 17), name="tilted-25deg",
+                                camera=replace(k, position_mm=(-420.0, 20.0, 2450.0), look_at_mm=(760.0, 0.0, 0.0)),
+                                calibration_clip=replace(lazy, seed=17)),
     }
 
 

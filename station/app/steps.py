@@ -30,6 +30,7 @@ from station.errors import InputFileError
 from station.io import detcache
 from station.io.config import StationConfig
 from station.io.encoders import read_encoder_log
+from station.vision import refine
 from station.vision.detect import MarkerDetector, window_round
 from station.vision.refine import refine_marker_corners
 from station.vision.survey import SurveyResult, solve_survey
@@ -270,12 +271,13 @@ def cache_file(cache_dir: Path, video_sha256: str, cfg: StationConfig) -> Path:
     """Where a video's detections are cached: keyed by its content and what changes a detection.
 
     The key holds the settings the image alone decides with (marker dictionary, ids, sizes and
-    quiet zone, corner refinement, tracker speed limit, floor markers, the station's version);
+    quiet zone, corner refinement and its revision, tracker speed limit, floor markers, the
+    station's version);
     a new lens, survey or threshold re-uses the cache.
     """
     rm, f = cfg.robot_marker, cfg.floor
     settings: dict[str, Any] = {
-        "format": detcache.FORMAT, "station": __version__, "video": video_sha256,
+        "format": detcache.FORMAT, "station": __version__, "refine": refine.REVISION, "video": video_sha256,
         "survey_frames": SURVEY_FRAMES, "marker": [rm.dictionary, rm.id, rm.size_mm, rm.quiet_zone_mm],
         **({"others": [[k.id, k.size_mm] for k in rm.markers[1:]]} if rm.others else {}),
         **({"robots": [[m.name, m.cfg.robot_marker.dictionary, *m.cfg.robot_marker.ids,

@@ -18,6 +18,8 @@
 #define MAX_SAMPLES 64
 #define MAX_OFFSETS 1024   /* 6 a pixel: an edge searched 85 px either way */
 #define NOISE_FLOOR_LEVELS 4.0
+#define PLATE_CLEARANCE_PX 2.0   /* refine.PLATE_CLEARANCE_PX */
+#define MIN_REACH_PX 1.0         /* refine.MIN_REACH_PX */
 
 typedef struct {
     double fx, fy, cx, cy, k1, k2, p1, p2, k3;
@@ -113,7 +115,7 @@ typedef struct {
  * interpreter lock (the decoding thread's Python parts go on meanwhile). out: the refined
  * pixels (8) then the ideal normalised corners (8), written only when FOUND. */
 static Outcome refine_corners(const Image *im, const double *c, const Lens *k, int samples, double search_px,
-                              double quiet_px, double min_contrast, double *out)
+                              double quiet_sides, double min_contrast, double *out)
 {
     Outcome outcome = FOUND;
     double *prof = NULL;
@@ -131,14 +133,21 @@ static Outcome refine_corners(const Image *im, const double *c, const Lens *k, i
         goto end;
     }
     /* Scan a little more than half a border cell inwards and outwards (cells are side/6 or
-     * less); outwards the white quiet zone may be thin with a dark plate beyond: stay inside. */
-    double reach_in = 0.4 * side_px / 6.0 + 1.0;
-    if (search_px < reach_in) reach_in = search_px;
-    double reach_out = reach_in;
-    if (quiet_px >= 0.0) {
-        double inside = quiet_px - 0.8 > 1.2 ? quiet_px - 0.8 : 1.2;
-        if (inside < reach_out) reach_out = inside;
+     * less); outwards the white quiet zone may be thin with a dark plate beyond: stay inside it
+     * where the marker is most foreshortened, and reach as far inwards (refine._quiet_reach). */
+    double reach = 0.4 * side_px / 6.0 + 1.0;
+    if (search_px < reach) reach = search_px;
+    if (quiet_sides >= 0.0) {
+        double across = INFINITY;
+        for (int i = 0; i < 4; i++) {
+            double a = 0.5 * (length[(i + 3) % 4] + length[(i + 1) % 4]);
+            if (a < across) across = a;
+        }
+        double inside = quiet_sides * across - PLATE_CLEARANCE_PX;
+        if (inside < MIN_REACH_PX) inside = MIN_REACH_PX;
+        if (inside < reach) reach = inside;
     }
+    double reach_in = reach, reach_out = reach;
     int n_off = (int)ceil((reach_in + reach_out) * 6.0) + 1;
     if (n_off > MAX_OFFSETS || n_off < 7) {
         outcome = TOO_WIDE;
@@ -285,9 +294,9 @@ end:
     return outcome;
 }
 
-/* refine(gray, corners, lens, samples_per_side, search_px, quiet_zone_px, min_contrast, out) -> bool
+/* refine(gray, corners, lens, samples_per_side, search_px, quiet_zone_sides, min_contrast, out) -> bool
  *   gray: 2-D uint8 image (rows may be padded); corners: 8 float64 (4 corners, x y);
- *   lens: 9 float64 (fx fy cx cy k1 k2 p1 p2 k3); quiet_zone_px < 0: not known;
+ *   lens: 9 float64 (fx fy cx cy k1 k2 p1 p2 k3); quiet_zone_sides (its width over the side) < 0: not known;
  *   out: 16 writable float64, the refined pixels then the ideal normalised corners.
  *   False when an edge cannot be located; out is then left as it was. */
 static PyObject *refine(PyObject *self, PyObject *args)
@@ -296,8 +305,8 @@ static PyObject *refine(PyObject *self, PyObject *args)
     PyObject *gray;
     Py_buffer img, cb, lb, ob;
     int samples;
-    double search_px, quiet_px, min_contrast;
-    if (!PyArg_ParseTuple(args, "Oy*y*idddw*", &gray, &cb, &lb, &samples, &search_px, &quiet_px,
+    double search_px, quiet_sides, min_contrast;
+    if (!PyArg_ParseTuple(args, "Oy*y*idddw*", &gray, &cb, &lb, &samples, &search_px, &quiet_sides,
                           &min_contrast, &ob))
         return NULL;
     PyObject *result = NULL;
@@ -322,7 +331,7 @@ static PyObject *refine(PyObject *self, PyObject *args)
     Lens k = {lv[0], lv[1], lv[2], lv[3], lv[4], lv[5], lv[6], lv[7], lv[8]};
     Outcome outcome;
     Py_BEGIN_ALLOW_THREADS
-    outcome = refine_corners(&im, (const double *)cb.buf, &k, samples, search_px, quiet_px, min_contrast,
+    outcome = refine_corners(&im, (const double *)cb.buf, &k, samples, search_px, quiet_sides, min_contrast,
                              (double *)ob.buf);
     Py_END_ALLOW_THREADS
     switch (outcome) {

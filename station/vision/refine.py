@@ -33,6 +33,16 @@ except ImportError:   # built without a C compiler: the numpy version below does
 
 Array = NDArray[np.float64]
 KERNEL = "C" if _edges is not None else "numpy"
+# Raised whenever the same image and start give other corners: cached detections
+# (:func:`station.app.steps.cache_file`) made by an earlier revision are not reused.
+REVISION = 2
+# The outermost samples keep this far from the dark plate beyond a quiet zone: three standard
+# deviations of the blur a sharp lens, the sensor and H.264 leave (about 0.65 px). A 100 mm
+# marker foreshortened to 0.7 on a 12 mm zone, blurred by 0.6 px, read 0.04 px a corner too
+# small with the profiles cut off 0.8 px short of the plate outwards only, 0.02 with 1.5 px
+# both ways, under 0.005 with 2 (tests/vision/test_refine.py).
+PLATE_CLEARANCE_PX = 2.0
+MIN_REACH_PX = 1.0   # a profile shorter than this either way holds too few samples to read
 _NEXT = np.array([1, 2, 3, 0])
 _PREV = np.array([3, 0, 1, 2])
 
@@ -65,6 +75,20 @@ def _grid(reach_in: float, reach_out: float, samples: int) -> tuple[Array, Array
     return offsets, ts, half_steps
 
 
+def _quiet_reach(length: Array, quiet_zone_sides: float) -> float:
+    """How far an edge's profiles may reach outwards, px, and so inwards too: within the white
+    quiet zone (``quiet_zone_sides``: its width over the marker's side) where the marker is most
+    foreshortened (a side's zone is measured in the direction of its neighbours, which span the
+    marker across it), :data:`PLATE_CLEARANCE_PX` short of the dark plate beyond it.
+
+    Inwards and outwards alike: the area estimator is unbiased for a blurred step cut off at the
+    same distance both sides (the levels at the two ends err alike), and one cut shorter outwards
+    reads the edge inside the square (a 7 mm zone on 100 mm markers at 2.5 mm/px shrank them by
+    0.07 px a corner on a rendered session; cut alike, 0.01)."""
+    across = 0.5 * (length[_PREV] + length[_NEXT])
+    return max(quiet_zone_sides * float(across.min()) - PLATE_CLEARANCE_PX, MIN_REACH_PX)
+
+
 def _fit_lines(p: Array) -> tuple[Array, Array]:
     """Total-least-squares lines through each of K point sets (K, N, 2): points and unit directions."""
     c = p.sum(axis=1) / p.shape[1]
@@ -84,19 +108,19 @@ _NOISE_FLOOR_LEVELS = 4.0
 
 def refine_marker_corners(
     gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
-    samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_px: float | None = None,
+    samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_sides: float | None = None,
     min_contrast: float = 20.0, passes: int = 1,
 ) -> Array | None:
     """Refined (4, 2) corners, or None when an edge cannot be located (occlusion, blur)."""
     found = refine_marker_corners_ideal(gray, corners_px, intrinsics, samples_per_side=samples_per_side,
-                                        search_px=search_px, quiet_zone_px=quiet_zone_px,
+                                        search_px=search_px, quiet_zone_sides=quiet_zone_sides,
                                         min_contrast=min_contrast, passes=passes)
     return None if found is None else found[0]
 
 
 def refine_marker_corners_ideal(
     gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
-    samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_px: float | None = None,
+    samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_sides: float | None = None,
     min_contrast: float = 20.0, passes: int = 1,
 ) -> tuple[Array, Array] | None:
     """Refined corners as (pixels (4, 2), ideal normalised coordinates (4, 2)), or None.
@@ -110,7 +134,7 @@ def refine_marker_corners_ideal(
     detector's, 0.002-0.005 px after two. Corners followed from a frame's refined ones need only
     one pass. A later pass that fails keeps the one before.
     """
-    settings = (samples_per_side, search_px, quiet_zone_px, min_contrast)
+    settings = (samples_per_side, search_px, quiet_zone_sides, min_contrast)
     found = _refine_once(gray, corners_px, intrinsics, *settings)
     for _ in range(passes - 1):
         if found is None:
@@ -120,15 +144,15 @@ def refine_marker_corners_ideal(
 
 
 def _refine_once(gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, samples_per_side: int,
-                 search_px: float, quiet_zone_px: float | None,
+                 search_px: float, quiet_zone_sides: float | None,
                  min_contrast: float) -> tuple[Array, Array] | None:
     if _edges is None or gray.ndim != 2 or gray.dtype != np.uint8 or gray.strides[1] != 1:
         return refine_marker_corners_numpy(gray, corners_px, intrinsics, samples_per_side=samples_per_side,
-                                           search_px=search_px, quiet_zone_px=quiet_zone_px,
+                                           search_px=search_px, quiet_zone_sides=quiet_zone_sides,
                                            min_contrast=min_contrast)
     out = np.empty(16)
     found = _edges.refine(gray, np.ascontiguousarray(corners_px, dtype=np.float64), _lens(intrinsics),
-                          samples_per_side, search_px, -1.0 if quiet_zone_px is None else quiet_zone_px,
+                          samples_per_side, search_px, -1.0 if quiet_zone_sides is None else quiet_zone_sides,
                           min_contrast, out)
     return (out[:8].reshape(4, 2), out[8:].reshape(4, 2)) if found else None
 
@@ -141,7 +165,7 @@ def _lens(k: Intrinsics) -> bytes:
 
 def refine_marker_corners_numpy(
     gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
-    samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_px: float | None = None,
+    samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_sides: float | None = None,
     min_contrast: float = 20.0,
 ) -> tuple[Array, Array] | None:
     """:func:`refine_marker_corners_ideal` in numpy: the reference the C kernel is tested
@@ -157,10 +181,10 @@ def refine_marker_corners_numpy(
     if side_px < 8:
         return None
     # Scan a little more than half a border cell inwards and outwards (cells are side/6 or less).
-    reach_in = min(search_px, 0.4 * side_px / 6.0 + 1.0)
-    # Outwards the white quiet zone may be thin with a dark plate beyond: stay inside it.
-    reach_out = reach_in if quiet_zone_px is None else min(reach_in, max(quiet_zone_px - 0.8, 1.2))
-    offsets, ts, half_steps = _grid(reach_in, reach_out, samples_per_side)
+    reach = min(search_px, 0.4 * side_px / 6.0 + 1.0)
+    if quiet_zone_sides is not None:
+        reach = min(reach, _quiet_reach(length, quiet_zone_sides))
+    offsets, ts, half_steps = _grid(reach, reach, samples_per_side)
     normal = along[:, ::-1] * (1.0, -1.0) / length[:, None]     # (dy, -dx) / length
     outward = np.einsum("ij,ij->i", normal, (c + nxt) / 2 - centre) < 0
     normal[outward] *= -1.0

@@ -113,6 +113,7 @@ class MarkerTracker:
         self.mm_px = mm_px
         self.marker_px = marker.size_mm / mm_px
         self.quiet_px = marker.quiet_zone_mm / mm_px
+        self.quiet_sides = marker.quiet_zone_mm / marker.size_mm
         self.full_searches = 0
         self.window_detector = detector.tuned_for(self.marker_px)
         # Between detections the marker is followed by refining its predicted corners; the
@@ -183,7 +184,7 @@ class MarkerTracker:
             return None
         predicted = self._refined_px + self._velocity_px_s * dt
         found = refine_marker_corners_ideal(gray, predicted, self.camera.intrinsics,
-                                            quiet_zone_px=self.quiet_px)
+                                            quiet_zone_sides=self.quiet_sides)
         if found is None:
             return None
         refined, ideal = found
@@ -209,7 +210,7 @@ class MarkerTracker:
             return Miss.NOT_FOUND
         # From a detector's corners: two passes (see refine_marker_corners_ideal).
         found = refine_marker_corners_ideal(gray, corners, self.camera.intrinsics,
-                                            quiet_zone_px=self.quiet_px, passes=2)
+                                            quiet_zone_sides=self.quiet_sides, passes=2)
         if found is None:
             self._refined_px = None
             self._update_motion(corners, t_s)

@@ -83,7 +83,7 @@ def test_black_squares_that_look_smaller_cancel_in_the_two_squares_mean() -> Non
         k = cam.intrinsics
         true_square = cv2.projectPoints(layout.corners_mm[middle], pose[:3], pose[3:], k.matrix,
                                         k.dist_array)[0].reshape(4, 2)
-        one = refine_marker_corners(bloomed, true_square, cam.intrinsics, quiet_zone_px=3.0, passes=2)
+        one = refine_marker_corners(bloomed, true_square, cam.intrinsics, quiet_zone_sides=0.1, passes=2)
         assert one is not None
         centre = true_square.mean(axis=0)
         inward = np.linalg.norm(one - centre, axis=1) - np.linalg.norm(true_square - centre, axis=1)
@@ -118,7 +118,7 @@ def _chessboard_layout(cols: int, rows: int, square_mm: float, first_black: bool
             grid = ((i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1))
             corners.append([(a * square_mm, b * square_mm, 0.0) for a, b in grid])
             ids.append([index.get(g, -1) for g in grid])
-    return SquareLayout(np.array(corners), np.array(ids), square_mm, square_mm, cols * rows)
+    return SquareLayout(np.array(corners), np.array(ids), square_mm, cols * rows)
 
 
 def test_real_phone_photos_of_a_chessboard_are_fitted_twice_as_closely(real_data: Path) -> None:

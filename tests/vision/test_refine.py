@@ -89,3 +89,47 @@ def test_a_second_pass_takes_the_start_out_of_the_corners() -> None:
             found.append(float(np.abs(a - b).max()))
     assert max(apart[1]) > 0.01
     assert max(apart[2]) < 0.005 and max(apart[2]) < max(apart[1]) / 5
+
+
+def _oblique_marker(quiet_mm: float, squash: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A 100 mm marker (its inner cells white) on a white quiet zone ``quiet_mm`` wide, a dark
+    plate beyond, seen through a homography that foreshortens it by ``squash`` across one axis
+    (a camera looking obliquely): drawn by 32 x 32 rays a pixel, blurred by 0.6 px, 8-bit with
+    read noise. Returns the image and the true corners (4, 2) px."""
+    import cv2
+
+    turn = np.radians(7.0)   # no edge along a pixel row: the rays' steps average out along it
+    rot = np.array([[np.cos(turn), -np.sin(turn), 0.0], [np.sin(turn), np.cos(turn), 0.0], [0.0, 0.0, 1.0]])
+    h = np.array([[0.40, 0.02, 50.0], [0.0, 0.40 * squash, 50.0], [0.0, 0.0004, 1.0]]) @ rot
+    ss, size = 32, 100
+    ys, xs = np.mgrid[0: size * ss, 0: size * ss]
+    px = np.stack([(xs + 0.5) / ss - 0.5, (ys + 0.5) / ss - 0.5, np.ones(xs.shape)], axis=-1)
+    uvw = px @ np.linalg.inv(h).T
+    a = np.maximum(np.abs(uvw[..., 0] / uvw[..., 2]), np.abs(uvw[..., 1] / uvw[..., 2]))
+    level = np.where(a <= 33.0, 0.95, np.where(a <= 50.0, 0.05, np.where(a <= 50.0 + quiet_mm, 0.95, 0.22)))
+    img = cv2.GaussianBlur(level.reshape(size, ss, size, ss).mean(axis=(1, 3)), (0, 0), 0.6)
+    rng = np.random.default_rng(seed)
+    gray = np.clip(img * 220 + 10 + rng.normal(0.0, 1.0, img.shape), 0, 255).astype(np.uint8)
+    corners = np.array([[50.0, 50.0, 1.0], [50.0, -50.0, 1.0], [-50.0, -50.0, 1.0], [-50.0, 50.0, 1.0]]) @ h.T
+    return gray, corners[:, :2] / corners[:, 2:]
+
+
+def test_a_thin_or_foreshortened_quiet_zone_does_not_shrink_the_marker() -> None:
+    # The profiles reach as far inwards as the quiet zone lets them reach outwards, where the
+    # marker is most foreshortened: cut shorter outwards (or reaching the dark plate's blur) the
+    # edges were read inside the square, 0.05 px a corner here (12 mm zone, foreshortened to
+    # 0.7) and 0.19 px (a 7 mm zone seen square on).
+    from station.core.camera import Intrinsics
+
+    k = Intrinsics(100, 100, 1000.0, 1000.0, 50.0, 50.0, (0.0, 0.0, 0.0, 0.0, 0.0))
+    for quiet_mm, squash in ((12.0, 0.7), (7.0, 1.0)):
+        shrink = []
+        for seed in range(3):
+            gray, truth = _oblique_marker(quiet_mm, squash, seed)
+            start = truth + np.random.default_rng(seed).normal(0.0, 0.3, truth.shape)
+            found = refine_marker_corners(gray, start, k, quiet_zone_sides=quiet_mm / 100.0, passes=2)
+            assert found is not None
+            centre = truth.mean(axis=0)
+            out = np.linalg.norm(found - centre, axis=1) - np.linalg.norm(truth - centre, axis=1)
+            shrink.append(float(np.mean(out)))
+        assert abs(float(np.mean(shrink))) < 0.01, (quiet_mm, squash, shrink)

@@ -59,10 +59,10 @@ def test_kernel_and_numpy_agree_on_every_marker_and_many_starts(light: float, no
     rng = np.random.default_rng(11)
     refined = 0
     for c in found.values():
-        for quiet in (None, 3.0, 0.5):
+        for quiet in (None, 0.1, 0.04):   # of the side: 5 px and 2 px on a 50 px marker
             for _ in range(8):
                 start = c + rng.normal(0.0, 0.8, c.shape)
-                fast, slow = _both(img, start, k, quiet_zone_px=quiet)
+                fast, slow = _both(img, start, k, quiet_zone_sides=quiet)
                 _agree(fast, slow)
                 refined += fast is not None
     assert refined > 100   # the agreement was tested on refinements, not only on refusals
