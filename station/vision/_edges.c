@@ -147,14 +147,13 @@ static Outcome refine_corners(const Image *im, const double *c, const Lens *k, i
         if (inside < MIN_REACH_PX) inside = MIN_REACH_PX;
         if (inside < reach) reach = inside;
     }
-    double reach_in = reach, reach_out = reach;
-    int n_off = (int)ceil((reach_in + reach_out) * 6.0) + 1;
+    int n_off = (int)ceil(2.0 * reach * 6.0) + 1;
     if (n_off > MAX_OFFSETS || n_off < 7) {
         outcome = TOO_WIDE;
         goto end;
     }
     double offsets[MAX_OFFSETS], ts[MAX_SAMPLES];
-    linspace(-reach_in, reach_out, n_off, offsets);
+    linspace(-reach, reach, n_off, offsets);
     linspace(0.12, 0.88, samples, ts);
 
     double centre_x = (c[0] + c[2] + c[4] + c[6]) / 4.0, centre_y = (c[1] + c[3] + c[5] + c[7]) / 4.0;
@@ -296,7 +295,8 @@ end:
 
 /* refine(gray, corners, lens, samples_per_side, search_px, quiet_zone_sides, min_contrast, out) -> bool
  *   gray: 2-D uint8 image (rows may be padded); corners: 8 float64 (4 corners, x y);
- *   lens: 9 float64 (fx fy cx cy k1 k2 p1 p2 k3); quiet_zone_sides (its width over the side) < 0: not known;
+ *   lens: 9 float64 (fx fy cx cy k1 k2 p1 p2 k3); quiet_zone_sides: the quiet zone's width over
+ *   the marker's side, < 0: not known;
  *   out: 16 writable float64, the refined pixels then the ideal normalised corners.
  *   False when an edge cannot be located; out is then left as it was. */
 static PyObject *refine(PyObject *self, PyObject *args)
@@ -350,7 +350,7 @@ done:
 
 static PyMethodDef methods[] = {
     {"refine", refine, METH_VARARGS,
-     "refine(gray, corners, lens, samples_per_side, reach_in, reach_out, min_contrast, out) -> bool"},
+     "refine(gray, corners, lens, samples_per_side, search_px, quiet_zone_sides, min_contrast, out) -> bool"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -63,11 +63,11 @@ def _bilinear(img: NDArray[np.uint8], x: Array, y: Array) -> Array:
 
 
 @functools.lru_cache(maxsize=64)
-def _grid(reach_in: float, reach_out: float, samples: int) -> tuple[Array, Array, Array]:
+def _grid(reach: float, samples: int) -> tuple[Array, Array, Array]:
     """Offsets across an edge (6 a pixel), positions along it, half the offsets' steps.
 
     The same for most frames, so they are made once."""
-    offsets = np.linspace(-reach_in, reach_out, int(np.ceil((reach_in + reach_out) * 6)) + 1)
+    offsets = np.linspace(-reach, reach, int(np.ceil(2.0 * reach * 6)) + 1)
     ts = np.linspace(0.12, 0.88, samples)
     half_steps = 0.5 * np.diff(offsets)
     for a in (offsets, ts, half_steps):
@@ -83,8 +83,8 @@ def _quiet_reach(length: Array, quiet_zone_sides: float) -> float:
 
     Inwards and outwards alike: the area estimator is unbiased for a blurred step cut off at the
     same distance both sides (the levels at the two ends err alike), and one cut shorter outwards
-    reads the edge inside the square (a 7 mm zone on 100 mm markers at 2.5 mm/px shrank them by
-    0.07 px a corner on a rendered session; cut alike, 0.01)."""
+    reads the edge inside the square (a 100 mm marker on a 7 mm zone, 40 px across, blurred by
+    0.6 px: 0.25 px a corner; cut alike, under 0.005: tests/vision/test_refine.py)."""
     across = 0.5 * (length[_PREV] + length[_NEXT])
     return max(quiet_zone_sides * float(across.min()) - PLATE_CLEARANCE_PX, MIN_REACH_PX)
 
@@ -184,7 +184,7 @@ def refine_marker_corners_numpy(
     reach = min(search_px, 0.4 * side_px / 6.0 + 1.0)
     if quiet_zone_sides is not None:
         reach = min(reach, _quiet_reach(length, quiet_zone_sides))
-    offsets, ts, half_steps = _grid(reach, reach, samples_per_side)
+    offsets, ts, half_steps = _grid(reach, samples_per_side)
     normal = along[:, ::-1] * (1.0, -1.0) / length[:, None]     # (dy, -dx) / length
     outward = np.einsum("ij,ij->i", normal, (c + nxt) / 2 - centre) < 0
     normal[outward] *= -1.0
