@@ -103,6 +103,9 @@ def scenes() -> dict[str, SceneSpec]:
         "tilted-25deg": replace(five(base, 17), name="tilted-25deg",
                                 camera=replace(k, position_mm=(-420.0, 20.0, 2450.0), look_at_mm=(760.0, 0.0, 0.0)),
                                 calibration_clip=replace(lazy, seed=17)),
+        # A robot marker printed with a thin quiet zone (6 mm, 2.4 px) on a dark plate.
+        "thin-quiet-zone": replace(five(base, 18), name="thin-quiet-zone", calibration_clip=replace(lazy, seed=18),
+                                   robot=replace(RobotSpec(), quiet_zone_mm=6.0)),
     }
 
 

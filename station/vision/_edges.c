@@ -19,7 +19,7 @@
 #define MAX_OFFSETS 1024   /* 6 a pixel: an edge searched 85 px either way */
 #define NOISE_FLOOR_LEVELS 4.0
 #define PLATE_CLEARANCE_PX 2.0   /* refine.PLATE_CLEARANCE_PX */
-#define MIN_REACH_PX 1.0         /* refine.MIN_REACH_PX */
+#define MIN_REACH_PX 1.6         /* refine.MIN_REACH_PX */
 
 typedef struct {
     double fx, fy, cx, cy, k1, k2, p1, p2, k3;

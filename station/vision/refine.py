@@ -36,13 +36,18 @@ KERNEL = "C" if _edges is not None else "numpy"
 # Raised whenever the same image and start give other corners: cached detections
 # (:func:`station.app.steps.cache_file`) made by an earlier revision are not reused.
 REVISION = 2
-# The outermost samples keep this far from the dark plate beyond a quiet zone: three standard
-# deviations of the blur a sharp lens, the sensor and H.264 leave (about 0.65 px). A 100 mm
-# marker foreshortened to 0.7 on a 12 mm zone, blurred by 0.6 px, read 0.04 px a corner too
-# small with the profiles cut off 0.8 px short of the plate outwards only, 0.02 with 1.5 px
-# both ways, under 0.005 with 2 (tests/vision/test_refine.py).
+# How a robot marker's profiles are cut where its quiet zone is thin: both are set by the blur a
+# sharp lens, the sensor and H.264 leave, about 0.65 px (a Gaussian's sigma). The outermost
+# samples keep three sigmas from the dark plate beyond the zone (its blur reaches that far), and
+# a profile reaches at least 2.5 sigmas either way: cut shorter, its end samples lie on the
+# edge's ramp, and the edge read is pulled toward where the search started (by twice the share
+# of the step the ends miss: a quarter at 1 px, which a tracker following frame to frame turns
+# into lag, and a session with a 6 mm zone lost four of its five runs). A 100 mm marker on a
+# 12 mm zone foreshortened to 0.7, or on a 9 mm zone, blurred by 0.6 px, read 0.04 and 0.11 px a
+# corner too small with the profiles cut only outwards, 0.8 px short of the plate; now 0.015 and
+# 0.007 (tests/vision/test_refine.py).
 PLATE_CLEARANCE_PX = 2.0
-MIN_REACH_PX = 1.0   # a profile shorter than this either way holds too few samples to read
+MIN_REACH_PX = 1.6
 _NEXT = np.array([1, 2, 3, 0])
 _PREV = np.array([3, 0, 1, 2])
 
@@ -83,8 +88,9 @@ def _quiet_reach(length: Array, quiet_zone_sides: float) -> float:
 
     Inwards and outwards alike: the area estimator is unbiased for a blurred step cut off at the
     same distance both sides (the levels at the two ends err alike), and one cut shorter outwards
-    reads the edge inside the square (a 100 mm marker on a 7 mm zone, 40 px across, blurred by
-    0.6 px: 0.25 px a corner; cut alike, under 0.005: tests/vision/test_refine.py)."""
+    reads the edge inside the square. Where the zone is thinner than :data:`MIN_REACH_PX` and
+    the clearance together, the plate's blur is let in (a 7 mm zone on a 100 mm marker 40 px
+    across: 0.09 px a corner, 0.18 cut outwards only)."""
     across = 0.5 * (length[_PREV] + length[_NEXT])
     return max(quiet_zone_sides * float(across.min()) - PLATE_CLEARANCE_PX, MIN_REACH_PX)
 
