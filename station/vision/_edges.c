@@ -20,6 +20,8 @@
 #define NOISE_FLOOR_LEVELS 4.0
 #define PLATE_CLEARANCE_PX 2.0   /* refine.PLATE_CLEARANCE_PX */
 #define MIN_REACH_PX 1.6         /* refine.MIN_REACH_PX */
+#define PAIRED_CLEARANCE_PX 0.8  /* refine.PAIRED_CLEARANCE_PX */
+#define PAIRED_MIN_REACH_PX 1.2
 
 typedef struct {
     double fx, fy, cx, cy, k1, k2, p1, p2, k3;
@@ -115,7 +117,7 @@ typedef struct {
  * interpreter lock (the decoding thread's Python parts go on meanwhile). out: the refined
  * pixels (8) then the ideal normalised corners (8), written only when FOUND. */
 static Outcome refine_corners(const Image *im, const double *c, const Lens *k, int samples, double search_px,
-                              double quiet_sides, double min_contrast, double *out)
+                              double quiet_sides, int paired, double min_contrast, double *out)
 {
     Outcome outcome = FOUND;
     double *prof = NULL;
@@ -137,7 +139,12 @@ static Outcome refine_corners(const Image *im, const double *c, const Lens *k, i
      * where the marker is most foreshortened, and reach as far inwards (refine._quiet_reach). */
     double reach = 0.4 * side_px / 6.0 + 1.0;
     if (search_px < reach) reach = search_px;
-    if (quiet_sides >= 0.0) {
+    double reach_in = reach, reach_out = reach;
+    if (quiet_sides >= 0.0 && paired) {   /* a board's squares: refine.PAIRED_CLEARANCE_PX */
+        double inside = quiet_sides * side_px - PAIRED_CLEARANCE_PX;
+        if (inside < PAIRED_MIN_REACH_PX) inside = PAIRED_MIN_REACH_PX;
+        if (inside < reach_out) reach_out = inside;
+    } else if (quiet_sides >= 0.0) {
         double across = INFINITY;
         for (int i = 0; i < 4; i++) {
             double a = 0.5 * (length[(i + 3) % 4] + length[(i + 1) % 4]);
@@ -145,15 +152,15 @@ static Outcome refine_corners(const Image *im, const double *c, const Lens *k, i
         }
         double inside = quiet_sides * across - PLATE_CLEARANCE_PX;
         if (inside < MIN_REACH_PX) inside = MIN_REACH_PX;
-        if (inside < reach) reach = inside;
+        if (inside < reach_in) reach_in = reach_out = inside;
     }
-    int n_off = (int)ceil(2.0 * reach * 6.0) + 1;
+    int n_off = (int)ceil((reach_in + reach_out) * 6.0) + 1;
     if (n_off > MAX_OFFSETS || n_off < 7) {
         outcome = TOO_WIDE;
         goto end;
     }
     double offsets[MAX_OFFSETS], ts[MAX_SAMPLES];
-    linspace(-reach, reach, n_off, offsets);
+    linspace(-reach_in, reach_out, n_off, offsets);
     linspace(0.12, 0.88, samples, ts);
 
     double centre_x = (c[0] + c[2] + c[4] + c[6]) / 4.0, centre_y = (c[1] + c[3] + c[5] + c[7]) / 4.0;
@@ -293,10 +300,11 @@ end:
     return outcome;
 }
 
-/* refine(gray, corners, lens, samples_per_side, search_px, quiet_zone_sides, min_contrast, out) -> bool
+/* refine(gray, corners, lens, samples_per_side, search_px, quiet_zone_sides, paired, min_contrast, out)
+ *   -> bool
  *   gray: 2-D uint8 image (rows may be padded); corners: 8 float64 (4 corners, x y);
  *   lens: 9 float64 (fx fy cx cy k1 k2 p1 p2 k3); quiet_zone_sides: the quiet zone's width over
- *   the marker's side, < 0: not known;
+ *   the marker's side, < 0: not known; paired: a board's square (refine.PAIRED_CLEARANCE_PX);
  *   out: 16 writable float64, the refined pixels then the ideal normalised corners.
  *   False when an edge cannot be located; out is then left as it was. */
 static PyObject *refine(PyObject *self, PyObject *args)
@@ -306,8 +314,9 @@ static PyObject *refine(PyObject *self, PyObject *args)
     Py_buffer img, cb, lb, ob;
     int samples;
     double search_px, quiet_sides, min_contrast;
-    if (!PyArg_ParseTuple(args, "Oy*y*idddw*", &gray, &cb, &lb, &samples, &search_px, &quiet_sides,
-                          &min_contrast, &ob))
+    int paired;
+    if (!PyArg_ParseTuple(args, "Oy*y*iddpdw*", &gray, &cb, &lb, &samples, &search_px, &quiet_sides,
+                          &paired, &min_contrast, &ob))
         return NULL;
     PyObject *result = NULL;
     int have_img = 0;
@@ -331,7 +340,8 @@ static PyObject *refine(PyObject *self, PyObject *args)
     Lens k = {lv[0], lv[1], lv[2], lv[3], lv[4], lv[5], lv[6], lv[7], lv[8]};
     Outcome outcome;
     Py_BEGIN_ALLOW_THREADS
-    outcome = refine_corners(&im, (const double *)cb.buf, &k, samples, search_px, quiet_sides, min_contrast,
+    outcome = refine_corners(&im, (const double *)cb.buf, &k, samples, search_px, quiet_sides, paired,
+                             min_contrast,
                              (double *)ob.buf);
     Py_END_ALLOW_THREADS
     switch (outcome) {
@@ -350,7 +360,7 @@ done:
 
 static PyMethodDef methods[] = {
     {"refine", refine, METH_VARARGS,
-     "refine(gray, corners, lens, samples_per_side, search_px, quiet_zone_sides, min_contrast, out) -> bool"},
+     "refine(gray, corners, lens, samples_per_side, search_px, quiet_zone_sides, paired, min_contrast, out) -> bool"},
     {NULL, NULL, 0, NULL},
 };
 

@@ -50,6 +50,7 @@ class SquareLayout:
     corners_mm: Array
     corner_ids: NDArray[np.int64]
     square_mm: float
+    margin_mm: float   # white paper beyond a black square's side before the next marker
     n_corners: int     # inner corners, ids 0 .. n_corners - 1
 
 
@@ -70,7 +71,7 @@ def square_layout(spec: CharucoSpec) -> SquareLayout:
             corners.append([(a * spec.square_mm, b * spec.square_mm, 0.0) for a, b in grid])
             ids.append([inner.get(g, -1) for g in grid])
     return SquareLayout(np.array(corners, dtype=np.float64), np.array(ids, dtype=np.int64), spec.square_mm,
-                        spec.n_corners)
+                        (spec.square_mm - spec.marker_mm) / 2.0, spec.n_corners)
 
 
 def refine_board_corners(gray: NDArray[np.uint8], ids: NDArray[np.int64], intrinsics: Intrinsics,
@@ -101,12 +102,12 @@ def refine_board_corners(gray: NDArray[np.uint8], ids: NDArray[np.int64], intrin
         if side_px < MIN_SIDE_PX:
             continue
         # A sample every two pixels of the 76 % of each side searched (the kernel's limit is 64).
-        # The profiles reach their full length, into the next marker's border where the margins
-        # round the markers are thin: what that does to a square (a shrink) it does to both of a
-        # corner's squares, and their mean cancels it; kept within the margin, the profiles were
-        # noisier (corners 0.039 -> 0.050 px RMS from the truth on boards 0.9-1.5 m away).
         samples = int(np.clip(round(0.38 * side_px), 12, 64))
-        refined = refine_marker_corners(gray, start, intrinsics, samples_per_side=samples, passes=2)
+        # Paired: a corner is the mean of its two squares', whose shrink cancels in it, so the
+        # profiles reach a cell's length inwards and outwards only within the margin round the
+        # next marker (refine.PAIRED_CLEARANCE_PX).
+        refined = refine_marker_corners(gray, start, intrinsics, samples_per_side=samples, passes=2,
+                                        quiet_zone_sides=layout.margin_mm / layout.square_mm, paired=True)
         if refined is None:
             continue
         centre = refined.mean(axis=0)

@@ -48,6 +48,13 @@ REVISION = 2
 # 0.007 (tests/vision/test_refine.py).
 PLATE_CLEARANCE_PX = 2.0
 MIN_REACH_PX = 1.6
+# A board's black squares are refined in pairs whose shrink cancels (a corner is the mean of its
+# two squares'): there the profiles reach a border cell's length inwards and outwards only within
+# the margin round the next marker, 0.8 px short of its border, at least 1.2 px. On rendered
+# boards 1.6-2.1 m away their corners sat 0.045 px from the truth (RMS, 187 corners in ten
+# views); at full length both ways 0.057 (144 agreed), cut symmetrically within the margin 0.066.
+PAIRED_CLEARANCE_PX = 0.8
+PAIRED_MIN_REACH_PX = 1.2
 _NEXT = np.array([1, 2, 3, 0])
 _PREV = np.array([3, 0, 1, 2])
 
@@ -68,11 +75,11 @@ def _bilinear(img: NDArray[np.uint8], x: Array, y: Array) -> Array:
 
 
 @functools.lru_cache(maxsize=64)
-def _grid(reach: float, samples: int) -> tuple[Array, Array, Array]:
+def _grid(reach_in: float, reach_out: float, samples: int) -> tuple[Array, Array, Array]:
     """Offsets across an edge (6 a pixel), positions along it, half the offsets' steps.
 
     The same for most frames, so they are made once."""
-    offsets = np.linspace(-reach, reach, int(np.ceil(2.0 * reach * 6)) + 1)
+    offsets = np.linspace(-reach_in, reach_out, int(np.ceil((reach_in + reach_out) * 6)) + 1)
     ts = np.linspace(0.12, 0.88, samples)
     half_steps = 0.5 * np.diff(offsets)
     for a in (offsets, ts, half_steps):
@@ -115,19 +122,19 @@ _NOISE_FLOOR_LEVELS = 4.0
 def refine_marker_corners(
     gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
     samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_sides: float | None = None,
-    min_contrast: float = 20.0, passes: int = 1,
+    min_contrast: float = 20.0, passes: int = 1, paired: bool = False,
 ) -> Array | None:
     """Refined (4, 2) corners, or None when an edge cannot be located (occlusion, blur)."""
     found = refine_marker_corners_ideal(gray, corners_px, intrinsics, samples_per_side=samples_per_side,
                                         search_px=search_px, quiet_zone_sides=quiet_zone_sides,
-                                        min_contrast=min_contrast, passes=passes)
+                                        min_contrast=min_contrast, passes=passes, paired=paired)
     return None if found is None else found[0]
 
 
 def refine_marker_corners_ideal(
     gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
     samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_sides: float | None = None,
-    min_contrast: float = 20.0, passes: int = 1,
+    min_contrast: float = 20.0, passes: int = 1, paired: bool = False,
 ) -> tuple[Array, Array] | None:
     """Refined corners as (pixels (4, 2), ideal normalised coordinates (4, 2)), or None.
 
@@ -140,7 +147,7 @@ def refine_marker_corners_ideal(
     detector's, 0.002-0.005 px after two. Corners followed from a frame's refined ones need only
     one pass. A later pass that fails keeps the one before.
     """
-    settings = (samples_per_side, search_px, quiet_zone_sides, min_contrast)
+    settings = (samples_per_side, search_px, quiet_zone_sides, min_contrast, paired)
     found = _refine_once(gray, corners_px, intrinsics, *settings)
     for _ in range(passes - 1):
         if found is None:
@@ -151,15 +158,15 @@ def refine_marker_corners_ideal(
 
 def _refine_once(gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, samples_per_side: int,
                  search_px: float, quiet_zone_sides: float | None,
-                 min_contrast: float) -> tuple[Array, Array] | None:
+                 min_contrast: float, paired: bool) -> tuple[Array, Array] | None:
     if _edges is None or gray.ndim != 2 or gray.dtype != np.uint8 or gray.strides[1] != 1:
         return refine_marker_corners_numpy(gray, corners_px, intrinsics, samples_per_side=samples_per_side,
                                            search_px=search_px, quiet_zone_sides=quiet_zone_sides,
-                                           min_contrast=min_contrast)
+                                           min_contrast=min_contrast, paired=paired)
     out = np.empty(16)
     found = _edges.refine(gray, np.ascontiguousarray(corners_px, dtype=np.float64), _lens(intrinsics),
                           samples_per_side, search_px, -1.0 if quiet_zone_sides is None else quiet_zone_sides,
-                          min_contrast, out)
+                          paired, min_contrast, out)
     return (out[:8].reshape(4, 2), out[8:].reshape(4, 2)) if found else None
 
 
@@ -172,7 +179,7 @@ def _lens(k: Intrinsics) -> bytes:
 def refine_marker_corners_numpy(
     gray: NDArray[np.uint8], corners_px: Array, intrinsics: Intrinsics, *,
     samples_per_side: int = 16, search_px: float = 2.5, quiet_zone_sides: float | None = None,
-    min_contrast: float = 20.0,
+    min_contrast: float = 20.0, paired: bool = False,
 ) -> tuple[Array, Array] | None:
     """:func:`refine_marker_corners_ideal` in numpy: the reference the C kernel is tested
     against, and what runs where it was not built."""
@@ -187,10 +194,12 @@ def refine_marker_corners_numpy(
     if side_px < 8:
         return None
     # Scan a little more than half a border cell inwards and outwards (cells are side/6 or less).
-    reach = min(search_px, 0.4 * side_px / 6.0 + 1.0)
-    if quiet_zone_sides is not None:
-        reach = min(reach, _quiet_reach(length, quiet_zone_sides))
-    offsets, ts, half_steps = _grid(reach, samples_per_side)
+    reach_in = reach_out = min(search_px, 0.4 * side_px / 6.0 + 1.0)
+    if quiet_zone_sides is not None and paired:
+        reach_out = min(reach_in, max(quiet_zone_sides * side_px - PAIRED_CLEARANCE_PX, PAIRED_MIN_REACH_PX))
+    elif quiet_zone_sides is not None:
+        reach_in = reach_out = min(reach_in, _quiet_reach(length, quiet_zone_sides))
+    offsets, ts, half_steps = _grid(reach_in, reach_out, samples_per_side)
     normal = along[:, ::-1] * (1.0, -1.0) / length[:, None]     # (dy, -dx) / length
     outward = np.einsum("ij,ij->i", normal, (c + nxt) / 2 - centre) < 0
     normal[outward] *= -1.0

@@ -118,7 +118,7 @@ def _chessboard_layout(cols: int, rows: int, square_mm: float, first_black: bool
             grid = ((i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1))
             corners.append([(a * square_mm, b * square_mm, 0.0) for a, b in grid])
             ids.append([index.get(g, -1) for g in grid])
-    return SquareLayout(np.array(corners), np.array(ids), square_mm, cols * rows)
+    return SquareLayout(np.array(corners), np.array(ids), square_mm, square_mm, cols * rows)
 
 
 def test_real_phone_photos_of_a_chessboard_are_fitted_twice_as_closely(real_data: Path) -> None:
