@@ -103,12 +103,11 @@ class MarkerTracker:
         # While a hand hides the marker a full-frame search on every frame would cost more than
         # decoding; searching a few times a second finds it again within a rest's first frames.
         self.lost_every = lost_search_every_s
-        self._last_px: NDArray[np.float64] | None = None   # last corners
-        self._last_t = -np.inf
+        self._last_px: NDArray[np.float64] | None = None   # last corners, forgotten 1 s after a loss
+        self._last_t = -np.inf                              # of the last sighting (kept while lost)
         self._velocity_px_s = np.zeros(2)                   # of the corners, from the last two sightings
         self._last_full_t = -np.inf
         self._seen_px: NDArray[np.float64] | None = None   # corners at the last sighting, kept while lost
-        self._seen_t = -np.inf
         mm_px = camera.mm_per_px(marker.height_mm)
         self.mm_px = mm_px
         self.marker_px = marker.size_mm / mm_px
@@ -168,7 +167,7 @@ class MarkerTracker:
             return None
         h, w = shape
         speed = max(self.max_speed, CARRY_SPEED_MM_S)
-        reach = speed * (t_s - self._seen_t) / self.mm_px + 0.5 * self.marker_px + self.quiet_px + 6
+        reach = speed * (t_s - self._last_t) / self.mm_px + 0.5 * self.marker_px + self.quiet_px + 6
         x0, y0, x1, y1 = window_round(self._seen_px, reach, shape)
         if x1 - x0 < 16 or y1 - y0 < 16 or (x1 - x0) * (y1 - y0) > 0.6 * w * h:
             return None
@@ -224,7 +223,7 @@ class MarkerTracker:
         else:
             self._velocity_px_s = np.zeros(2)
         self._last_px, self._last_t = corners, t_s
-        self._seen_px, self._seen_t = corners, t_s
+        self._seen_px = corners
 
     def _accept(self, refined: NDArray[np.float64], ideal: NDArray[np.float64], t_s: float) -> None:
         self._update_motion(refined, t_s)
