@@ -36,6 +36,7 @@ import analysis
 from station.io.tomlio import dump_toml
 
 DECODE = [str(ROOT / "bench" / "decode_only.py")]
+STAGES = ("reader", "read-ahead", "look", "track")
 
 
 @dataclass(frozen=True)
@@ -124,6 +125,36 @@ def pairs(label: str, video: Path, config: Path, camera: Path, n: int) -> None:
           f"{os.cpu_count()} cores")
 
 
+def stages(label: str, video: Path, config: Path, camera: Path, n: int) -> None:
+    """What each stage of the pipeline (bench/stages.py) adds to decoding alone: per round, a
+    decode-only process and one process per stage, in an order rotated from round to round so
+    that a machine slowing down does not load one stage."""
+    steps = [*STAGES, "analyze"]
+    walls: dict[str, list[float]] = {s: [] for s in ["decode-only", *steps]}
+    ratios: dict[str, list[float]] = {s: [] for s in steps}
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(n):
+            d = process([*DECODE, str(video)]).wall_s
+            walls["decode-only"].append(d)
+            for step in steps[i % len(steps):] + steps[: i % len(steps)]:
+                cmd = (analyze_cmd(video, config, camera, Path(tmp) / f"{i}.db") if step == "analyze" else
+                       [str(ROOT / "bench" / "stages.py"), step, str(video), str(config), str(camera)])
+                w = process(cmd).wall_s
+                walls[step].append(w)
+                ratios[step].append(d / w)
+    print(f"  {label}: decode-only {np.median(walls['decode-only']):.2f} s; each stage's ratio to it (median of {n})")
+    for step in steps:
+        print(f"    {step:12s} {np.median(walls[step]):6.2f} s  ratio {np.median(ratios[step]):.2f} "
+              f"({', '.join(f'{r:.2f}' for r in ratios[step])})")
+
+
+def pipeline(sample_dir: Path, five: Path, five_config: Path, n_rounds: int) -> None:
+    print("\n== where a whole process loses its speed: the pipeline's stages, each a process of its own")
+    camera = sample_dir.parent / "camera.toml"
+    stages("720p sample", sample_dir / "session.mp4", sample_dir / "station.toml", camera, n_rounds)
+    stages("720p sample repeated to 5 min", five, five_config, camera, max(3, n_rounds // 2))
+
+
 def long_session(video: Path, config: Path, camera: Path, minutes: float) -> None:
     long = looped(video, analysis.CACHE / f"{video.parent.name}-{minutes:g}min.mp4", minutes)
     with av.open(str(long)) as c:
@@ -139,19 +170,23 @@ def long_session(video: Path, config: Path, camera: Path, minutes: float) -> Non
           f"peak memory {a.peak_mb:.0f} MB (target < 300; decode-only {d.peak_mb:.0f} MB); {runs} runs")
 
 
-def run(sample_dir: Path, *, n_pairs: int = 5, long_minutes: float = 30.0) -> None:
+def run(sample_dir: Path, *, n_pairs: int = 5, long_minutes: float = 30.0, stages_only: bool = False) -> None:
+    sample_camera = sample_dir.parent / "camera.toml"
+    sample = sample_dir / "session.mp4"
+    five = looped(sample, analysis.CACHE / "sample-5min.mp4", 5.0)
+    five_config = without_encoders(sample_dir / "station.toml", analysis.CACHE / "sample-5min.toml")
+    if stages_only:
+        pipeline(sample_dir, five, five_config, n_pairs)
+        return
     print("\n== whole-process analyze against decode-only, alternating pairs (wall time ratio)")
     specs = analysis.scenes()
     hd = analysis.rendered("1080p-3", specs["1080p-3"])
     hd_camera = hd / "truth" / "camera_true.toml"
-    sample_camera = sample_dir.parent / "camera.toml"
-    sample = sample_dir / "session.mp4"
-    five = looped(sample, analysis.CACHE / "sample-5min.mp4", 5.0)
     pairs(f"720p sample, own lens ({sample_camera.name})", sample, sample_dir / "station.toml", sample_camera,
           n_pairs)
-    five_config = without_encoders(sample_dir / "station.toml", analysis.CACHE / "sample-5min.toml")
     pairs("720p sample repeated to 5 min", five, five_config, sample_camera, max(3, n_pairs // 2))
     pairs("1080p, 3 runs, true lens", hd / "session.mp4", hd / "station.toml", hd_camera, n_pairs)
+    pipeline(sample_dir, five, five_config, n_pairs)
     print(f"\n== a long session: memory and time left ({long_minutes:g} minutes of 1080p)")
     long_config = without_encoders(hd / "station.toml", analysis.CACHE / "1080p-3-long.toml")
     long_session(hd / "session.mp4", long_config, hd_camera, long_minutes)
@@ -161,9 +196,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=5)
     parser.add_argument("--long-minutes", type=float, default=30.0)
+    parser.add_argument("--stages-only", action="store_true", help="only the pipeline's stages")
     parser.add_argument("sample", nargs="?", type=Path, default=ROOT / "sample_videos" / "before")
     args = parser.parse_args()
-    run(args.sample, n_pairs=args.pairs, long_minutes=args.long_minutes)
+    run(args.sample, n_pairs=args.pairs, long_minutes=args.long_minutes, stages_only=args.stages_only)
 
 
 if __name__ == "__main__":
