@@ -185,7 +185,8 @@ class Camera:
         with np.errstate(divide="ignore", invalid="ignore"):
             s = (z_mm - origin[2]) / d[..., 2]
         s = np.where(s > 0, s, np.nan)
-        return origin[:2] + s[..., None] * d[..., :2]
+        on_plane: Array = origin[:2] + s[..., None] * d[..., :2]
+        return on_plane
 
     def mm_per_px(self, z_mm: float = 0.0) -> float:
         """Ground sampling distance at the image centre on the plane z = ``z_mm``."""
