@@ -85,9 +85,10 @@ class Browser:
     """A headless Chromium with its own profile, stopped on exit."""
 
     def __init__(self, width: int = 1400, height: int = 1000) -> None:
+        browser = chromium()   # before the profile: a test that skips here leaves no folder behind
         self._profile = tempfile.TemporaryDirectory(prefix="station-chromium-", ignore_cleanup_errors=True)
         self._proc = subprocess.Popen(
-            [chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--no-first-run",
+            [browser, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--no-first-run",
              # Every tab a viewer in its own right: no throttling of tabs in the background.
              "--disable-background-timer-throttling", "--disable-renderer-backgrounding",
              "--disable-backgrounding-occluded-windows",
