@@ -14,6 +14,7 @@ run or not -> :func:`~station.core.measure.measure_run` for each run.
 from __future__ import annotations
 
 import importlib
+import math
 import threading
 from array import array
 from collections.abc import Callable, Sequence
@@ -323,7 +324,9 @@ def _measured(path: Path, member: FleetMember, session_set: str, result: SurveyR
                    f"{cfg.path}){'; ' + effect if effect else ''}; film the board again, tilted and in the "
                    "part of the image the robot drives through, survey more floor markers there, or measure "
                    "the printed robot marker's side with calipers and say so ([robot_marker] "
-                   f"size_sigma_mm, now {cfg.robot_marker.size_sigma_mm:g} mm)")
+                   f"size_sigma_mm, now {cfg.robot_marker.size_sigma_mm:g} mm); to keep these runs with that "
+                   f"uncertainty (each run's sigma_mm carries it), raise [lens] max_sigma_mm to "
+                   f"{math.ceil(m.worst_run_sigma_mm * 10.0) / 10.0:g}")
     return VideoAnalysis(path, member.set_in(session_set), m.survey, m.observations, m.motions, m.runs, error,
                          tuple(notes), m.lens, steps, snapshots, encoders, member.name, refused,
                          tuple(m.camera_file_runs))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -127,6 +128,15 @@ def test_analyze_shows_a_refused_videos_runs_and_stores_none(
     assert len(json.loads(out)["lenses"][0]["camera_file_minus_session_mm"]) == 2
     with RunLog(db) as log:
         assert log.runs() == []
+    # The refusal says which limit keeps these runs as they are; with it they are stored.
+    limit = re.search(r"raise \[lens\] max_sigma_mm to ([0-9.e+-]+)", err)
+    assert limit is not None
+    config.write_text((scene.out_dir / "station.toml").read_text(encoding="utf-8")
+                      + f"\n[lens]\nmax_sigma_mm = {limit.group(1)}\n", encoding="utf-8")
+    assert main(["analyze", str(scene.video), "--config", str(config), "--camera", str(camera_file),
+                 "--db", str(db), "--json"]) == 0
+    with RunLog(db) as log:
+        assert len(log.runs()) == 2
 
 
 def test_a_folded_lens_is_named() -> None:
