@@ -134,6 +134,16 @@ def _truth_runs(folder: Path) -> list[dict[str, Any]]:
     return runs
 
 
+@dataclass(frozen=True)
+class FactorCheck:
+    """A factor measured from the runs against the true poses' value."""
+
+    diff: float          # measured minus truth
+    half_width: float    # of the station's 95 % interval (the robot's own scatter included)
+    covers: bool         # the interval holds the truth
+    measure_sd: float    # 1 sigma of the measurement alone, as the station states it (F_lon; else nan)
+
+
 @dataclass
 class Score:
     """One analysis against truth: per run and per pose errors, their stated sigmas, the factors."""
@@ -144,7 +154,7 @@ class Score:
     x_sigma: list[float] = field(default_factory=list)
     y_err: list[float] = field(default_factory=list)
     y_sigma: list[float] = field(default_factory=list)
-    factors: dict[str, tuple[float, bool]] = field(default_factory=dict)   # difference, interval covers
+    factors: dict[str, FactorCheck] = field(default_factory=dict)
 
     def rms(self, v: list[float]) -> float:
         return float(np.sqrt(np.mean(np.square(v)))) if v else math.nan
@@ -194,7 +204,7 @@ def _score(folder: Path, analysis: Any, analytic_only: bool = False) -> Score | 
     return sc
 
 
-def _factors(folder: Path, analysis: Any, cfg: Any, analytic: Score | None) -> dict[str, tuple[float, bool]]:
+def _factors(folder: Path, analysis: Any, cfg: Any, analytic: Score | None) -> dict[str, FactorCheck]:
     """The seed factors from the measured runs against those from the true poses, with the same
     wheel rotations and the same lambda: what the measurement alone moved, and whether the
     station's 95 % interval holds the truth."""
@@ -215,10 +225,17 @@ def _factors(folder: Path, analysis: Any, cfg: Any, analytic: Score | None) -> d
                              d_right_mm=r0.wheel_diameter_right_mm, separation_mm=r0.wheel_separation_mm,
                              theta_left_rad=theta, sigma_mm=sigma, common_sigma_mm=common,
                              lateral_sigma_mm=lateral, lambda_source=truth.lambda_used)
+    # F_lon = L / |(L - dx, dy)| moves by dx / L: a run's own noise averages over the runs, the
+    # share all runs have in common (lens, survey) does not. What separates the measured F_lon from
+    # the true poses' is this measurement error alone (the robot's scatter is in both).
+    own = np.sqrt(np.maximum(np.square(sigma) - np.square(common), 0.0))
+    measure_sd = math.hypot(float(np.mean(common)), float(np.sqrt(np.mean(np.square(own)) / len(runs))))
     out = {}
     for name in ("f_lat", "f_lon"):
         est, want = getattr(got, name), getattr(truth, name).value
-        out[name] = (est.value - want, est.ci95[0] <= want <= est.ci95[1])
+        out[name] = FactorCheck(est.value - want, 0.5 * (est.ci95[1] - est.ci95[0]),
+                                est.ci95[0] <= want <= est.ci95[1],
+                                measure_sd / cfg.protocol.length_mm if name == "f_lon" else math.nan)
     return out
 
 
@@ -229,13 +246,14 @@ def run(only: list[str] | None = None, *, bootstrap: int = 30, size_sigma_mm: fl
     print("\n== self-calibration: the station's own lens from a hurried clip, with the session's evidence")
     print("   per scene: start/stop position, run-frame x_e and y_e against truth, RMS mm; mean stated sigma of")
     print("   x_e and y_e; how often |error| <= 2 sigma (pose, x_e, y_e); F_lat, F_lon minus the true poses'")
-    print(f"   (1e-4), * where the 95 % interval misses. clip + session: [lens] bootstrap = {bootstrap}")
+    print(f"   (1e-4) and the half-width of the station's 95 % interval, * where it misses. clip + session: [lens] bootstrap = {bootstrap}")
     print(f"  {'scene':20s} {'lens':15s} {'pose':>5s} {'x_e':>5s} {'y_e':>5s} {'sd_x':>5s} {'sd_y':>5s} "
-          f"{'2s:pose':>7s} {'x_e':>4s} {'y_e':>4s} {'dF_lat':>7s} {'dF_lon':>7s}  note")
+          f"{'2s:pose':>7s} {'x_e':>4s} {'y_e':>4s} {'dF_lat':>12s} {'dF_lon':>12s}  note")
     pooled = {"analytic": Score(), "stated": Score()}
-    factor_cover: dict[str, list[tuple[float, bool]]] = {"analytic": [], "stated": []}
+    factor_cover: dict[str, list[FactorCheck]] = {"analytic": [], "stated": []}
     worst: dict[str, float] = {"pose": 0.0, "x_e": 0.0, "y_e": 0.0, "f": 0.0}
     measured = 0
+    per_scene: list[tuple[FactorCheck, float]] = []   # F_lon; its lens sd with the floor surveyed exactly
     names = [n for n in scenes() if not only or n in only]
     for name in names:
         spec = scenes()[name]
@@ -282,21 +300,25 @@ def run(only: list[str] | None = None, *, bootstrap: int = 30, size_sigma_mm: fl
                     note += f"; REFUSED by default ({worst_run:.2f} mm > {limit:g} mm)"
             inside = [np.mean(sc.within(e, s)) for e, s in ((sc.pose_err, sc.pose_sigma), (sc.x_err, sc.x_sigma),
                                                             (sc.y_err, sc.y_sigma))]
-            flags = {n: f"{d * 1e4:+6.2f}{' ' if ok else '*'}" for n, (d, ok) in sc.factors.items()}
+            flags = {n: f"{f.diff * 1e4:+6.2f}{' ' if f.covers else '*'}\u00b1{f.half_width * 1e4:<4.1f}"
+                     for n, f in sc.factors.items()}
+            note = f"F_lon measurement sd {sc.factors['f_lon'].measure_sd * 1e4:.1f}e-4; {note}"
             print(f"  {name:20s} {label:15s} {sc.rms(sc.pose_err):5.2f} {sc.rms(sc.x_err):5.2f} {sc.rms(sc.y_err):5.2f} "
                   f"{np.mean(sc.x_sigma):5.2f} {np.mean(sc.y_sigma):5.2f} {inside[0]:7.0%} {inside[1]:4.0%} "
-                  f"{inside[2]:4.0%} {flags['f_lat']:>7s} {flags['f_lon']:>7s}  {note}")
+                  f"{inside[2]:4.0%} {flags['f_lat']:>12s} {flags['f_lon']:>12s}  {note}")
             if label == "clip + session":
                 measured += 1
                 pooled["stated"].extend(sc)
                 factor_cover["stated"] += list(sc.factors.values())
+                per_scene.append((sc.factors["f_lon"], budget.get("survey", math.nan) / c.protocol.length_mm
+                                  if a.lens is not None and a.lens.refined else math.nan))
                 analytic = _score(folder, a, analytic_only=True)
                 assert analytic is not None
                 pooled["analytic"].extend(analytic)
                 factor_cover["analytic"] += list(analytic.factors.values())
                 worst = {"pose": max(worst["pose"], sc.rms(sc.pose_err)), "x_e": max(worst["x_e"], sc.rms(sc.x_err)),
                          "y_e": max(worst["y_e"], sc.rms(sc.y_err)),
-                         "f": max(worst["f"], *(abs(d) for d, _ in sc.factors.values()))}
+                         "f": max(worst["f"], *(abs(f.diff) for f in sc.factors.values()))}
     if not measured:
         return
     print(f"  clip + session over {measured} of {len(names)} scenes: worst RMS pose {worst['pose']:.2f} mm "
@@ -305,11 +327,21 @@ def run(only: list[str] | None = None, *, bootstrap: int = 30, size_sigma_mm: fl
     for kind, sc in pooled.items():
         rates = [np.mean(sc.within(e, s)) for e, s in ((sc.pose_err, sc.pose_sigma), (sc.x_err, sc.x_sigma),
                                                       (sc.y_err, sc.y_sigma))]
-        cover = np.mean([ok for _, ok in factor_cover[kind]])
+        cover = np.mean([f.covers for f in factor_cover[kind]])
         print(f"  within 2 sigma with the {kind:8s} sigma, {len(sc.x_err)} runs: poses {rates[0]:.0%}, x_e {rates[1]:.0%}, "
               f"y_e {rates[2]:.0%} (target >= 90 %); factor 95 % intervals hold the truth "
               f"{cover:.0%} of {len(factor_cover[kind])}")
-
+    # What the evidence allows: the measurement's own sigma of F_lon (lens and survey shared by every
+    # run, each run's noise over the runs), as stated and as it would be with the floor markers'
+    # positions known exactly (as they are in these renders, where the config states a tape's
+    # 0.5 mm), against the target; and the errors measured in each (about 1 RMS when honest).
+    for label, sd in (("as stated", np.array([f.measure_sd for f, _ in per_scene])),
+                      ("survey exact", np.array([e for _, e in per_scene]))):
+        z = np.array([f.diff for f, _ in per_scene]) / sd
+        print(f"  F_lon measurement sd {label:12s}: {np.nanmin(sd) * 1e4:.1f} to {np.nanmax(sd) * 1e4:.1f}e-4 "
+              f"(median {np.nanmedian(sd) * 1e4:.1f}); above 1e-4, where 2e-4 is under 2 sigma, on "
+              f"{int(np.sum(sd > 1e-4))} of {sd.size} scenes; error / sd RMS {float(np.sqrt(np.nanmean(z ** 2))):.2f}, "
+              f"|error| <= 2 sd on {np.nanmean(np.abs(z) <= 2):.0%}")
 
 if __name__ == "__main__":
     import argparse
