@@ -343,6 +343,7 @@ def run(only: list[str] | None = None, *, bootstrap: int = 30, size_sigma_mm: fl
               f"{int(np.sum(sd > 1e-4))} of {sd.size} scenes; error / sd RMS {float(np.sqrt(np.nanmean(z ** 2))):.2f}, "
               f"|error| <= 2 sd on {np.nanmean(np.abs(z) <= 2):.0%}")
 
+
 if __name__ == "__main__":
     import argparse
 
