@@ -8,7 +8,7 @@ the heading rate below ``rest_turn_deg_s``), and the robot is visible and not li
 A run is rest, motion, rest. A motion is not a run, and is reported with the reason, when the
 marker was lifted above its height (a carry: the apparent marker grows), moved sideways (a
 differential drive cannot), moved faster than ``max_drive_speed_mm_s`` (over the window, or
-from one frame to the next: a jump is two recordings joined, not a motion), or was lost for more
+from one sighting to the next: a jump is two recordings joined, not a motion), or was lost for more
 than ``max_gap_s``; or when a rest around it was shorter than ``min_rest_s``. Frames missing
 from the recording altogether (dropped by the camera or the recorder) are bridged, up to
 ``max_dropped_s``, when the robot reappears where its drive on both sides of the gap puts it:
@@ -333,7 +333,7 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
         return reject(f"carry-back: lifted about {top:.0f} mm above the marker's height")
     jump = _jump(track, a1 - 1, b0 + 1)
     if jump is not None and jump[2] > p.max_drive_speed_mm_s:
-        at_s, step_mm, v = jump
+        at_s, step_mm, v, _ = jump
         return reject(f"the marker jumped {step_mm:.0f} mm from one frame to the next at {at_s:.2f} s "
                       f"({v:.0f} mm/s, faster than a drive): a cut in the video (recordings joined?), "
                       "not a motion")
@@ -363,6 +363,15 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
                               f"and {why}; at most {p.max_gap_s:g} s without the marker ([analysis] "
                               "max_gap_s) unless the drive bridges the gap")
         motion = replace(motion, bridged_s=float(sum(t[j] - t[i] for i, j in gaps)))
+    # A cut can fall in frames without the marker (a camera settling its exposure at the start of a
+    # recording): the step from the last sighting to the next then spans the gap. The carry-backs
+    # above are judged first, so that a hand that hid the marker is still named as one.
+    leap = _jump(track, a1 - 1, b0 + 1, across_gaps=True)
+    if leap is not None and leap[2] > p.max_drive_speed_mm_s:
+        at_s, step_mm, v, gap_s = leap
+        return reject(f"the marker was {step_mm:.0f} mm away when next seen, {gap_s:.2f} s later at "
+                      f"{at_s:.2f} s ({v:.0f} mm/s, faster than a drive): a cut in the video (recordings "
+                      "joined?), not a motion")
     if np.hypot(stop.x_mm - start.x_mm, stop.y_mm - start.y_mm) < p.min_travel_mm and abs(turned) < 0.05:
         return reject(f"no net motion (under {p.min_travel_mm:g} mm): a nudge, not a run")
     for name, (i0, i1) in (("before", rest_a), ("after", rest_b)):
@@ -372,24 +381,28 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
     return motion
 
 
-def _jump(track: Track, i0: int, i1: int) -> tuple[float, float, float] | None:
-    """The fastest step between consecutive frames i0..i1 that both saw the marker, as (time s,
-    step mm, speed mm/s); None without two such frames. The positions are the median of three
-    frames first: a tracking glitch in one frame is not a step, the robot being elsewhere is."""
+def _jump(track: Track, i0: int, i1: int, *,
+          across_gaps: bool = False) -> tuple[float, float, float, float] | None:
+    """The fastest step between consecutive frames i0..i1 that both saw the marker (with
+    ``across_gaps``: between consecutive sightings, frames without the marker between them), as
+    (time s, step mm, speed mm/s, time between the two s); None without three such steps. The
+    positions are the median of three sightings first: a tracking glitch in one frame is not a
+    step, the robot being elsewhere is."""
     t, x, y, seen = track.t_s[i0:i1], track.x_mm[i0:i1], track.y_mm[i0:i1], track.seen[i0:i1]
-    both = np.flatnonzero(seen[:-1] & seen[1:])
+    idx = np.flatnonzero(seen)
+    both = idx[:-1] if across_gaps else np.flatnonzero(seen[:-1] & seen[1:])
+    nxt = idx[1:] if across_gaps else both + 1
     if both.size < 3:
         return None
-    idx = np.flatnonzero(seen)
     def smooth(v: Array) -> Array:
         out = v.copy()
         out[idx[1:-1]] = np.median(np.stack([v[idx[:-2]], v[idx[1:-1]], v[idx[2:]]]), axis=0)
         return out
     xs, ys = smooth(x), smooth(y)
-    step = np.hypot(xs[both + 1] - xs[both], ys[both + 1] - ys[both])
-    dt = np.maximum(t[both + 1] - t[both], 1e-6)
+    step = np.hypot(xs[nxt] - xs[both], ys[nxt] - ys[both])
+    dt = np.maximum(t[nxt] - t[both], 1e-6)
     k = int(np.argmax(step / dt))
-    return float(t[both[k] + 1]), float(step[k]), float(step[k] / dt[k])
+    return float(t[nxt[k]]), float(step[k]), float(step[k] / dt[k]), float(dt[k])
 
 
 def longest_gap_s(t: Array, seen: NDArray[np.bool_], i0: int, i1: int) -> float:

@@ -165,6 +165,19 @@ def test_a_jump_between_two_frames_is_a_cut_not_a_run() -> None:
     assert not motion.is_run and "jumped 1500 mm" in motion.reason and "cut in the video" in motion.reason
 
 
+def test_a_cut_in_frames_without_the_marker_is_still_a_cut() -> None:
+    # Recordings joined where the second one starts with a camera settling its exposure: the frames
+    # round the join have no marker (0.4 s, under max_gap_s), so no two adjacent frames show the jump.
+    tr = _jumped(_track([(3.0, "rest", 0), (0.4, "lost", 0), (3.0, "rest", 0)]), 3.2, -1500.0)
+    (motion,) = extract_motions(tr, SegmentParams())
+    assert not motion.is_run and "1500 mm away when next seen" in motion.reason
+    assert "cut in the video" in motion.reason
+    # A drive across the same hidden frames is a run: the gap is bridged at a drive's speed.
+    (run,) = extract_motions(_track([(3.0, "rest", 0), (1.0, "drive", 200.0), (0.4, "lost", 0),
+                                     (1.0, "drive", 200.0), (3.0, "rest", 0)]), SegmentParams())
+    assert run.is_run, run.reason
+
+
 def test_one_frame_of_a_run_off_its_path_does_not_make_it_a_cut() -> None:
     tr = _track([(3.0, "rest", 0), (2.0, "drive", 300.0), (3.0, "rest", 0)])
     glitch = np.flatnonzero(tr.t_s > 4.0)[0]
