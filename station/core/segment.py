@@ -363,9 +363,10 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
                               f"and {why}; at most {p.max_gap_s:g} s without the marker ([analysis] "
                               "max_gap_s) unless the drive bridges the gap")
         motion = replace(motion, bridged_s=float(sum(t[j] - t[i] for i, j in gaps)))
-    # A cut can fall in frames without the marker (a camera settling its exposure at the start of a
-    # recording): the step from the last sighting to the next then spans the gap. The carry-backs
-    # above are judged first, so that a hand that hid the marker is still named as one.
+    # A cut can fall in frames without the marker: the tracker looks for a lost marker only as far as
+    # a hand can have carried it, so one that jumped across the image is found again a few frames
+    # late, and the step from the last sighting to the next spans the gap. The carry-backs above
+    # are judged first, so that a hand that hid the marker is still named as one.
     leap = _jump(track, a1 - 1, b0 + 1, across_gaps=True)
     if leap is not None and leap[2] > p.max_drive_speed_mm_s:
         at_s, step_mm, v, gap_s = leap

@@ -166,8 +166,8 @@ def test_a_jump_between_two_frames_is_a_cut_not_a_run() -> None:
 
 
 def test_a_cut_in_frames_without_the_marker_is_still_a_cut() -> None:
-    # Recordings joined where the second one starts with a camera settling its exposure: the frames
-    # round the join have no marker (0.4 s, under max_gap_s), so no two adjacent frames show the jump.
+    # Recordings joined, the marker found again only 0.4 s after the join (under max_gap_s): no two
+    # adjacent frames show the jump.
     tr = _jumped(_track([(3.0, "rest", 0), (0.4, "lost", 0), (3.0, "rest", 0)]), 3.2, -1500.0)
     (motion,) = extract_motions(tr, SegmentParams())
     assert not motion.is_run and "1500 mm away when next seen" in motion.reason
