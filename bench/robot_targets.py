@@ -34,8 +34,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 import selfcal
 from selfcal import _truth_runs, full_hd
 
-from station.app.analyze import VideoAnalysis, analyze_fleet, analyze_video
+from station.app.analyze import analyze_fleet, analyze_video
 from station.app.lens import calibrate_camera
+from station.app.results import VideoAnalysis
 from station.app.selfcal import LensSource
 from station.core.measure import in_run_frame
 from station.core.segment import RestPose

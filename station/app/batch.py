@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from station.app.analyze import VideoAnalysis, analyze_fleet
+from station.app.analyze import analyze_fleet
+from station.app.results import VideoAnalysis
 from station.app.selfcal import LensSource
 from station.app.session import SessionPlan, VideoPlan, plan_archive, plan_folder
 from station.app.sets import calibrate_set

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from station.app.analyze import VideoAnalysis, analyze_fleet
+from station.app.analyze import analyze_fleet
+from station.app.results import VideoAnalysis
 from station.app.selfcal import LensSource
 from station.core.camera import Intrinsics
 from station.errors import StationError

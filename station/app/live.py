@@ -26,8 +26,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from station.app.analyze import VideoAnalysis
 from station.app.liveview import LiveView, ViewStatus
+from station.app.results import VideoAnalysis
 from station.app.selfcal import (
     LensSource,
     SessionLens,

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from typing import TypedDict
 
-from station.app.analyze import VideoAnalysis
+from station.app.results import VideoAnalysis
 from station.core.measure import RunKind, RunResult
 
 

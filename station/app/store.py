@@ -11,21 +11,19 @@ import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from station import __version__
+from station.app.results import VideoAnalysis
 from station.core.measure import RunKind, RunResult
 from station.core.odometry import EncoderLog
 from station.io.config import member_key
 from station.io.runlog import Picture, RunLog, RunRow, VideoRecord, file_sha256
 from station.vision.snapshots import Snapshot, in_rest
 from station.vision.track import Observation
-
-if TYPE_CHECKING:   # analyze stores through this module; the type is all it needs from there
-    from station.app.analyze import VideoAnalysis
 
 
 def record_key(key: str, robot: str | None) -> str:

@@ -15,9 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from station.app.analyze import VideoAnalysis, analyze_video
+from station.app.analyze import analyze_video
 from station.app.lens import calibrate_camera
 from station.app.report import write_report
+from station.app.results import VideoAnalysis
 from station.app.rows import rejected_rows, run_rows
 from station.app.selfcal import LensSource
 from station.app.sets import calibrate_set, compare_sets, factors_of

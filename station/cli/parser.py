@@ -7,7 +7,22 @@ import os
 from pathlib import Path
 
 from station import __version__
-from station.cli import commands
+from station.cli.commands import (
+    cmd_analyze,
+    cmd_batch,
+    cmd_calibrate,
+    cmd_calibrate_camera,
+    cmd_compare,
+    cmd_demo,
+    cmd_doctor,
+    cmd_import,
+    cmd_live,
+    cmd_report,
+    cmd_serve,
+    cmd_survey,
+    cmd_synth,
+    cmd_targets,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,13 +41,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.add_argument("--apply", type=Path, help="an after set: the robot runs with the [applied_calibration] "
                    "in this file (station calibrate --toml writes it)")
-    s.set_defaults(func=commands.cmd_synth)
+    s.set_defaults(func=cmd_synth)
 
     s = sub.add_parser("targets", help="printable PDF/PNG sheets of the markers and boards, at true scale")
     s.add_argument("--out", type=Path, required=True, help="output folder")
     s.add_argument("--defs", type=Path, default=None,
                    help="a target file or a folder of them (default: calibration_targets/)")
-    s.set_defaults(func=commands.cmd_targets)
+    s.set_defaults(func=cmd_targets)
 
     s = sub.add_parser("calibrate-camera", help="calibrate the lens from a ChArUco video or image folder")
     s.add_argument("source", type=Path, help="video file, or folder of images")
@@ -43,7 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--min-views", type=int, default=4, help="refuse with fewer views (default 4)")
     s.add_argument("--min-coverage", type=float, default=0.25,
                    help="refuse when corners cover less of the image, 0..1 (default 0.25)")
-    s.set_defaults(func=commands.cmd_calibrate_camera)
+    s.set_defaults(func=cmd_calibrate_camera)
 
     s = sub.add_parser("survey", help="solve the camera's floor pose from the surveyed floor markers")
     s.add_argument("source", type=Path, help="video or image of the floor markers")
@@ -54,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--lens-map", type=Path, metavar="PNG",
                    help="draw the lens's expected error over the image (needs the camera file's board views)")
-    s.set_defaults(func=commands.cmd_survey)
+    s.set_defaults(func=cmd_survey)
 
     s = sub.add_parser("analyze", help="track the robot marker and measure every run in videos")
     s.add_argument("path", type=Path, help="a video, or a folder of them (searched recursively)")
@@ -71,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--lens-map", type=Path, metavar="DIR",
                    help="draw each video's expected mapping error over the image (PNG) into this folder")
     _serve_args(s, "watch the tracking in a browser while the videos are analysed")
-    s.set_defaults(func=commands.cmd_analyze)
+    s.set_defaults(func=cmd_analyze)
 
     s = sub.add_parser("doctor", help="inspect one recording and its config before recording a whole set: "
                        "timestamps, frames lost, exposure and focus, floor markers, lens, marker size, runs")
@@ -80,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--camera", type=Path, help="camera file (default: the config's camera_file)")
     s.add_argument("--survey", type=Path, metavar="SURVEY_TOML", help="a survey made earlier (as analyze)")
     s.add_argument("--json", action="store_true", help="print the findings as JSON")
-    s.set_defaults(func=commands.cmd_doctor)
+    s.set_defaults(func=cmd_doctor)
 
     s = sub.add_parser("calibrate", help="odometry factors of a set: the seed paper's (straight runs), "
                        "UMBmark (CW and CCW squares), or an omni or mecanum robot's wheels")
@@ -94,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="which calibration --toml writes (default: the set's own, seed for straight runs, "
                    "umbmark for squares, wheels for an omni or mecanum robot; trajectory: the "
                    "whole-trajectory fit, with an encoder log)")
-    s.set_defaults(func=commands.cmd_calibrate)
+    s.set_defaults(func=cmd_calibrate)
 
     s = sub.add_parser("compare", help="before against after: improvement index (eq. 7) and its tests")
     s.add_argument("before", help="the before set's name")
@@ -102,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     _robot_arg(s)
-    s.set_defaults(func=commands.cmd_compare)
+    s.set_defaults(func=cmd_compare)
 
     s = sub.add_parser("import", help="runs measured by another instrument (CSV of true start and stop "
                        "poses), into a set")
@@ -113,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", type=Path, help="run log (default: station.db beside CSV)")
     s.add_argument("--move", action="store_true",
                    help="the file's runs are in another set already: take them into this one")
-    s.set_defaults(func=commands.cmd_import)
+    s.set_defaults(func=cmd_import)
 
     s = sub.add_parser("live", help="measure runs live: a camera, a network stream, or a file in real time")
     s.add_argument("--source", required=True,
@@ -130,7 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--reconnects", type=int, default=3,
                    help="times to reopen a stream that drops (default 3)")
     _serve_args(s, "show the camera image, the overlay, the runs and the status in a browser")
-    s.set_defaults(func=commands.cmd_live)
+    s.set_defaults(func=cmd_live)
 
     s = sub.add_parser("batch", help="re-analyse archived sessions (a folder or a run log) with the current "
                        "or a new config, in parallel, resumably")
@@ -150,7 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="analyse on Dask distributed: 'local' for a local cluster of --jobs workers, or a "
                    "scheduler's address (tcp://host:8786); only this process writes the run log")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
-    s.set_defaults(func=commands.cmd_batch)
+    s.set_defaults(func=cmd_batch)
 
     s = sub.add_parser("report", help="HTML page, PNG figures and CSV tables of a set or a before/after pair")
     s.add_argument("before", help="the (before) set")
@@ -158,18 +173,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     s.add_argument("--out", type=Path, required=True, help="folder to write the report into")
     _robot_arg(s)
-    s.set_defaults(func=commands.cmd_report)
+    s.set_defaults(func=cmd_report)
 
     s = sub.add_parser("serve", help="the run log in a browser: sessions, sets, runs, calibrations, "
                        "comparisons, and each report one click away")
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     _listen_args(s)
-    s.set_defaults(func=commands.cmd_serve)
+    s.set_defaults(func=cmd_serve)
 
     s = sub.add_parser("demo", help="the main job on the bundled sample videos")
     s.add_argument("folder", type=Path, nargs="?", default=Path("sample_videos"))
     s.add_argument("--out", type=Path, default=Path("out/demo"), help="where results go (default out/demo)")
-    s.set_defaults(func=commands.cmd_demo)
+    s.set_defaults(func=cmd_demo)
     return p
 
 

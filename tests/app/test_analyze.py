@@ -11,7 +11,8 @@ import pytest
 from conftest import TEST_PRESET, Render
 from helpers import config_with_true_lens
 
-from station.app.analyze import VideoAnalysis, analyze_plan, analyze_video
+from station.app.analyze import analyze_plan, analyze_video
+from station.app.results import VideoAnalysis
 from station.app.session import plan_folder
 from station.cli import main
 from station.io.config import load_config

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from conftest import TEST_PRESET, Render
 
-from station.app.analyze import VideoAnalysis, analyze_video
+from station.app.analyze import analyze_video
+from station.app.results import VideoAnalysis
 from station.app.selfcal import remap
 from station.core.camera import Camera, Intrinsics, Pose
 from station.core.marker import OtherMarker

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from station.app.analyze import VideoAnalysis
+from station.app.results import VideoAnalysis
 from station.app.rows import flat_run, rejected_rows, run_rows
 from station.app.store import SessionWriter, db_row
 from station.core.camera import Camera, Intrinsics, Pose

@@ -1,0 +1,87 @@
+"""What a use case hands back: one video measured, a folder measured.
+
+These values sit low in ``station.app`` so that the use cases (analyze, batch, live, doctor)
+and what they feed (the run-log writer, the JSON rows, the demo) all depend on them, and
+nothing here depends back on a use case.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from station.app.selfcal import SessionLens
+from station.core.measure import RunResult
+from station.core.odometry import EncoderLog
+from station.core.segment import Motion
+from station.errors import CalibrationError
+from station.vision.snapshots import RestSnapshots
+from station.vision.steadiness import ImageSteps
+from station.vision.survey import SurveyResult
+from station.vision.track import Observation
+
+
+@dataclass(frozen=True, eq=False)
+class VideoAnalysis:
+    """One video measured: its survey, every frame's observation, the motions and the runs.
+
+    ``decode_error``: why decoding stopped early (the runs before it are kept); ``notes``: what
+    the user should know about these results (an encoder log that does not cover a run).
+    """
+
+    path: Path
+    set_name: str
+    survey: SurveyResult
+    observations: list[Observation]
+    motions: list[Motion]
+    runs: list[RunResult]
+    decode_error: str | None
+    notes: tuple[str, ...] = ()   # what a user should know about this video's results
+    lens: SessionLens | None = None   # the camera it was measured with, and what the session said of it
+    steps: ImageSteps | None = None   # each frame's brightness and sharpness (not from a detection cache)
+    snapshots: RestSnapshots | None = None   # pictures of the rests (not from a detection cache)
+    encoders: EncoderLog | None = None       # the robot's wheel log, when the config asks for one
+    robot: str = ""               # which robot of the arena ([robot] name, [[robots]] name)
+    # Why its runs may not be stored (the lens's error in a run's end point is above the limit).
+    refused: str | None = None
+    # Its runs as the camera file's lens alone measured them, when the session refined the lens.
+    camera_file_runs: tuple[RunResult, ...] = ()
+
+    @property
+    def frames(self) -> int:
+        return len(self.observations)
+
+    @property
+    def frames_with_marker(self) -> int:
+        return sum(o.seen for o in self.observations)
+
+    @property
+    def rejected(self) -> list[Motion]:
+        return [m for m in self.motions if not m.is_run]
+
+
+@dataclass
+class SessionAnalysis:
+    """What ``station analyze`` measured in a folder; ``problems``: warnings for the user;
+    ``unstored``: why a video's runs, measured and shown, could not be stored in the run log."""
+
+    analyses: list[VideoAnalysis] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+    unstored: list[str] = field(default_factory=list)
+
+    @property
+    def frames(self) -> int:
+        return sum(a.frames for a in self.analyses)
+
+    @property
+    def frames_with_marker(self) -> int:
+        return sum(a.frames_with_marker for a in self.analyses)
+
+
+class WeakLensError(CalibrationError):
+    """The lens error a run's end point inherits is above ``[lens] max_sigma_mm``: the video is not
+    stored, but what was measured travels with the error (``analysis``) to be shown."""
+
+    def __init__(self, analysis: VideoAnalysis, message: str) -> None:
+        super().__init__(message)
+        self.analysis = analysis
