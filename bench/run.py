@@ -37,6 +37,7 @@ from station.app.lens import calibrate_camera
 from station.app.survey import survey
 from station.core.camera import Intrinsics, plane_mapping_error
 from station.core.marker import marker_corners_xy
+from station.core.targets import CharucoSpec, CornerRefinement
 from station.io.config import FloorMarkerConfig, load_config
 from station.io.targetfile import load_board
 from station.io.video import VideoReader
@@ -49,11 +50,10 @@ from station.synth.render import (
     true_camera,
 )
 from station.synth.scene import CalibrationClipSpec, SceneSpec, load_scene
-from station.vision.detect import CornerRefinement, MarkerDetector
+from station.vision.detect import MarkerDetector
 from station.vision.lens import calibrate_from_frames
 from station.vision.refine import refine_marker_corners
 from station.vision.survey import solve_survey
-from station.vision.targets import CharucoSpec
 
 REAL = ROOT.parent / "shared" / "real_data" / "opencv_contrib_aruco"
 

@@ -17,11 +17,12 @@ from station.core.camera import Camera
 from station.core.marker import marker_on_plane, robot_pose_from_marker
 from station.core.measure import RunKind, measure_run
 from station.core.segment import RestPose
+from station.core.targets import CornerRefinement
 from station.io.runlog import RunLog, VideoRecord
 from station.io.video import VideoReader
 from station.synth.render import load_rendered
 from station.synth.scene import RobotSpec
-from station.vision.detect import CornerRefinement, MarkerDetector
+from station.vision.detect import MarkerDetector
 from station.vision.refine import refine_marker_corners
 
 

@@ -46,6 +46,7 @@ from station.app.steps import (
 )
 from station.app.store import SessionWriter
 from station.core.camera import Intrinsics
+from station.core.observation import Miss, Observation, missing
 from station.core.odometry import EncoderLog
 from station.core.segment import Motion
 from station.errors import (
@@ -62,7 +63,7 @@ from station.io.video import VideoReader, probe, read_ahead
 from station.vision.snapshots import RestSnapshots
 from station.vision.steadiness import ImageSteps, image_steps, look
 from station.vision.survey import SurveyResult
-from station.vision.track import Miss, Observation, Rows, missing, observations_of
+from station.vision.track import Rows, observations_of
 
 if TYPE_CHECKING:   # the live view's stack (matplotlib, cv2 drawing) loads only when a page is served
     from station.app.liveview import LiveView

@@ -17,12 +17,12 @@ from station.app.selfcal import Measured, SessionLens, session_changes_mm
 from station.core.camera import Camera, Intrinsics
 from station.core.marker import marker_on_plane
 from station.core.measure import RunResult
+from station.core.observation import Miss, Observation
 from station.core.segment import Motion
 from station.errors import InputFileError, SurveyError
 from station.io.config import StationConfig
 from station.io.surveyfile import SavedSurvey
 from station.vision.survey import SurveyResult, reprojection_px, view_shift_px
-from station.vision.track import Miss, Observation
 
 # A camera moved by half a pixel moves the floor map by more than the station's accuracy, and is
 # well above what the check resolves (floor-marker corners: hundredths of a px; the view: a tenth).

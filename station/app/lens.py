@@ -6,11 +6,11 @@ from datetime import UTC, datetime
 from pathlib import Path
 
 from station import __version__
+from station.core.targets import CharucoSpec
 from station.io.camerafile import save_camera, save_views
 from station.io.frames import is_video, iter_source
 from station.io.video import probe
 from station.vision.lens import LensCalibration, calibrate_from_frames
-from station.vision.targets import CharucoSpec
 
 CLIP_FRAMES = 600   # a long clip holds thousands of near-identical frames: look at about this many
 

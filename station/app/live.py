@@ -48,6 +48,7 @@ from station.app.steps import (
 from station.app.store import SessionWriter
 from station.core.camera import Intrinsics
 from station.core.measure import RunResult
+from station.core.observation import Observation
 from station.core.segment import Motion
 from station.errors import StationError
 from station.io.config import LensRefinement, StationConfig, config_snapshots
@@ -55,7 +56,7 @@ from station.io.runlog import file_sha256
 from station.io.stream import Capture, CaptureStats, Frame, Source
 from station.vision.snapshots import RestSnapshots
 from station.vision.survey import SurveyResult
-from station.vision.track import Observation, TargetTracker
+from station.vision.track import TargetTracker
 
 log = logging.getLogger(__name__)
 

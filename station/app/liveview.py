@@ -24,9 +24,9 @@ from station.app.lensmap import video_lens_map
 from station.app.overlay import OverlayScene, ViewState, draw_overlay, overlay_scene
 from station.app.selfcal import SessionLens
 from station.core.measure import RunResult
+from station.core.observation import Observation
 from station.io.config import StationConfig
 from station.vision.survey import SurveyResult
-from station.vision.track import Observation
 
 MAX_PATH_POINTS = 20_000    # a run of several minutes at 60 fps; older points are let go
 

@@ -18,8 +18,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.core.camera import Camera
+from station.core.observation import Observation, seen_quads
 from station.vision.survey import SurveyResult
-from station.vision.track import Observation, seen_quads
 
 Array = NDArray[np.float64]
 

@@ -12,13 +12,13 @@ from pathlib import Path
 
 from station.app.selfcal import SessionLens
 from station.core.measure import RunResult
+from station.core.observation import Observation
 from station.core.odometry import EncoderLog
 from station.core.segment import Motion
 from station.errors import CalibrationError
 from station.vision.snapshots import RestSnapshots
 from station.vision.steadiness import ImageSteps
 from station.vision.survey import SurveyResult
-from station.vision.track import Observation
 
 
 @dataclass(frozen=True, eq=False)

@@ -37,12 +37,13 @@ from station.core.bundle import (
 from station.core.camera import Camera, Intrinsics, folds_within_image
 from station.core.marker import RobotMarker, marker_corners_xy, marker_on_plane
 from station.core.measure import RunResult
+from station.core.observation import Observation
 from station.core.odometry import EncoderLog
 from station.core.segment import Motion, RestPose
 from station.io.camerafile import load_camera, load_views
 from station.io.config import LensRefinement, StationConfig
 from station.vision.survey import SurveyResult
-from station.vision.track import Observation, observations_from_corners
+from station.vision.track import observations_from_corners
 
 MIN_REST_FRAMES = 3
 MAX_FOCAL_CHANGE = 0.10   # a session that disagrees with the lens by more is not believed

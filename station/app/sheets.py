@@ -13,10 +13,11 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 from matplotlib.patches import FancyArrow, Polygon, Rectangle
 
+from station.core.targets import CharucoSpec, MarkerSet, PlacedMarker, RobotTargetSpec
 from station.errors import InputFileError
 from station.io.atomic import output_folder, replacing
 from station.io.targetfile import load_target, targets_dir
-from station.vision.targets import CharucoSpec, MarkerSet, PlacedMarker, RobotTargetSpec, marker_cells
+from station.vision.targets import charuco_board, marker_cells
 
 ISO_A_MM = [(841.0, 1189.0), (594.0, 841.0), (420.0, 594.0), (297.0, 420.0), (210.0, 297.0)]
 MARGIN_MM = 12.0
@@ -99,7 +100,7 @@ def board_sheet(spec: CharucoSpec, out: Path) -> list[Path]:
     fig, ax = _page(paper)
     _, w, h = paper
     x0, top = (w - bw) / 2, h - MARGIN_MM - spec.margin_mm
-    board = spec.board()
+    board = charuco_board(spec)
     sq = spec.square_mm
     has_marker = np.zeros((spec.squares_y, spec.squares_x), dtype=bool)
     for corners, marker_id in zip(board.getObjPoints(), np.asarray(board.getIds()).ravel(), strict=True):

@@ -23,6 +23,7 @@ from station.core.bundle import CORNER_FLOOR_PX
 from station.core.camera import Camera, Intrinsics
 from station.core.marker import marker_corners_xy
 from station.core.measure import RunKind, RunResult, in_run_frame, measure_run, with_shared_corner_error
+from station.core.observation import Observation
 from station.core.odometry import EncoderLog, odometry_run
 from station.core.protocol import Shape
 from station.core.segment import Motion, RestPose, Track, extract_motions
@@ -34,7 +35,7 @@ from station.vision import refine
 from station.vision.detect import MarkerDetector, window_round
 from station.vision.refine import refine_marker_corners
 from station.vision.survey import SurveyResult, solve_survey
-from station.vision.track import Observation, TargetTracker
+from station.vision.track import TargetTracker
 
 SURVEY_FRAMES = 30   # the first frames of a video, in which the floor markers are found
 

@@ -19,11 +19,11 @@ from numpy.typing import NDArray
 from station import __version__
 from station.app.results import VideoAnalysis
 from station.core.measure import RunKind, RunResult
+from station.core.observation import Observation
 from station.core.odometry import EncoderLog
 from station.io.config import member_key
 from station.io.runlog import Picture, RunLog, RunRow, VideoRecord, file_sha256
 from station.vision.snapshots import Snapshot, in_rest
-from station.vision.track import Observation
 
 
 def record_key(key: str, robot: str | None) -> str:

@@ -14,7 +14,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -70,6 +69,10 @@ class Intrinsics:
         tx, ty = target[..., 0], target[..., 1]
         # The start: a dozen of OpenCV's fixed-point steps (microseconds, in C++), within about
         # 1e-4 px even in a wide lens's corners. Newton then converges in one or two steps.
+        # OpenCV is imported here, where the core's one call to it is, so that reading a config or
+        # a camera file (which need this module's values, not its undistortion) does not load it.
+        import cv2
+
         flat = px.reshape(-1, 1, 2)
         start = cv2.undistortPoints(flat, self.matrix, self.dist_array,
                                     criteria=(cv2.TERM_CRITERIA_COUNT, 12, 0.0)).reshape(px.shape)

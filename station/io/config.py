@@ -46,12 +46,11 @@ from station.core.kinematics import OMNI3_ANGLES_DEG, Drive, WheelModel
 from station.core.marker import RobotMarker, marker_corners_xy
 from station.core.measure import RunKind
 from station.core.segment import SegmentParams
+from station.core.targets import DICTIONARY_SIZES, CornerRefinement, dictionary_size
 from station.errors import ConfigError, InputFileError
 from station.io.encoders import AngleUnit
 from station.io.records import read_dataclass, to_plain
 from station.io.tomlio import Table, dump_toml, load_toml
-from station.vision.detect import CornerRefinement
-from station.vision.targets import DICTIONARIES, dictionary_size
 
 
 @dataclass(frozen=True)
@@ -309,7 +308,7 @@ def member_key(path: Path, robot: str) -> Path:
 
 def _check_target(rm: RobotMarker, where: str, path: Path) -> None:
     """One robot's target: its dictionary, and each marker's id, side and height."""
-    if rm.dictionary not in DICTIONARIES:
+    if rm.dictionary not in DICTIONARY_SIZES:
         raise ConfigError(path, f"[{where}.dictionary] unknown ArUco dictionary {rm.dictionary!r}")
     for i, m in enumerate(rm.markers):
         def named(name: str, i: int = i) -> str:
@@ -363,7 +362,7 @@ def _check_robot(r: RobotConfig, where: str, path: Path) -> None:
 
 
 def _check(cfg: StationConfig, path: Path) -> None:
-    if cfg.floor.dictionary not in DICTIONARIES:
+    if cfg.floor.dictionary not in DICTIONARY_SIZES:
         raise ConfigError(path, f"[floor.dictionary] unknown ArUco dictionary {cfg.floor.dictionary!r}")
     if not cfg.floor.markers and len(cfg.floor.points) < 4:
         raise ConfigError(path, f"[floor] has no markers and {len(cfg.floor.points)} points: survey at least "

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from station.core.observation import Miss, Observation
 from station.io.atomic import replacing
-from station.vision.track import Miss, Observation
 
 FORMAT = 1
 

@@ -10,16 +10,16 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from station.errors import ConfigError, InputFileError
-from station.io.tomlio import Table, load_toml
-from station.vision.targets import (
-    DICTIONARIES,
+from station.core.targets import (
+    DICTIONARY_SIZES,
     CharucoSpec,
     MarkerSet,
     PlacedMarker,
     RobotTargetSpec,
     dictionary_size,
 )
+from station.errors import ConfigError, InputFileError
+from station.io.tomlio import Table, load_toml
 
 Target = MarkerSet | CharucoSpec | RobotTargetSpec
 
@@ -38,7 +38,7 @@ def targets_dir() -> Path:
 
 def _dictionary_name(t: Table, key: str = "dictionary") -> str:
     name = t.get_str(key)
-    if name not in DICTIONARIES:
+    if name not in DICTIONARY_SIZES:
         raise t.error(key, f"unknown ArUco dictionary {name!r}; expected one of cv2.aruco's DICT_* names")
     return name
 

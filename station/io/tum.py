@@ -6,8 +6,8 @@ import math
 from collections.abc import Iterable
 from pathlib import Path
 
+from station.core.observation import Observation
 from station.io.atomic import output_folder, replacing
-from station.vision.track import Observation
 
 
 def write_tum(observations: Iterable[Observation], path: Path, *, source: str) -> Path:

@@ -19,9 +19,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.core.camera import Camera
+from station.core.targets import CharucoSpec
 from station.synth.scene import FloorSpec, RobotSpec
 from station.synth.timeline import RobotState
-from station.vision.targets import CharucoSpec, get_dictionary, marker_cells
+from station.vision.targets import charuco_board, get_dictionary, marker_cells
 
 F32 = NDArray[np.float32]
 F64 = NDArray[np.float64]
@@ -272,7 +273,7 @@ class BoardPainter:
 
     def __init__(self, grid: RayGrid, background: Background, spec: CharucoSpec) -> None:
         self.grid, self.bg, self.spec = grid, background, spec
-        board = spec.board()
+        board = charuco_board(spec)
         sq = spec.square_mm
         self.square_marker = -np.ones((spec.squares_y, spec.squares_x), dtype=np.int64)
         ids = np.asarray(board.getIds()).ravel()

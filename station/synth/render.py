@@ -28,6 +28,7 @@ import pandas as pd
 from station import __version__
 from station.core.camera import Camera, Intrinsics, Pose, rodrigues
 from station.core.kinematics import Drive
+from station.core.targets import CharucoSpec
 from station.errors import InputFileError
 from station.io.camerafile import intrinsics_to_dict, pose_to_dict, read_intrinsics, save_camera
 from station.io.records import to_plain
@@ -38,7 +39,6 @@ from station.synth.imaging import Sensor
 from station.synth.raycast import Background, BoardPainter, RayGrid, RobotPainter
 from station.synth.scene import RobotSpec, SceneSpec
 from station.synth.timeline import Phase, SessionTrack, build_session
-from station.vision.targets import CharucoSpec
 
 log = logging.getLogger(__name__)
 Progress = Callable[[int, int], None]

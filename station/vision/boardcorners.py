@@ -29,8 +29,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.core.camera import Intrinsics
+from station.core.targets import CharucoSpec
 from station.vision.refine import refine_marker_corners
-from station.vision.targets import CharucoSpec
+from station.vision.targets import charuco_board
 
 Array = NDArray[np.float64]
 
@@ -59,7 +60,7 @@ def square_layout(spec: CharucoSpec) -> SquareLayout:
     """Which squares are black, read off OpenCV's own drawing of the board (its pattern differs
     between the legacy and the current layout, and with the number of rows)."""
     px = 100
-    image = spec.board().generateImage((spec.squares_x * px, spec.squares_y * px), marginSize=0)
+    image = charuco_board(spec).generateImage((spec.squares_x * px, spec.squares_y * px), marginSize=0)
     inner = {(round(p[0] / spec.square_mm), round(p[1] / spec.square_mm)): k
              for k, p in enumerate(spec.corner_points_mm())}
     corners, ids = [], []

@@ -6,24 +6,14 @@ Returns plain arrays: corners in OpenCV's order (0 top-left, 1 top-right, 2 bott
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from station.core.targets import CornerRefinement
 from station.vision.targets import get_dictionary
-
-
-class CornerRefinement(enum.Enum):
-    """How detected corners are refined (``[detector] corner_refinement``)."""
-
-    CONTOUR = "contour"
-    SUBPIX = "subpix"
-    APRILTAG = "apriltag"
-    NONE = "none"
-
 
 _REFINE = {
     CornerRefinement.CONTOUR: cv2.aruco.CORNER_REFINE_CONTOUR,

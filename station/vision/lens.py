@@ -25,9 +25,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from station.core.bundle import BoardView as FittedView
 from station.core.camera import Intrinsics, folds_within_image
+from station.core.targets import CharucoSpec
 from station.errors import CalibrationError
 from station.vision.boardcorners import refine_board_corners, square_layout
-from station.vision.targets import CharucoSpec
+from station.vision.targets import charuco_board
 
 log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
@@ -129,7 +130,7 @@ class CharucoFinder:
         self.min_corners = min_corners
         params = cv2.aruco.CharucoParameters()
         det_params = cv2.aruco.DetectorParameters()
-        self._detector = cv2.aruco.CharucoDetector(spec.board(), params, det_params)
+        self._detector = cv2.aruco.CharucoDetector(charuco_board(spec), params, det_params)
 
     def find(self, gray: NDArray[np.uint8], source: str) -> BoardView | None:
         """The board's inner corners in a grey image (ids (N,), corners (N, 2) px), or None when

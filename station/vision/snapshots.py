@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from station.vision.track import seen_quads
+from station.core.observation import seen_quads
 
 SAMPLE_EVERY_S = 0.2        # often enough for the shortest rest the segmentation accepts
 STILL_PX = 0.5              # the corners' centre moves less than this between samples: still

@@ -175,7 +175,7 @@ def test_what_would_pass_without_a_word_is_said(analysis: VideoAnalysis, scene: 
 
     from station.app.checks import silent_problems
     from station.app.selfcal import Measured
-    from station.vision.track import Miss, missing
+    from station.core.observation import Miss, missing
 
     cfg = load_config(scene.out_dir / "station.toml")
     assert analysis.lens is not None

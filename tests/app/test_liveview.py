@@ -23,10 +23,10 @@ from station.app.liveview import LiveView
 from station.app.overlay import ROBOT_BGR
 from station.app.session import plan_folder
 from station.app.web import access_for, serve_live
+from station.core.observation import Miss, Observation, missing
 from station.io.config import load_config
 from station.synth.render import RenderedScene
 from station.vision.survey import SurveyResult
-from station.vision.track import Miss, Observation, missing
 
 ROBOT_RGB = np.array(ROBOT_BGR[::-1], dtype=float)
 

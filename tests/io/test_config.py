@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -7,10 +9,10 @@ import pytest
 
 from station.core.marker import marker_corners_xy
 from station.core.measure import RunKind
+from station.core.targets import CornerRefinement
 from station.errors import ConfigError, InputFileError
 from station.io.config import load_config, save_config, snapshot
 from station.synth.scene import load_scene
-from station.vision.detect import CornerRefinement
 
 GOOD = """
 camera_file = "camera.toml"
@@ -247,3 +249,11 @@ def test_an_omni_robot_loads_with_its_wheel_model(tmp_path: Path) -> None:
 def test_a_robot_missing_what_its_kinematics_needs_is_named(tmp_path: Path, robot: str, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         load_config(_write(tmp_path, GOOD[:GOOD.index("[robot]")] + robot))
+
+
+def test_reading_a_config_loads_no_opencv() -> None:
+    # The files a lab types are checked at the boundary without loading the image stack.
+    code = ("import sys, station.io.config, station.io.camerafile, station.io.targetfile\n"
+            "print(sorted(m for m in sys.modules if m == 'cv2' or m.startswith('station.vision')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

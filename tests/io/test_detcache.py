@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from station.core.observation import Miss, Observation, missing
 from station.io import detcache
-from station.vision.track import Miss, Observation, missing
 
 
 def _observations() -> list[Observation]:

@@ -10,12 +10,13 @@ import pytest
 from helpers import measured_poses, true_camera
 
 from station.core.marker import marker_corners_xy
+from station.core.targets import CornerRefinement
 from station.io.config import load_config
 from station.io.video import VideoReader, probe
 from station.synth.raycast import INK, PAPER, Background, RayGrid
 from station.synth.render import RenderedScene
 from station.synth.scene import SceneSpec
-from station.vision.detect import CornerRefinement, MarkerDetector
+from station.vision.detect import MarkerDetector
 from station.vision.refine import refine_marker_corners
 
 

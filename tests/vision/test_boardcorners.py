@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from station.core.camera import Camera, Intrinsics, rotation_to_rvec
+from station.core.targets import CharucoSpec
 from station.io.targetfile import load_board
 from station.synth.imaging import Sensor
 from station.synth.raycast import Background, BoardPainter, RayGrid
@@ -17,7 +18,7 @@ from station.synth.scene import SceneSpec
 from station.vision.boardcorners import SquareLayout, refine_board_corners, square_layout
 from station.vision.lens import CharucoFinder
 from station.vision.refine import refine_marker_corners
-from station.vision.targets import CharucoSpec
+from station.vision.targets import charuco_board
 
 Views = list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
 
@@ -96,7 +97,7 @@ def test_the_layout_follows_opencvs_pattern() -> None:
     for legacy in (False, True):
         spec = CharucoSpec(5, 6, 30.0, 22.0, "DICT_4X4_50", legacy_pattern=legacy)
         layout = square_layout(spec)
-        img = spec.board().generateImage((500, 600), marginSize=0)
+        img = charuco_board(spec).generateImage((500, 600), marginSize=0)
         assert len(layout.corners_mm) == 15
         for square in layout.corners_mm:
             x, y = square.mean(axis=0)[:2] / 30.0 * 100.0

@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from station.vision.detect import CornerRefinement, MarkerDetector
+from station.core.targets import CornerRefinement
+from station.vision.detect import MarkerDetector
 from station.vision.targets import get_dictionary
 
 SIDE_PX, X0, Y0 = 120, 200, 150

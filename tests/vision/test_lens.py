@@ -8,11 +8,11 @@ import pytest
 from helpers import true_camera
 
 from station.cli.text import lens_lines
+from station.core.targets import CharucoSpec
 from station.errors import CalibrationError
 from station.io.frames import iter_source
 from station.synth.render import RenderedScene
 from station.vision.lens import CharucoFinder, LensCalibration, calibrate_from_frames
-from station.vision.targets import CharucoSpec
 
 TUTORIAL_BOARD = CharucoSpec(5, 7, 40.0, 20.0, "DICT_6X6_250")
 

@@ -4,10 +4,11 @@ import numpy as np
 
 from station.core.camera import Camera
 from station.core.marker import marker_corners_xy
+from station.core.targets import CornerRefinement
 from station.synth.raycast import Background, RayGrid
 from station.synth.render import true_camera
 from station.synth.scene import SceneSpec
-from station.vision.detect import CornerRefinement, MarkerDetector
+from station.vision.detect import MarkerDetector
 from station.vision.refine import refine_marker_corners
 
 

@@ -7,12 +7,27 @@ import numpy as np
 import pytest
 
 from station.app.sheets import render_sheets
+from station.core.targets import DICTIONARY_SIZES, CharucoSpec, MarkerSet, RobotTargetSpec
 from station.errors import ConfigError
 from station.io.targetfile import load_board, load_target
 from station.vision.lens import CharucoFinder
-from station.vision.targets import CharucoSpec, MarkerSet, RobotTargetSpec, get_dictionary, marker_cells
+from station.vision.targets import DICTIONARIES, charuco_board, get_dictionary, marker_cells
 
 TARGETS = Path(__file__).resolve().parents[2] / "calibration_targets"
+
+
+def test_the_dictionary_table_is_opencvs() -> None:
+    # Files are checked against the core's table without OpenCV; it must be OpenCV's exactly.
+    assert set(DICTIONARY_SIZES) == set(DICTIONARIES)
+    for name, size in DICTIONARY_SIZES.items():
+        assert get_dictionary(name).bytesList.shape[0] == size, name
+
+
+@pytest.mark.parametrize("legacy", [False, True])
+def test_board_corners_are_where_opencv_puts_them(legacy: bool) -> None:
+    spec = CharucoSpec(5, 7, 40.0, 20.0, "DICT_6X6_250", legacy_pattern=legacy)
+    opencv = np.asarray(charuco_board(spec).getChessboardCorners(), dtype=np.float64).reshape(-1, 3)
+    np.testing.assert_array_equal(spec.corner_points_mm(), opencv)
 
 
 def test_bundled_targets_load() -> None:

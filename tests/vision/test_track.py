@@ -8,10 +8,11 @@ import pandas as pd
 import pytest
 
 from station.app.steps import tracker_for
+from station.core.observation import Miss, Observation
 from station.io.config import load_config
 from station.io.video import VideoReader
 from station.synth.render import RenderedScene
-from station.vision.track import Miss, Observation, observation_from_corners
+from station.vision.track import observation_from_corners
 
 
 @pytest.fixture(scope="module")
