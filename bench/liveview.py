@@ -22,9 +22,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 from browser import Browser
 
 from station.app.analyze import analyze_plan
-from station.app.liveview import LiveView
 from station.app.session import plan_folder
-from station.app.web import access_for, serve_live
+from station.present.liveview import LiveView
+from station.present.web import access_for, serve_live
 
 # Asks as live.js does: a frame 50 ms after the last arrived, the state four times a second.
 CLIENT = """

@@ -19,7 +19,7 @@ import threading
 from array import array
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,6 +45,7 @@ from station.app.steps import (
     tracker_for,
 )
 from station.app.store import SessionWriter
+from station.app.view import View
 from station.core.camera import Intrinsics
 from station.core.observation import Miss, Observation, missing
 from station.core.odometry import EncoderLog
@@ -64,9 +65,6 @@ from station.vision.snapshots import RestSnapshots
 from station.vision.steadiness import ImageSteps, image_steps, look
 from station.vision.survey import SurveyResult
 from station.vision.track import Rows, observations_of
-
-if TYPE_CHECKING:   # the live view's stack (matplotlib, cv2 drawing) loads only when a page is served
-    from station.app.liveview import LiveView
 
 MAX_UNSTEADY_SHARE = 0.25
 # What an analysis needs only once a video is decoded (the lens refinement's sparse solver takes
@@ -93,7 +91,7 @@ class Progress(Protocol):
 
 
 def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_survey: SurveyResult, *,
-                progress: Progress | None = None, view: LiveView | None = None,
+                progress: Progress | None = None, view: View | None = None,
                 snapshots: RestSnapshots | None = None,
                 ) -> tuple[list[Observation], str | None, ImageSteps]:
     """Every frame's observation of the robot of ``cfg``: see :func:`track_fleet`."""
@@ -104,7 +102,7 @@ def track_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, camera_s
 
 def track_fleet(path: Path, cfgs: Sequence[StationConfig], intrinsics: Intrinsics,
                 camera_survey: SurveyResult, *, progress: Progress | None = None,
-                view: LiveView | None = None,
+                view: View | None = None,
                 snapshots: Sequence[RestSnapshots] | None = None,
                 ) -> tuple[list[list[Observation]], str | None, ImageSteps]:
     """Every frame's observation of each robot (one config each, decoded once), what the decoder
@@ -161,7 +159,7 @@ def without_unsteady(obs: list[Observation], steps: ImageSteps) -> list[Observat
 def analyze_video(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set_name: str,
                   progress: Progress | None = None, camera_survey: SurveyResult | None = None,
                   cache: Path | None = None, lens_source: LensSource | None = None,
-                  saved_survey: SavedSurvey | None = None, view: LiveView | None = None) -> VideoAnalysis:
+                  saved_survey: SavedSurvey | None = None, view: View | None = None) -> VideoAnalysis:
     """Analyse one video of one robot; ``camera_survey``: its floor survey, if the caller solved it
     already; ``saved_survey``: a survey file made from another recording, checked against this
     video (:func:`surveyed_before`); ``view``: a live view shown the tracking and then the runs.
@@ -191,7 +189,7 @@ def analyze_fleet(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, set
                   progress: Progress | None = None, camera_survey: SurveyResult | None = None,
                   cache: Path | None = None, lens_source: LensSource | None = None,
                   saved_survey: SavedSurvey | None = None,
-                  view: LiveView | None = None) -> list[VideoAnalysis]:
+                  view: View | None = None) -> list[VideoAnalysis]:
     """Analyse one video of every robot in the arena (``cfg.fleet()``), decoded once: one
     analysis per robot, each in its own set, each ``refused`` when the lens error its runs'
     end points inherit is above ``[lens] max_sigma_mm``. The arguments and errors are
@@ -333,7 +331,7 @@ def _expected_frames(path: Path) -> int:
 
 
 def _keep(result: VideoAnalysis, item: VideoPlan, cfg: StationConfig, writer: SessionWriter,
-          out: SessionAnalysis, view: LiveView | None, *, several: bool) -> None:
+          out: SessionAnalysis, view: View | None, *, several: bool) -> None:
     """Store one robot's analysis of a video (unless refused: then shown and said), and collect
     what the session says of it. With several robots in the arena each is stored under the video's
     hash and its name, so that analysing the video again replaces each robot's runs."""
@@ -359,7 +357,7 @@ def _keep(result: VideoAnalysis, item: VideoPlan, cfg: StationConfig, writer: Se
 
 def analyze_plan(plan: SessionPlan, db: Path, *, command: str,
                  progress_for: Callable[[str], Progress | None] = lambda _: None,
-                 saved_survey: SavedSurvey | None = None, view: LiveView | None = None) -> SessionAnalysis:
+                 saved_survey: SavedSurvey | None = None, view: View | None = None) -> SessionAnalysis:
     """Analyse every video of ``plan`` into the run log ``db`` as one session; ``saved_survey``:
     one survey file for all of them (:func:`surveyed_before`) instead of each video's floor markers;
     ``view``: a live view shown each video's tracking and runs as they are measured.

@@ -26,7 +26,6 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from station.app.liveview import LiveView, ViewStatus
 from station.app.results import VideoAnalysis
 from station.app.selfcal import (
     LensSource,
@@ -46,6 +45,7 @@ from station.app.steps import (
     tracker_for,
 )
 from station.app.store import SessionWriter
+from station.app.view import View, ViewStatus
 from station.core.camera import Intrinsics
 from station.core.measure import RunResult
 from station.core.observation import Observation
@@ -259,13 +259,13 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
              record_dir: Path | None, realtime: bool, reconnects: int, command: str,
              on_run: Callable[[str, int, RunResult], None], on_message: Callable[[str], None],
              on_status: Callable[[LiveState, CaptureStats], None] | None = None,
-             lens_source: LensSource | None = None, view: LiveView | None = None) -> LiveOutcome:
+             lens_source: LensSource | None = None, view: View | None = None) -> LiveOutcome:
     """One live session into the run log ``db``: every run is stored the moment it is reported,
     under a provisional key, and at the end the whole session under the recording's hash.
 
     Every robot of the arena (``cfg.fleet()``) has an analysis of its own, fed every frame: its
     runs go to its set and are stored under the key and its name; ``on_run`` is told the
-    robot's name ("" for a robot alone). ``view``: a live view (:mod:`station.app.liveview`)
+    robot's name ("" for a robot alone). ``view``: a live view (:mod:`station.present.liveview`)
     handed every frame, and the first robot's runs and status.
     """
     session = f"live:{uuid.uuid4()}"
@@ -334,7 +334,7 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
     return LiveOutcome(first, capture.stats, interrupted, tuple(finals))
 
 
-def _show(view: LiveView, analysis: LiveAnalysis, frame: Frame) -> None:
+def _show(view: View, analysis: LiveAnalysis, frame: Frame) -> None:
     """Hand the view the frame; the survey once, when the analysis has solved it."""
     if analysis.survey is not None and not view.has_survey:
         view.set_survey(analysis.survey, analysis.start_lens)

@@ -91,7 +91,7 @@ def cmd_synth(args: argparse.Namespace) -> int:
 
 
 def cmd_targets(args: argparse.Namespace) -> int:
-    from station.app.sheets import render_sheets
+    from station.present.sheets import render_sheets
 
     for p in render_sheets(args.defs, args.out):
         print(p)
@@ -104,8 +104,8 @@ def _served(args: argparse.Namespace, cfg: Any, title: str) -> Iterator[Any]:
     if not getattr(args, "serve", False):
         yield None
         return
-    from station.app.liveview import LiveView
-    from station.app.web import FINAL_VIEW_S, access_for, serve_live
+    from station.present.liveview import LiveView
+    from station.present.web import FINAL_VIEW_S, access_for, serve_live
 
     view = LiveView(cfg, title=title)
     server = serve_live(view, access_for(args.host, args.port, args.token))
@@ -178,10 +178,10 @@ def cmd_doctor(args: argparse.Namespace) -> int:
 
 
 def cmd_survey(args: argparse.Namespace) -> int:
-    from station.app.lensmap import video_lens_map
     from station.app.survey import survey_and_lens
     from station.cli.text import session_lens_lines, survey_lines
     from station.io.config import find_config, load_config
+    from station.present.lensmap import video_lens_map
 
     _targets(args.out, args.lens_map)
     cfg = load_config(find_config(args.source, args.config))
@@ -204,7 +204,6 @@ def cmd_survey(args: argparse.Namespace) -> int:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     from station.app.analyze import analyze_plan
-    from station.app.lensmap import video_lens_map
     from station.app.rows import flat_run, rejected_rows, run_rows
     from station.app.selfcal import session_changes_mm
     from station.app.session import plan_folder
@@ -212,6 +211,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     from station.io.atomic import replacing
     from station.io.surveyfile import read_survey_file
     from station.io.tum import write_tum
+    from station.present.lensmap import video_lens_map
 
     _targets(args.csv, folders=(args.tum, args.lens_map))
     plan = plan_folder(args.path, config=args.config, camera=args.camera, set_name=args.set)
@@ -434,7 +434,7 @@ def cmd_live(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from station.app.report import write_report
+    from station.present.report import write_report
 
     after = None if args.after is None else _of_robot(args.after, args.robot)
     page = write_report(args.db, _of_robot(args.before, args.robot), after, args.out)
@@ -449,8 +449,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from station.app.logview import serve_log
-    from station.app.web import access_for
+    from station.present.logview import serve_log
+    from station.present.web import access_for
 
     if not args.db.is_file():
         raise StationError(f"{args.db}: no such run log (station analyze writes one; --db names another)")

@@ -17,7 +17,6 @@ import numpy as np
 
 from station.app.analyze import analyze_video
 from station.app.lens import calibrate_camera
-from station.app.report import write_report
 from station.app.results import VideoAnalysis
 from station.app.rows import rejected_rows, run_rows
 from station.app.selfcal import LensSource
@@ -29,6 +28,7 @@ from station.core.camera import Intrinsics, plane_mapping_error
 from station.errors import InputFileError
 from station.io.config import StationConfig, load_config, snapshot
 from station.io.targetfile import load_board
+from station.present.report import write_report
 from station.synth.render import load_rendered
 from station.vision.survey import SurveyResult
 

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 from station.app.analyze import analyze_video
-from station.app.lensmap import video_lens_map
 from station.app.selfcal import LensSource, SessionLens, lens_warning, rests_of, session_changes_mm
 from station.app.store import SessionWriter
 from station.core.camera import plane_mapping_error
@@ -20,6 +19,7 @@ from station.core.measure import RunResult
 from station.io.camerafile import load_camera, load_views
 from station.io.config import LensConfig, LensRefinement, load_config
 from station.io.runlog import RunLog
+from station.present.lensmap import video_lens_map
 from station.synth.render import RenderedScene
 from station.vision.lens import LensCalibration
 

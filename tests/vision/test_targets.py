@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
-from station.app.sheets import render_sheets
 from station.core.targets import DICTIONARY_SIZES, CharucoSpec, MarkerSet, RobotTargetSpec
 from station.errors import ConfigError
 from station.io.targetfile import load_board, load_target
+from station.present.sheets import render_sheets
 from station.vision.lens import CharucoFinder
 from station.vision.targets import DICTIONARIES, charuco_board, get_dictionary, marker_cells
 

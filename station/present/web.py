@@ -7,7 +7,7 @@ token: every request must carry it (``?token=`` or ``Authorization: Bearer``), a
 that it is open to the network. The server is Starlette on uvicorn. The page fetches the camera
 image afresh as soon as it has drawn the last one (``/stream.mjpg`` streams it as MJPEG for other
 players), so a slow viewer sees fewer frames and the measurement none the slower
-(:class:`station.app.liveview.LiveView`).
+(:class:`station.present.liveview.LiveView`).
 """
 
 from __future__ import annotations
@@ -31,8 +31,8 @@ from starlette.requests import Request
 from starlette.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response, StreamingResponse
 from starlette.routing import Route
 
-from station.app.liveview import LiveView
 from station.errors import ServeError
+from station.present.liveview import LiveView
 
 Scope = MutableMapping[str, Any]
 Receive = Callable[[], Awaitable[MutableMapping[str, Any]]]
@@ -162,8 +162,8 @@ class WebServer:
 
 
 def static(name: str) -> str:
-    """A file of the pages' own (``station/app/static``): HTML, CSS, JavaScript."""
-    return resources.files("station.app").joinpath("static", name).read_text(encoding="utf-8")
+    """A file of the pages' own (``station/present/static``): HTML, CSS, JavaScript."""
+    return resources.files("station.present").joinpath("static", name).read_text(encoding="utf-8")
 
 
 def filled(name: str, **fields: str) -> str:

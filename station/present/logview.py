@@ -22,10 +22,10 @@ from starlette.requests import Request
 from starlette.responses import HTMLResponse, PlainTextResponse, Response
 from starlette.routing import Route
 
-from station.app.report import shown_path, write_report
-from station.app.web import ASSETS, Access, WebServer, guarded, open_banner, query
 from station.errors import StationError
 from station.io.runlog import RunLog
+from station.present.report import shown_path, write_report
+from station.present.web import ASSETS, Access, WebServer, guarded, open_banner, query
 
 NO_AFTER = "-"   # the report of one set, with no after set
 

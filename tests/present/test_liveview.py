@@ -19,12 +19,12 @@ from browser import Browser
 from helpers import config_with_true_lens, free_port
 
 from station.app.analyze import analyze_plan
-from station.app.liveview import LiveView
-from station.app.overlay import ROBOT_BGR
 from station.app.session import plan_folder
-from station.app.web import access_for, serve_live
 from station.core.observation import Miss, Observation, missing
 from station.io.config import load_config
+from station.present.liveview import LiveView
+from station.present.overlay import ROBOT_BGR
+from station.present.web import access_for, serve_live
 from station.synth.render import RenderedScene
 from station.vision.survey import SurveyResult
 

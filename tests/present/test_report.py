@@ -13,9 +13,9 @@ import pytest
 from browser import Browser, chromium
 from helpers import config_with_true_lens, store_set
 
-from station.app.report import COLOURS
 from station.cli import main
 from station.io.runlog import RunLog
+from station.present.report import COLOURS
 from station.synth.render import RenderedScene
 
 BEFORE = [(9.0, 44.0), (10.5, 46.0), (10.0, 43.5), (9.5, 45.5), (11.0, 44.8)]

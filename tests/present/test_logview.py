@@ -10,10 +10,10 @@ import pytest
 from browser import Browser
 from helpers import store_set
 
-from station.app.logview import serve_log
 from station.app.sets import calibrate_set, compare_sets
-from station.app.web import access_for
 from station.cli import main
+from station.present.logview import serve_log
+from station.present.web import access_for
 
 BEFORE = [(9.0, 44.0), (10.5, 46.0), (10.0, 43.5), (9.5, 45.5), (11.0, 44.8)]
 AFTER = [(1.0, -2.0), (-0.5, 1.5), (0.8, 2.2), (-1.2, -0.4), (0.3, 0.9)]

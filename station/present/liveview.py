@@ -4,7 +4,7 @@ viewers.
 The measurement hands each frame over in constant time (a reference and a few numbers, under a
 lock) and never waits for a viewer. The overlay is drawn and JPEG-encoded only when a viewer
 asks, at most ``max_fps`` times a second however many viewers there are; frames the page had
-no time for are simply never drawn. Nothing here knows of HTTP (:mod:`station.app.web` serves it).
+no time for are simply never drawn. Nothing here knows of HTTP (:mod:`station.present.web` serves it).
 """
 
 from __future__ import annotations
@@ -13,32 +13,22 @@ import math
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass
 from typing import Any
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from station.app.lensmap import video_lens_map
-from station.app.overlay import OverlayScene, ViewState, draw_overlay, overlay_scene
 from station.app.selfcal import SessionLens
+from station.app.view import ViewStatus
 from station.core.measure import RunResult
 from station.core.observation import Observation
 from station.io.config import StationConfig
+from station.present.lensmap import video_lens_map
+from station.present.overlay import OverlayScene, ViewState, draw_overlay, overlay_scene
 from station.vision.survey import SurveyResult
 
 MAX_PATH_POINTS = 20_000    # a run of several minutes at 60 fps; older points are let go
-
-
-@dataclass(frozen=True)
-class ViewStatus:
-    """The capture's side of the status line."""
-
-    frames_dropped: int = 0
-    recording_bytes: int = 0
-    reconnects: int = 0
-    source: str = ""
 
 
 class LiveView:
