@@ -105,11 +105,6 @@ def diagonal_intersections(c: Array) -> Array:
     return np.asarray(out)
 
 
-def diagonal_intersection(c: Array) -> Array:
-    """Intersection of the diagonals 0-2 and 1-3 of a quadrilateral (4, 2)."""
-    return np.asarray(diagonal_intersections(np.asarray(c, dtype=np.float64)[None])[0])
-
-
 def marker_on_plane(camera: Camera, corners_px: Array, z_mm: float, *,
                     ideal: Array | None = None) -> MarkerOnPlane:
     """Map a marker's four image corners to the plane z = ``z_mm``.
