@@ -239,9 +239,6 @@ def _factors(folder: Path, analysis: Any, cfg: Any, analytic: Score | None) -> d
     return out
 
 
-LENSES = ("true lens", "clip lens", "clip + session")
-
-
 def run(only: list[str] | None = None, *, bootstrap: int = 30, size_sigma_mm: float | None = None) -> None:
     print("\n== self-calibration: the station's own lens from a hurried clip, with the session's evidence")
     print("   per scene: start/stop position, run-frame x_e and y_e against truth, RMS mm; mean stated sigma of")
