@@ -1,6 +1,6 @@
 """The odometry calibrator: the seed paper's corrective factors and UMBmark. Pure maths.
 
-Conventions and equations: DESIGN.md section 4. Lengths in mm, angles in radians.
+Conventions and equations: docs/conventions.md, "The seed paper's calibrator" and "UMBmark"; mm, radians.
 
 Seed paper (Maddahi), for a set of N straight runs of commanded length L:
 

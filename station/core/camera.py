@@ -1,6 +1,6 @@
 """The pinhole camera with OpenCV's five-coefficient distortion, and its pose on the floor.
 
-Conventions (DESIGN.md §2): floor frame x, y on the floor, z up, millimetres. A camera pose
+Conventions (docs/conventions.md, "Frames"): floor frame x, y on the floor, z up, mm. A camera pose
 maps floor points into the camera frame, ``p_cam = R @ p_floor + t`` (OpenCV's rvec/tvec).
 Pixel centres sit at integer coordinates, as in OpenCV.
 

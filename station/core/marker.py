@@ -1,6 +1,6 @@
 """From a marker's image corners to the robot's pose on the floor.
 
-Corners are mapped onto the plane z = h of the marker (not the floor: DESIGN §3), the marker
+Corners are mapped onto the plane z = h (not the floor: docs/conventions.md, "Marker height"), the marker
 centre is the intersection of the mapped diagonals (immune to a symmetric shrink of the
 square by corner refinement), the heading is the direction of the marker's "up" edge, and the
 axle midpoint follows by subtracting the marker's offset in the robot frame.
@@ -46,7 +46,7 @@ class RobotMarker:
 
     id: int
     size_mm: float
-    height_mm: float            # the marker's plane above the floor: not optional (DESIGN §3)
+    height_mm: float            # the plane of the marker, required (docs/conventions.md, "Marker height")
     dictionary: str = "DICT_4X4_50"
     forward_mm: float = 0.0     # marker centre relative to the axle midpoint, robot frame
     left_mm: float = 0.0

@@ -1,4 +1,4 @@
-"""What a run measured: end-point errors in the run frame (DESIGN.md section 2). Pure.
+"""What a run measured: end-point errors in the run frame (docs/conventions.md, "A run's errors"). Pure.
 
 Run frame: origin at the start pose, x along the start heading, y to the left. For a
 straight run of commanded length L: x_e = L - x_s (positive: fell short), y_e = y_s

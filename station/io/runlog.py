@@ -158,7 +158,7 @@ def _run_columns(*, trajectories: bool) -> str:
 
 
 class RunRow(TypedDict):
-    """One run as the run log stores it: floor frame and run frame, mm and rad (see DESIGN §2)."""
+    """One run as the run log stores it: floor and run frames, mm and rad (docs/conventions.md, "Frames")."""
 
     idx: int
     kind: str

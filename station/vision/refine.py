@@ -1,8 +1,8 @@
 """Lens-aware refinement of a square marker's corners from its four edges.
 
 OpenCV refines corners in the distorted image, where a wide lens bends a marker's straight
-edges into arcs, and its SUBPIX/contour methods carry a bias of 0.1 to 0.5 px (DESIGN §3,
-measured on rendered frames). Here each edge is located at sub-pixel precision where it
+edges into arcs, and its SUBPIX/contour methods carry a bias of 0.1 to 0.5 px (docs/conventions.md,
+"Corner refinement"; measured on rendered frames). Here each edge is located at sub-pixel precision where it
 crosses the mid-level between the black border and the white quiet zone, the edge points are
 undistorted, a straight line is fitted to each side in the ideal (pinhole) image, and the
 corners are the lines' intersections, distorted back to pixels. The mid-level crossing of a

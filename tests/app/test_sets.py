@@ -102,7 +102,7 @@ def test_different_protocols_are_not_compared(tmp_path: Path, capsys: pytest.Cap
 
 
 def test_umbmark_from_cw_and_ccw_sets(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    # DESIGN.md's worked example, spread over five runs a direction.
+    # docs/conventions.md, "UMBmark": the worked example, spread over five runs a direction.
     db = tmp_path / "log.db"
     rng = np.random.default_rng(0)
     def spread(x_cg: float, y_cg: float) -> list[tuple[float, float]]:

@@ -1,4 +1,4 @@
-"""The calibrator against DESIGN.md's worked example and closed loops on the kinematic model."""
+"""The calibrator against UMBmark's worked example (docs/conventions.md) and kinematic closed loops."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ NOMINAL = WheelGeometry(100.0, 100.0, 300.0)
 
 
 def test_umbmark_worked_example() -> None:
-    # DESIGN.md section 4: published square-path data, L = 1.7 m, b = 0.2 m.
+    # docs/conventions.md, "The worked example": published square-path data, L = 1.7 m, b = 0.2 m.
     u = umbmark(np.array([[-15.660, -28.324]]), np.array([[-56.212, 74.701]]), side_mm=1700.0,
                 separation_mm=200.0)
     assert math.degrees(u.alpha_rad) == pytest.approx(0.6056, abs=1e-4)

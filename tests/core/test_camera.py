@@ -43,7 +43,7 @@ def test_pixels_to_plane_recovers_points_at_height(camera: Camera, z_mm: float) 
 
 
 def test_floor_homography_at_marker_height_is_wrong_by_the_height_ratio(camera: Camera) -> None:
-    # DESIGN section 3: a floor mapping scales displacements at z = h by H / (H - h).
+    # docs/conventions.md, "Marker height": a floor mapping scales displacements at z = h by H / (H - h).
     a = np.array([[0.0, 0.0, 225.0], [1500.0, 0.0, 225.0]])
     on_floor = camera.pixels_to_plane(camera.project(a), 0.0)
     ratio = np.linalg.norm(on_floor[1] - on_floor[0]) / 1500.0
