@@ -14,7 +14,6 @@ run or not -> :func:`~station.core.measure.measure_run` for each run.
 from __future__ import annotations
 
 import importlib
-import math
 import threading
 from array import array
 from collections.abc import Callable, Sequence
@@ -24,7 +23,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from station.app.checks import lens_notes, session_effect, silent_problems, surveyed_before
+from station.app.checks import lens_notes, over_lens_limit, silent_problems, surveyed_before
 from station.app.results import SessionAnalysis, VideoAnalysis, WeakLensError
 from station.app.selfcal import (
     LensSource,
@@ -274,17 +273,8 @@ def _measured(path: Path, member: FleetMember, session_set: str, result: SurveyR
     m = measure_with_session_lens(cfg, result, floor, obs, motions, lens_source or LensSource(), encoders,
                                   lens=lens)
     notes = m.notes + video_notes + lens_notes(m) + silent_problems(cfg, m, obs)
-    refused = None
-    if m.worst_run_sigma_mm > cfg.lens.max_sigma_mm:
-        effect = session_effect(m.lens, m.runs, m.camera_file_runs)
-        refused = (f"{path}: the lens and the session's evidence leave {m.worst_run_sigma_mm:.2f} mm of "
-                   f"expected error in a run's end point ([lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g} in "
-                   f"{cfg.path}){'; ' + effect if effect else ''}; film the board again, tilted and in the "
-                   "part of the image the robot drives through, survey more floor markers there, or measure "
-                   "the printed robot marker's side with calipers and say so ([robot_marker] "
-                   f"size_sigma_mm, now {cfg.robot_marker.size_sigma_mm:g} mm); to keep these runs with that "
-                   f"uncertainty (each run's sigma_mm carries it), raise [lens] max_sigma_mm to "
-                   f"{math.ceil(m.worst_run_sigma_mm * 10.0) / 10.0:g}")
+    over = over_lens_limit(cfg, m)
+    refused = None if over is None else f"{path}: {over}"
     return VideoAnalysis(path, member.set_in(session_set), m.survey, m.observations, m.motions, m.runs, error,
                          tuple(notes), m.lens, steps, snapshots, encoders, member.name, refused,
                          tuple(m.camera_file_runs))

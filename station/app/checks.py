@@ -209,6 +209,23 @@ def lens_notes(m: Measured) -> list[str]:
             "board in more places"]
 
 
+def over_lens_limit(cfg: StationConfig, m: Measured) -> str | None:
+    """Why a video's runs are above ``[lens] max_sigma_mm`` (what the lens leaves in a run's end
+    point, what the session changed, what to do about it), or None when they are within it.
+    analyze refuses to store such runs; live, which reported them already, keeps them and says it."""
+    if m.worst_run_sigma_mm <= cfg.lens.max_sigma_mm:
+        return None
+    effect = session_effect(m.lens, m.runs, m.camera_file_runs)
+    return (f"the lens and the session's evidence leave {m.worst_run_sigma_mm:.2f} mm of "
+            f"expected error in a run's end point ([lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g} in "
+            f"{cfg.path}){'; ' + effect if effect else ''}; film the board again, tilted and in the "
+            "part of the image the robot drives through, survey more floor markers there, or measure "
+            "the printed robot marker's side with calipers and say so ([robot_marker] "
+            f"size_sigma_mm, now {cfg.robot_marker.size_sigma_mm:g} mm); to keep these runs with that "
+            f"uncertainty (each run's sigma_mm carries it), raise [lens] max_sigma_mm to "
+            f"{math.ceil(m.worst_run_sigma_mm * 10.0) / 10.0:g}")
+
+
 def session_effect(lens: SessionLens | None, runs: Sequence[RunResult], before: Sequence[RunResult]) -> str:
     """What the session's refinement did to the ``runs``: how far the camera file's lens alone
     would have put their x_e and y_e (``before``: the runs measured with it); empty when the lens

@@ -12,6 +12,7 @@ import enum
 import math
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -56,6 +57,11 @@ class Diagnosis:
     def worst(self) -> Level:
         order = [Level.OK, Level.CHECK, Level.PROBLEM]
         return max((f.level for f in self.findings), key=order.index, default=Level.OK)
+
+    def as_json(self) -> dict[str, Any]:
+        """``station doctor --json``."""
+        findings = [{"topic": f.topic, "level": f.level.value, "text": f.text} for f in self.findings]
+        return {"video": str(self.video), "worst": self.worst.value, "findings": findings}
 
 
 def diagnose(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, lens_source: LensSource,

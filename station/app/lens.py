@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 from station import __version__
 from station.core.targets import CharucoSpec
@@ -35,3 +36,10 @@ def calibrate_camera(source: Path, board: CharucoSpec, out: Path | None, *, max_
         save_camera(out, cal.intrinsics, report)
         save_views(out, cal.fitted_views)   # a session refits them with its own evidence
     return cal
+
+
+def lens_json(cal: LensCalibration) -> dict[str, Any]:
+    """``station calibrate-camera --json``: the intrinsics and how well the views pinned them."""
+    k = cal.intrinsics
+    return {"width_px": k.width_px, "height_px": k.height_px, "fx": k.fx, "fy": k.fy,
+            "cx": k.cx, "cy": k.cy, "dist": list(k.dist), **cal.report()}

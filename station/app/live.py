@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from station.app.checks import over_lens_limit
 from station.app.results import VideoAnalysis
 from station.app.selfcal import (
     LensSource,
@@ -234,10 +235,9 @@ class LiveAnalysis:
         m = measure_with_session_lens(cfg, self._file_survey, self._floor, self.observations, self._motions,
                                       self.lens_source)
         notes = list(m.notes)
-        if m.worst_run_sigma_mm > cfg.lens.max_sigma_mm:   # the runs were reported already: keep them
-            notes.append(f"the lens leaves {m.worst_run_sigma_mm:.2f} mm of expected error in a run's end "
-                         f"point, above [lens] max_sigma_mm = {cfg.lens.max_sigma_mm:g}: film the board "
-                         "again")
+        over = over_lens_limit(cfg, m)
+        if over is not None:   # the runs were reported already: kept, and said
+            notes.append(over)
         return VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
                              m.lens, snapshots=self.snapshots, camera_file_runs=tuple(m.camera_file_runs))
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 from station import __version__
 from station.app.selfcal import LensSource, SessionLens, self_calibrate
@@ -35,6 +36,10 @@ class Surveyed:
 
     result: SurveyResult
     lens: SessionLens
+
+    def as_json(self) -> dict[str, Any]:
+        """``station survey --json``: the survey's report and what it says of the lens."""
+        return {**self.result.report(), "lens": self.lens.as_json()}
 
 
 def survey_and_lens(cfg: StationConfig, source: Path, *, camera_file: Path | None,

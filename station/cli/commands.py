@@ -25,15 +25,6 @@ def _print_json(data: Any) -> None:
     print(json.dumps(data, indent=2))
 
 
-def _marker_height_mm(cfg: Any, robot: str) -> float | None:
-    """The height of ``robot``'s marker plane (``cfg``'s own robot, or one of its arena's), what
-    its runs' lens figures are taken at; None without a config."""
-    if cfg is None:
-        return None
-    return next((float(m.cfg.robot_marker.height_mm) for m in cfg.fleet() if m.name == robot),
-                float(cfg.robot_marker.height_mm))
-
-
 def _print(lines: list[str]) -> None:
     print("\n".join(lines))
 
@@ -132,17 +123,15 @@ def _targets(*files: Path | None, folders: tuple[Path | None, ...] = ()) -> None
 
 
 def cmd_calibrate_camera(args: argparse.Namespace) -> int:
-    from station.app.lens import calibrate_camera
+    from station.app.lens import calibrate_camera, lens_json
     from station.cli.text import lens_lines
     from station.io.targetfile import load_board
 
     _targets(args.out)
     cal = calibrate_camera(args.source, load_board(args.board), args.out, max_views=args.max_views,
                            min_views=args.min_views, min_coverage=args.min_coverage)
-    k = cal.intrinsics
     if args.json:
-        _print_json({"width_px": k.width_px, "height_px": k.height_px, "fx": k.fx, "fy": k.fy,
-                     "cx": k.cx, "cy": k.cy, "dist": list(k.dist), **cal.report()})
+        _print_json(lens_json(cal))
         return 0
     _print(lens_lines(cal))
     if args.out:
@@ -163,8 +152,7 @@ def cmd_doctor(args: argparse.Namespace) -> int:
     d = diagnose(item.video, plan.config_of(item), plan.lens_of(item), lens_source=plan.lens_source_of(item),
                  saved_survey=saved)
     if args.json:
-        findings = [{"topic": f.topic, "level": f.level.value, "text": f.text} for f in d.findings]
-        _print_json({"video": str(d.video), "worst": d.worst.value, "findings": findings})
+        _print_json(d.as_json())
     else:
         mark = {Level.OK: "  ok     ", Level.CHECK: "  CHECK  ", Level.PROBLEM: "  PROBLEM"}
         print(f"{d.video} with {item.config}:")
@@ -189,7 +177,7 @@ def cmd_survey(args: argparse.Namespace) -> int:
     m = video_lens_map(done.lens, cfg, []) if args.lens_map or not args.json else None
     written = m.write(args.lens_map, title=args.source.name) if m is not None and args.lens_map else None
     if args.json:
-        _print_json({**done.result.report(), "lens": done.lens.as_json()})
+        _print_json(done.as_json())
         return 0
     _print(survey_lines(done.result))
     _print(session_lens_lines(done.lens, "board views and floor markers, before any run"))
@@ -204,13 +192,10 @@ def cmd_survey(args: argparse.Namespace) -> int:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     from station.app.analyze import analyze_plan
-    from station.app.rows import flat_run, rejected_rows, run_rows
-    from station.app.selfcal import session_changes_mm
+    from station.app.exports import analysis_json, marker_height_mm, runs_of, write_runs_csv, write_tracks
     from station.app.session import plan_folder
     from station.cli.text import measured_lens_lines, runs_lines
-    from station.io.atomic import replacing
     from station.io.surveyfile import read_survey_file
-    from station.io.tum import write_tum
     from station.present.lensmap import video_lens_map
 
     _targets(args.csv, folders=(args.tum, args.lens_map))
@@ -221,40 +206,23 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         result = analyze_plan(plan, db_path, command=_command(args),
                               progress_for=lambda label: _progress(label, args.json), saved_survey=saved,
                               view=view)
-    runs = [row for a in result.analyses for row in run_rows(a)]
-    rejected = [row for a in result.analyses for row in rejected_rows(a)]
     if args.tum:
-        for a in result.analyses:
-            write_tum(a.observations, args.tum / f"{a.path.stem}.tum", source=str(a.path))
+        write_tracks(result, args.tum)
+    if args.csv:
+        write_runs_csv(result, args.csv)
     configs = {v.video: plan.config_of(v) for v in plan.videos}
     # The maps are for the text's advice and for --lens-map: not drawn for --json alone.
     maps = {a.path: video_lens_map(a.lens, configs[a.path], [e for r in a.runs for e in (r.start, r.stop)])
             for a in result.analyses if a.path in configs and (args.lens_map or not args.json)}
     written = {path: m.write(args.lens_map / f"{path.stem}.lens_map.png", title=path.name)
                for path, m in maps.items() if m is not None and args.lens_map}
-    if args.csv:
-        import pandas as pd
-
-        with replacing(args.csv) as tmp:
-            pd.DataFrame([flat_run(r) for r in runs]).to_csv(tmp, index=False)
     if args.json:
-        # With each lens, what limits a run's end point: which of the lab's measurements to improve.
-        def budget(a: Any) -> dict[str, float]:
-            height = _marker_height_mm(configs.get(a.path), a.robot)
-            return {} if height is None else a.lens.budget_mm([(r.start, r.stop) for r in a.runs], height)
-
-        # And what the session's lens changed in each run: (x_e, y_e) by the camera file's lens alone,
-        # minus as measured.
-        lenses = [{"video": str(a.path), **a.lens.as_json(), "run_budget_mm": budget(a),
-                   "camera_file_minus_session_mm": [list(d) for d in
-                                                    session_changes_mm(a.runs, a.camera_file_runs)]}
-                  for a in result.analyses if a.lens is not None]
-        _print_json({"runs": runs, "rejected": rejected, "frames": result.frames,
-                     "frames_with_marker": result.frames_with_marker, "lenses": lenses})
+        _print_json(analysis_json(result, configs))
     else:
+        runs, rejected = runs_of(result)
         _print(runs_lines(runs, rejected, result.frames, result.frames_with_marker, db_path))
         for a in result.analyses:
-            _print(measured_lens_lines(a.lens, a.runs, _marker_height_mm(configs.get(a.path), a.robot),
+            _print(measured_lens_lines(a.lens, a.runs, marker_height_mm(configs.get(a.path), a.robot),
                                        a.path.name, a.camera_file_runs))
             m = maps.get(a.path)
             if m is not None:
@@ -372,6 +340,7 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 
 def cmd_live(args: argparse.Namespace) -> int:
+    from station.app.exports import marker_height_mm
     from station.app.live import LiveState, run_live
     from station.app.rows import rejected_rows, run_rows
     from station.app.selfcal import LensSource
@@ -421,7 +390,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         if len(finals) > 1:
             print(f"robot {a.robot}, set {a.set_name}:")
         _print(runs_lines(run_rows(a), rejected_rows(a), a.frames, a.frames_with_marker, args.db)
-               + measured_lens_lines(a.lens, a.runs, _marker_height_mm(cfg, a.robot),
+               + measured_lens_lines(a.lens, a.runs, marker_height_mm(cfg, a.robot),
                                      camera_file_runs=a.camera_file_runs))
         for note in a.notes:
             print(f"WARNING: {a.robot + ': ' if len(finals) > 1 else ''}{note}", file=sys.stderr)

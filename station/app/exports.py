@@ -1,0 +1,68 @@
+"""What ``station analyze`` hands out besides the run log: its JSON, the runs' CSV, the tracks.
+
+Each is built here, once, from the values the use case returned; the command line only says
+where to and prints. The lens maps are drawn by :mod:`station.present.lensmap`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from station.app.results import SessionAnalysis, VideoAnalysis
+from station.app.rows import RejectedJson, RunJson, flat_run, rejected_rows, run_rows
+from station.app.selfcal import session_changes_mm
+from station.io.atomic import replacing
+from station.io.config import StationConfig
+from station.io.tum import write_tum
+
+
+def marker_height_mm(cfg: StationConfig | None, robot: str) -> float | None:
+    """The height of ``robot``'s marker plane (``cfg``'s own robot, or one of its arena's), what
+    its runs' lens figures are taken at; None without a config."""
+    if cfg is None:
+        return None
+    return next((float(m.cfg.robot_marker.height_mm) for m in cfg.fleet() if m.name == robot),
+                float(cfg.robot_marker.height_mm))
+
+
+def runs_of(result: SessionAnalysis) -> tuple[list[RunJson], list[RejectedJson]]:
+    """Every video's runs and rejected motions, as rows."""
+    return ([row for a in result.analyses for row in run_rows(a)],
+            [row for a in result.analyses for row in rejected_rows(a)])
+
+
+def _lens_json(a: VideoAnalysis, cfg: StationConfig | None) -> dict[str, Any]:
+    """A video's lens: what limits a run's end point with it (which of the lab's measurements to
+    improve), and what the session's lens changed in each run ((x_e, y_e) by the camera file's
+    lens alone, minus as measured)."""
+    assert a.lens is not None
+    height = marker_height_mm(cfg, a.robot)
+    budget = {} if height is None else a.lens.budget_mm([(r.start, r.stop) for r in a.runs], height)
+    return {"video": str(a.path), **a.lens.as_json(), "run_budget_mm": budget,
+            "camera_file_minus_session_mm": [list(d) for d in session_changes_mm(a.runs, a.camera_file_runs)]}
+
+
+def analysis_json(result: SessionAnalysis, configs: Mapping[Path, StationConfig]) -> dict[str, Any]:
+    """``station analyze --json``: the runs, the rejected motions, the frames and each lens."""
+    runs, rejected = runs_of(result)
+    return {"runs": runs, "rejected": rejected, "frames": result.frames,
+            "frames_with_marker": result.frames_with_marker,
+            "lenses": [_lens_json(a, configs.get(a.path)) for a in result.analyses if a.lens is not None]}
+
+
+def write_runs_csv(result: SessionAnalysis, path: Path) -> Path:
+    """The runs as one CSV row each, start and stop poses flattened (``start_x_mm``, ...)."""
+    import pandas as pd  # loaded only when a CSV is asked for
+
+    runs, _ = runs_of(result)
+    with replacing(path) as tmp:
+        pd.DataFrame([flat_run(r) for r in runs]).to_csv(tmp, index=False)
+    return path
+
+
+def write_tracks(result: SessionAnalysis, folder: Path) -> list[Path]:
+    """Each video's axle-midpoint track as a TUM file in ``folder``, named after the video."""
+    return [write_tum(a.observations, folder / f"{a.path.stem}.tum", source=str(a.path))
+            for a in result.analyses]
