@@ -20,10 +20,10 @@ from pathlib import Path
 from typing import Any
 
 from station.app.analyze import analyze_fleet
+from station.app.calibrate import calibrate_set
 from station.app.results import VideoAnalysis
 from station.app.selfcal import LensSource
 from station.app.session import SessionPlan, VideoPlan, plan_archive, plan_folder
-from station.app.sets import calibrate_set
 from station.app.steps import cache_file
 from station.app.store import SessionWriter, record_key, robot_of_key
 from station.core.camera import Intrinsics

@@ -243,7 +243,8 @@ def _of_robot(set_name: str, robot: str | None) -> str:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from station.app.sets import applied_calibration, calibrate_set, calibration_json
+    from station.app.calibrate import applied_calibration, calibrate_set
+    from station.app.setjson import calibration_json
     from station.cli.text import calibration_lines
     from station.io.records import to_plain
     from station.io.tomlio import dump_toml
@@ -269,7 +270,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from station.app.sets import compare_sets, comparison_json
+    from station.app.comparison import compare_sets
+    from station.app.setjson import comparison_json
     from station.cli.text import comparison_lines
 
     result = compare_sets(args.db, _of_robot(args.before, args.robot), _of_robot(args.after, args.robot))

@@ -16,11 +16,13 @@ from typing import Any
 import numpy as np
 
 from station.app.analyze import analyze_video
+from station.app.calibrate import calibrate_set
+from station.app.comparison import compare_sets
 from station.app.lens import calibrate_camera
 from station.app.results import VideoAnalysis
 from station.app.rows import rejected_rows, run_rows
 from station.app.selfcal import LensSource
-from station.app.sets import calibrate_set, compare_sets, factors_of
+from station.app.sets import factors_of
 from station.app.store import SessionWriter
 from station.app.survey import survey
 from station.cli.text import calibration_lines, comparison_lines, measured_lens_lines, runs_lines

@@ -422,10 +422,29 @@ def load_config(path: Path) -> StationConfig:
     return cfg
 
 
-def floor_of_snapshot(data: dict[str, Any], where: str) -> FloorConfig:
-    """The ``[floor]`` of a config snapshot in the run log (``where``: which, for the errors);
-    empty for a source without one (runs imported from another instrument)."""
-    return read_dataclass(FloorConfig, Table(data.get("floor", {}), Path(where), "floor"))
+@dataclass(frozen=True)
+class StoredConfig:
+    """The parts of a config snapshot in the run log that a set's calibration and its report
+    read, with this module's defaults for whatever the snapshot left out (a snapshot keeps only
+    what was set; runs imported from another instrument have no ``[floor]``)."""
+
+    robot: RobotConfig
+    protocol: ProtocolConfig
+    floor: FloorConfig
+    applied_calibration: AppliedCalibration | None
+
+
+def read_snapshot(data: dict[str, Any], where: str) -> StoredConfig:
+    """A config snapshot of the run log as values (``where``: which snapshot, for the errors)."""
+    def table(key: str) -> Table:
+        return Table(data.get(key) or {}, Path(where), key)
+
+    applied = data.get("applied_calibration")
+    return StoredConfig(read_dataclass(RobotConfig, table("robot")),
+                        read_dataclass(ProtocolConfig, table("protocol")),
+                        read_dataclass(FloorConfig, table("floor")),
+                        None if applied is None else read_dataclass(AppliedCalibration,
+                                                                    table("applied_calibration")))
 
 
 def load_applied_calibration(path: Path) -> AppliedCalibration:

@@ -21,17 +21,12 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from station import __version__
-from station.app.sets import (
-    SetCalibration,
-    SetComparison,
-    calibrate_set,
-    calibration_json,
-    compare_sets,
-    comparison_json,
-    factor_table,
-)  # fmt: skip
+from station.app.calibrate import calibrate_set
+from station.app.comparison import compare_sets
+from station.app.setjson import calibration_json, comparison_json
+from station.app.sets import SetCalibration, SetComparison, factor_table
 from station.io.atomic import output_folder, replacing, write_text
-from station.io.config import floor_of_snapshot
+from station.io.config import read_snapshot
 from station.io.runlog import Picture, RunLog
 
 COLOURS = {"before": "#c0392b", "after": "#1f5fa8"}
@@ -183,7 +178,7 @@ def _floor_map(sets: list[tuple[str, Any]], path: Path) -> Path:
     for _, sr in sets:
         for name, snaps in sr.configs.items():
             for snap in snaps:
-                corners = floor_of_snapshot(snap, f"config snapshot of set {name}").corners_mm()
+                corners = read_snapshot(snap, f"config snapshot of set {name}").floor.corners_mm()
                 layouts[tuple(tuple(np.round(c[:, :2].ravel(), 1)) for c in corners.values())] = corners
     for i, corners in enumerate(layouts.values()):
         for mid, c in corners.items():

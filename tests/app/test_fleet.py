@@ -13,11 +13,11 @@ from conftest import TEST_PRESET, Render
 
 from station.app.analyze import analyze_fleet, analyze_plan, analyze_video
 from station.app.batch import plan, run_batch
+from station.app.calibrate import calibrate_set
 from station.app.doctor import diagnose
 from station.app.live import LiveAnalysis
 from station.app.selfcal import LensSource, rests_of
 from station.app.session import plan_folder
-from station.app.sets import calibrate_set
 from station.cli import main
 from station.errors import StationError
 from station.io.config import load_config

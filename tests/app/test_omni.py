@@ -12,8 +12,10 @@ import pytest
 from conftest import TEST_PRESET, Render
 
 from station.app.analyze import analyze_plan
+from station.app.calibrate import applied_calibration, calibrate_set
 from station.app.session import plan_folder
-from station.app.sets import applied_calibration, calibrate_set, calibration_json, factor_table
+from station.app.setjson import calibration_json
+from station.app.sets import factor_table
 from station.core.calibrator import Method
 from station.core.endfit import EndRun, fit_end_points
 from station.core.kinematics import Drive, Rotate, Translate, translation_square

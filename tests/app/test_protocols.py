@@ -12,8 +12,8 @@ import pytest
 from conftest import TEST_PRESET, Render
 
 from station.app.analyze import analyze_plan
+from station.app.calibrate import applied_calibration, calibrate_set
 from station.app.session import plan_folder
-from station.app.sets import applied_calibration, calibrate_set
 from station.core.calibrator import Method, umbmark
 from station.core.measure import RunKind
 from station.errors import StationError

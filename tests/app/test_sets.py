@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from helpers import ROBOT, store_set
 
-from station.app.sets import SetKind, calibrate_set, factor_table, load_set
+from station.app.calibrate import calibrate_set
+from station.app.sets import SetKind, factor_table, load_set
 from station.cli import main
 from station.errors import StationError
 from station.io.runlog import RunLog

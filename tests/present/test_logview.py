@@ -10,7 +10,8 @@ import pytest
 from browser import Browser
 from helpers import store_set
 
-from station.app.sets import calibrate_set, compare_sets
+from station.app.calibrate import calibrate_set
+from station.app.comparison import compare_sets
 from station.cli import main
 from station.present.logview import serve_log
 from station.present.web import access_for

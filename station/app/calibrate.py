@@ -1,0 +1,240 @@
+"""``station calibrate``: a set's odometry calibration, by the method its runs allow.
+
+The seed paper's F_lat and F_lon from straight runs, UMBmark from CW and CCW squares, an omni or
+mecanum robot's wheels from its runs' end points, and the whole-trajectory fit over every frame
+where the runs kept their tracks and wheel angles; then what the after set's robot runs with.
+Reads the runs through :mod:`station.app.sets`, calls the pure calibrators, stores the result.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from station.app.setjson import calibration_json
+from station.app.sets import (
+    SQUARES,
+    SetCalibration,
+    SetKind,
+    SetRuns,
+    ThetaSource,
+    factors_of,
+    load_set,
+    record_result,
+)
+from station.core.calibrator import (
+    AppliedCalibration,
+    Method,
+    StraightCalibration,
+    UMBmark,
+    calibrate_straight,
+    umbmark,
+)
+from station.core.endfit import EndFit, EndRun, fit_end_points, program_of
+from station.core.kinematics import Rotate, Step
+from station.core.measure import RunKind
+from station.core.wheelfit import RunTrack, WheelFit, fit_wheels
+from station.errors import StationError
+from station.io.runlog import StoredRun
+
+
+def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True,
+                  wheels: bool = True) -> SetCalibration:
+    """The seed paper's factors for straight runs, UMBmark for CW and CCW squares; stored in the log.
+    ``wheels``: fit the whole trajectories too, where the runs kept them (a fit over every frame:
+    a caller that shows only the factors leaves it out)."""
+    sr = load_set(db, (names,) if isinstance(names, str) else names, trajectories=wheels)
+    warnings: list[str] = list(sr.notes)
+    if sr.applied is not None:
+        warnings.append(f"set {sr.label!r} ran with a calibration already (from set {sr.applied.from_set!r}, "
+                        f"{sr.applied.date}): these factors are relative to it; the JSON's 'compounded' "
+                        "gives the totals")
+    try:
+        straight = _straight(sr, warnings) if sr.kind is SetKind.STRAIGHT else None
+        umb = _umbmark(sr, warnings) if sr.kind is SetKind.SQUARE else None
+        end = _end_fit(sr, warnings) if sr.kind is SetKind.WHEELS else None
+    except ValueError as err:
+        raise StationError(f"{db}: set {sr.label!r}: {err}") from err
+    theta = ThetaSource.ENCODERS if _has_encoders(sr) else ThetaSource.COMMANDED
+    fit = _wheels(sr, warnings) if wheels else None
+    method = Method.SEED if straight else Method.UMBMARK if umb else Method.WHEELS
+    result = SetCalibration(sr, method, straight, umb, theta, tuple(warnings), fit, end)
+    if not store:
+        return result
+    kept = record_result(db, "calibrations", {"set_name": sr.label, "method": result.method.value},
+                   calibration_json(result))
+    return result if kept is None else replace(result, warnings=(*result.warnings, kept))
+
+
+def _wheels(sr: SetRuns, warnings: list[str]) -> WheelFit | None:
+    """The whole-trajectory fit over the set's runs, when each kept its track and wheel angles."""
+    tracks = [r.get("trajectory") for r in sr.runs]
+    if not all(tracks):
+        return None
+    runs = []
+    for text in tracks:
+        d = json.loads(str(text))   # a frame without the marker is null: NaN in the arrays
+        arrays = {k: np.array(d[k], dtype=np.float64)
+                  for k in ("t_s", "x_mm", "y_mm", "heading_rad", "log_t_s")}
+        # Logs before schema 6 kept a differential drive's two wheels by name.
+        wheels = d["log_wheels_rad"] if "log_wheels_rad" in d else [d["log_left_rad"], d["log_right_rad"]]
+        x0, y0, h0 = (float(v) for v in d["start"])
+        runs.append(RunTrack(**arrays, log_wheels_rad=np.array(wheels, dtype=np.float64).T,
+                             start=(x0, y0, h0)))
+    assert sr.model is not None
+    try:
+        fit = fit_wheels(runs, sr.model)
+    except ValueError as err:
+        warnings.append(f"no whole-trajectory fit: {err}")
+        return None
+    fit = fit.with_scale_sigma(_scale_sigma(sr))
+    if not fit.size_fitted:
+        moves = " and ".join(f"the {name} by {d:+.4f}" for name, d in zip(
+            sr.model.drive.wheel_names, fit.d_per_size, strict=True))
+        warnings.append(f"the whole-trajectory fit holds the {sr.model.drive.size_name} at its nominal "
+                        "value: these runs do not turn on the spot, so they cannot tell it from the "
+                        "diameters. Its intervals leave out what an error in the nominal value costs: each "
+                        f"mm moves {moves} mm")
+    return fit
+
+
+def _has_encoders(sr: SetRuns) -> bool:
+    return all(r["theta_left_rad"] is not None for r in sr.runs)
+
+
+def _straight(sr: SetRuns, warnings: list[str]) -> StraightCalibration:
+    theta = None
+    if _has_encoders(sr):
+        theta = np.array([r["theta_left_rad"] for r in sr.runs])
+    elif any(r["theta_left_rad"] is not None for r in sr.runs):
+        warnings.append("only some runs have encoder wheel rotations; all use the commanded L / (D/2)")
+    x_e, y_e = sr.errors()
+    return calibrate_straight(
+        x_e, y_e, np.array([r["dtheta_rad"] for r in sr.runs]),
+        np.array([r["chord_rad"] if r["chord_rad"] is not None else math.nan for r in sr.runs]),
+        length_mm=sr.length_mm, d_left_mm=sr.d_left_mm, d_right_mm=sr.d_right_mm,
+        separation_mm=sr.separation_mm, theta_left_rad=theta,
+        sigma_mm=np.array([r["sigma_mm"] for r in sr.runs]),
+        common_sigma_mm=np.array([r.get("common_sigma_mm") or 0.0 for r in sr.runs]),
+        lateral_sigma_mm=np.array([r.get("lateral_sigma_mm") or r["sigma_mm"] for r in sr.runs]),
+    )  # fmt: skip
+
+
+def _end_fit(sr: SetRuns, warnings: list[str]) -> EndFit:
+    """An omni or mecanum robot's wheels from its runs' end points (core.endfit), planned on the
+    calibration it ran with, if any."""
+    assert sr.model is not None
+    planned = sr.model
+    if sr.applied is not None and sr.applied.wheel_factors:
+        planned = planned.scaled(sr.applied.wheel_factors, sr.applied.size_mm)
+    runs, unmatched = [], 0
+    for r in sr.runs:
+        program = tuple(_program(r, sr.length_mm))
+        stops = tuple(tuple(w) for w in json.loads(r.get("waypoints") or "[]"))
+        if len(program) > 1 and len(stops) != len(program) - 1:
+            unmatched += 1
+        heading_sd = r.get("heading_sigma_rad") or HEADING_SIGMA_RAD
+        runs.append(EndRun(program, r["x_s_mm"], r["y_s_mm"], _turned(r, sr.length_mm), r["sigma_mm"],
+                           heading_sd, stops if len(stops) == len(program) - 1 else (),
+                           sigma_start_heading_rad=heading_sd / math.sqrt(2)))   # the start rest's share
+    if unmatched:
+        warnings.append(f"{unmatched} run(s) of several steps did not stop once between each two of them: "
+                        "their end points only, not their corners, went into the fit")
+    kinds = {r["kind"] for r in sr.runs}
+    directions = {round(r.get("direction_deg") or 0.0, 3) for r in sr.runs
+                  if r["kind"] == RunKind.TRANSLATION.value}
+    if len(directions) < 2 and not any(RunKind(k).square for k in kinds):
+        ways = ", ".join(f"{d:g}" for d in sorted(directions))
+        warnings.append(f"the translations all went one way ({ways} "
+                        "deg): the wheels are told apart only by runs in two directions or more")
+    if RunKind.ROTATION.value not in kinds and not kinds & SQUARES:
+        warnings.append(f"no rotations on the spot: the {sr.model.drive.size_name} is held at its nominal "
+                        "value")
+    return fit_end_points(runs, planned).with_scale_sigma(_scale_sigma(sr))
+
+
+def _scale_sigma(sr: SetRuns) -> float:
+    """How well the mapping's scale is known, relative: the error the runs share (the lens's and
+    the survey's, 1 sigma at each run's ends) over the runs' length. It stretches every run alike,
+    so no fit over them can see it, and it belongs in every diameter's interval."""
+    shared = [r.get("common_sigma_mm") or 0.0 for r in sr.runs]
+    return float(np.median(shared)) / sr.length_mm if shared else 0.0
+
+
+HEADING_SIGMA_RAD = 1e-3   # a run's heading change, when its log predates keeping its uncertainty
+
+
+def _program(r: StoredRun, length_mm: float) -> list[Step]:
+    """What a run of the log was told to drive."""
+    return program_of(RunKind(r["kind"]), length_mm, direction_deg=r.get("direction_deg") or 0.0,
+                      turn_deg=r.get("turn_deg") or 0.0)
+
+
+def _turned(r: StoredRun, length_mm: float) -> float:
+    """A run's heading change, unwrapped: the commanded turn plus the measured error (under half a
+    turn either way)."""
+    commanded = math.radians(sum(s.angle_deg for s in _program(r, length_mm) if isinstance(s, Rotate)))
+    return commanded + math.remainder(r["dtheta_rad"] - commanded, 2 * math.pi)
+
+
+def _umbmark(sr: SetRuns, warnings: list[str]) -> UMBmark:
+    eps = {k: np.array([[r["x_e_mm"], r["y_e_mm"]] for r in sr.runs if r["kind"] == k]) for k in SQUARES}
+    for k, e in eps.items():
+        if 0 < len(e) < 5:
+            warnings.append(f"{len(e)} {k} run(s); UMBmark asks for 5 in each direction")
+    if not all(r["odo_x_s_mm"] is not None for r in sr.runs):
+        warnings.append("not every run has an odometry end pose (encoder log): those runs' return error is "
+                        "the stop minus the start, right for a robot that closed the square on its own "
+                        "odometry")
+    return umbmark(eps["square_cw"], eps["square_ccw"], side_mm=sr.length_mm, separation_mm=sr.separation_mm)
+
+
+def applied_calibration(sc: SetCalibration, date: dt.date | None = None,
+                        method: Method | None = None) -> AppliedCalibration:
+    """What the after set's station.toml records: the factors the robot will run with; by
+    ``method`` (default: the set's own, the seed's or UMBmark's), or the whole-trajectory fit's.
+
+    Raises :class:`StationError` when the set has no calibration of that method."""
+    day = (date or dt.datetime.now(dt.UTC).date()).isoformat()
+    if method is Method.TRAJECTORY:
+        w = sc.wheels
+        if w is None:
+            raise StationError(f"set {sc.set_runs.label!r} has no whole-trajectory fit: it needs the robot's "
+                               "encoder log beside every video ([encoders] in station.toml)")
+        # Absolute diameters: whatever the robot ran with, the fit measured its wheels themselves.
+        nominal = sc.set_runs.model
+        if nominal is not None and nominal.drive.holonomic:
+            factors = tuple(round(c, 6) for c in w.model.factors_over(nominal))
+            return AppliedCalibration(sc.set_runs.label, day, 1.0, 1.0, Method.TRAJECTORY,
+                                      wheel_factors=factors, size_mm=round(w.model.size_mm, 3))
+        d = (sc.set_runs.d_left_mm + sc.set_runs.d_right_mm) / 2
+        return AppliedCalibration(sc.set_runs.label, day, round(w.d_left_mm / d, 6),
+                                  round(w.d_right_mm / d, 6), Method.TRAJECTORY,
+                                  wheel_separation_mm=round(w.separation_mm, 3))
+    if method is not None and method is not sc.method:
+        raise StationError(f"set {sc.set_runs.label!r} gives a {sc.method.value} calibration, not "
+                           f"{method.value}")
+    if sc.end_fit is not None:
+        # Absolute: the fit measured the wheels themselves, whatever the robot planned with.
+        f, nominal = sc.end_fit, sc.set_runs.model
+        assert nominal is not None
+        factors = tuple(round(c, 6) for c in f.model.factors_over(nominal))
+        return AppliedCalibration(sc.set_runs.label, day, 1.0, 1.0, Method.WHEELS, wheel_factors=factors,
+                                  size_mm=round(f.model.size_mm, 3))
+    c_l, c_r = factors_of(sc)
+    applied = sc.set_runs.applied
+    if applied is not None:   # calibrating an after set: the robot needs the totals
+        c_l, c_r = applied.c_left * c_l, applied.c_right * c_r
+    # Six decimals, as a person types them into firmware: 1e-6 of 1.5 m is 1.5 um.
+    c_l, c_r = round(c_l, 6), round(c_r, 6)
+    if sc.straight is not None:
+        return AppliedCalibration(sc.set_runs.label, day, c_l, c_r, Method.SEED,
+                                  round(sc.straight.f_lat.value, 6), round(sc.straight.f_lon.value, 6))
+    assert sc.umbmark is not None
+    return AppliedCalibration(sc.set_runs.label, day, c_l, c_r, Method.UMBMARK,
+                              wheel_separation_mm=round(sc.umbmark.wheel_separation_mm, 3))
