@@ -24,7 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.app.checks import lens_notes, over_lens_limit, silent_problems, surveyed_before
-from station.app.results import SessionAnalysis, VideoAnalysis, WeakLensError
+from station.app.errors import WeakLensError
+from station.app.results import SessionAnalysis, VideoAnalysis
 from station.app.selfcal import (
     LensSource,
     SessionLens,

@@ -36,6 +36,7 @@ from station.core.calibrator import (
     umbmark,
 )
 from station.core.endfit import EndFit, EndRun, fit_end_points, program_of
+from station.core.errors import CoreError
 from station.core.kinematics import Rotate, Step
 from station.core.measure import RunKind
 from station.core.wheelfit import RunTrack, WheelFit, fit_wheels
@@ -58,7 +59,7 @@ def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True,
         straight = _straight(sr, warnings) if sr.kind is SetKind.STRAIGHT else None
         umb = _umbmark(sr, warnings) if sr.kind is SetKind.SQUARE else None
         end = _end_fit(sr, warnings) if sr.kind is SetKind.WHEELS else None
-    except ValueError as err:
+    except CoreError as err:
         raise StationError(f"{db}: set {sr.label!r}: {err}") from err
     theta = ThetaSource.ENCODERS if _has_encoders(sr) else ThetaSource.COMMANDED
     fit = _wheels(sr, warnings) if wheels else None
@@ -89,7 +90,7 @@ def _wheels(sr: SetRuns, warnings: list[str]) -> WheelFit | None:
     assert sr.model is not None
     try:
         fit = fit_wheels(runs, sr.model)
-    except ValueError as err:
+    except CoreError as err:
         warnings.append(f"no whole-trajectory fit: {err}")
         return None
     fit = fit.with_scale_sigma(_scale_sigma(sr))

@@ -22,6 +22,7 @@ from station.core.segment import Motion
 from station.errors import InputFileError, SurveyError
 from station.io.config import StationConfig
 from station.io.surveyfile import SavedSurvey
+from station.vision.errors import ImageMismatchError
 from station.vision.survey import SurveyResult, reprojection_px, view_shift_px
 
 # A camera moved by half a pixel moves the floor map by more than the station's accuracy, and is
@@ -58,7 +59,7 @@ def surveyed_before(saved: SavedSurvey, cfg: StationConfig, intrinsics: Intrinsi
                             "nothing shows that the camera has not moved since the survey"]
         try:
             moved_px, how = view_shift_px(saved.reference, first), "the view against the survey's"
-        except ValueError as err:
+        except ImageMismatchError as err:
             raise InputFileError(saved.path, f"its reference image does not fit {path}: {err}") from err
     allowed_px = max(MOVED_PX, 3.0 * saved.rms_px) if math.isfinite(saved.rms_px) else MOVED_PX
     if moved_px > allowed_px:

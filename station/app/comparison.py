@@ -8,6 +8,7 @@ from pathlib import Path
 from station.app.setjson import comparison_json
 from station.app.sets import SetComparison, load_set, record_result
 from station.core.compare import compare
+from station.core.errors import CoreError
 from station.errors import StationError
 
 
@@ -32,7 +33,7 @@ def compare_sets(db: Path, before: str, after: str, *, store: bool = True) -> Se
         warnings.append(f"sets {before!r} and {after!r} ran with the same calibration")
     try:
         cmp = compare(*b.errors(), *a.errors())
-    except ValueError as err:
+    except CoreError as err:
         raise StationError(f"{db}: {before!r} against {after!r}: {err}") from err
     result = SetComparison(b, a, cmp, tuple(warnings))
     if not store:

@@ -15,7 +15,6 @@ from station.core.measure import RunResult
 from station.core.observation import Observation
 from station.core.odometry import EncoderLog
 from station.core.segment import Motion
-from station.errors import CalibrationError
 from station.vision.snapshots import RestSnapshots
 from station.vision.steadiness import ImageSteps
 from station.vision.survey import SurveyResult
@@ -78,10 +77,3 @@ class SessionAnalysis:
         return sum(a.frames_with_marker for a in self.analyses)
 
 
-class WeakLensError(CalibrationError):
-    """The lens error a run's end point inherits is above ``[lens] max_sigma_mm``: the video is not
-    stored, but what was measured travels with the error (``analysis``) to be shown."""
-
-    def __init__(self, analysis: VideoAnalysis, message: str) -> None:
-        super().__init__(message)
-        self.analysis = analysis

@@ -35,6 +35,7 @@ from station.core.bundle import (
     spread_of_mapping_mm,
 )
 from station.core.camera import Camera, Intrinsics, folds_within_image
+from station.core.errors import NotEnoughDataError
 from station.core.marker import RobotMarker, marker_corners_xy, marker_on_plane
 from station.core.measure import RunResult
 from station.core.observation import Observation
@@ -264,7 +265,7 @@ def self_calibrate(cfg: StationConfig, survey: SurveyResult, floor: Sequence[dic
         if folds_within_image(result.camera.intrinsics) and "k3" in free:
             # The evidence did not hold k3 where it matters: keep it as it started.
             result = refine(ev, start, free=tuple(n for n in free if n != "k3"))
-    except (ValueError, np.linalg.LinAlgError) as err:
+    except (NotEnoughDataError, ValueError, np.linalg.LinAlgError) as err:   # ValueError: scipy's solver
         return SessionLens(start, start, False, math.nan, corners, {}, note=f"not refined: {err}")
     change = result.camera.intrinsics.fx / start.intrinsics.fx - 1.0
     if not math.isfinite(change) or abs(change) > MAX_FOCAL_CHANGE:

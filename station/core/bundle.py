@@ -39,6 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from station.core.camera import Camera, Intrinsics, Pose, rodrigues, rodrigues_many
+from station.core.errors import InvalidValueError, NotEnoughDataError
 from station.core.marker import marker_on_plane
 from station.core.projection import (
     project_camera_points,
@@ -588,16 +589,16 @@ def refine(evidence: Evidence, start: Camera, *, free: tuple[str, ...] = INTRINS
 
     ``free``: the intrinsics to refine (default all nine). The fit is repeated ``rounds`` times,
     each time with every source weighted by the pixel noise its residuals showed in the round
-    before; ``sigma_px``: fixed weights instead (one round). Raises ValueError when the
+    before; ``sigma_px``: fixed weights instead (one round). Raises NotEnoughDataError when the
     evidence cannot determine the free parameters (fewer equations than unknowns).
     """
     if evidence.rests and evidence.marker_size_mm <= 0:
-        raise ValueError("rests need the robot marker's size")
+        raise InvalidValueError("rests need the robot marker's size")
     problem = _Problem(evidence, start, tuple(n for n in INTRINSIC_NAMES if n in free))
     if sigma_px is not None:
         problem.sigma |= dict(sigma_px)
     if problem.n_rows < problem.n_params:
-        raise ValueError(f"{problem.n_rows} equations for {problem.n_params} unknowns")
+        raise NotEnoughDataError(f"{problem.n_rows} equations for {problem.n_params} unknowns")
     x = problem.x0()
     sol = None
     for _ in range(max(1, rounds)):
@@ -697,7 +698,9 @@ def bootstrap(evidence: Evidence, fit: BundleResult, *, replicates: int = 30, se
                      floor=tuple(_redrawn(f, evidence.floor_sigma_mm, rng) for f in evidence.floor))
         try:
             cameras.append(refine(ev, fit.camera, free=free, sigma_px=fit.sigma_px).camera)
-        except (ValueError, np.linalg.LinAlgError):
+        # A resample can leave too few equations, or a singular system; scipy's solver says
+        # ValueError when a draw sends the residuals out of range.
+        except (NotEnoughDataError, ValueError, np.linalg.LinAlgError):
             continue
     return cameras
 

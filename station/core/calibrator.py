@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from station.core.errors import InvalidValueError, NotEnoughDataError
+
 Array = NDArray[np.float64]
 
 
@@ -90,7 +92,7 @@ class AppliedCalibration:
         for name, value in (("c_left", self.c_left), ("c_right", self.c_right),
                             *((f"wheel_factors[{i}]", f) for i, f in enumerate(self.wheel_factors))):
             if not 0.5 < value < 2.0:
-                raise ValueError(f"{name} = {value} is not a plausible wheel factor (0.5 to 2)")
+                raise InvalidValueError(f"{name} = {value} is not a plausible wheel factor (0.5 to 2)")
 
 
 @dataclass(frozen=True)
@@ -178,7 +180,7 @@ def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_ra
     x_e, y_e = np.asarray(x_e_mm, float), np.asarray(y_e_mm, float)
     n = x_e.size
     if n < 2:
-        raise ValueError(f"a calibration needs at least 2 runs; this set has {n}")
+        raise NotEnoughDataError(f"a calibration needs at least 2 runs; this set has {n}")
     th_l = (np.full(n, length_mm / (d_left_mm / 2.0)) if theta_left_rad is None
             else np.asarray(theta_left_rad, float))
     lam_h, lam_c = np.asarray(dtheta_rad, float), np.asarray(chord_rad, float)
@@ -232,7 +234,8 @@ def umbmark(eps_cw_mm: Array, eps_ccw_mm: Array, *, side_mm: float, separation_m
     """UMBmark from return-position errors, (n, 2) arrays in the first leg's frame."""
     cw, ccw = np.asarray(eps_cw_mm, float).reshape(-1, 2), np.asarray(eps_ccw_mm, float).reshape(-1, 2)
     if len(cw) < 1 or len(ccw) < 1:
-        raise ValueError(f"UMBmark needs runs in both directions; got {len(cw)} CW and {len(ccw)} CCW")
+        raise NotEnoughDataError(f"UMBmark needs runs in both directions; got {len(cw)} CW and "
+                                 f"{len(ccw)} CCW")
     (xcw, ycw), (xccw, yccw) = cw.mean(axis=0), ccw.mean(axis=0)
     alpha = (xcw + xccw) / (-4.0 * side_mm)
     beta = (xcw - xccw) / (-4.0 * side_mm)

@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from station.core.errors import IllPosedError
+
 Array = NDArray[np.float64]
 
 
@@ -133,7 +135,7 @@ class Pose:
         up = np.array([0.0, 1.0, 0.0]) if up_hint is None else np.asarray(up_hint, float)
         y = -(up - z * float(up @ z))
         if np.linalg.norm(y) < 1e-9:
-            raise ValueError("up_hint is parallel to the optical axis")
+            raise IllPosedError("up_hint is parallel to the optical axis")
         y /= np.linalg.norm(y)
         x = np.cross(y, z)
         rotation = np.stack([x, y, z])

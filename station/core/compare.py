@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from station.core.errors import NotEnoughDataError
+
 SIGNIFICANCE = 0.05
 
 
@@ -80,9 +82,10 @@ def compare(before_x_e_mm: ArrayLike, before_y_e_mm: ArrayLike, after_x_e_mm: Ar
     ra = np.hypot(np.asarray(after_x_e_mm, float), np.asarray(after_y_e_mm, float))
     for name, r in (("before", rb), ("after", ra)):
         if r.size < 2:
-            raise ValueError(f"the {name} set has {r.size} run(s); a comparison needs at least 2 in each")
+            raise NotEnoughDataError(f"the {name} set has {r.size} run(s); a comparison needs at least 2 "
+                                     "in each")
     if not rb.mean() > 0:
-        raise ValueError("the before set has no error to improve on (mean radial error 0)")
+        raise NotEnoughDataError("the before set has no error to improve on (mean radial error 0)")
     rng = np.random.default_rng(seed)
     ib = rb[rng.integers(0, rb.size, (bootstrap, rb.size))].mean(axis=1)
     ia = ra[rng.integers(0, ra.size, (bootstrap, ra.size))].mean(axis=1)

@@ -43,6 +43,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from station.core.errors import IllPosedError, InvalidValueError, NotEnoughDataError
 from station.core.kinematics import (
     Rotate,
     Step,
@@ -96,8 +97,8 @@ class EndRun:
 
     def __post_init__(self) -> None:
         if self.waypoints and len(self.waypoints) != len(self.program) - 1:
-            raise ValueError(f"{len(self.waypoints)} waypoints for a program of {len(self.program)} steps "
-                             f"(one after each step but the last)")
+            raise InvalidValueError(f"{len(self.waypoints)} waypoints for a program of "
+                                    f"{len(self.program)} steps (one after each step but the last)")
 
     @property
     def turn_deg(self) -> float:
@@ -133,14 +134,15 @@ def fit_end_points(runs: Sequence[EndRun], nominal: WheelModel,
     """The wheel diameters (and size, when the runs turn) of ``nominal``'s robot that explain the
     runs' end points; ``command_factors``: per-wheel multipliers the robot applied to its commands.
 
-    Raises ValueError when the runs cannot fix the wheels (fewer measurements than unknowns)."""
+    Raises NotEnoughDataError with fewer measurements than unknowns, IllPosedError when the runs
+    cannot tell the wheels apart."""
     runs = list(runs)
     n = nominal.wheels
     with_size = sum(r.turn_deg for r in runs) >= TURN_MIN_DEG
     k = n + (1 if with_size else 0)
     if 3 * sum(len(r.waypoints) + 1 for r in runs) <= k:
-        raise ValueError(f"{len(runs)} runs give {3 * len(runs)} numbers for {k} unknowns: drive more runs, "
-                         "in at least two directions")
+        raise NotEnoughDataError(f"{len(runs)} runs give {3 * len(runs)} numbers for {k} unknowns: drive "
+                                 "more runs, in at least two directions")
     # Each run's start heading error turns all its points alike: a nuisance of its own, with the
     # rest's stated uncertainty as prior, so that a square's corners are not taken as independent.
     turned = [i for i, r in enumerate(runs) if r.sigma_start_heading_rad > 0]
@@ -183,12 +185,12 @@ def fit_end_points(runs: Sequence[EndRun], nominal: WheelModel,
               "a closed square comes back to its start whatever the wheels' common scale (every leg longer "
               "alike still closes), so squares alone cannot tell it, unless the robot pauses at the corners")
     if np.linalg.matrix_rank(jac) < fit.x.size:
-        raise ValueError(f"these runs cannot tell the wheels apart: {advice}")
+        raise IllPosedError(f"these runs cannot tell the wheels apart: {advice}")
     cov = np.linalg.inv(jac.T @ jac) * max(chi2, 1.0)
     sd_log = np.sqrt(np.maximum(np.diag(cov)[:k], 0.0))
     weakest = float(np.max(sd_log[:n]))
     if weakest > WEAK_MAX:
-        raise ValueError(f"these runs tell the wheels only to {100 * weakest:.1f} % (1 sigma): {advice}")
+        raise IllPosedError(f"these runs tell the wheels only to {100 * weakest:.1f} % (1 sigma): {advice}")
     sd_d = tuple(float(d * s) for d, s in zip(model.diameters_mm, sd_log[:n], strict=True))
     sd_size = float(model.size_mm * sd_log[n]) if with_size else 0.0
     ends_mm = [np.hypot(*m[-1, :2]) * r.sigma_mm for (m, _), r in zip(per_run(fit.x), runs, strict=True)]

@@ -33,6 +33,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from station.core.errors import InvalidValueError
+
 Array = NDArray[np.float64]
 
 
@@ -76,12 +78,12 @@ class WheelModel:
     def __post_init__(self) -> None:
         n = len(self.drive.wheel_names)
         if len(self.diameters_mm) != n:
-            raise ValueError(f"a {self.drive.value} robot has {n} wheels; got {len(self.diameters_mm)} "
-                             "diameters")
+            raise InvalidValueError(f"a {self.drive.value} robot has {n} wheels; got "
+                                    f"{len(self.diameters_mm)} diameters")
         if not all(d > 0 for d in self.diameters_mm) or self.size_mm <= 0:
-            raise ValueError("wheel diameters and the drive's size must be positive")
+            raise InvalidValueError("wheel diameters and the drive's size must be positive")
         if self.drive is Drive.OMNI3 and len(self.angles_deg) != 3:
-            raise ValueError("a three-wheel omni robot needs three wheel angles")
+            raise InvalidValueError("a three-wheel omni robot needs three wheel angles")
 
     @property
     def wheels(self) -> int:

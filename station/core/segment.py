@@ -31,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.core.camera import wrap_angle
+from station.core.errors import InvalidValueError
 from station.core.protocol import PathShape, Shape, path_shape
 
 Array = NDArray[np.float64]
@@ -76,7 +77,7 @@ class SegmentParams:
     def __post_init__(self) -> None:
         for name in ("window_s", "rest_speed_mm_s", "min_rest_s", "lift_mm"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be positive")
+                raise InvalidValueError(f"{name} must be positive")
 
 
 @dataclass(frozen=True, eq=False)

@@ -36,6 +36,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from station.core.errors import NotEnoughDataError
 from station.core.kinematics import WheelModel, dead_reckon, widened_by_scale
 
 Array = NDArray[np.float64]
@@ -134,11 +135,11 @@ def fit_wheels(runs: Sequence[RunTrack], nominal: WheelModel, *, position_sigma_
                heading_sigma_rad: float = 1e-3) -> WheelFit:
     """The wheels that make dead reckoning follow the tracks; starts from the nominal ones.
 
-    Raises ValueError when there is nothing to fit (no run with frames and wheel angles).
+    Raises NotEnoughDataError when there is nothing to fit (no run with frames and wheel angles).
     """
     runs = [r for r in runs if r.t_s.size >= 3]
     if not runs:
-        raise ValueError("a whole-trajectory fit needs runs with tracked frames and wheel angles")
+        raise NotEnoughDataError("a whole-trajectory fit needs runs with tracked frames and wheel angles")
     with_size = sum(_turned_on_the_spot_deg(r, nominal) for r in runs) >= TURN_MIN_DEG
     fit, parts, jac, residual = _fit(runs, nominal, with_size, position_sigma_mm, heading_sigma_rad)
     n, k = residual.size, fit.size

@@ -14,7 +14,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import FancyArrow, Polygon, Rectangle
 
 from station.core.targets import CharucoSpec, MarkerSet, PlacedMarker, RobotTargetSpec
-from station.errors import InputFileError
+from station.errors import ConfigError, InputFileError, StationError
 from station.io.atomic import output_folder, replacing
 from station.io.targetfile import load_target, targets_dir
 from station.vision.targets import charuco_board, marker_cells
@@ -24,13 +24,18 @@ MARGIN_MM = 12.0
 TEXT_MM = 30.0     # room below the target for the text and the scale bar
 
 
+class TargetTooLargeError(StationError):
+    """A target that no ISO A sheet holds at true scale."""
+
+
 def paper_for(width_mm: float, height_mm: float) -> tuple[str, float, float]:
     """The smallest ISO A sheet (either orientation) that holds the content."""
     for i, (w, h) in reversed(list(enumerate(ISO_A_MM))):
         for pw, ph in ((w, h), (h, w)):
             if width_mm + 2 * MARGIN_MM <= pw and height_mm + 2 * MARGIN_MM + TEXT_MM <= ph:
                 return f"A{i}", pw, ph
-    raise ValueError(f"a {width_mm:.0f} x {height_mm:.0f} mm target is larger than A0")
+    raise TargetTooLargeError(f"a {width_mm:.0f} x {height_mm:.0f} mm target with its margins is larger "
+                              "than A0, the largest sheet this prints on")
 
 
 def _cells(ax: Axes, cells: np.ndarray, x0: float, top: float, cell_mm: float) -> None:
@@ -191,10 +196,13 @@ def render_sheets(defs: Path | None, out: Path) -> list[Path]:
     written: list[Path] = []
     for f in files:
         spec = load_target(f)
-        if isinstance(spec, CharucoSpec):
-            written += board_sheet(spec, out)
-        elif isinstance(spec, RobotTargetSpec):
-            written += robot_target_sheet(spec, out)
-        else:
-            written += marker_sheets(spec, out)
+        try:
+            if isinstance(spec, CharucoSpec):
+                written += board_sheet(spec, out)
+            elif isinstance(spec, RobotTargetSpec):
+                written += robot_target_sheet(spec, out)
+            else:
+                written += marker_sheets(spec, out)
+        except TargetTooLargeError as err:
+            raise ConfigError(f, f"{err}: make it smaller") from err
     return written

@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from station.core.camera import Camera, Intrinsics, Pose
 from station.errors import SurveyError
+from station.vision.errors import ImageMismatchError
 
 log = logging.getLogger(__name__)
 Array = NDArray[np.float64]
@@ -186,8 +187,8 @@ def view_shift_px(reference: NDArray[np.uint8], gray: NDArray[np.uint8]) -> floa
     a tenth of a pixel and ignores a change of brightness or contrast since the survey.
     """
     if reference.shape != gray.shape:
-        raise ValueError(f"a {gray.shape[1]}x{gray.shape[0]} image against a "
-                         f"{reference.shape[1]}x{reference.shape[0]} reference")
+        raise ImageMismatchError(f"a {gray.shape[1]}x{gray.shape[0]} image against a "
+                                 f"{reference.shape[1]}x{reference.shape[0]} reference")
     ref, img = reference.astype(np.float32), gray.astype(np.float32)
     window = cv2.createHanningWindow((img.shape[1], img.shape[0]), cv2.CV_32F)
     (dx, dy), _ = cv2.phaseCorrelate(ref, img, window)

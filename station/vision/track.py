@@ -19,6 +19,7 @@ from station.core.camera import Camera
 from station.core.marker import RobotMarker, markers_of_corners, robot_poses_from_markers, target_pose
 from station.core.observation import Miss, Observation, missing
 from station.vision.detect import MarkerDetector, window_round
+from station.vision.errors import VisionError
 from station.vision.refine import refine_marker_corners_ideal
 
 # A hand carrying the robot moves it this fast: how far a lost marker is looked for.
@@ -257,7 +258,7 @@ def observations_from_corners(camera: Camera, target: RobotMarker, frames: Seque
     seen = ~np.isnan(refined[:, ::4, 0])                    # (N, M)
     if not np.all(seen.any(axis=1)):
         bad = frames[int(np.argmin(seen.any(axis=1)))]
-        raise ValueError(f"frame {bad}: no marker's corners to take a pose from")
+        raise VisionError(f"frame {bad}: no marker's corners to take a pose from")
     planes = []
     for i, k in enumerate(markers):
         rows = seen[:, i]

@@ -26,6 +26,7 @@ from station.core.bundle import (
     spread_of_displacement_mm,
 )
 from station.core.camera import Camera, Intrinsics, Pose, plane_mapping_error
+from station.core.errors import NotEnoughDataError
 from station.core.marker import marker_corners_xy
 
 TRUE = Camera(Intrinsics(1280, 720, 915.0, 915.0, 643.7, 356.4, (-0.25, 0.08, 0.0006, -0.0004, -0.012)),
@@ -132,7 +133,7 @@ def test_a_second_plane_pins_the_focal_length_down() -> None:
 
 def test_too_little_evidence_is_refused() -> None:
     ev = Evidence(floor=(FloorMarkerSeen(0, np.zeros((4, 3)), np.zeros((4, 2)), 1),))
-    with pytest.raises(ValueError, match="equations for"):
+    with pytest.raises(NotEnoughDataError, match="equations for"):
         refine(ev, TRUE)
 
 

@@ -9,6 +9,7 @@ import pytest
 
 from station.core.calibrator import LambdaSource, calibrate_straight, multipliers, umbmark
 from station.core.compare import improvement_index
+from station.core.errors import NotEnoughDataError
 from station.synth.kinematics import (
     Manoeuvre,
     Straight,
@@ -87,7 +88,7 @@ def test_multipliers_preserve_the_mean_speed() -> None:
 
 def test_too_few_runs_is_an_error() -> None:
     one = np.array([1.0])
-    with pytest.raises(ValueError, match="at least 2 runs; this set has 1"):
+    with pytest.raises(NotEnoughDataError, match="at least 2 runs; this set has 1"):
         calibrate_straight(one, one, one, one, length_mm=1500, d_left_mm=100, d_right_mm=100,
                            separation_mm=300)
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from station.core.compare import compare, improvement_index
+from station.core.errors import NotEnoughDataError
 
 
 def test_improvement_index_is_eq_7() -> None:
@@ -30,5 +31,5 @@ def test_a_clear_improvement_is_real_and_noise_is_not() -> None:
 
 
 def test_a_comparison_needs_two_runs_a_side() -> None:
-    with pytest.raises(ValueError, match="after set has 1 run"):
+    with pytest.raises(NotEnoughDataError, match="after set has 1 run"):
         compare([1.0, 2.0], [0.0, 0.0], [1.0], [0.0])

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from station.core.endfit import EndRun, fit_end_points
+from station.core.errors import IllPosedError
 from station.core.kinematics import (
     Drive,
     Rotate,
@@ -82,7 +83,7 @@ def test_squares_of_translations_alone_are_refused_but_count_beside_other_runs(n
     """A closed square returns to its start whatever the wheels' common scale: squares alone
     cannot calibrate it, and the fit says so rather than give a figure."""
     squares = [translation_square(600.0, cw) for cw in (True, False)] * 3
-    with pytest.raises(ValueError, match="whatever the wheels' common scale"):
+    with pytest.raises(IllPosedError, match="whatever the wheels' common scale"):
         fit_end_points(_runs(squares, nominal, actual), nominal)
     fit = fit_end_points(_runs(squares + _omni_protocol(), nominal, actual), nominal)
     pairs = zip(fit.model.diameters_mm, actual.diameters_mm, strict=True)
@@ -110,5 +111,5 @@ def test_without_turns_on_the_spot_the_size_is_held() -> None:
 
 def test_runs_in_one_direction_cannot_tell_the_wheels_apart() -> None:
     nominal, actual = CASES[0]
-    with pytest.raises(ValueError, match="at least two"):
+    with pytest.raises(IllPosedError, match="at least two"):
         fit_end_points(_runs([[Translate(1000.0)]] * 4, nominal, actual), nominal)

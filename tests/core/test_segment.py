@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from station.core.errors import InvalidValueError
 from station.core.segment import SegmentParams, Track, extract_motions
 
 NOISE_MM = 0.05
@@ -78,7 +79,7 @@ def test_too_short_a_rest_is_not_a_run() -> None:
 
 
 def test_params_are_checked() -> None:
-    with pytest.raises(ValueError, match="window_s must be positive"):
+    with pytest.raises(InvalidValueError, match="window_s must be positive"):
         SegmentParams(window_s=0)
 
 

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from station.core.errors import InvalidValueError
 from station.core.kinematics import Drive, Rotate, Translate, WheelModel, dead_reckon, end_pose, square
 from station.core.odometry import dead_reckon as differential_dead_reckon
 from station.synth.kinematics import drive_wheels, planned_wheel_angles
@@ -69,5 +70,5 @@ def test_a_drive_ends_where_the_closed_form_says_whatever_the_speed_profile(plan
 
 
 def test_a_model_refuses_a_wrong_number_of_wheels() -> None:
-    with pytest.raises(ValueError, match="3 wheels"):
+    with pytest.raises(InvalidValueError, match="3 wheels"):
         WheelModel(Drive.OMNI3, (60.0, 60.0), 150.0)

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from station.core.errors import NotEnoughDataError
 from station.core.kinematics import Drive, WheelModel
 from station.core.wheelfit import RunTrack, dead_reckoned, fit_wheels
 
@@ -91,5 +92,5 @@ def test_straight_runs_hold_the_separation_and_fit_the_diameters() -> None:
 
 
 def test_nothing_to_fit() -> None:
-    with pytest.raises(ValueError, match="needs runs"):
+    with pytest.raises(NotEnoughDataError, match="needs runs"):
         fit_wheels([], NOMINAL_MODEL)

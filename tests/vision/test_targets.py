@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
+from station.cli import EXIT_BAD_INPUT, main
 from station.core.targets import DICTIONARY_SIZES, CharucoSpec, MarkerSet, RobotTargetSpec
 from station.errors import ConfigError
 from station.io.targetfile import load_board, load_target
@@ -120,3 +121,14 @@ def test_overlapping_markers_of_a_target_are_refused(tmp_path: Path) -> None:
                  "[[robot_target.markers]]\nid = 1\nsize_mm = 100\nforward_mm = -40\nleft_mm = 0\n")
     with pytest.raises(ConfigError, match="markers 0 and 1 overlap"):
         load_target(p)
+
+
+def test_a_target_larger_than_any_sheet_names_its_file(tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    big = tmp_path / "huge_board.toml"
+    big.write_text("[board]\nsquares_x = 11\nsquares_y = 9\nsquare_mm = 120\nmarker_mm = 90\n"
+                   "dictionary = 'DICT_4X4_100'\n", encoding="utf-8")
+    assert main(["targets", "--defs", str(big), "--out", str(tmp_path / "sheets")]) == EXIT_BAD_INPUT
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert err[0].startswith(f"ERROR: {big}: ") and "larger than A0" in err[0]
