@@ -14,16 +14,34 @@ from numpy.typing import NDArray
 
 from station.core.calibrator import StraightCalibration, calibrate_straight
 from station.core.camera import Camera
+from station.core.kinematics import Drive, Step, WheelModel
 from station.core.marker import marker_on_plane, robot_pose_from_marker
 from station.core.measure import RunKind, measure_run
 from station.core.segment import RestPose
 from station.core.targets import CornerRefinement
 from station.io.runlog import RunLog, VideoRecord
 from station.io.video import VideoReader
+from station.synth.kinematics import WheelTrack, drive_wheels, planned_wheel_angles
 from station.synth.render import load_rendered
 from station.synth.scene import RobotSpec
 from station.vision.detect import MarkerDetector
 from station.vision.refine import refine_marker_corners
+
+
+def differential(left_mm: float, right_mm: float, separation_mm: float) -> WheelModel:
+    """A two-wheel robot's wheels: diameters and the full separation b (mm)."""
+    return WheelModel(Drive.DIFFERENTIAL, (left_mm, right_mm), separation_mm)
+
+
+def drive_program(program: list[Step], actual: WheelModel, planned: WheelModel, *,
+                  commands: tuple[float, ...] = (1.0, 1.0),
+                  start: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                  pause_s: float = 0.3) -> WheelTrack:
+    """The renderer's kinematics: ``program`` planned on ``planned``, each wheel's command times
+    its multiplier, rolled on ``actual`` at 1 kHz."""
+    wheels = planned_wheel_angles(program, planned, speed_mm_s=200.0, accel_mm_s2=300.0,
+                                  turn_speed_rad_s=1.0, pause_s=pause_s, dt=1e-3) * np.asarray(commands)
+    return drive_wheels(wheels, actual, start=start, t0_s=0.0, dt=1e-3)
 
 
 def true_camera(out_dir: Path) -> Camera:

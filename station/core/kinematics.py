@@ -99,6 +99,12 @@ class WheelModel:
             return np.column_stack([-np.sin(a), np.cos(a), np.full(3, s)])
         return np.array([[1.0, -1.0, -s], [1.0, 1.0, s], [1.0, 1.0, -s], [1.0, -1.0, s]])
 
+    @property
+    def turn_radius_mm(self) -> float:
+        """How far a wheel's rim travels per radian of a turn on the spot: b / 2 for a differential
+        drive (the paper's l), the wheel distance R for an omni robot, L for a mecanum one."""
+        return float(np.max(np.abs(self.matrix()[:, 2])))
+
     def radii_mm(self) -> Array:
         return np.asarray(self.diameters_mm, dtype=np.float64) / 2.0
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import enum
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,16 +18,7 @@ from station.core.calibrator import AppliedCalibration, Method
 from station.core.endfit import program_of
 from station.core.kinematics import Step
 from station.core.measure import RunKind
-from station.synth.kinematics import (
-    Manoeuvre,
-    Straight,
-    WheelGeometry,
-    commanded_wheel_angles,
-    drive,
-    drive_wheels,
-    planned_wheel_angles,
-    square_program,
-)  # fmt: skip
+from station.synth.kinematics import drive_wheels, planned_wheel_angles
 from station.synth.scene import ProtocolSpec, RobotSpec
 
 Array = NDArray[np.float64]
@@ -213,35 +204,31 @@ DriveRun = Callable[[int, tuple[float, float, float], float, np.random.Generator
 
 def _differential(robot: RobotSpec, protocol: ProtocolSpec, plans: list[_Plan],
                   applied: AppliedCalibration | None) -> DriveRun:
-    """Each run's drive for a differential robot: (x, y, heading, wheel angles (m, 2)) from a start."""
-    d_nom, b_nom = robot.nominal_wheel_diameter_mm, robot.nominal_wheel_separation_mm
-    command_left, command_right = robot.command_left, robot.command_right
-    nominal = WheelGeometry(d_nom, d_nom, b_nom)
+    """Each run's drive for a differential robot: (x, y, heading, wheel angles (m, 2)) from a
+    start. The seed's calibration scales the wheels' commands; UMBmark's and the fit's change the
+    geometry the robot plans with."""
+    planned = robot.nominal_model()
+    commands_scale = np.array([robot.command_left, robot.command_right])
     if applied is not None and applied.method is Method.SEED:
-        command_left, command_right = applied.c_left, applied.c_right
+        commands_scale = np.array([applied.c_left, applied.c_right])
     elif applied is not None:
-        nominal = WheelGeometry(applied.c_left * d_nom, applied.c_right * d_nom,
-                                applied.wheel_separation_mm or b_nom)
-    actual = WheelGeometry(robot.wheel_diameter_left_mm, robot.wheel_diameter_right_mm,
-                           robot.wheel_separation_mm)
-    commands: dict[RunKind, tuple[Array, Array]] = {}
+        planned = replace(planned.scaled((applied.c_left, applied.c_right)),
+                          size_mm=applied.wheel_separation_mm or planned.size_mm)
+    actual = robot.actual_model()
+    commands: dict[RunKind, Array] = {}
     for kind in {p.kind for p in plans}:
         if kind.holonomic:
             raise ValueError(f"a differential robot cannot run {kind.value} (kinematics = omni3 or mecanum)")
-        program: list[Manoeuvre] = [Straight(protocol.length_mm)] if kind is RunKind.STRAIGHT else \
-            square_program(protocol.length_mm, kind is RunKind.SQUARE_CW)
-        commands[kind] = commanded_wheel_angles(
-            program, nominal, speed_mm_s=robot.speed_mm_s, accel_mm_s2=robot.accel_mm_s2,
-            turn_speed_rad_s=np.radians(robot.turn_speed_deg_s), pause_s=0.5, dt=DT_S,
-        )  # fmt: skip
+        commands[kind] = planned_wheel_angles(
+            program_of(kind, protocol.length_mm), planned, speed_mm_s=robot.speed_mm_s,
+            accel_mm_s2=robot.accel_mm_s2, turn_speed_rad_s=np.radians(robot.turn_speed_deg_s), pause_s=0.5,
+            dt=DT_S) * commands_scale
 
     def run(index: int, start: tuple[float, float, float], t0_s: float,
             rng: np.random.Generator) -> tuple[Array, Array, Array, Array]:
-        cmd_l, cmd_r = commands[plans[index].kind]
-        track = drive(cmd_l, cmd_r, actual, start=start, t0_s=t0_s, dt=DT_S, command_left=command_left,
-                      command_right=command_right, slip_noise=robot.slip_noise, rng=rng)
-        return track.x_mm, track.y_mm, track.heading_rad, np.column_stack([track.wheel_left_rad,
-                                                                            track.wheel_right_rad])
+        track = drive_wheels(commands[plans[index].kind], actual, start=start, t0_s=t0_s, dt=DT_S,
+                             slip_noise=robot.slip_noise, rng=rng)
+        return track.x_mm, track.y_mm, track.heading_rad, track.wheels_rad
     return run
 
 

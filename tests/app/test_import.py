@@ -8,9 +8,10 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from helpers import differential, drive_program
 
 from station.cli import main
-from station.synth.kinematics import WheelGeometry, commanded_wheel_angles, drive, square_program
+from station.core.kinematics import square
 
 CONFIG = """set = "mocap"
 [robot]
@@ -24,10 +25,8 @@ length_mm = 1000.0
 
 
 def _square(clockwise: bool, start: tuple[float, float, float]) -> tuple[float, float, float]:
-    nominal, actual = WheelGeometry(100.0, 100.0, 300.0), WheelGeometry(99.6, 100.4, 303.0)
-    wl, wr = commanded_wheel_angles(square_program(1000.0, clockwise), nominal, speed_mm_s=200.0,
-                                    accel_mm_s2=300.0, turn_speed_rad_s=1.0, pause_s=0.3, dt=1e-3)
-    t = drive(wl, wr, actual, start=start, t0_s=0.0, dt=1e-3)
+    nominal, actual = differential(100.0, 100.0, 300.0), differential(99.6, 100.4, 303.0)
+    t = drive_program(square(1000.0, clockwise), actual, nominal, start=start)
     return float(t.x_mm[-1]), float(t.y_mm[-1]), float(t.heading_rad[-1])
 
 

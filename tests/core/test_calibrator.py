@@ -6,20 +6,14 @@ import math
 
 import numpy as np
 import pytest
+from helpers import differential, drive_program
 
 from station.core.calibrator import LambdaSource, calibrate_straight, multipliers, umbmark
 from station.core.compare import improvement_index
 from station.core.errors import NotEnoughDataError
-from station.synth.kinematics import (
-    Manoeuvre,
-    Straight,
-    WheelGeometry,
-    commanded_wheel_angles,
-    drive,
-    square_program,
-)  # fmt: skip
+from station.core.kinematics import Step, Translate, WheelModel, square
 
-NOMINAL = WheelGeometry(100.0, 100.0, 300.0)
+NOMINAL = differential(100.0, 100.0, 300.0)
 
 
 def test_umbmark_worked_example() -> None:
@@ -36,33 +30,30 @@ def test_umbmark_worked_example() -> None:
     assert u.e_max_syst_mm == pytest.approx(93.5, abs=0.05)
 
 
-def _run(program: list[Manoeuvre], actual: WheelGeometry, planned: WheelGeometry = NOMINAL,
+def _run(program: list[Step], actual: WheelModel, planned: WheelModel = NOMINAL,
          c_left: float = 1.0, c_right: float = 1.0) -> tuple[float, float, float, float, float]:
-    wl, wr = commanded_wheel_angles(program, planned, speed_mm_s=200.0, accel_mm_s2=300.0,
-                                    turn_speed_rad_s=1.0, pause_s=0.3, dt=1e-3)
-    t = drive(wl, wr, actual, start=(0.0, 0.0, 0.0), t0_s=0.0, dt=1e-3, command_left=c_left,
-              command_right=c_right)
+    t = drive_program(program, actual, planned, commands=(c_left, c_right))
     return (float(t.x_mm[-1]), float(t.y_mm[-1]), float(t.heading_rad[-1]),
-            float(t.wheel_left_rad[-1]), float(t.wheel_right_rad[-1]))
+            float(t.wheels_rad[-1, 0]), float(t.wheels_rad[-1, 1]))
 
 
-def _straight_set(actual: WheelGeometry, c_left: float = 1.0, c_right: float = 1.0,
+def _straight_set(actual: WheelModel, c_left: float = 1.0, c_right: float = 1.0,
                   length: float = 1500.0) -> tuple[np.ndarray, ...]:
-    x, y, th, wl, _ = _run([Straight(length)], actual, c_left=c_left, c_right=c_right)
+    x, y, th, wl, _ = _run([Translate(length)], actual, c_left=c_left, c_right=c_right)
     # Five identical runs of a noise-free model, with a little measurement scatter.
     rng = np.random.default_rng(1)
     xs, ys = x + rng.normal(0, 0.1, 5), y + rng.normal(0, 0.1, 5)
     return length - xs, ys, th + rng.normal(0, 1e-3, 5), 2 * np.arctan2(ys, xs), np.full(5, wl)
 
 
-@pytest.mark.parametrize("actual", [WheelGeometry(99.3, 100.5, 300.0), WheelGeometry(100.8, 99.5, 300.0),
-                                    WheelGeometry(98.6, 99.9, 300.0)])
-def test_seed_factors_close_the_loop(actual: WheelGeometry) -> None:
+@pytest.mark.parametrize("actual", [differential(99.3, 100.5, 300.0), differential(100.8, 99.5, 300.0),
+                                    differential(98.6, 99.9, 300.0)])
+def test_seed_factors_close_the_loop(actual: WheelModel) -> None:
     x_e, y_e, dth, chord, _ = _straight_set(actual)
     cal = calibrate_straight(x_e, y_e, dth, chord, length_mm=1500.0, d_left_mm=100.0, d_right_mm=100.0,
                              separation_mm=300.0)
     assert cal.lambda_used is LambdaSource.CHORD  # far more precise here
-    assert cal.f_lat.value == pytest.approx(actual.right_diameter_mm / actual.left_diameter_mm, rel=2e-3)
+    assert cal.f_lat.value == pytest.approx(actual.diameters_mm[1] / actual.diameters_mm[0], rel=2e-3)
     x_a, y_a, *_ = _straight_set(actual, cal.c_left.value, cal.c_right.value)
     improvement = improvement_index(np.hypot(x_e, y_e), np.hypot(x_a, y_a))
     assert improvement > 90.0
@@ -72,7 +63,7 @@ def test_seed_factors_close_the_loop(actual: WheelGeometry) -> None:
 
 
 def test_full_wheelbase_for_l_is_the_papers_trap() -> None:
-    actual = WheelGeometry(99.3, 100.5, 300.0)
+    actual = differential(99.3, 100.5, 300.0)
     x_e, y_e, dth, chord, _ = _straight_set(actual)
     wrong = calibrate_straight(x_e, y_e, dth, chord, length_mm=1500.0, d_left_mm=100.0, d_right_mm=100.0,
                                separation_mm=600.0)  # b passed where l = b / 2 belongs... twice over
@@ -94,11 +85,11 @@ def test_too_few_runs_is_an_error() -> None:
 
 
 def test_umbmark_recovers_wheel_ratio_and_wheelbase_from_squares() -> None:
-    actual = WheelGeometry(99.6, 100.4, 303.0)
+    actual = differential(99.6, 100.4, 303.0)
     side = 1000.0
 
-    def eps(clockwise: bool, planned: WheelGeometry = NOMINAL) -> np.ndarray:
-        x, y, *_ = _run(square_program(side, clockwise), actual, planned)
+    def eps(clockwise: bool, planned: WheelModel = NOMINAL) -> np.ndarray:
+        x, y, *_ = _run(square(side, clockwise), actual, planned)
         return np.array([[x, y]] * 5)  # first leg along +x from the origin: the frame is the floor's
 
     u = umbmark(eps(True), eps(False), side_mm=side, separation_mm=300.0)
@@ -106,16 +97,16 @@ def test_umbmark_recovers_wheel_ratio_and_wheelbase_from_squares() -> None:
     assert u.e_b == pytest.approx(303.0 / 300.0, abs=1e-3)
     # B&F correct the geometry the robot plans with: diameters c_L D, c_R D and wheelbase E_b b.
     assert 100.0 * u.c_left == pytest.approx(99.6, abs=0.05)
-    corrected = WheelGeometry(100.0 * u.c_left, 100.0 * u.c_right, u.wheel_separation_mm)
+    corrected = differential(100.0 * u.c_left, 100.0 * u.c_right, u.wheel_separation_mm)
     after = umbmark(eps(True, corrected), eps(False, corrected), side_mm=side,
-                    separation_mm=corrected.separation_mm)
+                    separation_mm=corrected.size_mm)
     assert after.e_max_syst_mm < u.e_max_syst_mm / 10  # the paper claims at least tenfold
 
 
 def test_the_intervals_carry_each_runs_own_uncertainty() -> None:
     # Five runs that agree to the micrometre, measured with 2 mm of uncertainty each: the
     # run-to-run scatter alone would claim an absurdly tight F_lon.
-    x_e, y_e, dth, chord, _ = _straight_set(WheelGeometry(99.3, 100.5, 300.0))
+    x_e, y_e, dth, chord, _ = _straight_set(differential(99.3, 100.5, 300.0))
     x_e, y_e = np.full(5, x_e.mean()), np.full(5, y_e.mean())
     kwargs = {"length_mm": 1500.0, "d_left_mm": 100.0, "d_right_mm": 100.0, "separation_mm": 300.0}
     tight = calibrate_straight(x_e, y_e, dth, chord, **kwargs)
@@ -129,7 +120,7 @@ def test_the_intervals_carry_each_runs_own_uncertainty() -> None:
 def test_an_uncertainty_the_runs_share_does_not_average_away() -> None:
     # The lens's and the survey's error moves every run of a video alike: five runs know the
     # mean x_e no better than one does.
-    x_e, y_e, dth, chord, _ = _straight_set(WheelGeometry(99.3, 100.5, 300.0))
+    x_e, y_e, dth, chord, _ = _straight_set(differential(99.3, 100.5, 300.0))
     x_e, y_e = np.full(5, x_e.mean()), np.full(5, y_e.mean())
     kwargs = {"length_mm": 1500.0, "d_left_mm": 100.0, "d_right_mm": 100.0, "separation_mm": 300.0}
     sigma = np.full(5, 2.0)

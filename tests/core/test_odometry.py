@@ -7,12 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import differential
 
 from station.core.odometry import EncoderLog, dead_reckon, odometry_run
 from station.core.segment import RestPose
 from station.errors import InputFileError
 from station.io.encoders import AngleUnit, read_encoder_log
-from station.synth.kinematics import WheelGeometry, drive
+from station.synth.kinematics import drive_wheels
 
 
 def test_dead_reckoning_follows_an_arc_exactly() -> None:
@@ -37,7 +38,8 @@ def test_a_run_between_rests_from_a_kinematic_log() -> None:
     omega = np.clip(np.minimum(t - 1.0, 7.0 - t), 0.0, 1.0) * 4.0   # rest, ramp, cruise, ramp, rest
     wl = np.concatenate([[0.0], np.cumsum(omega[1:] * 0.001)])
     wr = wl * 1.01
-    track = drive(wl, wr, WheelGeometry(100.0, 100.0, 300.0), start=(0.0, 0.0, 0.0), t0_s=0.0, dt=1e-3)
+    track = drive_wheels(np.column_stack([wl, wr]), differential(100.0, 100.0, 300.0), start=(0.0, 0.0, 0.0),
+                         t0_s=0.0, dt=1e-3)
     log = EncoderLog(t[::10], np.column_stack([wl, wr])[::10])   # logged at 100 Hz
     odo = odometry_run(log, _rest(0.2, 0.9), _rest(7.1, 7.9), d_left_mm=100.0, d_right_mm=100.0,
                        separation_mm=300.0)

@@ -72,3 +72,10 @@ def test_a_drive_ends_where_the_closed_form_says_whatever_the_speed_profile(plan
 def test_a_model_refuses_a_wrong_number_of_wheels() -> None:
     with pytest.raises(InvalidValueError, match="3 wheels"):
         WheelModel(Drive.OMNI3, (60.0, 60.0), 150.0)
+
+
+def test_a_turn_on_the_spot_rolls_each_wheel_over_the_drives_turn_radius() -> None:
+    # The paper's l is half the separation; an omni wheel sits R from the centre; mecanum's L.
+    assert WheelModel(Drive.DIFFERENTIAL, (100.0, 100.0), 300.0).turn_radius_mm == 150.0
+    assert WheelModel(Drive.OMNI3, (60.0,) * 3, 140.0).turn_radius_mm == pytest.approx(140.0)
+    assert WheelModel(Drive.MECANUM, (80.0,) * 4, 310.0).turn_radius_mm == 310.0

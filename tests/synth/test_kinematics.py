@@ -2,24 +2,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import differential, drive_program
 
-from station.synth.kinematics import (
-    Pivot,
-    Straight,
-    WheelGeometry,
-    commanded_wheel_angles,
-    drive,
-    square_program,
-    trapezoid,
-)  # fmt: skip
+from station.core.kinematics import Rotate, Step, Translate, WheelModel, square
+from station.synth.kinematics import trapezoid
 
-NOMINAL = WheelGeometry(100.0, 100.0, 300.0)
+NOMINAL = differential(100.0, 100.0, 300.0)
 
 
-def _run(program: list, actual: WheelGeometry, **kw: float) -> tuple[float, float, float]:
-    wl, wr = commanded_wheel_angles(program, NOMINAL, speed_mm_s=200, accel_mm_s2=300,
-                                    turn_speed_rad_s=1.0, pause_s=0.2, dt=1e-3)
-    t = drive(wl, wr, actual, start=(0.0, 0.0, 0.0), t0_s=0.0, dt=1e-3, **kw)
+def _run(program: list[Step], actual: WheelModel,
+         commands: tuple[float, float] = (1.0, 1.0)) -> tuple[float, float, float]:
+    t = drive_program(program, actual, NOMINAL, commands=commands, pause_s=0.2)
     return float(t.x_mm[-1]), float(t.y_mm[-1]), float(t.heading_rad[-1])
 
 
@@ -31,13 +24,13 @@ def test_trapezoid_reaches_the_distance_with_bounded_speed() -> None:
 
 
 def test_nominal_robot_drives_exactly_straight() -> None:
-    x, y, th = _run([Straight(1500.0)], NOMINAL)
+    x, y, th = _run([Translate(1500.0)], NOMINAL)
     assert (x, y, th) == pytest.approx((1500.0, 0.0, 0.0), abs=1e-9)
 
 
 def test_unequal_wheels_turn_by_the_closed_form_angle() -> None:
-    actual = WheelGeometry(99.2, 100.6, 302.0)
-    x, y, th = _run([Straight(1500.0)], actual)
+    actual = differential(99.2, 100.6, 302.0)
+    x, y, th = _run([Translate(1500.0)], actual)
     theta_wheel = 1500.0 / 50.0
     expected = (100.6 - 99.2) / 2.0 * theta_wheel / 302.0
     assert th == pytest.approx(expected, rel=1e-9)
@@ -49,18 +42,18 @@ def test_unequal_wheels_turn_by_the_closed_form_angle() -> None:
 
 
 def test_command_multipliers_scale_the_wheels() -> None:
-    actual = WheelGeometry(99.0, 101.0, 300.0)
-    _, _, th = _run([Straight(1000.0)], actual, command_left=101.0 / 99.0)
+    actual = differential(99.0, 101.0, 300.0)
+    _, _, th = _run([Translate(1000.0)], actual, commands=(101.0 / 99.0, 1.0))
     assert th == pytest.approx(0.0, abs=1e-12)
 
 
 def test_pivot_and_square_close_for_a_nominal_robot() -> None:
-    assert _run([Pivot(np.pi / 2)], NOMINAL)[2] == pytest.approx(np.pi / 2, abs=1e-12)
-    x, y, th = _run(square_program(1000.0, clockwise=True), NOMINAL)
+    assert _run([Rotate(90.0)], NOMINAL)[2] == pytest.approx(np.pi / 2, abs=1e-12)
+    x, y, th = _run(square(1000.0, clockwise=True), NOMINAL)
     assert (x, y) == pytest.approx((0.0, 0.0), abs=1e-6)
     assert th == pytest.approx(-2 * np.pi, abs=1e-9)
 
 
 def test_wrong_wheelbase_opens_the_square() -> None:
-    x, y, _ = _run(square_program(1000.0, clockwise=False), WheelGeometry(100.0, 100.0, 303.0))
+    x, y, _ = _run(square(1000.0, clockwise=False), differential(100.0, 100.0, 303.0))
     assert np.hypot(x, y) > 20.0
