@@ -461,9 +461,15 @@ def snapshot(cfg: StationConfig) -> dict[str, Any]:
     return {k: v for k, v in data.items() if v not in (None, "")}
 
 
-def save_config(cfg: StationConfig | dict[str, Any], path: Path, *, header: str = "") -> None:
-    """Write a config (or its snapshot) as a station.toml."""
-    data = snapshot(cfg) if isinstance(cfg, StationConfig) else cfg
+def save_config(cfg: StationConfig | dict[str, Any], path: Path, *, header: str = "",
+                defaults: bool = True) -> None:
+    """Write a config (or its snapshot) as a station.toml; ``defaults`` False writes only the
+    keys that differ from their defaults, as a lab types a config."""
+    if isinstance(cfg, StationConfig):
+        data = snapshot(cfg) if defaults else {
+            k: v for k, v in to_plain(cfg, defaults=False).items() if k != "path" and v not in (None, "", {})}
+    else:
+        data = cfg
     dump_toml(_drop_none(data), path, header=header)
 
 

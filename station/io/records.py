@@ -96,14 +96,24 @@ def _read_field(table: Table, f: dataclasses.Field[Any], hint: Any) -> Any:
     raise TypeError(f"read_dataclass cannot read a field of type {hint!r}")  # a bug, not input
 
 
-def to_plain(value: Any) -> Any:
-    """A dataclass (nested) as plain TOML/JSON-ready dicts, lists and scalars."""
+def to_plain(value: Any, *, defaults: bool = True) -> Any:
+    """A dataclass (nested) as plain TOML/JSON-ready dicts, lists and scalars; ``defaults``
+    False leaves out every field that holds its default (what a person would have typed)."""
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: to_plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        return {f.name: to_plain(getattr(value, f.name), defaults=defaults) for f in dataclasses.fields(value)
+                if defaults or not _holds_default(f, getattr(value, f.name))}
     if isinstance(value, enum.Enum):
         return value.value
     if isinstance(value, Mapping):
-        return {k: to_plain(v) for k, v in value.items()}
+        return {k: to_plain(v, defaults=defaults) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [to_plain(v) for v in value]
+        return [to_plain(v, defaults=defaults) for v in value]
     return value
+
+
+def _holds_default(f: dataclasses.Field[Any], value: Any) -> bool:
+    if f.default is not dataclasses.MISSING:
+        return bool(value == f.default)
+    if f.default_factory is not dataclasses.MISSING:
+        return bool(value == f.default_factory())
+    return False

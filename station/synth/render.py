@@ -18,7 +18,7 @@ import json
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,9 +28,21 @@ import pandas as pd
 from station import __version__
 from station.core.camera import Camera, Intrinsics, Pose, rodrigues
 from station.core.kinematics import Drive
+from station.core.marker import OtherMarker, RobotMarker
 from station.core.targets import CharucoSpec
 from station.errors import InputFileError
 from station.io.camerafile import intrinsics_to_dict, pose_to_dict, read_intrinsics, save_camera
+from station.io.config import (
+    EncoderConfig,
+    FloorConfig,
+    FloorMarkerConfig,
+    OtherRobot,
+    ProtocolConfig,
+    RobotConfig,
+    StationConfig,
+    save_config,
+)
+from station.io.encoders import AngleUnit
 from station.io.records import to_plain
 from station.io.targetfile import load_board, targets_dir
 from station.io.tomlio import Table, dump_toml, load_toml
@@ -292,62 +304,48 @@ def _write_truth(spec: SceneSpec, camera: Camera, sessions: list[SessionTrack], 
                 {"source": "true lens of the rendered scene"})
 
 
-def _robot_marker_table(r: RobotSpec) -> dict[str, Any]:
-    table: dict[str, Any] = {
-        "id": r.marker_id, "dictionary": r.marker_dictionary, "size_mm": r.marker_size_mm,
-        "height_mm": r.height_mm, "forward_mm": r.marker_forward_mm, "left_mm": r.marker_left_mm,
-        "yaw_deg": r.marker_yaw_deg, "quiet_zone_mm": r.quiet_zone_mm}
-    if r.more_markers:
-        table["others"] = [{"id": m.id, "forward_mm": m.forward_mm, "left_mm": m.left_mm,
-                            "yaw_deg": m.yaw_deg, "size_mm": m.size_mm} for m in r.more_markers]
-    return table
+def _robot_marker(r: RobotSpec) -> RobotMarker:
+    """The robot's target as the lab describes it: printed size, height, place on the robot."""
+    others = tuple(OtherMarker(m.id, m.forward_mm, m.left_mm, m.yaw_deg, m.size_mm) for m in r.more_markers)
+    return RobotMarker(r.marker_id, r.marker_size_mm, r.height_mm, r.marker_dictionary, r.marker_forward_mm,
+                       r.marker_left_mm, r.marker_yaw_deg, r.quiet_zone_mm, others=others)
 
 
-def _robot_table(r: RobotSpec) -> dict[str, Any]:
+def _robot_config(r: RobotSpec) -> RobotConfig:
     """What the lab types in: the nominal geometry (the renderer's robot has other wheels)."""
     d = r.nominal_wheel_diameter_mm
-    table: dict[str, Any]
     if r.kinematics is Drive.OMNI3:
-        table = {"kinematics": r.kinematics.value, "wheel_diameters_mm": [d] * 3,
-                 "wheel_distance_mm": r.nominal_size_mm, "wheel_angles_deg": list(r.wheel_angles_deg)}
-    elif r.kinematics is Drive.MECANUM:
-        table = {"kinematics": r.kinematics.value, "wheel_diameters_mm": [d] * 4,
-                 "half_length_mm": r.nominal_size_mm - r.half_width_mm, "half_width_mm": r.half_width_mm}
-    else:
-        table = {"wheel_diameter_left_mm": d, "wheel_diameter_right_mm": d,
-                 "wheel_separation_mm": r.nominal_wheel_separation_mm}
-    if r.name:
-        table["name"] = r.name
-    return table
+        return RobotConfig(name=r.name, kinematics=r.kinematics, wheel_diameters_mm=(d,) * 3,
+                           wheel_distance_mm=r.nominal_size_mm, wheel_angles_deg=tuple(r.wheel_angles_deg))
+    if r.kinematics is Drive.MECANUM:
+        return RobotConfig(name=r.name, kinematics=r.kinematics, wheel_diameters_mm=(d,) * 4,
+                           half_length_mm=r.nominal_size_mm - r.half_width_mm, half_width_mm=r.half_width_mm)
+    return RobotConfig(d, d, r.nominal_wheel_separation_mm, name=r.name)
 
 
 def _write_station_toml(spec: SceneSpec, path: Path) -> None:
-    r, f = spec.robot, spec.floor
+    """The station.toml a lab would have written for this scene, through the config's own schema
+    (io.config), so that the renderer cannot write a key the station does not read."""
+    r, f, p = spec.robot, spec.floor, spec.protocol
     rng = np.random.default_rng(f.survey_seed)
     markers = []
     for m in f.markers:
         ex, ey = rng.normal(0.0, f.survey_noise_mm, 2) if f.survey_noise_mm > 0 else (0.0, 0.0)
-        markers.append({"id": m.id, "x_mm": round(m.x_mm + ex, 2), "y_mm": round(m.y_mm + ey, 2),
-                        "yaw_deg": m.yaw_deg})
-    data: dict[str, Any] = {
-        "camera_file": spec.camera_file,
-        "set": spec.name,
-        "robot_marker": _robot_marker_table(r),
-        "floor": {"dictionary": f.marker_dictionary, "size_mm": f.marker_size_mm, "markers": markers},
-        "robot": _robot_table(r),
-        "protocol": {"kind": spec.protocol.kind.value, "length_mm": spec.protocol.length_mm},
-    }
+        markers.append(FloorMarkerConfig(m.id, round(float(m.x_mm + ex), 2), round(float(m.y_mm + ey), 2),
+                                         m.yaw_deg))
+    protocol = ProtocolConfig(p.kind, p.length_mm)
     if r.kinematics.holonomic:
-        p = spec.protocol
-        data["protocol"] |= {"directions_deg": sorted(set(p.directions_deg)),
-                             "turn_deg": max(abs(t) for t in p.turns_deg)}
-    if spec.more_robots:
-        data["robots"] = [{"name": m.robot.name, "robot_marker": _robot_marker_table(m.robot),
-                           "robot": _robot_table(m.robot)} for m in spec.more_robots]
-    if r.encoder_ticks_per_rev > 0:
-        data["encoders"] = {"unit": "ticks", "ticks_per_rev": r.encoder_ticks_per_rev}
-    if spec.applied_calibration is not None:
-        data["applied_calibration"] = {k: v for k, v in to_plain(spec.applied_calibration).items()
-                                       if v not in (None, [])}
-    dump_toml(data, path, header=f"Written by station synth for scene {spec.name!r}:\n"
-                                 "what the lab would have typed in (nominal robot, taped survey).")
+        protocol = replace(protocol, directions_deg=tuple(sorted(set(p.directions_deg))),
+                           turn_deg=max(abs(t) for t in p.turns_deg))
+    cfg = StationConfig(
+        camera_file=spec.camera_file, set=spec.name, robot_marker=_robot_marker(r),
+        floor=FloorConfig(markers=tuple(markers), dictionary=f.marker_dictionary, size_mm=f.marker_size_mm),
+        robot=_robot_config(r), protocol=protocol,
+        encoders=(EncoderConfig(unit=AngleUnit.TICKS, ticks_per_rev=r.encoder_ticks_per_rev)
+                  if r.encoder_ticks_per_rev > 0 else None),
+        applied_calibration=spec.applied_calibration,
+        robots=tuple(OtherRobot(m.robot.name, _robot_marker(m.robot), _robot_config(m.robot))
+                     for m in spec.more_robots))
+    save_config(cfg, path, defaults=False, header=(f"Written by station synth for scene {spec.name!r}:\n"
+                                                   "what the lab would have typed in (nominal robot, taped "
+                                                   "survey)."))

@@ -257,3 +257,13 @@ def test_reading_a_config_loads_no_opencv() -> None:
             "print(sorted(m for m in sys.modules if m == 'cv2' or m.startswith('station.vision')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_a_config_written_as_typed_keeps_only_what_differs_and_reads_back_the_same(tmp_path: Path) -> None:
+    cfg = load_config(Path(__file__).resolve().parents[2] / "sample_videos" / "before" / "station.toml")
+    out = tmp_path / "station.toml"
+    save_config(cfg, out, defaults=False)
+    text = out.read_text(encoding="utf-8")
+    assert "[analysis]" not in text and "window_s" not in text   # every key there holds its default
+    again = load_config(out)
+    assert snapshot(again) == snapshot(cfg)
