@@ -41,7 +41,9 @@ from station.core.kinematics import Rotate, Step
 from station.core.measure import RunKind
 from station.core.wheelfit import RunTrack, WheelFit, fit_wheels
 from station.errors import StationError
+from station.io.records import to_plain
 from station.io.runlog import StoredRun
+from station.io.tomlio import dump_toml
 
 
 def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True,
@@ -239,3 +241,14 @@ def applied_calibration(sc: SetCalibration, date: dt.date | None = None,
     assert sc.umbmark is not None
     return AppliedCalibration(sc.set_runs.label, day, c_l, c_r, Method.UMBMARK,
                               wheel_separation_mm=round(sc.umbmark.wheel_separation_mm, 3))
+
+
+def write_applied_calibration(sc: SetCalibration, path: Path, *, method: Method | None = None) -> Path:
+    """The ``[applied_calibration]`` table the robot runs with (:func:`applied_calibration`), as a
+    file to append to the after set's station.toml."""
+    applied = applied_calibration(sc, method=method)
+    table = {k: v for k, v in to_plain(applied).items() if v is not None}
+    dump_toml({"applied_calibration": table}, path, header=(
+        f"The calibration from set {sc.set_runs.label!r}, for the robot to run with. Append this\n"
+        "table to the after set's station.toml, so that its results say what the robot ran with."))
+    return path

@@ -243,11 +243,10 @@ def _of_robot(set_name: str, robot: str | None) -> str:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from station.app.calibrate import applied_calibration, calibrate_set
+    from station.app.calibrate import calibrate_set, write_applied_calibration
     from station.app.setjson import calibration_json
     from station.cli.text import calibration_lines
-    from station.io.records import to_plain
-    from station.io.tomlio import dump_toml
+    from station.core.calibrator import Method
 
     _targets(args.toml)
     result = calibrate_set(args.db, tuple(_of_robot(name, args.robot) for name in args.set))
@@ -256,14 +255,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     else:
         _print(calibration_lines(result))
     if args.toml:
-        from station.core.calibrator import Method
-
         chosen = None if args.method is None else Method(args.method)
-        applied = applied_calibration(result, method=chosen)
-        table = {k: v for k, v in to_plain(applied).items() if v is not None}
-        dump_toml({"applied_calibration": table}, args.toml, header=(
-            f"The calibration from set {result.set_runs.label!r}, for the robot to run with. Append this\n"
-            "table to the after set's station.toml, so that its results say what the robot ran with."))
+        write_applied_calibration(result, args.toml, method=chosen)
         if not args.json:
             print(f"wrote {args.toml} (append it to the after set's station.toml)")
     return 0
