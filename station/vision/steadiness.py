@@ -6,6 +6,11 @@ averaged through it is off. Each frame's mean brightness and sharpness are judge
 their median over the ``STEADY_S`` around it: the slow change of a lab's light, or a robot
 driving through the view, is not a step; a camera settling is.
 
+A video's own scatter sets how far a frame must stand out: a light that flickers all through
+the recording, or a dark and noisy image whose sharpness is mostly noise, departs from its level
+all the time, and that is no camera settling. A step must stand out from that scatter as well
+as by ``EXPOSURE_STEP`` or ``FOCUS_STEP``.
+
 Only a drop in sharpness is focus moving (the image blurs while the lens hunts). A frame
 sharper than those around it is the encoder's: an H.264 keyframe carries a quarter more fine
 detail than the predicted frames before it (measured on rendered video, every 250 frames).
@@ -24,6 +29,9 @@ from numpy.typing import NDArray
 STEADY_S = 2.0
 EXPOSURE_STEP = 0.04      # relative departure of the mean brightness from its level
 FOCUS_STEP = 0.15         # relative departure of the image's sharpness from its level
+# How many of the video's own robust standard deviations of departure a step must exceed: at 5,
+# a 30-minute recording of Gaussian scatter has well under one frame beyond it.
+SCATTER_SIGMAS = 5.0
 
 
 def look(gray: NDArray[np.uint8]) -> tuple[float, float]:
@@ -73,15 +81,20 @@ def rolling_median(v: NDArray[np.float64], n: int) -> NDArray[np.float64]:
 def image_steps(t_s: NDArray[np.float64], bright: NDArray[np.float64],
                 sharp: NDArray[np.float64]) -> ImageSteps:
     """The frames whose brightness or sharpness stands out from the frames within ``STEADY_S``
-    of them (their median) by more than ``EXPOSURE_STEP`` or ``FOCUS_STEP``."""
+    of them (their median) by more than ``EXPOSURE_STEP`` or ``FOCUS_STEP``, and by more than
+    ``SCATTER_SIGMAS`` times the whole video's robust scatter of that departure."""
     def outstanding(v: NDArray[np.float64], step: float, *, rises: bool = True) -> NDArray[np.bool_]:
         if v.size < 3:
             return np.zeros(v.size, dtype=bool)
         span = float(np.median(np.diff(t_s)))
         n = max(3, round(STEADY_S / max(span, 1e-6)) | 1)
         level = rolling_median(v, n)
-        departure = (v - level) if rises else np.minimum(v - level, 0.0)
-        return np.asarray(np.abs(departure) > step * np.maximum(level, 1e-9))
+        relative = (v - level) / np.maximum(level, 1e-9)
+        # The median absolute deviation: a settling that lasts a few seconds of a session barely
+        # moves it, a flicker or noise through the whole video sets it.
+        scatter = 1.4826 * float(np.median(np.abs(relative - np.median(relative))))
+        departure = relative if rises else np.minimum(relative, 0.0)
+        return np.asarray(np.abs(departure) > max(step, SCATTER_SIGMAS * scatter))
     exposure, focus = outstanding(bright, EXPOSURE_STEP), outstanding(sharp, FOCUS_STEP, rises=False)
     return ImageSteps(t_s, bright, sharp, tuple(float(t) for t in t_s[exposure]),
                       tuple(float(t) for t in t_s[focus]), exposure | focus)
