@@ -35,7 +35,7 @@ from station.core.kinematics import Drive
 from station.core.measure import RunKind, measure_run
 from station.core.segment import RestPose
 from station.io.targetfile import load_board
-from station.synth.raycast import Background, RayGrid
+from station.synth.raycast import background, ray_grid
 from station.synth.render import render_calibration_clip, resolve_board, true_camera
 from station.synth.scene import (
     CalibrationClipSpec,
@@ -157,9 +157,9 @@ def lazy_camera() -> Path:
     clip = replace(CalibrationClipSpec(), poses=6, region=0.33, tilt_max_deg=15.0, hold_s=1.0, move_s=0.6, seed=31)
     spec = replace(SceneSpec(), calibration_clip=clip)
     true = true_camera(spec)
-    grid = RayGrid(true, spec.imaging.clip_supersample, seed=1)
+    grid = ray_grid(true, spec.imaging.clip_supersample, seed=1)
     board_path = resolve_board(clip.board, None)
-    render_calibration_clip(spec, true, grid, Background(grid, spec.floor), load_board(board_path),
+    render_calibration_clip(spec, true, grid, background(grid, spec.floor), load_board(board_path),
                             folder / "charuco.mp4")
     _cli("calibrate-camera", str(folder / "charuco.mp4"), "--board", str(board_path), "--out", str(camera))
     return camera

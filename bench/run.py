@@ -40,7 +40,7 @@ from station.core.marker import marker_corners_xy
 from station.io.config import FloorMarkerConfig, load_config
 from station.io.targetfile import load_board
 from station.io.video import VideoReader
-from station.synth.raycast import Background, RayGrid
+from station.synth.raycast import background, ray_grid
 from station.synth.render import (
     board_keyframes,
     load_rendered,
@@ -120,11 +120,11 @@ def bench_clip(spec: SceneSpec, scene_dir: Path) -> Path:
         print(f"  rendering the lens clip at crf {spec.imaging.crf} into {out} (once) ...", flush=True)
         out.parent.mkdir(parents=True, exist_ok=True)
         camera = true_camera(spec)
-        grid = RayGrid(camera, spec.imaging.clip_supersample, seed=1)
+        grid = ray_grid(camera, spec.imaging.clip_supersample, seed=1)
         board = load_board(resolve_board(spec.calibration_clip.board, scene_dir))
         part = out.with_suffix(".part.mp4")
         render_calibration_clip(replace(spec, imaging=replace(spec.imaging, clip_crf=None)), camera, grid,
-                                Background(grid, spec.floor), board, part)
+                                background(grid, spec.floor), board, part)
         part.rename(out)
     return out
 

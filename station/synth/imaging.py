@@ -25,10 +25,20 @@ class Sensor:
         spec = self.spec
         # Mains flicker aliased by the frame rate: a slow beat of the overall brightness.
         flicker = 1.0 + spec.flicker * np.sin(2 * np.pi * 1.7 * t_s + self.flicker_phase)
-        img = luminance * (self.gain * np.float32(flicker))
+        # In place, in the order of the plain expressions (gain * flicker first), so that each
+        # frame comes out bit for bit as they give it: a frame is 15 ms of the renderer's time.
+        img = np.multiply(self.gain, np.float32(flicker))
+        np.multiply(luminance, img, out=img)
         if spec.optics_blur_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), spec.optics_blur_px)
-        sigma = np.sqrt(spec.noise_sigma**2 + spec.shot_noise**2 * np.clip(img, 0, None))
-        img = img + sigma * self.rng.standard_normal(img.shape, dtype=np.float32)
-        out: NDArray[np.uint8] = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        sigma = np.maximum(img, np.float32(0.0))
+        sigma *= np.float32(spec.shot_noise**2)
+        sigma += np.float32(spec.noise_sigma**2)
+        np.sqrt(sigma, out=sigma)
+        noise = self.rng.standard_normal(img.shape, dtype=np.float32)
+        noise *= sigma
+        img += noise
+        np.rint(img, out=img)
+        np.clip(img, 0, 255, out=img)
+        out: NDArray[np.uint8] = img.astype(np.uint8)
         return out

@@ -12,6 +12,7 @@ Luminance is linear, 0 (ink) to 1 (white paper); :mod:`station.synth.imaging` tu
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -45,6 +46,7 @@ class RayGrid:
     def __init__(self, camera: Camera, supersample: int, *, seed: int = 0) -> None:
         self.camera = camera
         self.s = supersample
+        self.seed = seed
         n = supersample * supersample
         w, h = camera.intrinsics.width_px, camera.intrinsics.height_px
         rng = np.random.default_rng(seed)
@@ -64,6 +66,55 @@ class RayGrid:
     @property
     def shape(self) -> tuple[int, int]:
         return self.dirs.shape[0], self.dirs.shape[1]
+
+
+# A grid is seconds of work at 720p and the camera is the same from scene to scene: a test run
+# or a bench renders many scenes in one process. Kept read-only, since they are shared.
+_KEEP = 4
+_grids: OrderedDict[tuple[object, ...], RayGrid] = OrderedDict()
+_backgrounds: OrderedDict[tuple[object, ...], Background] = OrderedDict()
+
+
+def _grid_key(camera: Camera, supersample: int, seed: int) -> tuple[object, ...]:
+    pose = camera.pose
+    return (camera.intrinsics, pose.rotation.tobytes(), pose.translation_mm.tobytes(), supersample, seed)
+
+
+def ray_grid(camera: Camera, supersample: int, *, seed: int = 0) -> RayGrid:
+    """``RayGrid(camera, supersample, seed=seed)``, made once per process (the last few kept)."""
+    key = _grid_key(camera, supersample, seed)
+    grid = _grids.get(key)
+    if grid is None:
+        grid = RayGrid(camera, supersample, seed=seed)
+        grid.dirs.flags.writeable = False
+        _grids[key] = grid
+    _grids.move_to_end(key)
+    while len(_grids) > _KEEP:
+        _grids.popitem(last=False)
+    return grid
+
+
+def background(grid: RayGrid, floor: FloorSpec) -> Background:
+    """``Background(grid, floor)``, made once per process for a grid from :func:`ray_grid`."""
+    key = (*_grid_key(grid.camera, grid.s, grid.seed), floor)
+    bg = _backgrounds.get(key)
+    if bg is None:
+        bg = Background(grid, floor)
+        bg.sub.flags.writeable = False
+        bg.mean.flags.writeable = False
+        _backgrounds[key] = bg
+    _backgrounds.move_to_end(key)
+    while len(_backgrounds) > _KEEP:
+        _backgrounds.popitem(last=False)
+    return bg
+
+
+def _rotated(dirs: F32, m: F32) -> F32:
+    """``dirs @ m`` for a window of the grid's rays: one matrix product per image row rather than
+    numpy's one per pixel, a third of the time, and the same BLAS kernel, so bit for bit the same."""
+    rows = dirs.reshape(dirs.shape[0], -1, 3)   # a view: each row's rays are contiguous
+    out: F32 = (rows @ m).reshape(dirs.shape)
+    return out
 
 
 def _marker_lookup(cells: NDArray[np.bool_], u: F64, v: F64) -> F64:
@@ -223,7 +274,7 @@ class RobotPainter:
         if bv0 >= bv1 or bu0 >= bu1:
             return
         win = (slice(bv0 - v0, bv1 - v0), slice(bu0 - u0, bu1 - u0))
-        d = self.grid.dirs[bv0:bv1, bu0:bu1] @ rot_t.T.astype(np.float32)
+        d = _rotated(self.grid.dirs[bv0:bv1, bu0:bu1], rot_t.T.astype(np.float32))
         # Slab test, one axis at a time (reductions over a length-3 axis are slow in numpy).
         t_near = np.full(d.shape[:-1], -np.inf, dtype=np.float32)
         t_far = np.full(d.shape[:-1], np.inf, dtype=np.float32)
@@ -326,7 +377,7 @@ class BoardPainter:
         acc = np.zeros(sub.shape, dtype=np.float32)
         for r, t in poses:
             o_b = r.T @ (self.grid.origin - t)          # camera centre in the board frame
-            d_b = d @ r.astype(np.float32)               # directions in the board frame
+            d_b = _rotated(d, r.astype(np.float32))      # directions in the board frame
             with np.errstate(divide="ignore", invalid="ignore"):
                 s = np.float32(-o_b[2]) / d_b[..., 2]
             front = s > 0

@@ -35,7 +35,7 @@ from station.io.targetfile import load_board, targets_dir
 from station.io.tomlio import Table, dump_toml, load_toml
 from station.io.video import VideoWriter
 from station.synth.imaging import Sensor
-from station.synth.raycast import Background, BoardPainter, RayGrid, RobotPainter
+from station.synth.raycast import Background, BoardPainter, RayGrid, RobotPainter, background, ray_grid
 from station.synth.scene import RobotSpec, SceneSpec
 from station.synth.timeline import Phase, SessionTrack, build_session
 from station.vision.targets import CharucoSpec
@@ -89,12 +89,12 @@ def render_scene(spec: SceneSpec, out_dir: Path, *, scene_dir: Path | None = Non
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "truth").mkdir(exist_ok=True)
     camera = true_camera(spec)
-    grid = RayGrid(camera, spec.imaging.supersample)
-    background = Background(grid, spec.floor)
+    grid = ray_grid(camera, spec.imaging.supersample)
+    floor = background(grid, spec.floor)
     sessions = [build_session(robot, protocol, spec.applied_calibration if i == 0 else None)
                 for i, (robot, protocol) in enumerate(spec.fleet())]
     video = out_dir / "session.mp4"
-    n = _render_session(spec, camera, grid, background, sessions, video, out_dir / "truth", progress)
+    n = _render_session(spec, camera, grid, floor, sessions, video, out_dir / "truth", progress)
     clip = None
     if spec.calibration_clip.enabled:
         board_path = resolve_board(spec.calibration_clip.board, scene_dir)
@@ -104,9 +104,9 @@ def render_scene(spec: SceneSpec, out_dir: Path, *, scene_dir: Path | None = Non
         dump_toml(load_toml(board_path), folder / "board.toml")
         clip = folder / "charuco.mp4"
         if spec.imaging.clip_supersample != spec.imaging.supersample:
-            grid = RayGrid(camera, spec.imaging.clip_supersample, seed=1)
-            background = Background(grid, spec.floor)
-        render_calibration_clip(spec, camera, grid, background, board, clip)
+            grid = ray_grid(camera, spec.imaging.clip_supersample, seed=1)
+            floor = background(grid, spec.floor)
+        render_calibration_clip(spec, camera, grid, floor, board, clip)
     _write_truth(spec, camera, sessions, out_dir)
     _write_station_toml(spec, out_dir / "station.toml")
     return RenderedScene(out_dir, video, clip, n, camera)

@@ -12,7 +12,7 @@ from helpers import measured_poses, true_camera
 from station.core.marker import marker_corners_xy
 from station.io.config import load_config
 from station.io.video import VideoReader, probe
-from station.synth.raycast import INK, PAPER, Background, RayGrid
+from station.synth.raycast import INK, PAPER, background, ray_grid
 from station.synth.render import RenderedScene
 from station.synth.scene import SceneSpec
 from station.vision.detect import CornerRefinement, MarkerDetector
@@ -72,8 +72,8 @@ def test_sub_pixel_sampling_puts_edges_where_the_geometry_does(scene: RenderedSc
     # near-vertical outer edges of an axis-aligned floor marker: no bias above 0.02 px.
     cam = true_camera(scene.out_dir)
     spec = SceneSpec()
-    grid = RayGrid(cam, spec.imaging.supersample)
-    img = Background(grid, spec.floor).mean
+    grid = ray_grid(cam, spec.imaging.supersample)
+    img = background(grid, spec.floor).mean
     m = next(m for m in spec.floor.markers if m.yaw_deg == 0.0)
     xy = marker_corners_xy(m.x_mm, m.y_mm, 0.0, spec.floor.marker_size_mm)
     errors = []

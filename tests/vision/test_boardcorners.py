@@ -11,7 +11,7 @@ import pytest
 from station.core.camera import Camera, Intrinsics, rotation_to_rvec
 from station.io.targetfile import load_board
 from station.synth.imaging import Sensor
-from station.synth.raycast import Background, BoardPainter, RayGrid
+from station.synth.raycast import BoardPainter, background, ray_grid
 from station.synth.render import board_keyframes, resolve_board, true_camera
 from station.synth.scene import SceneSpec
 from station.vision.boardcorners import SquareLayout, refine_board_corners, square_layout
@@ -28,16 +28,16 @@ def _rendered_views(count: int) -> tuple[Camera, CharucoSpec, Views]:
     spec = SceneSpec()
     cam = true_camera(spec)
     board = load_board(resolve_board(spec.calibration_clip.board, None))
-    grid = RayGrid(cam, 2, seed=1)
-    background = Background(grid, spec.floor)
-    painter = BoardPainter(grid, background, board)
+    grid = ray_grid(cam, 2, seed=1)
+    floor = background(grid, spec.floor)
+    painter = BoardPainter(grid, floor, board)
     sensor = Sensor(spec.imaging, grid.shape, seed=3)
     finder = CharucoFinder(board)
     pts = board.corner_points_mm()
     rc, tc = cam.pose.rotation, cam.pose.translation_mm
     views = []
     for r, t in board_keyframes(spec, cam, board)[8:8 + count]:   # past those half off the image
-        lum = background.mean.copy()
+        lum = floor.mean.copy()
         painter.paint(lum, [(r, t)])
         img = sensor.expose(lum, 0.0)
         v = finder.find(img, "view")

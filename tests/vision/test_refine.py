@@ -4,7 +4,7 @@ import numpy as np
 
 from station.core.camera import Camera
 from station.core.marker import marker_corners_xy
-from station.synth.raycast import Background, RayGrid
+from station.synth.raycast import background, ray_grid
 from station.synth.render import true_camera
 from station.synth.scene import SceneSpec
 from station.vision.detect import CornerRefinement, MarkerDetector
@@ -14,7 +14,7 @@ from station.vision.refine import refine_marker_corners
 def test_edge_refinement_beats_opencv_on_a_wide_lens() -> None:
     spec = SceneSpec()
     cam: Camera = true_camera(spec)
-    img = np.clip(Background(RayGrid(cam, 3), spec.floor).mean * 235, 0, 255).astype(np.uint8)
+    img = np.clip(background(ray_grid(cam, 3), spec.floor).mean * 235, 0, 255).astype(np.uint8)
     errors: dict[str, list[float]] = {"opencv": [], "refined": []}
     det = MarkerDetector(spec.floor.marker_dictionary, CornerRefinement.SUBPIX)
     found = det.detect(img)
@@ -34,7 +34,7 @@ def test_edge_refinement_beats_opencv_on_a_wide_lens() -> None:
 def test_refinement_gives_up_on_an_occluded_edge() -> None:
     spec = SceneSpec()
     cam = true_camera(spec)
-    img = np.clip(Background(RayGrid(cam, 2), spec.floor).mean * 235, 0, 255).astype(np.uint8)
+    img = np.clip(background(ray_grid(cam, 2), spec.floor).mean * 235, 0, 255).astype(np.uint8)
     c = MarkerDetector(spec.floor.marker_dictionary).detect(img).get(12)
     assert c is not None
     x0, y0 = c.min(axis=0).astype(int)
@@ -47,7 +47,7 @@ def test_a_dark_image_is_found_and_refined_where_a_bright_one_is() -> None:
     # The floor rendered at a tenth of its light, with read noise: white is about 16 grey levels.
     spec = SceneSpec()
     cam = true_camera(spec)
-    light = Background(RayGrid(cam, 2), spec.floor).mean
+    light = background(ray_grid(cam, 2), spec.floor).mean
     rng = np.random.default_rng(3)
     dark = np.clip(light * 15.0 + 2 + rng.normal(0, 0.7, light.shape), 0, 255).astype(np.uint8)
     assert np.percentile(dark, 99.5) - np.percentile(dark, 0.5) < 20
@@ -73,7 +73,7 @@ def test_a_second_pass_takes_the_start_out_of_the_corners() -> None:
 
     spec = SceneSpec()
     cam: Camera = true_camera(spec)
-    mean = Background(RayGrid(cam, 3), spec.floor).mean * 235
+    mean = background(ray_grid(cam, 3), spec.floor).mean * 235
     rng = np.random.default_rng(0)
     img = np.clip(cv2.GaussianBlur(mean.astype(np.float32), (0, 0), 0.5) + rng.normal(0, 1.5, mean.shape),
                   0, 255).astype(np.uint8)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from station.core.camera import Intrinsics
-from station.synth.raycast import Background, RayGrid
+from station.synth.raycast import background, ray_grid
 from station.synth.render import true_camera
 from station.synth.scene import SceneSpec
 from station.vision import refine
@@ -31,7 +31,7 @@ def _floor_image(light: float = 235.0,
                  noise: float = 0.0) -> tuple[np.ndarray, Intrinsics, dict[int, np.ndarray]]:
     spec = SceneSpec()
     cam = true_camera(spec)
-    mean = Background(RayGrid(cam, 2), spec.floor).mean
+    mean = background(ray_grid(cam, 2), spec.floor).mean
     rng = np.random.default_rng(5)
     img = np.clip(mean * light + rng.normal(0, noise, mean.shape), 0, 255).astype(np.uint8)
     found = MarkerDetector(spec.floor.marker_dictionary).detect(img)
