@@ -1,10 +1,12 @@
 """Shared fixtures: rendered scenes cached by content, the small 720p scene, the real photos.
 
-A render is the slow part of most tests. :func:`rendered` makes each distinct scene once per
-test run, in a folder shared by the pytest-xdist workers (a lock makes the first worker that
-needs it render it; the others wait). Set ``STATION_RENDER_CACHE`` to a folder to keep renders
-between runs on a developer's machine; the key includes the renderer's own source, so a change
-to the renderer renders again.
+A render is the slow part of most tests. :func:`rendered` makes each distinct scene once, in a
+folder shared by the pytest-xdist workers (a lock makes the first worker that needs it render
+it; the others wait), and keeps it for the next run: by default in ``.cache/renders/`` of the
+repository (gitignored), or in ``STATION_RENDER_CACHE`` when that is set (an empty value: this
+run's temporary folder only, as on CI's fresh clone). Renders sit in one folder per version of
+the renderer's source, so a change to the renderer renders again; the folders of other versions
+unused for a week are deleted at the start of a run.
 
 Tests that render scenes of their own (marked ``slow``) are scheduled first, so that they
 overlap the small scene's render instead of waiting behind it.
@@ -16,6 +18,8 @@ import fcntl
 import hashlib
 import json
 import os
+import shutil
+import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -29,8 +33,11 @@ from station.synth.render import RenderedScene, load_rendered, render_scene
 from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, SceneSpec
 from station.vision.lens import LensCalibration
 
-REAL_DATA = Path(__file__).resolve().parents[2] / "shared" / "real_data"
-RENDERER_SOURCES = sorted((Path(__file__).resolve().parents[1] / "station" / "synth").glob("*.py"))
+REPO = Path(__file__).resolve().parents[1]
+REAL_DATA = REPO.parent / "shared" / "real_data"
+RENDERER_SOURCES = sorted((REPO / "station" / "synth").glob("*.py"))
+DEFAULT_RENDER_CACHE = REPO / ".cache" / "renders"
+KEEP_OTHER_RENDERERS_S = 7 * 24 * 3600
 
 Render = Callable[[SceneSpec], RenderedScene]
 # The tests' scenes are encoded as a camera's fast encoder would (a third of libx264's medium
@@ -50,17 +57,55 @@ def small_scene() -> SceneSpec:
     )
 
 
-def scene_key(spec: SceneSpec) -> str:
-    """The scene's content and the renderer's source: equal keys render equal files."""
-    h = hashlib.sha256(json.dumps(to_plain(spec), sort_keys=True, default=str).encode())
+def renderer_key() -> str:
+    """The renderer's source: renders made by equal sources are equal."""
+    h = hashlib.sha256()
     for source in RENDERER_SOURCES:
+        h.update(source.name.encode())
         h.update(source.read_bytes())
-    return h.hexdigest()[:20]
+    return h.hexdigest()[:16]
+
+
+def scene_key(spec: SceneSpec) -> str:
+    """The scene's content: within one renderer's folder, equal keys render equal files."""
+    return hashlib.sha256(json.dumps(to_plain(spec), sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+def render_root(run_folder: Path) -> Path:
+    """This renderer's folder of the cache (see the module's docstring), old versions' pruned."""
+    setting = os.environ.get("STATION_RENDER_CACHE")
+    cache = DEFAULT_RENDER_CACHE if setting is None else Path(setting) if setting else run_folder
+    root = cache / f"renderer-{renderer_key()}"
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "used").touch()   # its age says when a run last used this version
+    for other in cache.glob("renderer-*"):
+        stamp = other / "used"
+        try:
+            stale = other != root and time.time() - stamp.stat().st_mtime > KEEP_OTHER_RENDERERS_S
+        except FileNotFoundError:   # pruned by another worker just now, or not ours
+            continue
+        if stale:
+            shutil.rmtree(other, ignore_errors=True)
+    return root
+
+
+def _cost(item: pytest.Item) -> float:
+    """A ``slow`` test's rough cost in seconds (``slow(cost)``), for packing the workers."""
+    mark = item.get_closest_marker("slow")
+    return 0.0 if mark is None else float(mark.args[0] if mark.args else 1.0)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    # The same stable order in every worker: scenes of their own first, then the rest.
-    items.sort(key=lambda item: 0 if item.get_closest_marker("slow") else 1)
+    # The same stable order in every worker: scenes of their own first, the longest first (a long
+    # chain started last is what the run waits for at its end), then the rest. pytest-xdist hands
+    # the first tests out one to a worker in turn, so the second place goes to the first test on
+    # the shared small scene: its render and lens calibration start at once, not after a worker is
+    # done with a scene of its own while every test of the small scene waits.
+    items.sort(key=lambda item: (0, -_cost(item)) if item.get_closest_marker("slow") else (1, 0.0))
+    shared = next((i for i, item in enumerate(items) if "scene_lens" in getattr(item, "fixturenames", ())),
+                  None)
+    if shared is not None and shared > 1:
+        items.insert(1, items.pop(shared))
 
 
 @pytest.fixture(scope="session")
@@ -72,8 +117,7 @@ def rendered(tmp_path_factory: pytest.TempPathFactory) -> Render:
     base = tmp_path_factory.getbasetemp()
     # Under pytest-xdist the parent of each worker's temporary folder belongs to this run only.
     shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
-    root = Path(os.environ.get("STATION_RENDER_CACHE") or shared / "renders")
-    root.mkdir(parents=True, exist_ok=True)
+    root = render_root(shared / "renders")
 
     def render(spec: SceneSpec) -> RenderedScene:
         key = scene_key(spec)

@@ -24,7 +24,9 @@ from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, 
 def _scene(name: str, seed: int) -> SceneSpec:
     return replace(
         SceneSpec(name=name),
-        imaging=replace(ImagingSpec(), fps=15.0, seed=seed, preset=TEST_PRESET),
+        # One instant per frame: what the loop proves is measured at rest and in the wheel log;
+        # motion blur is the small scene's to test (a third of the render of every moving frame).
+        imaging=replace(ImagingSpec(), fps=15.0, seed=seed, blur_subframes=1, preset=TEST_PRESET),
         robot=replace(RobotSpec(), encoder_ticks_per_rev=2048),
         protocol=replace(ProtocolSpec(), runs=3, length_mm=1000.0, rest_before_s=1.2, rest_after_s=1.5,
                          hand_reach_s=0.5, seed=seed),
@@ -32,7 +34,7 @@ def _scene(name: str, seed: int) -> SceneSpec:
     )
 
 
-@pytest.mark.slow
+@pytest.mark.slow(200)
 def test_the_station_closes_the_loop(rendered: Render, tmp_path: Path,
                                      capsys: pytest.CaptureFixture[str]) -> None:
     db = str(tmp_path / "station.db")

@@ -21,7 +21,7 @@ from station.io.config import load_config
 from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
 
 
-@pytest.mark.slow
+@pytest.mark.slow(100)
 def test_one_video_of_squares_both_ways_gives_umbmark(rendered: Render, tmp_path: Path) -> None:
     imaging = replace(ImagingSpec(), fps=15.0, blur_subframes=1, preset=TEST_PRESET)
     cw, ccw = RunKind.SQUARE_CW, RunKind.SQUARE_CCW
