@@ -295,10 +295,13 @@ class RobotPainter:
         if box.kind == "hand":
             shade = np.where(axis == 2, HAND_TOP, HAND_SIDE)
         else:
-            # Plate coordinates in float64: they carry the sub-pixel geometry.
-            p = o.astype(np.float64) + t_near[..., None].astype(np.float64) * d
-            shade = np.where(axis == 2, self._plate(index, p[..., 0], p[..., 1]),
-                             np.where(axis == 0, WALL_LEVELS[0], WALL_LEVELS[1]))
+            shade = np.where(axis == 0, WALL_LEVELS[0], WALL_LEVELS[1])
+            # Plate coordinates in float64: they carry the sub-pixel geometry. Only the rays that
+            # meet the top are traced onto it (the box's window holds many more).
+            top = hit & (axis == 2)
+            t_top = t_near[top].astype(np.float64)[:, None]
+            p = o.astype(np.float64) + t_top * d[top]
+            shade[top] = self._plate(index, p[:, 0], p[:, 1])
         lum[win] = np.where(hit, shade, lum[win])
 
     def _plate(self, index: int, fwd: F64, left: F64) -> F64:
@@ -341,9 +344,18 @@ class BoardPainter:
 
     def texture(self, bx: F64, by: F64) -> F64:
         """Luminance at board coordinates (mm, OpenCV's board frame); NaN off the paper."""
-        spec, sq, m = self.spec, self.spec.square_mm, self.spec.margin_mm
+        spec, m = self.spec, self.spec.margin_mm
         w, h = spec.size_mm
         on_paper = (bx >= -m) & (bx <= w + m) & (by >= -m) & (by <= h + m)
+        out = np.full(bx.shape, np.nan)
+        # Only the rays on the paper are looked up: the board's window holds many more.
+        out[on_paper] = self._paper(bx[on_paper], by[on_paper])
+        return out
+
+    def _paper(self, bx: F64, by: F64) -> F64:
+        """Luminance at board coordinates on the paper (1-D arrays)."""
+        spec, sq = self.spec, self.spec.square_mm
+        w, h = spec.size_mm
         i = np.clip((bx // sq).astype(np.int64), 0, spec.squares_x - 1)
         j = np.clip((by // sq).astype(np.int64), 0, spec.squares_y - 1)
         in_squares = (bx >= 0) & (bx < w) & (by >= 0) & (by < h)
@@ -360,7 +372,7 @@ class BoardPainter:
         iu = np.clip(u.astype(np.int64), 0, n - 1)
         iv = np.clip(v.astype(np.int64), 0, n - 1)
         lum[sel] = np.where(inside & ~self.cells[ks, iv, iu], INK, PAPER)
-        return np.where(on_paper, lum, np.nan)
+        return lum
 
     def paint(self, frame: F32, poses: list[tuple[F64, F64]]) -> None:
         """``poses``: (R, t) board -> floor for each sub-exposure instant."""
