@@ -5,8 +5,9 @@ folder shared by the pytest-xdist workers (a lock makes the first worker that ne
 it; the others wait), and keeps it for the next run: by default in ``.cache/renders/`` of the
 repository (gitignored), or in ``STATION_RENDER_CACHE`` when that is set (an empty value: this
 run's temporary folder only, as on CI's fresh clone). Renders sit in one folder per version of
-the renderer's source, so a change to the renderer renders again; the folders of other versions
-unused for a week are deleted at the start of a run.
+the renderer (its source, the station's modules it imports, the libraries' versions), so a
+change to the renderer renders again; the folders of other versions unused for a week are
+deleted at the start of a run.
 
 Tests that render scenes of their own (marked ``slow``) are scheduled first, so that they
 overlap the small scene's render instead of waiting behind it.
@@ -14,10 +15,12 @@ overlap the small scene's render instead of waiting behind it.
 
 from __future__ import annotations
 
+import ast
 import fcntl
 import hashlib
 import json
 import os
+import pickle
 import shutil
 import time
 from collections.abc import Callable
@@ -57,11 +60,37 @@ def small_scene() -> SceneSpec:
     )
 
 
+def _imported_sources(sources: list[Path]) -> list[Path]:
+    """``sources`` and every module of the station they import, directly or not."""
+    seen: set[Path] = set()
+    todo = list(sources)
+    while todo:
+        path = todo.pop()
+        if path in seen:
+            continue
+        seen.add(path)
+        for node in ast.walk(ast.parse(path.read_bytes())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module] if isinstance(node, ast.ImportFrom) and node.module and not node.level else []
+            for name in names:
+                if name == "station" or name.startswith("station."):
+                    base = REPO.joinpath(*name.split("."))
+                    found = [f for f in (base.with_suffix(".py"), base / "__init__.py") if f.is_file()]
+                    todo.extend(found[:1])
+    return sorted(seen)
+
+
 def renderer_key() -> str:
-    """The renderer's source: renders made by equal sources are equal."""
-    h = hashlib.sha256()
-    for source in RENDERER_SOURCES:
-        h.update(source.name.encode())
+    """The renderer's source, with the station's modules it uses (the lens model, the video
+    writer, the markers) and the libraries that make the pixels: equal keys render equal files."""
+    import av
+    import cv2
+    import numpy as np
+
+    h = hashlib.sha256(f"{np.__version__} {cv2.__version__} {av.__version__}".encode())
+    boards = sorted((REPO / "calibration_targets").glob("*.toml"))   # the clip's board is one
+    for source in [*_imported_sources(RENDERER_SOURCES), *boards]:
+        h.update(str(source.relative_to(REPO)).encode())
         h.update(source.read_bytes())
     return h.hexdigest()[:16]
 
@@ -137,14 +166,46 @@ def scene(rendered: Render) -> RenderedScene:
     return rendered(small_scene())
 
 
+def station_key() -> str:
+    """Everything a calibration's result depends on but its input: the station's source and the
+    libraries that compute it. A result made under an equal key is the result it would make now."""
+    import cv2
+    import numpy as np
+    import scipy
+
+    h = hashlib.sha256(f"{cv2.__version__} {np.__version__} {scipy.__version__}".encode())
+    for source in sorted((REPO / "station").rglob("*")):
+        if source.suffix in (".py", ".c", ".toml") and source.is_file():
+            h.update(str(source.relative_to(REPO)).encode())
+            h.update(source.read_bytes())
+    return h.hexdigest()[:16]
+
+
 @pytest.fixture(scope="session")
 def scene_lens(scene: RenderedScene,
                tmp_path_factory: pytest.TempPathFactory) -> tuple[LensCalibration, Path]:
-    """The small scene's lens as the station calibrates it from the clip, and its camera file."""
+    """The small scene's lens as the station calibrates it from the clip, and its camera file.
+
+    Calibrated once per run for all the workers, and kept beside the render for as long as the
+    station's source is unchanged (a change to it calibrates again: the tests are of that code).
+    """
     assert scene.calibration_clip is not None
-    out = tmp_path_factory.mktemp("lens") / "camera.toml"
-    board = load_board(scene.out_dir / "calibration" / "board.toml")
-    return calibrate_camera(scene.calibration_clip, board, out), out
+    kept = scene.out_dir / f"lens-{station_key()}"
+    with (scene.out_dir / "lens.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (kept / "lens.pickle").exists():
+            kept.mkdir(exist_ok=True)
+            board = load_board(scene.out_dir / "calibration" / "board.toml")
+            cal = calibrate_camera(scene.calibration_clip, board, kept / "camera.toml")
+            (kept / "lens.pickle.part").write_bytes(pickle.dumps(cal))
+            (kept / "lens.pickle.part").rename(kept / "lens.pickle")
+    out = tmp_path_factory.mktemp("lens")
+    for f in kept.iterdir():
+        if f.name != "lens.pickle":
+            shutil.copy2(f, out / f.name)
+    cal = pickle.loads((kept / "lens.pickle").read_bytes())
+    assert isinstance(cal, LensCalibration)
+    return cal, out / "camera.toml"
 
 
 @pytest.fixture(scope="session")

@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import TEST_PRESET
 from helpers import runs_of_both
 
 from station.cli import EXIT_BAD_INPUT, main
@@ -38,7 +39,8 @@ def _settling(scene: RenderedScene, video: Path, first: int = 0, frames: int = 8
     """The session as a webcam with auto exposure and autofocus records it: from frame ``first``,
     for ``frames`` frames, too bright and out of focus, the image breathing (a 0.4 % larger view),
     then right again."""
-    with VideoReader(scene.video) as src, VideoWriter(video, src.width_px, src.height_px, 15.0) as out:
+    with VideoReader(scene.video) as src, \
+            VideoWriter(video, src.width_px, src.height_px, 15.0, preset=TEST_PRESET) as out:
         for f in src:
             g = f.gray
             if first <= f.index < first + frames:

@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import TEST_PRESET
 
 from station.cli import EXIT_BAD_INPUT, main
 from station.core.camera import Camera
@@ -32,7 +33,8 @@ def _without_floor_markers(scene: RenderedScene, survey: Path, out: Path, shift_
     cfg = load_config(scene.out_dir / "station.toml")
     saved = read_survey_file(survey)
     camera = Camera(saved.intrinsics, saved.pose)
-    with VideoReader(scene.video) as src, VideoWriter(out, src.width_px, src.height_px, 15.0) as dst:
+    with VideoReader(scene.video) as src, \
+            VideoWriter(out, src.width_px, src.height_px, 15.0, preset=TEST_PRESET) as dst:
         mask = np.zeros((src.height_px, src.width_px), np.uint8)
         for corners in cfg.floor_corners_mm().values():
             px = camera.project(corners)
@@ -45,6 +47,12 @@ def _without_floor_markers(scene: RenderedScene, survey: Path, out: Path, shift_
                                    borderMode=cv2.BORDER_REPLICATE)
             dst.write(g, f.t_s)
     return out
+
+
+@pytest.fixture(scope="module")
+def bare(scene: RenderedScene, surveyed: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The session without its floor markers, made once for the tests that only read it."""
+    return _without_floor_markers(scene, surveyed, tmp_path_factory.mktemp("bare") / "bare.mp4")
 
 
 def _analyze(scene: RenderedScene, video: Path, survey: Path, tmp_path: Path) -> list[str]:
@@ -61,12 +69,12 @@ def test_the_survey_keeps_its_lens_and_its_view(surveyed: Path) -> None:
 
 
 def test_a_video_without_floor_markers_is_measured_with_the_saved_survey(
-        scene: RenderedScene, surveyed: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+        scene: RenderedScene, surveyed: Path, bare: Path, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
     args = ["--config", str(scene.out_dir / "station.toml"), "--camera",
             str(scene.out_dir / "truth" / "camera_true.toml"), "--json"]
     assert main(["analyze", str(scene.video), "--db", str(tmp_path / "a.db"), *args]) == 0
     own = json.loads(capsys.readouterr().out)["runs"]
-    bare = _without_floor_markers(scene, surveyed, tmp_path / "bare.mp4")
     assert main(["analyze", str(bare), "--db", str(tmp_path / "b.db"), *args]) == EXIT_BAD_INPUT
     assert "floor marker" in capsys.readouterr().err   # alone it cannot be measured
     assert main(_analyze(scene, bare, surveyed, tmp_path)) == 0
@@ -100,8 +108,8 @@ def test_a_survey_made_with_another_lens_is_refused(scene: RenderedScene, survey
 
 
 def test_without_a_marker_in_view_or_a_reference_the_user_is_told(
-        scene: RenderedScene, surveyed: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    bare = _without_floor_markers(scene, surveyed, tmp_path / "bare.mp4")
+        scene: RenderedScene, surveyed: Path, bare: Path, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
     lone = tmp_path / "lone.toml"
     lone.write_text(surveyed.read_text(encoding="utf-8"), encoding="utf-8")   # no reference beside it
     assert main(_analyze(scene, bare, lone, tmp_path)) == 0
@@ -118,14 +126,13 @@ def test_the_view_shift_is_measured_to_a_tenth_of_a_pixel(surveyed: Path, shift:
 
 
 def test_tape_crosses_typed_in_survey_a_floor_without_markers(scene: RenderedScene, surveyed: Path,
-                                                              tmp_path: Path,
+                                                              bare: Path, tmp_path: Path,
                                                               capsys: pytest.CaptureFixture[str]) -> None:
     import tomllib
 
     from station.core.camera import plane_mapping_error
     from station.io.tomlio import dump_toml
 
-    bare = _without_floor_markers(scene, surveyed, tmp_path / "bare.mp4")
     with VideoReader(bare) as r:
         still = next(iter(r)).gray
     image = tmp_path / "floor.png"
