@@ -29,7 +29,7 @@ def omni_scene() -> SceneSpec:
                     wheel_diameters_mm=(80.8, 79.2, 80.4), nominal_size_mm=160.0, size_mm=161.0,
                     marker_forward_mm=20.0, marker_left_mm=0.0, encoder_ticks_per_rev=4096)
     return replace(SceneSpec(name="omni"), robot=robot,
-                   imaging=replace(ImagingSpec(), fps=15.0, blur_subframes=1, preset=TEST_PRESET),
+                   imaging=replace(ImagingSpec(), fps=10.0, blur_subframes=1, preset=TEST_PRESET),
                    protocol=replace(ProtocolSpec(), runs=5, length_mm=400.0, start_mm=(700.0, -100.0),
                                     sequence=(T, T, R, T, SQ), directions_deg=(0.0, 90.0, 225.0),
                                     turns_deg=(360.0,), rest_before_s=1.0, rest_after_s=1.2,

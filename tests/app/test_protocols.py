@@ -23,7 +23,9 @@ from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, 
 
 @pytest.mark.slow(100)
 def test_one_video_of_squares_both_ways_gives_umbmark(rendered: Render, tmp_path: Path) -> None:
-    imaging = replace(ImagingSpec(), fps=15.0, blur_subframes=1, preset=TEST_PRESET)
+    # 10 fps: the squares are measured at their rests and in the wheel log, not by the frame rate
+    # (at 15 the fit and UMBmark come out as close to the truth, with half again the frames).
+    imaging = replace(ImagingSpec(), fps=10.0, blur_subframes=1, preset=TEST_PRESET)
     cw, ccw = RunKind.SQUARE_CW, RunKind.SQUARE_CCW
     spec = replace(SceneSpec(name="both-ways"), imaging=imaging,
                    robot=replace(RobotSpec(), encoder_ticks_per_rev=2048),
