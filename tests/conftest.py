@@ -1,10 +1,13 @@
 """Shared fixtures: rendered scenes cached by content, the small 720p scene, the real photos.
 
-A render is the slow part of most tests. :func:`rendered` makes each distinct scene once per
-test run, in a folder shared by the pytest-xdist workers (a lock makes the first worker that
-needs it render it; the others wait). Set ``STATION_RENDER_CACHE`` to a folder to keep renders
-between runs on a developer's machine; the key includes the renderer's own source, so a change
-to the renderer renders again.
+A render is the slow part of most tests. :func:`rendered` makes each distinct scene once, in a
+folder shared by the pytest-xdist workers (a lock makes the first worker that needs it render
+it; the others wait), and keeps it for the next run: by default in ``.cache/renders/`` of the
+repository (gitignored), or in ``STATION_RENDER_CACHE`` when that is set (an empty value: this
+run's temporary folder only, as on CI's fresh clone). Renders sit in one folder per version of
+the renderer (its source, the station's modules it imports, the libraries' versions), so a
+change to the renderer renders again; the folders of other versions unused for a week are
+deleted at the start of a run.
 
 Tests that render scenes of their own (marked ``slow``) are scheduled first, so that they
 overlap the small scene's render instead of waiting behind it.
@@ -12,10 +15,14 @@ overlap the small scene's render instead of waiting behind it.
 
 from __future__ import annotations
 
+import ast
 import fcntl
 import hashlib
 import json
 import os
+import pickle
+import shutil
+import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -29,8 +36,11 @@ from station.synth.render import RenderedScene, load_rendered, render_scene
 from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, SceneSpec
 from station.vision.lens import LensCalibration
 
-REAL_DATA = Path(__file__).resolve().parents[2] / "shared" / "real_data"
-RENDERER_SOURCES = sorted((Path(__file__).resolve().parents[1] / "station" / "synth").glob("*.py"))
+REPO = Path(__file__).resolve().parents[1]
+REAL_DATA = REPO.parent / "shared" / "real_data"
+RENDERER_SOURCES = sorted((REPO / "station" / "synth").glob("*.py"))
+DEFAULT_RENDER_CACHE = REPO / ".cache" / "renders"
+KEEP_OTHER_RENDERERS_S = 7 * 24 * 3600
 
 Render = Callable[[SceneSpec], RenderedScene]
 # The tests' scenes are encoded as a camera's fast encoder would (a third of libx264's medium
@@ -50,17 +60,81 @@ def small_scene() -> SceneSpec:
     )
 
 
-def scene_key(spec: SceneSpec) -> str:
-    """The scene's content and the renderer's source: equal keys render equal files."""
-    h = hashlib.sha256(json.dumps(to_plain(spec), sort_keys=True, default=str).encode())
-    for source in RENDERER_SOURCES:
+def _imported_sources(sources: list[Path]) -> list[Path]:
+    """``sources`` and every module of the station they import, directly or not."""
+    seen: set[Path] = set()
+    todo = list(sources)
+    while todo:
+        path = todo.pop()
+        if path in seen:
+            continue
+        seen.add(path)
+        for node in ast.walk(ast.parse(path.read_bytes())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module] if isinstance(node, ast.ImportFrom) and node.module and not node.level else []
+            for name in names:
+                if name == "station" or name.startswith("station."):
+                    base = REPO.joinpath(*name.split("."))
+                    found = [f for f in (base.with_suffix(".py"), base / "__init__.py") if f.is_file()]
+                    todo.extend(found[:1])
+    return sorted(seen)
+
+
+def renderer_key() -> str:
+    """The renderer's source, with the station's modules it uses (the lens model, the video
+    writer, the markers) and the libraries that make the pixels: equal keys render equal files."""
+    import av
+    import cv2
+    import numpy as np
+
+    h = hashlib.sha256(f"{np.__version__} {cv2.__version__} {av.__version__}".encode())
+    boards = sorted((REPO / "calibration_targets").glob("*.toml"))   # the clip's board is one
+    for source in [*_imported_sources(RENDERER_SOURCES), *boards]:
+        h.update(str(source.relative_to(REPO)).encode())
         h.update(source.read_bytes())
-    return h.hexdigest()[:20]
+    return h.hexdigest()[:16]
+
+
+def scene_key(spec: SceneSpec) -> str:
+    """The scene's content: within one renderer's folder, equal keys render equal files."""
+    return hashlib.sha256(json.dumps(to_plain(spec), sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+def render_root(run_folder: Path) -> Path:
+    """This renderer's folder of the cache (see the module's docstring), old versions' pruned."""
+    setting = os.environ.get("STATION_RENDER_CACHE")
+    cache = DEFAULT_RENDER_CACHE if setting is None else Path(setting) if setting else run_folder
+    root = cache / f"renderer-{renderer_key()}"
+    root.mkdir(parents=True, exist_ok=True)
+    (root / "used").touch()   # its age says when a run last used this version
+    for other in cache.glob("renderer-*"):
+        stamp = other / "used"
+        try:
+            stale = other != root and time.time() - stamp.stat().st_mtime > KEEP_OTHER_RENDERERS_S
+        except FileNotFoundError:   # pruned by another worker just now, or not ours
+            continue
+        if stale:
+            shutil.rmtree(other, ignore_errors=True)
+    return root
+
+
+def _cost(item: pytest.Item) -> float:
+    """A ``slow`` test's rough cost in seconds (``slow(cost)``), for packing the workers."""
+    mark = item.get_closest_marker("slow")
+    return 0.0 if mark is None else float(mark.args[0] if mark.args else 1.0)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    # The same stable order in every worker: scenes of their own first, then the rest.
-    items.sort(key=lambda item: 0 if item.get_closest_marker("slow") else 1)
+    # The same stable order in every worker: scenes of their own first, the longest first (a long
+    # chain started last is what the run waits for at its end), then the rest. pytest-xdist hands
+    # the first tests out one to a worker in turn, so the second place goes to the first test on
+    # the shared small scene: its render and lens calibration start at once, not after a worker is
+    # done with a scene of its own while every test of the small scene waits.
+    items.sort(key=lambda item: (0, -_cost(item)) if item.get_closest_marker("slow") else (1, 0.0))
+    shared = next((i for i, item in enumerate(items) if "scene_lens" in getattr(item, "fixturenames", ())),
+                  None)
+    if shared is not None and shared > 1:
+        items.insert(1, items.pop(shared))
 
 
 @pytest.fixture(scope="session")
@@ -72,8 +146,7 @@ def rendered(tmp_path_factory: pytest.TempPathFactory) -> Render:
     base = tmp_path_factory.getbasetemp()
     # Under pytest-xdist the parent of each worker's temporary folder belongs to this run only.
     shared = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
-    root = Path(os.environ.get("STATION_RENDER_CACHE") or shared / "renders")
-    root.mkdir(parents=True, exist_ok=True)
+    root = render_root(shared / "renders")
 
     def render(spec: SceneSpec) -> RenderedScene:
         key = scene_key(spec)
@@ -93,14 +166,46 @@ def scene(rendered: Render) -> RenderedScene:
     return rendered(small_scene())
 
 
+def station_key() -> str:
+    """Everything a calibration's result depends on but its input: the station's source and the
+    libraries that compute it. A result made under an equal key is the result it would make now."""
+    import cv2
+    import numpy as np
+    import scipy
+
+    h = hashlib.sha256(f"{cv2.__version__} {np.__version__} {scipy.__version__}".encode())
+    for source in sorted((REPO / "station").rglob("*")):
+        if source.suffix in (".py", ".c", ".toml") and source.is_file():
+            h.update(str(source.relative_to(REPO)).encode())
+            h.update(source.read_bytes())
+    return h.hexdigest()[:16]
+
+
 @pytest.fixture(scope="session")
 def scene_lens(scene: RenderedScene,
                tmp_path_factory: pytest.TempPathFactory) -> tuple[LensCalibration, Path]:
-    """The small scene's lens as the station calibrates it from the clip, and its camera file."""
+    """The small scene's lens as the station calibrates it from the clip, and its camera file.
+
+    Calibrated once per run for all the workers, and kept beside the render for as long as the
+    station's source is unchanged (a change to it calibrates again: the tests are of that code).
+    """
     assert scene.calibration_clip is not None
-    out = tmp_path_factory.mktemp("lens") / "camera.toml"
-    board = load_board(scene.out_dir / "calibration" / "board.toml")
-    return calibrate_camera(scene.calibration_clip, board, out), out
+    kept = scene.out_dir / f"lens-{station_key()}"
+    with (scene.out_dir / "lens.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (kept / "lens.pickle").exists():
+            kept.mkdir(exist_ok=True)
+            board = load_board(scene.out_dir / "calibration" / "board.toml")
+            cal = calibrate_camera(scene.calibration_clip, board, kept / "camera.toml")
+            (kept / "lens.pickle.part").write_bytes(pickle.dumps(cal))
+            (kept / "lens.pickle.part").rename(kept / "lens.pickle")
+    out = tmp_path_factory.mktemp("lens")
+    for f in kept.iterdir():
+        if f.name != "lens.pickle":
+            shutil.copy2(f, out / f.name)
+    cal = pickle.loads((kept / "lens.pickle").read_bytes())
+    assert isinstance(cal, LensCalibration)
+    return cal, out / "camera.toml"
 
 
 @pytest.fixture(scope="session")

@@ -12,6 +12,7 @@ Luminance is linear, 0 (ink) to 1 (white paper); :mod:`station.synth.imaging` tu
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -46,6 +47,7 @@ class RayGrid:
     def __init__(self, camera: Camera, supersample: int, *, seed: int = 0) -> None:
         self.camera = camera
         self.s = supersample
+        self.seed = seed
         n = supersample * supersample
         w, h = camera.intrinsics.width_px, camera.intrinsics.height_px
         rng = np.random.default_rng(seed)
@@ -65,6 +67,55 @@ class RayGrid:
     @property
     def shape(self) -> tuple[int, int]:
         return self.dirs.shape[0], self.dirs.shape[1]
+
+
+# A grid is seconds of work at 720p and the camera is the same from scene to scene: a test run
+# or a bench renders many scenes in one process. Kept read-only, since they are shared.
+_KEEP = 4
+_grids: OrderedDict[tuple[object, ...], RayGrid] = OrderedDict()
+_backgrounds: OrderedDict[tuple[object, ...], Background] = OrderedDict()
+
+
+def _grid_key(camera: Camera, supersample: int, seed: int) -> tuple[object, ...]:
+    pose = camera.pose
+    return (camera.intrinsics, pose.rotation.tobytes(), pose.translation_mm.tobytes(), supersample, seed)
+
+
+def ray_grid(camera: Camera, supersample: int, *, seed: int = 0) -> RayGrid:
+    """``RayGrid(camera, supersample, seed=seed)``, made once per process (the last few kept)."""
+    key = _grid_key(camera, supersample, seed)
+    grid = _grids.get(key)
+    if grid is None:
+        grid = RayGrid(camera, supersample, seed=seed)
+        grid.dirs.flags.writeable = False
+        _grids[key] = grid
+    _grids.move_to_end(key)
+    while len(_grids) > _KEEP:
+        _grids.popitem(last=False)
+    return grid
+
+
+def background(grid: RayGrid, floor: FloorSpec) -> Background:
+    """``Background(grid, floor)``, made once per process for a grid from :func:`ray_grid`."""
+    key = (*_grid_key(grid.camera, grid.s, grid.seed), floor)
+    bg = _backgrounds.get(key)
+    if bg is None:
+        bg = Background(grid, floor)
+        bg.sub.flags.writeable = False
+        bg.mean.flags.writeable = False
+        _backgrounds[key] = bg
+    _backgrounds.move_to_end(key)
+    while len(_backgrounds) > _KEEP:
+        _backgrounds.popitem(last=False)
+    return bg
+
+
+def _rotated(dirs: F32, m: F32) -> F32:
+    """``dirs @ m`` for a window of the grid's rays: one matrix product per image row rather than
+    numpy's one per pixel, a third of the time, and the same BLAS kernel, so bit for bit the same."""
+    rows = dirs.reshape(dirs.shape[0], -1, 3)   # a view: each row's rays are contiguous
+    out: F32 = (rows @ m).reshape(dirs.shape)
+    return out
 
 
 def _marker_lookup(cells: NDArray[np.bool_], u: F64, v: F64) -> F64:
@@ -224,7 +275,7 @@ class RobotPainter:
         if bv0 >= bv1 or bu0 >= bu1:
             return
         win = (slice(bv0 - v0, bv1 - v0), slice(bu0 - u0, bu1 - u0))
-        d = self.grid.dirs[bv0:bv1, bu0:bu1] @ rot_t.T.astype(np.float32)
+        d = _rotated(self.grid.dirs[bv0:bv1, bu0:bu1], rot_t.T.astype(np.float32))
         # Slab test, one axis at a time (reductions over a length-3 axis are slow in numpy).
         t_near = np.full(d.shape[:-1], -np.inf, dtype=np.float32)
         t_far = np.full(d.shape[:-1], np.inf, dtype=np.float32)
@@ -245,10 +296,13 @@ class RobotPainter:
         if box.kind == "hand":
             shade = np.where(axis == 2, HAND_TOP, HAND_SIDE)
         else:
-            # Plate coordinates in float64: they carry the sub-pixel geometry.
-            p = o.astype(np.float64) + t_near[..., None].astype(np.float64) * d
-            shade = np.where(axis == 2, self._plate(index, p[..., 0], p[..., 1]),
-                             np.where(axis == 0, WALL_LEVELS[0], WALL_LEVELS[1]))
+            shade = np.where(axis == 0, WALL_LEVELS[0], WALL_LEVELS[1])
+            # Plate coordinates in float64: they carry the sub-pixel geometry. Only the rays that
+            # meet the top are traced onto it (the box's window holds many more).
+            top = hit & (axis == 2)
+            t_top = t_near[top].astype(np.float64)[:, None]
+            p = o.astype(np.float64) + t_top * d[top]
+            shade[top] = self._plate(index, p[:, 0], p[:, 1])
         lum[win] = np.where(hit, shade, lum[win])
 
     def _plate(self, index: int, fwd: F64, left: F64) -> F64:
@@ -291,9 +345,18 @@ class BoardPainter:
 
     def texture(self, bx: F64, by: F64) -> F64:
         """Luminance at board coordinates (mm, OpenCV's board frame); NaN off the paper."""
-        spec, sq, m = self.spec, self.spec.square_mm, self.spec.margin_mm
+        spec, m = self.spec, self.spec.margin_mm
         w, h = spec.size_mm
         on_paper = (bx >= -m) & (bx <= w + m) & (by >= -m) & (by <= h + m)
+        out = np.full(bx.shape, np.nan)
+        # Only the rays on the paper are looked up: the board's window holds many more.
+        out[on_paper] = self._paper(bx[on_paper], by[on_paper])
+        return out
+
+    def _paper(self, bx: F64, by: F64) -> F64:
+        """Luminance at board coordinates on the paper (1-D arrays)."""
+        spec, sq = self.spec, self.spec.square_mm
+        w, h = spec.size_mm
         i = np.clip((bx // sq).astype(np.int64), 0, spec.squares_x - 1)
         j = np.clip((by // sq).astype(np.int64), 0, spec.squares_y - 1)
         in_squares = (bx >= 0) & (bx < w) & (by >= 0) & (by < h)
@@ -310,7 +373,7 @@ class BoardPainter:
         iu = np.clip(u.astype(np.int64), 0, n - 1)
         iv = np.clip(v.astype(np.int64), 0, n - 1)
         lum[sel] = np.where(inside & ~self.cells[ks, iv, iu], INK, PAPER)
-        return np.where(on_paper, lum, np.nan)
+        return lum
 
     def paint(self, frame: F32, poses: list[tuple[F64, F64]]) -> None:
         """``poses``: (R, t) board -> floor for each sub-exposure instant."""
@@ -327,7 +390,7 @@ class BoardPainter:
         acc = np.zeros(sub.shape, dtype=np.float32)
         for r, t in poses:
             o_b = r.T @ (self.grid.origin - t)          # camera centre in the board frame
-            d_b = d @ r.astype(np.float32)               # directions in the board frame
+            d_b = _rotated(d, r.astype(np.float32))      # directions in the board frame
             with np.errstate(divide="ignore", invalid="ignore"):
                 s = np.float32(-o_b[2]) / d_b[..., 2]
             front = s > 0
