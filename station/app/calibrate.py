@@ -197,6 +197,21 @@ def _umbmark(sr: SetRuns, warnings: list[str]) -> UMBmark:
     return umbmark(eps["square_cw"], eps["square_ccw"], side_mm=sr.length_mm, separation_mm=sr.separation_mm)
 
 
+def require_method(sc: SetCalibration, method: Method | None) -> None:
+    """Refuse a calibration ``method`` the set cannot give (UMBmark asked of straight runs, the
+    whole-trajectory fit without encoder logs), so that no figure of another method passes for
+    it; None: the set's own."""
+    if method is None or method is sc.method:
+        return
+    if method is Method.TRAJECTORY:
+        if sc.wheels is None:
+            raise StationError(f"set {sc.set_runs.label!r} has no whole-trajectory fit: it needs the robot's "
+                               "encoder log beside every video ([encoders] in station.toml)")
+        return
+    raise StationError(f"set {sc.set_runs.label!r} gives a {sc.method.value} calibration "
+                       f"({sc.set_runs.kind.value} runs), not {method.value}")
+
+
 def applied_calibration(sc: SetCalibration, date: dt.date | None = None,
                         method: Method | None = None) -> AppliedCalibration:
     """What the after set's station.toml records: the factors the robot will run with; by
@@ -204,11 +219,10 @@ def applied_calibration(sc: SetCalibration, date: dt.date | None = None,
 
     Raises :class:`StationError` when the set has no calibration of that method."""
     day = (date or dt.datetime.now(dt.UTC).date()).isoformat()
+    require_method(sc, method)
     if method is Method.TRAJECTORY:
         w = sc.wheels
-        if w is None:
-            raise StationError(f"set {sc.set_runs.label!r} has no whole-trajectory fit: it needs the robot's "
-                               "encoder log beside every video ([encoders] in station.toml)")
+        assert w is not None
         # Absolute diameters: whatever the robot ran with, the fit measured its wheels themselves.
         nominal = sc.set_runs.model
         if nominal is not None and nominal.drive.holonomic:
@@ -219,9 +233,6 @@ def applied_calibration(sc: SetCalibration, date: dt.date | None = None,
         return AppliedCalibration(sc.set_runs.label, day, round(w.d_left_mm / d, 6),
                                   round(w.d_right_mm / d, 6), Method.TRAJECTORY,
                                   wheel_separation_mm=round(w.separation_mm, 3))
-    if method is not None and method is not sc.method:
-        raise StationError(f"set {sc.set_runs.label!r} gives a {sc.method.value} calibration, not "
-                           f"{method.value}")
     if sc.end_fit is not None:
         # Absolute: the fit measured the wheels themselves, whatever the robot planned with.
         f, nominal = sc.end_fit, sc.set_runs.model

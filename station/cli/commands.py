@@ -243,19 +243,20 @@ def _of_robot(set_name: str, robot: str | None) -> str:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from station.app.calibrate import calibrate_set, write_applied_calibration
+    from station.app.calibrate import calibrate_set, require_method, write_applied_calibration
     from station.app.setjson import calibration_json
     from station.cli.text import calibration_lines
     from station.core.calibrator import Method
 
     _targets(args.toml)
     result = calibrate_set(args.db, tuple(_of_robot(name, args.robot) for name in args.set))
+    chosen = None if args.method is None else Method(args.method)
+    require_method(result, chosen)   # before any figure is printed: none of another method passes for it
     if args.json:
         _print_json(calibration_json(result))
     else:
         _print(calibration_lines(result))
     if args.toml:
-        chosen = None if args.method is None else Method(args.method)
         write_applied_calibration(result, args.toml, method=chosen)
         if not args.json:
             print(f"wrote {args.toml} (append it to the after set's station.toml)")

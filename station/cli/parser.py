@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 from station import __version__
@@ -23,6 +24,34 @@ from station.cli.commands import (
     cmd_synth,
     cmd_targets,
 )
+
+
+def _count(low: int, high: int | None = None, what: str = "") -> Callable[[str], int]:
+    """An argument type: a whole number from ``low`` (to ``high``), refused by argparse otherwise
+    with what was typed and what is expected (a value out of range must never be used silently)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if value < low or (high is not None and value > high):
+            span = f"at least {low}" if high is None else f"from {low} to {high}"
+            raise argparse.ArgumentTypeError(f"{value} is out of range: expected {span}{what}")
+        return value
+
+    parse.__name__ = "whole number"   # what argparse calls the type in its messages
+    return parse
+
+
+def _share(text: str) -> float:
+    """An argument type: a share of 0 to 1."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{value:g} is out of range: expected a share from 0 to 1")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,9 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--board", type=Path, required=True, help="ChArUco board definition (TOML)")
     s.add_argument("--out", type=Path, help="camera file to write (TOML)")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
-    s.add_argument("--max-views", type=int, default=150, help="views to calibrate from (default 150)")
-    s.add_argument("--min-views", type=int, default=4, help="refuse with fewer views (default 4)")
-    s.add_argument("--min-coverage", type=float, default=0.25,
+    s.add_argument("--max-views", type=_count(1), default=150, help="views to calibrate from (default 150)")
+    s.add_argument("--min-views", type=_count(1), default=4, help="refuse with fewer views (default 4)")
+    s.add_argument("--min-coverage", type=_share, default=0.25,
                    help="refuse when corners cover less of the image, 0..1 (default 0.25)")
     s.set_defaults(func=cmd_calibrate_camera)
 
@@ -64,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("source", type=Path, help="video or image of the floor markers")
     s.add_argument("--config", type=Path, help="station.toml (default: found beside SOURCE or above)")
     s.add_argument("--camera", type=Path, help="camera file (default: the config's camera_file)")
-    s.add_argument("--frames", type=int, default=30, help="frames to use from a video (default 30)")
+    s.add_argument("--frames", type=_count(1), default=30, help="frames to use from a video (default 30)")
     s.add_argument("--out", type=Path, help="survey file to write (TOML)")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--lens-map", type=Path, metavar="PNG",
@@ -106,9 +135,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--toml", type=Path, help="write the [applied_calibration] table for the after set")
     _robot_arg(s)
     s.add_argument("--method", choices=["seed", "umbmark", "wheels", "trajectory"],
-                   help="which calibration --toml writes (default: the set's own, seed for straight runs, "
-                   "umbmark for squares, wheels for an omni or mecanum robot; trajectory: the "
-                   "whole-trajectory fit, with an encoder log)")
+                   help="which calibration to give and --toml to write, refused when the set's runs "
+                   "cannot give it (default: the set's own, seed for straight runs, umbmark for squares, "
+                   "wheels for an omni or mecanum robot; trajectory: the whole-trajectory fit, with an "
+                   "encoder log)")
     s.set_defaults(func=cmd_calibrate)
 
     s = sub.add_parser("compare", help="before against after: improvement index (eq. 7) and its tests")
@@ -142,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--camera", type=Path, help="camera file (default: the config's camera_file)")
     s.add_argument("--set", help="the set these runs belong to (default: the config's, else 'live')")
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
-    s.add_argument("--reconnects", type=int, default=3,
+    s.add_argument("--reconnects", type=_count(0), default=3,
                    help="times to reopen a stream that drops (default 3)")
     _serve_args(s, "show the camera image, the overlay, the runs and the status in a browser")
     s.set_defaults(func=cmd_live)
@@ -155,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", type=Path, help="run log to write (default: the archive's)")
     # Each video's analysis keeps two cores busy already (decoding on a thread beside the tracking):
     # a worker per core made a batch slower on 2 cores (bench/batch.py per_core: 0.88x).
-    s.add_argument("--jobs", type=int, default=max(1, (os.cpu_count() or 2) // 2),
+    s.add_argument("--jobs", type=_count(1), default=max(1, (os.cpu_count() or 2) // 2),
                    help="worker processes (default: one per two cores; each analysis decodes on a thread "
                    "of its own)")
     s.add_argument("--cache", type=Path,
@@ -189,7 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _listen_args(s: argparse.ArgumentParser) -> None:
-    s.add_argument("--port", type=int, default=8750, help="port to listen on (default 8750; 0: any free)")
+    s.add_argument("--port", type=_count(0, 65535, " (a TCP port; 0: any free one)"), default=8750,
+                   help="port to listen on (default 8750; 0: any free)")
     s.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only; others need a token)")
     s.add_argument("--token", help="access token for an address beyond this machine (default: a new one)")

@@ -94,6 +94,21 @@ def test_a_trajectory_calibration_needs_the_wheel_log(tmp_path: Path,
     assert not (tmp_path / "a.toml").exists()
 
 
+@pytest.mark.parametrize("method", ["umbmark", "trajectory", "wheels"])
+def test_a_method_the_runs_cannot_give_is_refused_before_any_figure(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], method: str) -> None:
+    # Straight runs without encoder logs give the seed's factors only: asked for another method,
+    # printing the seed's would hand a lab the wrong multipliers, with or without --toml.
+    db = tmp_path / "log.db"
+    store_set(db, "before", BEFORE)
+    for extra in ([], ["--json"]):
+        assert main(["calibrate", "before", "--db", str(db), "--method", method, *extra]) == 2
+        out, err = capsys.readouterr()
+        assert out == "" and err.count("\n") == 1 and err.startswith("ERROR: ")
+    assert main(["calibrate", "before", "--db", str(db), "--method", "seed"]) == 0
+    assert "F_lat" in capsys.readouterr().out
+
+
 def test_different_protocols_are_not_compared(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     db = tmp_path / "log.db"
     store_set(db, "before", BEFORE)

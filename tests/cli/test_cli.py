@@ -160,3 +160,22 @@ def test_the_run_log_records_the_command_it_was_given(tmp_path: Path) -> None:
         commands = [r[0] for r in con.execute("SELECT command FROM sessions ORDER BY id")]
     con.close()
     assert commands[-1] == " ".join(argv)
+
+
+@pytest.mark.parametrize("args", [
+    ["batch", "archive", "--jobs", "-3"], ["batch", "archive", "--jobs", "0"],
+    ["batch", "archive", "--jobs", "x"],
+    ["calibrate-camera", "clip.mp4", "--board", "b.toml", "--max-views", "0"],
+    ["calibrate-camera", "clip.mp4", "--board", "b.toml", "--min-views", "-1"],
+    ["calibrate-camera", "clip.mp4", "--board", "b.toml", "--min-coverage", "1.5"],
+    ["survey", "floor.png", "--frames", "0"], ["serve", "--port", "70000"], ["serve", "--port", "-1"],
+    ["live", "--source", "0", "--reconnects", "-2"],
+])
+def test_a_value_out_of_range_is_refused_by_name(args: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    # A count of 0 or -3, or a port beyond 65535, must never be used as if it made sense.
+    with pytest.raises(SystemExit) as exit_:
+        main(args)
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    flag = [a for a in args if a.startswith("--")][-1]
+    assert f"argument {flag}: " in err and ("out of range" in err or "not a whole number" in err), err
