@@ -75,9 +75,15 @@ class SegmentParams:
     settle_s: float = 0.3             # left out of each end of a rest when averaging
 
     def __post_init__(self) -> None:
-        for name in ("window_s", "rest_speed_mm_s", "min_rest_s", "lift_mm"):
-            if getattr(self, name) <= 0:
-                raise InvalidValueError(f"{name} must be positive")
+        # Written "not > 0" so that NaN is refused too. A fastest drive of 0 mm/s would call every
+        # run a carry; a lateral ratio of 0, every run sideways.
+        for name in ("window_s", "rest_speed_mm_s", "rest_turn_deg_s", "min_rest_s", "lift_mm",
+                     "lateral_ratio", "max_drive_speed_mm_s"):
+            if not getattr(self, name) > 0:
+                raise InvalidValueError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("max_gap_s", "max_dropped_s", "lateral_min_mm_s", "min_travel_mm", "settle_s"):
+            if not getattr(self, name) >= 0:
+                raise InvalidValueError(f"{name} must be zero or more, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True, eq=False)

@@ -324,6 +324,9 @@ def _check_target(rm: RobotMarker, where: str, path: Path) -> None:
                                     "floor, mm, zero or more (0 for a marker lying on the floor)")
     if len(set(rm.ids)) != len(rm.ids):
         raise ConfigError(path, f"[{where}] the target's marker ids repeat: {sorted(rm.ids)}")
+    if not 0 <= rm.quiet_zone_mm < rm.size_mm:
+        raise ConfigError(path, f"[{where}.quiet_zone_mm] = {rm.quiet_zone_mm:g}: the white margin round the "
+                                "printed marker, mm, zero or more and less than its side")
     size_sd = rm.size_sigma_mm
     if not 0 < size_sd < rm.size_mm / 10:
         raise ConfigError(path, f"[{where}.size_sigma_mm] = {size_sd:g}: how well the printed side was "
@@ -369,6 +372,10 @@ def _check(cfg: StationConfig, path: Path) -> None:
                                 "two floor markers ([[floor.markers]]) or four points ([[floor.points]], "
                                 "x_mm, y_mm, u_px, v_px)")
     ids = [m.id for m in cfg.floor.markers]
+    for m in cfg.floor.markers:
+        if not 0 <= m.id < dictionary_size(cfg.floor.dictionary):
+            raise ConfigError(path, f"[floor.markers] id {m.id} is not in {cfg.floor.dictionary} (ids 0 to "
+                                    f"{dictionary_size(cfg.floor.dictionary) - 1})")
     if len(set(ids)) != len(ids):
         raise ConfigError(path, f"[floor.markers] ids repeat: {sorted(ids)}")
     if cfg.robots and not cfg.robot.name:

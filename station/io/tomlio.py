@@ -75,7 +75,7 @@ class Table:
         return self._path
 
     def _key(self, key: str) -> str:
-        return f"{self._where}.{key}" if self._where else key
+        return f"{self._where}.{key}" if self._where and key else self._where or key
 
     def error(self, key: str, problem: str) -> ConfigError:
         return ConfigError(self._path, f"[{self._key(key)}] {problem}")

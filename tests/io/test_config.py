@@ -267,3 +267,21 @@ def test_a_config_written_as_typed_keeps_only_what_differs_and_reads_back_the_sa
     assert "[analysis]" not in text and "window_s" not in text   # every key there holds its default
     again = load_config(out)
     assert snapshot(again) == snapshot(cfg)
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    (("[detector]", "[analysis]\nmax_drive_speed_mm_s = 0\n\n[detector]"),
+     r"\[analysis\] max_drive_speed_mm_s must be positive, got 0"),
+    (("[detector]", "[analysis]\nwindow_s = nan\n\n[detector]"),
+     r"\[analysis.window_s\] expected a finite number, got nan"),
+    (("[detector]", "[analysis]\nsettle_s = -0.1\n\n[detector]"), r"settle_s must be zero or more"),
+    (("{ id = 10, x_mm = 0", "{ id = 77, x_mm = 0"),
+     r"\[floor.markers\] id 77 is not in DICT_4X4_50 \(ids 0 to 49\)"),
+    (("height_mm = 225\n", "height_mm = 225\nquiet_zone_mm = -2\n"), r"\[robot_marker.quiet_zone_mm\] = -2"),
+])
+def test_a_value_that_cannot_be_right_is_refused_by_key(tmp_path: Path, change: tuple[str, str],
+                                                         message: str) -> None:
+    path = _write(tmp_path, GOOD.replace(*change, 1))
+    with pytest.raises(ConfigError, match=message) as info:
+        load_config(path)
+    assert str(path) in str(info.value)
