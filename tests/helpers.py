@@ -168,3 +168,20 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def remux_with_clock(src: Path, dst: Path, start_s: float) -> None:
+    """``src``'s packets, not decoded, in a Matroska file whose clock starts at ``start_s``: as an
+    IP camera or a recorder stamps frames from the Unix epoch (or ffmpeg -copyts keeps them)."""
+    import av
+
+    with av.open(str(src)) as inp, av.open(str(dst), "w", format="matroska") as out:
+        video = inp.streams.video[0]
+        stream = out.add_stream_from_template(video)
+        for packet in inp.demux(video):
+            if packet.dts is None or packet.pts is None or packet.time_base is None:
+                continue   # the demuxer's flush packet
+            shift = round(start_s / packet.time_base)
+            packet.pts, packet.dts = packet.pts + shift, packet.dts + shift
+            packet.stream = stream
+            out.mux(packet)

@@ -159,6 +159,9 @@ class Capture(threading.Thread):
             out_stream = out.add_stream_from_template(stream)
             self.stats.segments.append(path)
         wall0, t0, last = time.monotonic(), None, None
+        # Counted from the stream's start in whole ticks (see io.video.VideoReader): a camera that
+        # stamps its frames from the Unix epoch must not put them 56 years in, nor lose precision.
+        start_pts: int | None = stream.start_time
         try:
             for packet in container.demux(stream):
                 if self._halt.is_set():
@@ -168,7 +171,11 @@ class Capture(threading.Thread):
                     packet.stream = out_stream
                     out.mux(packet)
                 for f in frames:
-                    t = float(f.time) if f.time is not None else 0.0
+                    if f.pts is not None and f.time_base is not None:
+                        start_pts = f.pts if start_pts is None else start_pts
+                        t = float((f.pts - start_pts) * f.time_base)
+                    else:
+                        t = float(f.time) if f.time is not None else 0.0
                     t0 = t if t0 is None else t0
                     if self.realtime and self.source.kind is SourceKind.FILE:
                         delay = (t - t0) - (time.monotonic() - wall0)

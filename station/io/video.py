@@ -179,6 +179,13 @@ class VideoReader:
         rate = stream.average_rate or stream.guessed_rate
         self.fps = float(rate) if rate else 0.0
         self.duration_s = _duration_s(self._container, stream)
+        # Times count from the stream's own start: an IP camera or a recorder (or ffmpeg -copyts)
+        # stamps frames from the Unix epoch, where a float second keeps only a tenth of a
+        # microsecond and a session would seem to start 56 years in. The offset is subtracted in
+        # whole ticks of the time base, exactly; ``start_s`` keeps where the stream's clock began.
+        self._start_pts: int | None = stream.start_time
+        self.start_s = 0.0 if stream.start_time is None or stream.time_base is None else \
+            float(stream.start_time * stream.time_base)
 
     def __enter__(self) -> VideoReader:
         return self
@@ -260,7 +267,9 @@ class VideoReader:
                     continue
                 for frame in frames:
                     if frame.pts is not None and frame.time_base is not None:
-                        t = float(frame.pts * frame.time_base)
+                        if self._start_pts is None:   # no start declared: the first frame's
+                            self._start_pts = frame.pts
+                        t = float((frame.pts - self._start_pts) * frame.time_base)
                     else:  # no timestamps at all: fall back on the nominal rate
                         t = self.frames_read / self.fps if self.fps else float(self.frames_read)
                     last_t = t

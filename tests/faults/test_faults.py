@@ -16,7 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from helpers import runs_of_both, write_decode_order_avi
+from helpers import remux_with_clock, runs_of_both, write_decode_order_avi
 
 from station.cli import EXIT_BAD_INPUT, main
 from station.io.runlog import SCHEMA_VERSION, RunLog
@@ -693,6 +693,25 @@ def test_a_marker_size_typed_wrong_still_gives_the_runs_and_is_said(
 
     assert err.count("WARNING:") == 1 and re.search(f"robot marker looks {said} at rest", err), err
     assert "measure the printed marker" in err and "station.toml" in err
+
+
+@pytest.mark.parametrize("start_s", [1.7e9, 1e8])
+def test_a_clock_that_starts_far_from_zero_gives_the_same_runs(scene: RenderedScene, tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str],
+                                                               start_s: float) -> None:
+    # Recorders and IP cameras stamp frames from the Unix epoch: the runs must be those of the
+    # same packets on a clock from zero, to the last digit, with no run split or lost.
+    zero, late = tmp_path / "zero.mkv", tmp_path / "epoch.mkv"
+    remux_with_clock(scene.video, zero, 0.0)
+    remux_with_clock(scene.video, late, start_s)
+    own, runs, err = runs_of_both(scene, zero, tmp_path, capsys)
+    _, shifted, err_late = runs_of_both(scene, late, tmp_path / "late", capsys)
+
+    def measured(rows: list[dict[str, object]]) -> list[dict[str, object]]:
+        return [{k: v for k, v in r.items() if k != "video"} for r in rows]
+
+    assert len(own) == len(runs) == 2 and measured(shifted) == measured(runs), (runs, shifted)
+    assert "Traceback" not in err + err_late
 
 
 def test_an_avi_with_decoding_order_timestamps_is_measured(scene: RenderedScene, tmp_path: Path,
