@@ -71,19 +71,25 @@ class Imported:
 
     runs: list[RunResult]
     moved_from: str | None = None
+    replaced: int = 0     # runs of an earlier version of the same file, replaced by these
 
 
 def import_runs(db: Path, path: Path, cfg: ImportConfig, set_name: str, command: str,
                 config_path: Path, *, move: bool = False) -> Imported:
     """Store the runs of an import CSV in the run log ``db`` as one source; importing it again
-    replaces them. A file whose runs are in another set is refused unless ``move`` (then
+    replaces them, and so does importing a corrected version of it from the same place (the
+    runs of a file are the file's, whatever was changed in it). A file whose runs are in another
+    set is refused unless ``move`` (then
     ``moved_from`` says which set they left): a before set quietly emptied into an after set
     would compare the robot with itself. Raises :class:`InputFileError` naming the CSV's line
     for a bad row."""
     runs, length_mm = read_runs(path, cfg)
     sha = file_sha256(path)
+    where = str(path.resolve())
     with RunLog(db) as log:
-        before = log.set_of(sha)
+        earlier = [(s, n) for s, n in log.sources_at(where, "import") if s != sha]
+        before = log.set_of(sha) or next((n for _, n in earlier), None)
+        replaced = sum(len(log.runs_of(s)) for s, _ in earlier)
     moved_from = before if before not in (None, set_name) else None
     if moved_from is not None and not move:
         raise InputFileError(path, f"its runs are in set {moved_from!r} of {db} already; import it with "
@@ -93,9 +99,12 @@ def import_runs(db: Path, path: Path, cfg: ImportConfig, set_name: str, command:
     # calibration would take the config's (a 750 mm square computed as 1500 mm halves alpha).
     cfg = replace(cfg, protocol=replace(cfg.protocol, length_mm=length_mm))
     writer = SessionWriter(db, {config_path: import_snapshot(cfg)}, command)
-    record = VideoRecord(sha, str(path), set_name, 0, 0, None, None, source="import")
-    writer.store_runs(record, runs, [], config=config_path)
-    return Imported(runs, moved_from)
+    record = VideoRecord(sha, where, set_name, 0, 0, None, None, source="import")
+    for old, _ in earlier[:-1]:   # the log holds one version of a file; older ones only by accident
+        with RunLog(db) as log:
+            log.delete_video(old)
+    writer.store_runs(record, runs, [], config=config_path, replaces=earlier[-1][0] if earlier else None)
+    return Imported(runs, moved_from, replaced)
 
 
 def read_runs(path: Path, cfg: ImportConfig) -> tuple[list[RunResult], float]:

@@ -290,6 +290,8 @@ def cmd_import(args: argparse.Namespace) -> int:
     runs = done.runs
     kinds = sorted({r.kind.value for r in runs})
     print(f"imported {len(runs)} run(s) ({', '.join(kinds)}) from {args.csv} into set {set_name!r} of {db}")
+    if done.replaced:
+        print(f"replaced: the {done.replaced} run(s) an earlier version of {args.csv} had stored")
     if done.moved_from is not None:
         print(f"moved: {args.csv} was in set {done.moved_from!r}; its runs are now in {set_name!r} only")
     for i, r in enumerate(runs):

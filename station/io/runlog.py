@@ -501,6 +501,13 @@ class RunLog:
         row = self._db.execute("SELECT set_name FROM videos WHERE sha256 = ?", (sha256,)).fetchone()
         return None if row is None else str(row[0])
 
+    def sources_at(self, path: str, source: str) -> list[tuple[str, str]]:
+        """(content hash, set) of every stored source of kind ``source`` ('video', 'import') at
+        ``path``: what an earlier version of the same file left."""
+        cur = self._db.execute("SELECT sha256, set_name FROM videos WHERE path = ? AND source = ? "
+                               "ORDER BY id", (path, source))
+        return [(str(s), str(n)) for s, n in cur]
+
     def runs_of(self, sha256: str) -> list[StoredRun]:
         """The runs of one source, by its content hash; without trajectories."""
         return cast(list[StoredRun], self._rows(f"SELECT {_run_columns(trajectories=False)} FROM runs r "

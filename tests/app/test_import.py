@@ -12,6 +12,7 @@ from helpers import differential, drive_program
 
 from station.cli import main
 from station.core.kinematics import square
+from station.io.runlog import RunLog
 
 CONFIG = """set = "mocap"
 [robot]
@@ -53,6 +54,14 @@ def test_umbmark_from_motion_capture_uses_truth_minus_odometry(tmp_path: Path,
     assert "imported 10 run(s) (square_ccw, square_cw) from" in capsys.readouterr().out
     assert main(["import", str(csv)]) == 0   # again: replaces, does not add
     capsys.readouterr()
+    # A value corrected in the file and the file imported again: its runs replace the first
+    # version's (a set that doubled would narrow every interval), and the user is told.
+    rows[0]["stop_x_mm"] += 0.5
+    pd.DataFrame(rows).to_csv(csv, index=False)
+    assert main(["import", str(csv)]) == 0
+    assert "replaced: the 10 run(s) an earlier version of" in capsys.readouterr().out
+    with RunLog(tmp_path / "station.db") as log:
+        assert len(log.runs("mocap")) == 10
     assert main(["calibrate", "mocap", "--db", str(tmp_path / "station.db"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["method"] == "umbmark" and out["n"] == 10 and out["warnings"] == []
