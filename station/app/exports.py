@@ -6,7 +6,7 @@ where to and prints. The lens maps are drawn by :mod:`station.present.lensmap`.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -62,7 +62,27 @@ def write_runs_csv(result: SessionAnalysis, path: Path) -> Path:
     return path
 
 
+def output_stems(videos: Sequence[Path]) -> dict[Path, str]:
+    """A file name stem per video for outputs written side by side into one folder: the video's
+    own stem, with as many of its folders before it as it takes to tell videos of the same name
+    apart (``before/session.mp4`` and ``after/session.mp4``: ``before_session``, ``after_session``)."""
+    def named(video: Path, depth: int) -> str:
+        folders = video.parent.parts[len(video.parent.parts) - depth:] if depth else ()
+        return "_".join([*(f for f in folders if f not in ("/", "..", ".")), video.stem])
+
+    out: dict[Path, str] = {}
+    for v in videos:
+        depth = 0
+        while depth < len(v.parent.parts) and any(named(w, depth) == named(v, depth)
+                                                   for w in videos if w != v):
+            depth += 1
+        out[v] = named(v, depth)
+    return out
+
+
 def write_tracks(result: SessionAnalysis, folder: Path) -> list[Path]:
-    """Each video's axle-midpoint track as a TUM file in ``folder``, named after the video."""
-    return [write_tum(a.observations, folder / f"{a.path.stem}.tum", source=str(a.path))
+    """Each video's axle-midpoint track as a TUM file in ``folder``, named after the video (and
+    its folder, where two videos share a name: one never overwrites another)."""
+    stems = output_stems([a.path for a in result.analyses])
+    return [write_tum(a.observations, folder / f"{stems[a.path]}.tum", source=str(a.path))
             for a in result.analyses]

@@ -192,7 +192,14 @@ def cmd_survey(args: argparse.Namespace) -> int:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     from station.app.analyze import analyze_plan
-    from station.app.exports import analysis_json, marker_height_mm, runs_of, write_runs_csv, write_tracks
+    from station.app.exports import (
+        analysis_json,
+        marker_height_mm,
+        output_stems,
+        runs_of,
+        write_runs_csv,
+        write_tracks,
+    )
     from station.app.session import plan_folder
     from station.cli.text import measured_lens_lines, runs_lines
     from station.io.surveyfile import read_survey_file
@@ -214,7 +221,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     # The maps are for the text's advice and for --lens-map: not drawn for --json alone.
     maps = {a.path: video_lens_map(a.lens, configs[a.path], [e for r in a.runs for e in (r.start, r.stop)])
             for a in result.analyses if a.path in configs and (args.lens_map or not args.json)}
-    written = {path: m.write(args.lens_map / f"{path.stem}.lens_map.png", title=path.name)
+    stems = output_stems(list(maps))
+    written = {path: m.write(args.lens_map / f"{stems[path]}.lens_map.png", title=path.name)
                for path, m in maps.items() if m is not None and args.lens_map}
     if args.json:
         _print_json(analysis_json(result, configs))

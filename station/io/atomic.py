@@ -54,8 +54,14 @@ def output_folder(folder: Path) -> Path:
 
 def check_target(path: Path) -> Path:
     """Fail before the work, not after it: an :class:`OutputError` when ``path`` could not be
-    written (a folder, in a folder that does not exist, or in one that is read-only)."""
-    path = Path(path)
+    written (a folder, in a folder that does not exist, or in one that is read-only, or anything
+    but a regular file, such as a device). A symbolic link is written through: the path returned
+    is its target's, so the link stays and what it points at is what changes."""
+    given = Path(path)
+    path = Path(os.path.realpath(given)) if given.is_symlink() else given
+    if path.exists() and not path.is_dir() and not path.is_file():
+        raise OutputError(given, "is not a regular file (a device, a pipe or a socket): give a file name "
+                                 "to write")
     if path.is_dir():
         raise OutputError(path, "is a folder; give a file name to write")
     if not path.parent.is_dir():

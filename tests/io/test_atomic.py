@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -34,3 +35,29 @@ def test_an_impossible_target_names_the_file_asked_for(tmp_path: Path) -> None:
         write_text(tmp_path / "missing" / "runs.csv", "")
     with pytest.raises(OutputError, match="is a folder"):
         write_text(tmp_path, "")
+
+
+def test_a_link_is_written_through_and_stays_a_link(tmp_path: Path) -> None:
+    target = tmp_path / "real" / "runs.csv"
+    target.parent.mkdir()
+    target.write_text("old\n", encoding="utf-8")
+    link = tmp_path / "runs.csv"
+    link.symlink_to(target)
+    write_text(link, "new\n")
+    assert link.is_symlink() and target.read_text(encoding="utf-8") == "new\n"
+    dangling = tmp_path / "later.csv"
+    dangling.symlink_to(tmp_path / "real" / "later.csv")
+    write_text(dangling, "made\n")
+    assert dangling.is_symlink() and (tmp_path / "real" / "later.csv").read_text(encoding="utf-8") == "made\n"
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device"])
+def test_a_device_or_a_pipe_is_never_replaced_by_a_file(tmp_path: Path, kind: str) -> None:
+    if kind == "fifo":
+        node = tmp_path / "pipe.csv"
+        os.mkfifo(node)
+    else:
+        node = Path("/dev/null")
+    with pytest.raises(OutputError, match="is not a regular file"):
+        write_text(node, "x\n")
+    assert not node.is_file() and (node.is_fifo() or node.is_char_device())
