@@ -47,7 +47,9 @@ def run_demo(folder: Path, out: Path | None = None) -> int:
     before, after = folder / "before", folder / "after"
     for p in (clip, before / "station.toml", before / "session.mp4"):
         if not p.exists():
-            raise InputFileError(p, "missing from the sample folder (run `make samples` to render it)")
+            raise InputFileError(p, "missing: station demo FOLDER runs on the sample videos of the "
+                                    "source repository (its sample_videos/ folder; an installed wheel "
+                                    "carries none); in a checkout, `make samples` renders them again")
     cfg = load_config(before / "station.toml")
     board = load_board(folder / "calibration" / "board.toml")
     db = out / "station.db"
@@ -94,7 +96,7 @@ def run_demo(folder: Path, out: Path | None = None) -> int:
         print(f"   against truth: F_lat {factors.straight.f_lat.value:.5f}, the rendered robot's "
               f"D_R/D_L {ratio:.5f}")
     if not (after / "station.toml").exists():
-        print(f"   (no after set in {after}: `make samples` renders one)")
+        print(f"   (no after set in {after}: in a checkout, `make samples` renders one)")
         return 0
 
     cfg_after = load_config(after / "station.toml")

@@ -114,7 +114,7 @@ def test_demo_names_what_is_missing(tmp_path: Path, capsys: pytest.CaptureFixtur
     shutil.rmtree(tmp_path, ignore_errors=True)
     tmp_path.mkdir()
     _bad(capsys, ["demo", str(tmp_path), "--out", str(tmp_path / "o")], "calibration/charuco.mp4", "missing",
-         "make samples")
+         "sample videos of the source repository", "wheel carries none")
 
 
 def test_targets_without_defs_are_the_bundled_ones() -> None:
