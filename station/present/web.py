@@ -108,8 +108,41 @@ class TokenGuard:
         await self.app(scope, receive, with_cookie)
 
 
+class LoopbackHostGuard:
+    """Refuses (403) a request to a loopback page whose Host header names another machine.
+
+    A page on another site can reach a server on this machine's loopback by DNS rebinding (its
+    name made to resolve to 127.0.0.1): the browser then sends that site's name as the Host. Only
+    this machine's own names are let through; pure ASGI, in front of any app.
+    """
+
+    NAMES = ("localhost", "localhost.", "::1")
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    @classmethod
+    def allowed(cls, host: str) -> bool:
+        """Whether a Host header (``name[:port]``, ``[v6]:port``) is one of this machine's names."""
+        name = host.rsplit("]", 1)[0].lstrip("[") if host.startswith("[") else host.rsplit(":", 1)[0]
+        if name.lower() in cls.NAMES:
+            return True
+        try:
+            return ipaddress.ip_address(name).is_loopback
+        except ValueError:
+            return False
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and not self.allowed(Request(scope).headers.get("host", "")):
+            response = PlainTextResponse("403: this station page answers to this machine's own names only "
+                                         "(localhost, 127.0.0.1, [::1])", status_code=403)
+            await response(scope, receive, send)
+            return
+        await self.app(scope, receive, send)
+
+
 def guarded(app: Starlette, access: Access) -> ASGIApp:
-    return app if access.token is None else TokenGuard(app, access.token)
+    return LoopbackHostGuard(app) if access.token is None else TokenGuard(app, access.token)
 
 
 class WebServer:

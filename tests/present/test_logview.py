@@ -70,6 +70,25 @@ def test_the_run_log_in_a_browser_with_each_report_one_click_away(db: Path) -> N
         server.stop()
 
 
+def test_on_loopback_a_page_answers_to_this_machines_names_only(db: Path) -> None:
+    # DNS rebinding: another site's name made to resolve to 127.0.0.1 reaches a loopback server,
+    # and the browser sends that name as the Host. Only this machine's own names may pass.
+    server = serve_log(db, access_for("127.0.0.1", 0, None))
+    try:
+        port = server.server.port
+        for host, code in ((f"127.0.0.1:{port}", 200), (f"localhost:{port}", 200),
+                           (f"attacker.example:{port}", 403), ("192.168.1.20", 403)):
+            request = urllib.request.Request(f"http://127.0.0.1:{port}/", headers={"Host": host})
+            try:
+                with urllib.request.urlopen(request, timeout=30) as r:
+                    status = r.status
+            except urllib.error.HTTPError as err:
+                status = err.code
+            assert status == code, host
+    finally:
+        server.stop()
+
+
 def test_beyond_this_machine_the_run_log_needs_the_token(db: Path) -> None:
     access = access_for("0.0.0.0", 0, "lab-secret-token-1234")
     server = serve_log(db, access)
