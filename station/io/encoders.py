@@ -41,7 +41,9 @@ def read_encoder_log(path: Path, *, unit: AngleUnit = AngleUnit.RAD, ticks_per_r
     if unit is AngleUnit.TICKS and not (ticks_per_rev and ticks_per_rev > 0):
         raise InputFileError(path, "encoder log in ticks needs a positive ticks_per_rev in [encoders]")
     try:
-        with path.open(newline="", encoding="utf-8") as fh:
+        # The numbers are ASCII; a header a logger wrote in Latin-1 ("Zeit (µs)") must not stop
+        # the reading, so what is not UTF-8 there is replaced, not refused.
+        with path.open(newline="", encoding="utf-8", errors="replace") as fh:
             rows = list(csv.reader(fh))
     except OSError as err:
         raise InputFileError(path, f"cannot read the encoder log ({err.strerror})") from err

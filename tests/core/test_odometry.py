@@ -65,6 +65,14 @@ def test_ticks_and_clock_offset(tmp_path: Path) -> None:
     assert log.left_rad[-1] == pytest.approx(2 * math.pi) and log.right_rad[-1] == pytest.approx(4 * math.pi)
 
 
+def test_a_log_whose_header_is_latin_1_is_read(tmp_path: Path) -> None:
+    # A logger on a German-language PC: "Zeit (µs)" in Latin-1, the numbers as always.
+    path = tmp_path / "latin.csv"
+    path.write_bytes("Zeit (\u00b5s),links,rechts\n0.0,0,0\n0.1,1.5,1.6\n".encode("latin-1"))
+    log = read_encoder_log(path)
+    assert log.left_rad.tolist() == [0.0, 1.5] and log.right_rad.tolist() == [0.0, 1.6]
+
+
 @pytest.mark.parametrize(("lines", "kwargs", "message"), [
     (["0.0,0,0", "0.1,1,1", "0.1,2,2"], {}, "time does not increase at line 4 (0.1000 s then 0.1000 s)"),
     (["0.0,0,0", "0.1,1,1", "0.05,2,2"], {}, "time does not increase at line 4"),
