@@ -208,8 +208,8 @@ def require_method(sc: SetCalibration, method: Method | None) -> None:
             raise StationError(f"set {sc.set_runs.label!r} has no whole-trajectory fit: it needs the robot's "
                                "encoder log beside every video ([encoders] in station.toml)")
         return
-    raise StationError(f"set {sc.set_runs.label!r} gives a {sc.method.value} calibration "
-                       f"({sc.set_runs.kind.value} runs), not {method.value}")
+    raise StationError(f"set {sc.set_runs.label!r} gives a {sc.method.value} calibration, not "
+                       f"{method.value} (its runs are {sc.set_runs.kind.value} runs)")
 
 
 def applied_calibration(sc: SetCalibration, date: dt.date | None = None,
