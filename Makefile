@@ -18,11 +18,12 @@ demo: $(STAMP)
 
 test: $(STAMP) lint
 	@# Three workers on two cores: the live tests wait on the clock (real-time playback) while a
-	@# third worker keeps both cores busy.
+	@# third worker keeps both cores busy. One test at a time to a worker, in the order of
+	@# tests/conftest.py (the long renders first, each to a worker of its own).
 	@# pytest exits 5 when it collected nothing: that must never pass as green (make stops on any
 	@# status but 0; the message says why). The 15 slowest tests are listed at the end (pyproject).
 	@# Renders are kept in .cache/renders/ for the next run (tests/conftest.py says how).
-	@$(BIN)/python -m pytest -n 3 -q; status=$$?; \
+	@$(BIN)/python -m pytest -n 3 --maxschedchunk=1 -q; status=$$?; \
 	if [ $$status -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; exit $$status
 
 lint: $(STAMP)

@@ -125,16 +125,17 @@ def _cost(item: pytest.Item) -> float:
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    # The same stable order in every worker: scenes of their own first, the longest first (a long
-    # chain started last is what the run waits for at its end), then the rest. pytest-xdist hands
-    # the first tests out one to a worker in turn, so the second place goes to the first test on
-    # the shared small scene: its render and lens calibration start at once, not after a worker is
-    # done with a scene of its own while every test of the small scene waits.
+    # The same stable order in every worker. First the first test of the shared small scene, so
+    # that its render and lens calibration start at once (nearly every test waits on them); then
+    # the scenes of their own, the longest first (a long chain started last is what the run waits
+    # for at its end); then the rest. `make test` has pytest-xdist hand the tests out a couple
+    # at a time in this order (--maxschedchunk=1), not in chunks of a quarter of the suite, which
+    # would put every scene of its own in one worker, one after another.
     items.sort(key=lambda item: (0, -_cost(item)) if item.get_closest_marker("slow") else (1, 0.0))
     shared = next((i for i, item in enumerate(items) if "scene_lens" in getattr(item, "fixturenames", ())),
                   None)
-    if shared is not None and shared > 1:
-        items.insert(1, items.pop(shared))
+    if shared is not None:
+        items.insert(0, items.pop(shared))
 
 
 @pytest.fixture(scope="session")

@@ -123,7 +123,7 @@ def test_run_log_from_a_newer_station(tmp_path: Path, scene: RenderedScene,
     assert "newer station (schema 99" in capsys.readouterr().err
 
 
-@pytest.mark.slow(50)
+@pytest.mark.slow(25)
 def test_a_umbmark_square_is_one_run_with_its_return_error(rendered: Render) -> None:
     from dataclasses import replace
 

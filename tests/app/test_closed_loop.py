@@ -34,7 +34,7 @@ def _scene(name: str, seed: int) -> SceneSpec:
     )
 
 
-@pytest.mark.slow(200)
+@pytest.mark.slow(65)
 def test_the_station_closes_the_loop(rendered: Render, tmp_path: Path,
                                      capsys: pytest.CaptureFixture[str]) -> None:
     db = str(tmp_path / "station.db")

@@ -123,7 +123,7 @@ def test_a_batch_re_analyses_every_robot_of_the_arena(fleet: RenderedScene, tmp_
         assert {s: len(log.runs(s)) for s in counts} == counts
 
 
-@pytest.mark.slow(120)
+@pytest.mark.slow(45)
 def test_live_measures_every_robot_of_the_arena(fleet: RenderedScene, tmp_path: Path,
                                                 capsys: pytest.CaptureFixture[str]) -> None:
     db = tmp_path / "live.db"

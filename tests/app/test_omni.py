@@ -37,7 +37,7 @@ def omni_scene() -> SceneSpec:
                    calibration_clip=replace(CalibrationClipSpec(), enabled=False))
 
 
-@pytest.mark.slow(60)
+@pytest.mark.slow(35)
 def test_an_omni_robots_runs_are_read_and_its_wheels_calibrated(rendered: Render, tmp_path: Path) -> None:
     spec = omni_scene()
     scene = rendered(spec)

@@ -21,7 +21,7 @@ from station.io.config import load_config
 from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
 
 
-@pytest.mark.slow(100)
+@pytest.mark.slow(70)
 def test_one_video_of_squares_both_ways_gives_umbmark(rendered: Render, tmp_path: Path) -> None:
     # 10 fps: the squares are measured at their rests and in the wheel log, not by the frame rate
     # (at 15 the fit and UMBmark come out as close to the truth, with half again the frames).

@@ -59,7 +59,7 @@ def errors(scene: RenderedScene, a: VideoAnalysis) -> tuple[list[float], list[fl
     return pos, head
 
 
-@pytest.mark.slow(80)
+@pytest.mark.slow(25)
 def test_a_run_with_one_marker_covered_is_kept_and_measured(two: RenderedScene, tmp_path: Path) -> None:
     cfg = load_config(two.out_dir / "station.toml")
     assert cfg.robot_marker.ids == (0, 1)
