@@ -13,8 +13,9 @@ Luminance is linear, 0 (ink) to 1 (white paper); :mod:`station.synth.imaging` tu
 from __future__ import annotations
 
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -72,6 +73,7 @@ class RayGrid:
 # A grid is seconds of work at 720p and the camera is the same from scene to scene: a test run
 # or a bench renders many scenes in one process. Kept read-only, since they are shared.
 _KEEP = 4
+T = TypeVar("T")
 _grids: OrderedDict[tuple[object, ...], RayGrid] = OrderedDict()
 _backgrounds: OrderedDict[tuple[object, ...], Background] = OrderedDict()
 
@@ -81,33 +83,36 @@ def _grid_key(camera: Camera, supersample: int, seed: int) -> tuple[object, ...]
     return (camera.intrinsics, pose.rotation.tobytes(), pose.translation_mm.tobytes(), supersample, seed)
 
 
+def _kept(cache: OrderedDict[Any, T], key: Any, make: Callable[[], T]) -> T:
+    """``cache[key]``, made by ``make`` the first time; the last ``_KEEP`` used are kept."""
+    value = cache.get(key)
+    if value is None:
+        value = cache[key] = make()
+    cache.move_to_end(key)
+    while len(cache) > _KEEP:
+        cache.popitem(last=False)
+    return value
+
+
 def ray_grid(camera: Camera, supersample: int, *, seed: int = 0) -> RayGrid:
     """``RayGrid(camera, supersample, seed=seed)``, made once per process (the last few kept)."""
-    key = _grid_key(camera, supersample, seed)
-    grid = _grids.get(key)
-    if grid is None:
+    def make() -> RayGrid:
         grid = RayGrid(camera, supersample, seed=seed)
         grid.dirs.flags.writeable = False
-        _grids[key] = grid
-    _grids.move_to_end(key)
-    while len(_grids) > _KEEP:
-        _grids.popitem(last=False)
-    return grid
+        return grid
+
+    return _kept(_grids, _grid_key(camera, supersample, seed), make)
 
 
 def background(grid: RayGrid, floor: FloorSpec) -> Background:
     """``Background(grid, floor)``, made once per process for a grid from :func:`ray_grid`."""
-    key = (*_grid_key(grid.camera, grid.s, grid.seed), floor)
-    bg = _backgrounds.get(key)
-    if bg is None:
+    def make() -> Background:
         bg = Background(grid, floor)
         bg.sub.flags.writeable = False
         bg.mean.flags.writeable = False
-        _backgrounds[key] = bg
-    _backgrounds.move_to_end(key)
-    while len(_backgrounds) > _KEEP:
-        _backgrounds.popitem(last=False)
-    return bg
+        return bg
+
+    return _kept(_backgrounds, (*_grid_key(grid.camera, grid.s, grid.seed), floor), make)
 
 
 def _rotated(dirs: F32, m: F32) -> F32:
