@@ -70,7 +70,7 @@ def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True,
     if not store:
         return result
     kept = record_result(db, "calibrations", {"set_name": sr.label, "method": result.method.value},
-                   calibration_json(result))
+                         calibration_json(result))
     return result if kept is None else replace(result, warnings=(*result.warnings, kept))
 
 

@@ -100,9 +100,10 @@ def import_runs(db: Path, path: Path, cfg: ImportConfig, set_name: str, command:
     cfg = replace(cfg, protocol=replace(cfg.protocol, length_mm=length_mm))
     writer = SessionWriter(db, {config_path: import_snapshot(cfg)}, command)
     record = VideoRecord(sha, where, set_name, 0, 0, None, None, source="import")
-    for old, _ in earlier[:-1]:   # the log holds one version of a file; older ones only by accident
+    if len(earlier) > 1:   # a log from before imports were known by place may hold several
         with RunLog(db) as log:
-            log.delete_video(old)
+            for old, _ in earlier[:-1]:
+                log.delete_video(old)
     writer.store_runs(record, runs, [], config=config_path, replaces=earlier[-1][0] if earlier else None)
     return Imported(runs, moved_from, replaced)
 
