@@ -56,6 +56,9 @@ class RobotMarker:
     # lens refinement reads the camera's height from the marker's apparent size on its plane, and
     # a size error is amplified Z / h times: a 4 times better figure halved x_e's lens error.
     size_sigma_mm: float = 0.2
+    # How well height_mm was measured (a ruler on the top plate: 1 mm; a height gauge: 0.2 mm). A
+    # height off by dh scales every run by dh / (Z - h), Z the camera's height (core.floor).
+    height_sigma_mm: float = 1.0
     others: tuple[OtherMarker, ...] = ()
 
     @cached_property   # read for every frame

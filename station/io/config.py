@@ -6,11 +6,16 @@ Every result the station produces carries a snapshot of the config that produced
     camera_file = "camera.toml"     # lens intrinsics (station calibrate-camera)
     set = "before"                   # optional; otherwise the folder name says
     [robot_marker]  dictionary, id, size_mm, height_mm, forward_mm, left_mm, yaw_deg, quiet_zone_mm,
-                    size_sigma_mm (how well the printed side was measured: ruler 0.2, calipers 0.05);
+                    size_sigma_mm (how well the printed side was measured: ruler 0.2, calipers 0.05),
+                    height_sigma_mm (how well height_mm was: a ruler 1, a height gauge 0.2);
                     [[robot_marker.others]] id, forward_mm, left_mm, yaw_deg, size_mm, height_mm:
                     more markers of one rigid target (same dictionary; size and height: the first's)
     [floor]         dictionary, size_mm, z_mm, outlier_mm, position_sigma_mm (the tape's
-                    uncertainty); [[floor.markers]] id, x_mm, y_mm, yaw_deg; [[floor.points]]
+                    uncertainty), flatness_mm and slope_mm_per_m (how far and how steeply the floor
+                    under the working area departs from the markers' plane; default: an ordinary
+                    lab floor), [[floor.heights]] x_mm, y_mm, z_mm with heights_sigma_mm (measured
+                    heights: the station corrects each rest); [[floor.markers]] id, x_mm, y_mm,
+                    yaw_deg; [[floor.points]]
                     x_mm, y_mm, u_px, v_px (a surveyed point's pixel in the survey image)
                     (or corners_mm = [[x, y] x 4], OpenCV's corner order), size_mm per marker
     [robot]         kinematics = "differential" (default): wheel_diameter_left_mm,
@@ -42,6 +47,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.core.calibrator import AppliedCalibration
+from station.core.errors import NotEnoughDataError
+from station.core.floor import FloorModel, FloorSurface
 from station.core.kinematics import OMNI3_ANGLES_DEG, Drive, WheelModel
 from station.core.marker import RobotMarker, marker_corners_xy
 from station.core.measure import RunKind
@@ -85,6 +92,22 @@ class FloorPointConfig:
 
 
 @dataclass(frozen=True)
+class FloorHeightConfig:
+    """A measured height of the floor (a level, a laser line): z_mm above the floor markers' plane
+    at the floor point x_mm, y_mm."""
+
+    x_mm: float
+    y_mm: float
+    z_mm: float
+
+
+# An ordinary lab floor, for a lab that says nothing of its own: within 3 mm of the markers'
+# plane under the working area, and 4 mm per metre at its steepest (DIN 18202's floors).
+DEFAULT_FLATNESS_MM = 3.0
+DEFAULT_SLOPE_MM_PER_M = 4.0
+
+
+@dataclass(frozen=True)
 class FloorConfig:
     """``[floor]``: the floor markers' dictionary and size (mm), the surveyed plane's height and
     the distance (mm) beyond which a marker's position is named as disagreeing; ``points``:
@@ -98,6 +121,29 @@ class FloorConfig:
     z_mm: float = 0.0            # height of the surveyed plane (the floor)
     outlier_mm: float = 8.0      # a marker further than this from the others' fit is named
     position_sigma_mm: float = 0.5   # how well each marker's position was measured (a tape: 0.3-1)
+    # How far (either way) and how steeply the floor under the working area departs from the
+    # markers' plane, as a straightedge or a laser line shows it; None: an ordinary lab floor's
+    # (DEFAULT_FLATNESS_MM, DEFAULT_SLOPE_MM_PER_M), and the station says it assumed them.
+    flatness_mm: float | None = None
+    slope_mm_per_m: float | None = None
+    heights: tuple[FloorHeightConfig, ...] = ()
+    heights_sigma_mm: float = 0.5    # how well each height was measured (a laser line: 0.5)
+
+    @property
+    def flatness_assumed(self) -> bool:
+        """Whether nothing was said of the floor, and an ordinary lab floor's flatness is assumed."""
+        return self.flatness_mm is None and self.slope_mm_per_m is None and not self.heights
+
+    def model(self, height_sigma_mm: float) -> FloorModel:
+        """The floor and the marker's height as core.floor weighs them (``height_sigma_mm``: the
+        marker height's). Raises NotEnoughDataError for heights that span no surface."""
+        surface = None
+        if self.heights:
+            surface = FloorSurface(tuple((h.x_mm, h.y_mm, h.z_mm) for h in self.heights),
+                                   self.heights_sigma_mm)
+        return FloorModel(DEFAULT_FLATNESS_MM if self.flatness_mm is None else self.flatness_mm,
+                          DEFAULT_SLOPE_MM_PER_M if self.slope_mm_per_m is None else self.slope_mm_per_m,
+                          height_sigma_mm, surface)
 
     def corners_mm(self) -> dict[int, NDArray[np.float64]]:
         """Surveyed corners of each marker, (4, 3), OpenCV's corner order, floor frame."""
@@ -327,6 +373,9 @@ def _check_target(rm: RobotMarker, where: str, path: Path) -> None:
     if not 0 <= rm.quiet_zone_mm < rm.size_mm:
         raise ConfigError(path, f"[{where}.quiet_zone_mm] = {rm.quiet_zone_mm:g}: the white margin round the "
                                 "printed marker, mm, zero or more and less than its side")
+    if not (math.isfinite(rm.height_sigma_mm) and 0 < rm.height_sigma_mm < 100):
+        raise ConfigError(path, f"[{where}.height_sigma_mm] = {rm.height_sigma_mm:g}: how well height_mm was "
+                                "measured, mm, positive (a ruler on the top plate: 1, a height gauge: 0.2)")
     size_sd = rm.size_sigma_mm
     if not 0 < size_sd < rm.size_mm / 10:
         raise ConfigError(path, f"[{where}.size_sigma_mm] = {size_sd:g}: how well the printed side was "
@@ -362,6 +411,30 @@ def _check_robot(r: RobotConfig, where: str, path: Path) -> None:
                                     f"\"{r.kinematics.value}\")")
     if r.kinematics is Drive.OMNI3 and len(r.wheel_angles_deg) != 3:
         raise ConfigError(path, f"[{where}.wheel_angles_deg] needs the three wheels' angles round the centre")
+
+
+def _check_floor(f: FloorConfig, path: Path) -> None:
+    """The floor's flatness, slope and measured heights."""
+    bounds = (("flatness_mm", f.flatness_mm, "how far the floor departs from the markers' plane",
+               DEFAULT_FLATNESS_MM),
+              ("slope_mm_per_m", f.slope_mm_per_m, "how steep it is against that plane",
+               DEFAULT_SLOPE_MM_PER_M))
+    for key, value, what, ordinary in bounds:
+        if value is not None and not (math.isfinite(value) and 0 <= value < 1000):
+            raise ConfigError(path, f"[floor.{key}] = {value:g}: {what}, zero or more (an ordinary lab "
+                                    f"floor: {ordinary:g})")
+    if not (math.isfinite(f.heights_sigma_mm) and f.heights_sigma_mm > 0):
+        raise ConfigError(path, f"[floor.heights_sigma_mm] = {f.heights_sigma_mm:g}: how well each height "
+                                "was measured, mm, positive (a laser line: 0.5)")
+    for i, h in enumerate(f.heights):
+        if not all(math.isfinite(v) for v in (h.x_mm, h.y_mm, h.z_mm)) or abs(h.z_mm) > 1000:
+            raise ConfigError(path, f"[[floor.heights]] entry {i + 1}: ({h.x_mm:g}, {h.y_mm:g}, {h.z_mm:g}) "
+                                    "mm is not a floor point with its height above the markers' plane")
+    if f.heights:
+        try:
+            f.model(1.0)
+        except NotEnoughDataError as e:
+            raise ConfigError(path, f"[[floor.heights]]: {e}") from None
 
 
 def _check(cfg: StationConfig, path: Path) -> None:
@@ -400,6 +473,7 @@ def _check(cfg: StationConfig, path: Path) -> None:
         _check_robot(r, "robot" if i == 0 else f"robots] entry {i} ({member.name}) [robot", path)
     if cfg.floor.position_sigma_mm <= 0:
         raise ConfigError(path, "[floor.position_sigma_mm] must be positive (how well the tape measured)")
+    _check_floor(cfg.floor, path)
     if cfg.lens.max_sigma_mm <= 0:
         raise ConfigError(path, "[lens.max_sigma_mm] must be positive")
     if cfg.lens.bootstrap != 0 and not 10 <= cfg.lens.bootstrap <= 1000:

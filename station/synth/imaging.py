@@ -17,7 +17,7 @@ class Sensor:
         h, w = shape
         yy, xx = np.mgrid[0:h, 0:w]
         r2 = ((xx - w / 2) ** 2 + (yy - h / 2) ** 2) / ((w / 2) ** 2 + (h / 2) ** 2)
-        self.gain = (1.0 - spec.vignetting * r2).astype(np.float32) * 235.0
+        self.gain = (1.0 - spec.vignetting * r2).astype(np.float32) * np.float32(235.0 * spec.brightness)
         self.rng = np.random.default_rng(seed)
         self.flicker_phase = float(self.rng.uniform(0, 2 * np.pi))
 

@@ -12,6 +12,7 @@ Luminance is linear, 0 (ink) to 1 (white paper); :mod:`station.synth.imaging` tu
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -158,11 +159,16 @@ class Background:
 
     def __init__(self, grid: RayGrid, floor: FloorSpec) -> None:
         h, w = grid.shape
+        self.floor = floor
         self.sub = np.empty((h, w, grid.s * grid.s), dtype=np.float32)
         o = grid.origin
         for row in range(h):
             d = grid.dirs[row].astype(np.float64)
             t = -o[2] / d[..., 2]
+            # On a floor with relief, the ray meets it where its height is the floor's there: a
+            # few fixed-point steps (a slope of a few mm per metre converges at once).
+            for _ in range(4 if floor.bumps else 0):
+                t = (floor.height_mm(o[0] + t * d[..., 0], o[1] + t * d[..., 1]) - o[2]) / d[..., 2]
             self.sub[row] = floor_luminance(o[0] + t * d[..., 0], o[1] + t * d[..., 1], floor)
         self.mean = self.sub.mean(axis=2)
 
@@ -228,11 +234,26 @@ class RobotPainter:
         self.markers = [[(m, marker_cells(r.marker_dictionary, m.id)) for m in r.markers()]
                         for r in self.robots]
 
-    def _to_world(self, state: RobotState, pts: F64) -> F64:
+    def _frame(self, state: RobotState) -> tuple[F64, F64]:
+        """The robot's frame: (its rotation to the world's, its origin: the axle midpoint on the
+        floor). On a floor with relief the robot stands on it and leans with its slope."""
         c, s = np.cos(state.heading_rad), np.sin(state.heading_rad)
-        x = state.x_mm + c * pts[:, 0] - s * pts[:, 1]
-        y = state.y_mm + s * pts[:, 0] + c * pts[:, 1]
-        return np.stack([x, y, pts[:, 2]], axis=1)
+        floor = self.bg.floor
+        if not floor.bumps:
+            flat = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            return flat, np.array([state.x_mm, state.y_mm, 0.0])
+        gx, gy = floor.slope(state.x_mm, state.y_mm)
+        up = np.array([-gx, -gy, 1.0]) / math.sqrt(1.0 + gx * gx + gy * gy)
+        fwd = np.array([c, s, gx * c + gy * s])
+        fwd -= (fwd @ up) * up
+        fwd /= np.linalg.norm(fwd)
+        rotation = np.column_stack([fwd, np.cross(up, fwd), up])
+        return rotation, np.array([state.x_mm, state.y_mm, float(floor.height_mm(state.x_mm, state.y_mm))])
+
+    def _to_world(self, state: RobotState, pts: F64) -> F64:
+        rotation, origin = self._frame(state)
+        out: F64 = pts @ rotation.T + origin
+        return out
 
     def roi(self, states: Sequence[Sequence[RobotState]]) -> tuple[int, int, int, int] | None:
         """The image window holding every robot at every instant: ``states[robot][instant]``."""
@@ -268,9 +289,9 @@ class RobotPainter:
               best_t: F32) -> None:
         """Shade where one box of robot ``index`` is the nearest surface yet (``best_t``)."""
         v0, v1, u0, u1 = roi
-        c, s = np.cos(st.heading_rad), np.sin(st.heading_rad)
-        rot_t = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> robot
-        o = (rot_t @ (self.grid.origin - np.array([st.x_mm, st.y_mm, 0.0]))).astype(np.float32)
+        rotation, origin = self._frame(st)
+        rot_t = rotation.T   # world -> robot
+        o = (rot_t @ (self.grid.origin - origin)).astype(np.float32)
         # Each box is cast only inside its own projected outline: the arm is long.
         box_roi = _roi(self.grid.camera, self._to_world(st, _box_corners(box)), self.grid.shape)
         if box_roi is None:

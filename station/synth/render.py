@@ -35,6 +35,7 @@ from station.io.camerafile import intrinsics_to_dict, pose_to_dict, read_intrins
 from station.io.config import (
     EncoderConfig,
     FloorConfig,
+    FloorHeightConfig,
     FloorMarkerConfig,
     OtherRobot,
     ProtocolConfig,
@@ -49,7 +50,7 @@ from station.io.tomlio import Table, dump_toml, load_toml
 from station.io.video import VideoWriter
 from station.synth.imaging import Sensor
 from station.synth.raycast import Background, BoardPainter, RayGrid, RobotPainter, background, ray_grid
-from station.synth.scene import RobotSpec, SceneSpec
+from station.synth.scene import LabInputsSpec, RobotSpec, SceneSpec
 from station.synth.timeline import Phase, SessionTrack, build_session
 
 log = logging.getLogger(__name__)
@@ -323,23 +324,51 @@ def _robot_config(r: RobotSpec) -> RobotConfig:
     return RobotConfig(d, d, r.nominal_wheel_separation_mm, name=r.name)
 
 
+def _typed_marker(m: RobotMarker, lab: LabInputsSpec) -> RobotMarker:
+    """The target as typed: its height and side with the lab's errors, and what it says of them."""
+    out = replace(m, height_mm=round(m.height_mm + lab.height_error_mm, 3),
+                  size_mm=round(m.size_mm + lab.size_error_mm, 3))
+    if lab.height_sigma_mm is not None:
+        out = replace(out, height_sigma_mm=lab.height_sigma_mm)
+    if lab.size_sigma_mm is not None:
+        out = replace(out, size_sigma_mm=lab.size_sigma_mm)
+    return out
+
+
+def _stated_floor(spec: SceneSpec) -> dict[str, Any]:
+    """What the lab says of its floor ([floor] keys): flatness, slope, and heights it measured
+    (the relief's, with the level's scatter)."""
+    lab = spec.lab
+    rng = np.random.default_rng(lab.seed)
+    heights = tuple(FloorHeightConfig(x, y, round(float(spec.floor.height_mm(x, y))
+                                                  + float(rng.normal(0.0, lab.heights_noise_mm)), 3))
+                    for x, y in lab.floor_heights_at)
+    stated: dict[str, Any] = {"flatness_mm": lab.flatness_mm, "slope_mm_per_m": lab.slope_mm_per_m,
+                              "heights": heights}
+    if lab.heights_sigma_mm is not None:
+        stated["heights_sigma_mm"] = lab.heights_sigma_mm
+    return stated
+
+
 def _write_station_toml(spec: SceneSpec, path: Path) -> None:
     """The station.toml a lab would have written for this scene, through the config's own schema
     (io.config), so that the renderer cannot write a key the station does not read."""
-    r, f, p = spec.robot, spec.floor, spec.protocol
+    r, f, p, lab = spec.robot, spec.floor, spec.protocol, spec.lab
     rng = np.random.default_rng(f.survey_seed)
     markers = []
     for m in f.markers:
         ex, ey = rng.normal(0.0, f.survey_noise_mm, 2) if f.survey_noise_mm > 0 else (0.0, 0.0)
         markers.append(FloorMarkerConfig(m.id, round(float(m.x_mm + ex), 2), round(float(m.y_mm + ey), 2),
                                          m.yaw_deg))
+    floor = FloorConfig(markers=tuple(markers), dictionary=f.marker_dictionary, size_mm=f.marker_size_mm,
+                        **_stated_floor(spec))
     protocol = ProtocolConfig(p.kind, p.length_mm)
     if r.kinematics.holonomic:
         protocol = replace(protocol, directions_deg=tuple(sorted(set(p.directions_deg))),
                            turn_deg=max(abs(t) for t in p.turns_deg))
     cfg = StationConfig(
-        camera_file=spec.camera_file, set=spec.name, robot_marker=_robot_marker(r),
-        floor=FloorConfig(markers=tuple(markers), dictionary=f.marker_dictionary, size_mm=f.marker_size_mm),
+        camera_file=spec.camera_file, set=spec.name, robot_marker=_typed_marker(_robot_marker(r), lab),
+        floor=floor,
         robot=_robot_config(r), protocol=protocol,
         encoders=(EncoderConfig(unit=AngleUnit.TICKS, ticks_per_rev=r.encoder_ticks_per_rev)
                   if r.encoder_ticks_per_rev > 0 else None),

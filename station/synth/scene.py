@@ -7,8 +7,12 @@ by a robot whose wheels are about 1 % off nominal.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from station.core.calibrator import AppliedCalibration
 from station.core.kinematics import OMNI3_ANGLES_DEG, Drive, WheelModel
@@ -50,6 +54,7 @@ class ImagingSpec:
     shot_noise: float = 0.04      # photon noise: sigma = shot_noise * sqrt(level)
     vignetting: float = 0.25      # relative fall-off at the image corners
     flicker: float = 0.015        # relative frame-to-frame illumination ripple
+    brightness: float = 1.0       # the exposure: white paper at 235 levels; 0.35 is a dim room
     crf: int = 20                 # H.264 quality (lower is better)
     clip_crf: int | None = None   # the ChArUco clip's (default: crf)
     preset: str = "medium"        # libx264's speed/compression trade-off (a camera's encoder is fast)
@@ -184,6 +189,21 @@ def _default_floor_markers() -> tuple[FloorMarkerSpec, ...]:
 
 
 @dataclass(frozen=True)
+class BumpSpec:
+    """A smooth bump of the floor (a dip when ``height_mm`` is negative): a Gaussian hill of
+    ``radius_mm`` (its 1-sigma width) centred at x_mm, y_mm."""
+
+    x_mm: float
+    y_mm: float
+    radius_mm: float
+    height_mm: float
+
+    def __post_init__(self) -> None:
+        if not self.radius_mm > 0:
+            raise ValueError(f"a floor bump's radius_mm must be positive, not {self.radius_mm:g}")
+
+
+@dataclass(frozen=True)
 class FloorSpec:
     marker_dictionary: str = "DICT_4X4_50"
     marker_size_mm: float = 150.0
@@ -191,6 +211,44 @@ class FloorSpec:
     markers: tuple[FloorMarkerSpec, ...] = field(default_factory=_default_floor_markers)
     survey_noise_mm: float = 0.0  # tape-measure scatter in the positions written to station.toml
     survey_seed: int = 107        # one lab, one survey: sessions of a floor share it
+    bumps: tuple[BumpSpec, ...] = ()   # the floor's relief (flat without); its markers lie on it too
+
+    def height_mm(self, x_mm: ArrayLike, y_mm: ArrayLike) -> NDArray[np.float64]:
+        """The floor's height at floor points (the relief; 0 on a flat floor)."""
+        x, y = np.asarray(x_mm, dtype=np.float64), np.asarray(y_mm, dtype=np.float64)
+        z = np.zeros(np.broadcast(x, y).shape)
+        for b in self.bumps:
+            z += b.height_mm * np.exp(-((x - b.x_mm) ** 2 + (y - b.y_mm) ** 2) / (2.0 * b.radius_mm**2))
+        return z
+
+    def slope(self, x_mm: float, y_mm: float) -> tuple[float, float]:
+        """The floor's slope (dz/dx, dz/dy, mm per mm) at a floor point."""
+        gx = gy = 0.0
+        for b in self.bumps:
+            dx, dy = x_mm - b.x_mm, y_mm - b.y_mm
+            z = b.height_mm * math.exp(-(dx * dx + dy * dy) / (2.0 * b.radius_mm**2))
+            gx -= z * dx / b.radius_mm**2
+            gy -= z * dy / b.radius_mm**2
+        return gx, gy
+
+
+@dataclass(frozen=True)
+class LabInputsSpec:
+    """What the lab typed beside the survey, and how well it says it measured it: the typed marker
+    height and printed side may be off the truth; the floor may be stated (flatness, slope) or
+    measured at some points (written with ``heights_noise_mm`` of scatter). None: the key is not
+    written, and the station takes its default."""
+
+    height_error_mm: float = 0.0      # the typed [robot_marker] height_mm minus the true height
+    size_error_mm: float = 0.0        # the typed size_mm minus the printed side
+    height_sigma_mm: float | None = None
+    size_sigma_mm: float | None = None
+    flatness_mm: float | None = None
+    slope_mm_per_m: float | None = None
+    floor_heights_at: tuple[tuple[float, float], ...] = ()   # where the floor's height was measured
+    heights_noise_mm: float = 0.0
+    heights_sigma_mm: float | None = None
+    seed: int = 31
 
 
 @dataclass(frozen=True)
@@ -228,6 +286,7 @@ class SceneSpec:
     robot: RobotSpec = field(default_factory=RobotSpec)
     protocol: ProtocolSpec = field(default_factory=ProtocolSpec)
     floor: FloorSpec = field(default_factory=FloorSpec)
+    lab: LabInputsSpec = field(default_factory=LabInputsSpec)
     calibration_clip: CalibrationClipSpec = field(default_factory=CalibrationClipSpec)
     applied_calibration: AppliedCalibration | None = None   # an after set: what the robot runs with
     more_robots: tuple[FleetRobotSpec, ...] = ()             # robots driving beside the first

@@ -1,0 +1,207 @@
+"""The floor as it is, and the lab's typed marker height: what they do to a rest. Pure.
+
+The station maps a marker's pixels onto the plane z = h, h the marker's typed height above the
+plane of the floor markers. Two of the lab's inputs decide whether that plane is the right one,
+and neither is seen in the image (docs/floor.md has the derivation and the numbers):
+
+- **The typed height.** Where the marker is dh higher than typed, its ray meets z = h at
+  (p - c) dh / (Z - h) from where it should, c the camera's foot on the floor and Z its height:
+  the whole mapping is scaled about c by dh / (Z - h). Every run of every video measured with
+  that height is stretched alike, so its error never averages away: it is a relative scale,
+  shared, like the printed size of a marker.
+- **The floor.** Where the floor under the robot lies dz above the markers' plane, the marker
+  is dz higher than the station takes it (the same radial shift, rest by rest), and the robot
+  leans with the floor's slope g: its marker, h up, sits h g downhill of the axle. The operator
+  puts the robot back at nearly the same start each time, so a bump under the start (or the
+  stop) moves every run alike: the floor's share is counted as shared too.
+
+Without surveyed floor heights the floor's part is an uncertainty from its stated flatness;
+with them, :class:`FloorSurface` corrects each rest and only its residual stays.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import NDArray
+
+from station.core.errors import InvalidValueError, NotEnoughDataError
+from station.core.segment import RestPose
+
+Array = NDArray[np.float64]
+
+# A bound a lab states (flatness, slope) is read as two standard deviations.
+BOUND_IN_SIGMAS = 2.0
+
+
+@dataclass(frozen=True)
+class FloorSurface:
+    """Floor heights the lab measured (x, y, z mm; z above the markers' plane), made a smooth
+    surface: the thin-plate spline through them, the least-bent surface that holds every point
+    (a plane for three).
+
+    ``sigma_mm``: how well it gives the height between the points, the points' own measurement
+    and the leave-one-out misfit (each point predicted from the others); ``slope_sigma``: its
+    slope's, that misfit over the points' typical spacing.
+    """
+
+    points_mm: tuple[tuple[float, float, float], ...]
+    point_sigma_mm: float
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.points_mm, dtype=np.float64).reshape(-1, 3)
+        if pts.shape[0] < 3:
+            raise NotEnoughDataError(f"{pts.shape[0]} floor height(s): a floor surface needs three or more")
+        centred = pts[:, :2] - pts[:, :2].mean(axis=0)
+        if np.linalg.matrix_rank(centred, tol=1.0) < 2:
+            raise NotEnoughDataError("the floor heights lie on one line: they do not span a surface")
+
+    @cached_property
+    def _fit(self) -> tuple[Callable[[Array], Array], float]:
+        """The spline and its leave-one-out misfit (mm), smoothed as much as predicts best: a
+        level's scatter, interpolated exactly, would tilt the surface between the points, and the
+        robot's lean is read from that tilt."""
+        pts = np.asarray(self.points_mm, dtype=np.float64)
+        xy_m = pts[:, :2] / 1000.0   # in metres the spline's kernel is of order one
+        if pts.shape[0] <= 3:
+            return _spline(xy_m, pts[:, 2], 0.0), 0.0
+        best = min(((_loo_misfit_mm(xy_m, pts[:, 2], s), s) for s in SMOOTHING), key=lambda m: m[0])
+        return _spline(xy_m, pts[:, 2], best[1]), best[0]
+
+    @property
+    def misfit_mm(self) -> float:
+        """The RMS of each height predicted by the surface through the others (0 with three)."""
+        return self._fit[1]
+
+    @property
+    def sigma_mm(self) -> float:
+        return math.hypot(self.point_sigma_mm, self.misfit_mm)
+
+    @property
+    def slope_sigma(self) -> float:
+        return math.sqrt(2.0) * self.sigma_mm / _spacing_mm(np.asarray(self.points_mm)[:, :2])
+
+    def height_mm(self, x_mm: float, y_mm: float) -> float:
+        return float(self._fit[0](np.array([[x_mm, y_mm]]) / 1000.0)[0])
+
+    def slope(self, x_mm: float, y_mm: float) -> tuple[float, float]:
+        """(dz/dx, dz/dy) at a floor point, mm per mm (central differences over 10 mm)."""
+        h = 5.0
+        around = np.array([[x_mm + h, y_mm], [x_mm - h, y_mm], [x_mm, y_mm + h], [x_mm, y_mm - h]])
+        z = self._fit[0](around / 1000.0)
+        return float(z[0] - z[1]) / (2 * h), float(z[2] - z[3]) / (2 * h)
+
+
+# The thin-plate spline's smoothing tried (coordinates in metres, heights in mm): from through
+# every point to nearly a plane.
+SMOOTHING = (0.0, 1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
+
+
+def _spline(xy_m: Array, z_mm: Array, smoothing: float) -> Callable[[Array], Array]:
+    from scipy.interpolate import RBFInterpolator
+
+    spline: Callable[[Array], Array] = RBFInterpolator(xy_m, z_mm, kernel="thin_plate_spline", degree=1,
+                                                       smoothing=smoothing)
+    return spline
+
+
+def _loo_misfit_mm(xy_m: Array, z_mm: Array, smoothing: float) -> float:
+    """The RMS error of each height predicted by the spline through the others."""
+    errors = []
+    for i in range(z_mm.size):
+        keep = np.arange(z_mm.size) != i
+        if np.linalg.matrix_rank(xy_m[keep] - xy_m[keep].mean(axis=0), tol=1e-3) < 2:
+            continue
+        errors.append(float(_spline(xy_m[keep], z_mm[keep], smoothing)(xy_m[i : i + 1])[0]) - z_mm[i])
+    return float(np.sqrt(np.mean(np.square(errors)))) if errors else 0.0
+
+
+def _spacing_mm(xy: Array) -> float:
+    """The points' typical distance to their nearest neighbour."""
+    d = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+    np.fill_diagonal(d, np.inf)
+    return float(max(np.median(d.min(axis=1)), 1.0))
+
+
+@dataclass(frozen=True)
+class FloorModel:
+    """What the station knows of the floor under the working area and of the marker's height.
+
+    ``flatness_mm``: how far the floor may depart from the floor markers' plane, either way;
+    ``slope_mm_per_m``: how steep it may be against that plane (both bounds, read as 2 sigma);
+    ``surface``: measured heights, which replace both when given; ``height_sigma_mm``: how well
+    the marker's height was measured (a ruler: 1).
+    """
+
+    flatness_mm: float
+    slope_mm_per_m: float
+    height_sigma_mm: float
+    surface: FloorSurface | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("flatness_mm", "slope_mm_per_m", "height_sigma_mm"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise InvalidValueError(f"{name} = {value!r}: must be a finite number, zero or more")
+
+    @property
+    def height_sigma_of_floor_mm(self) -> float:
+        return self.surface.sigma_mm if self.surface else self.flatness_mm / BOUND_IN_SIGMAS
+
+    @property
+    def slope_sigma(self) -> float:
+        return self.surface.slope_sigma if self.surface else self.slope_mm_per_m / 1000.0 / BOUND_IN_SIGMAS
+
+    def scale_sigma(self, camera_height_mm: float, marker_height_mm: float) -> float:
+        """The mapping's relative scale uncertainty that the typed height leaves (shared by all runs)."""
+        return self.height_sigma_mm / _above_marker_mm(camera_height_mm, marker_height_mm)
+
+    def rest(self, rest: RestPose, camera_centre_mm: Array,
+             marker_height_mm: float) -> tuple[RestPose, float]:
+        """The rest on this floor: (its position corrected for a surveyed floor, the floor's
+        1-sigma share of its position error in mm).
+
+        With a surface, the marker's plane at the rest is lifted by the floor's height there, and
+        the lean undone (the axle sits h g uphill of the marker); without, the rest is as measured
+        and the floor's share is its flatness's and slope's."""
+        c = np.asarray(camera_centre_mm, dtype=np.float64)
+        above = _above_marker_mm(float(c[2]), marker_height_mm)
+        radial = math.hypot(rest.x_mm - c[0], rest.y_mm - c[1])
+        share = math.hypot(radial * self.height_sigma_of_floor_mm / above,
+                           marker_height_mm * self.slope_sigma)
+        if self.surface is None:
+            return rest, share
+        dz = self.surface.height_mm(rest.x_mm, rest.y_mm)
+        gx, gy = self.surface.slope(rest.x_mm, rest.y_mm)
+        # On the plane dz higher, the ray meets the marker nearer the camera's foot.
+        k = 1.0 - dz / above
+        x = c[0] + (rest.x_mm - c[0]) * k + marker_height_mm * gx
+        y = c[1] + (rest.y_mm - c[1]) * k + marker_height_mm * gy
+        return replace(rest, x_mm=float(x), y_mm=float(y)), share
+
+
+def survey_scale_sigma(centres_mm: Array, position_sigma_mm: float) -> float:
+    """The relative scale uncertainty a taped survey leaves in the mapping: the floor markers'
+    (or surveyed points') centres ((N, 2), mm), each off by ``position_sigma_mm`` in x and y.
+
+    A run is measured in its own frame, so an error of the survey's rotation or origin turns and
+    shifts its start and stop alike and leaves x_e, y_e as they are; its scale does not. A
+    similarity fitted to N points with independent errors sigma knows its scale to
+    sigma / sqrt(sum of the points' squared distances from their centroid)."""
+    c = np.asarray(centres_mm, dtype=np.float64).reshape(-1, 2)
+    spread = float(np.sum((c - c.mean(axis=0)) ** 2))
+    if c.shape[0] < 2 or spread <= 0:
+        raise NotEnoughDataError("a survey's scale needs two or more points apart")
+    return position_sigma_mm / math.sqrt(spread)
+
+
+def _above_marker_mm(camera_height_mm: float, marker_height_mm: float) -> float:
+    above = camera_height_mm - marker_height_mm
+    if not above > 0:
+        raise InvalidValueError(f"the camera ({camera_height_mm:.0f} mm up) is not above the marker's plane "
+                                f"({marker_height_mm:.0f} mm)")
+    return above

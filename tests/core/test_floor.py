@@ -1,0 +1,113 @@
+"""The floor and the typed marker height (core.floor): what they do to a rest, checked against a
+camera that sees a robot standing on a known floor."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from station.core.camera import Camera, Intrinsics, Pose
+from station.core.errors import InvalidValueError, NotEnoughDataError
+from station.core.floor import FloorModel, FloorSurface
+from station.core.measure import RunKind, measure_run
+from station.core.segment import RestPose
+
+K = Intrinsics(1280, 720, 915.0, 915.0, 640.0, 360.0, (-0.25, 0.08, 0.0, 0.0, -0.01))
+CAMERA = Camera(K, Pose.look_at(np.array([750.0, 30.0, 2600.0]), np.array([760.0, 0.0, 0.0])))
+H = 225.0
+
+
+def floor_z(x: float, y: float) -> float:
+    """A floor with a dip and a rise, in mm (a quadratic: a spline through samples of it is near exact)."""
+    return -2.0 + 2.5e-3 * x + 1.0e-3 * y - 1.5e-6 * (x - 500.0) ** 2 + 0.8e-6 * x * y
+
+
+def floor_slope(x: float, y: float) -> tuple[float, float]:
+    return 2.5e-3 - 3.0e-6 * (x - 500.0) + 0.8e-6 * y, 1.0e-3 + 0.8e-6 * x
+
+
+def seen_rest(x: float, y: float) -> RestPose:
+    """Where the station puts a robot's axle that stands at (x, y) on ``floor_z``: its marker, H up
+    along the floor's normal, mapped onto the plane z = H."""
+    gx, gy = floor_slope(x, y)
+    up = np.array([-gx, -gy, 1.0]) / math.sqrt(1 + gx * gx + gy * gy)
+    marker = np.array([x, y, floor_z(x, y)]) + H * up
+    px = CAMERA.project(marker[None, :])
+    p = CAMERA.pixels_to_plane(px, H)[0]
+    return RestPose(float(p[0]), float(p[1]), 0.0, 0.05, 1e-4, 30, 0.0, 1.0)
+
+
+def grid_surface(sigma_mm: float = 0.1) -> FloorSurface:
+    pts = [(x, y, floor_z(x, y)) for x in np.arange(-600.0, 2201.0, 200.0) for y in (-600.0, -300.0, 0.0, 300.0, 600.0)]
+    return FloorSurface(tuple(pts), sigma_mm)
+
+
+@pytest.mark.parametrize("where", [(0.0, 0.0), (1500.0, 0.0), (300.0, -450.0), (1900.0, 500.0)])
+def test_measured_heights_put_a_rest_back_where_the_robot_stands(where: tuple[float, float]) -> None:
+    x, y = where
+    seen = seen_rest(x, y)
+    off = math.hypot(seen.x_mm - x, seen.y_mm - y)
+    model = FloorModel(3.0, 4.0, 1.0, grid_surface())
+    fixed, share = model.rest(seen, CAMERA.pose.center_mm, H)
+    assert off > 0.2                                       # the floor moved the marker
+    assert math.hypot(fixed.x_mm - x, fixed.y_mm - y) < 0.05 * off + 0.02
+    assert share == pytest.approx(math.hypot(
+        math.hypot(x - 750.0, y - 30.0) * model.surface.sigma_mm / (2600.0 - H),   # type: ignore[union-attr]
+        H * model.surface.slope_sigma), rel=0.02)          # type: ignore[union-attr]
+
+
+def test_without_heights_the_flatness_covers_what_the_floor_does() -> None:
+    # A floor within 3 mm of the plane and 4 mm/m: its rests' errors are inside their stated share.
+    model = FloorModel(3.0, 4.0, 1.0)
+    ratios = []
+    for x in np.linspace(-400.0, 2000.0, 9):
+        for y in (-500.0, 0.0, 500.0):
+            seen = seen_rest(float(x), y)
+            same, share = model.rest(seen, CAMERA.pose.center_mm, H)
+            assert same == seen
+            ratios.append(math.hypot(seen.x_mm - x, seen.y_mm - y) / share)
+    assert max(ratios) < 2.5 and 0.2 < float(np.sqrt(np.mean(np.square(ratios)))) < 1.5
+
+
+def test_a_typed_height_scales_every_run_by_what_its_sigma_says() -> None:
+    model = FloorModel(0.0, 0.0, 1.0)
+    k = model.scale_sigma(2600.0, H)
+    assert k == pytest.approx(1.0 / (2600.0 - H))
+    # Map the same two marker positions with the height typed 1 mm off: the run stretches by k.
+    a, b = np.array([[-200.0, 40.0, H]]), np.array([[1300.0, 60.0, H]])
+    pa, pb = (CAMERA.pixels_to_plane(CAMERA.project(p), H + 1.0)[0] for p in (a, b))
+    stretch = np.linalg.norm(pb - pa) / np.linalg.norm(b[0, :2] - a[0, :2]) - 1.0
+    assert stretch == pytest.approx(-k, rel=0.01)
+
+
+def test_the_scale_is_shared_and_stretches_a_run_along_itself() -> None:
+    start = RestPose(0.0, 0.0, 0.0, 0.1, 0.0, 30, 0.0, 1.0)
+    stop = RestPose(1500.0, 30.0, 0.0, 0.1, 0.0, 30, 5.0, 6.0)
+    plain = measure_run(RunKind.STRAIGHT, start, stop, 1.0, 5.0, length_mm=1500.0)
+    scaled = measure_run(RunKind.STRAIGHT, start, stop, 1.0, 5.0, length_mm=1500.0, scale_sigma=4e-4)
+    assert scaled.sigma_mm == pytest.approx(math.hypot(plain.sigma_mm, 1500.0 * 4e-4))
+    assert scaled.lateral_sigma_mm == pytest.approx(math.hypot(plain.lateral_sigma_mm, 30.0 * 4e-4))
+    assert scaled.common_sigma_mm == pytest.approx(math.hypot(1500.0, 30.0) * 4e-4)
+
+
+def test_a_surface_needs_points_that_span_it() -> None:
+    with pytest.raises(NotEnoughDataError, match="three or more"):
+        FloorSurface(((0.0, 0.0, 1.0), (100.0, 0.0, 1.0)), 0.5)
+    with pytest.raises(NotEnoughDataError, match="one line"):
+        FloorSurface(tuple((float(x), 2.0 * x, 0.0) for x in range(5)), 0.5)
+    with pytest.raises(InvalidValueError, match="flatness_mm"):
+        FloorModel(-1.0, 4.0, 1.0)
+
+
+def test_a_surface_smooths_a_levels_scatter_and_says_how_well_it_knows_the_floor() -> None:
+    rng = np.random.default_rng(4)
+    exact = grid_surface()
+    pts = [(x, y, z + float(rng.normal(0.0, 0.4))) for x, y, z in exact.points_mm]
+    noisy = FloorSurface(tuple(pts), 0.4)
+    errors = [noisy.height_mm(x, y) - floor_z(x, y) for x in np.linspace(-500, 2100, 14) for y in (-450.0, 150.0)]
+    rms = float(np.sqrt(np.mean(np.square(errors))))
+    assert rms < 0.4                          # better than a single reading between the points
+    assert 0.5 * noisy.sigma_mm < 0.4 < 2.0 * noisy.sigma_mm
+    assert exact.misfit_mm < 0.05
