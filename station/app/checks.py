@@ -108,14 +108,21 @@ def silent_problems(cfg: StationConfig, m: Measured, obs: list[Observation]) -> 
     return notes
 
 
+# Edge refinement shrinks a marker symmetrically by about this much (core.bundle): part of how
+# well its apparent size is measured.
+APPARENT_SIZE_SIGMA = 5e-4
+
+
 def marker_size_note(cfg: StationConfig, survey: SurveyResult, obs: list[Observation],
                      motions: list[Motion]) -> str | None:
-    """A warning when the robot marker on the floor does not look the size ``size_mm`` and
-    ``height_mm`` say: a wrong printed size, or a wrong height (which scales every position).
+    """A warning when the robot marker does not look the size ``size_mm`` and ``height_mm`` say:
+    a wrong printed side, or a wrong height (which scales every position), named with the value
+    of each that would fit.
 
-    Measured over the rests' frames (all frames seen when there is no rest). Said when the
-    mismatch, as apparent lift, is more than half of ``lift_mm`` or three times what the printed
-    size's stated uncertainty (``size_sigma_mm``) allows."""
+    Measured over the rests' frames (all frames seen when there is no rest). The apparent size
+    fixes side / (camera height - marker height) alone, so what it contradicts is the two typed
+    values together: said when the mismatch, as a height, is more than twice what their stated
+    uncertainties (``height_sigma_mm``, ``size_sigma_mm``) and the size's measurement allow."""
     rests = [(r.t_from_s, r.t_to_s) for mo in motions for r in (mo.start, mo.stop) if r is not None]
     seen = [o for o in obs if o.seen and math.isfinite(o.size_ratio)]
     at_rest = [o for o in seen if any(a <= o.t_s <= b for a, b in rests)]
@@ -126,16 +133,20 @@ def marker_size_note(cfg: StationConfig, survey: SurveyResult, obs: list[Observa
     rm = cfg.robot_marker
     distance_mm = float(survey.camera.pose.center_mm[2]) - rm.height_mm
     lift_mm = distance_mm * (1.0 - 1.0 / ratio)
-    allowed_mm = max(cfg.analysis.lift_mm / 2, 3.0 * rm.size_sigma_mm / rm.size_mm * distance_mm)
-    if abs(lift_mm) <= allowed_mm:
+    sigma_mm = math.hypot(rm.height_sigma_mm, distance_mm * rm.size_sigma_mm / rm.size_mm,
+                          distance_mm * APPARENT_SIZE_SIGMA)
+    if abs(lift_mm) <= 2.0 * sigma_mm:
         return None
     where = "at rest" if sample is at_rest else "in every frame it was seen (no rest found)"
     bigger = "larger" if ratio > 1 else "smaller"
     what = "the robot marker looks" if not rm.others else "the robot's markers look, on average,"
     return (f"{what} {abs(ratio - 1):.1%} {bigger} {where} than [robot_marker] size_mm = "
-            f"{rm.size_mm:g} at height_mm = {rm.height_mm:g} say (as if {lift_mm:+.0f} mm off its plane): "
-            f"measure the printed marker's side, or check height_mm (a wrong height scales every "
-            f"position); in {cfg.path}. Carries are judged against the marker's size at rest")
+            f"{rm.size_mm:g} at height_mm = {rm.height_mm:g} say, as if {lift_mm:+.1f} mm off its plane: "
+            f"height_mm = {rm.height_mm + lift_mm:.1f} would fit (or size_mm = {rm.size_mm * ratio:.2f}), "
+            f"more than twice the {sigma_mm:.1f} mm that height_sigma_mm = {rm.height_sigma_mm:g} and "
+            f"size_sigma_mm = {rm.size_sigma_mm:g} allow. Measure the top plate's height and the printed "
+            f"side again (a wrong height scales every position); in {cfg.path}. Carries are judged "
+            "against the marker's size at rest")
 
 
 def target_notes(cfg: StationConfig, camera: Camera, obs: list[Observation]) -> list[str]:

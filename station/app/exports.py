@@ -10,6 +10,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from station.app.budget import input_budget
 from station.app.results import SessionAnalysis, VideoAnalysis
 from station.app.rows import RejectedJson, RunJson, flat_run, rejected_rows, run_rows
 from station.app.selfcal import session_changes_mm
@@ -49,7 +50,18 @@ def analysis_json(result: SessionAnalysis, configs: Mapping[Path, StationConfig]
     runs, rejected = runs_of(result)
     return {"runs": runs, "rejected": rejected, "frames": result.frames,
             "frames_with_marker": result.frames_with_marker,
-            "lenses": [_lens_json(a, configs.get(a.path)) for a in result.analyses if a.lens is not None]}
+            "lenses": [_lens_json(a, configs.get(a.path)) for a in result.analyses if a.lens is not None],
+            "inputs": [_inputs_json(a, cfg) for a in result.analyses
+                       if (cfg := configs.get(a.path)) is not None and a.runs]}
+
+
+def _inputs_json(a: VideoAnalysis, cfg: StationConfig) -> dict[str, Any]:
+    """What each of the lab's inputs leaves in the video's runs (app.budget), mm."""
+    b = input_budget(cfg, a)
+    assert b is not None
+    return {"video": str(a.path), "robot": a.robot, "shares_mm": b.shares, "total_mm": b.total_mm,
+            "largest": b.largest, "without_largest_mm": b.without_mm(b.largest), "floor": b.floor_said,
+            "floor_assumed": b.floor_assumed, "height_sigma_mm": b.height_sigma_mm}
 
 
 def write_runs_csv(result: SessionAnalysis, path: Path) -> Path:

@@ -353,7 +353,7 @@ def measure_with_session_lens(cfg: StationConfig, survey: SurveyResult,
 
     rest_sigma = rest_corner_sigma_px(lens.camera, rests_seen(observations, motions, cfg.robot_marker), h)
     runs, notes = runs_from_motions(motions, cfg, survey, encoders, lens_sigma=lens_sigma,
-                                    rest_corner_sigma_px=rest_sigma)
+                                    rest_corner_sigma_px=rest_sigma, survey_in_lens=lens.refined)
     return Measured(survey, observations, motions, runs, notes, lens, max(sigmas, default=0.0),
                     camera_file_runs)
 

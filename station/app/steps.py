@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from station import __version__
 from station.core.bundle import CORNER_FLOOR_PX
 from station.core.camera import Camera, Intrinsics
+from station.core.floor import survey_scale_sigma
 from station.core.marker import marker_corners_xy
 from station.core.measure import RunKind, RunResult, in_run_frame, measure_run, with_shared_corner_error
 from station.core.observation import Observation
@@ -205,7 +206,7 @@ def _holonomic_plan(motion: Motion, cfg: StationConfig, found: RunKind | None) -
 def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyResult,
                       encoders: EncoderLog | None = None, *, settled_by_s: float | None = None,
                       lens_sigma: Callable[[RestPose, RestPose], float] | None = None,
-                      rest_corner_sigma_px: float = CORNER_FLOOR_PX,
+                      rest_corner_sigma_px: float = CORNER_FLOOR_PX, survey_in_lens: bool = False,
                       ) -> tuple[list[RunResult], list[str]]:
     """Measure every motion that is a run; (runs, notes for the user).
 
@@ -215,10 +216,17 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
     added to its uncertainty with the survey's residual. ``rest_corner_sigma_px``: how far a
     rest's corners are off for the whole rest (what its frames share; measured per video by
     :func:`station.app.selfcal.rest_corner_sigma_px`, else the edge refinement's floor): it sets
-    each rest's heading uncertainty, hence the runs' y_e uncertainty.
+    each rest's heading uncertainty, hence the runs' y_e uncertainty. ``survey_in_lens``: the
+    lens's share holds the survey's already (the session's bundle weighed the taped positions);
+    otherwise the survey's scale uncertainty is added (core.floor.survey_scale_sigma).
     """
-    r = cfg.robot
-    mm_per_px = survey.camera.mm_per_px(cfg.robot_marker.height_mm)
+    r, height_mm = cfg.robot, cfg.robot_marker.height_mm
+    mm_per_px = survey.camera.mm_per_px(height_mm)
+    floor = cfg.floor.model(cfg.robot_marker.height_sigma_mm)
+    centre = survey.camera.pose.center_mm
+    scale_sigma = floor.scale_sigma(float(centre[2]), height_mm)
+    if not survey_in_lens:
+        scale_sigma = math.hypot(scale_sigma, survey_scale(cfg, survey))
     target_corners = np.concatenate([marker_corners_xy(k.forward_mm, k.left_mm, math.radians(k.yaw_deg),
                                                        k.size_mm) for k in cfg.robot_marker.markers])
     runs: list[RunResult] = []
@@ -236,19 +244,38 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
         if encoders is not None and not encoders.covers(m.start.t_from_s, m.stop.t_to_s):
             notes.append(f"the encoder log does not cover the run at {m.t_start_s:.1f}-{m.t_stop_s:.1f} s: "
                          "it has no wheel rotations or odometry")
-        start, stop = (with_shared_corner_error(e, corner_sigma_px=rest_corner_sigma_px, mm_per_px=mm_per_px,
-                                                corners_mm=target_corners)
-                       for e in (m.start, m.stop))
+        (start, start_floor_mm), (stop, stop_floor_mm) = (
+            floor.rest(with_shared_corner_error(e, corner_sigma_px=rest_corner_sigma_px, mm_per_px=mm_per_px,
+                                                corners_mm=target_corners), centre, height_mm)
+            for e in (m.start, m.stop))
         plan, note = run_kind(m, cfg)
         if note is not None:
             notes.append(note)
         runs.append(measure_run(plan.kind, start, stop, m.t_start_s, m.t_stop_s,
                                 length_mm=cfg.protocol.length_mm,
-                                survey_sigma_mm=math.hypot(survey.rms_mm, 0.0 if lens_sigma is None
+                                survey_sigma_mm=math.hypot(start_floor_mm, stop_floor_mm,
+                                                           0.0 if lens_sigma is None
                                                            else lens_sigma(m.start, m.stop)),
+                                scale_sigma=scale_sigma,
                                 odometry=odo, direction_deg=plan.direction_deg, turn_deg=plan.turn_deg,
                                 turned_rad=m.turned_rad, pauses=m.pauses))
     return runs, notes
+
+
+def survey_scale(cfg: StationConfig, survey: SurveyResult) -> float:
+    """The mapping's relative scale uncertainty from the survey: its markers' (and points') stated
+    position sigma, or what their residuals show when that is worse."""
+    corners = cfg.floor.corners_mm()
+    used = [m.id for m in survey.markers if m.used]
+    centres = [corners[i][:, :2].mean(axis=0) for i in used if i in corners]
+    centres += [np.array([cfg.floor.points[-i - 1].x_mm, cfg.floor.points[-i - 1].y_mm]) for i in used
+                if i < 0 and -i - 1 < len(cfg.floor.points)]
+    n = len(centres)
+    if n < 2:
+        return 0.0
+    # A similarity leaves 2n - 4 degrees of freedom to the residuals of n points.
+    seen_mm = survey.rms_mm * math.sqrt(2 * n / (2 * n - 4)) if n > 2 else 0.0
+    return survey_scale_sigma(np.array(centres), max(cfg.floor.position_sigma_mm, seen_mm))
 
 
 def encoder_log(video: Path, cfg: StationConfig) -> EncoderLog | None:

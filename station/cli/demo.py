@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from station.app.analyze import analyze_video
+from station.app.budget import input_budget
 from station.app.calibrate import calibrate_set
 from station.app.comparison import compare_sets
 from station.app.lens import calibrate_camera
@@ -25,7 +26,7 @@ from station.app.selfcal import LensSource
 from station.app.sets import factors_of
 from station.app.store import SessionWriter
 from station.app.survey import survey
-from station.cli.text import calibration_lines, comparison_lines, measured_lens_lines, runs_lines
+from station.cli.text import calibration_lines, comparison_lines, input_lines, measured_lens_lines, runs_lines
 from station.core.camera import Intrinsics, plane_mapping_error
 from station.errors import InputFileError
 from station.io.config import StationConfig, load_config, snapshot
@@ -133,7 +134,8 @@ def _analyse(folder: Path, cfg: StationConfig, k: Intrinsics, db: Path, source: 
     print("\n".join(runs_lines(run_rows(analysis), rejected_rows(analysis), analysis.frames,
                                analysis.frames_with_marker, db)
                     + measured_lens_lines(analysis.lens, analysis.runs, cfg.robot_marker.height_mm,
-                                          camera_file_runs=analysis.camera_file_runs)))
+                                          camera_file_runs=analysis.camera_file_runs)
+                    + input_lines(input_budget(cfg, analysis))))
     for note in analysis.notes:
         print(f"   note: {note}")
     SessionWriter(db, {cfg.path: snapshot(cfg)}, "demo").store(analysis, config=cfg.path)

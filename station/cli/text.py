@@ -11,6 +11,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from station.app.budget import InputBudget
 from station.app.checks import session_effect
 from station.app.rows import RejectedJson, RunJson
 from station.app.selfcal import SessionLens
@@ -83,6 +84,31 @@ def lens_budget_lines(budget: Mapping[str, float], length_mm: float | None = Non
     better = ", ".join(f"{budget[k]:.2f} with {text}" for k, text in WHAT_IF.items() if k in budget)
     return [f"    a run's end point inherits {budget['now']:.2f} mm from the lens and the survey{per}; "
             f"it would be {better}"]
+
+
+ADVICE = {
+    "floor": "say how flat it is ([floor] flatness_mm, slope_mm_per_m) or measure its heights "
+             "([[floor.heights]])",
+    "marker height": "measure the marker's height with a height gauge and say so ([robot_marker] "
+                     "height_sigma_mm)",
+    "lens and survey": "see the line above",
+    "survey": "survey the floor markers more carefully and further apart, and say so ([floor] "
+              "position_sigma_mm)",
+}
+
+
+def input_lines(b: InputBudget | None) -> list[str]:
+    """What each of the lab's inputs leaves in a run's end point, shared by the video's runs,
+    which of them is the largest, and what measuring it better would buy."""
+    if b is None:
+        return []
+    parts = ", ".join(f"{k} {v:.2f}" for k, v in b.shares.items())
+    assumed = " (assumed: [floor] says nothing of it)" if b.floor_assumed else ""
+    return [f"    the runs share {b.total_mm:.2f} mm (1 sigma) of an end point: {parts} mm "
+            f"({b.total_mm / b.length_mm:.1e} of a run's length, which F_lon inherits whole)",
+            f"      marker height +- {b.height_sigma_mm:g} mm; floor {b.floor_said}{assumed}",
+            f"      the {b.largest}'s is the largest: known exactly, the runs would share "
+            f"{b.without_mm(b.largest):.2f} mm; {ADVICE[b.largest]}"]
 
 
 def survey_lines(result: SurveyResult) -> list[str]:

@@ -101,11 +101,14 @@ def point_in_run_frame(start: RestPose, x_mm: float, y_mm: float) -> tuple[float
 
 
 def measure_run(kind: RunKind, start: RestPose, stop: RestPose, t_start_s: float, t_stop_s: float, *,
-                length_mm: float, survey_sigma_mm: float = 0.0, odometry: OdometryRun | None = None,
-                direction_deg: float = 0.0, turn_deg: float = 0.0, turned_rad: float = math.nan,
+                length_mm: float, survey_sigma_mm: float = 0.0, scale_sigma: float = 0.0,
+                odometry: OdometryRun | None = None, direction_deg: float = 0.0, turn_deg: float = 0.0,
+                turned_rad: float = math.nan,
                 pauses: tuple[tuple[float, float, float], ...] = ()) -> RunResult:
     """Errors of one run; ``survey_sigma_mm``: what the run shares with the video's other runs
-    (the survey's residual, the lens's error), common to both ends.
+    (the survey's residual, the lens's error, the floor's), common to both ends;
+    ``scale_sigma``: the mapping's relative scale uncertainty, shared too (the typed marker
+    height's, core.floor): it stretches the stop point's offset (x_s, y_s) along itself.
 
     A translation's errors are taken along its commanded ``direction_deg`` (x_e = L - the way
     it went, y_e to the left of it); a rotation's x_e, y_e are how far its centre strayed, and
@@ -126,13 +129,14 @@ def measure_run(kind: RunKind, start: RestPose, stop: RestPose, t_start_s: float
         x_e, y_e = x_s, y_s
     sigma = math.sqrt(start.sigma_mm**2 + stop.sigma_mm**2 + survey_sigma_mm**2)
     # A start heading off by d turns the run frame: the stop point moves by d (y_s, -x_s).
-    sigma_x = math.hypot(sigma, y_s * start.sigma_heading_rad)
-    sigma_y = math.hypot(sigma, x_s * start.sigma_heading_rad)
+    sigma_x = math.hypot(sigma, y_s * start.sigma_heading_rad, x_s * scale_sigma)
+    sigma_y = math.hypot(sigma, x_s * start.sigma_heading_rad, y_s * scale_sigma)
     if kind is RunKind.TRANSLATION:   # its frame is the start heading's turned by the direction
         sigma_x = sigma_y = max(sigma_x, sigma_y)
     waypoints = tuple((*point_in_run_frame(start, x, y), h) for x, y, h in pauses)
+    common = math.hypot(survey_sigma_mm, math.hypot(x_s, y_s) * scale_sigma)
     return RunResult(kind, t_start_s, t_stop_s, start, stop, x_s, y_s, dtheta, chord, x_e, y_e, sigma_x,
-                     odometry, survey_sigma_mm, sigma_y, direction_deg, turn_deg, turned_rad,
+                     odometry, common, sigma_y, direction_deg, turn_deg, turned_rad,
                      math.hypot(start.sigma_heading_rad, stop.sigma_heading_rad), waypoints)
 
 

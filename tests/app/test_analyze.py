@@ -48,7 +48,9 @@ def test_analyze_json_csv_tum_and_run_log(scene: RenderedScene, tmp_path: Path,
             "--csv", str(csv), "--tum", str(tum)]
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"runs", "rejected", "frames", "frames_with_marker", "lenses"}
+    assert set(out) == {"runs", "rejected", "frames", "frames_with_marker", "lenses", "inputs"}
+    (inputs,) = out["inputs"]
+    assert inputs["floor_assumed"] and set(inputs["shares_mm"]) >= {"marker height", "floor"}
     (lens,) = out["lenses"]   # the true lens states no uncertainty: used as it is, and said so
     assert lens["video"] == str(scene.video) and lens["refined"] is False and lens["note"]
     run = out["runs"][0]
@@ -206,6 +208,53 @@ def test_a_marker_that_looks_lifted_in_every_frame_is_said_so(analysis: VideoAna
     held = [replace(o, size_ratio=1.06) if o.seen else o for o in analysis.observations]
     notes = silent_problems(cfg, Measured(analysis.survey, held, [], [], [], analysis.lens, 0.0), held)
     assert any("robot marker looks 6.0% larger in every frame it was seen" in n for n in notes), notes
+
+
+@pytest.mark.parametrize("typed_off_mm", [2.0, -2.0, 12.0, -12.0])
+def test_a_typed_height_the_marker_contradicts_is_named_beyond_its_sigma(analysis: VideoAnalysis,
+                                                                         scene: RenderedScene,
+                                                                         typed_off_mm: float) -> None:
+    from dataclasses import replace
+
+    from station.app.checks import marker_size_note
+
+    cfg = load_config(scene.out_dir / "station.toml")
+    rm = cfg.robot_marker
+    wrong = replace(cfg, robot_marker=replace(rm, height_mm=rm.height_mm + typed_off_mm))
+    # Mapped onto a plane typed higher, nearer the camera, the marker's side looks smaller.
+    distance_mm = float(analysis.survey.camera.pose.center_mm[2]) - rm.height_mm
+    shrink = (distance_mm - typed_off_mm) / distance_mm
+    seen = [replace(o, size_ratio=o.size_ratio * shrink) if o.seen else o for o in analysis.observations]
+    note = marker_size_note(wrong, analysis.survey, seen, analysis.motions)
+    if abs(typed_off_mm) < 5:   # well within twice what a ruler's 1 mm and a printed side's 0.2 mm allow
+        assert note is None
+        return
+    assert note is not None and f"height_mm = {rm.height_mm + typed_off_mm:g} say" in note
+    fits = float(note.split("height_mm = ")[2].split(" would fit")[0])
+    assert fits == pytest.approx(rm.height_mm, abs=2.0)     # the true height, to the size's measurement
+    assert "size_sigma_mm = 0.2" in note and "height_sigma_mm = 1" in note
+
+
+def test_the_lab_inputs_shares_are_said_and_the_largest_named(analysis: VideoAnalysis,
+                                                              scene: RenderedScene) -> None:
+    from dataclasses import replace
+
+    from station.app.budget import input_budget
+    from station.cli.text import input_lines
+
+    cfg = load_config(scene.out_dir / "station.toml")
+    b = input_budget(cfg, analysis)
+    assert b is not None and b.floor_assumed
+    z = float(analysis.survey.camera.pose.center_mm[2]) - cfg.robot_marker.height_mm
+    assert b.height_mm == pytest.approx(b.length_mm * 1.0 / z, rel=1e-6)   # a ruler's 1 mm, as a scale
+    lines = input_lines(b)
+    assert "(assumed: [floor] says nothing of it)" in lines[1] and f"the {b.largest}'s is the largest" in lines[2]
+    # A floor measured flat and a height measured with a gauge: the lens and survey are left.
+    good = replace(cfg, floor=replace(cfg.floor, flatness_mm=0.2, slope_mm_per_m=0.2),
+                   robot_marker=replace(cfg.robot_marker, height_sigma_mm=0.05))
+    g = input_budget(good, analysis)
+    assert g is not None and not g.floor_assumed and g.total_mm < b.total_mm
+    assert g.largest == "survey" and g.shares["survey"] > 0.05   # a taped survey: 0.5 mm a marker
 
 
 def test_one_progress_display_counts_the_whole_folder(scene: RenderedScene, tmp_path: Path) -> None:

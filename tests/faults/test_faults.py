@@ -692,7 +692,8 @@ def test_a_marker_size_typed_wrong_still_gives_the_runs_and_is_said(
     import re
 
     assert err.count("WARNING:") == 1 and re.search(f"robot marker looks {said} at rest", err), err
-    assert "measure the printed marker" in err and "station.toml" in err
+    assert "the printed side again" in err and "station.toml" in err
+    assert re.search(r"or size_mm = (99\.9\d|100\.0\d)\)", err), err   # the side that would fit: the true one
 
 
 @pytest.mark.parametrize("start_s", [1.7e9, 1e8])
