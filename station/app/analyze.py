@@ -323,18 +323,18 @@ def _expected_frames(path: Path) -> int:
 
 def _keep(result: VideoAnalysis, item: VideoPlan, cfg: StationConfig, writer: SessionWriter,
           out: SessionAnalysis, view: View | None, *, several: bool) -> None:
-    """Store one robot's analysis of a video (unless refused: then shown and said), and collect
-    what the session says of it. With several robots in the arena each is stored under the video's
-    hash and its name, so that analysing the video again replaces each robot's runs."""
-    if result.refused is not None:   # measured, but not to the limit: shown, said, not stored
-        out.unstored.append(result.refused)
+    """Store one robot's analysis of a video (refused on its uncertainty: stored flagged, and
+    said), and collect what the session says of it. With several robots in the arena each is
+    stored under the video's hash and its name, so that analysing the video again replaces each
+    robot's runs."""
+    if result.refused is not None:   # measured, but not to the limit: kept flagged, and said
+        out.flagged.append(result.refused)
         if view is not None:
             view.note(result.refused)
-    else:
-        try:
-            writer.store(result, config=item.config, key=item.sha256, robot=result.robot if several else None)
-        except OutputError as err:   # measured but not stored: shown all the same, and said
-            out.unstored.append(str(err))
+    try:
+        writer.store(result, config=item.config, key=item.sha256, robot=result.robot if several else None)
+    except OutputError as err:   # measured but not stored: shown all the same, and said
+        out.unstored.append(str(err))
     out.analyses.append(result)
     who = f"{item.video} ({result.robot})" if several else str(item.video)
     out.problems.extend(f"{who}: {note}" for note in result.notes)

@@ -143,9 +143,10 @@ def run_batch(p: SessionPlan, db: Path, *, cache_dir: Path | None = None, jobs: 
         several = len(analyses) > 1
         for analysis in analyses:
             who = f"{it.video} ({analysis.robot})" if several else str(it.video)
-            if analysis.refused is not None:   # measured, not to the limit: not stored, said
-                report.failed.append((who, analysis.refused))
-            elif writer is not None:
+            if analysis.refused is not None:   # measured, not to the limit: stored flagged, said
+                report.failed.append((who, f"stored flagged (left out of calibrations unless asked): "
+                                           f"{analysis.refused}"))
+            if writer is not None:
                 writer.store(analysis, config=it.config, key=it.sha256,
                              robot=analysis.robot if several else None)
         if analyses and any(a.refused is None for a in analyses):

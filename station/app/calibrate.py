@@ -47,11 +47,12 @@ from station.io.tomlio import dump_toml
 
 
 def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True,
-                  wheels: bool = True) -> SetCalibration:
+                  wheels: bool = True, flagged: bool = False) -> SetCalibration:
     """The seed paper's factors for straight runs, UMBmark for CW and CCW squares; stored in the log.
     ``wheels``: fit the whole trajectories too, where the runs kept them (a fit over every frame:
-    a caller that shows only the factors leaves it out)."""
-    sr = load_set(db, (names,) if isinstance(names, str) else names, trajectories=wheels)
+    a caller that shows only the factors leaves it out); ``flagged``: take the runs of sources
+    stored flagged too (app.sets.load_set)."""
+    sr = load_set(db, (names,) if isinstance(names, str) else names, trajectories=wheels, flagged=flagged)
     warnings: list[str] = list(sr.notes)
     if sr.applied is not None:
         warnings.append(f"set {sr.label!r} ran with a calibration already (from set {sr.applied.from_set!r}, "

@@ -12,12 +12,14 @@ from station.core.errors import CoreError
 from station.errors import StationError
 
 
-def compare_sets(db: Path, before: str, after: str, *, store: bool = True) -> SetComparison:
-    """Eq. (6)-(7) and the tests on two sets; stored in the run log."""
+def compare_sets(db: Path, before: str, after: str, *, store: bool = True,
+                 flagged: bool = False) -> SetComparison:
+    """Eq. (6)-(7) and the tests on two sets; stored in the run log. ``flagged``: take the runs
+    of sources stored flagged too."""
     if before == after:
         raise StationError(f"{db}: set {before!r} compared with itself: name the set measured before the "
                            "calibration and the one measured after it")
-    b, a = load_set(db, (before,)), load_set(db, (after,))
+    b, a = load_set(db, (before,), flagged=flagged), load_set(db, (after,), flagged=flagged)
     if (b.kind, b.length_mm) != (a.kind, a.length_mm):
         raise StationError(f"{db}: sets {before!r} ({b.kind.value}, {b.length_mm:g} mm) and {after!r} "
                            f"({a.kind.value}, {a.length_mm:g} mm) ran different protocols; they cannot be "

@@ -151,7 +151,8 @@ class LiveAnalysis:
         settled = None if final else self.observations[-1].t_s - self.announce_rest_s
         lens, h = self._lens, self.cfg.robot_marker.height_mm
         sigma = None if lens is None else lambda a, b: lens.run_sigma_mm(a, b, h)
-        runs, _ = runs_from_motions(motions, self.cfg, self.survey, settled_by_s=settled, lens_sigma=sigma)
+        runs, _ = runs_from_motions(motions, self.cfg, self.survey, settled_by_s=settled, lens_sigma=sigma,
+                                    survey_in_lens=lens is not None and lens.refined)
         self.state.moving = bool(motions) and motions[-1].stop is None
         self.state.runs = runs
         while self._announced < len(runs):
@@ -236,10 +237,11 @@ class LiveAnalysis:
                                       self.lens_source)
         notes = list(m.notes)
         over = over_lens_limit(cfg, m)
-        if over is not None:   # the runs were reported already: kept, and said
+        if over is not None:   # the runs were reported already: kept, flagged, and said
             notes.append(over)
         return VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
-                             m.lens, snapshots=self.snapshots, camera_file_runs=tuple(m.camera_file_runs))
+                             m.lens, snapshots=self.snapshots, camera_file_runs=tuple(m.camera_file_runs),
+                             refused=None if over is None else f"{path}: {over}")
 
 
 @dataclass(frozen=True)

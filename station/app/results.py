@@ -41,7 +41,8 @@ class VideoAnalysis:
     snapshots: RestSnapshots | None = None   # pictures of the rests (not from a detection cache)
     encoders: EncoderLog | None = None       # the robot's wheel log, when the config asks for one
     robot: str = ""               # which robot of the arena ([robot] name, [[robots]] name)
-    # Why its runs may not be stored (the lens's error in a run's end point is above the limit).
+    # Why its runs are not to be used unless asked for (the lens's error in a run's end point is
+    # above the limit): stored flagged with it.
     refused: str | None = None
     # Its runs as the camera file's lens alone measured them, when the session refined the lens.
     camera_file_runs: tuple[RunResult, ...] = ()
@@ -62,11 +63,13 @@ class VideoAnalysis:
 @dataclass
 class SessionAnalysis:
     """What ``station analyze`` measured in a folder; ``problems``: warnings for the user;
-    ``unstored``: why a video's runs, measured and shown, could not be stored in the run log."""
+    ``unstored``: why a video's runs, measured and shown, could not be stored in the run log;
+    ``flagged``: why a video's runs were stored flagged (left out of calibrations unless asked)."""
 
     analyses: list[VideoAnalysis] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
     unstored: list[str] = field(default_factory=list)
+    flagged: list[str] = field(default_factory=list)
 
     @property
     def frames(self) -> int:

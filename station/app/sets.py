@@ -105,18 +105,25 @@ class SetComparison:
     warnings: tuple[str, ...]
 
 
-def load_set(db: Path, names: tuple[str, ...], *, trajectories: bool = False) -> SetRuns:
+def load_set(db: Path, names: tuple[str, ...], *, trajectories: bool = False,
+             flagged: bool = False) -> SetRuns:
     """The runs of the named sets (``trajectories``: with each run's, for the whole-trajectory
-    fit); refuses mixed protocols and mixed robots with a reason."""
+    fit; ``flagged``: with those of sources stored flagged, which are otherwise left out and
+    named); refuses mixed protocols and mixed robots with a reason."""
     if not db.exists():
         raise InputFileError(db, "run log not found (station analyze or station import writes it)")
     runs: list[StoredRun] = []
     by_set: dict[str, list[dict[str, Any]]] = {}
+    said: list[str] = []
     with RunLog(db) as log:
         for name in names:
-            r, c = log.set_runs(name, trajectories=trajectories)
+            r, c = log.set_runs(name, trajectories=trajectories, flagged=flagged)
+            marked = log.flagged_sources(name)
+            said += flagged_notes(name, marked, taken=flagged)
             if not r:
-                raise StationError(f"{db}: set {name!r} has no runs (sets in this log: "
+                left = (f"; {len(marked)} flagged source(s) left out (--include-flagged takes them)"
+                        if marked and not flagged else "")
+                raise StationError(f"{db}: set {name!r} has no runs{left} (sets in this log: "
                                    f"{', '.join(log.sets()) or 'none'})")
             runs += r
             by_set[name] = c
@@ -139,7 +146,21 @@ def load_set(db: Path, names: tuple[str, ...], *, trajectories: bool = False) ->
     else:
         runs, kind, notes = _one_protocol(db, runs, stored, label)
         (d_l, d_r), b = model.diameters_mm, model.size_mm
-    return SetRuns(names, runs, kind, d_l, d_r, b, length, next(iter(applied)), by_set, notes, model)
+    return SetRuns(names, runs, kind, d_l, d_r, b, length, next(iter(applied)), by_set, (*said, *notes),
+                   model)
+
+
+def flagged_notes(name: str, sources: list[tuple[str, str, int]], *, taken: bool) -> list[str]:
+    """What a set's flagged sources are, and whether their runs were taken."""
+    if not sources:
+        return []
+    runs = sum(n for _, _, n in sources)
+    why = "; ".join(f"{Path(p).name}: {reason}" for p, reason, _ in sources)
+    if taken:
+        return [f"set {name!r}: {runs} run(s) of {len(sources)} flagged source(s) taken, as asked "
+                f"(--include-flagged): {why}"]
+    return [f"set {name!r}: {runs} run(s) of {len(sources)} flagged source(s) left out (--include-flagged "
+            f"takes them): {why}"]
 
 
 def _one_protocol(db: Path, runs: list[StoredRun], configs: list[StoredConfig],

@@ -55,7 +55,9 @@ class SessionWriter:
 
     def store(self, analysis: VideoAnalysis, *, config: Path, key: str | None = None,
               replaces: str | None = None, robot: str | None = None) -> int:
-        """Store one video's analysis under ``key`` (default: the file's content hash).
+        """Store one video's analysis under ``key`` (default: the file's content hash); one
+        ``refused`` on its uncertainty is stored flagged with the reason (app.sets leaves its runs
+        out unless asked).
 
         An earlier analysis under the same key is replaced; ``replaces``: another key to forget
         in the same breath (a live session's provisional record, once it has its recording).
@@ -210,4 +212,4 @@ def video_record(a: VideoAnalysis, sha256: str) -> VideoRecord:
     """What the run log keeps of a video besides its runs, under the key ``sha256``."""
     lens = None if a.lens is None else json.dumps(a.lens.as_json(), sort_keys=True)
     return VideoRecord(sha256, str(a.path.resolve()), a.set_name, a.frames, a.frames_with_marker,
-                       a.decode_error, a.survey.rms_mm, lens=lens)
+                       a.decode_error, a.survey.rms_mm, lens=lens, flagged=a.refused)

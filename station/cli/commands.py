@@ -192,6 +192,7 @@ def cmd_survey(args: argparse.Namespace) -> int:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     from station.app.analyze import analyze_plan
+    from station.app.budget import input_budget
     from station.app.exports import (
         analysis_json,
         marker_height_mm,
@@ -201,7 +202,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         write_tracks,
     )
     from station.app.session import plan_folder
-    from station.cli.text import measured_lens_lines, runs_lines
+    from station.cli.text import input_lines, measured_lens_lines, runs_lines
     from station.io.surveyfile import read_survey_file
     from station.present.lensmap import video_lens_map
 
@@ -232,6 +233,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         for a in result.analyses:
             _print(measured_lens_lines(a.lens, a.runs, marker_height_mm(configs.get(a.path), a.robot),
                                        a.path.name, a.camera_file_runs))
+            cfg = configs.get(a.path)
+            _print(input_lines(None if cfg is None else input_budget(cfg, a)))
             m = maps.get(a.path)
             if m is not None:
                 print(f"    {m.advice}")
@@ -239,8 +242,12 @@ def cmd_analyze(args: argparse.Namespace) -> int:
                       "    (--lens-map DIR draws the expected error over the image)")
     for p in result.problems:
         print(f"WARNING: {p}", file=sys.stderr)
+    if result.flagged:    # stored, but not to be used unless asked: the user must know
+        print(f"ERROR: measured above the limit, stored flagged (calibrate, compare and report leave these "
+              f"runs out; --include-flagged takes them): {'; '.join(result.flagged)}", file=sys.stderr)
     if result.unstored:   # shown above (and in --json), but not in the log: the user must know
         print(f"ERROR: measured but not stored: {'; '.join(result.unstored)}", file=sys.stderr)
+    if result.flagged or result.unstored:
         return EXIT_BAD_INPUT
     return 0 if result.frames else EXIT_BAD_INPUT
 
@@ -257,7 +264,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     from station.core.calibrator import Method
 
     _targets(args.toml)
-    result = calibrate_set(args.db, tuple(_of_robot(name, args.robot) for name in args.set))
+    result = calibrate_set(args.db, tuple(_of_robot(name, args.robot) for name in args.set),
+                           flagged=args.include_flagged)
     chosen = None if args.method is None else Method(args.method)
     require_method(result, chosen)   # before any figure is printed: none of another method passes for it
     if args.json:
@@ -276,7 +284,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from station.app.setjson import comparison_json
     from station.cli.text import comparison_lines
 
-    result = compare_sets(args.db, _of_robot(args.before, args.robot), _of_robot(args.after, args.robot))
+    result = compare_sets(args.db, _of_robot(args.before, args.robot), _of_robot(args.after, args.robot),
+                          flagged=args.include_flagged)
     if args.json:
         _print_json(comparison_json(result))
     else:
@@ -346,11 +355,12 @@ def cmd_batch(args: argparse.Namespace) -> int:
 
 
 def cmd_live(args: argparse.Namespace) -> int:
+    from station.app.budget import input_budget
     from station.app.exports import marker_height_mm
     from station.app.live import LiveState, run_live
     from station.app.rows import rejected_rows, run_rows
     from station.app.selfcal import LensSource
-    from station.cli.text import measured_lens_lines, runs_lines
+    from station.cli.text import input_lines, measured_lens_lines, runs_lines
     from station.core.measure import RunResult
     from station.io.camerafile import load_camera
     from station.io.config import find_config, load_config
@@ -397,7 +407,8 @@ def cmd_live(args: argparse.Namespace) -> int:
             print(f"robot {a.robot}, set {a.set_name}:")
         _print(runs_lines(run_rows(a), rejected_rows(a), a.frames, a.frames_with_marker, args.db)
                + measured_lens_lines(a.lens, a.runs, marker_height_mm(cfg, a.robot),
-                                     camera_file_runs=a.camera_file_runs))
+                                     camera_file_runs=a.camera_file_runs)
+               + input_lines(input_budget(cfg, a)))
         for note in a.notes:
             print(f"WARNING: {a.robot + ': ' if len(finals) > 1 else ''}{note}", file=sys.stderr)
     final = final or (finals[0] if finals else None)
@@ -412,7 +423,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     from station.present.report import write_report
 
     after = None if args.after is None else _of_robot(args.after, args.robot)
-    page = write_report(args.db, _of_robot(args.before, args.robot), after, args.out)
+    page = write_report(args.db, _of_robot(args.before, args.robot), after, args.out,
+                        flagged=args.include_flagged)
     print(f"wrote {page} (figures and CSV tables beside it)")
     return 0
 

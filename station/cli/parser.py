@@ -133,6 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--toml", type=Path, help="write the [applied_calibration] table for the after set")
+    s.add_argument("--include-flagged", action="store_true",
+                   help="take the runs of videos stored flagged (measured with an uncertainty above the "
+                        "limit, [lens] max_sigma_mm), which are otherwise left out and named")
     _robot_arg(s)
     s.add_argument("--method", choices=["seed", "umbmark", "wheels", "trajectory"],
                    help="which calibration to give and --toml to write, refused when the set's runs "
@@ -145,6 +148,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("before", help="the before set's name")
     s.add_argument("after", help="the after set's name")
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
+    s.add_argument("--include-flagged", action="store_true",
+                   help="take the runs of videos stored flagged (measured with an uncertainty above the "
+                        "limit, [lens] max_sigma_mm), which are otherwise left out and named")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     _robot_arg(s)
     s.set_defaults(func=cmd_compare)
@@ -202,6 +208,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("after", nargs="?", help="the after set, to compare against")
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     s.add_argument("--out", type=Path, required=True, help="folder to write the report into")
+    s.add_argument("--include-flagged", action="store_true",
+                   help="take the runs of videos stored flagged (measured with an uncertainty above the "
+                        "limit, [lens] max_sigma_mm), which are otherwise left out and named")
     _robot_arg(s)
     s.set_defaults(func=cmd_report)
 

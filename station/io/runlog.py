@@ -21,7 +21,7 @@ from typing import Any, NotRequired, TypedDict, cast
 
 from station.errors import InputFileError, OutputError
 
-SCHEMA_VERSION = 6
+SCHEMA_VERSION = 7
 
 DDL = """
 CREATE TABLE schema_version (version INTEGER NOT NULL);
@@ -48,6 +48,7 @@ CREATE TABLE videos (
     survey_rms_mm REAL,
     source TEXT NOT NULL DEFAULT 'video',   -- video | import
     lens TEXT,                               -- JSON: the camera it was measured with (self-calibration)
+    flagged TEXT,                            -- why its runs are left out unless asked for (its uncertainty)
     session_id INTEGER NOT NULL REFERENCES sessions(id),
     config_id INTEGER NOT NULL REFERENCES configs(id),
     analysed_utc TEXT NOT NULL
@@ -140,6 +141,7 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
     6: (*(f"ALTER TABLE runs ADD COLUMN {c} REAL"
           for c in ("direction_deg", "turn_deg", "heading_sigma_rad")),
         "ALTER TABLE runs ADD COLUMN waypoints TEXT"),
+    7: ("ALTER TABLE videos ADD COLUMN flagged TEXT",),
 }
 
 RUN_COLUMNS = ("idx", "kind", "t_start_s", "t_stop_s", "start_x_mm", "start_y_mm", "start_heading_rad",
@@ -245,6 +247,7 @@ class VideoRecord:
     survey_rms_mm: float | None
     source: str = "video"
     lens: str | None = None     # JSON of the camera the video was measured with, and how it was refined
+    flagged: str | None = None  # why its runs are not to be used unless asked for (measured, kept)
 
 
 @dataclass(frozen=True)
@@ -380,12 +383,13 @@ class RunLog:
         with self._tx() as db:
             row = db.execute("SELECT id FROM videos WHERE sha256 = ?", (video.sha256,)).fetchone()
             values = (video.path, video.set_name, video.frames, video.frames_with_marker, video.decode_error,
-                      video.survey_rms_mm, video.source, video.lens, session_id, config_id, _now())
+                      video.survey_rms_mm, video.source, video.lens, video.flagged, session_id, config_id,
+                      _now())
             if row is None:
                 cur = db.execute(
                     "INSERT INTO videos (sha256, path, set_name, frames, frames_with_marker, decode_error, "
-                    "survey_rms_mm, source, lens, session_id, config_id, analysed_utc) "
-                    "VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
+                    "survey_rms_mm, source, lens, flagged, session_id, config_id, analysed_utc) "
+                    "VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)",
                     (video.sha256, *values))
                 vid = int(cur.lastrowid or 0)
             else:
@@ -394,8 +398,8 @@ class RunLog:
                 db.execute("DELETE FROM rejected WHERE video_id = ?", (vid,))
                 db.execute("DELETE FROM pictures WHERE video_id = ?", (vid,))
                 db.execute("UPDATE videos SET path=?, set_name=?, frames=?, frames_with_marker=?, "
-                           "decode_error=?, survey_rms_mm=?, source=?, lens=?, session_id=?, config_id=?, "
-                           "analysed_utc=? WHERE id=?", (*values, vid))
+                           "decode_error=?, survey_rms_mm=?, source=?, lens=?, flagged=?, session_id=?, "
+                           "config_id=?, analysed_utc=? WHERE id=?", (*values, vid))
             columns = RUN_COLUMNS + OPTIONAL_RUN_COLUMNS
             marks = ", ".join("?" for _ in columns)
             db.executemany(f"INSERT INTO runs (video_id, {', '.join(columns)}) VALUES (?, {marks})",
@@ -430,18 +434,25 @@ class RunLog:
                + (" WHERE v.set_name = ?" if set_name is not None else "") + " ORDER BY v.path, r.idx")
         return cast(list[StoredRun], self._rows(sql, (set_name,) if set_name is not None else ()))
 
-    def set_runs(self, set_name: str, *, trajectories: bool = False,
+    def set_runs(self, set_name: str, *, trajectories: bool = False, flagged: bool = False,
                  ) -> tuple[list[StoredRun], list[dict[str, Any]]]:
-        """The runs of a set (``trajectories``: with each run's), and the distinct config
-        snapshots that produced them."""
+        """The runs of a set (``trajectories``: with each run's; ``flagged``: those of flagged
+        sources too), and the distinct config snapshots that produced them."""
         runs = cast(list[StoredRun], self._rows(
             f"SELECT v.path AS video, v.config_id AS config_id, {_run_columns(trajectories=trajectories)} "
-            "FROM runs r JOIN videos v ON v.id = r.video_id WHERE v.set_name = ? ORDER BY v.path, r.idx",
-            (set_name,)))
+            "FROM runs r JOIN videos v ON v.id = r.video_id WHERE v.set_name = ? "
+            + ("" if flagged else "AND v.flagged IS NULL ") + "ORDER BY v.path, r.idx", (set_name,)))
         ids = sorted({r["config_id"] for r in runs})
         sql = "SELECT snapshot FROM configs WHERE id = ?"
         configs = [json.loads(self._db.execute(sql, (i,)).fetchone()[0]) for i in ids]
         return runs, configs
+
+    def flagged_sources(self, set_name: str) -> list[tuple[str, str, int]]:
+        """The flagged sources of a set: (path, why, how many runs) each."""
+        cur = self._db.execute("SELECT v.path, v.flagged, COUNT(r.id) FROM videos v LEFT JOIN runs r ON "
+                               "r.video_id = v.id WHERE v.set_name = ? AND v.flagged IS NOT NULL "
+                               "GROUP BY v.id ORDER BY v.path", (set_name,))
+        return [(str(p), str(why), int(n)) for p, why, n in cur]
 
     def store_result(self, table: str, keys: Mapping[str, str], result: Mapping[str, Any]) -> int:
         """Keep a calibration or comparison beside the runs it came from."""

@@ -32,11 +32,13 @@ from station.io.runlog import Picture, RunLog
 COLOURS = {"before": "#c0392b", "after": "#1f5fa8"}
 
 
-def write_report(db: Path, before: str, after: str | None, out: Path) -> Path:
-    """Write ``out/index.html`` with figures and CSV files for one set, or a before/after pair."""
+def write_report(db: Path, before: str, after: str | None, out: Path, *, flagged: bool = False) -> Path:
+    """Write ``out/index.html`` with figures and CSV files for one set, or a before/after pair;
+    ``flagged``: with the runs of sources stored flagged."""
     output_folder(out)
-    cal = calibrate_set(db, before, store=False, wheels=False)   # the page does not show the fit
-    cmp = compare_sets(db, before, after, store=False) if after is not None else None
+    # The page does not show the whole-trajectory fit (wheels=False).
+    cal = calibrate_set(db, before, store=False, wheels=False, flagged=flagged)
+    cmp = compare_sets(db, before, after, store=False, flagged=flagged) if after is not None else None
     sets = [("BF", cal.set_runs)] + ([("AF", cmp.after)] if cmp is not None else [])
     figures = [_stop_points(sets, cmp, out / "stop_points.png"), _radial(sets, out / "radial_errors.png"),
                _floor_map(sets, out / "floor_map.png")]

@@ -109,10 +109,12 @@ def test_a_mapping_uncertainty_above_the_limit_is_refused(scene: RenderedScene,
     assert len(err.value.analysis.runs) == 2   # type: ignore[attr-defined]
 
 
-def test_analyze_shows_a_refused_videos_runs_and_stores_none(
+def test_analyze_shows_a_refused_videos_runs_and_stores_them_flagged(
         scene: RenderedScene, scene_lens: tuple[LensCalibration, Path], tmp_path: Path,
         capsys: pytest.CaptureFixture[str]) -> None:
+    from station.app.sets import load_set
     from station.cli import main
+    from station.errors import StationError
 
     _, camera_file = scene_lens
     config = tmp_path / "station.toml"
@@ -122,13 +124,23 @@ def test_analyze_shows_a_refused_videos_runs_and_stores_none(
     assert main(["analyze", str(scene.video), "--config", str(config), "--camera", str(camera_file),
                  "--db", str(db), "--json"]) == 2
     out, err = capsys.readouterr()
-    assert len(json.loads(out)["runs"]) == 2 and "ERROR: measured but not stored" in err
+    assert len(json.loads(out)["runs"]) == 2 and "ERROR: measured above the limit, stored flagged" in err
     # What the session contributed, said with the refusal and given per run.
     assert "the camera file's lens alone would have put x_e" in err
     assert len(json.loads(out)["lenses"][0]["camera_file_minus_session_mm"]) == 2
+    # Nothing measured is lost: the runs are in the log, flagged with the reason, and left out of
+    # what calibrates unless asked for.
     with RunLog(db) as log:
-        assert log.runs() == []
-    # The refusal says which limit keeps these runs as they are; with it they are stored.
+        assert len(log.runs()) == 2
+        ((path, why, n),) = log.flagged_sources("test")
+        assert n == 2 and path.endswith("session.mp4") and "max_sigma_mm = 0.0001" in why
+    with pytest.raises(StationError, match=r"no runs; 1 flagged source\(s\) left out \(--include-flagged"):
+        load_set(db, ("test",))
+    taken = load_set(db, ("test",), flagged=True)
+    assert len(taken.runs) == 2 and any("taken, as asked" in n for n in taken.notes)
+    assert main(["compare", "test", "other", "--db", str(db)]) == 2
+    assert "--include-flagged takes them" in capsys.readouterr().err
+    # The refusal says which limit keeps these runs as they are; with it they are stored unflagged.
     limit = re.search(r"raise \[lens\] max_sigma_mm to ([0-9.e+-]+)", err)
     assert limit is not None
     config.write_text((scene.out_dir / "station.toml").read_text(encoding="utf-8")
@@ -136,7 +148,8 @@ def test_analyze_shows_a_refused_videos_runs_and_stores_none(
     assert main(["analyze", str(scene.video), "--config", str(config), "--camera", str(camera_file),
                  "--db", str(db), "--json"]) == 0
     with RunLog(db) as log:
-        assert len(log.runs()) == 2
+        assert len(log.runs()) == 2 and log.flagged_sources("test") == []
+    assert len(load_set(db, ("test",)).runs) == 2
 
 
 def test_a_folded_lens_is_named() -> None:

@@ -67,6 +67,24 @@ def test_storing_a_source_again_replaces_its_runs(tmp_path: Path) -> None:
         assert log.count("rejected") == 0 and log.count("videos") == 1
 
 
+def test_a_flagged_sources_runs_are_kept_and_left_out_of_a_set_unless_asked(tmp_path: Path) -> None:
+    with RunLog(tmp_path / "log.db") as log:
+        cid = log.add_config({"robot": {}})
+        sid = log.start_session("test", cid, "0")
+        log.store_video(VideoRecord("aa", "a.mp4", "before", 10, 10, None, 0.2), [_run(0, 5.0)], [],
+                        session_id=sid, config_id=cid)
+        log.store_video(VideoRecord("bb", "b.mp4", "before", 10, 10, None, 0.2, flagged="lens 1.4 mm > 1"),
+                        [_run(0, 9.0), _run(1, 8.0)], [], session_id=sid, config_id=cid)
+        assert [r["x_e_mm"] for r in log.set_runs("before")[0]] == [5.0]
+        assert [r["x_e_mm"] for r in log.set_runs("before", flagged=True)[0]] == [5.0, 9.0, 8.0]
+        assert log.flagged_sources("before") == [("b.mp4", "lens 1.4 mm > 1", 2)]
+        assert len(log.runs("before")) == 3          # the log itself keeps everything
+        # Measured again within the limit: no longer flagged.
+        log.store_video(VideoRecord("bb", "b.mp4", "before", 10, 10, None, 0.2), [_run(0, 9.0)], [],
+                        session_id=sid, config_id=cid)
+        assert log.flagged_sources("before") == [] and len(log.set_runs("before")[0]) == 2
+
+
 def test_a_runs_trajectory_is_read_only_when_asked_for(tmp_path: Path) -> None:
     with RunLog(tmp_path / "log.db") as log:
         cid = log.add_config({"robot": {}})
