@@ -16,7 +16,9 @@ and neither is seen in the image (docs/floor.md has the derivation and the numbe
   stop) moves every run alike: the floor's share is counted as shared too.
 
 Without surveyed floor heights the floor's part is an uncertainty from its stated flatness;
-with them, :class:`FloorSurface` corrects each rest and only its residual stays.
+with them, :class:`FloorSurface` corrects each rest and only its residual stays. And the taped
+survey: a run is measured in its own frame, so only the survey's scale reaches x_e and y_e
+(:func:`survey_scale_sigma`).
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ BOUND_IN_SIGMAS = 2.0
 
 @dataclass(frozen=True)
 class FloorSurface:
-    """Floor heights the lab measured (x, y, z mm; z above the markers' plane), made a smooth
+    """Floor heights the lab measured (x, y, z mm; z from the level's datum), made a smooth
     surface: the thin-plate spline through them, the least-bent surface that holds every point
     (a plane for three).
 
@@ -51,6 +53,9 @@ class FloorSurface:
 
     points_mm: tuple[tuple[float, float, float], ...]
     point_sigma_mm: float
+    # The plane the station's floor frame lies in, z = a + b x + c y in the heights' own datum
+    # (a laser level's): the plane through the floor markers, which the survey takes as z = 0.
+    datum: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points_mm, dtype=np.float64).reshape(-1, 3)
@@ -85,15 +90,27 @@ class FloorSurface:
     def slope_sigma(self) -> float:
         return math.sqrt(2.0) * self.sigma_mm / _spacing_mm(np.asarray(self.points_mm)[:, :2])
 
+    def on_markers(self, centres_mm: Array) -> FloorSurface:
+        """The surface measured from the plane through the floor markers at ``centres_mm``
+        ((N, 2); its heights there read off the surface), not from the level's datum. Three
+        markers or more, not on one line; otherwise the datum is kept."""
+        c = np.asarray(centres_mm, dtype=np.float64).reshape(-1, 2)
+        if c.shape[0] < 3 or np.linalg.matrix_rank(c - c.mean(axis=0), tol=1.0) < 2:
+            return self
+        z = self._fit[0](c / 1000.0)
+        a, b, cy = np.linalg.lstsq(np.column_stack([np.ones(len(c)), c]), z, rcond=None)[0]
+        return replace(self, datum=(float(a), float(b), float(cy)))
+
     def height_mm(self, x_mm: float, y_mm: float) -> float:
-        return float(self._fit[0](np.array([[x_mm, y_mm]]) / 1000.0)[0])
+        a, b, c = self.datum
+        return float(self._fit[0](np.array([[x_mm, y_mm]]) / 1000.0)[0]) - (a + b * x_mm + c * y_mm)
 
     def slope(self, x_mm: float, y_mm: float) -> tuple[float, float]:
         """(dz/dx, dz/dy) at a floor point, mm per mm (central differences over 10 mm)."""
         h = 5.0
         around = np.array([[x_mm + h, y_mm], [x_mm - h, y_mm], [x_mm, y_mm + h], [x_mm, y_mm - h]])
         z = self._fit[0](around / 1000.0)
-        return float(z[0] - z[1]) / (2 * h), float(z[2] - z[3]) / (2 * h)
+        return float(z[0] - z[1]) / (2 * h) - self.datum[1], float(z[2] - z[3]) / (2 * h) - self.datum[2]
 
 
 # The thin-plate spline's smoothing tried (coordinates in metres, heights in mm): from through

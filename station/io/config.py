@@ -93,8 +93,8 @@ class FloorPointConfig:
 
 @dataclass(frozen=True)
 class FloorHeightConfig:
-    """A measured height of the floor (a level, a laser line): z_mm above the floor markers' plane
-    at the floor point x_mm, y_mm."""
+    """A measured height of the floor (a level, a laser line) at the floor point x_mm, y_mm: z_mm
+    from any datum, the same for all of them."""
 
     x_mm: float
     y_mm: float
@@ -126,6 +126,8 @@ class FloorConfig:
     # (DEFAULT_FLATNESS_MM, DEFAULT_SLOPE_MM_PER_M), and the station says it assumed them.
     flatness_mm: float | None = None
     slope_mm_per_m: float | None = None
+    # Measured heights, from any datum (a laser level's): the station measures them from the
+    # plane through the floor markers, reading the markers' heights off the surface.
     heights: tuple[FloorHeightConfig, ...] = ()
     heights_sigma_mm: float = 0.5    # how well each height was measured (a laser line: 0.5)
 
@@ -139,8 +141,9 @@ class FloorConfig:
         marker height's). Raises NotEnoughDataError for heights that span no surface."""
         surface = None
         if self.heights:
+            centres = [c[:, :2].mean(axis=0) for c in self.corners_mm().values()]
             surface = FloorSurface(tuple((h.x_mm, h.y_mm, h.z_mm) for h in self.heights),
-                                   self.heights_sigma_mm)
+                                   self.heights_sigma_mm).on_markers(np.array(centres).reshape(-1, 2))
         return FloorModel(DEFAULT_FLATNESS_MM if self.flatness_mm is None else self.flatness_mm,
                           DEFAULT_SLOPE_MM_PER_M if self.slope_mm_per_m is None else self.slope_mm_per_m,
                           height_sigma_mm, surface)
@@ -429,7 +432,7 @@ def _check_floor(f: FloorConfig, path: Path) -> None:
     for i, h in enumerate(f.heights):
         if not all(math.isfinite(v) for v in (h.x_mm, h.y_mm, h.z_mm)) or abs(h.z_mm) > 1000:
             raise ConfigError(path, f"[[floor.heights]] entry {i + 1}: ({h.x_mm:g}, {h.y_mm:g}, {h.z_mm:g}) "
-                                    "mm is not a floor point with its height above the markers' plane")
+                                    "mm is not a floor point with its height (mm, from the level's datum)")
     if f.heights:
         try:
             f.model(1.0)

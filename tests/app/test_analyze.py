@@ -248,8 +248,9 @@ def test_the_lab_inputs_shares_are_said_and_the_largest_named(analysis: VideoAna
     z = float(analysis.survey.camera.pose.center_mm[2]) - cfg.robot_marker.height_mm
     assert b.height_mm == pytest.approx(b.length_mm * 1.0 / z, rel=1e-6)   # a ruler's 1 mm, as a scale
     lines = input_lines(b)
-    assert "(assumed: [floor] says nothing of it)" in lines[1] and f"the {b.largest}'s is the largest" in lines[2]
-    # A floor measured flat and a height measured with a gauge: the lens and survey are left.
+    assert "(assumed: [floor] says nothing of it)" in lines[1]
+    assert f"the {b.largest}'s is the largest" in lines[2]
+    # A floor measured flat and a height measured with a gauge: the survey is left.
     good = replace(cfg, floor=replace(cfg.floor, flatness_mm=0.2, slope_mm_per_m=0.2),
                    robot_marker=replace(cfg.robot_marker, height_sigma_mm=0.05))
     g = input_budget(good, analysis)

@@ -40,7 +40,8 @@ def seen_rest(x: float, y: float) -> RestPose:
 
 
 def grid_surface(sigma_mm: float = 0.1) -> FloorSurface:
-    pts = [(x, y, floor_z(x, y)) for x in np.arange(-600.0, 2201.0, 200.0) for y in (-600.0, -300.0, 0.0, 300.0, 600.0)]
+    pts = [(x, y, floor_z(x, y)) for x in np.arange(-600.0, 2201.0, 200.0)
+           for y in (-600.0, -300.0, 0.0, 300.0, 600.0)]
     return FloorSurface(tuple(pts), sigma_mm)
 
 
@@ -106,8 +107,23 @@ def test_a_surface_smooths_a_levels_scatter_and_says_how_well_it_knows_the_floor
     exact = grid_surface()
     pts = [(x, y, z + float(rng.normal(0.0, 0.4))) for x, y, z in exact.points_mm]
     noisy = FloorSurface(tuple(pts), 0.4)
-    errors = [noisy.height_mm(x, y) - floor_z(x, y) for x in np.linspace(-500, 2100, 14) for y in (-450.0, 150.0)]
+    errors = [noisy.height_mm(x, y) - floor_z(x, y) for x in np.linspace(-500, 2100, 14)
+              for y in (-450.0, 150.0)]
     rms = float(np.sqrt(np.mean(np.square(errors))))
     assert rms < 0.4                          # better than a single reading between the points
     assert 0.5 * noisy.sigma_mm < 0.4 < 2.0 * noisy.sigma_mm
     assert exact.misfit_mm < 0.05
+
+
+def test_heights_from_a_levels_datum_are_measured_from_the_markers_plane() -> None:
+    # A laser level 40 mm up and tilted: the same floor, read from another datum.
+    markers = np.array([[-500.0, 650.0], [760.0, 700.0], [2000.0, 640.0], [-480.0, -620.0],
+                        [760.0, -700.0]])
+    plain = grid_surface().on_markers(markers)
+    tilted = tuple((x, y, 40.0 + z + 3e-3 * x - 2e-3 * y) for x, y, z in grid_surface().points_mm)
+    levelled = FloorSurface(tilted, 0.1).on_markers(markers)
+    for x, y in ((0.0, 0.0), (1500.0, 300.0), (600.0, -400.0)):
+        assert levelled.height_mm(x, y) == pytest.approx(plain.height_mm(x, y), abs=1e-6)
+        assert levelled.slope(x, y) == pytest.approx(plain.slope(x, y), abs=1e-8)
+    # The floor markers' own plane is z = 0: the surface's heights there are its residuals.
+    assert abs(np.mean([plain.height_mm(x, y) for x, y in markers])) < 1e-6
