@@ -18,6 +18,7 @@ from __future__ import annotations
 import ast
 import fcntl
 import hashlib
+import inspect
 import json
 import os
 import pickle
@@ -165,6 +166,25 @@ def rendered(tmp_path_factory: pytest.TempPathFactory) -> Render:
 @pytest.fixture(scope="session")
 def scene(rendered: Render) -> RenderedScene:
     return rendered(small_scene())
+
+
+def derived(scene: RenderedScene, name: str, make: Callable[[Path], None]) -> Path:
+    """A file made from a rendered scene by ``make`` (a re-encoded or altered copy of its video),
+    made once for all the workers and kept beside the render for as long as the test module that
+    makes it is unchanged: a re-encode is most of such a test's time. ``make`` writes the path
+    it is given (``name``'s suffix kept)."""
+    source = Path(inspect.getfile(make)).read_bytes() + inspect.getsource(make).encode()
+    key = hashlib.sha256(source).hexdigest()[:12]
+    folder = scene.out_dir / "derived"
+    folder.mkdir(exist_ok=True)
+    out = folder / f"{key}-{name}"
+    with (folder / f"{key}-{name}.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not out.exists():
+            part = folder / f"{key}-part-{name}"
+            make(part)
+            part.rename(out)   # whole or not at all: a killed run leaves no half file under the name
+    return out
 
 
 def station_key() -> str:

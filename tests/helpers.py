@@ -137,6 +137,9 @@ def write_decode_order_avi(path: Path, frames: list[NDArray[np.uint8]], fps: int
             out.mux(packet)
 
 
+_SCENE_RUNS: dict[Path, list[dict[str, Any]]] = {}
+
+
 def runs_of_both(scene: Any, video: Path, tmp_path: Path, capsys: Any) -> tuple[list[dict[str, Any]],
                                                                                 list[dict[str, Any]], str]:
     """``station analyze --json`` of the scene's own video and of ``video`` (made from it), with
@@ -147,8 +150,10 @@ def runs_of_both(scene: Any, video: Path, tmp_path: Path, capsys: Any) -> tuple[
 
     args = ["--config", str(scene.out_dir / "station.toml"), "--camera",
             str(scene.out_dir / "truth" / "camera_true.toml"), "--json"]
-    assert main(["analyze", str(scene.video), "--db", str(tmp_path / "a.db"), *args]) == 0
-    own = json.loads(capsys.readouterr().out)["runs"]
+    own = _SCENE_RUNS.get(scene.video)
+    if own is None:   # the same for every fault made from this scene: measured once a process
+        assert main(["analyze", str(scene.video), "--db", str(tmp_path / "a.db"), *args]) == 0
+        own = _SCENE_RUNS[scene.video] = json.loads(capsys.readouterr().out)["runs"]
     assert main(["analyze", str(video), "--db", str(tmp_path / "b.db"), *args]) == 0
     out, err = capsys.readouterr()
     return own, json.loads(out)["runs"], err

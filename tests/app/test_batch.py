@@ -8,6 +8,7 @@ import sqlite3
 from pathlib import Path
 
 import pytest
+from conftest import derived
 
 from station.app.batch import plan, run_batch
 from station.cli import main
@@ -26,10 +27,13 @@ def archive_made(scene: RenderedScene, tmp_path_factory: pytest.TempPathFactory)
     text = text.replace('camera_file = "camera.toml"', f'camera_file = "{lens}"')
     (root / "station.toml").write_text(text.replace('set = "test"\n', ""))
     shutil.copy(scene.video, root / "before" / "a.mp4")
-    with VideoReader(scene.video) as r, VideoWriter(root / "before" / "b.mkv", r.width_px, r.height_px, r.fps,
-                                                     crf=17) as w:
-        for f in r:
-            w.write(f.gray, f.t_s)
+
+    def reencode(path: Path) -> None:
+        with VideoReader(scene.video) as r, VideoWriter(path, r.width_px, r.height_px, r.fps, crf=17) as w:
+            for f in r:
+                w.write(f.gray, f.t_s)
+
+    shutil.copy(derived(scene, "b.mkv", reencode), root / "before" / "b.mkv")
     return root
 
 

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from conftest import derived
 from helpers import remux_with_clock, runs_of_both, write_decode_order_avi
 
 from station.cli import EXIT_BAD_INPUT, main
@@ -637,14 +638,14 @@ def test_runs_across_frames_the_recording_dropped_are_kept_and_said(
         t = [float(r["t_s"]) for r in rows if r["phase"] == "run" and r["run"] == run]
         mid = (t[0] + t[-1]) / 2
         gaps.append((mid - 0.265, mid + 0.265))
-    video = tmp_path / "stalled.mp4"
-    with VideoReader(scene.video) as src:
-        frames = list(src)
-    with VideoWriter(video, frames[0].gray.shape[1], frames[0].gray.shape[0], 15.0) as out:
-        for f in frames:
-            if not any(a <= f.t_s < b for a, b in gaps):
-                out.write(f.gray, f.t_s)
-    whole, runs, err = runs_of_both(scene, video, tmp_path, capsys)
+
+    def stall(video: Path) -> None:
+        with VideoReader(scene.video) as src, VideoWriter(video, src.width_px, src.height_px, 15.0) as out:
+            for f in src:
+                if not any(a <= f.t_s < b for a, b in gaps):
+                    out.write(f.gray, f.t_s)
+
+    whole, runs, err = runs_of_both(scene, derived(scene, "stalled.mp4", stall), tmp_path, capsys)
     assert len(runs) == len(whole) == 2, err
     for a, b in zip(runs, whole, strict=True):
         assert a["x_e_mm"] == pytest.approx(b["x_e_mm"], abs=0.3)
@@ -659,14 +660,15 @@ def test_a_nearly_black_video_gives_its_runs(scene: RenderedScene, tmp_path: Pat
     from station.io.video import VideoReader, VideoWriter
 
     # An unlit lab: a sixth of the light, the sensor's noise floor on top; white is ~30 levels.
-    rng = np.random.default_rng(2)
-    video = tmp_path / "dark.mp4"
-    with VideoReader(scene.video) as src, VideoWriter(video, src.width_px, src.height_px, 15.0,
-                                                      crf=23) as out:
-        for f in src:
-            dim = f.gray.astype(np.float32) * 0.15 + 3.0 + rng.normal(0.0, 1.0, f.gray.shape)
-            out.write(np.clip(dim, 0, 255).astype(np.uint8), f.t_s)
-    lit, runs, _ = runs_of_both(scene, video, tmp_path, capsys)
+    def darken(video: Path) -> None:
+        rng = np.random.default_rng(2)
+        with VideoReader(scene.video) as src, VideoWriter(video, src.width_px, src.height_px, 15.0,
+                                                          crf=23) as out:
+            for f in src:
+                dim = f.gray.astype(np.float32) * 0.15 + 3.0 + rng.normal(0.0, 1.0, f.gray.shape)
+                out.write(np.clip(dim, 0, 255).astype(np.uint8), f.t_s)
+
+    lit, runs, _ = runs_of_both(scene, derived(scene, "dark.mp4", darken), tmp_path, capsys)
     assert len(runs) == len(lit) == 2
     for a, b in zip(runs, lit, strict=True):   # noisier, and honestly said so
         assert abs(a["x_e_mm"] - b["x_e_mm"]) < 3 * a["sigma_mm"]
