@@ -90,6 +90,7 @@ def silent_problems(cfg: StationConfig, m: Measured, obs: list[Observation]) -> 
                "([analysis] min_rest_s)")
         notes.append(f"robot marker {cfg.robot_marker.id} seen in {seen} of {len(obs)} frames, but no run "
                      f"and no motion found: {why}")
+    notes += off_plane_notes(cfg, m.survey)
     size_note = marker_size_note(cfg, m.survey, m.observations, m.motions)
     if size_note:
         notes.append(size_note)
@@ -106,6 +107,51 @@ def silent_problems(cfg: StationConfig, m: Measured, obs: list[Observation]) -> 
                      f"recorder: {at}; kept, as the drive on both sides of each gap agrees with where "
                      "the robot came out of it (only the rests measure a run)")
     return notes
+
+
+def off_plane_notes(cfg: StationConfig, survey: SurveyResult) -> list[str]:
+    """Floor markers that the measured floor heights put off the plane through the others by more
+    than twice what their readings allow: the survey takes every marker as on one plane, and one
+    that is not moves its apparent position toward or away from the camera's foot. Judged one at
+    a time against the plane through the rest, the worst first (one raised marker tilts a plane
+    through all of them toward itself)."""
+    f = cfg.floor
+    if not f.heights:
+        return []
+    surface = f.model(cfg.robot_marker.height_sigma_mm).surface
+    assert surface is not None
+    # A marker's height is read where it was measured (or near): its reading's sigma against the
+    # plane's, not the surface's misfit between points, which such a marker itself inflates.
+    allowed = 2.0 * math.sqrt(2.0) * f.heights_sigma_mm
+    at = {i: c[:, :2].mean(axis=0) for i, c in f.corners_mm().items()}
+    z = {i: surface.height_mm(float(x), float(y)) for i, (x, y) in at.items()}
+    level = dict(at)
+    off: list[tuple[int, float]] = []
+    while len(level) >= 4:
+        worst, dz = max(((i, _off_plane(i, level, z)) for i in level), key=lambda w: abs(w[1]))
+        if abs(dz) <= allowed:
+            break
+        off.append((worst, dz))
+        del level[worst]
+    if not off:
+        return []
+    c = survey.camera.pose.center_mm
+    above = float(c[2]) - f.z_mm
+    said = ", ".join(f"{i} ({dz:+.1f} mm: the camera sees it "
+                     f"{math.hypot(at[i][0] - c[0], at[i][1] - c[1]) * abs(dz) / above:.1f} mm off its place)"
+                     for i, dz in off)
+    return [f"[[floor.heights]] put floor marker(s) {said} off the plane of the other floor markers by "
+            f"more than {allowed:.1f} mm (twice what heights_sigma_mm = {f.heights_sigma_mm:g} allows); the "
+            f"survey takes every marker as on one plane: shim them level, or leave them out of [floor] in "
+            f"{cfg.path}"]
+
+
+def _off_plane(i: int, at: dict[int, NDArray[np.float64]], z: dict[int, float]) -> float:
+    """How far marker ``i``'s height is from the plane through the others'."""
+    rest = [k for k in at if k != i]
+    a = np.column_stack([np.ones(len(rest)), np.array([at[k] for k in rest])])
+    coef = np.linalg.lstsq(a, np.array([z[k] for k in rest]), rcond=None)[0]
+    return z[i] - float(coef @ np.array([1.0, *at[i]]))
 
 
 # Edge refinement shrinks a marker symmetrically by about this much (core.bundle): part of how

@@ -258,6 +258,25 @@ def test_the_lab_inputs_shares_are_said_and_the_largest_named(analysis: VideoAna
     assert g.largest == "survey" and g.shares["survey"] > 0.05   # a taped survey: 0.5 mm a marker
 
 
+def test_a_floor_marker_the_measured_heights_put_off_the_plane_is_named(analysis: VideoAnalysis,
+                                                                        scene: RenderedScene) -> None:
+    from dataclasses import replace
+
+    from station.app.checks import off_plane_notes
+    from station.io.config import FloorHeightConfig
+
+    cfg = load_config(scene.out_dir / "station.toml")
+    centres = {m.id: (m.x_mm, m.y_mm) for m in cfg.floor.markers}
+    assert 12 in centres
+    # A level read 0.0 at every marker but one, 4 mm up, and on a grid between them.
+    heights = [FloorHeightConfig(x, y, 4.0 if i == 12 else 0.0) for i, (x, y) in centres.items()]
+    heights += [FloorHeightConfig(x, y, 0.0) for x in (0.0, 700.0, 1400.0) for y in (-300.0, 300.0)]
+    raised = replace(cfg, floor=replace(cfg.floor, heights=tuple(heights), heights_sigma_mm=0.3))
+    (note,) = off_plane_notes(raised, analysis.survey)
+    assert "floor marker(s) 12 (+" in note and "shim them level" in note
+    assert off_plane_notes(cfg, analysis.survey) == []   # no heights, nothing to say
+
+
 def test_one_progress_display_counts_the_whole_folder(scene: RenderedScene, tmp_path: Path) -> None:
     """A folder's time left is the folder's: one display, its total every video's frames."""
     folder = tmp_path / "session"
