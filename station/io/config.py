@@ -15,7 +15,9 @@ Every result the station produces carries a snapshot of the config that produced
                     under the working area departs from the markers' plane; default: an ordinary
                     lab floor), [[floor.heights]] x_mm, y_mm, z_mm with heights_sigma_mm (measured
                     heights: the station corrects each rest); [[floor.markers]] id, x_mm, y_mm,
-                    yaw_deg; [[floor.points]]
+                    yaw_deg; or, instead of coordinates, [[floor.distances]] a, b, mm (tape
+                    distances between marker centres) with origin, x_toward, left (the frame)
+                    and distance_sigma_mm; [[floor.points]]
                     x_mm, y_mm, u_px, v_px (a surveyed point's pixel in the survey image)
                     (or corners_mm = [[x, y] x 4], OpenCV's corner order), size_mm per marker
     [robot]         kinematics = "differential" (default): wheel_diameter_left_mm,
@@ -47,12 +49,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.core.calibrator import AppliedCalibration
-from station.core.errors import NotEnoughDataError
+from station.core.errors import InvalidValueError, NotEnoughDataError
 from station.core.floor import FloorModel, FloorSurface
 from station.core.kinematics import OMNI3_ANGLES_DEG, Drive, WheelModel
 from station.core.marker import RobotMarker, marker_corners_xy
 from station.core.measure import RunKind
 from station.core.segment import SegmentParams
+from station.core.tape import TapeDistance, solve_tape
 from station.core.targets import DICTIONARY_SIZES, CornerRefinement, dictionary_size
 from station.errors import ConfigError, InputFileError
 from station.io.encoders import AngleUnit
@@ -73,7 +76,7 @@ class FloorMarkerConfig:
 
     def __post_init__(self) -> None:
         has_centre = self.x_mm is not None and self.y_mm is not None
-        if bool(self.corners_mm) == has_centre:
+        if self.corners_mm and has_centre:
             raise ValueError(f"floor marker {self.id}: give either x_mm and y_mm or corners_mm")
         if self.corners_mm and len(self.corners_mm) != 4:
             raise ValueError(f"floor marker {self.id}: corners_mm needs 4 corners")
@@ -130,6 +133,13 @@ class FloorConfig:
     # plane through the floor markers, reading the markers' heights off the surface.
     heights: tuple[FloorHeightConfig, ...] = ()
     heights_sigma_mm: float = 0.5    # how well each height was measured (a laser line: 0.5)
+    # A survey by tape distances between marker centres (core.tape), instead of coordinates: the
+    # frame's origin at one marker, +x toward another, +y on the side of a third.
+    distances: tuple[TapeDistance, ...] = ()
+    distance_sigma_mm: float = 0.5   # how well each distance was taped
+    origin: int | None = None
+    x_toward: int | None = None
+    left: int | None = None
 
     @property
     def flatness_assumed(self) -> bool:
@@ -449,6 +459,9 @@ def _check(cfg: StationConfig, path: Path) -> None:
                                 "x_mm, y_mm, u_px, v_px)")
     ids = [m.id for m in cfg.floor.markers]
     for m in cfg.floor.markers:
+        if not m.corners_mm and (m.x_mm is None or m.y_mm is None):
+            raise ConfigError(path, f"[[floor.markers]] id {m.id} has no position: give x_mm and y_mm, "
+                                    "corners_mm, or tape distances to it ([[floor.distances]])")
         if not 0 <= m.id < dictionary_size(cfg.floor.dictionary):
             raise ConfigError(path, f"[floor.markers] id {m.id} is not in {cfg.floor.dictionary} (ids 0 to "
                                     f"{dictionary_size(cfg.floor.dictionary) - 1})")
@@ -502,8 +515,42 @@ def load_config(path: Path) -> StationConfig:
     root = Table(load_toml(path), path)
     cfg = read_dataclass(StationConfig, root)
     cfg = StationConfig(**{**cfg.__dict__, "path": path.resolve()})
+    cfg = replace(cfg, floor=_taped(cfg.floor, path))
     _check(cfg, path)
     return cfg
+
+
+def _taped(f: FloorConfig, path: Path) -> FloorConfig:
+    """The floor with its markers placed by the tape distances, when it gives distances; the
+    positions' uncertainty, as the distances leave it, becomes the survey's stated sigma."""
+    if not f.distances:
+        return f
+    where = "[[floor.distances]]"
+    if f.origin is None or f.x_toward is None or f.left is None:
+        raise ConfigError(path, f"{where} needs the frame they put the markers in: [floor] origin (the "
+                                "marker at 0, 0), x_toward (a marker on +x) and left (a marker on the +y "
+                                "side)")
+    if not (math.isfinite(f.distance_sigma_mm) and f.distance_sigma_mm > 0):
+        raise ConfigError(path, f"[floor.distance_sigma_mm] = {f.distance_sigma_mm:g}: how well each "
+                                "distance was taped, mm, positive (a tape: 0.5)")
+    typed = [m.id for m in f.markers if m.x_mm is not None or m.corners_mm]
+    if typed:
+        raise ConfigError(path, f"floor marker(s) {', '.join(map(str, typed))} have coordinates as well as "
+                                f"{where}: give the markers' positions one way, coordinates or distances")
+    try:
+        tape = solve_tape(f.distances, origin=f.origin, toward=f.x_toward, left=f.left,
+                          sigma_mm=f.distance_sigma_mm)
+    except (InvalidValueError, NotEnoughDataError) as err:
+        raise ConfigError(path, f"{where}: {err}") from None
+    listed = {m.id: m for m in f.markers}
+    markers = tuple(replace(listed.get(i, FloorMarkerConfig(i)), x_mm=round(x, 3), y_mm=round(y, 3))
+                    for i, (x, y) in sorted(tape.positions_mm.items()))
+    unplaced = sorted(set(listed) - set(tape.positions_mm))
+    if unplaced:
+        raise ConfigError(path, f"floor marker(s) {', '.join(map(str, unplaced))} have no distance in "
+                                f"{where}")
+    sigma = float(np.sqrt(np.mean(np.square(list(tape.position_sigma_mm.values())))))
+    return replace(f, markers=markers, position_sigma_mm=max(sigma, 1e-3))
 
 
 @dataclass(frozen=True)

@@ -91,7 +91,8 @@ def _solve(intrinsics: Intrinsics, world: Array, pixels: Array) -> Pose:
     pose = Pose.from_rvec_tvec(np.asarray(rvec, dtype=np.float64), np.asarray(tvec, dtype=np.float64))
     if pose.center_mm[2] <= 0:
         raise SurveyError("the solved camera sits below the floor: are the floor markers' positions "
-                          "mirrored (x and y swapped) in the config?")
+                          "mirrored (x and y swapped) in the config? (a tape survey: is [floor] left a "
+                          "marker on the +y side, counter-clockwise of x_toward seen from above?)")
     return pose
 
 

@@ -277,6 +277,41 @@ def test_a_floor_marker_the_measured_heights_put_off_the_plane_is_named(analysis
     assert off_plane_notes(cfg, analysis.survey) == []   # no heights, nothing to say
 
 
+def test_a_survey_by_tape_distances_measures_as_the_coordinate_survey(scene: RenderedScene,
+                                                                       tmp_path: Path) -> None:
+    """Five floor markers, their ten distances taped (0.5 mm), no coordinates: the same runs."""
+    import itertools
+    import math
+    from dataclasses import replace
+
+    from station.core.tape import TapeDistance
+    from station.io.config import FloorMarkerConfig, save_config
+
+    cfg = load_config(scene.out_dir / "station.toml")
+    five = [m for m in cfg.floor.markers if m.id != 15]
+    rng = np.random.default_rng(5)
+    taped = tuple(TapeDistance(a.id, b.id, round(math.dist((a.x_mm, a.y_mm), (b.x_mm, b.y_mm))
+                                                 + float(rng.normal(0.0, 0.5)), 1))   # type: ignore[arg-type]
+                  for a, b in itertools.combinations(five, 2))
+    floor = replace(cfg.floor, markers=tuple(FloorMarkerConfig(m.id, yaw_deg=m.yaw_deg) for m in five),
+                    distances=taped, origin=10, x_toward=12, left=11, distance_sigma_mm=0.5)
+    config = tmp_path / "station.toml"
+    save_config(replace(cfg, floor=floor), config, defaults=False)
+    tape = load_config(config)
+    assert {m.id for m in tape.floor.markers} == {10, 11, 12, 13, 14}
+    k = scene.camera.intrinsics
+    coordinates = replace(cfg, floor=replace(cfg.floor, markers=tuple(five)))
+    by_coordinates = analyze_video(scene.video, coordinates, k, set_name="c")
+    by_tape = analyze_video(scene.video, tape, k, set_name="t")
+    assert len(by_tape.runs) == len(by_coordinates.runs) == 2
+    # The frames differ (origin at marker 10, +x toward 12); the camera's height and the runs do not.
+    dz = by_tape.survey.camera.pose.center_mm[2] - by_coordinates.survey.camera.pose.center_mm[2]
+    print(f"camera height: tape minus coordinates {dz:+.2f} mm")
+    assert abs(dz) < 2.0
+    for a, b in zip(by_tape.runs, by_coordinates.runs, strict=True):
+        assert abs(a.x_e_mm - b.x_e_mm) < a.sigma_mm and abs(a.y_e_mm - b.y_e_mm) < a.lateral_sigma_mm
+
+
 def test_one_progress_display_counts_the_whole_folder(scene: RenderedScene, tmp_path: Path) -> None:
     """A folder's time left is the folder's: one display, its total every video's frames."""
     folder = tmp_path / "session"

@@ -176,7 +176,14 @@ def test_a_marker_lying_on_the_floor_has_height_zero(tmp_path: Path) -> None:
     (("wheel_separation_mm = 300", 'wheel_separation_mm = "300"'), r"expected a number, got '300'"),
     (("wheel_separation_mm = 300", "wheel_separation_mm = -300"),
      r"\[robot.wheel_separation_mm\] must be positive"),
-    (("{ id = 10, x_mm = 0, y_mm = 0 }", "{ id = 10, x_mm = 0 }"), "give either x_mm and y_mm or corners_mm"),
+    (("{ id = 10, x_mm = 0, y_mm = 0 }", "{ id = 10, x_mm = 0 }"),
+     "id 10 has no position: give x_mm and y_mm"),
+    (("height_mm = 225", "height_mm = 225\nheight_sigma_mm = 0"), r"\[robot_marker.height_sigma_mm\] = 0"),
+    (("[floor]\n", "[floor]\nflatness_mm = -1\n"), r"\[floor.flatness_mm\] = -1: how far the floor departs"),
+    (("[floor]\n", "[floor]\nslope_mm_per_m = nan\n"), r"\[floor.slope_mm_per_m\] expected a finite number"),
+    (("[floor]\n", "[floor]\nheights = [{ x_mm = 0, y_mm = 0, z_mm = 1 }, { x_mm = 9, y_mm = 0, z_mm = 1 }]"
+                    "\n"),
+     r"\[\[floor.heights\]\]: 2 floor height\(s\): a floor surface needs three or more"),
     (("id = 11,", "id = 10,"), r"ids repeat"),
     (("id = 0\n", "id = 10\n"), "id 10 is a floor marker's id too"),
     (("size_mm = 100\n", "size_mm = 100\nsize_sigma_mm = 0\n"),
@@ -285,3 +292,53 @@ def test_a_value_that_cannot_be_right_is_refused_by_key(tmp_path: Path, change: 
     with pytest.raises(ConfigError, match=message) as info:
         load_config(path)
     assert str(path) in str(info.value)
+
+
+TAPED = """
+[floor]
+origin = 10
+x_toward = 12
+left = 11
+distance_sigma_mm = 0.5
+markers = [{ id = 11, yaw_deg = 15 }]
+distances = [
+"""
+
+
+def _taped_config(tmp_path: Path, change: tuple[str, str] = ("", "")) -> Path:
+    import itertools
+    import math
+
+    at = {10: (-500.0, 650.0), 11: (760.0, 700.0), 12: (2000.0, 640.0), 13: (-480.0, -620.0),
+          14: (760.0, -700.0)}
+    lines = "".join(f"  {{ a = {a}, b = {b}, mm = {math.dist(at[a], at[b]):.1f} }},\n"
+                    for a, b in itertools.combinations(sorted(at), 2))
+    floor = TAPED + lines + "]\n"
+    text = GOOD[:GOOD.index("[floor]")] + floor + GOOD[GOOD.index("[robot]"):]
+    return _write(tmp_path, text.replace(*change, 1) if change[0] else text)
+
+
+def test_a_floor_surveyed_by_tape_distances_alone_places_its_markers(tmp_path: Path) -> None:
+    cfg = load_config(_taped_config(tmp_path))
+    at = {m.id: (m.x_mm, m.y_mm) for m in cfg.floor.markers}
+    assert sorted(at) == [10, 11, 12, 13, 14]
+    assert at[10] == (0.0, 0.0) and at[12][1] == 0.0 and at[12][0] == pytest.approx(2500.0, abs=0.2)
+    assert at[11][1] > 0 > at[13][1]                       # +y on the side of "left"
+    assert next(m for m in cfg.floor.markers if m.id == 11).yaw_deg == 15.0   # what was typed is kept
+    assert 0.1 < cfg.floor.position_sigma_mm < 1.0         # what the tape leaves, not the default
+    assert snapshot(cfg)["floor"]["markers"][0]["x_mm"] == 0.0   # the snapshot keeps the placed markers
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    (("x_toward = 12\n", ""), r"needs the frame .* origin .* x_toward"),
+    (("  { a = 10, b = 11, mm = 1261.0 },", "  { a = 10, b = 11, mm = 1291.0 },"),
+     r"\[\[floor.distances\]\]: the distance 10-11 = 1291 mm does not fit the others: they put those markers "
+     r"126\d\.\d mm apart"),
+    (("markers = [{ id = 11, yaw_deg = 15 }]", "markers = [{ id = 11, x_mm = 5, y_mm = 3 }]"),
+     "coordinates as well as"),
+    (("markers = [{ id = 11, yaw_deg = 15 }]", "markers = [{ id = 15 }]"), "15 have no distance"),
+])
+def test_a_tape_survey_that_cannot_be_right_is_refused_by_key(tmp_path: Path, change: tuple[str, str],
+                                                               message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        load_config(_taped_config(tmp_path, change))
