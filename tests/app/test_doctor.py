@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from conftest import TEST_PRESET
+from conftest import TEST_PRESET, derived
 from helpers import runs_of_both
 
 from station.cli import EXIT_BAD_INPUT, main
@@ -35,28 +35,30 @@ def test_a_good_recording_is_ready(scene: RenderedScene, capsys: pytest.CaptureF
     assert found["runs"][0] == "ok: 2 run(s) found; 1 motion(s) not runs:"
 
 
-def _settling(scene: RenderedScene, video: Path, first: int = 0, frames: int = 8) -> Path:
+def _settling(scene: RenderedScene, first: int = 0, frames: int = 8) -> Path:
     """The session as a webcam with auto exposure and autofocus records it: from frame ``first``,
     for ``frames`` frames, too bright and out of focus, the image breathing (a 0.4 % larger view),
-    then right again."""
-    with VideoReader(scene.video) as src, \
-            VideoWriter(video, src.width_px, src.height_px, 15.0, preset=TEST_PRESET) as out:
-        for f in src:
-            g = f.gray
-            if first <= f.index < first + frames:
-                k = 1.0 - (f.index - first) / frames
-                centre = (src.width_px / 2, src.height_px / 2)
-                g = cv2.warpAffine(g, cv2.getRotationMatrix2D(centre, 0.0, 1.0 + 0.004 * k),
-                                   (src.width_px, src.height_px), flags=cv2.INTER_CUBIC)
-                g = cv2.GaussianBlur(g, (0, 0), 0.3 + 2.5 * k)
-                g = np.clip(g.astype(np.float32) * (1.0 + 0.5 * k), 0, 255).astype(np.uint8)
-            out.write(g, f.t_s)
-    return video
+    then right again (made once, kept beside the render)."""
+    def record(video: Path) -> None:
+        with VideoReader(scene.video) as src, \
+                VideoWriter(video, src.width_px, src.height_px, 15.0, preset=TEST_PRESET) as out:
+            for f in src:
+                g = f.gray
+                if first <= f.index < first + frames:
+                    k = 1.0 - (f.index - first) / frames
+                    centre = (src.width_px / 2, src.height_px / 2)
+                    g = cv2.warpAffine(g, cv2.getRotationMatrix2D(centre, 0.0, 1.0 + 0.004 * k),
+                                       (src.width_px, src.height_px), flags=cv2.INTER_CUBIC)
+                    g = cv2.GaussianBlur(g, (0, 0), 0.3 + 2.5 * k)
+                    g = np.clip(g.astype(np.float32) * (1.0 + 0.5 * k), 0, 255).astype(np.uint8)
+                out.write(g, f.t_s)
+
+    return derived(scene, f"autofocus-{first}-{frames}.mp4", record)
 
 
 def test_auto_exposure_and_focus_at_the_start_are_caught(scene: RenderedScene, tmp_path: Path,
                                                          capsys: pytest.CaptureFixture[str]) -> None:
-    video = _settling(scene, tmp_path / "autofocus.mp4")
+    video = _settling(scene)
     code, found = _doctor(scene, video, capsys)
     assert code == 0
     assert found["exposure"][0].startswith("check: the image's brightness jumped"), found["exposure"]
@@ -95,7 +97,7 @@ def test_steps_stand_out_from_the_level_around_them() -> None:
 def test_frames_of_a_camera_settling_are_left_out_of_the_rests(scene: RenderedScene, tmp_path: Path,
                                                                capsys: pytest.CaptureFixture[str]) -> None:
     # Hunting again in the 1.5 s rest before the second run (frames 111 to 132).
-    video = _settling(scene, tmp_path / "autofocus.mp4", first=113, frames=6)
+    video = _settling(scene, first=113, frames=6)
     steady, runs, err = runs_of_both(scene, video, tmp_path, capsys)
     assert len(runs) == len(steady) == 2
     assert abs(runs[1]["x_e_mm"] - steady[1]["x_e_mm"]) < 2 * runs[1]["sigma_mm"]
