@@ -111,10 +111,10 @@ def silent_problems(cfg: StationConfig, m: Measured, obs: list[Observation]) -> 
 
 def off_plane_notes(cfg: StationConfig, survey: SurveyResult) -> list[str]:
     """Floor markers that the measured floor heights put off the plane through the others by more
-    than twice what their readings allow: the survey takes every marker as on one plane, and one
-    that is not moves its apparent position toward or away from the camera's foot. Judged one at
-    a time against the plane through the rest, the worst first (one raised marker tilts a plane
-    through all of them toward itself)."""
+    than twice what their readings allow. The survey takes each marker at its measured height, so
+    a height read wrong there moves the camera: the lab should know which markers rest on it.
+    Judged one at a time against the plane through the rest, the worst first (one raised marker
+    tilts a plane through all of them toward itself)."""
     f = cfg.floor
     if not f.heights:
         return []
@@ -137,13 +137,13 @@ def off_plane_notes(cfg: StationConfig, survey: SurveyResult) -> list[str]:
         return []
     c = survey.camera.pose.center_mm
     above = float(c[2]) - f.z_mm
-    said = ", ".join(f"{i} ({dz:+.1f} mm: the camera sees it "
-                     f"{math.hypot(at[i][0] - c[0], at[i][1] - c[1]) * abs(dz) / above:.1f} mm off its place)"
-                     for i, dz in off)
+    said = ", ".join(f"{i} ({dz:+.1f} mm, which moves it "
+                     f"{math.hypot(at[i][0] - c[0], at[i][1] - c[1]) * abs(dz) / above:.1f} mm in the "
+                     "camera's view)" for i, dz in off)
     return [f"[[floor.heights]] put floor marker(s) {said} off the plane of the other floor markers by "
-            f"more than {allowed:.1f} mm (twice what heights_sigma_mm = {f.heights_sigma_mm:g} allows); the "
-            f"survey takes every marker as on one plane: shim them level, or leave them out of [floor] in "
-            f"{cfg.path}"]
+            f"more than {allowed:.1f} mm (twice what heights_sigma_mm = {f.heights_sigma_mm:g} allows): the "
+            f"survey takes them at those heights; check the heights measured there, or shim the markers "
+            f"level, in {cfg.path}"]
 
 
 def _off_plane(i: int, at: dict[int, NDArray[np.float64]], z: dict[int, float]) -> float:

@@ -53,8 +53,8 @@ class FloorSurface:
 
     points_mm: tuple[tuple[float, float, float], ...]
     point_sigma_mm: float
-    # The plane the station's floor frame lies in, z = a + b x + c y in the heights' own datum
-    # (a laser level's): the plane through the floor markers, which the survey takes as z = 0.
+    # The plane the station's z = 0 is, z = a + b x + c y in the heights' own datum (a laser
+    # level's): the floor markers' mean height (:meth:`levelled`).
     datum: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
@@ -90,16 +90,15 @@ class FloorSurface:
     def slope_sigma(self) -> float:
         return math.sqrt(2.0) * self.sigma_mm / _spacing_mm(np.asarray(self.points_mm)[:, :2])
 
-    def on_markers(self, centres_mm: Array) -> FloorSurface:
-        """The surface measured from the plane through the floor markers at ``centres_mm``
-        ((N, 2); its heights there read off the surface), not from the level's datum. Three
-        markers or more, not on one line; otherwise the datum is kept."""
+    def levelled(self, centres_mm: Array) -> FloorSurface:
+        """The surface measured from the floor markers' mean height (their centres ((N, 2) mm)
+        read off it), not from the level's datum: the survey's z = 0 is the floor where its
+        markers lie. Each marker keeps its own height (the survey is given it); a level set up
+        40 mm up reads the same floor."""
         c = np.asarray(centres_mm, dtype=np.float64).reshape(-1, 2)
-        if c.shape[0] < 3 or np.linalg.matrix_rank(c - c.mean(axis=0), tol=1.0) < 2:
+        if c.shape[0] == 0:
             return self
-        z = self._fit[0](c / 1000.0)
-        a, b, cy = np.linalg.lstsq(np.column_stack([np.ones(len(c)), c]), z, rcond=None)[0]
-        return replace(self, datum=(float(a), float(b), float(cy)))
+        return replace(self, datum=(float(np.mean(self._fit[0](c / 1000.0))), 0.0, 0.0))
 
     def height_mm(self, x_mm: float, y_mm: float) -> float:
         a, b, c = self.datum

@@ -42,6 +42,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -146,28 +147,44 @@ class FloorConfig:
         """Whether nothing was said of the floor, and an ordinary lab floor's flatness is assumed."""
         return self.flatness_mm is None and self.slope_mm_per_m is None and not self.heights
 
+    @cached_property
+    def surface(self) -> FloorSurface | None:
+        """The measured heights as a surface, levelled to the floor markers' mean height (the
+        survey's z = 0 is the floor where its markers lie); None without heights. Raises
+        NotEnoughDataError for heights that span no surface."""
+        if not self.heights:
+            return None
+        surface = FloorSurface(tuple((h.x_mm, h.y_mm, h.z_mm) for h in self.heights), self.heights_sigma_mm)
+        centres = [xy.mean(axis=0) for xy in self._corners_xy().values()]
+        return surface.levelled(np.array(centres).reshape(-1, 2))
+
     def model(self, height_sigma_mm: float) -> FloorModel:
         """The floor and the marker's height as core.floor weighs them (``height_sigma_mm``: the
         marker height's). Raises NotEnoughDataError for heights that span no surface."""
-        surface = None
-        if self.heights:
-            centres = [c[:, :2].mean(axis=0) for c in self.corners_mm().values()]
-            surface = FloorSurface(tuple((h.x_mm, h.y_mm, h.z_mm) for h in self.heights),
-                                   self.heights_sigma_mm).on_markers(np.array(centres).reshape(-1, 2))
         return FloorModel(DEFAULT_FLATNESS_MM if self.flatness_mm is None else self.flatness_mm,
                           DEFAULT_SLOPE_MM_PER_M if self.slope_mm_per_m is None else self.slope_mm_per_m,
-                          height_sigma_mm, surface)
+                          height_sigma_mm, self.surface)
 
-    def corners_mm(self) -> dict[int, NDArray[np.float64]]:
-        """Surveyed corners of each marker, (4, 3), OpenCV's corner order, floor frame."""
+    def _corners_xy(self) -> dict[int, NDArray[np.float64]]:
         out: dict[int, NDArray[np.float64]] = {}
         for m in self.markers:
             if m.corners_mm:
-                xy = np.asarray(m.corners_mm, dtype=np.float64)
+                out[m.id] = np.asarray(m.corners_mm, dtype=np.float64)
             else:
                 assert m.x_mm is not None and m.y_mm is not None
-                xy = marker_corners_xy(m.x_mm, m.y_mm, np.radians(m.yaw_deg), m.size_mm or self.size_mm)
-            out[m.id] = np.column_stack([xy, np.full(4, self.z_mm)])
+                out[m.id] = marker_corners_xy(m.x_mm, m.y_mm, np.radians(m.yaw_deg),
+                                              m.size_mm or self.size_mm)
+        return out
+
+    def corners_mm(self) -> dict[int, NDArray[np.float64]]:
+        """Surveyed corners of each marker, (4, 3), OpenCV's corner order, floor frame: on the
+        plane z_mm, or where measured heights put the floor under each corner."""
+        surface = self.surface
+        out: dict[int, NDArray[np.float64]] = {}
+        for i, xy in self._corners_xy().items():
+            z = np.full(4, self.z_mm) if surface is None else \
+                self.z_mm + np.array([surface.height_mm(float(x), float(y)) for x, y in xy])
+            out[i] = np.column_stack([xy, z])
         return out
 
 

@@ -97,10 +97,18 @@ def _solve(intrinsics: Intrinsics, world: Array, pixels: Array) -> Pose:
 
 
 def _residuals(camera: Camera, world: Array, pixels: Array, z_mm: float) -> tuple[float, float]:
-    on_floor = camera.pixels_to_plane(pixels, z_mm)
+    """One marker's residuals: on the floor (mm, at its corners' own height when the lab measured
+    the floor's; else ``z_mm``) and in the image (px)."""
+    on_floor = camera.pixels_to_plane(pixels, _height(world, z_mm))
     mm = float(np.mean(np.linalg.norm(on_floor - world[:, :2], axis=1)))
     px = float(np.mean(np.linalg.norm(camera.project(world) - pixels, axis=1)))
     return mm, px
+
+
+def _height(world: Array, z_mm: float) -> float:
+    """The plane a marker's (or point's) corners are mapped onto: their own mean height, which is
+    ``z_mm`` unless measured floor heights put the marker elsewhere."""
+    return float(np.mean(world[:, 2])) if world.shape[1] == 3 else z_mm
 
 
 def solve_survey(intrinsics: Intrinsics, surveyed: Mapping[int, Array],
@@ -156,7 +164,7 @@ def solve_survey(intrinsics: Intrinsics, surveyed: Mapping[int, Array],
     results = []
     sq_mm, sq_px = [], []
     for m in seen:
-        on_floor = camera.pixels_to_plane(corners[m], z_mm)
+        on_floor = camera.pixels_to_plane(corners[m], _height(surveyed[m], z_mm))
         d_mm = np.linalg.norm(on_floor - surveyed[m][:, :2], axis=1)
         d_px = np.linalg.norm(camera.project(surveyed[m]) - corners[m], axis=1)
         if m in used:

@@ -273,7 +273,7 @@ def test_a_floor_marker_the_measured_heights_put_off_the_plane_is_named(analysis
     heights += [FloorHeightConfig(x, y, 0.0) for x in (0.0, 700.0, 1400.0) for y in (-300.0, 300.0)]
     raised = replace(cfg, floor=replace(cfg.floor, heights=tuple(heights), heights_sigma_mm=0.3))
     (note,) = off_plane_notes(raised, analysis.survey)
-    assert "floor marker(s) 12 (+" in note and "shim them level" in note
+    assert "floor marker(s) 12 (+" in note and "the survey takes them at those heights" in note
     assert off_plane_notes(cfg, analysis.survey) == []   # no heights, nothing to say
 
 

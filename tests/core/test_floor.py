@@ -115,15 +115,17 @@ def test_a_surface_smooths_a_levels_scatter_and_says_how_well_it_knows_the_floor
     assert exact.misfit_mm < 0.05
 
 
-def test_heights_from_a_levels_datum_are_measured_from_the_markers_plane() -> None:
-    # A laser level 40 mm up and tilted: the same floor, read from another datum.
+def test_heights_from_a_levels_datum_are_measured_from_the_markers_mean_height() -> None:
+    # A laser level 40 mm up: the same floor, read from another datum.
     markers = np.array([[-500.0, 650.0], [760.0, 700.0], [2000.0, 640.0], [-480.0, -620.0],
                         [760.0, -700.0]])
-    plain = grid_surface().on_markers(markers)
-    tilted = tuple((x, y, 40.0 + z + 3e-3 * x - 2e-3 * y) for x, y, z in grid_surface().points_mm)
-    levelled = FloorSurface(tilted, 0.1).on_markers(markers)
+    plain = grid_surface().levelled(markers)
+    raised = tuple((x, y, 40.0 + z) for x, y, z in grid_surface().points_mm)
+    levelled = FloorSurface(raised, 0.1).levelled(markers)
     for x, y in ((0.0, 0.0), (1500.0, 300.0), (600.0, -400.0)):
         assert levelled.height_mm(x, y) == pytest.approx(plain.height_mm(x, y), abs=1e-6)
         assert levelled.slope(x, y) == pytest.approx(plain.slope(x, y), abs=1e-8)
-    # The floor markers' own plane is z = 0: the surface's heights there are its residuals.
-    assert abs(np.mean([plain.height_mm(x, y) for x, y in markers])) < 1e-6
+        assert plain.slope(x, y) == pytest.approx(grid_surface().slope(x, y), abs=1e-8)   # not tilted
+    # The floor markers lie at z = 0 on average; each keeps its own height.
+    at = [plain.height_mm(x, y) for x, y in markers]
+    assert abs(np.mean(at)) < 1e-6 and np.ptp(at) > 1.0
