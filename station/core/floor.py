@@ -46,9 +46,8 @@ class FloorSurface:
     surface: the thin-plate spline through them, the least-bent surface that holds every point
     (a plane for three).
 
-    ``sigma_mm``: how well it gives the height between the points, the points' own measurement
-    and the leave-one-out misfit (each point predicted from the others); ``slope_sigma``: its
-    slope's, that misfit over the points' typical spacing.
+    ``sigma_mm`` and ``slope_sigma``: how well it gives the height and the slope between the
+    points (:meth:`_uncertainty`).
     """
 
     points_mm: tuple[tuple[float, float, float], ...]
@@ -66,29 +65,60 @@ class FloorSurface:
             raise NotEnoughDataError("the floor heights lie on one line: they do not span a surface")
 
     @cached_property
-    def _fit(self) -> tuple[Callable[[Array], Array], float]:
-        """The spline and its leave-one-out misfit (mm), smoothed as much as predicts best: a
-        level's scatter, interpolated exactly, would tilt the surface between the points, and the
-        robot's lean is read from that tilt."""
+    def _fit(self) -> tuple[Callable[[Array], Array], float, float]:
+        """The spline, its leave-one-out misfit (mm) and its smoothing, smoothed as much as
+        predicts best: a level's scatter, interpolated exactly, would tilt the surface between
+        the points, and the robot's lean is read from that tilt."""
         pts = np.asarray(self.points_mm, dtype=np.float64)
         xy_m = pts[:, :2] / 1000.0   # in metres the spline's kernel is of order one
         if pts.shape[0] <= 3:
-            return _spline(xy_m, pts[:, 2], 0.0), 0.0
-        best = min(((_loo_misfit_mm(xy_m, pts[:, 2], s), s) for s in SMOOTHING), key=lambda m: m[0])
-        return _spline(xy_m, pts[:, 2], best[1]), best[0]
+            return _spline(xy_m, pts[:, 2], 0.0), 0.0, 0.0
+        misfit, smoothing = min(((_loo_misfit_mm(xy_m, pts[:, 2], s), s) for s in SMOOTHING),
+                                key=lambda m: m[0])
+        return _spline(xy_m, pts[:, 2], smoothing), misfit, smoothing
 
     @property
     def misfit_mm(self) -> float:
         """The RMS of each height predicted by the surface through the others (0 with three)."""
         return self._fit[1]
 
+    @cached_property
+    def _uncertainty(self) -> tuple[float, float]:
+        """(height sigma mm, slope sigma per axis) between the points: the level's scatter carried
+        through the spline (refits of the heights redrawn with it, read between the points), and
+        what the spline cannot follow there (the leave-one-out misfit beyond that scatter: the
+        floor's shape finer than the points' spacing)."""
+        pts = np.asarray(self.points_mm, dtype=np.float64)
+        xy_m, spacing = pts[:, :2] / 1000.0, _spacing_mm(pts[:, :2])
+        spline, misfit, smoothing = self._fit
+        half = spacing / 2000.0
+        # Read where the robot would be: at the points and between them, inside the area they cover.
+        query = np.concatenate([xy_m + np.array(step) for step in ((0.0, 0.0), (half, 0.0), (0.0, half),
+                                                                   (half, half))])
+        lo, hi = xy_m.min(axis=0), xy_m.max(axis=0)
+        query = query[np.all((query >= lo) & (query <= hi), axis=1)]
+        base_z, base_g = spline(query), _gradient(spline, query)
+        rng = np.random.default_rng(0)
+        dz, dg = [], []
+        for _ in range(20):
+            redrawn = _spline(xy_m, pts[:, 2] + rng.normal(0.0, self.point_sigma_mm, len(pts)), smoothing)
+            dz.append(redrawn(query) - base_z)
+            dg.append(_gradient(redrawn, query) - base_g)
+        noise_z = float(np.sqrt(np.mean(np.square(dz))))
+        noise_g = float(np.sqrt(np.mean(np.square(dg))))
+        # A point left out leaves a gap of twice the spacing, and a spline's error on a smooth floor
+        # grows as the gap squared: between points it is a quarter of the leave-one-out excess.
+        # Its slope, a ripple of that height and of wavelength twice the spacing: pi / sqrt(2) A / s RMS.
+        shape = math.sqrt(max(misfit**2 - self.point_sigma_mm**2 - noise_z**2, 0.0)) / 4.0
+        return math.hypot(noise_z, shape), math.hypot(noise_g, math.pi / math.sqrt(2.0) * shape / spacing)
+
     @property
     def sigma_mm(self) -> float:
-        return math.hypot(self.point_sigma_mm, self.misfit_mm)
+        return self._uncertainty[0]
 
     @property
     def slope_sigma(self) -> float:
-        return math.sqrt(2.0) * self.sigma_mm / _spacing_mm(np.asarray(self.points_mm)[:, :2])
+        return self._uncertainty[1]
 
     def levelled(self, centres_mm: Array) -> FloorSurface:
         """The surface measured from the floor markers' mean height (their centres ((N, 2) mm)
@@ -98,7 +128,9 @@ class FloorSurface:
         c = np.asarray(centres_mm, dtype=np.float64).reshape(-1, 2)
         if c.shape[0] == 0:
             return self
-        return replace(self, datum=(float(np.mean(self._fit[0](c / 1000.0))), 0.0, 0.0))
+        out = replace(self, datum=(float(np.mean(self._fit[0](c / 1000.0))), 0.0, 0.0))
+        out.__dict__["_fit"] = self._fit   # the same spline: not fitted again
+        return out
 
     def height_mm(self, x_mm: float, y_mm: float) -> float:
         a, b, c = self.datum
@@ -123,6 +155,15 @@ def _spline(xy_m: Array, z_mm: Array, smoothing: float) -> Callable[[Array], Arr
     spline: Callable[[Array], Array] = RBFInterpolator(xy_m, z_mm, kernel="thin_plate_spline", degree=1,
                                                        smoothing=smoothing)
     return spline
+
+
+def _gradient(spline: Callable[[Array], Array], xy_m: Array) -> Array:
+    """(dz/dx, dz/dy) in mm per mm at points (N, 2, metres): central differences over 10 mm."""
+    h = 0.005
+    dx, dy = np.array([h, 0.0]), np.array([0.0, h])
+    gx = (spline(xy_m + dx) - spline(xy_m - dx)) / (2000.0 * h)
+    gy = (spline(xy_m + dy) - spline(xy_m - dy)) / (2000.0 * h)
+    return np.column_stack([gx, gy])
 
 
 def _loo_misfit_mm(xy_m: Array, z_mm: Array, smoothing: float) -> float:

@@ -111,8 +111,25 @@ def test_a_surface_smooths_a_levels_scatter_and_says_how_well_it_knows_the_floor
               for y in (-450.0, 150.0)]
     rms = float(np.sqrt(np.mean(np.square(errors))))
     assert rms < 0.4                          # better than a single reading between the points
-    assert 0.5 * noisy.sigma_mm < 0.4 < 2.0 * noisy.sigma_mm
     assert exact.misfit_mm < 0.05
+
+
+@pytest.mark.parametrize("noise_mm", [0.1, 0.4])
+def test_a_surfaces_stated_sigmas_are_its_errors_between_the_points(noise_mm: float) -> None:
+    z_err, g_err, z_sd, g_sd = [], [], [], []
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        pts = [(x, y, floor_z(x, y) + float(rng.normal(0.0, noise_mm)))
+               for x, y, _ in grid_surface().points_mm]
+        s = FloorSurface(tuple(pts), noise_mm)
+        for x, y in zip(rng.uniform(-500, 2100, 20), rng.uniform(-500, 500, 20), strict=True):
+            z_err.append(s.height_mm(x, y) - floor_z(x, y))
+            g_err += list(np.subtract(s.slope(x, y), floor_slope(x, y)))
+        z_sd.append(s.sigma_mm)
+        g_sd.append(s.slope_sigma)
+    z_ratio = float(np.sqrt(np.mean(np.square(z_err)))) / float(np.mean(z_sd))
+    g_ratio = float(np.sqrt(np.mean(np.square(g_err)))) / float(np.mean(g_sd))
+    assert 0.6 < z_ratio < 1.6 and 0.6 < g_ratio < 1.6, (z_ratio, g_ratio)
 
 
 def test_heights_from_a_levels_datum_are_measured_from_the_markers_mean_height() -> None:
