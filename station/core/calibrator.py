@@ -142,6 +142,15 @@ class UMBmark:
     c_right: float                  # (for the odometry model; a speed command would use 1 / c)
 
 
+def _t975(dof: float) -> float:
+    """Student's t at 97.5 % for ``dof`` degrees of freedom (inf: the normal's 1.96)."""
+    if not math.isfinite(dof) or dof > 1e6:
+        return 1.959963984540054
+    from scipy.stats import t  # loaded when a calibration is computed, not with the package
+
+    return float(t.ppf(0.975, max(dof, 1.0)))
+
+
 def _mean_se(x: Array) -> tuple[float, float]:
     n = x.size
     return float(np.mean(x)), float(np.std(x, ddof=1) / math.sqrt(n)) if n > 1 else float("nan")
@@ -172,10 +181,15 @@ def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_ra
     ``theta_left_rad``: the left wheel's rotation in each run (encoder log); by default the
     commanded L / (D_L / 2). ``sigma_mm``: each run's standard uncertainty of x_e (and of y_e,
     unless ``lateral_sigma_mm`` gives that); ``common_sigma_mm``: the part of it the runs share
-    (the survey's, the lens's). The bootstrap
-    resamples the runs (run-to-run scatter) and, in each replicate, moves every stop point by its
-    own uncertainty: the shared part by one draw for all runs (averaging over runs does not
-    shrink it, and resampling alone would not see it), the rest run by run.
+    (the survey's, the lens's, the floor's, the typed height's).
+
+    A factor's variance has two parts. What the runs' scatter says (the robot's own scatter
+    with each run's measurement noise in it), from resampling the runs, corrected to the
+    unbiased n / (n - 1), and never below what the runs' own uncertainty alone would give;
+    and what the runs share, which no number of runs averages away, from draws moving every run
+    alike. The first is estimated from n runs, so the 95 % interval is Student's t with the
+    degrees of freedom of the sum (Welch-Satterthwaite): at three runs a percentile bootstrap
+    would be some 2.7 times too narrow.
     """
     x_e, y_e = np.asarray(x_e_mm, float), np.asarray(y_e_mm, float)
     n = x_e.size
@@ -207,23 +221,29 @@ def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_ra
 
     point = factors(np.arange(n))
     rng = np.random.default_rng(seed)
-    replicates = []
+    every = np.arange(n)
+    resampled = np.array([factors(rng.integers(0, n, n)) for _ in range(bootstrap)])
+    own_noise = np.array([factors(every, rng.normal(0.0, own), rng.normal(0.0, own_lateral))
+                          for _ in range(bootstrap)])
+    shared_noise = []
     for _ in range(bootstrap):
-        idx = rng.integers(0, n, n)
         shared = rng.normal(0.0, 1.0, 2)
-        replicates.append(factors(idx, shared[0] * common[idx] + rng.normal(0.0, own[idx]),
-                                  shared[1] * common[idx] + rng.normal(0.0, own_lateral[idx])))
-    boot = np.array(replicates)
+        shared_noise.append(factors(every, shared[0] * common, shared[1] * common))
+    shared_var = np.var(np.array(shared_noise), axis=0, ddof=1)
+    scatter_var = np.maximum(np.var(resampled, axis=0, ddof=1) * n / (n - 1),
+                             np.var(own_noise, axis=0, ddof=1))
 
     def est(i: int) -> Estimate:
-        lo, hi = np.percentile(boot[:, i], [2.5, 97.5])
-        return Estimate(point[i], float(np.std(boot[:, i], ddof=1)), (float(lo), float(hi)))
+        total = float(scatter_var[i] + shared_var[i])
+        sd = math.sqrt(total)
+        dof = total**2 / (scatter_var[i] ** 2 / (n - 1)) if scatter_var[i] > 0 else math.inf
+        half = _t975(dof) * sd
+        return Estimate(point[i], sd, (point[i] - half, point[i] + half))
 
     def lam_est(x: Array) -> Estimate:
         m, se = _mean_se(x)
-        b = np.array([x[rng.integers(0, n, n)].mean() for _ in range(bootstrap)])
-        lo, hi = np.percentile(b, [2.5, 97.5])
-        return Estimate(m, se, (float(lo), float(hi)))
+        half = _t975(n - 1) * se
+        return Estimate(m, se, (m - half, m + half))
 
     c_l, c_r = est(2), est(3)
     return StraightCalibration(n, length_mm, lam_est(lam_h), lam_est(lam_c), source, est(0), est(1), c_l, c_r,

@@ -129,3 +129,26 @@ def test_an_uncertainty_the_runs_share_does_not_average_away() -> None:
     half = calibrate_straight(x_e, y_e, dth, chord, sigma_mm=sigma, common_sigma_mm=sigma / math.sqrt(2),
                               **kwargs)
     assert half.f_lon.std_error == pytest.approx(math.sqrt(0.5 + 0.5 / 5) * 2.0 / 1500.0, rel=0.15)
+
+
+@pytest.mark.parametrize("runs", [3, 5])
+def test_the_factors_intervals_hold_the_truth_as_often_as_they_say(runs: int) -> None:
+    # A robot whose runs scatter (slip, where the operator put it back) by 3 mm along and across,
+    # measured with 0.5 mm of noise of which 0.3 mm the runs share: 95 % intervals must hold the
+    # robot's true factors in about 95 % of sets, not two in three as a percentile bootstrap's.
+    rng = np.random.default_rng(11)
+    kwargs = {"length_mm": 1500.0, "d_left_mm": 100.0, "d_right_mm": 100.0, "separation_mm": 300.0}
+    true_x, true_y, lam = 2.0, 40.0, math.radians(3.0)
+    held = []
+    for _ in range(160):
+        shared = rng.normal(0.0, 0.3, 2)
+        x_e = true_x + rng.normal(0.0, 3.0, runs) + rng.normal(0.0, 0.4, runs) + shared[0]
+        y_e = true_y + rng.normal(0.0, 3.0, runs) + rng.normal(0.0, 0.4, runs) + shared[1]
+        dth = lam + rng.normal(0.0, 2e-3, runs)
+        cal = calibrate_straight(x_e, y_e, dth, 2 * np.arctan2(y_e, 1500.0 - x_e),
+                                 sigma_mm=np.full(runs, 0.5), common_sigma_mm=np.full(runs, 0.3),
+                                 lambda_source=LambdaSource.HEADING,
+                                 bootstrap=200, **kwargs)
+        f_lon = 1500.0 / math.hypot(1500.0 - true_x, true_y)
+        held.append(cal.f_lon.ci95[0] <= f_lon <= cal.f_lon.ci95[1])
+    assert 0.90 <= np.mean(held) <= 0.99, np.mean(held)
