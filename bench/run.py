@@ -6,7 +6,8 @@ SCENE_DIR defaults to sample_videos/before/ (rendered by `make samples`). Prints
 foundation: the renderer checked against its own truth, corner refinements compared,
 the lens calibration against truth and against the real reference photos, the floor
 survey's mapping error on the robot-marker plane, and the spread of lens calibrations
-over simulated clips (what a single rendered clip can and cannot promise).
+over simulated clips (what a single rendered clip can and cannot promise); then each
+module's section (bench/*.py), the lab's own inputs (bench/lab_inputs.py) among them.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import analysis
 import batch
 import closed_loop
 import holonomic
+import lab_inputs
 import liveview
 import robot_targets
 import selfcal
@@ -241,6 +243,7 @@ def main() -> None:
     batch.run(scene_dir.parent, scene_dir / "truth" / "camera_true.toml")
     batch.per_core(scene_dir.parent)
     selfcal.run()
+    lab_inputs.run()
     robot_targets.run()
     robot_targets.fleet_run()
     liveview.run(scene_dir / "session.mp4")
