@@ -36,8 +36,10 @@ from station.core.segment import RestPose
 
 Array = NDArray[np.float64]
 
-# A bound a lab states (flatness, slope) is read as two standard deviations.
-BOUND_IN_SIGMAS = 2.0
+# A bound a lab states (flatness, slope) says where the floor is, not how it is spread within it:
+# read as the GUM reads a tolerance without more knowledge, a rectangular distribution, whose
+# standard deviation is the bound over sqrt(3). The floor at a rest may be anywhere up to it.
+BOUND_IN_SIGMAS = math.sqrt(3.0)
 
 
 @dataclass(frozen=True)
@@ -189,7 +191,8 @@ class FloorModel:
     """What the station knows of the floor under the working area and of the marker's height.
 
     ``flatness_mm``: how far the floor may depart from the floor markers' plane, either way;
-    ``slope_mm_per_m``: how steep it may be against that plane (both bounds, read as 2 sigma);
+    ``slope_mm_per_m``: how steep it may be against that plane (both bounds, each read as a
+    rectangular distribution: sigma = bound / sqrt 3);
     ``surface``: measured heights, which replace both when given; ``height_sigma_mm``: how well
     the marker's height was measured (a ruler: 1).
     """
