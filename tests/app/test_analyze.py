@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TEST_PRESET, Render
+from conftest import TEST_PRESET, Render, derived
 from helpers import config_with_true_lens
 
 from station.app.analyze import analyze_plan, analyze_video
@@ -75,10 +75,13 @@ def test_a_video_that_stops_half_way_keeps_the_runs_before(scene: RenderedScene,
                                                          capsys: pytest.CaptureFixture[str]) -> None:
     cut = tmp_path / "cut.mkv"
     truth = json.loads((scene.out_dir / "truth" / "truth.json").read_text())["runs"]
-    with VideoReader(scene.video) as r, VideoWriter(cut, r.width_px, r.height_px, r.fps, crf=18) as w:
-        for f in r:
-            w.write(f.gray, f.t_s)
-    data = cut.read_bytes()
+
+    def as_mkv(path: Path) -> None:
+        with VideoReader(scene.video) as r, VideoWriter(path, r.width_px, r.height_px, r.fps, crf=18) as w:
+            for f in r:
+                w.write(f.gray, f.t_s)
+
+    data = derived(scene, "whole.mkv", as_mkv).read_bytes()
     # Keep what covers the first run and its rest; the cut lands in the second run.
     keep = int(len(data) * (truth[1]["t_start_s"] + 1.0) / (truth[-1]["t_stop_s"] + 1.5))
     cut.write_bytes(data[:keep])
