@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-from conftest import TEST_PRESET
+from conftest import TEST_PRESET, derived
 
 from station.cli import EXIT_BAD_INPUT, main
 from station.core.camera import Camera
@@ -27,32 +28,35 @@ def surveyed(scene: RenderedScene, tmp_path_factory: pytest.TempPathFactory) -> 
     return out
 
 
-def _without_floor_markers(scene: RenderedScene, survey: Path, out: Path, shift_px: float = 0.0) -> Path:
+def _without_floor_markers(scene: RenderedScene, survey: Path, shift_px: float = 0.0) -> Path:
     """The session as if the floor markers had been taken away after the survey (and the camera
-    nudged by ``shift_px`` to the right)."""
+    nudged by ``shift_px`` to the right); made once, kept beside the render."""
     cfg = load_config(scene.out_dir / "station.toml")
     saved = read_survey_file(survey)
     camera = Camera(saved.intrinsics, saved.pose)
-    with VideoReader(scene.video) as src, \
-            VideoWriter(out, src.width_px, src.height_px, 15.0, preset=TEST_PRESET) as dst:
-        mask = np.zeros((src.height_px, src.width_px), np.uint8)
-        for corners in cfg.floor_corners_mm().values():
-            px = camera.project(corners)
-            cv2.fillConvexPoly(mask, ((px - px.mean(0)) * 1.5 + px.mean(0)).round().astype(np.int32), 255)
-        for f in src:
-            g = f.gray.copy()
-            g[mask > 0] = int(np.median(g[mask == 0]))
-            if shift_px:
-                g = cv2.warpAffine(g, np.float32([[1, 0, shift_px], [0, 1, 0]]), (g.shape[1], g.shape[0]),
-                                   borderMode=cv2.BORDER_REPLICATE)
-            dst.write(g, f.t_s)
-    return out
+
+    def record(out: Path) -> None:
+        with VideoReader(scene.video) as src, \
+                VideoWriter(out, src.width_px, src.height_px, 15.0, preset=TEST_PRESET) as dst:
+            mask = np.zeros((src.height_px, src.width_px), np.uint8)
+            for corners in cfg.floor_corners_mm().values():
+                px = camera.project(corners)
+                cv2.fillConvexPoly(mask, ((px - px.mean(0)) * 1.5 + px.mean(0)).round().astype(np.int32), 255)
+            for f in src:
+                g = f.gray.copy()
+                g[mask > 0] = int(np.median(g[mask == 0]))
+                if shift_px:
+                    g = cv2.warpAffine(g, np.float32([[1, 0, shift_px], [0, 1, 0]]), (g.shape[1], g.shape[0]),
+                                       borderMode=cv2.BORDER_REPLICATE)
+                dst.write(g, f.t_s)
+
+    return derived(scene, f"bare-{shift_px:g}.mp4", record)
 
 
 @pytest.fixture(scope="module")
 def bare(scene: RenderedScene, surveyed: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The session without its floor markers, made once for the tests that only read it."""
-    return _without_floor_markers(scene, surveyed, tmp_path_factory.mktemp("bare") / "bare.mp4")
+    return _without_floor_markers(scene, surveyed)
 
 
 def _analyze(scene: RenderedScene, video: Path, survey: Path, tmp_path: Path) -> list[str]:
@@ -88,7 +92,7 @@ def test_a_video_without_floor_markers_is_measured_with_the_saved_survey(
 
 def test_a_camera_moved_since_the_survey_is_refused(scene: RenderedScene, surveyed: Path, tmp_path: Path,
                                                     capsys: pytest.CaptureFixture[str]) -> None:
-    moved = _without_floor_markers(scene, surveyed, tmp_path / "moved.mp4", shift_px=2.0)
+    moved = Path(shutil.copy(_without_floor_markers(scene, surveyed, shift_px=2.0), tmp_path / "moved.mp4"))
     assert main(_analyze(scene, moved, surveyed, tmp_path)) == EXIT_BAD_INPUT
     err = capsys.readouterr().err
     import re
