@@ -179,11 +179,46 @@ def classify(track: Track, p: SegmentParams) -> tuple[NDArray[np.int8], Array, A
     lateral = np.abs(-s * vx + c * vy)
     state = np.full(t.size, State.MOTION, dtype=np.int8)
     at_rest = (speed < p.rest_speed_mm_s) & (np.abs(w) < np.radians(p.rest_turn_deg_s))
+    # A dark or noisy video's own jitter moves the windowed speed of a robot standing still by
+    # more than the thresholds of a clean one: a rest would break into pieces too short to count.
+    # Then the thresholds are raised to what that jitter allows (its measured size at rest).
+    v_rest, w_rest = jitter_limits(track, p.window_s)
+    if v_rest > p.rest_speed_mm_s or w_rest > np.radians(p.rest_turn_deg_s):
+        turn = max(np.radians(p.rest_turn_deg_s), w_rest)
+        at_rest = (speed < max(p.rest_speed_mm_s, v_rest)) & (np.abs(w) < turn)
     state[at_rest] = State.REST
     state[~seen | ~np.isfinite(speed)] = State.LOST
     floor_mm, threshold_mm = lift_reference(track, state == State.REST, p)
     state[seen & (track.lift_mm - floor_mm > threshold_mm)] = State.LIFTED
     return state, speed, lateral, floor_mm
+
+
+# A robot standing still is called moving when its windowed speed is this many of its jitter's
+# standard deviations: one frame in some 15 000 at rest.
+JITTER_SIGMAS = 4.0
+
+
+def jitter_limits(track: Track, window_s: float) -> tuple[float, float]:
+    """The speed (mm/s) and turn rate (rad/s) that the track's own frame-to-frame jitter gives a
+    robot standing still, over ``window_s``: JITTER_SIGMAS of the windowed slope's standard
+    deviation. The jitter is read from second differences of consecutive frames, which a rest
+    and a drive at constant speed both leave at zero (the accelerations and carries are a
+    minority a median passes over): 1.4826 MAD / sqrt 6 per frame."""
+    t, seen = track.t_s, track.seen
+    ok = seen[:-2] & seen[1:-1] & seen[2:]
+    if ok.sum() < 10:
+        return 0.0, 0.0
+    dt = float(np.median(np.diff(t)))
+    heading = np.unwrap(np.where(np.isfinite(track.heading_rad), track.heading_rad, 0.0))
+    sigmas = []
+    for v in (track.x_mm, track.y_mm, heading):
+        d2 = (v[2:] - 2.0 * v[1:-1] + v[:-2])[ok]
+        sigmas.append(1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0))
+    n = max(window_s / dt, 3.0)
+    # A least-squares slope over n frames dt apart: sigma / (dt sqrt(n (n^2 - 1) / 12)).
+    per_slope = 1.0 / (dt * math.sqrt(n * (n * n - 1.0) / 12.0))
+    position = math.hypot(sigmas[0], sigmas[1]) * per_slope
+    return JITTER_SIGMAS * position, JITTER_SIGMAS * sigmas[2] * per_slope
 
 
 def lift_reference(track: Track, at_rest: NDArray[np.bool_], p: SegmentParams) -> tuple[float, float]:

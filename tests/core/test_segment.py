@@ -211,3 +211,22 @@ def test_the_stops_on_the_way_of_a_run_are_found_and_its_end_rests_are_not() -> 
     assert stop[:2] == pytest.approx((400.0, 0.0), abs=0.2)
     one_leg = _track([(3.0, "rest", 0), (2.0, "drive", 200.0), (3.0, "rest", 0)])
     assert extract_motions(one_leg, SegmentParams())[0].pauses == ()
+
+
+def test_a_noisy_track_at_rest_is_one_rest_not_many() -> None:
+    # A dark, noisy 10 fps video: 0.5 mm of jitter a frame moves the windowed speed of a robot
+    # standing still by ~0.8 mm/s, above the clean threshold (0.5 mm/s) one frame in two.
+    from dataclasses import replace
+
+    from station.core.segment import jitter_limits
+
+    tr = _track([(2.0, "rest", 0), (2.5, "drive", 200.0), (2.5, "rest", 0), (2.5, "drive", 200.0),
+                 (2.5, "rest", 0)], fps=10.0)
+    rng = np.random.default_rng(3)
+    noisy = replace(tr, x_mm=tr.x_mm + rng.normal(0.0, 0.5, tr.t_s.size),
+                    y_mm=tr.y_mm + rng.normal(0.0, 0.5, tr.t_s.size))
+    p = SegmentParams()
+    v_rest, _ = jitter_limits(noisy, p.window_s)
+    assert 2.0 < v_rest < 6.0                      # 4 sigma of 0.5 * sqrt(2) / (0.1 * 9.1) mm/s
+    motions = extract_motions(noisy, p)
+    assert [m.is_run for m in motions] == [True, True], [m.reason for m in motions]
