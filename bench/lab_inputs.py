@@ -141,9 +141,12 @@ def scenes() -> dict[str, SceneSpec]:
         "height-2-1080p": scene("height-2-1080p", 48, camera=full_hd(k),
                                 lab=LabInputsSpec(height_error_mm=-2.0, flatness_mm=0.5, slope_mm_per_m=0.5)),
         "height+10": scene("height+10", 49, lab=LabInputsSpec(height_error_mm=10.0)),
-        # A dark, noisy, flickering 1080p room on an uneven floor.
+        # A dark, noisy, flickering 1080p room on an uneven floor. Its rests are the 2 s a lab
+        # gives them: under a 6 % flicker the marker's edges breathe, and the 1.2 s of the other
+        # scenes leave less than the window and min_rest_s the segmentation needs.
         "dark-1080p-bumpy": scene("dark-1080p-bumpy", 50, camera=full_hd(k),
                                   floor=within(replace(taped, bumps=relief(50), survey_seed=50)),
+                                  protocol=replace(base.protocol, rest_before_s=2.0, rest_after_s=2.5, seed=50),
                                   imaging=replace(base.imaging, brightness=0.4, noise_sigma=6.0, shot_noise=0.1,
                                                   vignetting=0.5, flicker=0.06, crf=30, seed=50)),
     }
