@@ -276,12 +276,15 @@ def extract_motions(track: Track, p: SegmentParams, *, wheel_separation_mm: floa
     state, speed, lateral, floor_mm = classify(track, p)
     t = track.t_s
     rests = _runs_of(state == State.REST)
-    # Rests separated by nothing but a short loss of the marker are one rest.
+    # Rests separated by nothing but a short loss of the marker are one rest; so are rests a
+    # moment of "motion" splits where the robot is where it was (a flickering light breathes the
+    # marker's edges, and the windowed speed with them: no operator's nudge leaves no trace).
     merged: list[tuple[int, int]] = []
     for a, b in rests:
         between = state[merged[-1][1]:a] if merged else state[:0]
-        if merged and t[a] - t[merged[-1][1] - 1] <= p.max_gap_s and not np.any(
-                (between == State.MOTION) | (between == State.LIFTED)):
+        short = bool(merged) and t[a] - t[merged[-1][1] - 1] <= p.max_gap_s
+        if short and not np.any(between == State.LIFTED) and (
+                not np.any(between == State.MOTION) or _same_rest(track, merged[-1], (a, b), p)):
             merged[-1] = (merged[-1][0], b)
         else:
             merged.append((a, b))
@@ -294,6 +297,24 @@ def extract_motions(track: Track, p: SegmentParams, *, wheel_separation_mm: floa
             motion = replace(motion, pauses=pauses_within(track, a1 - 1, b0 + 1, p))
         motions.append(motion)
     return motions
+
+
+def _same_rest(track: Track, first: tuple[int, int], second: tuple[int, int], p: SegmentParams) -> bool:
+    """Whether two rests are the robot standing in one place: their poses agree within three
+    times their frames' own scatter (per frame, not of the mean: the jitter of one rest is
+    correlated from frame to frame, and a nudge moves the robot by millimetres, not tenths)."""
+    if not (np.any(track.seen[first[0]:first[1]]) and np.any(track.seen[second[0]:second[1]])):
+        return False
+    a, b = rest_pose(track, *first, p.settle_s), rest_pose(track, *second, p.settle_s)
+    if max(a.frames, b.frames) < 3:
+        return False
+    # A piece of a few frames says little of its own scatter: the larger of the two stands for both.
+    spread = math.sqrt(2.0) * max(a.sigma_mm * math.sqrt(a.frames), b.sigma_mm * math.sqrt(b.frames))
+    turn = math.sqrt(2.0) * max(a.sigma_heading_rad * math.sqrt(a.frames),
+                                b.sigma_heading_rad * math.sqrt(b.frames))
+    moved = math.hypot(b.x_mm - a.x_mm, b.y_mm - a.y_mm)
+    turned = abs(float(wrap_angle(b.heading_rad - a.heading_rad)))
+    return moved <= 3.0 * spread and turned <= 3.0 * turn
 
 
 PAUSE_WINDOW_S = 0.3      # a stop on the way is judged over this window (the steps' pauses: 0.5 s)

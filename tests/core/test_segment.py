@@ -230,3 +230,26 @@ def test_a_noisy_track_at_rest_is_one_rest_not_many() -> None:
     assert 2.0 < v_rest < 6.0                      # 4 sigma of 0.5 * sqrt(2) / (0.1 * 9.1) mm/s
     motions = extract_motions(noisy, p)
     assert [m.is_run for m in motions] == [True, True], [m.reason for m in motions]
+
+
+def _breathing(tr: Track, amplitude_mm: float, hz: float = 1.7) -> Track:
+    """The track under a flickering light: the marker's edges breathe with it, and its centre
+    sways by ``amplitude_mm`` along x at the flicker's beat."""
+    from dataclasses import replace
+
+    return replace(tr, x_mm=tr.x_mm + amplitude_mm * np.sin(2 * np.pi * hz * tr.t_s))
+
+
+def test_a_rest_that_sways_with_a_flickering_light_is_one_rest() -> None:
+    pieces = [(2.0, "rest", 0), (2.5, "drive", 200.0), (2.5, "rest", 0), (2.5, "drive", 200.0),
+              (2.5, "rest", 0)]
+    tr = _breathing(_track(pieces, fps=15.0), 0.5)
+    motions = extract_motions(tr, SegmentParams())
+    assert [m.is_run for m in motions] == [True, True], [m.reason for m in motions]
+
+
+def test_a_nudge_still_splits_a_rest() -> None:
+    # The operator knocks the resting robot 3 mm sideways: two rests, and no run between them.
+    pieces = [(2.0, "rest", 0), (0.2, "side", 15.0), (2.0, "rest", 0)]
+    (m,) = extract_motions(_track(pieces, fps=15.0), SegmentParams())
+    assert not m.is_run and "nudge" in m.reason
