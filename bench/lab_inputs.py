@@ -183,6 +183,8 @@ def run(only: list[str] | None = None) -> None:
     print("   the truth typed (survey, height, side, the floor's heights)")
     print(f"  {'scene':20s} {'inputs':11s} {'pose':>5s} {'x_e':>5s} {'sd_x':>5s} {'x/sd':>5s} {'y/sd':>5s} "
           f"{'2s:pose':>7s} {'x_e':>4s} {'y_e':>4s}  warnings")
+    # Honesty is judged over the labs whose typed inputs are within what they state; the scenes
+    # that type a height 2 or 10 mm off on purpose are printed, not pooled.
     pooled: dict[str, Score] = {"typed": Score(), "true": Score()}
     for name, spec in scenes().items():
         if only and name not in only:
@@ -221,13 +223,14 @@ def run(only: list[str] | None = None) -> None:
                   f"{np.mean(sc.x_sigma):5.2f} {_ratio_rms(sc.x_err, sc.x_sigma):5.2f} "
                   f"{_ratio_rms(sc.y_err, sc.y_sigma):5.2f} {inside[0]:7.0%} {inside[1]:4.0%} {inside[2]:4.0%}  {note}",
                   flush=True)
-            pooled["typed" if label == "as typed" else "true"].extend(sc)
+            if not name.startswith("height"):
+                pooled["typed" if label == "as typed" else "true"].extend(sc)
     for kind, sc in pooled.items():
         if not sc.x_err:
             continue
         rates = [np.mean(sc.within(e, s)) for e, s in ((sc.pose_err, sc.pose_sigma), (sc.x_err, sc.x_sigma),
                                                       (sc.y_err, sc.y_sigma))]
-        print(f"  {kind} inputs, {len(sc.x_err)} runs: |error|/sigma RMS x_e {_ratio_rms(sc.x_err, sc.x_sigma):.2f}, "
+        print(f"  {kind} inputs, {len(sc.x_err)} runs of the labs within their stated sigmas: |error|/sigma RMS x_e {_ratio_rms(sc.x_err, sc.x_sigma):.2f}, "
               f"y_e {_ratio_rms(sc.y_err, sc.y_sigma):.2f} (target 0.8-1.25); within 2 sigma: poses {rates[0]:.0%}, "
               f"x_e {rates[1]:.0%}, y_e {rates[2]:.0%} (target 90-97 %)")
 
