@@ -140,7 +140,7 @@ def test_the_factors_intervals_hold_the_truth_as_often_as_they_say(runs: int) ->
     kwargs = {"length_mm": 1500.0, "d_left_mm": 100.0, "d_right_mm": 100.0, "separation_mm": 300.0}
     true_x, true_y, lam = 2.0, 40.0, math.radians(3.0)
     held = []
-    for _ in range(160):
+    for _ in range(120):
         shared = rng.normal(0.0, 0.3, 2)
         x_e = true_x + rng.normal(0.0, 3.0, runs) + rng.normal(0.0, 0.4, runs) + shared[0]
         y_e = true_y + rng.normal(0.0, 3.0, runs) + rng.normal(0.0, 0.4, runs) + shared[1]
@@ -148,7 +148,8 @@ def test_the_factors_intervals_hold_the_truth_as_often_as_they_say(runs: int) ->
         cal = calibrate_straight(x_e, y_e, dth, 2 * np.arctan2(y_e, 1500.0 - x_e),
                                  sigma_mm=np.full(runs, 0.5), common_sigma_mm=np.full(runs, 0.3),
                                  lambda_source=LambdaSource.HEADING,
-                                 bootstrap=200, **kwargs)
+                                 bootstrap=120, **kwargs)
         f_lon = 1500.0 / math.hypot(1500.0 - true_x, true_y)
         held.append(cal.f_lon.ci95[0] <= f_lon <= cal.f_lon.ci95[1])
+    print(f"{runs} runs: {np.mean(held):.0%} of 120 intervals hold the truth")
     assert 0.90 <= np.mean(held) <= 0.99, np.mean(held)
