@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import sqlite3
 from pathlib import Path
 
@@ -320,10 +321,13 @@ def test_one_progress_display_counts_the_whole_folder(scene: RenderedScene, tmp_
     folder = tmp_path / "session"
     folder.mkdir()
     config_with_true_lens(scene, folder)
-    with VideoReader(scene.video) as r, VideoWriter(folder / "b.mkv", r.width_px, r.height_px, r.fps) as w:
-        for f in r:
-            if f.index < 90:
-                w.write(f.gray, f.t_s)
+    def first_90(path: Path) -> None:
+        with VideoReader(scene.video) as r, VideoWriter(path, r.width_px, r.height_px, r.fps) as w:
+            for f in r:
+                if f.index < 90:
+                    w.write(f.gray, f.t_s)
+
+    shutil.copy(derived(scene, "first-90.mkv", first_90), folder / "b.mkv")
     (folder / "a.mp4").write_bytes(scene.video.read_bytes())
     shown: list[tuple[int, int]] = []
     labels: list[str] = []

@@ -723,11 +723,12 @@ def test_an_avi_with_decoding_order_timestamps_is_measured(scene: RenderedScene,
 
     from station.io.video import VideoReader
 
-    with VideoReader(scene.video) as src:
-        frames = [f.gray.copy() for f in src]
-    video = tmp_path / "xvid.avi"
-    write_decode_order_avi(video, frames, 15)
-    mp4, runs, err = runs_of_both(scene, video, tmp_path, capsys)
+    def as_xvid(video: Path) -> None:
+        with VideoReader(scene.video) as src:
+            frames = [f.gray.copy() for f in src]
+        write_decode_order_avi(video, frames, 15)
+
+    mp4, runs, err = runs_of_both(scene, derived(scene, "xvid.avi", as_xvid), tmp_path, capsys)
     assert len(runs) == len(mp4) == 2
     for a, b in zip(runs, mp4, strict=True):
         assert a["t_start_s"] == pytest.approx(b["t_start_s"], abs=0.07)
