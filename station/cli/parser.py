@@ -133,9 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--toml", type=Path, help="write the [applied_calibration] table for the after set")
-    s.add_argument("--include-flagged", action="store_true",
-                   help="take the runs of videos stored flagged (measured with an uncertainty above the "
-                        "limit, [lens] max_sigma_mm), which are otherwise left out and named")
+    _flagged_arg(s)
     _robot_arg(s)
     s.add_argument("--method", choices=["seed", "umbmark", "wheels", "trajectory"],
                    help="which calibration to give and --toml to write, refused when the set's runs "
@@ -148,9 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("before", help="the before set's name")
     s.add_argument("after", help="the after set's name")
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
-    s.add_argument("--include-flagged", action="store_true",
-                   help="take the runs of videos stored flagged (measured with an uncertainty above the "
-                        "limit, [lens] max_sigma_mm), which are otherwise left out and named")
+    _flagged_arg(s)
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     _robot_arg(s)
     s.set_defaults(func=cmd_compare)
@@ -208,9 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("after", nargs="?", help="the after set, to compare against")
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     s.add_argument("--out", type=Path, required=True, help="folder to write the report into")
-    s.add_argument("--include-flagged", action="store_true",
-                   help="take the runs of videos stored flagged (measured with an uncertainty above the "
-                        "limit, [lens] max_sigma_mm), which are otherwise left out and named")
+    _flagged_arg(s)
     _robot_arg(s)
     s.set_defaults(func=cmd_report)
 
@@ -233,6 +227,12 @@ def _listen_args(s: argparse.ArgumentParser) -> None:
     s.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only; others need a token)")
     s.add_argument("--token", help="access token for an address beyond this machine (default: a new one)")
+
+
+def _flagged_arg(s: argparse.ArgumentParser) -> None:
+    s.add_argument("--include-flagged", action="store_true",
+                   help="take the runs of videos stored flagged (measured with an uncertainty above the "
+                        "limit, [lens] max_sigma_mm), which are otherwise left out and named")
 
 
 def _robot_arg(s: argparse.ArgumentParser) -> None:
