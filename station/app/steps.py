@@ -110,7 +110,7 @@ def solve_floor(cfg: StationConfig, intrinsics: Intrinsics,
     """
     points = cfg.floor_points() if with_points and cfg.floor.points else None
     return solve_survey(intrinsics, cfg.floor_corners_mm(), detections, outlier_mm=cfg.floor.outlier_mm,
-                        z_mm=cfg.floor.z_mm, source=str(source), points=points)
+                        source=str(source), points=points)
 
 
 def tracker_for(cfg: StationConfig, camera: Camera) -> TargetTracker:

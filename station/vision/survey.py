@@ -96,24 +96,17 @@ def _solve(intrinsics: Intrinsics, world: Array, pixels: Array) -> Pose:
     return pose
 
 
-def _residuals(camera: Camera, world: Array, pixels: Array, z_mm: float) -> tuple[float, float]:
-    """One marker's residuals: on the floor (mm, at its corners' own height when the lab measured
-    the floor's; else ``z_mm``) and in the image (px)."""
-    on_floor = camera.pixels_to_plane(pixels, _height(world, z_mm))
-    mm = float(np.mean(np.linalg.norm(on_floor - world[:, :2], axis=1)))
-    px = float(np.mean(np.linalg.norm(camera.project(world) - pixels, axis=1)))
-    return mm, px
-
-
-def _height(world: Array, z_mm: float) -> float:
-    """The plane a marker's (or point's) corners are mapped onto: their own mean height, which is
-    ``z_mm`` unless measured floor heights put the marker elsewhere."""
-    return float(np.mean(world[:, 2])) if world.shape[1] == 3 else z_mm
+def _distances(camera: Camera, world: Array, pixels: Array) -> tuple[Array, Array]:
+    """Each of a marker's corners, detected against surveyed: on the floor (mm, on the plane of
+    its corners' own mean height: the floor's z, or where measured heights put the marker) and
+    in the image (px)."""
+    on_floor = camera.pixels_to_plane(pixels, float(np.mean(world[:, 2])))
+    return (np.linalg.norm(on_floor - world[:, :2], axis=1),
+            np.linalg.norm(camera.project(world) - pixels, axis=1))
 
 
 def solve_survey(intrinsics: Intrinsics, surveyed: Mapping[int, Array],
-                 detections: Iterable[Mapping[int, Array]], *, outlier_mm: float,
-                 z_mm: float = 0.0, source: str = "",
+                 detections: Iterable[Mapping[int, Array]], *, outlier_mm: float, source: str = "",
                  points: tuple[Array, Array] | None = None) -> SurveyResult:
     """Solve the camera pose; ``surveyed`` maps marker id -> (4, 3) corners in the floor frame.
 
@@ -152,7 +145,7 @@ def solve_survey(intrinsics: Intrinsics, surveyed: Mapping[int, Array],
                 continue
             cam = Camera(intrinsics, _solve(intrinsics, np.concatenate([surveyed[k] for k in rest]),
                                             np.concatenate([corners[k] for k in rest])))
-            loo[m] = _residuals(cam, surveyed[m], corners[m], z_mm)[0]
+            loo[m] = float(np.mean(_distances(cam, surveyed[m], corners[m])[0]))
         worst = max(loo, key=lambda k: loo[k]) if loo else used[0]
         if not loo or loo[worst] <= outlier_mm:
             break
@@ -164,9 +157,7 @@ def solve_survey(intrinsics: Intrinsics, surveyed: Mapping[int, Array],
     results = []
     sq_mm, sq_px = [], []
     for m in seen:
-        on_floor = camera.pixels_to_plane(corners[m], _height(surveyed[m], z_mm))
-        d_mm = np.linalg.norm(on_floor - surveyed[m][:, :2], axis=1)
-        d_px = np.linalg.norm(camera.project(surveyed[m]) - corners[m], axis=1)
+        d_mm, d_px = _distances(camera, surveyed[m], corners[m])
         if m in used:
             sq_mm += list(d_mm**2)
             sq_px += list(d_px**2)
