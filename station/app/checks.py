@@ -116,10 +116,9 @@ def off_plane_notes(cfg: StationConfig, survey: SurveyResult) -> list[str]:
     Judged one at a time against the plane through the rest, the worst first (one raised marker
     tilts a plane through all of them toward itself)."""
     f = cfg.floor
-    if not f.heights:
+    surface = f.surface
+    if surface is None:
         return []
-    surface = f.model(cfg.robot_marker.height_sigma_mm).surface
-    assert surface is not None
     # A marker's height is read where it was measured (or near): its reading's sigma against the
     # plane's, not the surface's misfit between points, which such a marker itself inflates.
     allowed = 2.0 * math.sqrt(2.0) * f.heights_sigma_mm

@@ -54,9 +54,9 @@ class FloorSurface:
 
     points_mm: tuple[tuple[float, float, float], ...]
     point_sigma_mm: float
-    # The plane the station's z = 0 is, z = a + b x + c y in the heights' own datum (a laser
-    # level's): the floor markers' mean height (:meth:`levelled`).
-    datum: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # The height, in the heights' own datum (a laser level's), that the station's z = 0 is: the
+    # floor markers' mean height (:meth:`levelled`).
+    zero_mm: float = 0.0
 
     def __post_init__(self) -> None:
         pts = np.asarray(self.points_mm, dtype=np.float64).reshape(-1, 3)
@@ -130,20 +130,17 @@ class FloorSurface:
         c = np.asarray(centres_mm, dtype=np.float64).reshape(-1, 2)
         if c.shape[0] == 0:
             return self
-        out = replace(self, datum=(float(np.mean(self._fit[0](c / 1000.0))), 0.0, 0.0))
+        out = replace(self, zero_mm=float(np.mean(self._fit[0](c / 1000.0))))
         out.__dict__["_fit"] = self._fit   # the same spline: not fitted again
         return out
 
     def height_mm(self, x_mm: float, y_mm: float) -> float:
-        a, b, c = self.datum
-        return float(self._fit[0](np.array([[x_mm, y_mm]]) / 1000.0)[0]) - (a + b * x_mm + c * y_mm)
+        return float(self._fit[0](np.array([[x_mm, y_mm]]) / 1000.0)[0]) - self.zero_mm
 
     def slope(self, x_mm: float, y_mm: float) -> tuple[float, float]:
-        """(dz/dx, dz/dy) at a floor point, mm per mm (central differences over 10 mm)."""
-        h = 5.0
-        around = np.array([[x_mm + h, y_mm], [x_mm - h, y_mm], [x_mm, y_mm + h], [x_mm, y_mm - h]])
-        z = self._fit[0](around / 1000.0)
-        return float(z[0] - z[1]) / (2 * h) - self.datum[1], float(z[2] - z[3]) / (2 * h) - self.datum[2]
+        """(dz/dx, dz/dy) at a floor point, mm per mm."""
+        gx, gy = _gradient(self._fit[0], np.array([[x_mm, y_mm]]) / 1000.0)[0]
+        return float(gx), float(gy)
 
 
 # The thin-plate spline's smoothing tried (coordinates in metres, heights in mm): from through

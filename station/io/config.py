@@ -131,7 +131,7 @@ class FloorConfig:
     flatness_mm: float | None = None
     slope_mm_per_m: float | None = None
     # Measured heights, from any datum (a laser level's): the station measures them from the
-    # plane through the floor markers, reading the markers' heights off the surface.
+    # floor markers' mean height, read off the surface (FloorSurface.levelled).
     heights: tuple[FloorHeightConfig, ...] = ()
     heights_sigma_mm: float = 0.5    # how well each height was measured (a laser line: 0.5)
     # A survey by tape distances between marker centres (core.tape), instead of coordinates: the
@@ -462,7 +462,7 @@ def _check_floor(f: FloorConfig, path: Path) -> None:
                                     "mm is not a floor point with its height (mm, from the level's datum)")
     if f.heights:
         try:
-            f.model(1.0)
+            f.surface   # noqa: B018  (its fit refuses heights that span no surface; kept for later)
         except NotEnoughDataError as e:
             raise ConfigError(path, f"[[floor.heights]]: {e}") from None
 
