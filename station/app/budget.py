@@ -11,7 +11,7 @@ import numpy as np
 
 from station.app.results import VideoAnalysis
 from station.app.steps import survey_scale
-from station.io.config import DEFAULT_FLATNESS_MM, DEFAULT_SLOPE_MM_PER_M, StationConfig
+from station.io.config import StationConfig
 
 
 @dataclass(frozen=True)
@@ -57,19 +57,16 @@ def input_budget(cfg: StationConfig, a: VideoAnalysis) -> InputBudget | None:
     model = f.model(rm.height_sigma_mm)
     centre = a.survey.camera.pose.center_mm
     k = model.scale_sigma(float(centre[2]), rm.height_mm)
-    lengths = [math.hypot(r.x_s_mm, r.y_s_mm) for r in a.runs]
+    length = float(np.median([math.hypot(r.x_s_mm, r.y_s_mm) for r in a.runs]))
     floor = [math.hypot(*(model.rest(end, centre, rm.height_mm)[1] for end in (r.start, r.stop)))
              for r in a.runs]
     lens = math.nan
     if a.lens is not None and a.lens.refined:
         lens = a.lens.budget_mm([(r.start, r.stop) for r in a.runs], rm.height_mm).get("now", math.nan)
-    survey = math.nan if math.isfinite(lens) else float(np.median(lengths)) * survey_scale(cfg, a.survey)
+    survey = math.nan if math.isfinite(lens) else length * survey_scale(cfg, a.survey)
     if f.heights:
         said = f"{len(f.heights)} measured heights, +- {model.height_sigma_of_floor_mm:.2f} mm between them"
     else:
-        flat = DEFAULT_FLATNESS_MM if f.flatness_mm is None else f.flatness_mm
-        slope = DEFAULT_SLOPE_MM_PER_M if f.slope_mm_per_m is None else f.slope_mm_per_m
-        said = f"within {flat:g} mm of the markers' plane, {slope:g} mm/m"
-    length = float(np.median(lengths))
+        said = f"within {model.flatness_mm:g} mm of the markers' plane, {model.slope_mm_per_m:g} mm/m"
     return InputBudget(lens, survey, length * k, float(np.median(floor)), rm.height_sigma_mm, said,
                        f.flatness_assumed, length)
