@@ -89,8 +89,10 @@ def solve_tape(distances: Sequence[TapeDistance], *, origin: int, toward: int, l
     # Each distance against the others: its residual over what the others leave it free to be
     # (studentized by the fit's leverage, 1 - h: a distance the others barely check has little
     # room), the worst refitted without it for the message.
-    jac = _jacobian(fit, distances, _free(ids, origin, toward))
-    lever = np.diag(jac @ np.linalg.pinv(jac.T @ jac) @ jac.T)
+    free = _free(ids, origin, toward)
+    jac = _jacobian(fit, distances, free)
+    normal_inv = np.linalg.pinv(jac.T @ jac)
+    lever = np.diag(jac @ normal_inv @ jac.T)
     room = np.sqrt(np.clip(1.0 - lever, 1e-12, None))
     score = np.array([abs(residual[p]) for p in pairs]) / room
     worst = int(np.argmax(np.where(room > 1e-3, score, 0.0)))
@@ -101,8 +103,12 @@ def solve_tape(distances: Sequence[TapeDistance], *, origin: int, toward: int, l
         except NotEnoughDataError:   # a distance the frame's placement needs: its residual says
             solved = distances[worst].mm - residual[pairs[worst]] / room[worst] ** 2
         raise TapeMisfitError(distances[worst], solved, sigma_mm)
+    # Each position's 1-sigma uncertainty (both axes together) from the fit's covariance.
+    var = dict.fromkeys(ids, 0.0)
+    for i, (k, _) in enumerate(free):
+        var[k] += float(normal_inv[i, i]) * sigma_mm**2
     return TapeSurvey({k: (float(x), float(y)) for k, (x, y) in fit.items()}, residual,
-                      _position_sigma(fit, distances, ids, origin, toward, sigma_mm))
+                      {k: math.sqrt(v) for k, v in var.items()})
 
 
 def _lengths(at: dict[int, Array], distances: Sequence[TapeDistance]) -> list[float]:
@@ -116,14 +122,14 @@ def _fit(distances: Sequence[TapeDistance], ids: list[int], origin: int, toward:
     free = _free(ids, origin, toward)
     x = np.array([at[k][axis] for k, axis in free])
     for _ in range(50):
-        pos = _positions(x, free, ids, origin, toward)
+        pos = _positions(x, free, ids)
         r = np.array([d.mm - np.linalg.norm(pos[d.a] - pos[d.b]) for d in distances])
         jac = _jacobian(pos, distances, free)
         step, *_ = np.linalg.lstsq(jac, r, rcond=None)
         x = x - step
         if np.max(np.abs(step)) < 1e-9:
             break
-    return _positions(x, free, ids, origin, toward)
+    return _positions(x, free, ids)
 
 
 def _free(ids: list[int], origin: int, toward: int) -> list[tuple[int, int]]:
@@ -131,8 +137,7 @@ def _free(ids: list[int], origin: int, toward: int) -> list[tuple[int, int]]:
     return [(k, axis) for k in ids for axis in (0, 1) if k != origin and not (k == toward and axis == 1)]
 
 
-def _positions(x: Array, free: list[tuple[int, int]], ids: list[int], origin: int,
-               toward: int) -> dict[int, Array]:
+def _positions(x: Array, free: list[tuple[int, int]], ids: list[int]) -> dict[int, Array]:
     pos = {k: np.zeros(2) for k in ids}
     for value, (k, axis) in zip(x, free, strict=True):
         pos[k][axis] = value
@@ -157,7 +162,7 @@ def _place(distances: Sequence[TapeDistance], ids: list[int], origin: int, towar
            left: int) -> dict[int, Array]:
     """A first placement: the frame's three markers, then each marker with distances to three
     placed ones (two circles give two places; the third distance picks one)."""
-    d = {tuple(sorted((t.a, t.b))): t.mm for t in distances}
+    d = {(min(t.a, t.b), max(t.a, t.b)): t.mm for t in distances}
 
     def dist(a: int, b: int) -> float | None:
         return d.get((min(a, b), max(a, b)))
@@ -197,15 +202,3 @@ def _circles(c1: Array, r1: float, c2: Array, r2: float) -> tuple[Array, Array]:
     across = math.sqrt(max(r1**2 - along**2, 0.0))
     n = np.array([-e[1], e[0]])
     return c1 + along * e - across * n, c1 + along * e + across * n
-
-
-def _position_sigma(at: dict[int, Array], distances: Sequence[TapeDistance], ids: list[int], origin: int,
-                    toward: int, sigma_mm: float) -> dict[int, float]:
-    """Each position's 1-sigma uncertainty (mm, both axes together) from the fit's covariance."""
-    free = _free(ids, origin, toward)
-    jac = _jacobian(at, distances, free)
-    cov = sigma_mm**2 * np.linalg.pinv(jac.T @ jac)
-    var = dict.fromkeys(ids, 0.0)
-    for i, (k, _) in enumerate(free):
-        var[k] += float(cov[i, i])
-    return {k: math.sqrt(v) for k, v in var.items()}
