@@ -213,7 +213,8 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
     ``settled_by_s``: only runs whose stop rest began before this time (a live session reports a
     run once its stop pose has been averaged over long enough); None takes every run.
     ``lens_sigma``: what a run from one rest to another inherits from the lens (mm, 1 sigma),
-    added to its uncertainty with the survey's residual. ``rest_corner_sigma_px``: how far a
+    added to the part of its uncertainty the runs share, with the floor's (core.floor).
+    ``rest_corner_sigma_px``: how far a
     rest's corners are off for the whole rest (what its frames share; measured per video by
     :func:`station.app.selfcal.rest_corner_sigma_px`, else the edge refinement's floor): it sets
     each rest's heading uncertainty, hence the runs' y_e uncertainty. ``survey_in_lens``: the

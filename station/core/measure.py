@@ -106,9 +106,9 @@ def measure_run(kind: RunKind, start: RestPose, stop: RestPose, t_start_s: float
                 turned_rad: float = math.nan,
                 pauses: tuple[tuple[float, float, float], ...] = ()) -> RunResult:
     """Errors of one run; ``survey_sigma_mm``: what the run shares with the video's other runs
-    (the survey's residual, the lens's error, the floor's), common to both ends;
-    ``scale_sigma``: the mapping's relative scale uncertainty, shared too (the typed marker
-    height's, core.floor): it stretches the stop point's offset (x_s, y_s) along itself.
+    (the lens's error, the floor's), common to both ends; ``scale_sigma``: the mapping's
+    relative scale uncertainty, shared too (the typed marker height's and the taped survey's,
+    core.floor): it stretches the stop point's offset (x_s, y_s) along itself.
 
     A translation's errors are taken along its commanded ``direction_deg`` (x_e = L - the way
     it went, y_e to the left of it); a rotation's x_e, y_e are how far its centre strayed, and
