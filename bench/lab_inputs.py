@@ -211,7 +211,7 @@ def run(only: list[str] | None = None) -> None:
             model = c.floor.model(c.robot_marker.height_sigma_mm)
             centre, h = a.survey.camera.pose.center_mm, c.robot_marker.height_mm
             kh = model.scale_sigma(float(centre[2]), h)
-            sc.pose_sigma = [math.hypot(end.sigma_mm, a.survey.rms_mm, model.rest(end, centre, h)[1],
+            sc.pose_sigma = [math.hypot(end.sigma_mm, a.survey.rms_mm, model.rest(end, centre, h)[1].largest_mm,
                                         math.hypot(end.x_mm - centre[0], end.y_mm - centre[1]) * kh)
                              for r in a.runs for end in (r.start, r.stop)]
             warned = [n for n in a.notes if "height_mm" in n or "size_mm" in n or "exposure or focus" in n

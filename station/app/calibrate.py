@@ -126,7 +126,14 @@ def _straight(sr: SetRuns, warnings: list[str]) -> StraightCalibration:
         sigma_mm=np.array([r["sigma_mm"] for r in sr.runs]),
         common_sigma_mm=np.array([r.get("common_sigma_mm") or 0.0 for r in sr.runs]),
         lateral_sigma_mm=np.array([r.get("lateral_sigma_mm") or r["sigma_mm"] for r in sr.runs]),
+        lateral_common_sigma_mm=np.array([_first(r.get("lateral_common_sigma_mm"), r.get("common_sigma_mm"),
+                                                 0.0) for r in sr.runs]),
     )  # fmt: skip
+
+
+def _first(*values: float | None) -> float:
+    """The first value that a log holds (older logs lack the newer columns)."""
+    return next(v for v in values if v is not None)
 
 
 def _end_fit(sr: SetRuns, warnings: list[str]) -> EndFit:

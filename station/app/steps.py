@@ -213,7 +213,7 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
     ``settled_by_s``: only runs whose stop rest began before this time (a live session reports a
     run once its stop pose has been averaged over long enough); None takes every run.
     ``lens_sigma``: what a run from one rest to another inherits from the lens (mm, 1 sigma),
-    added to the part of its uncertainty the runs share, with the floor's (core.floor).
+    added to the part of its uncertainty the runs share, as the floor's is (core.floor).
     ``rest_corner_sigma_px``: how far a
     rest's corners are off for the whole rest (what its frames share; measured per video by
     :func:`station.app.selfcal.rest_corner_sigma_px`, else the edge refinement's floor): it sets
@@ -245,7 +245,7 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
         if encoders is not None and not encoders.covers(m.start.t_from_s, m.stop.t_to_s):
             notes.append(f"the encoder log does not cover the run at {m.t_start_s:.1f}-{m.t_stop_s:.1f} s: "
                          "it has no wheel rotations or odometry")
-        (start, start_floor_mm), (stop, stop_floor_mm) = (
+        (start, start_floor), (stop, stop_floor) = (
             floor.rest(with_shared_corner_error(e, corner_sigma_px=rest_corner_sigma_px, mm_per_px=mm_per_px,
                                                 corners_mm=target_corners), centre, height_mm)
             for e in (m.start, m.stop))
@@ -254,10 +254,8 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
             notes.append(note)
         runs.append(measure_run(plan.kind, start, stop, m.t_start_s, m.t_stop_s,
                                 length_mm=cfg.protocol.length_mm,
-                                survey_sigma_mm=math.hypot(start_floor_mm, stop_floor_mm,
-                                                           0.0 if lens_sigma is None
-                                                           else lens_sigma(m.start, m.stop)),
-                                scale_sigma=scale_sigma,
+                                survey_sigma_mm=0.0 if lens_sigma is None else lens_sigma(m.start, m.stop),
+                                scale_sigma=scale_sigma, floor=start_floor + stop_floor,
                                 odometry=odo, direction_deg=plan.direction_deg, turn_deg=plan.turn_deg,
                                 turned_rad=m.turned_rad, pauses=m.pauses))
     return runs, notes

@@ -187,6 +187,7 @@ def db_row(i: int, r: RunResult) -> RunRow:
         "chord_rad": None if math.isnan(r.chord_rad) else r.chord_rad,
         "turned_rad": r.turned_rad if math.isfinite(r.turned_rad) else None, "sigma_mm": r.sigma_mm,
         "common_sigma_mm": r.common_sigma_mm, "lateral_sigma_mm": r.lateral_sigma_mm,
+        "lateral_common_sigma_mm": r.lateral_common_sigma_mm,
         "heading_sigma_rad": r.heading_sigma_rad,
     }
     if r.waypoints:

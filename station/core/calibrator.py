@@ -174,6 +174,7 @@ def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_ra
                        length_mm: float, d_left_mm: float, d_right_mm: float, separation_mm: float,
                        theta_left_rad: Array | None = None, sigma_mm: Array | None = None,
                        common_sigma_mm: Array | None = None, lateral_sigma_mm: Array | None = None,
+                       lateral_common_sigma_mm: Array | None = None,
                        lambda_source: LambdaSource | None = None, bootstrap: int = 2000,
                        seed: int = 0) -> StraightCalibration:
     """The seed paper's calibration from N >= 2 straight runs (arrays of length N).
@@ -181,7 +182,8 @@ def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_ra
     ``theta_left_rad``: the left wheel's rotation in each run (encoder log); by default the
     commanded L / (D_L / 2). ``sigma_mm``: each run's standard uncertainty of x_e (and of y_e,
     unless ``lateral_sigma_mm`` gives that); ``common_sigma_mm``: the part of it the runs share
-    (the survey's, the lens's, the floor's, the typed height's).
+    (the survey's, the lens's, the floor's, the typed height's), and ``lateral_common_sigma_mm``
+    of y_e's (by default the same).
 
     A factor's variance has two parts. What the runs' scatter says (the robot's own scatter
     with each run's measurement noise in it), from resampling the runs, corrected to the
@@ -204,8 +206,10 @@ def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_ra
     sigma = np.zeros(n) if sigma_mm is None else np.asarray(sigma_mm, float)
     common = np.zeros(n) if common_sigma_mm is None else np.minimum(np.asarray(common_sigma_mm, float), sigma)
     own = np.sqrt(sigma**2 - common**2)
-    lateral = sigma if lateral_sigma_mm is None else np.maximum(np.asarray(lateral_sigma_mm, float), common)
-    own_lateral = np.sqrt(lateral**2 - common**2)
+    lateral = sigma if lateral_sigma_mm is None else np.asarray(lateral_sigma_mm, float)
+    common_lateral = common if lateral_common_sigma_mm is None else np.asarray(lateral_common_sigma_mm, float)
+    lateral = np.maximum(lateral, common_lateral)
+    own_lateral = np.sqrt(lateral**2 - common_lateral**2)
     zero = np.zeros(n)
 
     def factors(idx: NDArray[np.int64], ex: Array = zero,
@@ -228,7 +232,7 @@ def calibrate_straight(x_e_mm: Array, y_e_mm: Array, dtheta_rad: Array, chord_ra
     shared_noise = []
     for _ in range(bootstrap):
         shared = rng.normal(0.0, 1.0, 2)
-        shared_noise.append(factors(every, shared[0] * common, shared[1] * common))
+        shared_noise.append(factors(every, shared[0] * common, shared[1] * common_lateral))
     shared_var = np.var(np.array(shared_noise), axis=0, ddof=1)
     scatter_var = np.maximum(np.var(resampled, axis=0, ddof=1) * n / (n - 1),
                              np.var(own_noise, axis=0, ddof=1))

@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.core.errors import InvalidValueError, NotEnoughDataError
+from station.core.measure import Spread
 from station.core.segment import RestPose
 
 Array = NDArray[np.float64]
@@ -40,6 +41,10 @@ Array = NDArray[np.float64]
 # read as the GUM reads a tolerance without more knowledge, a rectangular distribution, whose
 # standard deviation is the bound over sqrt(3). The floor at a rest may be anywhere up to it.
 BOUND_IN_SIGMAS = math.sqrt(3.0)
+# A slope is a vector, and a bound on the steepest slope bounds its length in every direction: read
+# the same way, spread evenly over the disc of that radius, each of its two components has a
+# standard deviation of half the bound (the variance of x over a unit disc is 1/4).
+SLOPE_BOUND_IN_SIGMAS = 2.0
 
 
 @dataclass(frozen=True)
@@ -188,8 +193,9 @@ class FloorModel:
     """What the station knows of the floor under the working area and of the marker's height.
 
     ``flatness_mm``: how far the floor may depart from the floor markers' plane, either way;
-    ``slope_mm_per_m``: how steep it may be against that plane (both bounds, each read as a
-    rectangular distribution: sigma = bound / sqrt 3);
+    ``slope_mm_per_m``: how steep it may be against that plane (both bounds, read as the GUM
+    reads a tolerance: the height spread evenly within its bound, sigma = bound / sqrt 3; the
+    slope, a vector, evenly over the disc of its bound, sigma = bound / 2 on each axis);
     ``surface``: measured heights, which replace both when given; ``height_sigma_mm``: how well
     the marker's height was measured (a ruler: 1).
     """
@@ -211,25 +217,29 @@ class FloorModel:
 
     @property
     def slope_sigma(self) -> float:
-        return self.surface.slope_sigma if self.surface else self.slope_mm_per_m / 1000.0 / BOUND_IN_SIGMAS
+        if self.surface:
+            return self.surface.slope_sigma
+        return self.slope_mm_per_m / 1000.0 / SLOPE_BOUND_IN_SIGMAS
 
     def scale_sigma(self, camera_height_mm: float, marker_height_mm: float) -> float:
         """The mapping's relative scale uncertainty that the typed height leaves (shared by all runs)."""
         return self.height_sigma_mm / _above_marker_mm(camera_height_mm, marker_height_mm)
 
     def rest(self, rest: RestPose, camera_centre_mm: Array,
-             marker_height_mm: float) -> tuple[RestPose, float]:
+             marker_height_mm: float) -> tuple[RestPose, Spread]:
         """The rest on this floor: (its position corrected for a surveyed floor, the floor's
-        1-sigma share of its position error in mm).
+        share of its position error).
 
         With a surface, the marker's plane at the rest is lifted by the floor's height there, and
         the lean undone (the axle sits h g uphill of the marker); without, the rest is as measured
-        and the floor's share is its flatness's and slope's."""
+        and the floor's share is its flatness's and slope's. The height's share lies along the
+        ray from the camera's foot; the lean's, the slope's direction being unknown, in every
+        direction alike."""
         c = np.asarray(camera_centre_mm, dtype=np.float64)
         above = _above_marker_mm(float(c[2]), marker_height_mm)
-        radial = math.hypot(rest.x_mm - c[0], rest.y_mm - c[1])
-        share = math.hypot(radial * self.height_sigma_of_floor_mm / above,
-                           marker_height_mm * self.slope_sigma)
+        share = (Spread.along_vector(rest.x_mm - c[0], rest.y_mm - c[1],
+                                     self.height_sigma_of_floor_mm / above)
+                 + Spread.isotropic(marker_height_mm * self.slope_sigma))
         if self.surface is None:
             return rest, share
         dz = self.surface.height_mm(rest.x_mm, rest.y_mm)

@@ -82,10 +82,49 @@ class RunResult:
     # Where the run stopped on its way (core.segment.pauses_within), in the run frame: (x_s, y_s,
     # heading turned, unwrapped) each; the corners of a square whose robot pauses between steps.
     waypoints: tuple[tuple[float, float, float], ...] = ()
+    # The part of lateral_sigma_mm that every run of the video shares.
+    lateral_common_sigma_mm: float = 0.0
 
     @property
     def radial_mm(self) -> float:
         return math.hypot(self.x_e_mm, self.y_e_mm)
+
+
+@dataclass(frozen=True)
+class Spread:
+    """A floor position's error covariance (mm^2, floor frame), for an error whose direction is
+    known: the floor's at a rest is along the ray from the camera's foot, so a run that drives
+    along that ray has it in x_e and hardly any in y_e."""
+
+    xx: float = 0.0
+    xy: float = 0.0
+    yy: float = 0.0
+
+    @classmethod
+    def along_vector(cls, dx_mm: float, dy_mm: float, sigma: float) -> Spread:
+        """An error ``sigma`` times (dx, dy), of either sign."""
+        return cls(sigma**2 * dx_mm**2, sigma**2 * dx_mm * dy_mm, sigma**2 * dy_mm**2)
+
+    @classmethod
+    def isotropic(cls, sigma_mm: float) -> Spread:
+        """The same ``sigma_mm`` on every axis."""
+        return cls(sigma_mm**2, 0.0, sigma_mm**2)
+
+    def __add__(self, other: Spread) -> Spread:
+        return Spread(self.xx + other.xx, self.xy + other.xy, self.yy + other.yy)
+
+    def in_frame(self, heading_rad: float) -> tuple[float, float]:
+        """The 1-sigma errors (mm) along ``heading_rad`` and to its left."""
+        c, s = math.cos(heading_rad), math.sin(heading_rad)
+        along = c * c * self.xx + 2.0 * c * s * self.xy + s * s * self.yy
+        across = s * s * self.xx - 2.0 * c * s * self.xy + c * c * self.yy
+        return math.sqrt(max(along, 0.0)), math.sqrt(max(across, 0.0))
+
+    @property
+    def largest_mm(self) -> float:
+        """The 1-sigma error along the worst direction."""
+        half = 0.5 * (self.xx + self.yy)
+        return math.sqrt(half + math.hypot(0.5 * (self.xx - self.yy), self.xy))
 
 
 def in_run_frame(start: RestPose, stop: RestPose) -> tuple[float, float]:
@@ -102,13 +141,16 @@ def point_in_run_frame(start: RestPose, x_mm: float, y_mm: float) -> tuple[float
 
 def measure_run(kind: RunKind, start: RestPose, stop: RestPose, t_start_s: float, t_stop_s: float, *,
                 length_mm: float, survey_sigma_mm: float = 0.0, scale_sigma: float = 0.0,
+                floor: Spread = Spread(),
                 odometry: OdometryRun | None = None, direction_deg: float = 0.0, turn_deg: float = 0.0,
                 turned_rad: float = math.nan,
                 pauses: tuple[tuple[float, float, float], ...] = ()) -> RunResult:
     """Errors of one run; ``survey_sigma_mm``: what the run shares with the video's other runs
-    (the lens's error, the floor's), common to both ends; ``scale_sigma``: the mapping's
-    relative scale uncertainty, shared too (the typed marker height's and the taped survey's,
-    core.floor): it stretches the stop point's offset (x_s, y_s) along itself.
+    in every direction (the lens's error); ``floor``: what the floor does to its two ends (the
+    sum of their spreads, core.floor), shared too, and taken along and across the run;
+    ``scale_sigma``: the mapping's relative scale uncertainty, shared too (the typed marker
+    height's and the taped survey's, core.floor): it stretches the stop point's offset
+    (x_s, y_s) along itself.
 
     A translation's errors are taken along its commanded ``direction_deg`` (x_e = L - the way
     it went, y_e to the left of it); a rotation's x_e, y_e are how far its centre strayed, and
@@ -128,16 +170,19 @@ def measure_run(kind: RunKind, start: RestPose, stop: RestPose, t_start_s: float
     else:
         x_e, y_e = x_s, y_s
     sigma = math.sqrt(start.sigma_mm**2 + stop.sigma_mm**2 + survey_sigma_mm**2)
+    floor_x, floor_y = floor.in_frame(start.heading_rad)
     # A start heading off by d turns the run frame: the stop point moves by d (y_s, -x_s).
-    sigma_x = math.hypot(sigma, y_s * start.sigma_heading_rad, x_s * scale_sigma)
-    sigma_y = math.hypot(sigma, x_s * start.sigma_heading_rad, y_s * scale_sigma)
+    sigma_x = math.hypot(sigma, floor_x, y_s * start.sigma_heading_rad, x_s * scale_sigma)
+    sigma_y = math.hypot(sigma, floor_y, x_s * start.sigma_heading_rad, y_s * scale_sigma)
+    common_x = math.hypot(survey_sigma_mm, floor_x, x_s * scale_sigma)
+    common_y = math.hypot(survey_sigma_mm, floor_y, y_s * scale_sigma)
     if kind is RunKind.TRANSLATION:   # its frame is the start heading's turned by the direction
         sigma_x = sigma_y = max(sigma_x, sigma_y)
+        common_x = common_y = max(common_x, common_y)
     waypoints = tuple((*point_in_run_frame(start, x, y), h) for x, y, h in pauses)
-    common = math.hypot(survey_sigma_mm, math.hypot(x_s, y_s) * scale_sigma)
     return RunResult(kind, t_start_s, t_stop_s, start, stop, x_s, y_s, dtheta, chord, x_e, y_e, sigma_x,
-                     odometry, common, sigma_y, direction_deg, turn_deg, turned_rad,
-                     math.hypot(start.sigma_heading_rad, stop.sigma_heading_rad), waypoints)
+                     odometry, common_x, sigma_y, direction_deg, turn_deg, turned_rad,
+                     math.hypot(start.sigma_heading_rad, stop.sigma_heading_rad), waypoints, common_y)
 
 
 def with_shared_corner_error(rest: RestPose, *, corner_sigma_px: float, corners_mm: NDArray[np.float64],

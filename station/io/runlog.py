@@ -21,7 +21,7 @@ from typing import Any, NotRequired, TypedDict, cast
 
 from station.errors import InputFileError, OutputError
 
-SCHEMA_VERSION = 7
+SCHEMA_VERSION = 8
 
 DDL = """
 CREATE TABLE schema_version (version INTEGER NOT NULL);
@@ -75,6 +75,7 @@ CREATE TABLE runs (
     turn_deg REAL,                           -- a rotation's commanded turn
     heading_sigma_rad REAL,                  -- of dtheta
     waypoints TEXT,                          -- JSON [[x_s_mm, y_s_mm, turned_rad], ...]: stops on the way
+    lateral_common_sigma_mm REAL,            -- the part of lateral_sigma_mm all the video's runs share
     UNIQUE (video_id, idx)
 );
 CREATE TABLE rejected (
@@ -142,6 +143,7 @@ MIGRATIONS: dict[int, tuple[str, ...]] = {
           for c in ("direction_deg", "turn_deg", "heading_sigma_rad")),
         "ALTER TABLE runs ADD COLUMN waypoints TEXT"),
     7: ("ALTER TABLE videos ADD COLUMN flagged TEXT",),
+    8: ("ALTER TABLE runs ADD COLUMN lateral_common_sigma_mm REAL",),
 }
 
 RUN_COLUMNS = ("idx", "kind", "t_start_s", "t_stop_s", "start_x_mm", "start_y_mm", "start_heading_rad",
@@ -149,7 +151,7 @@ RUN_COLUMNS = ("idx", "kind", "t_start_s", "t_stop_s", "start_x_mm", "start_y_mm
                "radial_mm", "dtheta_rad", "chord_rad", "turned_rad", "sigma_mm")
 OPTIONAL_RUN_COLUMNS = ("theta_left_rad", "theta_right_rad", "odo_x_s_mm", "odo_y_s_mm", "odo_dtheta_rad",
                         "common_sigma_mm", "lateral_sigma_mm", "path", "trajectory", "direction_deg",
-                        "turn_deg", "heading_sigma_rad", "waypoints")
+                        "turn_deg", "heading_sigma_rad", "waypoints", "lateral_common_sigma_mm")
 
 
 def _run_columns(*, trajectories: bool) -> str:
@@ -194,6 +196,7 @@ class RunRow(TypedDict):
     turn_deg: NotRequired[float | None]           # a rotation's commanded turn
     heading_sigma_rad: NotRequired[float | None]  # of dtheta; None: before it was kept
     waypoints: NotRequired[str | None]            # JSON of RunResult.waypoints; None: none kept
+    lateral_common_sigma_mm: NotRequired[float | None]  # of y_e; None: before it was kept (common then)
 
 
 class StoredRun(RunRow):

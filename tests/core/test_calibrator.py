@@ -131,6 +131,21 @@ def test_an_uncertainty_the_runs_share_does_not_average_away() -> None:
     assert half.f_lon.std_error == pytest.approx(math.sqrt(0.5 + 0.5 / 5) * 2.0 / 1500.0, rel=0.15)
 
 
+def test_what_the_runs_share_across_them_is_drawn_apart_from_what_they_share_along() -> None:
+    # A floor error along the runs (x_e) is not one across them (y_e): F_lat, from y_e and the
+    # chord, is as uncertain as y_e's shared part says, whatever x_e's is; F_lon the other way.
+    x_e, y_e, dth, chord, _ = _straight_set(differential(99.3, 100.5, 300.0))
+    x_e, y_e = np.full(5, x_e.mean()), np.full(5, y_e.mean())
+    kwargs = {"length_mm": 1500.0, "d_left_mm": 100.0, "d_right_mm": 100.0, "separation_mm": 300.0,
+              "lambda_source": LambdaSource.CHORD}
+    sigma = np.full(5, 2.0)
+    both = calibrate_straight(x_e, y_e, dth, chord, sigma_mm=sigma, common_sigma_mm=sigma, **kwargs)
+    along = calibrate_straight(x_e, y_e, dth, chord, sigma_mm=sigma, common_sigma_mm=sigma,
+                               lateral_common_sigma_mm=np.zeros(5), **kwargs)
+    assert along.f_lon.std_error == pytest.approx(both.f_lon.std_error, rel=0.1)
+    assert along.f_lat.std_error < 0.7 * both.f_lat.std_error
+
+
 @pytest.mark.parametrize("runs", [3, 5])
 def test_the_factors_intervals_hold_the_truth_as_often_as_they_say(runs: int) -> None:
     # A robot whose runs scatter (slip, where the operator put it back) by 3 mm along and across,

@@ -54,9 +54,14 @@ def test_measured_heights_put_a_rest_back_where_the_robot_stands(where: tuple[fl
     fixed, share = model.rest(seen, CAMERA.pose.center_mm, H)
     assert off > 0.2                                       # the floor moved the marker
     assert math.hypot(fixed.x_mm - x, fixed.y_mm - y) < 0.05 * off + 0.02
-    assert share == pytest.approx(math.hypot(
-        math.hypot(x - 750.0, y - 30.0) * model.surface.sigma_mm / (2600.0 - H),   # type: ignore[union-attr]
-        H * model.surface.slope_sigma), rel=0.02)          # type: ignore[union-attr]
+    # Along the ray from the camera's foot, the surface's height sigma and the lean's; across it,
+    # the lean's alone.
+    along, across = share.in_frame(math.atan2(y - 30.0, x - 750.0))
+    lean = H * model.surface.slope_sigma                   # type: ignore[union-attr]
+    assert along == pytest.approx(math.hypot(
+        math.hypot(x - 750.0, y - 30.0) * model.surface.sigma_mm / (2600.0 - H), lean), rel=0.02)  # type: ignore[union-attr]
+    assert across == pytest.approx(lean, rel=0.02)
+    assert share.largest_mm == pytest.approx(along, rel=1e-6)
 
 
 def test_without_heights_the_flatness_covers_what_the_floor_does() -> None:
@@ -68,7 +73,7 @@ def test_without_heights_the_flatness_covers_what_the_floor_does() -> None:
             seen = seen_rest(float(x), y)
             same, share = model.rest(seen, CAMERA.pose.center_mm, H)
             assert same == seen
-            ratios.append(math.hypot(seen.x_mm - x, seen.y_mm - y) / share)
+            ratios.append(math.hypot(seen.x_mm - x, seen.y_mm - y) / share.largest_mm)
     assert max(ratios) < 2.5 and 0.2 < float(np.sqrt(np.mean(np.square(ratios)))) < 1.5
 
 
@@ -90,7 +95,9 @@ def test_the_scale_is_shared_and_stretches_a_run_along_itself() -> None:
     scaled = measure_run(RunKind.STRAIGHT, start, stop, 1.0, 5.0, length_mm=1500.0, scale_sigma=4e-4)
     assert scaled.sigma_mm == pytest.approx(math.hypot(plain.sigma_mm, 1500.0 * 4e-4))
     assert scaled.lateral_sigma_mm == pytest.approx(math.hypot(plain.lateral_sigma_mm, 30.0 * 4e-4))
-    assert scaled.common_sigma_mm == pytest.approx(math.hypot(1500.0, 30.0) * 4e-4)
+    # Shared, each axis by its own length: x_e by x_s times the scale, y_e by y_s times it.
+    assert scaled.common_sigma_mm == pytest.approx(1500.0 * 4e-4)
+    assert scaled.lateral_common_sigma_mm == pytest.approx(30.0 * 4e-4)
 
 
 def test_a_surface_needs_points_that_span_it() -> None:

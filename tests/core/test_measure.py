@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from station.core.marker import marker_corners_xy
-from station.core.measure import RunKind, measure_run, with_shared_corner_error
+from station.core.measure import RunKind, Spread, measure_run, with_shared_corner_error
 from station.core.segment import RestPose
 
 
@@ -48,6 +48,33 @@ def test_the_start_headings_uncertainty_widens_y_e_by_the_runs_length() -> None:
     assert r.sigma_mm == pytest.approx(position)                        # along the path: nothing
     assert r.lateral_sigma_mm == pytest.approx(math.hypot(position, 0.5))   # 1 m x 0.5 mrad
     assert r.common_sigma_mm == 0.2
+
+
+def test_the_floors_share_is_taken_along_and_across_the_run() -> None:
+    # Rests on the ray from the camera's foot (at the origin) along +x: a floor 1 mm off moves
+    # each by its distance times 1 / 2000, along x; the lean's 0.3 mm goes every way.
+    ends = [_pose(500.0, 0.0, 0.0), _pose(1500.0, 0.0, 0.0)]
+    floor = [Spread.along_vector(e.x_mm, e.y_mm, 1.0 / 2000.0) + Spread.isotropic(0.3) for e in ends]
+    r = measure_run(RunKind.STRAIGHT, *ends, 0.0, 1.0, length_mm=1000.0, floor=floor[0] + floor[1])
+    radial = math.hypot(0.25, 0.75)
+    own = math.hypot(0.1, 0.1)
+    assert r.sigma_mm == pytest.approx(math.hypot(own, radial, 0.3 * math.sqrt(2)))
+    assert r.lateral_sigma_mm == pytest.approx(math.hypot(own, 0.3 * math.sqrt(2)))
+    assert r.common_sigma_mm == pytest.approx(math.hypot(radial, 0.3 * math.sqrt(2)))
+    assert r.lateral_common_sigma_mm == pytest.approx(0.3 * math.sqrt(2))
+    # The same rests driven across the ray (heading +90 deg): the radial part is y_e's now.
+    turned = [replace(e, heading_rad=math.pi / 2) for e in ends]
+    r = measure_run(RunKind.STRAIGHT, *turned, 0.0, 1.0, length_mm=1000.0, floor=floor[0] + floor[1])
+    assert r.lateral_common_sigma_mm == pytest.approx(math.hypot(radial, 0.3 * math.sqrt(2)))
+    assert r.common_sigma_mm == pytest.approx(0.3 * math.sqrt(2))
+
+
+def test_a_spread_turns_with_the_frame_it_is_read_in() -> None:
+    s = Spread.along_vector(3.0, 4.0, 0.2)     # 1 mm along (0.6, 0.8)
+    assert s.in_frame(math.atan2(4.0, 3.0)) == pytest.approx((1.0, 0.0), abs=1e-6)
+    assert s.in_frame(math.atan2(-3.0, 4.0)) == pytest.approx((0.0, 1.0), abs=1e-6)
+    assert s.largest_mm == pytest.approx(1.0)
+    assert Spread.isotropic(0.5).in_frame(1.234) == pytest.approx((0.5, 0.5))
 
 
 def test_a_rests_shared_corner_error_sets_its_floor() -> None:
