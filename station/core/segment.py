@@ -189,8 +189,28 @@ def classify(track: Track, p: SegmentParams) -> tuple[NDArray[np.int8], Array, A
     state[at_rest] = State.REST
     state[~seen | ~np.isfinite(speed)] = State.LOST
     floor_mm, threshold_mm = lift_reference(track, state == State.REST, p)
-    state[seen & (track.lift_mm - floor_mm > threshold_mm)] = State.LIFTED
+    state[seen & (held_lift(track) - floor_mm > threshold_mm)] = State.LIFTED
     return state, speed, lateral, floor_mm
+
+
+# An operator's lift holds the robot up for longer than this. One frame of a dim, noisy or blurred
+# marker can read a lift of 10 mm or more (its size is 0.5 % off), and one such frame must not
+# make a run a carry: the lift is read as the median over this span around each frame.
+LIFT_SPAN_S = 0.3
+
+
+def held_lift(track: Track) -> Array:
+    """The apparent lift (mm) as held over LIFT_SPAN_S: the median of the frames seen within
+    half the span either side of each frame (NaN where the marker was not seen)."""
+    lift = np.full(track.t_s.size, np.nan)
+    ok = track.seen & np.isfinite(track.lift_mm)
+    t, v = track.t_s[ok], track.lift_mm[ok]
+    if t.size == 0:
+        return lift
+    lo = np.searchsorted(t, t - LIFT_SPAN_S / 2.0, side="left")
+    hi = np.searchsorted(t, t + LIFT_SPAN_S / 2.0, side="right")
+    lift[ok] = [float(np.median(v[a:b])) for a, b in zip(lo, hi, strict=True)]
+    return lift
 
 
 # A robot standing still is called moving when its windowed speed is this many of its jitter's
@@ -204,21 +224,30 @@ def jitter_limits(track: Track, window_s: float) -> tuple[float, float]:
     deviation. The jitter is read from second differences of consecutive frames, which a rest
     and a drive at constant speed both leave at zero (the accelerations and carries are a
     minority a median passes over): 1.4826 MAD / sqrt 6 per frame."""
-    t, seen = track.t_s, track.seen
-    ok = seen[:-2] & seen[1:-1] & seen[2:]
-    if ok.sum() < 10:
+    sigmas = frame_jitter(track)
+    if sigmas is None:
         return 0.0, 0.0
-    dt = float(np.median(np.diff(t)))
-    heading = np.unwrap(np.where(np.isfinite(track.heading_rad), track.heading_rad, 0.0))
-    sigmas = []
-    for v in (track.x_mm, track.y_mm, heading):
-        d2 = (v[2:] - 2.0 * v[1:-1] + v[:-2])[ok]
-        sigmas.append(1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0))
+    dt = float(np.median(np.diff(track.t_s)))
     n = max(window_s / dt, 3.0)
     # A least-squares slope over n frames dt apart: sigma / (dt sqrt(n (n^2 - 1) / 12)).
     per_slope = 1.0 / (dt * math.sqrt(n * (n * n - 1.0) / 12.0))
     position = math.hypot(sigmas[0], sigmas[1]) * per_slope
     return JITTER_SIGMAS * position, JITTER_SIGMAS * sigmas[2] * per_slope
+
+
+def frame_jitter(track: Track) -> tuple[float, float, float] | None:
+    """One frame's scatter in x, y (mm) and heading (rad), from the second differences of
+    consecutive frames (1.4826 MAD / sqrt 6); None with fewer than ten such triples."""
+    seen = track.seen
+    ok = seen[:-2] & seen[1:-1] & seen[2:]
+    if ok.sum() < 10:
+        return None
+    heading = np.unwrap(np.where(np.isfinite(track.heading_rad), track.heading_rad, 0.0))
+    sigmas = []
+    for v in (track.x_mm, track.y_mm, heading):
+        d2 = (v[2:] - 2.0 * v[1:-1] + v[:-2])[ok]
+        sigmas.append(1.4826 * float(np.median(np.abs(d2 - np.median(d2)))) / math.sqrt(6.0))
+    return sigmas[0], sigmas[1], sigmas[2]
 
 
 def lift_reference(track: Track, at_rest: NDArray[np.bool_], p: SegmentParams) -> tuple[float, float]:
@@ -288,15 +317,61 @@ def extract_motions(track: Track, p: SegmentParams, *, wheel_separation_mm: floa
             merged[-1] = (merged[-1][0], b)
         else:
             merged.append((a, b))
+    grown = _grown(track, merged, state, p)
     motions: list[Motion] = []
-    for (a0, a1), (b0, b1) in itertools.pairwise(merged):
-        motion = _judge(track, p, state, speed, None if holonomic else lateral, floor_mm, (a0, a1), (b0, b1))
+    for ((a0, a1), (b0, b1)), ((_, m0), (m1, _)) in zip(itertools.pairwise(grown), itertools.pairwise(merged),
+                                                        strict=True):
+        motion = _judge(track, p, state, speed, None if holonomic else lateral, floor_mm, (a0, a1), (b0, b1),
+                        (m0, m1))
         if wheel_separation_mm is not None:
-            motion = _with_shape(track, motion, a1 - 1, b0 + 1, wheel_separation_mm, holonomic)
+            motion = _with_shape(track, motion, m0 - 1, m1 + 1, wheel_separation_mm, holonomic)
         if motion.is_run:
-            motion = replace(motion, pauses=pauses_within(track, a1 - 1, b0 + 1, p))
+            motion = replace(motion, pauses=pauses_within(track, m0 - 1, m1 + 1, p))
         motions.append(motion)
     return motions
+
+
+def _grown(track: Track, rests: list[tuple[int, int]], state: NDArray[np.int8],
+           p: SegmentParams) -> list[tuple[int, int]]:
+    """The rests, each grown over the frames next to it in which the robot is where the rest
+    has it: within JITTER_SIGMAS of one frame's scatter (:func:`frame_jitter`) in x, in y and
+    in heading: a frame of a robot standing still strays that far once in some ten thousand.
+
+    The windowed speed that finds a rest sees a robot that has just stopped (or is about to
+    start) as moving for up to half a window, so a rest is found that much shorter at each end:
+    of a 1.2 s rest with a 1 s window, a few tenths are left, and a little noise makes it too
+    short to count. The frames themselves say whether the robot stood still."""
+    jitter = frame_jitter(track)
+    grown: list[tuple[int, int]] = []
+    for k, (a, b) in enumerate(rests):
+        lo = grown[-1][1] if grown else 0
+        hi = rests[k + 1][0] if k + 1 < len(rests) else track.t_s.size
+        rest = rest_pose(track, a, b, p.settle_s)
+        if rest.frames < 3 or jitter is None:
+            grown.append((a, b))
+            continue
+        # The track's jitter, or the rest's own scatter where that is more (sigma_mm is of the mean,
+        # in 2D: sqrt(frames / 2) of it is one axis's per frame).
+        own = rest.sigma_mm * math.sqrt(rest.frames / 2.0)
+        sx, sy = (JITTER_SIGMAS * max(own, s) for s in jitter[:2])
+        turn = JITTER_SIGMAS * max(rest.sigma_heading_rad * math.sqrt(rest.frames), jitter[2])
+
+        def still(i: int, rest: RestPose = rest, sx: float = sx, sy: float = sy, turn: float = turn) -> bool:
+            if not track.seen[i] or state[i] == State.LIFTED:
+                return False
+            # A frame is judged by the median of it and its neighbours seen: one frame's glitch is not
+            # a move, a robot that moved stays moved.
+            near = [j for j in (i - 1, i, i + 1) if 0 <= j < track.t_s.size and track.seen[j]]
+            x, y = float(np.median(track.x_mm[near])), float(np.median(track.y_mm[near]))
+            dh = float(np.median(wrap_angle(track.heading_rad[near] - rest.heading_rad)))
+            return abs(x - rest.x_mm) <= sx and abs(y - rest.y_mm) <= sy and abs(dh) <= turn
+
+        while a > lo and still(a - 1):
+            a -= 1
+        while b < hi and still(b):
+            b += 1
+        grown.append((a, b))
+    return grown
 
 
 def _same_rest(track: Track, first: tuple[int, int], second: tuple[int, int], p: SegmentParams) -> bool:
@@ -373,11 +448,17 @@ def _with_shape(track: Track, motion: Motion, i0: int, i1: int, wheel_separation
 
 
 def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array, lateral: Array | None,
-           floor_mm: float, rest_a: tuple[int, int], rest_b: tuple[int, int]) -> Motion:
+           floor_mm: float, rest_a: tuple[int, int], rest_b: tuple[int, int],
+           span: tuple[int, int]) -> Motion:
+    """The motion from ``rest_a`` to ``rest_b``, a run or rejected with its reason. ``span``: the
+    frames between the two rests as the windowed speed found them, before they were grown over
+    the frames in which the robot stood still (:func:`_grown`): the motion's times are those the
+    window gives (a frame's noise does not move them), and a cut, a lift or a gap is looked for
+    there, with a frame of either rest beside it. The rests' poses and lengths are the grown ones."""
     t = track.t_s
     a0, a1 = rest_a
     b0, b1 = rest_b
-    m0, m1 = a1, b0               # the motion: frames after rest A up to rest B
+    m0, m1 = span
     start = rest_pose(track, a0, a1, p.settle_s)
     stop = rest_pose(track, b0, b1, p.settle_s)
     seen = track.seen[m0:m1]
@@ -385,22 +466,22 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
     ok = np.isfinite(heading)
     heading[ok] = np.unwrap(heading[ok])
     turned = float(heading[ok][-1] - heading[ok][0]) if ok.sum() >= 2 else float("nan")
-    motion = Motion(float(t[a1 - 1]), float(t[b0]), start, stop, turned)
+    motion = Motion(float(t[m0 - 1]), float(t[m1]), start, stop, turned)
 
     def reject(reason: str) -> Motion:
         return Motion(motion.t_start_s, motion.t_stop_s, start, stop, turned, reason)
 
     st = state[m0:m1]
     if np.any(st == State.LIFTED):
-        top = float(np.nanmax(track.lift_mm[m0:m1])) - floor_mm
+        top = float(np.nanmax(held_lift(track)[m0:m1])) - floor_mm
         return reject(f"carry-back: lifted about {top:.0f} mm above the marker's height")
-    jump = _jump(track, a1 - 1, b0 + 1)
+    jump = _jump(track, m0 - 1, m1 + 1)
     if jump is not None and jump[2] > p.max_drive_speed_mm_s:
         at_s, step_mm, v, _ = jump
         return reject(f"the marker jumped {step_mm:.0f} mm from one frame to the next at {at_s:.2f} s "
                       f"({v:.0f} mm/s, faster than a drive): a cut in the video (recordings joined?), "
                       "not a motion")
-    longest = longest_gap_s(t, track.seen, a1 - 1, b0)
+    longest = longest_gap_s(t, track.seen, m0 - 1, m1)
     moving = st == State.MOTION
     if moving.any():
         v = speed[m0:m1][moving]
@@ -416,7 +497,7 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
         share = 1.0 - float(seen.mean()) if seen.size else 1.0
         if share > 0.5:
             return reject(f"carry-back: marker hidden for {longest:.1f} s (a hand over the robot?)")
-        gaps = _dropped_gaps(t, track.seen, a1 - 1, b0, p.max_gap_s)
+        gaps = _dropped_gaps(t, track.seen, m0 - 1, m1, p.max_gap_s)
         if gaps is None:
             return reject(f"marker lost mid-run for {longest:.2f} s (at most {p.max_gap_s:g} s)")
         for i, j in gaps:
@@ -430,7 +511,7 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
     # a hand can have carried it, so one that jumped across the image is found again a few frames
     # late, and the step from the last sighting to the next spans the gap. The carry-backs above
     # are judged first, so that a hand that hid the marker is still named as one.
-    leap = _jump(track, a1 - 1, b0 + 1, across_gaps=True)
+    leap = _jump(track, m0 - 1, m1 + 1, across_gaps=True)
     if leap is not None and leap[2] > p.max_drive_speed_mm_s:
         at_s, step_mm, v, gap_s = leap
         return reject(f"the marker was {step_mm:.0f} mm away when next seen, {gap_s:.2f} s later at "

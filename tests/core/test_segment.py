@@ -69,11 +69,34 @@ def test_motions_that_are_not_runs_say_why(middle: list[tuple[float, str, float]
     assert reason in motions[0].reason
 
 
+def test_a_rest_little_longer_than_the_window_is_found_whole() -> None:
+    # The windowed speed sees a robot as moving for half a window after it stops: of a 1.2 s rest
+    # with a 1 s window it would leave 0.2 s, under min_rest_s. The frames say it stood still.
+    tr = _track([(3.0, "rest", 0), (2.0, "drive", 200.0), (1.2, "rest", 0), (2.0, "drive", -200.0),
+                 (3.0, "rest", 0)], seed=3)
+    motions = extract_motions(tr, SegmentParams(window_s=1.0))
+    assert [m.is_run for m in motions] == [True, True], [m.reason for m in motions]
+    first, second = motions
+    assert first.stop is not None and second.start is not None
+    assert first.stop.t_to_s - first.stop.t_from_s > 0.45         # the rest, less its settling
+    assert first.stop.t_from_s == pytest.approx(5.0 + 0.3, abs=0.05)   # from the stop, less settle_s
+    assert second.start.t_to_s == pytest.approx(6.2 - 0.3, abs=0.05)
+
+
+def test_one_frame_that_looks_lifted_does_not_make_a_run_a_carry() -> None:
+    # A dim or blurred frame can make the marker look 0.5 % larger: 12 mm of lift at 2.4 m.
+    tr = _track([(3.0, "rest", 0), (2.0, "drive", 200.0), (3.0, "rest", 0)])
+    lift = tr.lift_mm.copy()
+    lift[np.flatnonzero(tr.t_s > 4.0)[0]] = 20.0
+    (motion,) = extract_motions(Track(tr.t_s, tr.x_mm, tr.y_mm, tr.heading_rad, lift), SegmentParams())
+    assert motion.is_run, motion.reason
+
+
 def test_too_short_a_rest_is_not_a_run() -> None:
     tr = _track([(3.0, "rest", 0), (2.0, "drive", 200.0), (2.0, "rest", 0), (2.0, "drive", 200.0),
                  (3.0, "rest", 0)])
     assert [m.is_run for m in extract_motions(tr, SegmentParams())] == [True, True]
-    motions = extract_motions(tr, SegmentParams(min_rest_s=1.5))
+    motions = extract_motions(tr, SegmentParams(min_rest_s=2.5))
     assert [m.is_run for m in motions] == [False, False]
     assert all("too short" in m.reason for m in motions)
 
