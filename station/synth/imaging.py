@@ -20,6 +20,12 @@ class Sensor:
         self.gain = (1.0 - spec.vignetting * r2).astype(np.float32) * np.float32(235.0 * spec.brightness)
         self.rng = np.random.default_rng(seed)
         self.flicker_phase = float(self.rng.uniform(0, 2 * np.pi))
+        # Each frame's noise is a window of one long bank of normal samples, at an offset drawn
+        # anew: drawing a frame's worth costs two thirds of its exposure, a window nothing. Two
+        # frames put the same sample on the same pixel only when their offsets agree (one in a
+        # frame's worth of pixels); a rest's frames average as independent noise does.
+        self.pixels = h * w
+        self.bank = self.rng.standard_normal(2 * self.pixels, dtype=np.float32)
 
     def expose(self, luminance: NDArray[np.float32], t_s: float) -> NDArray[np.uint8]:
         spec = self.spec
@@ -35,9 +41,9 @@ class Sensor:
         sigma *= np.float32(spec.shot_noise**2)
         sigma += np.float32(spec.noise_sigma**2)
         np.sqrt(sigma, out=sigma)
-        noise = self.rng.standard_normal(img.shape, dtype=np.float32)
-        noise *= sigma
-        img += noise
+        offset = int(self.rng.integers(0, self.pixels + 1))
+        sigma *= self.bank[offset:offset + self.pixels].reshape(img.shape)
+        img += sigma   # the noise now
         np.rint(img, out=img)
         np.clip(img, 0, 255, out=img)
         out: NDArray[np.uint8] = img.astype(np.uint8)
