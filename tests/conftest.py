@@ -5,9 +5,9 @@ folder shared by the pytest-xdist workers (a lock makes the first worker that ne
 it; the others wait), and keeps it for the next run: by default in ``.cache/renders/`` of the
 repository (gitignored), or in ``STATION_RENDER_CACHE`` when that is set (an empty value: this
 run's temporary folder only, as on CI's fresh clone). Renders sit in one folder per version of
-the renderer (its source, the station's modules it imports, the libraries' versions), so a
-change to the renderer renders again; the folders of other versions unused for a week are
-deleted at the start of a run.
+the renderer (its source, the station's modules it imports but the analysis's, the libraries'
+versions), so a change to the renderer renders again; the folders of other versions unused for
+a week are deleted at the start of a run.
 
 Tests that render scenes of their own (marked ``slow``) are scheduled first, so that they
 overlap the small scene's render instead of waiting behind it.
@@ -34,7 +34,7 @@ from station.app.lens import calibrate_camera
 from station.io.records import to_plain
 from station.io.targetfile import load_board
 from station.synth.render import RenderedScene, load_rendered, render_scene
-from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, SceneSpec
+from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
 from station.vision.lens import LensCalibration
 
 REPO = Path(__file__).resolve().parents[1]
@@ -49,6 +49,12 @@ Render = Callable[[SceneSpec], RenderedScene]
 TEST_PRESET = "veryfast"
 
 
+def brisk(robot: RobotSpec | None = None) -> RobotSpec:
+    """A robot twice as quick as the default (400 mm/s, 120 deg/s): the same runs in half the
+    frames, for the tests whose scenes are measured at their rests and in the wheel log."""
+    return replace(robot or RobotSpec(), speed_mm_s=400.0, accel_mm_s2=600.0, turn_speed_deg_s=120.0)
+
+
 def small_scene() -> SceneSpec:
     """720p like the lab camera, but short: two 400 mm runs, a quick calibration clip."""
     base = SceneSpec(name="test")
@@ -61,13 +67,22 @@ def small_scene() -> SceneSpec:
     )
 
 
+# Modules of the analysis that the renderer reaches only for a type or through io.config's
+# validation (a rest's dataclass, the floor model, the tape solver, the lens bundle): what they
+# compute never reaches a pixel or a truth file, so a change to them must not render everything
+# again (a segmentation change would otherwise cost a developer the cold suite).
+NOT_RENDERING = {REPO / "station" / "core" / f"{name}.py"
+                 for name in ("segment", "floor", "tape", "bundle", "projection", "odometry")}
+
+
 def _imported_sources(sources: list[Path]) -> list[Path]:
-    """``sources`` and every module of the station they import, directly or not."""
+    """``sources`` and every module of the station they import, directly or not, but those of
+    NOT_RENDERING."""
     seen: set[Path] = set()
     todo = list(sources)
     while todo:
         path = todo.pop()
-        if path in seen:
+        if path in seen or path in NOT_RENDERING:
             continue
         seen.add(path)
         for node in ast.walk(ast.parse(path.read_bytes())):

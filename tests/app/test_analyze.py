@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TEST_PRESET, Render, derived
+from conftest import TEST_PRESET, Render, brisk, derived
 from helpers import config_with_true_lens
 
 from station.app.analyze import analyze_plan, analyze_video
@@ -138,7 +138,7 @@ def test_a_umbmark_square_is_one_run_with_its_return_error(rendered: Render) -> 
     from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, SceneSpec
 
     imaging = replace(ImagingSpec(), fps=15.0, blur_subframes=1, preset=TEST_PRESET)
-    spec = replace(SceneSpec(name="square"), imaging=imaging,
+    spec = replace(SceneSpec(name="square"), imaging=imaging, robot=brisk(),
                    protocol=replace(ProtocolSpec(), kind=RunKind.SQUARE_CCW, length_mm=400.0, runs=1,
                                     start_mm=(500.0, -250.0), rest_before_s=1.5, rest_after_s=1.5),
                    calibration_clip=replace(CalibrationClipSpec(), enabled=False))

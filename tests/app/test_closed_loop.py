@@ -13,12 +13,12 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
-from conftest import TEST_PRESET, Render
+from conftest import TEST_PRESET, Render, brisk
 from helpers import truth_calibration
 
 from station.cli import main
 from station.io.config import load_applied_calibration
-from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
+from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, SceneSpec
 
 
 def _scene(name: str, seed: int) -> SceneSpec:
@@ -27,7 +27,7 @@ def _scene(name: str, seed: int) -> SceneSpec:
         # One instant per frame: what the loop proves is measured at rest and in the wheel log;
         # motion blur is the small scene's to test (a third of the render of every moving frame).
         imaging=replace(ImagingSpec(), fps=15.0, seed=seed, blur_subframes=1, preset=TEST_PRESET),
-        robot=replace(RobotSpec(), encoder_ticks_per_rev=2048),
+        robot=replace(brisk(), encoder_ticks_per_rev=2048),
         protocol=replace(ProtocolSpec(), runs=3, length_mm=1000.0, rest_before_s=1.2, rest_after_s=1.5,
                          hand_reach_s=0.5, seed=seed),
         calibration_clip=replace(CalibrationClipSpec(), enabled=False),

@@ -43,7 +43,8 @@ def fleet(rendered: Render) -> RenderedScene:
                        hand_reach_s=0.5)
     return rendered(replace(
         SceneSpec(name="fleet"), robot=replace(RobotSpec(), name="alpha"),
-        imaging=replace(ImagingSpec(), fps=15.0, preset=TEST_PRESET),
+        # One instant per frame: motion blur is the small scene's to test.
+        imaging=replace(ImagingSpec(), fps=15.0, blur_subframes=1, preset=TEST_PRESET),
         protocol=replace(protocol, start_mm=(0.0, -200.0)),
         more_robots=(FleetRobotSpec(beta, replace(protocol, start_mm=(900.0, 250.0), start_heading_deg=180.0,
                                                   rest_before_s=2.5, seed=9)),),

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TEST_PRESET, Render
+from conftest import TEST_PRESET, Render, brisk
 
 from station.app.analyze import analyze_plan
 from station.app.calibrate import applied_calibration, calibrate_set
@@ -21,13 +21,13 @@ from station.core.endfit import EndRun, fit_end_points
 from station.core.kinematics import Drive, Rotate, Translate, translation_square
 from station.core.measure import RunKind
 from station.io.config import load_config
-from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
+from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, SceneSpec
 
 T, R, SQ = RunKind.TRANSLATION, RunKind.ROTATION, RunKind.TRANSLATION_SQUARE_CCW
 
 
 def omni_scene() -> SceneSpec:
-    robot = replace(RobotSpec(), kinematics=Drive.OMNI3, nominal_wheel_diameter_mm=80.0,
+    robot = replace(brisk(), kinematics=Drive.OMNI3, nominal_wheel_diameter_mm=80.0,
                     wheel_diameters_mm=(80.8, 79.2, 80.4), nominal_size_mm=160.0, size_mm=161.0,
                     marker_forward_mm=20.0, marker_left_mm=0.0, encoder_ticks_per_rev=4096)
     return replace(SceneSpec(name="omni"), robot=robot,

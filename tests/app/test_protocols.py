@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import TEST_PRESET, Render
+from conftest import TEST_PRESET, Render, brisk
 
 from station.app.analyze import analyze_plan
 from station.app.calibrate import applied_calibration, calibrate_set
@@ -18,7 +18,7 @@ from station.core.calibrator import Method, umbmark
 from station.core.measure import RunKind
 from station.errors import StationError
 from station.io.config import load_config
-from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
+from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, SceneSpec
 
 
 @pytest.mark.slow(70)
@@ -28,7 +28,7 @@ def test_one_video_of_squares_both_ways_gives_umbmark(rendered: Render, tmp_path
     imaging = replace(ImagingSpec(), fps=10.0, blur_subframes=1, preset=TEST_PRESET)
     cw, ccw = RunKind.SQUARE_CW, RunKind.SQUARE_CCW
     spec = replace(SceneSpec(name="both-ways"), imaging=imaging,
-                   robot=replace(RobotSpec(), encoder_ticks_per_rev=2048),
+                   robot=replace(brisk(), encoder_ticks_per_rev=2048),
                    protocol=replace(ProtocolSpec(), kind=cw, sequence=(cw, ccw, ccw, cw), length_mm=400.0,
                                     runs=4, start_mm=(500.0, 0.0), rest_before_s=1.5, rest_after_s=1.5),
                    calibration_clip=replace(CalibrationClipSpec(), enabled=False))

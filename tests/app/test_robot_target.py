@@ -37,7 +37,8 @@ def two(rendered: Render) -> RenderedScene:
                     more_markers=(MarkerSpec(1, forward_mm=-150.0, left_mm=-15.0),))
     return rendered(replace(
         SceneSpec(name="two-markers"), robot=robot,
-        imaging=replace(ImagingSpec(), fps=15.0, preset=TEST_PRESET),
+        # One instant per frame: motion blur is the small scene's to test.
+        imaging=replace(ImagingSpec(), fps=15.0, blur_subframes=1, preset=TEST_PRESET),
         protocol=replace(ProtocolSpec(), runs=2, length_mm=500.0, rest_before_s=1.0, rest_after_s=1.2,
                          hand_reach_s=0.5, cover_marker=0, cover_runs=(1,), cover_span=(0.2, 0.7)),
         calibration_clip=replace(CalibrationClipSpec(), enabled=False)))
