@@ -29,10 +29,12 @@ sys.path.insert(0, str(ROOT / "bench"))
 from selfcal import Score, _score, rendered
 
 from station.app.analyze import analyze_video
+from station.app.lens import calibrate_camera
 from station.app.selfcal import LensSource
 from station.errors import StationError
 from station.io.camerafile import load_camera
 from station.io.config import FloorHeightConfig, LensConfig, LensRefinement, StationConfig, load_config
+from station.io.targetfile import load_board
 from station.synth.scene import (
     BumpSpec,
     CalibrationClipSpec,
@@ -235,5 +237,43 @@ def run(only: list[str] | None = None) -> None:
               f"x_e {rates[1]:.0%}, y_e {rates[2]:.0%} (target 90-97 %)")
 
 
+def dark_room_own_lens(bootstrap: int = 30) -> None:
+    """The dark room measured as a lab measures it: the lens from a clip filmed in the same dim,
+    noisy, flickering light (the station's calibrate-camera), refined by the session, its typed
+    inputs as the lab typed them. Issue 30's line: run-frame RMS <= 1.5 mm, none outside 2 sigma."""
+    dark = scenes()["dark-1080p-bumpy"]
+    spec = replace(dark, name="dark-1080p-bumpy-clip", calibration_clip=CalibrationClipSpec())
+    folder = rendered(spec, CACHE)
+    cam = CACHE / f"{spec.name}.camera.toml"
+    print("\n  the dark room with the station's own lens (its clip filmed in the same light; clip + session, "
+          f"[lens] bootstrap = {bootstrap}):")
+    try:
+        if not cam.exists():
+            calibrate_camera(folder / "calibration" / "charuco.mp4", load_board(folder / "calibration" / "board.toml"),
+                             cam)
+        cfg = load_config(folder / "station.toml")
+        cfg = dataclasses.replace(cfg, lens=dataclasses.replace(cfg.lens, bootstrap=bootstrap, max_sigma_mm=1e9))
+        k, _ = load_camera(cam)
+        a = analyze_video(folder / "session.mp4", cfg, k, set_name=spec.name, lens_source=LensSource.read(cam))
+    except StationError as err:
+        print(f"  {spec.name:20s} refused: {str(err)[:140]}")
+        return
+    sc = _score(folder, a)
+    if sc is None:
+        print(f"  {spec.name:20s} {len(a.runs)} runs found")
+        return
+    run_frame = math.sqrt((sc.rms(sc.x_err) ** 2 + sc.rms(sc.y_err) ** 2) / 2.0)
+    inside = [int(np.sum(sc.within(e, sd))) for e, sd in ((sc.x_err, sc.x_sigma), (sc.y_err, sc.y_sigma))]
+    print(f"  {spec.name:20s} {len(a.runs)} runs: pose {sc.rms(sc.pose_err):.2f} mm RMS, x_e {sc.rms(sc.x_err):.2f}, "
+          f"y_e {sc.rms(sc.y_err):.2f} (run frame {run_frame:.2f} mm RMS, target 1.5); within 2 sigma: "
+          f"x_e {inside[0]} of {len(sc.x_err)}, y_e {inside[1]} of {len(sc.y_err)}")
+
+
 if __name__ == "__main__":
-    run(sys.argv[1:] or None)
+    args = sys.argv[1:]
+    if args == ["--dark-own-lens"]:
+        dark_room_own_lens()
+    else:
+        run(args or None)
+        if not args:
+            dark_room_own_lens()

@@ -244,6 +244,7 @@ def main() -> None:
     batch.per_core(scene_dir.parent)
     selfcal.run()
     lab_inputs.run()
+    lab_inputs.dark_room_own_lens()
     robot_targets.run()
     robot_targets.fleet_run()
     liveview.run(scene_dir / "session.mp4")
