@@ -29,6 +29,10 @@ def _station_version() -> str:
     return station.__version__
 
 
+# How long a scheduler's address is tried before it is called unreachable (Dask's own default).
+CONNECT_TIMEOUT_S = 10.0
+
+
 def on_cluster(scheduler: str, workers: int, fn: Callable[..., R],
                tasks: Sequence[tuple[K, tuple[Any, ...]]]) -> Iterator[tuple[K, R]]:
     """``fn(*args)`` for each (key, args) on the cluster, yielded (key, result) as they finish.
@@ -48,7 +52,7 @@ def on_cluster(scheduler: str, workers: int, fn: Callable[..., R],
                                    dashboard_address=None)
             client = Client(cluster)
         else:
-            client = Client(scheduler, timeout="10s")
+            client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s")
     except (OSError, TimeoutError) as err:
         if cluster is not None:
             cluster.close()

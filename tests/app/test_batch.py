@@ -149,7 +149,11 @@ def test_a_batch_on_a_dask_cluster_is_the_plain_batch(archive: Path, tmp_path: P
     assert again["analysed"] == 2 and _runs(db) == _runs(plain)
 
 
-def test_an_unreachable_scheduler_is_a_clear_error(archive: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_an_unreachable_scheduler_is_a_clear_error(archive: Path, capsys: pytest.CaptureFixture[str],
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
     pytest.importorskip("distributed")
+    from station.app import cluster
+
+    monkeypatch.setattr(cluster, "CONNECT_TIMEOUT_S", 1.0)   # the message, not the wait, is tested
     assert main(["batch", str(archive), "--scheduler", "tcp://127.0.0.1:9", "--no-cache"]) == 2
     assert "cannot reach the Dask scheduler" in capsys.readouterr().err
