@@ -138,7 +138,10 @@ def _duration_s(container: av.container.InputContainer, stream: av.VideoStream) 
     if stream.duration is not None and stream.time_base is not None:
         return float(stream.duration * stream.time_base)
     if container.duration is not None:
-        return container.duration / 1e6  # microseconds (FFmpeg's AV_TIME_BASE)
+        # Microseconds (FFmpeg's AV_TIME_BASE). A Matroska file whose times count from the epoch
+        # (an IP camera's, ffmpeg -copyts) declares its end, not its length: 1.7e9 s.
+        duration, start = container.duration, container.start_time or 0
+        return (duration - start if 0 < start < duration else duration) / 1e6
     return 0.0
 
 

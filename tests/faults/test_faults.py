@@ -715,6 +715,8 @@ def test_a_clock_that_starts_far_from_zero_gives_the_same_runs(scene: RenderedSc
 
     assert len(own) == len(runs) == 2 and measured(shifted) == measured(runs), (runs, shifted)
     assert "Traceback" not in err + err_late
+    # Matroska declares such a file's end, not its length: no false "truncated file".
+    assert "WARNING" not in err_late, err_late
 
 
 def test_an_avi_with_decoding_order_timestamps_is_measured(scene: RenderedScene, tmp_path: Path,
