@@ -75,14 +75,14 @@ NOT_RENDERING = {REPO / "station" / "core" / f"{name}.py"
                  for name in ("segment", "floor", "tape", "bundle", "projection", "odometry")}
 
 
-def _imported_sources(sources: list[Path]) -> list[Path]:
-    """``sources`` and every module of the station they import, directly or not, but those of
-    NOT_RENDERING."""
+def _imported_sources(sources: list[Path], skip: frozenset[Path] | set[Path] = frozenset()) -> list[Path]:
+    """``sources`` and every module of the station they import, directly or not, but those in
+    ``skip`` (whose imports are not followed either)."""
     seen: set[Path] = set()
     todo = list(sources)
     while todo:
         path = todo.pop()
-        if path in seen or path in NOT_RENDERING:
+        if path in seen or path in skip:
             continue
         seen.add(path)
         for node in ast.walk(ast.parse(path.read_bytes())):
@@ -105,7 +105,7 @@ def renderer_key() -> str:
 
     h = hashlib.sha256(f"{np.__version__} {cv2.__version__} {av.__version__}".encode())
     boards = sorted((REPO / "calibration_targets").glob("*.toml"))   # the clip's board is one
-    for source in [*_imported_sources(RENDERER_SOURCES), *boards]:
+    for source in [*_imported_sources(RENDERER_SOURCES, NOT_RENDERING), *boards]:
         h.update(str(source.relative_to(REPO)).encode())
         h.update(source.read_bytes())
     return h.hexdigest()[:16]
@@ -203,15 +203,18 @@ def derived(scene: RenderedScene, name: str, make: Callable[[Path], None]) -> Pa
 
 
 def station_key() -> str:
-    """Everything a calibration's result depends on but its input: the station's source and the
-    libraries that compute it. A result made under an equal key is the result it would make now."""
+    """Everything the small scene's lens calibration depends on but its input: the source of
+    station.app.lens and of every module of the station it imports (with the C kernel), and the
+    libraries that compute it. A result made under an equal key is the result it would make now;
+    a change elsewhere in the station does not calibrate again."""
     import cv2
     import numpy as np
     import scipy
 
     h = hashlib.sha256(f"{cv2.__version__} {np.__version__} {scipy.__version__}".encode())
-    for source in sorted((REPO / "station").rglob("*")):
-        if source.suffix in (".py", ".c", ".toml") and source.is_file():
+    kernel = sorted((REPO / "station" / "vision").glob("_edges.c"))
+    for source in [*_imported_sources([REPO / "station" / "app" / "lens.py"]), *kernel]:
+        if source.is_file():
             h.update(str(source.relative_to(REPO)).encode())
             h.update(source.read_bytes())
     return h.hexdigest()[:16]
