@@ -26,9 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from selfcal import Score, _score, rendered
+from selfcal import Score, measured, rendered
 
-from station.app.analyze import analyze_video
 from station.app.lens import calibrate_camera
 from station.app.selfcal import LensSource
 from station.errors import StationError
@@ -199,15 +198,10 @@ def run(only: list[str] | None = None) -> None:
         cfg = dataclasses.replace(cfg, lens=LensConfig(refine=LensRefinement.OFF))
         k, _ = load_camera(folder / "truth" / "camera_true.toml")
         for label, c in (("as typed", cfg), ("true inputs", true_inputs(spec, cfg))):
-            try:
-                a = analyze_video(folder / "session.mp4", c, k, set_name=name, lens_source=LensSource())
-            except StationError as err:
-                print(f"  {name:20s} {label:11s} refused: {str(err)[:120]}")
+            got = measured(folder, c, k, label, LensSource(), name=name, width=11)
+            if got is None:
                 continue
-            sc = _score(folder, a)
-            if sc is None:
-                print(f"  {name:20s} {label:11s} {len(a.runs)} runs found")
-                continue
+            a, sc = got
             # A pose's own sigma: its rest's, the survey's residual, and what the floor and the
             # typed height leave at that place (their shares of a run are of its two ends).
             model = c.floor.model(c.robot_marker.height_sigma_mm)
@@ -251,17 +245,16 @@ def dark_room_own_lens(bootstrap: int = 30) -> None:
         if not cam.exists():
             calibrate_camera(folder / "calibration" / "charuco.mp4", load_board(folder / "calibration" / "board.toml"),
                              cam)
-        cfg = load_config(folder / "station.toml")
-        cfg = dataclasses.replace(cfg, lens=dataclasses.replace(cfg.lens, bootstrap=bootstrap, max_sigma_mm=1e9))
-        k, _ = load_camera(cam)
-        a = analyze_video(folder / "session.mp4", cfg, k, set_name=spec.name, lens_source=LensSource.read(cam))
     except StationError as err:
-        print(f"  {spec.name:20s} refused: {str(err)[:140]}")
+        print(f"  {spec.name:20s} clip refused: {str(err)[:140]}")
         return
-    sc = _score(folder, a)
-    if sc is None:
-        print(f"  {spec.name:20s} {len(a.runs)} runs found")
+    cfg = load_config(folder / "station.toml")
+    cfg = dataclasses.replace(cfg, lens=dataclasses.replace(cfg.lens, bootstrap=bootstrap, max_sigma_mm=1e9))
+    k, _ = load_camera(cam)
+    got = measured(folder, cfg, k, "clip + session", LensSource.read(cam), name=spec.name)
+    if got is None:
         return
+    a, sc = got
     run_frame = math.sqrt((sc.rms(sc.x_err) ** 2 + sc.rms(sc.y_err) ** 2) / 2.0)
     inside = [int(np.sum(sc.within(e, sd))) for e, sd in ((sc.x_err, sc.x_sigma), (sc.y_err, sc.y_sigma))]
     print(f"  {spec.name:20s} {len(a.runs)} runs: pose {sc.rms(sc.pose_err):.2f} mm RMS, x_e {sc.rms(sc.x_err):.2f}, "

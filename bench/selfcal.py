@@ -167,6 +167,23 @@ class Score:
             getattr(self, f).extend(getattr(other, f))
 
 
+def measured(folder: Path, cfg: Any, camera: Any, label: str, source: LensSource, *,
+             name: str, width: int = 15) -> tuple[Any, Score] | None:
+    """The scene's session analysed with ``cfg`` and ``camera`` (its intrinsics), and its score
+    against the truth; None, having printed why, when the analysis is refused or its runs are not
+    the runs rendered."""
+    try:
+        a = analyze_video(folder / "session.mp4", cfg, camera, set_name=name, lens_source=source)
+    except StationError as err:
+        print(f"  {name:20s} {label:{width}s} refused: {str(err)[:120]}")
+        return None
+    sc = _score(folder, a)
+    if sc is None:
+        print(f"  {name:20s} {label:{width}s} {len(a.runs)} runs found (truth {len(_truth_runs(folder))})")
+        return None
+    return a, sc
+
+
 def _score(folder: Path, analysis: Any, analytic_only: bool = False) -> Score | None:
     """None when the runs found are not the runs rendered. ``analytic_only``: the sigmas the
     covariance alone states (the analysis ran a bootstrap; its figure is taken out again)."""
@@ -276,15 +293,10 @@ def run(only: list[str] | None = None, *, bootstrap: int = 30, size_sigma_mm: fl
         rows += [("clip lens", cam, off, LensSource.read(cam)), ("clip + session", cam, boot, LensSource.read(cam))]
         for label, camera_file, c, source in rows:
             k, _ = load_camera(camera_file)
-            try:
-                a = analyze_video(folder / "session.mp4", c, k, set_name=name, lens_source=source)
-            except StationError as err:
-                print(f"  {name:20s} {label:15s} refused: {str(err)[:110]}")
+            got = measured(folder, c, k, label, source, name=name)
+            if got is None:
                 continue
-            sc = _score(folder, a)
-            if sc is None:
-                print(f"  {name:20s} {label:15s} {len(a.runs)} runs found (truth {len(_truth_runs(folder))})")
-                continue
+            a, sc = got
             note = ""
             if a.lens is not None and a.lens.refined:
                 parts = [a.lens.run_sigma_parts_mm(r.start, r.stop, c.robot_marker.height_mm) for r in a.runs]
