@@ -183,6 +183,8 @@ def classify(track: Track, p: SegmentParams) -> tuple[NDArray[np.int8], Array, A
     # more than the thresholds of a clean one: a rest would break into pieces too short to count.
     # Then the thresholds are raised to what that jitter allows (its measured size at rest).
     v_rest, w_rest = jitter_limits(track, p.window_s)
+    v_slow, w_slow = wander_limits(speed, w, p)
+    v_rest, w_rest = max(v_rest, v_slow), max(w_rest, w_slow)
     if v_rest > p.rest_speed_mm_s or w_rest > np.radians(p.rest_turn_deg_s):
         turn = max(np.radians(p.rest_turn_deg_s), w_rest)
         at_rest = (speed < max(p.rest_speed_mm_s, v_rest)) & (np.abs(w) < turn)
@@ -233,6 +235,23 @@ def jitter_limits(track: Track, window_s: float) -> tuple[float, float]:
     per_slope = 1.0 / (dt * math.sqrt(n * (n * n - 1.0) / 12.0))
     position = math.hypot(sigmas[0], sigmas[1]) * per_slope
     return JITTER_SIGMAS * position, JITTER_SIGMAS * sigmas[2] * per_slope
+
+
+def wander_limits(speed: Array, turn_rate: Array, p: SegmentParams) -> tuple[float, float]:
+    """The windowed speed (mm/s) and turn rate (rad/s) a robot standing still shows when its
+    track wanders slowly as well as jittering (a flickering light breathes the marker's edges at
+    a beat of a hertz or two, which second differences do not see): JITTER_SIGMAS times the
+    Rayleigh scale of the speeds of the frames within twice the rest thresholds (nearly all of
+    them at rest: the slowest robot a lab drives, 2 mm/s, is above), read off their median
+    (1.1774 of the scale). Zero with fewer than ten such frames."""
+    turn_limit = 2.0 * np.radians(p.rest_turn_deg_s)
+    slow = np.isfinite(speed) & (speed < 2.0 * p.rest_speed_mm_s) & (np.abs(turn_rate) < turn_limit)
+    if np.count_nonzero(slow) < 10:
+        return 0.0, 0.0
+    scale = float(np.median(speed[slow])) / math.sqrt(2.0 * math.log(2.0))
+    # A turn rate is one component: its scale is 1.4826 MAD.
+    turn = 1.4826 * float(np.median(np.abs(turn_rate[slow])))
+    return JITTER_SIGMAS * scale, JITTER_SIGMAS * turn
 
 
 def frame_jitter(track: Track) -> tuple[float, float, float] | None:

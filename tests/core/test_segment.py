@@ -83,6 +83,18 @@ def test_a_rest_little_longer_than_the_window_is_found_whole() -> None:
     assert second.start.t_to_s == pytest.approx(6.2 - 0.3, abs=0.05)
 
 
+def test_a_track_that_breathes_with_a_flickering_light_still_rests() -> None:
+    # A flickering light moves a dim marker's edges, and its tracked position by some 0.3 mm,
+    # slowly (a beat under a hertz): over a 1 s window a robot standing still seems to move at
+    # up to 1 mm/s, above rest_speed_mm_s, while second differences see only the frame jitter.
+    tr = _track([(3.0, "rest", 0), (2.0, "drive", 200.0), (2.5, "rest", 0), (2.0, "drive", -200.0),
+                 (3.0, "rest", 0)], seed=5)
+    breath = 0.3 * np.sin(2 * np.pi * 0.7 * tr.t_s)
+    tr = Track(tr.t_s, tr.x_mm + breath, tr.y_mm + 0.6 * breath, tr.heading_rad, tr.lift_mm)
+    motions = extract_motions(tr, SegmentParams())
+    assert [m.is_run for m in motions] == [True, True], [m.reason for m in motions]
+
+
 def test_one_frame_that_looks_lifted_does_not_make_a_run_a_carry() -> None:
     # A dim or blurred frame can make the marker look 0.5 % larger: 12 mm of lift at 2.4 m.
     tr = _track([(3.0, "rest", 0), (2.0, "drive", 200.0), (3.0, "rest", 0)])
