@@ -24,9 +24,9 @@ from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, 
 def _scene(name: str, seed: int) -> SceneSpec:
     return replace(
         SceneSpec(name=name),
-        # One instant per frame: what the loop proves is measured at rest and in the wheel log;
-        # motion blur is the small scene's to test (a third of the render of every moving frame).
-        imaging=replace(ImagingSpec(), fps=15.0, seed=seed, blur_subframes=1, preset=TEST_PRESET),
+        # One instant per frame, ten a second: what the loop proves is measured at rest and in the
+        # wheel log; motion blur and the frame rate are the small scene's to test.
+        imaging=replace(ImagingSpec(), fps=10.0, seed=seed, blur_subframes=1, preset=TEST_PRESET),
         robot=replace(brisk(), encoder_ticks_per_rev=2048),
         protocol=replace(ProtocolSpec(), runs=3, length_mm=1000.0, rest_before_s=1.2, rest_after_s=1.5,
                          hand_reach_s=0.5, seed=seed),
