@@ -128,8 +128,13 @@ def cmd_calibrate_camera(args: argparse.Namespace) -> int:
     from station.io.targetfile import load_board
 
     _targets(args.out)
-    cal = calibrate_camera(args.source, load_board(args.board), args.out, max_views=args.max_views,
-                           min_views=args.min_views, min_coverage=args.min_coverage)
+    bar = _progress("reading the board", args.json)
+    try:
+        cal = calibrate_camera(args.source, load_board(args.board), args.out, max_views=args.max_views,
+                               min_views=args.min_views, min_coverage=args.min_coverage, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
     if args.json:
         _print_json(lens_json(cal))
         return 0
