@@ -164,9 +164,9 @@ def local_velocity(t: Array, v: Array, window_s: float) -> tuple[Array, Array]:
     return slope, n
 
 
-def classify(track: Track, p: SegmentParams) -> tuple[NDArray[np.int8], Array, Array, float]:
-    """Per-frame state, speed (mm/s) and sideways speed (mm/s); and the apparent lift of the robot
-    on the floor (mm, :func:`lift_reference`)."""
+def classify(track: Track, p: SegmentParams) -> tuple[NDArray[np.int8], Array, Array, float, Array]:
+    """Per-frame state, speed (mm/s) and sideways speed (mm/s); the apparent lift of the robot
+    on the floor (mm, :func:`lift_reference`); and each frame's lift as held (:func:`held_lift`)."""
     t = track.t_s
     vx, _ = local_velocity(t, track.x_mm, p.window_s)
     vy, _ = local_velocity(t, track.y_mm, p.window_s)
@@ -191,8 +191,9 @@ def classify(track: Track, p: SegmentParams) -> tuple[NDArray[np.int8], Array, A
     state[at_rest] = State.REST
     state[~seen | ~np.isfinite(speed)] = State.LOST
     floor_mm, threshold_mm = lift_reference(track, state == State.REST, p)
-    state[seen & (held_lift(track) - floor_mm > threshold_mm)] = State.LIFTED
-    return state, speed, lateral, floor_mm
+    held = held_lift(track)
+    state[seen & (held - floor_mm > threshold_mm)] = State.LIFTED
+    return state, speed, lateral, floor_mm, held
 
 
 # An operator's lift holds the robot up for longer than this. One frame of a dim, noisy or blurred
@@ -211,7 +212,10 @@ def held_lift(track: Track) -> Array:
         return lift
     lo = np.searchsorted(t, t - LIFT_SPAN_S / 2.0, side="left")
     hi = np.searchsorted(t, t + LIFT_SPAN_S / 2.0, side="right")
-    lift[ok] = [float(np.median(v[a:b])) for a, b in zip(lo, hi, strict=True)]
+    # Every frame's window at once: the widest window's columns, NaN past each one's own end.
+    idx = lo[:, None] + np.arange(int(np.max(hi - lo)))
+    windows = np.where(idx < hi[:, None], v[np.minimum(idx, v.size - 1)], np.nan)
+    lift[ok] = np.nanmedian(windows, axis=1)
     return lift
 
 
@@ -321,7 +325,7 @@ def extract_motions(track: Track, p: SegmentParams, *, wheel_separation_mm: floa
     read too (:mod:`station.core.protocol`), and an arc is not a run, nor a rotation in place
     unless the robot is ``holonomic`` (whose calibration turns on the spot). A holonomic robot
     drives sideways: only a lift, a speed beyond driving or a hidden marker make it a carry."""
-    state, speed, lateral, floor_mm = classify(track, p)
+    state, speed, lateral, floor_mm, held = classify(track, p)
     t = track.t_s
     rests = _runs_of(state == State.REST)
     # Rests separated by nothing but a short loss of the marker are one rest; so are rests a
@@ -340,8 +344,8 @@ def extract_motions(track: Track, p: SegmentParams, *, wheel_separation_mm: floa
     motions: list[Motion] = []
     for ((a0, a1), (b0, b1)), ((_, m0), (m1, _)) in zip(itertools.pairwise(grown), itertools.pairwise(merged),
                                                         strict=True):
-        motion = _judge(track, p, state, speed, None if holonomic else lateral, floor_mm, (a0, a1), (b0, b1),
-                        (m0, m1))
+        motion = _judge(track, p, state, speed, None if holonomic else lateral, held - floor_mm,
+                        (a0, a1), (b0, b1), (m0, m1))
         if wheel_separation_mm is not None:
             motion = _with_shape(track, motion, m0 - 1, m1 + 1, wheel_separation_mm, holonomic)
         if motion.is_run:
@@ -373,24 +377,26 @@ def _grown(track: Track, rests: list[tuple[int, int]], state: NDArray[np.int8],
         # in 2D: sqrt(frames / 2) of it is one axis's per frame).
         own = rest.sigma_mm * math.sqrt(rest.frames / 2.0)
         sx, sy = (JITTER_SIGMAS * max(own, s) for s in jitter[:2])
-        turn = JITTER_SIGMAS * max(rest.sigma_heading_rad * math.sqrt(rest.frames), jitter[2])
-
-        def still(i: int, rest: RestPose = rest, sx: float = sx, sy: float = sy, turn: float = turn) -> bool:
-            if not track.seen[i] or state[i] == State.LIFTED:
-                return False
-            # A frame is judged by the median of it and its neighbours seen: one frame's glitch is not
-            # a move, a robot that moved stays moved.
-            near = [j for j in (i - 1, i, i + 1) if 0 <= j < track.t_s.size and track.seen[j]]
-            x, y = float(np.median(track.x_mm[near])), float(np.median(track.y_mm[near]))
-            dh = float(np.median(wrap_angle(track.heading_rad[near] - rest.heading_rad)))
-            return abs(x - rest.x_mm) <= sx and abs(y - rest.y_mm) <= sy and abs(dh) <= turn
-
-        while a > lo and still(a - 1):
+        limits = (sx, sy, JITTER_SIGMAS * max(rest.sigma_heading_rad * math.sqrt(rest.frames), jitter[2]))
+        while a > lo and _stands_at(track, state, a - 1, rest, limits):
             a -= 1
-        while b < hi and still(b):
+        while b < hi and _stands_at(track, state, b, rest, limits):
             b += 1
         grown.append((a, b))
     return grown
+
+
+def _stands_at(track: Track, state: NDArray[np.int8], i: int, rest: RestPose,
+               limits: tuple[float, float, float]) -> bool:
+    """Whether frame ``i`` has the robot where ``rest`` has it, within ``limits`` (x mm, y mm,
+    heading rad). The frame is judged by the median of it and its neighbours seen: one frame's
+    glitch is not a move, a robot that moved stays moved."""
+    if not track.seen[i] or state[i] == State.LIFTED:
+        return False
+    near = [j for j in (i - 1, i, i + 1) if 0 <= j < track.t_s.size and track.seen[j]]
+    x, y = float(np.median(track.x_mm[near])), float(np.median(track.y_mm[near]))
+    dh = float(np.median(wrap_angle(track.heading_rad[near] - rest.heading_rad)))
+    return abs(x - rest.x_mm) <= limits[0] and abs(y - rest.y_mm) <= limits[1] and abs(dh) <= limits[2]
 
 
 def _same_rest(track: Track, first: tuple[int, int], second: tuple[int, int], p: SegmentParams) -> bool:
@@ -467,9 +473,10 @@ def _with_shape(track: Track, motion: Motion, i0: int, i1: int, wheel_separation
 
 
 def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array, lateral: Array | None,
-           floor_mm: float, rest_a: tuple[int, int], rest_b: tuple[int, int],
+           lifted_mm: Array, rest_a: tuple[int, int], rest_b: tuple[int, int],
            span: tuple[int, int]) -> Motion:
-    """The motion from ``rest_a`` to ``rest_b``, a run or rejected with its reason. ``span``: the
+    """The motion from ``rest_a`` to ``rest_b``, a run or rejected with its reason. ``lifted_mm``:
+    each frame's held lift above the robot's on the floor (:func:`classify`). ``span``: the
     frames between the two rests as the windowed speed found them, before they were grown over
     the frames in which the robot stood still (:func:`_grown`): the motion's times are those the
     window gives (a frame's noise does not move them), and a cut, a lift or a gap is looked for
@@ -492,7 +499,7 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
 
     st = state[m0:m1]
     if np.any(st == State.LIFTED):
-        top = float(np.nanmax(held_lift(track)[m0:m1])) - floor_mm
+        top = float(np.nanmax(lifted_mm[m0:m1]))
         return reject(f"carry-back: lifted about {top:.0f} mm above the marker's height")
     jump = _jump(track, m0 - 1, m1 + 1)
     if jump is not None and jump[2] > p.max_drive_speed_mm_s:
