@@ -123,7 +123,7 @@ def _fit(distances: Sequence[TapeDistance], ids: list[int], origin: int, toward:
     x = np.array([at[k][axis] for k, axis in free])
     for _ in range(50):
         pos = _positions(x, free, ids)
-        r = np.array([d.mm - np.linalg.norm(pos[d.a] - pos[d.b]) for d in distances])
+        r = np.array([d.mm - s for d, s in zip(distances, _lengths(pos, distances), strict=True)])
         jac = _jacobian(pos, distances, free)
         step, *_ = np.linalg.lstsq(jac, r, rcond=None)
         x = x - step
