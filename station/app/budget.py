@@ -59,8 +59,8 @@ def input_budget(cfg: StationConfig, a: VideoAnalysis) -> InputBudget | None:
     k = model.scale_sigma(float(centre[2]), rm.height_mm)
     length = float(np.median([math.hypot(r.x_s_mm, r.y_s_mm) for r in a.runs]))
     # Along each run: the floor's share of x_e, which F_lon inherits.
-    floor = [(model.rest(r.start, centre, rm.height_mm)[1] + model.rest(r.stop, centre, rm.height_mm)[1])
-             .in_frame(r.start.heading_rad)[0] for r in a.runs]
+    floor = [model.between(r.start, r.stop, centre, rm.height_mm).in_frame(r.start.heading_rad)[0]
+             for r in a.runs]
     lens = math.nan
     if a.lens is not None and a.lens.refined:
         lens = a.lens.budget_mm([(r.start, r.stop) for r in a.runs], rm.height_mm).get("now", math.nan)

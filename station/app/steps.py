@@ -245,17 +245,17 @@ def runs_from_motions(motions: list[Motion], cfg: StationConfig, survey: SurveyR
         if encoders is not None and not encoders.covers(m.start.t_from_s, m.stop.t_to_s):
             notes.append(f"the encoder log does not cover the run at {m.t_start_s:.1f}-{m.t_stop_s:.1f} s: "
                          "it has no wheel rotations or odometry")
-        (start, start_floor), (stop, stop_floor) = (
-            floor.rest(with_shared_corner_error(e, corner_sigma_px=rest_corner_sigma_px, mm_per_px=mm_per_px,
-                                                corners_mm=target_corners), centre, height_mm)
-            for e in (m.start, m.stop))
+        start, stop = (floor.rest(with_shared_corner_error(e, corner_sigma_px=rest_corner_sigma_px,
+                                                           mm_per_px=mm_per_px, corners_mm=target_corners),
+                                  centre, height_mm)[0] for e in (m.start, m.stop))
         plan, note = run_kind(m, cfg)
         if note is not None:
             notes.append(note)
         runs.append(measure_run(plan.kind, start, stop, m.t_start_s, m.t_stop_s,
                                 length_mm=cfg.protocol.length_mm,
                                 survey_sigma_mm=0.0 if lens_sigma is None else lens_sigma(m.start, m.stop),
-                                scale_sigma=scale_sigma, floor=start_floor + stop_floor,
+                                scale_sigma=scale_sigma,
+                                floor=floor.between(m.start, m.stop, centre, height_mm),
                                 odometry=odo, direction_deg=plan.direction_deg, turn_deg=plan.turn_deg,
                                 turned_rad=m.turned_rad, pauses=m.pauses))
     return runs, notes

@@ -251,6 +251,69 @@ class FloorModel:
         return replace(rest, x_mm=float(x), y_mm=float(y)), share
 
 
+    @property
+    def correlation_length_mm(self) -> float:
+        """How far apart two places of the floor may be and still rise and tilt together.
+
+        A floor that may depart ``sigma_z`` from a plane but tilt only ``sigma_g`` does so over a
+        distance of about sigma_z / sigma_g: read as a smooth random surface (a Gaussian
+        covariance of that length; docs/floor.md), whose slope sigma per axis is sigma_z / L.
+        The lab's two bounds give it, so no third number is asked for. inf: a floor that does
+        not tilt (it can only be offset as a whole); 0: one whose height is not in doubt."""
+        z, g = self.height_sigma_of_floor_mm, self.slope_sigma
+        if g <= 0:
+            return math.inf
+        return z / g
+
+    def between(self, start: RestPose, stop: RestPose, camera_centre_mm: Array,
+                marker_height_mm: float) -> Spread:
+        """The floor's share of where ``stop`` lies relative to ``start`` (mm^2, floor frame).
+
+        Each rest's error is the height's, along the ray from the camera's foot, and the lean's,
+        downhill (:meth:`rest`); two rests a metre apart stand on one floor, so their heights
+        and slopes are drawn together: a rise under both moves them alike and cancels in the
+        run, a dip between them tilts the two ends opposite ways and adds. Computed from the
+        surface's covariance of :attr:`correlation_length_mm` between the two places (heights,
+        slopes and their cross terms); far apart (or without a length) the ends are independent
+        and this is the sum of their :meth:`rest` shares."""
+        c = np.asarray(camera_centre_mm, dtype=np.float64)
+        above = _above_marker_mm(float(c[2]), marker_height_mm)
+        sz, sg, length = self.height_sigma_of_floor_mm, self.slope_sigma, self.correlation_length_mm
+        h = marker_height_mm
+        a_s = np.array([start.x_mm - c[0], start.y_mm - c[1]]) / above
+        a_e = np.array([stop.x_mm - c[0], stop.y_mm - c[1]]) / above
+        # The stop's error minus the start's, in (z_s, g_s, z_e, g_e): E = a z - h g at each end.
+        m = np.zeros((2, 6))
+        m[:, 0], m[:, 1:3], m[:, 3], m[:, 4:6] = -a_s, h * np.eye(2), a_e, -h * np.eye(2)
+        cov = np.zeros((6, 6))
+        cov[0, 0] = cov[3, 3] = sz**2
+        cov[1, 1] = cov[2, 2] = cov[4, 4] = cov[5, 5] = sg**2
+        if length > 0:
+            cov[:3, 3:] = _cross_covariance(np.array([stop.x_mm - start.x_mm, stop.y_mm - start.y_mm]),
+                                            sz, sg, length)
+            cov[3:, :3] = cov[:3, 3:].T
+        d = m @ cov @ m.T
+        return Spread(float(d[0, 0]), float(d[0, 1]), float(d[1, 1]))
+
+
+def _cross_covariance(r_mm: Array, sigma_z: float, sigma_g: float, length_mm: float) -> Array:
+    """Cov((z, dz/dx, dz/dy) at p, (z, dz/dx, dz/dy) at p + r) of a surface with the Gaussian
+    covariance sigma_z^2 exp(-|r|^2 / 2 L^2) (3 x 3). A floor that does not tilt (L infinite) is
+    offset as a whole: its heights are one, its slopes nil."""
+    out = np.zeros((3, 3))
+    if math.isinf(length_mm):
+        out[0, 0] = sigma_z**2
+        return out
+    u = r_mm / length_mm
+    k = math.exp(-0.5 * float(u @ u))
+    # The derivatives of the covariance: d/dq of C(q - p) at the stop, d/dp at the start.
+    out[0, 0] = sigma_z**2 * k
+    out[0, 1:] = -sigma_z * sigma_g * u * k
+    out[1:, 0] = sigma_z * sigma_g * u * k
+    out[1:, 1:] = sigma_g**2 * (np.eye(2) - np.outer(u, u)) * k
+    return out
+
+
 def survey_scale_sigma(centres_mm: Array, position_sigma_mm: float) -> float:
     """The relative scale uncertainty a taped survey leaves in the mapping: the floor markers'
     (or surveyed points') centres ((N, 2), mm), each off by ``position_sigma_mm`` in x and y.

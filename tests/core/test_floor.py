@@ -28,12 +28,14 @@ def floor_slope(x: float, y: float) -> tuple[float, float]:
     return 2.5e-3 - 3.0e-6 * (x - 500.0) + 0.8e-6 * y, 1.0e-3 + 0.8e-6 * x
 
 
-def seen_rest(x: float, y: float) -> RestPose:
-    """Where the station puts a robot's axle that stands at (x, y) on ``floor_z``: its marker, H up
-    along the floor's normal, mapped onto the plane z = H."""
-    gx, gy = floor_slope(x, y)
+def seen_rest(x: float, y: float, z: float | None = None,
+              slope: tuple[float, float] | None = None) -> RestPose:
+    """Where the station puts a robot's axle that stands at (x, y) on ``floor_z`` (or on a floor
+    of height ``z`` and ``slope`` there): its marker, H up along the floor's normal, mapped onto
+    the plane z = H."""
+    gx, gy = floor_slope(x, y) if slope is None else slope
     up = np.array([-gx, -gy, 1.0]) / math.sqrt(1 + gx * gx + gy * gy)
-    marker = np.array([x, y, floor_z(x, y)]) + H * up
+    marker = np.array([x, y, floor_z(x, y) if z is None else z]) + H * up
     px = CAMERA.project(marker[None, :])
     p = CAMERA.pixels_to_plane(px, H)[0]
     return RestPose(float(p[0]), float(p[1]), 0.0, 0.05, 1e-4, 30, 0.0, 1.0)
@@ -75,6 +77,61 @@ def test_without_heights_the_flatness_covers_what_the_floor_does() -> None:
             assert same == seen
             ratios.append(math.hypot(seen.x_mm - x, seen.y_mm - y) / share.largest_mm)
     assert max(ratios) < 2.5 and 0.2 < float(np.sqrt(np.mean(np.square(ratios)))) < 1.5
+
+
+class RandomFloor:
+    """A smooth random floor of the covariance FloorModel assumes (sigma_z^2 exp(-r^2 / 2 L^2)),
+    drawn as a sum of random waves whose wave vectors have that covariance's spectrum."""
+
+    def __init__(self, rng: np.random.Generator, sigma_z: float, length_mm: float, waves: int = 400) -> None:
+        self.w = rng.normal(0.0, 1.0 / length_mm, (waves, 2))
+        self.phase = rng.uniform(0.0, 2.0 * math.pi, waves)
+        self.a = sigma_z * math.sqrt(2.0 / waves)
+
+    def at(self, x: float, y: float) -> tuple[float, tuple[float, float]]:
+        arg = self.w @ np.array([x, y]) + self.phase
+        g = -self.a * (self.w * np.sin(arg)[:, None]).sum(axis=0)
+        return float(self.a * np.cos(arg).sum()), (float(g[0]), float(g[1]))
+
+
+@pytest.mark.parametrize(("stop_xy", "heading"), [((1000.0, 60.0), 0.0), ((0.0, 600.0), math.pi / 2),
+                                                  ((30.0, 20.0), 0.0)])
+def test_two_rests_on_one_floor_share_its_rises_and_tilts(stop_xy: tuple[float, float],
+                                                          heading: float) -> None:
+    # Many floors within 3 mm and 4 mm/m; a run from (0, 0): the spread of its stop point relative
+    # to its start is what FloorModel.between states, along the run and across it, and (the ends a
+    # metre or less apart on one floor) not what two independent rests would give.
+    model = FloorModel(3.0, 4.0, 1.0)
+    start_xy = (0.0, 0.0)
+    rng = np.random.default_rng(7)
+    diffs = []
+    for _ in range(300):
+        f = RandomFloor(rng, model.height_sigma_of_floor_mm, model.correlation_length_mm)
+        a, b = (seen_rest(x, y, *f.at(x, y)) for x, y in (start_xy, stop_xy))
+        diffs.append((b.x_mm - stop_xy[0] - (a.x_mm - start_xy[0]),
+                      b.y_mm - stop_xy[1] - (a.y_mm - start_xy[1])))
+    d = np.array(diffs)
+    c, s = math.cos(heading), math.sin(heading)
+    along, across = d @ np.array([c, s]), d @ np.array([-s, c])
+    centre = CAMERA.pose.center_mm
+    ends = [RestPose(x, y, heading, 0.05, 1e-4, 30, 0.0, 1.0) for x, y in (start_xy, stop_xy)]
+    said = model.between(*ends, centre, H).in_frame(heading)
+    assert float(np.std(along)) == pytest.approx(said[0], rel=0.15)
+    assert float(np.std(across)) == pytest.approx(said[1], rel=0.15)
+    alone = (model.rest(ends[0], centre, H)[1] + model.rest(ends[1], centre, H)[1]).in_frame(heading)
+    assert said[1] < 0.85 * alone[1]
+
+
+def test_a_floor_without_tilt_or_without_doubt_in_height_has_independent_or_shared_ends() -> None:
+    ends = [RestPose(x, 0.0, 0.0, 0.05, 1e-4, 30, 0.0, 1.0) for x in (0.0, 1000.0)]
+    centre = CAMERA.pose.center_mm
+    tilt_only = FloorModel(0.0, 4.0, 1.0)
+    alone = tilt_only.rest(ends[0], centre, H)[1] + tilt_only.rest(ends[1], centre, H)[1]
+    assert tilt_only.between(*ends, centre, H).in_frame(0.3) == pytest.approx(alone.in_frame(0.3))
+    # A floor that only sits higher or lower as a whole: the run is scaled about the camera's foot.
+    offset = FloorModel(3.0, 0.0, 1.0)
+    along = offset.between(*ends, centre, H).in_frame(0.0)[0]
+    assert along == pytest.approx(1000.0 * offset.height_sigma_of_floor_mm / (2600.0 - H), rel=1e-9)
 
 
 def test_a_typed_height_scales_every_run_by_what_its_sigma_says() -> None:
