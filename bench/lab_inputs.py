@@ -173,6 +173,11 @@ def true_inputs(spec: SceneSpec, cfg: StationConfig) -> StationConfig:
     return replace(cfg, robot_marker=rm, floor=floor)
 
 
+def _held(sc: Score, name: str) -> str:
+    """Whether the factor's 95 % interval from this scene's runs holds the true poses' value."""
+    return "yes" if sc.factors[name].covers else "NO"
+
+
 def _ratio_rms(err: list[float], sigma: list[float]) -> float:
     return float(np.sqrt(np.mean(np.square(np.array(err) / np.array(sigma)))))
 
@@ -180,13 +185,15 @@ def _ratio_rms(err: list[float], sigma: list[float]) -> float:
 def run(only: list[str] | None = None) -> None:
     print("\n== the lab's inputs: uneven floors, typed heights, taped surveys (true lens; issue 30)")
     print("   per scene: start/stop position and x_e against truth (RMS mm), mean sigma of x_e, |error|/sigma RMS of")
-    print("   x_e and y_e (honest: about 1), share within 2 sigma (pose, x_e, y_e); 'true inputs': the same video,")
-    print("   the truth typed (survey, height, side, the floor's heights)")
+    print("   x_e and y_e (honest: about 1), share within 2 sigma (pose, x_e, y_e), whether F_lat's and F_lon's 95 %")
+    print("   intervals from the 5 runs hold the factors of the true poses; 'true inputs': the same video, the truth")
+    print("   typed (survey, height, side, the floor's heights)")
     print(f"  {'scene':20s} {'inputs':11s} {'pose':>5s} {'x_e':>5s} {'sd_x':>5s} {'x/sd':>5s} {'y/sd':>5s} "
-          f"{'2s:pose':>7s} {'x_e':>4s} {'y_e':>4s}  warnings")
+          f"{'2s:pose':>7s} {'x_e':>4s} {'y_e':>4s} {'95%:lat':>7s} {'lon':>3s}  warnings")
     # Honesty is judged over the labs whose typed inputs are within what they state; the scenes
     # that type a height 2 or 10 mm off on purpose are printed, not pooled.
     pooled: dict[str, Score] = {"typed": Score(), "true": Score()}
+    held: dict[str, list[bool]] = {"typed": [], "true": []}   # the factors' intervals, scene by scene
     for name, spec in scenes().items():
         if only and name not in only:
             continue
@@ -217,10 +224,13 @@ def run(only: list[str] | None = None) -> None:
             note = ("WARNS: " + warned[0][:150]) if warned else ""
             print(f"  {name:20s} {label:11s} {sc.rms(sc.pose_err):5.2f} {sc.rms(sc.x_err):5.2f} "
                   f"{np.mean(sc.x_sigma):5.2f} {_ratio_rms(sc.x_err, sc.x_sigma):5.2f} "
-                  f"{_ratio_rms(sc.y_err, sc.y_sigma):5.2f} {inside[0]:7.0%} {inside[1]:4.0%} {inside[2]:4.0%}  {note}",
+                  f"{_ratio_rms(sc.y_err, sc.y_sigma):5.2f} {inside[0]:7.0%} {inside[1]:4.0%} {inside[2]:4.0%} "
+                  f"{_held(sc, 'f_lat'):>7s} {_held(sc, 'f_lon'):>3s}  {note}",
                   flush=True)
             if not name.startswith("height"):
-                pooled["typed" if label == "as typed" else "true"].extend(sc)
+                kind = "typed" if label == "as typed" else "true"
+                pooled[kind].extend(sc)
+                held[kind] += [sc.factors[f].covers for f in ("f_lat", "f_lon")]
     for kind, sc in pooled.items():
         if not sc.x_err:
             continue
@@ -228,7 +238,8 @@ def run(only: list[str] | None = None) -> None:
                                                       (sc.y_err, sc.y_sigma))]
         print(f"  {kind} inputs, {len(sc.x_err)} runs of the labs within their stated sigmas: |error|/sigma RMS x_e {_ratio_rms(sc.x_err, sc.x_sigma):.2f}, "
               f"y_e {_ratio_rms(sc.y_err, sc.y_sigma):.2f} (target 0.8-1.25); within 2 sigma: poses {rates[0]:.0%}, "
-              f"x_e {rates[1]:.0%}, y_e {rates[2]:.0%} (target 90-97 %)")
+              f"x_e {rates[1]:.0%}, y_e {rates[2]:.0%} (target 90-97 %); F_lat's and F_lon's 95 % intervals "
+              f"hold the true poses' factors in {sum(held[kind])} of {len(held[kind])}")
 
 
 def dark_room_own_lens(bootstrap: int = 30) -> None:

@@ -241,7 +241,9 @@ def _factors(folder: Path, analysis: Any, cfg: Any, analytic: Score | None) -> d
                              length_mm=cfg.protocol.length_mm, d_left_mm=r0.wheel_diameter_left_mm,
                              d_right_mm=r0.wheel_diameter_right_mm, separation_mm=r0.wheel_separation_mm,
                              theta_left_rad=theta, sigma_mm=sigma, common_sigma_mm=common,
-                             lateral_sigma_mm=lateral, lambda_source=truth.lambda_used)
+                             lateral_sigma_mm=lateral,
+                             lateral_common_sigma_mm=np.minimum([r.lateral_common_sigma_mm for r in runs], lateral),
+                             lambda_source=truth.lambda_used)
     # F_lon = L / |(L - dx, dy)| moves by dx / L: a run's own noise averages over the runs, the
     # share all runs have in common (lens, survey) does not. What separates the measured F_lon from
     # the true poses' is this measurement error alone (the robot's scatter is in both).
