@@ -17,7 +17,8 @@ Every result the station produces carries a snapshot of the config that produced
                     heights: the station corrects each rest); [[floor.markers]] id, x_mm, y_mm,
                     yaw_deg; or, instead of coordinates, [[floor.distances]] a, b, mm (tape
                     distances between marker centres) with origin, x_toward, left (the frame)
-                    and distance_sigma_mm; [[floor.points]]
+                    and distance_sigma_mm, and optionally [[floor.wall]] marker, mm (each a
+                    marker's distance to one straight line: a wall's foot); [[floor.points]]
                     x_mm, y_mm, u_px, v_px (a surveyed point's pixel in the survey image)
                     (or corners_mm = [[x, y] x 4], OpenCV's corner order), size_mm per marker
     [robot]         kinematics = "differential" (default): wheel_diameter_left_mm,
@@ -56,7 +57,7 @@ from station.core.kinematics import OMNI3_ANGLES_DEG, Drive, WheelModel
 from station.core.marker import RobotMarker, marker_corners_xy
 from station.core.measure import RunKind
 from station.core.segment import SegmentParams
-from station.core.tape import TapeDistance, solve_tape
+from station.core.tape import TapeDistance, WallDistance, solve_tape
 from station.core.targets import DICTIONARY_SIZES, CornerRefinement, dictionary_size
 from station.errors import ConfigError, InputFileError
 from station.io.encoders import AngleUnit
@@ -138,6 +139,8 @@ class FloorConfig:
     # frame's origin at one marker, +x toward another, +y on the side of a third.
     distances: tuple[TapeDistance, ...] = ()
     distance_sigma_mm: float = 0.5   # how well each distance was taped
+    # Optional: some markers' perpendicular distances to one straight line (a wall's foot).
+    wall: tuple[WallDistance, ...] = ()
     origin: int | None = None
     x_toward: int | None = None
     left: int | None = None
@@ -541,8 +544,11 @@ def _taped(f: FloorConfig, path: Path) -> FloorConfig:
     """The floor with its markers placed by the tape distances, when it gives distances; the
     positions' uncertainty, as the distances leave it, becomes the survey's stated sigma."""
     if not f.distances:
+        if f.wall:
+            raise ConfigError(path, "[[floor.wall]] gives distances to a wall, but there are no "
+                                    "[[floor.distances]] between the markers to solve them with")
         return f
-    where = "[[floor.distances]]"
+    where = "[[floor.distances]]" + (" and [[floor.wall]]" if f.wall else "")
     if f.origin is None or f.x_toward is None or f.left is None:
         raise ConfigError(path, f"{where} needs the frame they put the markers in: [floor] origin (the "
                                 "marker at 0, 0), x_toward (a marker on +x) and left (a marker on the +y "
@@ -556,7 +562,7 @@ def _taped(f: FloorConfig, path: Path) -> FloorConfig:
                                 f"{where}: give the markers' positions one way, coordinates or distances")
     try:
         tape = solve_tape(f.distances, origin=f.origin, toward=f.x_toward, left=f.left,
-                          sigma_mm=f.distance_sigma_mm)
+                          sigma_mm=f.distance_sigma_mm, wall=f.wall)
     except (InvalidValueError, NotEnoughDataError) as err:
         raise ConfigError(path, f"{where}: {err}") from None
     listed = {m.id: m for m in f.markers}

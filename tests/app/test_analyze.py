@@ -281,14 +281,16 @@ def test_a_floor_marker_the_measured_heights_put_off_the_plane_is_named(analysis
     assert off_plane_notes(cfg, analysis.survey) == []   # no heights, nothing to say
 
 
-def test_a_survey_by_tape_distances_measures_as_the_coordinate_survey(scene: RenderedScene,
-                                                                       tmp_path: Path) -> None:
-    """Five floor markers, their ten distances taped (0.5 mm), no coordinates: the same runs."""
+@pytest.mark.parametrize("wall", [False, True])
+def test_a_survey_by_tape_distances_measures_as_the_coordinate_survey(scene: RenderedScene, tmp_path: Path,
+                                                                       wall: bool) -> None:
+    """Five floor markers, their ten distances taped (0.5 mm), no coordinates (and four markers'
+    distances to a wall 400 mm beyond the farthest): the same runs."""
     import itertools
     import math
     from dataclasses import replace
 
-    from station.core.tape import TapeDistance
+    from station.core.tape import TapeDistance, WallDistance
     from station.io.config import FloorMarkerConfig, save_config
 
     cfg = load_config(scene.out_dir / "station.toml")
@@ -297,8 +299,11 @@ def test_a_survey_by_tape_distances_measures_as_the_coordinate_survey(scene: Ren
     taped = tuple(TapeDistance(a.id, b.id, round(math.dist((a.x_mm, a.y_mm), (b.x_mm, b.y_mm))
                                                  + float(rng.normal(0.0, 0.5)), 1))   # type: ignore[arg-type]
                   for a, b in itertools.combinations(five, 2))
+    wall_y = max(m.y_mm for m in five) + 400.0   # type: ignore[type-var, operator]
+    to_wall = tuple(WallDistance(m.id, round(wall_y - m.y_mm + float(rng.normal(0.0, 0.5)), 1))   # type: ignore[operator]
+                    for m in five[:4]) if wall else ()
     floor = replace(cfg.floor, markers=tuple(FloorMarkerConfig(m.id, yaw_deg=m.yaw_deg) for m in five),
-                    distances=taped, origin=10, x_toward=12, left=11, distance_sigma_mm=0.5)
+                    distances=taped, origin=10, x_toward=12, left=11, distance_sigma_mm=0.5, wall=to_wall)
     config = tmp_path / "station.toml"
     save_config(replace(cfg, floor=floor), config, defaults=False)
     tape = load_config(config)

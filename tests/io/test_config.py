@@ -329,6 +329,27 @@ def test_a_floor_surveyed_by_tape_distances_alone_places_its_markers(tmp_path: P
     assert snapshot(cfg)["floor"]["markers"][0]["x_mm"] == 0.0   # the snapshot keeps the placed markers
 
 
+def test_distances_to_a_wall_are_solved_with_the_markers(tmp_path: Path) -> None:
+    # A wall along y = 1000 in the lab's frame, four markers taped to it.
+    wall = ("wall = [{ marker = 10, mm = 350.0 }, { marker = 11, mm = 300.0 }, { marker = 13, mm = 1620.0 },"
+            " { marker = 14, mm = 1700.0 }]\n")
+    sigma = "distance_sigma_mm = 0.5\n"
+    cfg = load_config(_taped_config(tmp_path, (sigma, sigma + wall)))
+    assert [w.marker for w in cfg.floor.wall] == [10, 11, 13, 14]
+    at = {m.id: (m.x_mm, m.y_mm) for m in cfg.floor.markers}
+    assert at[12][0] == pytest.approx(2500.0, abs=0.2)
+    wrong = wall.replace("mm = 1620.0", "mm = 1650.0")
+    with pytest.raises(ConfigError, match=r"\[\[floor.distances\]\] and \[\[floor.wall\]\]: the distance "
+                                          r"from marker 13 to the wall = 1650 mm does not fit"):
+        load_config(_taped_config(tmp_path, (sigma, sigma + wrong)))
+
+
+def test_a_wall_without_distances_between_the_markers_is_refused(tmp_path: Path) -> None:
+    text = GOOD.replace("[robot]", "[[floor.wall]]\nmarker = 10\nmm = 300.0\n\n[robot]", 1)
+    with pytest.raises(ConfigError, match=r"no \[\[floor.distances\]\]"):
+        load_config(_write(tmp_path, text))
+
+
 @pytest.mark.parametrize(("change", "message"), [
     (("x_toward = 12\n", ""), r"needs the frame .* origin .* x_toward"),
     (("  { a = 10, b = 11, mm = 1261.0 },", "  { a = 10, b = 11, mm = 1291.0 },"),
