@@ -4,7 +4,9 @@ The scene is the textured floor with its marker sheets, the robot as a box whose
 carries the marker (side walls drawn), an operator's hand and arm during carry-back, and, for
 the calibration clip, a ChArUco board held in the air. Each pixel averages ``s x s`` rays
 (box-filter anti-aliasing), so edges land where the geometry puts them, to a small fraction of
-a pixel: that is what makes the rendered ground truth exact.
+a pixel: that is what makes the rendered ground truth exact. While something moves during the
+exposure, each of a pixel's rays samples an instant of its own (:func:`time_slices`), so motion
+blur costs no more casting than a still frame.
 
 Luminance is linear, 0 (ink) to 1 (white paper); :mod:`station.synth.imaging` turns it into
 8-bit frames.
@@ -114,6 +116,29 @@ def background(grid: RayGrid, floor: FloorSpec) -> Background:
         return bg
 
     return _kept(_backgrounds, (*_grid_key(grid.camera, grid.s, grid.seed), floor), make)
+
+
+H = TypeVar("H", bound=object)
+
+
+def time_slices(instants: Sequence[H], rays: int) -> list[tuple[H, slice, float]]:
+    """Which of a pixel's ``rays`` sample which sub-exposure instant, and its weight in the
+    pixel: (instant, its rays, weight).
+
+    A still scene (every instant the same) is cast once with every ray. A moving one gives each
+    ray an instant of its own, in turn (rays 0, k, 2k, ... the first of k instants), as a
+    distribution ray tracer samples time with its rays: the pixel still averages over space and
+    over the exposure, from the same n rays rather than n per instant, k times less casting. The
+    rays of a pixel are its columns in order (RayGrid), so each instant's share spans the pixel.
+    Where the rays do not divide among the instants evenly, each distinct instant is cast with
+    every ray, weighted by how often it occurs."""
+    distinct = list(dict.fromkeys(instants))
+    k = len(instants)
+    if len(distinct) == 1:
+        return [(distinct[0], slice(None), 1.0)]
+    if rays % k:
+        return [(at, slice(None), instants.count(at) / k) for at in distinct]
+    return [(at, slice(i, None, k), 1.0) for i, at in enumerate(instants)]
 
 
 def _rotated(dirs: F32, m: F32) -> F32:
@@ -268,25 +293,23 @@ class RobotPainter:
         if roi is None:
             return
         v0, v1, u0, u1 = roi
-        sub = self.bg.sub[v0:v1, u0:u1]
-        acc = np.zeros(sub.shape, dtype=np.float32)
         instants = list(zip(*states, strict=True))   # one tuple of robot states per instant
-        distinct = list(dict.fromkeys(instants))     # at rest every sub-exposure instant is the same
-        for at in distinct:
-            acc += self._shade(at, roi) * np.float32(instants.count(at))
-        frame[v0:v1, u0:u1] = (acc / len(instants)).mean(axis=2)
+        lum = np.zeros(self.bg.sub[v0:v1, u0:u1].shape, dtype=np.float32)
+        for at, rays, weight in time_slices(instants, self.grid.s * self.grid.s):
+            lum[..., rays] += self._shade(at, roi, rays) * np.float32(weight)
+        frame[v0:v1, u0:u1] = lum.mean(axis=2)
 
-    def _shade(self, at: Sequence[RobotState], roi: tuple[int, int, int, int]) -> F32:
+    def _shade(self, at: Sequence[RobotState], roi: tuple[int, int, int, int], rays: slice) -> F32:
         v0, v1, u0, u1 = roi
-        lum = self.bg.sub[v0:v1, u0:u1].copy()
+        lum = self.bg.sub[v0:v1, u0:u1, rays].copy()
         best_t = np.full(lum.shape, np.inf, dtype=np.float32)
         for index, (robot, st) in enumerate(zip(self.robots, at, strict=True)):
             for box in robot_boxes(robot, st, grip_forward_mm=self.grip):
-                self._cast(box, index, st, roi, lum, best_t)
+                self._cast(box, index, st, roi, rays, lum, best_t)
         return lum
 
-    def _cast(self, box: Box, index: int, st: RobotState, roi: tuple[int, int, int, int], lum: F32,
-              best_t: F32) -> None:
+    def _cast(self, box: Box, index: int, st: RobotState, roi: tuple[int, int, int, int], rays: slice,
+              lum: F32, best_t: F32) -> None:
         """Shade where one box of robot ``index`` is the nearest surface yet (``best_t``)."""
         v0, v1, u0, u1 = roi
         rotation, origin = self._frame(st)
@@ -301,7 +324,7 @@ class RobotPainter:
         if bv0 >= bv1 or bu0 >= bu1:
             return
         win = (slice(bv0 - v0, bv1 - v0), slice(bu0 - u0, bu1 - u0))
-        d = _rotated(self.grid.dirs[bv0:bv1, bu0:bu1], rot_t.T.astype(np.float32))
+        d = _rotated(self.grid.dirs[bv0:bv1, bu0:bu1, rays], rot_t.T.astype(np.float32))
         # Slab test, one axis at a time (reductions over a length-3 axis are slow in numpy).
         t_near = np.full(d.shape[:-1], -np.inf, dtype=np.float32)
         t_far = np.full(d.shape[:-1], np.inf, dtype=np.float32)
@@ -411,10 +434,12 @@ class BoardPainter:
         if roi is None:
             return
         v0, v1, u0, u1 = roi
-        d = self.grid.dirs[v0:v1, u0:u1]
-        sub = self.bg.sub[v0:v1, u0:u1]
-        acc = np.zeros(sub.shape, dtype=np.float32)
-        for r, t in poses:
+        out = np.zeros(self.bg.sub[v0:v1, u0:u1].shape, dtype=np.float32)
+        keyed = [(r.tobytes() + t.tobytes(), (r, t)) for r, t in poses]
+        for key, rays, weight in time_slices([k for k, _ in keyed], self.grid.s * self.grid.s):
+            r, t = dict(keyed)[key]
+            d = self.grid.dirs[v0:v1, u0:u1, rays]
+            sub = self.bg.sub[v0:v1, u0:u1, rays]
             o_b = r.T @ (self.grid.origin - t)          # camera centre in the board frame
             d_b = _rotated(d, r.astype(np.float32))      # directions in the board frame
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -423,5 +448,5 @@ class BoardPainter:
             bx = np.where(front, o_b[0] + s * d_b[..., 0], -1e9).astype(np.float64)
             by = np.where(front, o_b[1] + s * d_b[..., 1], -1e9).astype(np.float64)
             lum = self.texture(bx, by)
-            acc += np.where(np.isnan(lum), sub, lum).astype(np.float32)
-        frame[v0:v1, u0:u1] = (acc / len(poses)).mean(axis=2)
+            out[..., rays] += np.where(np.isnan(lum), sub, lum) * np.float32(weight)
+        frame[v0:v1, u0:u1] = out.mean(axis=2)

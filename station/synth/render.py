@@ -240,13 +240,15 @@ def render_calibration_clip(spec: SceneSpec, camera: Camera, grid: RayGrid, back
 
     n = 0
     exposure = 1.0 / clip.fps / 2  # a hand-held board under room light: long exposure
+    blur = grid.s * grid.s
     with VideoWriter(path, camera.intrinsics.width_px, camera.intrinsics.height_px, clip.fps,
                      crf=im.crf if im.clip_crf is None else im.clip_crf, preset=im.preset) as writer:
         for k, t in enumerate(np.arange(0.0, total, 1.0 / clip.fps)):
             local = t % period
             held = local - exposure / 2 >= 0 and local + exposure / 2 <= clip.hold_s
-            # Held: one pose for the whole exposure; moving: three instants blur it.
-            instants = [0.0] if held else [-1 / 3, 0.0, 1 / 3]
+            # Held: one pose for the whole exposure; moving: one instant for each of a pixel's rays
+            # blurs it (raycast.time_slices), spread evenly over the exposure.
+            instants = [0.0] if held else list((np.arange(blur) + 0.5) / blur - 0.5)
             tremor = rng.normal(0, 0.3, 3)  # the hand is never quite still
             poses = [(r, tt + tremor) for r, tt in (pose_at(t + o * exposure) for o in instants)]
             lum = background.mean.copy()

@@ -94,7 +94,8 @@ def test_a_measured_set_shows_its_paths_and_pictures_in_a_table_that_fits(scene:
         runs = log.runs("before")
         pictures = log.pictures(runs[0]["video_id"])
     assert sorted(pictures) == [(0, "start"), (0, "stop"), (1, "start"), (1, "stop")]
-    for r in runs:
+    truth = json.loads((scene.out_dir / "truth" / "truth.json").read_text(encoding="utf-8"))["runs"]
+    for r, true_run in zip(runs, truth, strict=True):
         path = np.array(json.loads(r["path"]))
         # Every frame's pose at least 2 mm from the last kept one: the whole way of a 400 mm run.
         assert len(path) > 20
@@ -103,8 +104,9 @@ def test_a_measured_set_shows_its_paths_and_pictures_in_a_table_that_fits(scene:
         # The path runs from the start rest to the stop rest.
         assert np.hypot(*(path[0] - (r["start_x_mm"], r["start_y_mm"]))) < 10
         assert np.hypot(*(path[-1] - (r["stop_x_mm"], r["stop_y_mm"]))) < 10
-        assert pictures[(r["idx"], "start")].t_s <= r["t_start_s"] <= r["t_stop_s"] <= \
-            pictures[(r["idx"], "stop")].t_s
+        # The pictures show the robot at its rests: before it set off, after it stopped.
+        assert pictures[(r["idx"], "start")].t_s <= true_run["t_start_s"]
+        assert pictures[(r["idx"], "stop")].t_s >= true_run["t_stop_s"]
     page = (out / "index.html").read_text(encoding="utf-8")
     assert page.count("data:image/jpeg;base64,") == 4
     with Browser(width=1000, height=900) as browser:

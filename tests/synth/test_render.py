@@ -111,3 +111,39 @@ def test_scene_writes_what_a_lab_would_have(scene: RenderedScene) -> None:
     after = frames[(frames.t_s > run["t_stop_s"]) & (frames.phase == "rest")].iloc[0]
     assert after.x_mm == pytest.approx(run["stop"]["x_mm"], abs=1e-3)
     assert (scene.out_dir / "truth" / "encoders.csv").exists()
+
+
+def test_a_moving_robot_sampled_a_ray_an_instant_is_blurred_as_with_every_ray_at_every_instant() -> None:
+    # The motion blur of a robot driving 12 mm in the exposure: each ray of a pixel at an instant
+    # of its own (raycast.time_slices) against every ray at every instant (three times the casting).
+    from station.synth import render
+    from station.synth.raycast import RobotPainter, time_slices
+    from station.synth.scene import RobotSpec
+    from station.synth.timeline import Phase, RobotState
+
+    spec = SceneSpec()
+    cam = render.true_camera(spec)
+    grid = ray_grid(cam, spec.imaging.supersample)
+    painter = RobotPainter(grid, background(grid, spec.floor), [RobotSpec()], grip_forward_mm=20.0)
+    instants = [RobotState(400.0 + dx, 30.0, 0.3, 0.0, 0.0, Phase.RUN) for dx in (-6.0, 0.0, 6.0)]
+    assert [rays for _, rays, _ in time_slices(instants, 9)] == [slice(0, None, 3), slice(1, None, 3),
+                                                                 slice(2, None, 3)]
+    roi = painter.roi([instants])
+    assert roi is not None
+    v0, v1, u0, u1 = roi
+    frame = np.zeros(grid.shape, dtype=np.float32)
+    painter.paint(frame, [instants])
+    sliced = frame[v0:v1, u0:u1]
+    every = np.mean([painter._shade((at,), roi, slice(None)).mean(axis=2) for at in instants], axis=0)
+    # The same picture but for each pixel's sampling noise: no bias in its level, none along the
+    # motion (the columns' and the rows' sums), and the marker's edges where they were.
+    assert abs(float(sliced.mean() - every.mean())) < 1e-3
+    for axis in (0, 1):
+        profile, want = sliced.sum(axis=axis), every.sum(axis=axis)
+        assert float(np.abs(profile - want).max()) < 0.02 * float(np.abs(want).max())
+    assert float(np.sqrt(np.mean(np.square(sliced - every)))) < 0.02
+    # A still robot is cast once, with every ray.
+    assert time_slices([instants[1]] * 3, 9) == [(instants[1], slice(None), 1.0)]
+    # Rays that do not divide among the instants: each instant cast with every ray, by its weight.
+    assert time_slices(instants[:2] + instants[:1], 4) == [(instants[0], slice(None), 2 / 3),
+                                                           (instants[1], slice(None), 1 / 3)]
