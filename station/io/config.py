@@ -401,6 +401,9 @@ def _check_target(rm: RobotMarker, where: str, path: Path) -> None:
         if not 0 <= m.height_mm < 10_000:
             raise ConfigError(path, f"{named('height_mm')} = {m.height_mm:g}: the marker's plane above the "
                                     "floor, mm, zero or more (0 for a marker lying on the floor)")
+        if not abs(m.yaw_deg) <= 360:
+            raise ConfigError(path, f"{named('yaw_deg')} = {m.yaw_deg:g}: the marker's turn on the robot, "
+                                    "degrees, within -360 to 360")
     if len(set(rm.ids)) != len(rm.ids):
         raise ConfigError(path, f"[{where}] the target's marker ids repeat: {sorted(rm.ids)}")
     if not 0 <= rm.quiet_zone_mm < rm.size_mm:
@@ -446,8 +449,31 @@ def _check_robot(r: RobotConfig, where: str, path: Path) -> None:
         raise ConfigError(path, f"[{where}.wheel_angles_deg] needs the three wheels' angles round the centre")
 
 
+# A floor marker's side, and the survey plane's height, in mm: within a room.
+ROOM_MM = 10_000.0
+
+
 def _check_floor(f: FloorConfig, path: Path) -> None:
-    """The floor's flatness, slope and measured heights."""
+    """The floor markers' side and plane, the survey's thresholds, the floor's flatness, slope and
+    measured heights."""
+    if not 0 < f.size_mm < ROOM_MM:
+        raise ConfigError(path, f"[floor.size_mm] = {f.size_mm:g}: the floor markers' printed side, mm, "
+                                "positive (the sheets of station targets: 150)")
+    for m in f.markers:
+        if m.size_mm is not None and not 0 < m.size_mm < ROOM_MM:
+            raise ConfigError(path, f"[floor.markers] id {m.id}: size_mm = {m.size_mm:g}: its printed side, "
+                                    "mm, positive")
+        if not abs(m.yaw_deg) <= 360:
+            raise ConfigError(path, f"[floor.markers] id {m.id}: yaw_deg = {m.yaw_deg:g}: its turn on the "
+                                    "floor, degrees, within -360 to 360")
+    if not abs(f.z_mm) < ROOM_MM:
+        raise ConfigError(path, f"[floor.z_mm] = {f.z_mm:g}: the surveyed plane's height, mm (the floor: 0)")
+    if not f.outlier_mm > 0:
+        raise ConfigError(path, f"[floor.outlier_mm] = {f.outlier_mm:g}: how far a floor marker may sit from "
+                                "where the others put it before it is named, mm, positive (8)")
+    if not f.distance_sigma_mm > 0:
+        raise ConfigError(path, f"[floor.distance_sigma_mm] = {f.distance_sigma_mm:g}: how well each "
+                                "distance was taped, mm, positive (a tape: 0.5)")
     bounds = (("flatness_mm", f.flatness_mm, "how far the floor departs from the markers' plane",
                DEFAULT_FLATNESS_MM),
               ("slope_mm_per_m", f.slope_mm_per_m, "how steep it is against that plane",
@@ -528,6 +554,12 @@ def _check(cfg: StationConfig, path: Path) -> None:
     enc = cfg.encoders
     if enc is not None and enc.unit is AngleUnit.TICKS and not (enc.ticks_per_rev and enc.ticks_per_rev > 0):
         raise ConfigError(path, "[encoders.ticks_per_rev] must be given and positive when unit = \"ticks\"")
+    if enc is not None and enc.ticks_per_rev is not None and not enc.ticks_per_rev > 0:
+        raise ConfigError(path, f"[encoders.ticks_per_rev] = {enc.ticks_per_rev:g}: the encoder's counts a "
+                                "wheel turn, positive")
+    if enc is not None and not enc.max_gap_s >= 0:
+        raise ConfigError(path, f"[encoders.max_gap_s] = {enc.max_gap_s:g}: the longest stretch without a "
+                                "reading that is bridged, s, zero or more")
 
 
 def load_config(path: Path) -> StationConfig:

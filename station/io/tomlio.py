@@ -61,6 +61,12 @@ def _plain(value: Any) -> Any:
     return value
 
 
+# No length, time, angle, speed or count a lab types reaches this in its unit (an encoder clock's
+# offset in epoch seconds is 1.7e9; a terametre is not a lab): a number beyond it is a slip, and
+# taken in it overflows what is computed from it far downstream, where no message can name the key.
+MAX_MAGNITUDE = 1e12
+
+
 class Table:
     """One TOML table being read: typed getters, and an error for every key never read."""
 
@@ -106,6 +112,9 @@ class Table:
         out = float(value)
         if not math.isfinite(out):
             raise self.error(key, f"expected a finite number, got {value!r}")
+        if abs(out) > MAX_MAGNITUDE:
+            raise self.error(key, f"{value!r} is beyond any measure a lab types (at most {MAX_MAGNITUDE:g} "
+                                  "either way)")
         if positive and out <= 0:
             raise self.error(key, f"expected a positive number, got {value!r}")
         if min_value is not None and out < min_value:
@@ -118,6 +127,9 @@ class Table:
         value = self._raw(key, default)
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.error(key, f"expected a whole number, got {value!r}")
+        if abs(value) > MAX_MAGNITUDE:
+            raise self.error(key, f"{value!r} is beyond any count a lab types (at most {MAX_MAGNITUDE:g} "
+                                  "either way)")
         if min_value is not None and value < min_value:
             raise self.error(key, f"expected at least {min_value}, got {value!r}")
         return value
