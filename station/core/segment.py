@@ -25,6 +25,7 @@ from __future__ import annotations
 import enum
 import itertools
 import math
+import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -164,9 +165,10 @@ def local_velocity(t: Array, v: Array, window_s: float) -> tuple[Array, Array]:
     return slope, n
 
 
-def classify(track: Track, p: SegmentParams) -> tuple[NDArray[np.int8], Array, Array, float, Array]:
+def classify(track: Track, p: SegmentParams) -> tuple[NDArray[np.int8], Array, Array, float, float, Array]:
     """Per-frame state, speed (mm/s) and sideways speed (mm/s); the apparent lift of the robot
-    on the floor (mm, :func:`lift_reference`); and each frame's lift as held (:func:`held_lift`)."""
+    on the floor and the lift above it that means carried (mm, :func:`lift_reference`); and each
+    frame's lift as held (:func:`held_lift`)."""
     t = track.t_s
     vx, _ = local_velocity(t, track.x_mm, p.window_s)
     vy, _ = local_velocity(t, track.y_mm, p.window_s)
@@ -192,8 +194,13 @@ def classify(track: Track, p: SegmentParams) -> tuple[NDArray[np.int8], Array, A
     state[~seen | ~np.isfinite(speed)] = State.LOST
     floor_mm, threshold_mm = lift_reference(track, state == State.REST, p)
     held = held_lift(track)
-    state[seen & (held - floor_mm > threshold_mm)] = State.LIFTED
-    return state, speed, lateral, floor_mm, held
+    # A robot that stands still is on the floor, whatever its marker's size reads. A marker that
+    # rises is mapped onto its plane further from the camera's foot (by the lift times its distance
+    # from the foot over the camera's height above it: 80 mm up, 300 mm out, 10 mm), so a robot
+    # lifted anywhere but straight under the camera moves while it rises; one that reads larger
+    # while it stands is its image (a dark frame's edges, the encoder's first frames), not a hand.
+    state[seen & (state != State.REST) & (held - floor_mm > threshold_mm)] = State.LIFTED
+    return state, speed, lateral, floor_mm, threshold_mm, held
 
 
 # An operator's lift holds the robot up for longer than this. One frame of a dim, noisy or blurred
@@ -325,7 +332,7 @@ def extract_motions(track: Track, p: SegmentParams, *, wheel_separation_mm: floa
     read too (:mod:`station.core.protocol`), and an arc is not a run, nor a rotation in place
     unless the robot is ``holonomic`` (whose calibration turns on the spot). A holonomic robot
     drives sideways: only a lift, a speed beyond driving or a hidden marker make it a carry."""
-    state, speed, lateral, floor_mm, held = classify(track, p)
+    state, speed, lateral, floor_mm, threshold_mm, held = classify(track, p)
     t = track.t_s
     rests = _runs_of(state == State.REST)
     # Rests separated by nothing but a short loss of the marker are one rest; so are rests a
@@ -345,7 +352,7 @@ def extract_motions(track: Track, p: SegmentParams, *, wheel_separation_mm: floa
     for ((a0, a1), (b0, b1)), ((_, m0), (m1, _)) in zip(itertools.pairwise(grown), itertools.pairwise(merged),
                                                         strict=True):
         motion = _judge(track, p, state, speed, None if holonomic else lateral, held - floor_mm,
-                        (a0, a1), (b0, b1), (m0, m1))
+                        threshold_mm, (a0, a1), (b0, b1), (m0, m1))
         if wheel_separation_mm is not None:
             motion = _with_shape(track, motion, m0 - 1, m1 + 1, wheel_separation_mm, holonomic)
         if motion.is_run:
@@ -473,10 +480,12 @@ def _with_shape(track: Track, motion: Motion, i0: int, i1: int, wheel_separation
 
 
 def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array, lateral: Array | None,
-           lifted_mm: Array, rest_a: tuple[int, int], rest_b: tuple[int, int],
+           lifted_mm: Array, threshold_mm: float, rest_a: tuple[int, int], rest_b: tuple[int, int],
            span: tuple[int, int]) -> Motion:
     """The motion from ``rest_a`` to ``rest_b``, a run or rejected with its reason. ``lifted_mm``:
-    each frame's held lift above the robot's on the floor (:func:`classify`). ``span``: the
+    each frame's held lift above the robot's on the floor (:func:`classify`), a carry beyond
+    ``threshold_mm`` above both rests (a rest whose marker reads large, and the first frames of
+    the motion out of it, are not raised above it). ``span``: the
     frames between the two rests as the windowed speed found them, before they were grown over
     the frames in which the robot stood still (:func:`_grown`): the motion's times are those the
     window gives (a frame's noise does not move them), and a cut, a lift or a gap is looked for
@@ -499,8 +508,13 @@ def _judge(track: Track, p: SegmentParams, state: NDArray[np.int8], speed: Array
 
     st = state[m0:m1]
     if np.any(st == State.LIFTED):
-        top = float(np.nanmax(lifted_mm[m0:m1]))
-        return reject(f"carry-back: lifted about {top:.0f} mm above the marker's height")
+        with warnings.catch_warnings():   # a rest without a size read: NaN, taken as the floor
+            warnings.simplefilter("ignore", RuntimeWarning)
+            levels = [float(np.nanmedian(lifted_mm[i0:i1])) for i0, i1 in (rest_a, rest_b)]
+        base = max([0.0, *(v for v in levels if math.isfinite(v))])
+        top = float(np.nanmax(lifted_mm[m0:m1])) - base
+        if top > threshold_mm:
+            return reject(f"carry-back: lifted about {top:.0f} mm above the marker's height")
     jump = _jump(track, m0 - 1, m1 + 1)
     if jump is not None and jump[2] > p.max_drive_speed_mm_s:
         at_s, step_mm, v, _ = jump

@@ -11,9 +11,16 @@ from station.core.segment import SegmentParams, Track, extract_motions
 NOISE_MM = 0.05
 
 
+# Where the camera's foot is on the floor, and how far above the marker's plane the camera is: a
+# marker lifted by L is mapped onto its plane (p - foot) L / (ABOVE_MM - L) further out.
+FOOT_MM = np.array([-700.0, -300.0])
+ABOVE_MM = 2375.0
+
+
 def _track(pieces: list[tuple[float, str, float]], *, fps: float = 30.0, seed: int = 0) -> Track:
-    """pieces: (duration_s, what, value): rest; drive at value mm/s along x; lift to value mm;
-    side at value mm/s along y; lost for the duration."""
+    """pieces: (duration_s, what, value): rest; drive at value mm/s along x; lift to value mm
+    (seen as the station sees it: moved away from the camera's foot as well as larger); side at
+    value mm/s along y; lost for the duration."""
     rng = np.random.default_rng(seed)
     t, x, y, lift = [], [], [], []
     pos = np.zeros(2)
@@ -29,8 +36,9 @@ def _track(pieces: list[tuple[float, str, float]], *, fps: float = 30.0, seed: i
                 pos = pos + np.array([0.0, step])
             t.append(now)
             lost = what == "lost"
-            x.append(np.nan if lost else pos[0] + rng.normal(0, NOISE_MM))
-            y.append(np.nan if lost else pos[1] + rng.normal(0, NOISE_MM))
+            seen = pos + (pos - FOOT_MM) * value / (ABOVE_MM - value) if what == "lift" else pos
+            x.append(np.nan if lost else seen[0] + rng.normal(0, NOISE_MM))
+            y.append(np.nan if lost else seen[1] + rng.normal(0, NOISE_MM))
             lift.append(value if what == "lift" else rng.normal(0, 0.5))
     heading = np.where(np.isnan(x), np.nan, rng.normal(0, 1e-4, len(x)))
     return Track(np.array(t), np.array(x), np.array(y), heading, np.array(lift))
@@ -102,6 +110,25 @@ def test_one_frame_that_looks_lifted_does_not_make_a_run_a_carry() -> None:
     lift[np.flatnonzero(tr.t_s > 4.0)[0]] = 20.0
     (motion,) = extract_motions(Track(tr.t_s, tr.x_mm, tr.y_mm, tr.heading_rad, lift), SegmentParams())
     assert motion.is_run, motion.reason
+
+
+@pytest.mark.parametrize("where", ["start", "stop"])
+def test_a_rest_whose_marker_reads_large_is_a_rest_and_its_run_is_kept(where: str) -> None:
+    # A dark video's encoder gives the first second (or a stretch before a refresh) a marker 0.6 %
+    # larger than the others: 15 mm of apparent lift, held, while the robot stands on the floor,
+    # and into the first frames of the drive out of it. That is not a hand: nothing rose.
+    tr = _track([(1.5, "rest", 0), (2.0, "drive", 200.0), (2.0, "rest", 0), (2.0, "drive", 200.0),
+                 (1.5, "rest", 0)])
+    lift = tr.lift_mm.copy()
+    biased = tr.t_s < 1.8 if where == "start" else tr.t_s > tr.t_s[-1] - 1.8
+    lift[biased] += 15.0
+    motions = extract_motions(Track(tr.t_s, tr.x_mm, tr.y_mm, tr.heading_rad, lift), SegmentParams())
+    assert [m.is_run for m in motions] == [True, True], [m.reason for m in motions]
+    # The same 15 mm, risen mid-drive and held to the next rest, is a lift: a hand raised it.
+    carried = tr.lift_mm.copy()
+    carried[(tr.t_s > 2.6) & (tr.t_s < 3.5)] += 40.0
+    first, _ = extract_motions(Track(tr.t_s, tr.x_mm, tr.y_mm, tr.heading_rad, carried), SegmentParams())
+    assert not first.is_run and "carry-back: lifted about 40 mm" in first.reason
 
 
 def test_too_short_a_rest_is_not_a_run() -> None:
