@@ -44,9 +44,9 @@ DEFAULT_RENDER_CACHE = REPO / ".cache" / "renders"
 KEEP_OTHER_RENDERERS_S = 7 * 24 * 3600
 
 Render = Callable[[SceneSpec], RenderedScene]
-# The tests' scenes are encoded as a camera's fast encoder would (a third of libx264's medium
-# time); the samples and the bench keep medium.
-TEST_PRESET = "veryfast"
+# The tests' scenes are encoded as a camera's own encoder would (H.264 baseline, deblocked:
+# io.video.CAMERA_PRESET, a third of libx264's veryfast time); the samples and the bench keep medium.
+TEST_PRESET = "camera"
 
 
 def brisk(robot: RobotSpec | None = None) -> RobotSpec:

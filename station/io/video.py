@@ -327,11 +327,24 @@ def read_ahead(reader: VideoReader, per_frame: Callable[[NDArray[np.uint8]], T],
         thread.join(timeout=5)
 
 
+X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow", "slower",
+                "veryslow")
+# What a camera's own hardware encoder writes: H.264 without B-frames or CABAC (the baseline
+# profile of webcams and many IP cameras), a quick motion search, and the deblocking filter on
+# (libx264's ultrafast with its deblocking put back): a third of veryfast's encoding time.
+CAMERA_PRESET = "camera"
+PRESETS = (*X264_PRESETS, CAMERA_PRESET)
+
+
 class VideoWriter:
     """H.264 (libx264) writer with explicit timestamps, so that dropped frames leave gaps."""
 
     def __init__(self, path: Path, width_px: int, height_px: int, fps: float, *, crf: int = 20,
                  preset: str = "medium") -> None:
+        """``preset``: one of libx264's (:data:`X264_PRESETS`) or :data:`CAMERA_PRESET`."""
+        if preset not in PRESETS:
+            raise ValueError(f"preset {preset!r} is not one of libx264's ({', '.join(X264_PRESETS)}) "
+                             f"nor {CAMERA_PRESET!r}")
         self.path = path
         self.time_base = Fraction(1, 1000) if abs(fps - round(fps)) > 1e-9 else Fraction(1, round(fps))
         self.fps = fps
@@ -341,7 +354,10 @@ class VideoWriter:
         self._stream.pix_fmt = "yuv420p"
         self._stream.time_base = self.time_base
         self._stream.codec_context.time_base = self.time_base
-        self._stream.options = {"crf": str(crf), "preset": preset}
+        if preset == CAMERA_PRESET:
+            self._stream.options = {"crf": str(crf), "preset": "ultrafast", "x264-params": "deblock=0,0"}
+        else:
+            self._stream.options = {"crf": str(crf), "preset": preset}
 
     def write(self, gray: NDArray[np.uint8], t_s: float) -> None:
         """Append a grey frame (H, W uint8) at presentation time ``t_s``; gaps stay gaps."""

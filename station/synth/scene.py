@@ -19,6 +19,7 @@ from station.core.kinematics import OMNI3_ANGLES_DEG, Drive, WheelModel
 from station.core.measure import RunKind
 from station.io.records import read_dataclass
 from station.io.tomlio import Table, load_toml
+from station.io.video import CAMERA_PRESET, PRESETS, X264_PRESETS
 
 
 @dataclass(frozen=True)
@@ -38,10 +39,6 @@ class CameraSpec:
             raise ValueError("width_px and height_px must be even (H.264 4:2:0)")
 
 
-X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow", "slower",
-                "veryslow")
-
-
 @dataclass(frozen=True)
 class ImagingSpec:
     fps: float = 30.0
@@ -57,13 +54,14 @@ class ImagingSpec:
     brightness: float = 1.0       # the exposure: white paper at 235 levels; 0.35 is a dim room
     crf: int = 20                 # H.264 quality (lower is better)
     clip_crf: int | None = None   # the ChArUco clip's (default: crf)
-    preset: str = "medium"        # libx264's speed/compression trade-off (a camera's encoder is fast)
+    preset: str = "medium"        # libx264's speed/compression trade-off, or "camera" (io.video)
     drop_frames: tuple[int, ...] = ()  # frame numbers lost by the "recorder"
     seed: int = 1
 
     def __post_init__(self) -> None:
-        if self.preset not in X264_PRESETS:
-            raise ValueError(f"preset {self.preset!r} is not one of libx264's: {', '.join(X264_PRESETS)}")
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset {self.preset!r} is not one of libx264's ({', '.join(X264_PRESETS)}) "
+                             f"nor {CAMERA_PRESET!r} (a camera's own encoder)")
 
 
 @dataclass(frozen=True)

@@ -96,3 +96,25 @@ def test_decoding_order_timestamps_are_put_in_presentation_order(tmp_path: Path)
     assert [round(f.t_s * 20) for f in got] == sorted(stored)
     assert [int(np.argmax(f.gray[50] > 130)) // 4 for f in got] == [4 * i % 120 // 4 for i in range(60)]
     assert r.error is not None and "another frame's timestamp" in r.error
+
+
+def test_the_camera_preset_writes_what_a_cameras_encoder_does(tmp_path: Path) -> None:
+    # H.264 baseline (no B-frames, no CABAC) with the deblocking filter on, as webcams and many IP
+    # cameras write it; any other name is refused before a file is made.
+    import av
+
+    path = tmp_path / "camera.mp4"
+    rng = np.random.default_rng(1)
+    with VideoWriter(path, 96, 64, 10.0, preset="camera") as w:
+        for i in range(12):
+            w.write(rng.integers(0, 255, (64, 96), dtype=np.uint8), i / 10.0)
+    with av.open(str(path)) as c:
+        ctx = c.streams.video[0].codec_context
+        assert "Baseline" in str(ctx.profile) and not ctx.has_b_frames
+    # libx264's settings, as it writes them into the stream: the filter on, at its default strength.
+    assert b"deblock=1:0:0" in path.read_bytes() and b"cabac=0" in path.read_bytes()
+    with VideoReader(path) as r:
+        assert len(list(r)) == 12
+    with pytest.raises(ValueError, match="'fastest' is not one of libx264's"):
+        VideoWriter(tmp_path / "no.mp4", 96, 64, 10.0, preset="fastest")
+    assert not (tmp_path / "no.mp4").exists()
