@@ -16,15 +16,21 @@ $(STAMP): pyproject.toml setup.py station/vision/_edges.c
 demo: $(STAMP)
 	$(BIN)/station demo sample_videos
 
-test: $(STAMP) lint
+test: $(STAMP)
 	@# Three workers on two cores: the live tests wait on the clock (real-time playback) while a
 	@# third worker keeps both cores busy. One test at a time to a worker, in the order of
 	@# tests/conftest.py (the long renders first, each to a worker of its own).
 	@# pytest exits 5 when it collected nothing: that must never pass as green (make stops on any
 	@# status but 0; the message says why). The 15 slowest tests are listed at the end (pyproject).
 	@# Renders are kept in .cache/renders/ for the next run (tests/conftest.py says how).
-	@$(BIN)/python -m pytest -n 3 --maxschedchunk=1 -q; status=$$?; \
-	if [ $$status -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; exit $$status
+	@# The lint runs beside the tests (mypy's 20 s on one core, the other idle, would otherwise
+	@# come first): its report follows theirs, and either failing fails make test.
+	@$(MAKE) --no-print-directory lint > $(VENV)/lint.log 2>&1 & lint=$$!; \
+	$(BIN)/python -m pytest -n 3 --maxschedchunk=1 -q; status=$$?; \
+	wait $$lint; linted=$$?; cat $(VENV)/lint.log; \
+	if [ $$status -eq 5 ]; then echo "make test: pytest collected no tests" >&2; fi; \
+	if [ $$linted -ne 0 ]; then echo "make test: the lint failed (above)" >&2; fi; \
+	if [ $$status -eq 0 ]; then status=$$linted; fi; exit $$status
 
 lint: $(STAMP)
 	$(BIN)/ruff check station tests bench
