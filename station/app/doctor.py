@@ -24,6 +24,7 @@ from station.errors import StationError
 from station.io.config import StationConfig
 from station.io.surveyfile import SavedSurvey
 from station.io.video import VideoReader, probe, read_ahead
+from station.vision.detect import family_of, markers_in_view
 from station.vision.refine import KERNEL
 from station.vision.steadiness import ImageSteps, image_steps, look
 
@@ -89,6 +90,33 @@ def diagnose(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, lens_sou
         who = f"{a.robot}: " if len(analyses) > 1 else ""
         d.findings += [replace(f, topic=f"{who}{f.topic}") for f in own.findings]
     return d
+
+
+IN_VIEW_FRAMES = 6   # frames spread over a video, looked at in every dictionary family
+
+
+def _in_view(path: Path, cfg: StationConfig) -> str:
+    """What markers the video holds, when the robot's is seldom seen: every dictionary family's
+    ids in a few frames spread over it, the floor's named, so that a wrong id or dictionary in
+    [robot_marker] shows what it should be."""
+    total = max(probe(path).expected_frames, 1)
+    wanted = {round(i * (total - 1) / max(IN_VIEW_FRAMES - 1, 1)) for i in range(IN_VIEW_FRAMES)}
+    with VideoReader(path) as reader:
+        frames = [f.gray for i, f in enumerate(reader) if i in wanted]
+    found = markers_in_view(frames)
+    floor_family = family_of(cfg.floor.dictionary)
+    floor_ids = {m.id for m in cfg.floor.markers}
+    listed = []
+    for family, ids in found.items():
+        others = {k: n for k, n in ids.items() if not (family == floor_family and k in floor_ids)}
+        if others:
+            listed.append(f"{family} " + ", ".join(f"id {k} (in {n})" for k, n in others.items()))
+    if not listed:
+        return (f"no other marker of any dictionary is in {len(frames)} frames spread over the video: is the "
+                "robot marker in view, and lit?")
+    return (f"in {len(frames)} frames spread over the video, besides the floor markers: {'; '.join(listed)} "
+            "(a dictionary's 50, 100 and 250 are the first ids of its 1000): is [robot_marker] id or "
+            "dictionary one of these?")
 
 
 def _frames(path: Path) -> tuple[list[float], ImageSteps, str | None]:
@@ -184,9 +212,11 @@ def _analysis(d: Diagnosis, a: VideoAnalysis, cfg: StationConfig) -> None:
     share = a.frames_with_marker / a.frames if a.frames else 0.0
     rm = cfg.robot_marker
     which = ", ".join(f"{k.id} ({k.size_mm:g} mm at {k.height_mm:g} mm)" for k in rm.markers)
-    d.add("robot marker", Level.OK if share >= 0.5 else Level.CHECK,
-          f"{'marker' if len(rm.markers) == 1 else 'target of markers'} {which}, {rm.dictionary}, seen in "
-          f"{a.frames_with_marker} of {a.frames} frames ({share:.0%})")
+    seen = (f"{'marker' if len(rm.markers) == 1 else 'target of markers'} {which}, {rm.dictionary}, seen in "
+            f"{a.frames_with_marker} of {a.frames} frames ({share:.0%})")
+    if share < 0.5:
+        seen += "; " + _in_view(a.path, cfg)
+    d.add("robot marker", Level.OK if share >= 0.5 else Level.CHECK, seen)
     for note in a.notes:
         d.add("analysis", Level.CHECK, note)
     d.add("runs", Level.OK if a.runs else Level.PROBLEM,

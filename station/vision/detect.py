@@ -6,6 +6,7 @@ Returns plain arrays: corners in OpenCV's order (0 top-left, 1 top-right, 2 bott
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -101,3 +102,32 @@ class MarkerDetector:
         c = np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)
         c += np.asarray(offset_px, dtype=np.float64)
         return Detections(np.asarray(ids, dtype=np.int64).ravel(), c)
+
+
+# One dictionary of each family OpenCV knows: the 50, 100 and 250 of a family are the first
+# markers of its 1000, so looking in the largest finds them all.
+FAMILIES = ("DICT_4X4_1000", "DICT_5X5_1000", "DICT_6X6_1000", "DICT_7X7_1000", "DICT_ARUCO_ORIGINAL",
+            "DICT_APRILTAG_16H5", "DICT_APRILTAG_25H9", "DICT_APRILTAG_36H10", "DICT_APRILTAG_36H11",
+            "DICT_ARUCO_MIP_36H12")
+
+
+def family_of(dictionary: str) -> str:
+    """The dictionary of :data:`FAMILIES` that holds ``dictionary``'s markers (itself if none)."""
+    head, _, size = dictionary.rpartition("_")
+    return f"{head}_1000" if size in ("50", "100", "250") else dictionary
+
+
+def markers_in_view(frames: Sequence[NDArray[np.uint8]], *, dictionaries: Sequence[str] = FAMILIES,
+                    min_frames: int = 2) -> dict[str, dict[int, int]]:
+    """Every marker of every dictionary family in ``frames``: family -> {id: frames it was in}, the
+    ids found in at least ``min_frames`` of them (a chance pattern of the floor or the robot's
+    body reads as a small dictionary's marker in one frame, rarely in two)."""
+    found: dict[str, dict[int, int]] = {}
+    detectors = [MarkerDetector(name) for name in dictionaries]
+    for gray in frames:
+        for det in detectors:
+            for marker_id in set(det.detect(gray).ids.tolist()):
+                counts = found.setdefault(det.dictionary, {})
+                counts[marker_id] = counts.get(marker_id, 0) + 1
+    return {name: {k: n for k, n in sorted(ids.items()) if n >= min_frames}
+            for name, ids in found.items() if any(n >= min_frames for n in ids.values())}

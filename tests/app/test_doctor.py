@@ -80,6 +80,28 @@ def test_a_marker_size_typed_wrong_and_a_missing_encoder_log_are_named(
         "encoders.csv" in found["analysis"][0]
 
 
+@pytest.mark.parametrize(("typed", "told"), [
+    ("id = 0\n", "id = 7\n"),                                    # the id of another robot's marker
+    ('dictionary = "DICT_4X4_50"\n', 'dictionary = "DICT_5X5_50"\n'),   # another family
+])
+def test_a_robot_marker_never_seen_is_told_which_markers_are_in_view(
+        scene: RenderedScene, tmp_path: Path, capsys: pytest.CaptureFixture[str], typed: str,
+        told: str) -> None:
+    text = (scene.out_dir / "station.toml").read_text(encoding="utf-8")
+    if typed not in text:   # the scene's config leaves the default dictionary out
+        text = text.replace("[robot_marker]\n", f"[robot_marker]\n{typed}", 1)
+    config = tmp_path / "station.toml"
+    config.write_text(text.replace(typed, told, 1), encoding="utf-8")
+    code, found = _doctor(scene, scene.video, capsys, "--config", str(config))
+    assert code == EXIT_BAD_INPUT   # no run: a PROBLEM
+    (said,) = found["robot marker"]
+    assert said.startswith("check:") and "seen in 0 of" in said, said
+    # The robot's marker is id 0 of the 4x4 family, in every frame looked at; the floor's (10-15)
+    # are not listed as candidates.
+    assert "DICT_4X4_1000 id 0 (in 6)" in said and "id 10 " not in said, said
+    assert "is [robot_marker] id or dictionary one of these?" in said
+
+
 def test_steps_stand_out_from_the_level_around_them() -> None:
     t = np.arange(100) / 10.0                           # 10 s at 10 frames/s
     slow = np.linspace(100.0, 130.0, 100)               # the lab's light changing over 10 s
