@@ -36,7 +36,7 @@ from station.core.calibrator import (
     umbmark,
 )
 from station.core.endfit import EndFit, EndRun, fit_end_points, program_of
-from station.core.errors import CoreError
+from station.core.errors import CoreError, NotEnoughDataError
 from station.core.kinematics import Rotate, Step
 from station.core.measure import RunKind
 from station.core.wheelfit import RunTrack, WheelFit, fit_wheels
@@ -47,11 +47,13 @@ from station.io.tomlio import dump_toml
 
 
 def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True,
-                  wheels: bool = True, flagged: bool = False) -> SetCalibration:
+                  wheels: bool = True, flagged: bool = False, partial: bool = False) -> SetCalibration:
     """The seed paper's factors for straight runs, UMBmark for CW and CCW squares; stored in the log.
     ``wheels``: fit the whole trajectories too, where the runs kept them (a fit over every frame:
     a caller that shows only the factors leaves it out); ``flagged``: take the runs of sources
-    stored flagged too (app.sets.load_set)."""
+    stored flagged too (app.sets.load_set); ``partial``: a set with too few runs to calibrate
+    comes back without factors, why among its warnings (a report still shows its runs), and is
+    not stored."""
     sr = load_set(db, (names,) if isinstance(names, str) else names, trajectories=wheels, flagged=flagged)
     warnings: list[str] = list(sr.notes)
     if sr.applied is not None:
@@ -62,13 +64,18 @@ def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True,
         straight = _straight(sr, warnings) if sr.kind is SetKind.STRAIGHT else None
         umb = _umbmark(sr, warnings) if sr.kind is SetKind.SQUARE else None
         end = _end_fit(sr, warnings) if sr.kind is SetKind.WHEELS else None
+    except NotEnoughDataError as err:
+        if not partial:
+            raise StationError(f"{db}: set {sr.label!r}: {err}") from err
+        warnings.append(f"no factors: {err}")
+        straight = umb = end = None
     except CoreError as err:
         raise StationError(f"{db}: set {sr.label!r}: {err}") from err
     theta = ThetaSource.ENCODERS if _has_encoders(sr) else ThetaSource.COMMANDED
-    fit = _wheels(sr, warnings) if wheels else None
-    method = Method.SEED if straight else Method.UMBMARK if umb else Method.WHEELS
+    fit = _wheels(sr, warnings) if wheels and (straight or umb or end) else None
+    method = {SetKind.STRAIGHT: Method.SEED, SetKind.SQUARE: Method.UMBMARK}.get(sr.kind, Method.WHEELS)
     result = SetCalibration(sr, method, straight, umb, theta, tuple(warnings), fit, end)
-    if not store:
+    if not store or not (straight or umb or end):
         return result
     kept = record_result(db, "calibrations", {"set_name": sr.label, "method": result.method.value},
                          calibration_json(result))

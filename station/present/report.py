@@ -37,7 +37,7 @@ def write_report(db: Path, before: str, after: str | None, out: Path, *, flagged
     ``flagged``: with the runs of sources stored flagged."""
     output_folder(out)
     # The page does not show the whole-trajectory fit (wheels=False).
-    cal = calibrate_set(db, before, store=False, wheels=False, flagged=flagged)
+    cal = calibrate_set(db, before, store=False, wheels=False, flagged=flagged, partial=True)
     cmp = compare_sets(db, before, after, store=False, flagged=flagged) if after is not None else None
     sets = [("BF", cal.set_runs)] + ([("AF", cmp.after)] if cmp is not None else [])
     figures = [_stop_points(sets, cmp, out / "stop_points.png"), _radial(sets, out / "radial_errors.png"),
@@ -55,6 +55,10 @@ def write_report(db: Path, before: str, after: str | None, out: Path, *, flagged
     pictures = _pictures(sets, db)
     # The page last: an index.html that is there says the files it names are there too.
     return write_text(out / "index.html", _html(cal, cmp, figures, tables, configs, db, pictures))
+
+
+def _runs(n: int) -> str:
+    return f"{n} run" + ("" if n == 1 else "s")
 
 
 def _ellipse(points: np.ndarray, k: float = 2.0) -> np.ndarray | None:
@@ -87,7 +91,7 @@ def _stop_points(sets: list[tuple[str, Any]], cmp: SetComparison | None, path: P
         pts = _plotted(sr)
         marker = "o" if tag == "BF" else "s"
         ax.plot(pts[:, 0], pts[:, 1], marker, color=colour, ms=7, mfc="none", mew=1.6,
-                label=f"{tag}: set {sr.label!r}, {len(pts)} runs")
+                label=f"{tag}: set {sr.label!r}, {_runs(len(pts))}")
         c = pts.mean(axis=0)
         ax.plot(*c, marker="X", ms=11, color=colour, ls="none")
         ax.annotate(f"{tag} centroid ({c[0]:+.1f}, {c[1]:+.1f})", c, xytext=(8, 8),
@@ -107,7 +111,7 @@ def _stop_points(sets: list[tuple[str, Any]], cmp: SetComparison | None, path: P
                 bbox={"boxstyle": "round", "fc": "white", "ec": "0.7"})
     return _finished(fig, ax, path, "Stop points in the run frame (dashed: 2-sigma spread)",
                      "past the commanded end point, along the path  (-x_e, mm)",
-                     "left of the path  (y_e, mm)", legend="upper left")
+                     "left of the path  (y_e, mm)", legend="best")
 
 
 def _finished(fig: Figure, ax: Any, path: Path, title: str, xlabel: str, ylabel: str, *, legend: str) -> Path:
@@ -160,6 +164,9 @@ def _radial(sets: list[tuple[str, Any]], path: Path) -> Path:
         ax.axhline(r.mean(), color=colour, lw=1.2, ls="--")
         ax.annotate(f"mean {r.mean():.1f} mm", (len(r) + 0.5, r.mean()), color=colour, fontsize=9,
                     va="bottom", ha="right")
+    longest = max((len(sr.runs) for _, sr in sets), default=0)
+    if longest <= 30:   # one tick a run: a run is not 1.4
+        ax.set_xticks(np.arange(1, longest + 1))
     ax.set_xlabel("run")
     ax.set_ylabel("radial error dr (mm)")
     ax.set_title("Radial end-point error per run, eq. (6)")
@@ -193,7 +200,7 @@ def _floor_map(sets: list[tuple[str, Any]], path: Path) -> Path:
             pts = np.array(json.loads(r["path"])) if r.get("path") else np.zeros((0, 2))
             if len(pts) >= 2:
                 ax.plot(pts[:, 0], pts[:, 1], color=colour, lw=0.9, alpha=0.75,
-                        label=f"{tag}: set {sr.label!r}, {len(sr.runs)} runs" if k == 0 else None)
+                        label=f"{tag}: set {sr.label!r}, {_runs(len(sr.runs))}" if k == 0 else None)
             x0, y0, h0 = r["start_x_mm"], r["start_y_mm"], r["start_heading_rad"]
             ax.plot(x0, y0, "o", color=colour, ms=5, mfc="white", mew=1.3)
             ax.plot(r["stop_x_mm"], r["stop_y_mm"], "s", color=colour, ms=5, mew=1.3)
@@ -325,13 +332,17 @@ def _html(cal: SetCalibration, cmp: SetComparison | None, figures: list[Path],
         lo, hi = c.improvement_ci95
         summary.append(f"<b>Improvement index</b> {c.improvement_pct:.1f} % (95 % {lo:.1f} to {hi:.1f} %): "
                        f"{e(c.verdict)}")
+    if not summary:   # too few runs for factors: what the page still holds
+        summary.append(f"<b>{_runs(len(cal.set_runs.runs))}</b> of set {e(cal.set_runs.label)}, no factors "
+                       "(below: why): the page shows the runs as measured")
     warnings = list(cal.warnings) + (list(cmp.warnings) if cmp is not None else [])
     title = f"Odometry calibration: set {cal.set_runs.label}" + (f" against {cmp.after.label}" if cmp else "")
     parts = [f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>{e(title)}</title>"
              f"<style>{STYLE}</style></head><body>", f"<h1>{e(title)}</h1>",
              '<div class="summary">' + "<br>".join(summary) + "</div>",
              *(f'<p class="warn">Warning: {e(w)}</p>' for w in warnings),
-             _img(figures[0], "Stop points of the before (BF) and after (AF) sets"),
+             _img(figures[0], "Stop points of the before (BF) and after (AF) sets" if cmp else
+                  "Stop points of the set (BF)"),
              _img(figures[1], "Radial errors per run"),
              _img(figures[2], "The runs on the floor: paths, starts and stops, floor markers"),
              *(_table(frame, name) for name, frame in tables.items()),

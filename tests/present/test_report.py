@@ -58,6 +58,23 @@ def test_a_single_set_has_a_report_too(tmp_path: Path) -> None:
     assert "F_lat" in (tmp_path / "one" / "index.html").read_text(encoding="utf-8")
 
 
+def test_a_set_of_one_run_has_a_report_of_its_run_and_says_why_no_factors(tmp_path: Path) -> None:
+    db = tmp_path / "log.db"
+    store_set(db, "before", BEFORE[:1])
+    out = tmp_path / "one"
+    assert main(["report", "before", "--db", str(db), "--out", str(out)]) == 0
+    page = (out / "index.html").read_text(encoding="utf-8")
+    assert "<b>1 run</b> of set before, no factors" in page
+    assert "no factors: a calibration needs at least 2 runs; this set has 1" in page
+    assert "F_lat" not in page and "after (AF)" not in page   # one set: no after set named
+    assert len(pd.read_csv(out / "runs.csv")) == 1
+    assert json.loads((out / "report.json").read_text())["calibration"]["n"] == 1
+    # calibrate itself still refuses: there are no factors to give the robot.
+    assert main(["calibrate", "before", "--db", str(db)]) != 0
+    with RunLog(db) as log:
+        assert not log.results("calibrations")   # nothing stored for it
+
+
 def _hex(colour: str) -> np.ndarray:
     return np.array([int(colour[i:i + 2], 16) for i in (1, 3, 5)], dtype=float)
 
