@@ -125,7 +125,8 @@ class LiveView:
 
     def run_ended(self, index: int, run: RunResult) -> None:
         """A run the station has measured: it joins the page's table at once."""
-        row = {"video": self.title, "run": index + 1, "kind": run.kind.value,
+        # Numbered from 0, as the report, the run log and analyze number them.
+        row = {"video": self.title, "run": index, "kind": run.kind.value,
                "t_start_s": round(run.t_start_s, 2), "t_stop_s": round(run.t_stop_s, 2),
                "x_e_mm": round(run.x_e_mm, 2), "y_e_mm": round(run.y_e_mm, 2),
                "dtheta_deg": round(math.degrees(run.dtheta_rad), 3), "sigma_mm": round(run.sigma_mm, 2),

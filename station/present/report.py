@@ -159,14 +159,15 @@ def _radial(sets: list[tuple[str, Any]], path: Path) -> Path:
     for j, (tag, sr) in enumerate(sets):
         r = np.hypot(*sr.errors())
         colour = COLOURS["before" if tag == "BF" else "after"]
-        x = np.arange(1, len(r) + 1) + (j - (len(sets) - 1) / 2) * width
+        # Runs numbered from 0, as the tables, the run log and analyze's output number them.
+        x = np.arange(len(r)) + (j - (len(sets) - 1) / 2) * width
         ax.bar(x, r, width=width * 0.95, color=colour, alpha=0.85, label=f"{tag} ({sr.label})")
         ax.axhline(r.mean(), color=colour, lw=1.2, ls="--")
-        ax.annotate(f"mean {r.mean():.1f} mm", (len(r) + 0.5, r.mean()), color=colour, fontsize=9,
+        ax.annotate(f"mean {r.mean():.1f} mm", (len(r) - 0.5, r.mean()), color=colour, fontsize=9,
                     va="bottom", ha="right")
     longest = max((len(sr.runs) for _, sr in sets), default=0)
     if longest <= 30:   # one tick a run: a run is not 1.4
-        ax.set_xticks(np.arange(1, longest + 1))
+        ax.set_xticks(np.arange(longest))
     ax.set_xlabel("run")
     ax.set_ylabel("radial error dr (mm)")
     ax.set_title("Radial end-point error per run, eq. (6)")
@@ -353,7 +354,9 @@ def _html(cal: SetCalibration, cmp: SetComparison | None, figures: list[Path],
     for name, snaps in configs.items():
         for snap in snaps:
             text = json.dumps(snap, indent=1, sort_keys=True)
-            parts.append(f"<p>set <b>{e(name)}</b></p><pre>{e(text)}</pre>")
+            # Folded: the page is for its figures; the snapshot is there for whoever asks.
+            parts.append(f"<details><summary>set <b>{e(name)}</b>: its config snapshot "
+                         f"({len(text.splitlines())} lines)</summary><pre>{e(text)}</pre></details>")
     parts.append("</body></html>\n")
     return "\n".join(parts)
 

@@ -107,7 +107,7 @@ def test_the_live_page_shows_the_overlay_and_each_run_within_a_second(scene: Ren
                 proc.communicate()
     assert proc.returncode == 0, out
     assert " 0 dropped by a busy analysis" in out   # the page took no frame from the measurement
-    assert [key for key, _, _ in rows] == [f"{scene.video}#1", f"{scene.video}#2"]
+    assert [key for key, _, _ in rows] == [f"{scene.video}#0", f"{scene.video}#1"]   # numbered as the report
     late = [seen - reported for _, reported, seen in rows]
     print(f"overlay {delay:.2f} s after the first tracked frame; runs on the page {late} ms after reported")
     assert all(0 <= d <= 1000 for d in late), late

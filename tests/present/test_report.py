@@ -47,7 +47,8 @@ def test_the_report_writes_its_figures_and_tables(report: Path) -> None:
     page = (report / "index.html").read_text(encoding="utf-8")
     assert page.count("data:image/png;base64,") == 3 and "Improvement index" in page
     assert (report / "floor_map.png").stat().st_size > 0
-    assert "&quot;wheel_separation_mm&quot;: 300.0" in page   # the config snapshot is on the page
+    assert "&quot;wheel_separation_mm&quot;: 300.0" in page   # the config snapshot is on the page,
+    assert page.count("<details><summary>set <b>") == 2          # folded, one a set
 
 
 def test_a_single_set_has_a_report_too(tmp_path: Path) -> None:
