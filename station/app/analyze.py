@@ -139,6 +139,8 @@ def track_fleet(path: Path, cfgs: Sequence[StationConfig], intrinsics: Intrinsic
             looks.append(seen_look)
             if progress is not None and f.index % 30 == 0:
                 progress(f.index + 1, max(total, f.index + 1))
+    if progress is not None and frames:   # the whole, as read: a display ends full
+        progress(frames[-1] + 1, frames[-1] + 1)
     obs = [observations_of(camera, c.robot_marker, frames, times, k.array(), m)
            for c, k, m in zip(cfgs, corners, misses, strict=True)]
     seen = np.array(looks, dtype=np.float64).reshape(-1, 2)

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from station.app.analyze import analyze_fleet
+from station.app.analyze import Progress, analyze_fleet
 from station.app.results import VideoAnalysis
 from station.app.selfcal import LensSource
 from station.core.camera import Intrinsics
@@ -66,14 +66,15 @@ class Diagnosis:
 
 
 def diagnose(path: Path, cfg: StationConfig, intrinsics: Intrinsics, *, lens_source: LensSource,
-             saved_survey: SavedSurvey | None = None) -> Diagnosis:
-    """Inspect ``path`` with its config and lens; never raises for what it finds."""
+             saved_survey: SavedSurvey | None = None, progress: Progress | None = None) -> Diagnosis:
+    """Inspect ``path`` with its config and lens; never raises for what it finds. ``progress``:
+    told the frames read, as analyze is."""
     d = Diagnosis(path)
     analyses: list[VideoAnalysis] = []
     problem: Finding | None = None
     try:
         analyses = analyze_fleet(path, cfg, intrinsics, set_name=cfg.set or "doctor", lens_source=lens_source,
-                                 saved_survey=saved_survey)
+                                 saved_survey=saved_survey, progress=progress)
     except StationError as err:
         problem = Finding("analysis", Level.PROBLEM, str(err))
     _video(d, path, intrinsics, analyses[0] if analyses else None)

@@ -154,8 +154,13 @@ def cmd_doctor(args: argparse.Namespace) -> int:
         raise StationError(f"{args.video}: station doctor looks at one recording (a video file)")
     (item,) = plan.videos
     saved = read_survey_file(args.survey) if args.survey else None
-    d = diagnose(item.video, plan.config_of(item), plan.lens_of(item), lens_source=plan.lens_source_of(item),
-                 saved_survey=saved)
+    bar = _progress("doctor", args.json)
+    try:
+        d = diagnose(item.video, plan.config_of(item), plan.lens_of(item),
+                     lens_source=plan.lens_source_of(item), saved_survey=saved, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
     if args.json:
         _print_json(d.as_json())
     else:

@@ -124,3 +124,19 @@ def test_frames_of_a_camera_settling_are_left_out_of_the_rests(scene: RenderedSc
     assert len(runs) == len(steady) == 2
     assert abs(runs[1]["x_e_mm"] - steady[1]["x_e_mm"]) < 2 * runs[1]["sigma_mm"]
     assert "left out while the camera's exposure or focus moved" in err and "lock both" in err, err
+
+
+def test_doctor_says_how_far_it_has_read(scene: RenderedScene) -> None:
+    # Issue 35: doctor was silent for its 14 s. It tells a progress display the frames it has read.
+    from station.app.doctor import diagnose
+    from station.app.selfcal import LensSource
+    from station.io.camerafile import load_camera
+    from station.io.config import load_config
+
+    cfg = load_config(scene.out_dir / "station.toml")
+    k, _ = load_camera(scene.out_dir / "truth" / "camera_true.toml")
+    said: list[tuple[int, int]] = []
+    diagnose(scene.video, cfg, k, lens_source=LensSource(),
+             progress=lambda done, total: said.append((done, total)))
+    assert said and said[-1][0] == said[-1][1] == scene.frames
+    assert [d for d, _ in said] == sorted(d for d, _ in said)
