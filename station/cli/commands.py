@@ -84,7 +84,13 @@ def cmd_synth(args: argparse.Namespace) -> int:
 def cmd_targets(args: argparse.Namespace) -> int:
     from station.present.sheets import render_sheets
 
-    for p in render_sheets(args.defs, args.out):
+    bar = _progress("targets", False, unit="target")
+    try:
+        written = render_sheets(args.defs, args.out, progress=bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    for p in written:
         print(p)
     return 0
 

@@ -6,6 +6,7 @@ lab can print at 100 % ("actual size") and check the print with a ruler before t
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -184,8 +185,10 @@ def robot_target_sheet(spec: RobotTargetSpec, out: Path) -> list[Path]:
     return _save(fig, out, spec.name)
 
 
-def render_sheets(defs: Path | None, out: Path) -> list[Path]:
-    """Sheets for one target file or every ``*.toml`` in a folder (default: calibration_targets)."""
+def render_sheets(defs: Path | None, out: Path,
+                  progress: Callable[[int, int], None] | None = None) -> list[Path]:
+    """Sheets for one target file or every ``*.toml`` in a folder (default: calibration_targets);
+    ``progress(done, total)``: told each target file done (an A3 board at 300 dpi takes seconds)."""
     source = defs if defs is not None else targets_dir()
     if not source.exists():
         raise InputFileError(source, "not found")
@@ -194,7 +197,7 @@ def render_sheets(defs: Path | None, out: Path) -> list[Path]:
         raise InputFileError(source, "holds no target definitions (*.toml)")
     output_folder(out)
     written: list[Path] = []
-    for f in files:
+    for done, f in enumerate(files, 1):
         spec = load_target(f)
         try:
             if isinstance(spec, CharucoSpec):
@@ -205,4 +208,6 @@ def render_sheets(defs: Path | None, out: Path) -> list[Path]:
                 written += marker_sheets(spec, out)
         except TargetTooLargeError as err:
             raise ConfigError(f, f"{err}: make it smaller") from err
+        if progress is not None:
+            progress(done, len(files))
     return written

@@ -67,7 +67,10 @@ def test_marker_cells_are_what_the_detector_decodes() -> None:
 
 
 def test_sheets_print_at_true_scale(tmp_path: Path) -> None:
-    written = render_sheets(TARGETS, tmp_path)
+    said: list[tuple[int, int]] = []   # a progress display is told each target done
+    written = render_sheets(TARGETS, tmp_path, progress=lambda done, total: said.append((done, total)))
+    n = len(list(TARGETS.glob("*.toml")))
+    assert said == [(k, n) for k in range(1, n + 1)]
     assert {p.suffix for p in written} == {".pdf", ".png"}
     board = load_board(TARGETS / "charuco_a3.toml")
     png = cv2.imread(str(tmp_path / "charuco_a3.png"), cv2.IMREAD_GRAYSCALE)
