@@ -4,6 +4,7 @@ camera's floor pose (``survey.toml``)."""
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -112,5 +113,5 @@ def load_views(camera_file: Path) -> tuple[BoardView, ...]:
         ends = np.cumsum(counts)
         return tuple(BoardView(points[e - n: e], pixels[e - n: e], rvecs[i], tvecs[i])
                      for i, (n, e) in enumerate(zip(counts, ends, strict=True)))
-    except (OSError, KeyError, ValueError, EOFError) as err:
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as err:   # a truncated copy
         raise ConfigError(path, f"cannot read the board views ({err}); calibrate the lens again") from err

@@ -49,3 +49,14 @@ def test_views_that_do_not_add_up_are_refused_naming_the_file(tmp_path: Path) ->
                         rvecs=np.zeros((2, 3)), tvecs=np.zeros((2, 3)))
     with pytest.raises(ConfigError, match=r"camera\.views\.npz.*2 views of 10 corners"):
         load_views(tmp_path / "camera.toml")
+
+
+@pytest.mark.parametrize("kept", [0.0, 0.05, 0.5, 0.95])
+def test_a_views_file_cut_short_is_refused_naming_the_file(tmp_path: Path, kept: float) -> None:
+    # A copy interrupted, a sync that stopped: the start of the zip, or nothing of it.
+    save_views(tmp_path / "camera.toml", _views(np.random.default_rng(2)))
+    path = views_file(tmp_path / "camera.toml")
+    whole = path.read_bytes()
+    path.write_bytes(whole[:int(kept * len(whole))])
+    with pytest.raises(ConfigError, match=r"camera\.views\.npz.*cannot read the board views.*calibrate"):
+        load_views(tmp_path / "camera.toml")
