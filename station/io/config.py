@@ -667,13 +667,23 @@ def _drop_none(v: Any) -> Any:
     return v
 
 
+def resolved(path: Path) -> Path:
+    """``path`` made absolute, its links followed; a link that leads back to itself is an
+    :class:`InputFileError` naming it (Python raises RuntimeError or ELOOP there)."""
+    try:
+        return path.resolve()
+    except (RuntimeError, OSError) as err:
+        raise InputFileError(path, f"cannot be followed: a symbolic link that leads back to itself ({err})") \
+            from err
+
+
 def find_config(start: Path, explicit: Path | None = None) -> Path:
     """``explicit`` if given, else ``station.toml`` in ``start`` (a file's folder) or a folder above.
 
     Raises :class:`InputFileError` when there is none.
     """
     if explicit is not None:
-        return explicit
+        return resolved(explicit)
     here = start if start.is_dir() else start.parent
     for folder in (here.resolve(), *here.resolve().parents):
         candidate = folder / "station.toml"

@@ -39,6 +39,8 @@ def load_toml(path: Path) -> dict[str, Any]:
         raise InputFileError(path, f"cannot read ({err.strerror})") from err
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(path, f"not valid TOML: {err}") from err
+    except RecursionError as err:   # tables or arrays nested thousands deep: no config is
+        raise ConfigError(path, "not valid TOML for the station: nested too deep to read") from err
 
 
 def dump_toml(data: Mapping[str, Any], path: Path, *, header: str = "") -> None:

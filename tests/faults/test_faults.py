@@ -73,6 +73,23 @@ def _refused(capsys: pytest.CaptureFixture[str], code: int, *names: str) -> str:
 
 # Inputs ---------------------------------------------------------------------------------------
 
+
+@pytest.mark.parametrize(("make", "said"), [
+    (lambda c: c.symlink_to(c.name), "a symbolic link that leads back to itself"),
+    (lambda c: c.write_text("a = " + "[" * 3000 + "]" * 3000 + "\n"), "nested too deep"),
+])
+def test_a_config_that_cannot_be_read_to_its_end_is_refused(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], make: Callable[[Path], object],
+        said: str) -> None:
+    # A link to itself (a config moved and linked back in haste), and a file nested thousands deep.
+    config = tmp_path / "station.toml"
+    make(config)
+    video = tmp_path / "session.mp4"
+    video.write_bytes(b"")
+    code = main(["analyze", str(video), "--config", str(config), "--db", str(tmp_path / "l.db")])
+    assert said in _refused(capsys, code, "station.toml")
+    assert not (tmp_path / "l.db").exists()
+
 def test_a_config_saved_in_another_encoding_names_the_file_and_line(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     csv = _runs_csv(tmp_path)
