@@ -121,6 +121,8 @@ CREATE TABLE batch_items (
     PRIMARY KEY (batch_id, sha256)
 );
 """
+# Every table the schema makes: a log without one of them was damaged or edited.
+TABLES = tuple(line.split()[2] for line in DDL.splitlines() if line.startswith("CREATE TABLE"))
 
 def _statements(script: str) -> list[str]:
     """The SQL statements of a script, one by one (executescript would commit each)."""
@@ -324,6 +326,11 @@ class RunLog:
                                  f"this station reads up to {SCHEMA_VERSION}): upgrade station")
         if row[0] < SCHEMA_VERSION:
             self._migrate(int(row[0]))
+        have = {r[0] for r in self._db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        missing = sorted(set(TABLES) - have)
+        if missing:   # a table dropped by hand, or a log cut short: every query would fail later
+            raise InputFileError(self.path, f"run log without its table(s) {', '.join(missing)}: it was "
+                                 "edited or damaged; restore it from a copy")
 
     def _migrate(self, version: int) -> None:
         # One explicit transaction (sqlite3 would autocommit each ALTER): a failed migration
@@ -549,7 +556,11 @@ class RunLog:
 
     def _rows(self, sql: str, params: tuple[Any, ...] = ()) -> list[dict[str, Any]]:
         """A query's rows as dicts by column name."""
-        cur = self._db.execute(sql, params)
+        try:
+            cur = self._db.execute(sql, params)
+        except sqlite3.DatabaseError as err:   # a column dropped by hand, a page damaged since it opened
+            raise InputFileError(self.path, f"cannot read the run log ({_reason(err)}): it was edited or "
+                                 "damaged; restore it from a copy") from err
         names = [d[0] for d in cur.description]
         return [dict(zip(names, row, strict=True)) for row in cur.fetchall()]
 

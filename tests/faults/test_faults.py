@@ -118,6 +118,26 @@ def test_a_run_log_with_an_impossible_schema_version_is_refused(
     assert _stored_runs(db) == 4
 
 
+@pytest.mark.parametrize(("command", "damage", "said"), [
+    ("report", "DROP TABLE runs", "without its table(s) runs"),
+    ("report", "DROP TABLE pictures", "without its table(s) pictures"),
+    ("calibrate", "ALTER TABLE runs DROP COLUMN x_e_mm", "cannot read the run log"),
+    ("report", "ALTER TABLE videos DROP COLUMN set_name", "cannot read the run log"),
+])
+def test_a_run_log_edited_by_hand_is_named_under_every_command(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str, damage: str, said: str) -> None:
+    # A table or a column dropped (a lab "cleaning" its log with a SQLite browser): report and
+    # calibrate name the log and what is missing instead of raising sqlite's error.
+    db = _filled_log(tmp_path)
+    capsys.readouterr()
+    with sqlite3.connect(db) as con:
+        con.execute(damage)
+    con.close()
+    args = ["report", "before", "--db", str(db), "--out", str(tmp_path / "report")] if command == "report" \
+        else ["calibrate", "before", "--db", str(db)]
+    assert said in _refused(capsys, main(args), "station.db")
+
+
 def test_a_run_log_that_claims_an_old_schema_it_does_not_have_is_left_as_it_was(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     db = _filled_log(tmp_path)
