@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import errno
 import queue
 import threading
 import time
@@ -24,7 +25,6 @@ import av
 import numpy as np
 from numpy.typing import NDArray
 
-from station.errors import InputFileError
 from station.io.video import luma
 
 
@@ -96,7 +96,9 @@ class Capture(threading.Thread):
         network = self.source.kind is not SourceKind.FILE
         options = {"timeout": str(int(self.open_timeout_s * 1e6))} if network else {}
         if self.source.kind is SourceKind.FILE and not Path(self.source.url).exists():
-            raise InputFileError(Path(self.source.url), "not found")
+            # An OSError, as av.open's own: run() reports it as the capture's error (a StationError
+            # raised on this thread would escape it as a traceback, and the session end unexplained).
+            raise FileNotFoundError(errno.ENOENT, "not found", self.source.url)
         return av.open(self.source.url, format=self.source.format, options=options,
                        timeout=self.open_timeout_s)
 

@@ -145,6 +145,19 @@ def test_an_unreachable_stream_is_a_clear_error(scene: RenderedScene, tmp_path: 
     assert err.startswith("ERROR:") and "cannot open tcp://127.0.0.1" in err
 
 
+def test_a_missing_file_source_is_a_clear_error_not_a_thread_traceback(
+        scene: RenderedScene, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    cfg = config_with_true_lens(scene, tmp_path)
+    missing = tmp_path / "no-such-session.mp4"
+    argv = ["live", "--source", str(missing), "--config", str(cfg), "--db", str(tmp_path / "live.db"),
+            "--no-record"]
+    assert main(argv) == 2
+    err = capfd.readouterr().err
+    assert "Traceback" not in err, err   # the capture thread's error is the session's, said once
+    assert [line for line in err.splitlines() if line.startswith("ERROR:")] == \
+        [f"ERROR: cannot open {missing}: [Errno 2] not found: '{missing}'"]
+
+
 def test_sources_are_told_apart() -> None:
     assert Source.parse("0").url == "/dev/video0" and Source.parse("0").format == "v4l2"
     assert Source.parse("rtsp://cam/stream").kind.value == "network"
