@@ -71,11 +71,12 @@ def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True,
         straight = umb = end = None
     except CoreError as err:
         raise StationError(f"{db}: set {sr.label!r}: {err}") from err
+    calibrated = straight is not None or umb is not None or end is not None
     theta = ThetaSource.ENCODERS if _has_encoders(sr) else ThetaSource.COMMANDED
-    fit = _wheels(sr, warnings) if wheels and (straight or umb or end) else None
+    fit = _wheels(sr, warnings) if wheels and calibrated else None
     method = {SetKind.STRAIGHT: Method.SEED, SetKind.SQUARE: Method.UMBMARK}.get(sr.kind, Method.WHEELS)
     result = SetCalibration(sr, method, straight, umb, theta, tuple(warnings), fit, end)
-    if not store or not (straight or umb or end):
+    if not store or not calibrated:
         return result
     kept = record_result(db, "calibrations", {"set_name": sr.label, "method": result.method.value},
                          calibration_json(result))

@@ -250,7 +250,6 @@ class FloorModel:
         y = c[1] + (rest.y_mm - c[1]) * k + marker_height_mm * gy
         return replace(rest, x_mm=float(x), y_mm=float(y)), share
 
-
     @property
     def correlation_length_mm(self) -> float:
         """How far apart two places of the floor may be and still rise and tilt together.

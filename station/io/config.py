@@ -454,8 +454,8 @@ ROOM_MM = 10_000.0
 
 
 def _check_floor(f: FloorConfig, path: Path) -> None:
-    """The floor markers' side and plane, the survey's thresholds, the floor's flatness, slope and
-    measured heights."""
+    """The floor markers' side and plane, the survey's outlier threshold, the floor's flatness,
+    slope and measured heights."""
     if not 0 < f.size_mm < ROOM_MM:
         raise ConfigError(path, f"[floor.size_mm] = {f.size_mm:g}: the floor markers' printed side, mm, "
                                 "positive (the sheets of station targets: 150)")
@@ -471,9 +471,6 @@ def _check_floor(f: FloorConfig, path: Path) -> None:
     if not f.outlier_mm > 0:
         raise ConfigError(path, f"[floor.outlier_mm] = {f.outlier_mm:g}: how far a floor marker may sit from "
                                 "where the others put it before it is named, mm, positive (8)")
-    if not f.distance_sigma_mm > 0:
-        raise ConfigError(path, f"[floor.distance_sigma_mm] = {f.distance_sigma_mm:g}: how well each "
-                                "distance was taped, mm, positive (a tape: 0.5)")
     bounds = (("flatness_mm", f.flatness_mm, "how far the floor departs from the markers' plane",
                DEFAULT_FLATNESS_MM),
               ("slope_mm_per_m", f.slope_mm_per_m, "how steep it is against that plane",
@@ -575,6 +572,9 @@ def load_config(path: Path) -> StationConfig:
 def _taped(f: FloorConfig, path: Path) -> FloorConfig:
     """The floor with its markers placed by the tape distances, when it gives distances; the
     positions' uncertainty, as the distances leave it, becomes the survey's stated sigma."""
+    if not (math.isfinite(f.distance_sigma_mm) and f.distance_sigma_mm > 0):   # given distances or not
+        raise ConfigError(path, f"[floor.distance_sigma_mm] = {f.distance_sigma_mm:g}: how well each "
+                                "distance was taped, mm, positive (a tape: 0.5)")
     if not f.distances:
         if f.wall:
             raise ConfigError(path, "[[floor.wall]] gives distances to a wall, but there are no "
@@ -585,9 +585,6 @@ def _taped(f: FloorConfig, path: Path) -> FloorConfig:
         raise ConfigError(path, f"{where} needs the frame they put the markers in: [floor] origin (the "
                                 "marker at 0, 0), x_toward (a marker on +x) and left (a marker on the +y "
                                 "side)")
-    if not (math.isfinite(f.distance_sigma_mm) and f.distance_sigma_mm > 0):
-        raise ConfigError(path, f"[floor.distance_sigma_mm] = {f.distance_sigma_mm:g}: how well each "
-                                "distance was taped, mm, positive (a tape: 0.5)")
     typed = [m.id for m in f.markers if m.x_mm is not None or m.corners_mm]
     if typed:
         raise ConfigError(path, f"floor marker(s) {', '.join(map(str, typed))} have coordinates as well as "

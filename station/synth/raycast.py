@@ -435,9 +435,10 @@ class BoardPainter:
             return
         v0, v1, u0, u1 = roi
         out = np.zeros(self.bg.sub[v0:v1, u0:u1].shape, dtype=np.float32)
-        keyed = [(r.tobytes() + t.tobytes(), (r, t)) for r, t in poses]
-        for key, rays, weight in time_slices([k for k, _ in keyed], self.grid.s * self.grid.s):
-            r, t = dict(keyed)[key]
+        keys = [r.tobytes() + t.tobytes() for r, t in poses]   # arrays are not hashable: their bytes are
+        by_key = dict(zip(keys, poses, strict=True))
+        for key, rays, weight in time_slices(keys, self.grid.s * self.grid.s):
+            r, t = by_key[key]
             d = self.grid.dirs[v0:v1, u0:u1, rays]
             sub = self.bg.sub[v0:v1, u0:u1, rays]
             o_b = r.T @ (self.grid.origin - t)          # camera centre in the board frame
