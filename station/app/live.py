@@ -45,7 +45,7 @@ from station.app.steps import (
     solve_floor,
     tracker_for,
 )
-from station.app.store import SessionWriter
+from station.app.store import PROVISIONAL, SessionWriter
 from station.app.view import View, ViewStatus
 from station.core.camera import Intrinsics
 from station.core.measure import RunResult
@@ -270,7 +270,7 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
     robot's name ("" for a robot alone). ``view``: a live view (:mod:`station.present.liveview`)
     handed every frame, and the first robot's runs and status.
     """
-    session = f"live:{uuid.uuid4()}"
+    session = f"{PROVISIONAL}{uuid.uuid4()}"
     writer = SessionWriter(db, config_snapshots(cfg.path, cfg), command)
     members = cfg.fleet()
     several = len(members) > 1
@@ -286,7 +286,10 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
             on_run(member.name, i, run)
             if view is not None and index == 0:
                 view.run_ended(i, run)
-            partial = analyses[index].so_far(Path(source.url), member.set_in(set_name))
+            # Filed under the recording from the first run on: a session killed before its end
+            # leaves runs that a later analysis of that recording replaces, not doubles.
+            where = capture.stats.segments[0] if capture.stats.segments else Path(source.url)
+            partial = analyses[index].so_far(where, member.set_in(set_name))
             if partial is not None:
                 store(replace(partial, robot=member.name), session)
         return reported

@@ -25,6 +25,9 @@ from station.io.config import member_key
 from station.io.runlog import Picture, RunLog, RunRow, VideoRecord, file_sha256
 from station.vision.snapshots import Snapshot, in_rest
 
+# The key a live session stores its runs under until it has its recording (app.live).
+PROVISIONAL = "live:"
+
 
 def record_key(key: str, robot: str | None) -> str:
     """The run log's key of a source's runs: the source's own, or with several robots in the
@@ -98,8 +101,13 @@ class SessionWriter:
         for row, track in zip(rows, trajectories, strict=False):
             row["trajectory"] = track
         with RunLog(self.db) as log:
-            if replaces is not None:
-                log.delete_video(replaces)
+            stale = [] if replaces is None else [replaces]
+            if not record.sha256.startswith(PROVISIONAL):
+                # A live session that died before its end left its runs under a provisional key
+                # and this file's path: this analysis of the recording takes their place.
+                stale += log.provisional_keys(record.path, robot_of_key(record.sha256))
+            for key in stale:
+                log.delete_video(key)
             return log.store_video(record, rows, list(rejected), session_id=self.session_id,
                                    config_id=self.config_ids[config], pictures=pictures)
 

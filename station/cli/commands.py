@@ -387,6 +387,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     camera_file = args.camera or cfg.camera_path
     intrinsics, report = load_camera(camera_file)
     record_dir = None if args.no_record else args.record
+    _targets(folders=(record_dir,))
     tty = sys.stdout.isatty()
 
     def say(text: str) -> None:

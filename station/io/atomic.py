@@ -43,6 +43,8 @@ def write_text(path: Path, text: str) -> Path:
 
 def output_folder(folder: Path) -> Path:
     """``folder``, created if need be; an :class:`OutputError` naming it when that cannot be."""
+    if folder.exists() and not folder.is_dir():
+        raise OutputError(folder, "is a file, not a folder: give a folder to write into")
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as err:

@@ -432,6 +432,12 @@ class RunLog:
         cur = self._db.execute("SELECT idx, at, t_s, jpeg FROM pictures WHERE video_id = ?", (video_id,))
         return {(int(i), str(at)): Picture(int(i), str(at), float(t), bytes(j)) for i, at, t, j in cur}
 
+    def provisional_keys(self, path: str, robot: str) -> list[str]:
+        """The keys a live session gave ``path``'s runs before it had the file's hash (``live:``
+        and a uuid, then ``#robot`` with several robots): its own, not another robot's."""
+        rows = self._db.execute("SELECT sha256 FROM videos WHERE sha256 LIKE 'live:%' AND path = ?", (path,))
+        return [str(k) for (k,) in rows if str(k).partition("#")[2] == robot]
+
     def delete_video(self, sha256: str) -> None:
         """Forget a source and its runs (a live session's provisional record, once it has its file)."""
         with self._tx() as db:

@@ -4,8 +4,11 @@ A capture thread reads the source and never waits for its consumer: it writes ev
 the raw stream to the recording as it comes (remuxed, not re-encoded, in Matroska, which
 stays readable when the process dies), decodes it and hands the frame over through a bounded
 queue; when the queue is full the frame is dropped and counted, so a consumer falls behind by
-frames, never by time. A stream that drops is reopened (a limited number of times) into a new
-recording segment.
+frames, never by time. A stream that drops is reopened (a limited number of times) and its
+recording goes on in the same file, on the session's clock, so that a later re-analysis of that
+file sees every run the live session saw; only a stream that comes back in another format (size,
+codec) starts a second file. The recording is written in clusters of a tenth of a second, each
+flushed as it closes: a process that is killed loses that much, not the muxer's buffers.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import enum
 import errno
+import os
 import queue
 import threading
 import time
@@ -75,6 +79,71 @@ class CaptureStats:
     error: str | None = None
 
 
+# Matroska options for a recording that a killed process leaves readable to within a tenth of a
+# second: clusters of 100 ms (FFmpeg's default of 5 s held that much in memory), each flushed.
+RECORDING_OPTIONS = {"cluster_time_limit": "100", "flush_packets": "1"}
+
+
+def new_recording(folder: Path, stamp: str) -> Path:
+    """A recording file of this session's own in ``folder``: ``live_<stamp>.mkv``, or with a
+    counter when another session (started in the same second) or segment has that name. Created
+    empty and exclusively, so that two sessions never write one file."""
+    for k in range(1000):
+        path = folder / (f"live_{stamp}.mkv" if k == 0 else f"live_{stamp}_{k:02d}.mkv")
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
+        except FileExistsError:
+            continue
+        return path
+    raise FileExistsError(errno.EEXIST, "1000 recordings of one second already", str(folder))
+
+
+def _signature(stream: Any) -> tuple[object, ...]:
+    """What must not change for a reconnected stream's packets to go on in the same recording."""
+    cc = stream.codec_context
+    return (cc.name, cc.width, cc.height, bytes(cc.extradata or b""))
+
+
+class _Recording:
+    """The session's recording: packets of every connection, remuxed onto the session's clock."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder, self.stamp = folder, time.strftime("%Y%m%d_%H%M%S")
+        self.out: Any = None
+        self.out_stream: Any = None
+        self.signature: tuple[object, ...] | None = None
+
+    def follow(self, stream: Any, stats: CaptureStats) -> bool:
+        """Go on recording ``stream`` (a new connection): in the same file when it is the same
+        kind of stream, else in a new one. Whether a new file was started."""
+        signature = _signature(stream)
+        if self.out is not None and signature == self.signature:
+            return False
+        self.close()
+        self.folder.mkdir(parents=True, exist_ok=True)
+        path = new_recording(self.folder, self.stamp)
+        self.out = av.open(str(path), "w", format="matroska", options=RECORDING_OPTIONS)
+        self.out_stream = self.out.add_stream_from_template(stream)
+        self.signature = signature
+        stats.segments.append(path)
+        return len(stats.segments) > 1
+
+    def mux(self, packet: Any, shift: int) -> None:
+        """``packet`` with its times moved by ``shift`` ticks of its own time base."""
+        if packet.dts is None:
+            return
+        packet.dts += shift
+        if packet.pts is not None:
+            packet.pts += shift
+        packet.stream = self.out_stream
+        self.out.mux(packet)
+
+    def close(self) -> None:
+        if self.out is not None:
+            self.out.close()
+            self.out = None
+
+
 class Capture(threading.Thread):
     """Reads ``source`` into ``frames`` (bounded) and the recording; see the module docstring."""
 
@@ -88,6 +157,8 @@ class Capture(threading.Thread):
         self.reconnects, self.retry_s, self.open_timeout_s = reconnects, retry_s, open_timeout_s
         self.on_message = on_message
         self._halt = threading.Event()
+        self._recording = _Recording(record_dir) if record_dir is not None else None
+        self._last_wall = time.monotonic()
 
     def stop(self) -> None:
         self._halt.set()
@@ -119,7 +190,11 @@ class Capture(threading.Thread):
                     time.sleep(self.retry_s)
                     continue
                 attempts = 0
-                end = self._pump(container, offset_s)
+                try:
+                    end = self._pump(container, offset_s)
+                except _RecordingError as err:
+                    self.stats.error = str(err)
+                    return
                 last_t = end if end is not None else last_t
                 if self.source.kind is SourceKind.FILE or self._halt.is_set():
                     return
@@ -130,9 +205,14 @@ class Capture(threading.Thread):
                     return
                 self.on_message(f"{self.source.url} dropped; reconnecting ({self.stats.reconnects} of "
                                 f"{self.reconnects})")
-                offset_s = last_t + 1.0 / 30.0
                 time.sleep(self.retry_s)
+                # The camera went on while the station was away: the clock goes on by the time
+                # that passed (the frames of the gap are missing, as dropped frames are).
+                offset_s = last_t + max(1.0 / 30.0, time.monotonic() - self._last_wall)
         finally:
+            if self._recording is not None:
+                with contextlib.suppress(av.FFmpegError, OSError):
+                    self._recording.close()
             while True:   # the end mark is always delivered (the consumer blocks on it), if need be
                 try:      # in place of the oldest frame
                     self.frames.put_nowait(None)
@@ -152,26 +232,34 @@ class Capture(threading.Thread):
 
     def _pump(self, container: Any, offset_s: float) -> float | None:
         stream = container.streams.video[0]
-        out, out_stream = None, None
-        if self.record_dir is not None:
-            self.record_dir.mkdir(parents=True, exist_ok=True)
-            stamp = time.strftime("%Y%m%d_%H%M%S")
-            path = self.record_dir / f"live_{stamp}_{len(self.stats.segments):02d}.mkv"
-            out = av.open(str(path), "w", format="matroska")
-            out_stream = out.add_stream_from_template(stream)
-            self.stats.segments.append(path)
+        try:
+            if self._recording is not None and self._recording.follow(stream, self.stats):
+                self.on_message(f"{self.source.url} came back as another kind of stream; its recording goes "
+                                f"on in {self.stats.segments[-1]}")
+        except (av.FFmpegError, OSError) as err:
+            container.close()
+            raise _RecordingError(f"cannot record into {self.record_dir}: {err}") from err
         wall0, t0, last = time.monotonic(), None, None
         # Counted from the stream's start in whole ticks (see io.video.VideoReader): a camera that
         # stamps its frames from the Unix epoch must not put them 56 years in, nor lose precision.
+        # The recording's packets are moved by the same count onto the session's clock.
         start_pts: int | None = stream.start_time
+        shift: int | None = None
         try:
             for packet in container.demux(stream):
                 if self._halt.is_set():
                     break
+                if start_pts is None:
+                    start_pts = packet.pts if packet.pts is not None else packet.dts
                 frames = packet.decode()
-                if out is not None and packet.dts is not None:
-                    packet.stream = out_stream
-                    out.mux(packet)
+                if self._recording is not None and packet.time_base is not None:
+                    if shift is None:
+                        shift = round(offset_s / packet.time_base) - (start_pts or 0)
+                    try:
+                        self._recording.mux(packet, shift)
+                    except (av.FFmpegError, OSError) as err:   # a full disk, a pulled drive
+                        raise _RecordingError(f"cannot go on recording into {self.stats.segments[-1]}: "
+                                              f"{err}") from err
                 for f in frames:
                     if f.pts is not None and f.time_base is not None:
                         start_pts = f.pts if start_pts is None else start_pts
@@ -184,6 +272,7 @@ class Capture(threading.Thread):
                         if delay > 0:
                             time.sleep(delay)
                     last = offset_s + t
+                    self._last_wall = time.monotonic()
                     self.stats.frames += 1
                     if self.source.kind is SourceKind.FILE and not self.realtime:
                         self._put_waiting(Frame(last, luma(f)))   # a file as fast as it goes: no drops
@@ -195,7 +284,9 @@ class Capture(threading.Thread):
         except (av.FFmpegError, OSError) as err:
             self.on_message(f"{self.source.url}: read error ({err})")
         finally:
-            if out is not None:
-                out.close()
             container.close()
         return last
+
+
+class _RecordingError(Exception):
+    """The recording could not be made (a full disk, a folder that is a file): the session stops."""

@@ -164,33 +164,120 @@ def test_sources_are_told_apart() -> None:
     assert Source.parse("session.mp4").kind.value == "file"
 
 
-def test_a_stream_that_drops_is_reopened(scene: RenderedScene, tmp_path: Path) -> None:
-    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+def _clip(source: Path, path: Path, t_from_s: float, t_to_s: float) -> Path:
+    """The frames of ``source`` from ``t_from_s`` to before ``t_to_s``, as a video of their own."""
     from station.io.video import VideoReader, VideoWriter
 
-    clip = tmp_path / "clip.mp4"   # 3 s are enough: the stream, not the runs, is under test here
-    with VideoReader(scene.video) as r, VideoWriter(clip, r.width_px, r.height_px, r.fps) as w:
+    with VideoReader(source) as r, VideoWriter(path, r.width_px, r.height_px, r.fps) as w:
         for f in r:
-            if f.t_s > 3.0:
-                break
-            w.write(f.gray, f.t_s)
+            if t_from_s <= f.t_s < t_to_s:
+                w.write(f.gray, f.t_s - t_from_s)
+    return path
+
+
+def _station(*args: str, cwd: Path) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "station.cli", *args], stdout=subprocess.PIPE, text=True,
+                            cwd=cwd, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[2])})
+
+
+def _frames(recording: Path) -> list[float]:
+    from station.io.video import VideoReader
+
+    with VideoReader(recording) as r:
+        return [f.t_s for f in r]
+
+
+def test_a_stream_that_drops_goes_on_in_one_recording_with_every_run(
+        scene: RenderedScene, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The session's two runs sent as two connections (cut in the rest between them): the live
+    session reports both, its one recording holds both halves, and a batch re-analysis of the
+    log gives the same two runs (each connection in a file of its own lost the second)."""
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
     cfg = config_with_true_lens(scene, tmp_path)
+    analysed = _analyze(scene, cfg, tmp_path, capsys)
+    cut_s = (analysed[0]["t_stop_s"] + analysed[1]["t_start_s"]) / 2
+    halves = [_clip(scene.video, tmp_path / "a.mp4", 0.0, cut_s),
+              _clip(scene.video, tmp_path / "b.mp4", cut_s, 1e9)]
     port = free_port()
 
-    def send() -> subprocess.Popen[bytes]:
+    def send(clip: Path) -> subprocess.Popen[bytes]:
         return subprocess.Popen([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-re",
                                  "-i", str(clip), "-c", "copy", "-f", "mpegts", f"tcp://127.0.0.1:{port}?listen=1"])
 
-    first = send()
+    first = send(halves[0])
     time.sleep(0.5)
-    live = subprocess.Popen([sys.executable, "-m", "station.cli", "live", "--source", f"tcp://127.0.0.1:{port}",
-                             "--config", str(cfg), "--db", str(tmp_path / "live.db"), "--record",
-                             str(tmp_path / "rec"), "--reconnects", "3"], stdout=subprocess.PIPE, text=True,
-                            cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[2])})
+    db = tmp_path / "live.db"
+    live = _station("live", "--source", f"tcp://127.0.0.1:{port}", "--config", str(cfg), "--db", str(db),
+                    "--record", str(tmp_path / "rec"), "--reconnects", "3", cwd=tmp_path)
     first.wait(timeout=60)
-    second = send()   # the sender comes back on the same port
+    second = send(halves[1])   # the sender comes back on the same port
     second.wait(timeout=60)
     out, _ = live.communicate(timeout=60)
-    assert "dropped; reconnecting (1 of 3)" in out
-    assert "1 reconnect(s)" in out or "2 reconnect(s)" in out
-    assert len(list((tmp_path / "rec").glob("*.mkv"))) >= 2   # one recording segment per connection
+    assert "dropped; reconnecting (1 of 3)" in out, out
+    assert "run 0 ended at" in out and "run 1 ended at" in out, out
+    (recording,) = (tmp_path / "rec").glob("*.mkv")   # one file for the session, not one per connection
+    times, sent = _frames(recording), _frames(scene.video)
+    assert len(times) == pytest.approx(len(sent), abs=3)   # every frame of both halves
+    assert times[-1] - times[0] > sent[-1] - sent[0]   # on the session's clock, the gap kept
+    live_runs = _live_runs(db)
+    assert main(["batch", str(db)]) == 0   # the archive's re-analysis: the same runs, none lost
+    capsys.readouterr()
+    again = _live_runs(db)
+    assert len(live_runs) == len(again) == 2
+    assert [v for r in again for v in r] == pytest.approx([v for r in live_runs for v in r], abs=0.01)
+    # Each run as the half that holds it measures it (the halves are re-encoded, which alone moves
+    # this small scene's y_e by 0.3 mm, half its sigma: the whole video is no reference here).
+    (run0,), (run1,) = (_analyze(scene, cfg, tmp_path, capsys, half) for half in halves)
+    for (x, y), a in zip(again, (run0, run1), strict=True):
+        assert x == pytest.approx(a["x_e_mm"], abs=0.01) and y == pytest.approx(a["y_e_mm"], abs=0.01)
+
+
+def test_a_killed_session_keeps_its_runs_and_its_seconds(scene: RenderedScene, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """SIGKILL (no chance to close anything) two seconds after the first run was reported: that
+    run is in the log, the recording holds the stream to within a fraction of a second of the
+    kill (FFmpeg's default clusters lost up to 5 s), and an analysis of the recording takes the
+    place of the dead session's runs rather than adding to them."""
+    cfg = config_with_true_lens(scene, tmp_path)
+    analysed = _analyze(scene, cfg, tmp_path, capsys)
+    db = tmp_path / "live.db"
+    live = _station("live", "--source", str(scene.video), "--realtime", "--config", str(cfg), "--db", str(db),
+                    "--record", str(tmp_path / "rec"), cwd=tmp_path)
+    assert live.stdout is not None
+    reported = None
+    for line in live.stdout:
+        if "run 0 ended at" in line:
+            reported = float(line.split("run 0 ended at")[1].split()[0])
+            break
+    assert reported is not None
+    time.sleep(2.0)
+    live.kill()
+    live.communicate(timeout=10)
+    (recording,) = (tmp_path / "rec").glob("*.mkv")
+    kept_s = _frames(recording)[-1]
+    assert kept_s > reported + 2.0 - 0.3   # (and the run was reported a while after its stop)
+    assert len(_live_runs(db)) == 1
+    assert main(["analyze", str(recording), "--config", str(cfg), "--db", str(db)]) == 0
+    capsys.readouterr()
+    # One source: the recording's analysis took the dead session's place.
+    assert len(_live_runs(db)) == 1 + (kept_s > analysed[1]["t_stop_s"] + 1.0)
+
+
+def test_sessions_started_in_the_same_second_record_to_files_of_their_own(tmp_path: Path) -> None:
+    from station.io.stream import new_recording
+
+    paths = [new_recording(tmp_path, "20261222_101500") for _ in range(3)]
+    assert len(set(paths)) == 3 and all(p.is_file() for p in paths)
+    assert paths[0].name == "live_20261222_101500.mkv"
+
+
+def test_a_recording_folder_that_is_a_file_is_refused_before_the_session(
+        scene: RenderedScene, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    cfg = config_with_true_lens(scene, tmp_path)
+    (tmp_path / "rec").write_text("a file\n")
+    argv = ["live", "--source", str(scene.video), "--config", str(cfg), "--db", str(tmp_path / "live.db"),
+            "--record", str(tmp_path / "rec")]
+    assert main(argv) == 2
+    err = capfd.readouterr().err
+    assert "Traceback" not in err and f"ERROR: {tmp_path / 'rec'}: is a file, not a folder" in err
+    assert (tmp_path / "rec").read_text() == "a file\n" and not (tmp_path / "live.db").exists()
