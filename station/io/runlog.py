@@ -268,14 +268,20 @@ class Picture:
 class RunLog:
     """An open run log. Use as a context manager; every write is one transaction."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, *, create: bool = True) -> None:
+        """``create``: make the log when there is none; a reader (the report, the log's web
+        page) says it is gone instead of making an empty one in its place."""
         self.path = path
         new = not path.exists()
+        if new and not create:
+            raise InputFileError(path, "no run log there any more (moved or deleted?)")
         try:
             if new:
                 path.parent.mkdir(parents=True, exist_ok=True)
-            # A writer waits for another (a batch beside a live session) rather than failing.
-            self._db = sqlite3.connect(path, timeout=60.0)
+            # A writer waits for another (a batch beside a live session) rather than failing; a
+            # reader opens the file only as it is (mode=rw: a log deleted meanwhile is not remade).
+            target: str | Path = path if create else f"{path.resolve().as_uri()}?mode=rw"
+            self._db = sqlite3.connect(target, timeout=60.0, uri=not create)
             self._db.execute("PRAGMA foreign_keys = ON")
         except (sqlite3.Error, OSError) as err:
             raise InputFileError(path, f"cannot open the run log ({_reason(err)})") from err
@@ -572,7 +578,7 @@ class RunLog:
 
     def sets(self) -> list[str]:
         """The set names in the log."""
-        return [r[0] for r in self._db.execute("SELECT DISTINCT set_name FROM videos ORDER BY set_name")]
+        return [r["set_name"] for r in self._rows("SELECT DISTINCT set_name FROM videos ORDER BY set_name")]
 
     def count(self, table: str) -> int:
         """The number of rows of one table (for tests and reports)."""

@@ -22,7 +22,7 @@ from starlette.requests import Request
 from starlette.responses import HTMLResponse, PlainTextResponse, Response
 from starlette.routing import Route
 
-from station.errors import StationError
+from station.errors import InputFileError, StationError
 from station.io.runlog import RunLog
 from station.present.report import shown_path, write_report
 from station.present.web import ASSETS, Access, WebServer, guarded, open_banner, query
@@ -65,7 +65,7 @@ def _number(v: Any, digits: int) -> str:
 
 
 def index_page(db: Path, access: Access) -> str:
-    with RunLog(db) as log:
+    with RunLog(db, create=False) as log:
         sessions, sets = log.sessions(), log.set_summaries()
         calibrations, comparisons = log.results("calibrations"), log.results("comparisons")
     set_rows = [[_link(f"/set/{quote(s['set_name'], safe='')}", access, s["set_name"]), _e(s["kinds"]),
@@ -104,7 +104,7 @@ def index_page(db: Path, access: Access) -> str:
 
 
 def set_page(db: Path, name: str, access: Access) -> str | None:
-    with RunLog(db) as log:
+    with RunLog(db, create=False) as log:
         if name not in log.sets():
             return None
         runs = log.runs(name)
@@ -129,7 +129,10 @@ class Reports:
 
     def folder(self, before: str, after: str | None) -> Path:
         """The report's folder; raises :class:`StationError` when the sets cannot be reported."""
-        stamp = self.db.stat().st_mtime
+        try:
+            stamp = self.db.stat().st_mtime
+        except OSError as err:
+            raise InputFileError(self.db, "no run log there any more (moved or deleted?)") from err
         with self._lock:
             made = self._made.get((before, after))
             if made is not None and made[0] == stamp:
@@ -143,12 +146,24 @@ class Reports:
         self._dir.cleanup()
 
 
+def _unreadable(err: StationError, access: Access) -> Response:
+    """A log that cannot be read (damaged, deleted while served): said on the page, not a 500."""
+    page = _page("run log unreadable", access, f'<p class="warn">{_e(err)}</p>')
+    return HTMLResponse(page, status_code=503)
+
+
 def log_app(db: Path, access: Access, reports: Reports) -> Starlette:
     async def index(request: Request) -> Response:
-        return HTMLResponse(index_page(db, access))
+        try:
+            return HTMLResponse(index_page(db, access))
+        except StationError as err:
+            return _unreadable(err, access)
 
     async def one_set(request: Request) -> Response:
-        page = set_page(db, request.path_params["name"], access)
+        try:
+            page = set_page(db, request.path_params["name"], access)
+        except StationError as err:
+            return _unreadable(err, access)
         if page is None:
             return PlainTextResponse(f"no set {request.path_params['name']!r} in {db}", status_code=404)
         return HTMLResponse(page)

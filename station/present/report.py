@@ -228,7 +228,7 @@ def shown_path(video: str, db: Path) -> str:
 def _pictures(sets: list[tuple[str, Any]], db: Path) -> list[tuple[str, Any, Picture | None, Picture | None]]:
     """(tag, run, start picture, stop picture) for every run that has one."""
     out = []
-    with RunLog(db) as log:
+    with RunLog(db, create=False) as log:
         cache: dict[int, dict[tuple[int, str], Picture]] = {}
         for tag, sr in sets:
             for r in sr.runs:

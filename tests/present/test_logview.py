@@ -113,3 +113,32 @@ def test_beyond_this_machine_the_run_log_needs_the_token(db: Path) -> None:
 def test_serve_names_a_missing_run_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["serve", "--db", str(tmp_path / "none.db")]) == 2
     assert "none.db: no such run log" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("damage", ["deleted", "garbage", "table dropped"])
+def test_a_log_damaged_or_deleted_while_served_is_said_on_the_page(db: Path, tmp_path: Path,
+                                                                   damage: str) -> None:
+    """Not a 500 with a traceback, and a deleted log is not made again, empty, in its place."""
+    import shutil
+    import sqlite3
+
+    copy = tmp_path / "station.db"
+    shutil.copy(db, copy)
+    server = serve_log(copy, access_for("127.0.0.1", 0, None))
+    try:
+        assert _get(server.url)[0] == 200
+        if damage == "deleted":
+            copy.unlink()
+        elif damage == "garbage":
+            copy.write_bytes(b"not a database " * 1000)
+        else:
+            with sqlite3.connect(copy) as con:
+                con.execute("DROP TABLE comparisons")
+            con.close()
+        for path in ("", "set/before", "report/before/after/"):
+            status, page = _get(server.url.split("?")[0].rstrip("/") + "/" + path)
+            assert status in (409, 503), (path, status)
+            assert "Traceback" not in page and str(copy) in page, page
+        assert copy.exists() == (damage != "deleted")   # not recreated
+    finally:
+        server.stop()
