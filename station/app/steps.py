@@ -28,7 +28,7 @@ from station.core.observation import Observation
 from station.core.odometry import EncoderLog, odometry_run
 from station.core.protocol import Shape
 from station.core.segment import Motion, RestPose, Track, extract_motions
-from station.errors import InputFileError
+from station.errors import InputFileError, SurveyError
 from station.io import detcache
 from station.io.config import StationConfig
 from station.io.encoders import read_encoder_log
@@ -109,6 +109,11 @@ def solve_floor(cfg: StationConfig, intrinsics: Intrinsics,
     Raises :class:`SurveyError` when fewer than two surveyed markers (or four points) are seen.
     """
     points = cfg.floor_points() if with_points and cfg.floor.points else None
+    if not cfg.floor.markers and cfg.floor.points and points is None:
+        raise SurveyError(f"{source}: [floor] has no markers, and its {len(cfg.floor.points)} points "
+                          "([[floor.points]]) hold for the image their pixels were read from only: solve the "
+                          "camera's pose from that image once, `station survey IMAGE --out survey.toml`, "
+                          "then give it: --survey survey.toml")
     return solve_survey(intrinsics, cfg.floor_corners_mm(), detections, outlier_mm=cfg.floor.outlier_mm,
                         source=str(source), points=points)
 

@@ -562,6 +562,12 @@ def _check(cfg: StationConfig, path: Path) -> None:
 def load_config(path: Path) -> StationConfig:
     """Read and validate ``station.toml``; every problem names the file and the key."""
     root = Table(load_toml(path), path)
+    if "floor" not in root:   # the first thing footage from another lab lacks: say what will do
+        raise ConfigError(path, "missing required table [floor]: the floor markers as the lab measured "
+                                "them ([[floor.markers]] id, x_mm, y_mm), or, for footage without floor "
+                                "markers, four or more floor points typed with their pixels in one image "
+                                "([[floor.points]] x_mm, y_mm, u_px, v_px), solved once with `station survey "
+                                "IMAGE --out survey.toml` and given to analyze as `--survey survey.toml`")
     cfg = read_dataclass(StationConfig, root)
     cfg = StationConfig(**{**cfg.__dict__, "path": path.resolve()})
     cfg = replace(cfg, floor=_taped(cfg.floor, path))

@@ -7,6 +7,7 @@ is made here (configs, logs, folders); none of it is bundled.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import sqlite3
@@ -566,6 +567,12 @@ def _no_videos(d: Path) -> list[str]:
     return ["analyze", str(d / "videos")]
 
 
+def _floorless(d: Path) -> list[str]:
+    (d / "station.toml").write_text(CONFIG, encoding="utf-8")   # as a clip from another team comes
+    (d / "session.mp4").write_bytes(b"x")
+    return ["analyze", str(d / "session.mp4"), "--config", str(d / "station.toml")]
+
+
 CHEAP: list[tuple[str, Callable[[Path], list[str]], tuple[str, ...]]] = [
     ("an import CSV with a word where a number goes", _import_of(f"{HEADER}\nstraight,0,0,0,one,0,0\n"),
      ("runs.csv", "line 2", "stop_x_mm")),
@@ -597,6 +604,8 @@ CHEAP: list[tuple[str, Callable[[Path], list[str]], tuple[str, ...]]] = [
     ("compare against a set the log does not hold",
      lambda d: ["compare", "before", "nosuchset", "--db", str(_filled_log(d))], ("nosuchset",)),
     ("a folder without videos", _no_videos, ("videos",)),
+    ("a config without [floor], for footage without floor markers", _floorless,
+     ("station.toml", "missing required table [floor]", "[[floor.points]]", "station survey IMAGE")),
     ("a file that is not a video at all", lambda d: ["analyze", str(_runs_csv(d))],
      ("runs.csv", "not a video file")),
 ]
@@ -773,3 +782,46 @@ def test_an_avi_with_decoding_order_timestamps_is_measured(scene: RenderedScene,
         assert a["t_start_s"] == pytest.approx(b["t_start_s"], abs=0.07)
         assert a["x_e_mm"] == pytest.approx(b["x_e_mm"], abs=0.3)
     assert err.count("another frame's timestamp") == 1 and "Traceback" not in err, err
+
+
+def test_footage_without_floor_markers_is_shown_the_way_to_typed_points(
+        scene: RenderedScene, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A config with floor points but no markers: analyze says the points hold for one image and
+    names the survey that uses them; done that way, the runs are the markers' runs."""
+    import cv2
+    import numpy as np
+    from helpers import config_with_true_lens
+
+    from station.io.config import load_config
+    from station.io.video import VideoReader
+    from station.synth.render import load_rendered
+
+    marked = config_with_true_lens(scene, tmp_path)
+    markers = load_config(marked).floor.markers
+    camera = load_rendered(scene.out_dir).camera
+    text = marked.read_text(encoding="utf-8")
+    start = text.index("markers = [")
+    text = text[:start] + text[text.index("]\n", start) + 2:]
+    pixels = camera.project(np.array([[m.x_mm, m.y_mm, 0.0] for m in markers]))
+    for m, (u, v) in zip(markers, pixels, strict=True):
+        text += f"[[floor.points]]\nx_mm = {m.x_mm}\ny_mm = {m.y_mm}\nu_px = {u:.3f}\nv_px = {v:.3f}\n"
+    typed = tmp_path / "points.toml"
+    typed.write_text(text, encoding="utf-8")
+    error = _refused(capsys, main(["analyze", str(scene.video), "--config", str(typed), "--db",
+                                   str(tmp_path / "p.db")]), str(scene.video))
+    assert f"its {len(markers)} points ([[floor.points]])" in error and "station survey IMAGE" in error
+    assert "--survey survey.toml" in error
+    with VideoReader(scene.video) as r:
+        cv2.imwrite(str(tmp_path / "frame.png"), next(iter(r)).gray)
+    assert main(["survey", str(tmp_path / "frame.png"), "--config", str(typed), "--out",
+                 str(tmp_path / "survey.toml")]) == 0
+    capsys.readouterr()
+    runs = []
+    surveyed = ["--config", str(typed), "--survey", str(tmp_path / "survey.toml")]
+    for args in (["--config", str(marked)], surveyed):
+        assert main(["analyze", str(scene.video), *args, "--db", str(tmp_path / "a.db"), "--json"]) == 0
+        runs.append(json.loads(capsys.readouterr().out)["runs"])
+    assert len(runs[0]) == len(runs[1]) > 0
+    for a, b in zip(*runs, strict=True):
+        assert b["x_e_mm"] == pytest.approx(a["x_e_mm"], abs=0.3)
+        assert b["y_e_mm"] == pytest.approx(a["y_e_mm"], abs=0.3)
