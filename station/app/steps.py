@@ -11,7 +11,7 @@ import hashlib
 import json
 import math
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +26,7 @@ from station.core.marker import marker_corners_xy
 from station.core.measure import RunKind, RunResult, in_run_frame, measure_run, with_shared_corner_error
 from station.core.observation import Observation
 from station.core.odometry import EncoderLog, odometry_run
-from station.core.protocol import Shape
+from station.core.protocol import STRAIGHT_MAX_DEG, Shape
 from station.core.segment import Motion, RestPose, Track, extract_motions
 from station.errors import InputFileError, SurveyError
 from station.io import detcache
@@ -136,8 +136,25 @@ def track_of(observations: list[Observation], survey: SurveyResult, cfg: Station
 
 def motions_of(observations: list[Observation], survey: SurveyResult, cfg: StationConfig) -> list[Motion]:
     """The motions of a track, each judged a run or not and its path's shape read."""
-    return extract_motions(track_of(observations, survey, cfg), cfg.analysis,
-                           wheel_separation_mm=cfg.robot.span_mm, holonomic=cfg.robot.kinematics.holonomic)
+    motions = extract_motions(track_of(observations, survey, cfg), cfg.analysis,
+                              wheel_separation_mm=cfg.robot.span_mm, holonomic=cfg.robot.kinematics.holonomic)
+    return [judged_by_protocol(m, cfg) for m in motions]
+
+
+def judged_by_protocol(motion: Motion, cfg: StationConfig) -> Motion:
+    """A run the config's straight protocol would take for one although its heading turned past
+    what any straight run turns (a path turned 30-45 deg is told as nothing, and the config then
+    decides): not a run, and said why. A hand that moved the marker along a bend is the usual
+    cause; measured as straight, its end point would be a large, wrong x_e and y_e."""
+    shape = motion.shape
+    if not motion.is_run or shape is None or shape.shape is not Shape.UNKNOWN:
+        return motion
+    straight = cfg.protocol.kind is RunKind.STRAIGHT and not cfg.robot.kinematics.holonomic
+    if straight and abs(shape.turned_deg) >= STRAIGHT_MAX_DEG:
+        why = (f"not a straight run: it turned {shape.turned_deg:+.0f} deg (a straight run turns under "
+               f"{STRAIGHT_MAX_DEG:g}; moved by hand, or steered?)")
+        return replace(motion, reason=why)
+    return motion
 
 
 SHAPE_KINDS = {Shape.STRAIGHT: RunKind.STRAIGHT, Shape.SQUARE_CW: RunKind.SQUARE_CW,

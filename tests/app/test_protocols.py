@@ -14,8 +14,10 @@ from conftest import TEST_PRESET, Render, brisk
 from station.app.analyze import analyze_plan
 from station.app.calibrate import applied_calibration, calibrate_set
 from station.app.session import plan_folder
+from station.app.steps import judged_by_protocol
 from station.core.calibrator import Method, umbmark
 from station.core.measure import RunKind
+from station.core.segment import Track, extract_motions
 from station.errors import StationError
 from station.io.config import load_config
 from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, SceneSpec
@@ -76,3 +78,40 @@ def test_one_video_of_squares_both_ways_gives_umbmark(rendered: Render, tmp_path
     assert applied.c_left == pytest.approx(w.d_left_mm / cfg.robot.wheel_diameter_left_mm, abs=1e-6)
     with pytest.raises(StationError, match="gives a umbmark calibration, not seed"):
         applied_calibration(cal, method=Method.SEED)
+
+
+def _arc(turn_deg: float, *, length_mm: float = 1000.0, fps: float = 30.0, speed_mm_s: float = 200.0,
+         ) -> Track:
+    """A robot at rest, then driving a bend of ``turn_deg`` evenly along ``length_mm`` (forward
+    along its heading, as a differential drive does), then at rest."""
+    n = round(length_mm / speed_mm_s * fps)
+    s = np.linspace(0.0, length_mm, n)
+    k = np.radians(turn_deg) / length_mm
+    h = k * s
+    x = np.sin(h) / k if turn_deg else s
+    y = (1 - np.cos(h)) / k if turn_deg else 0 * s
+    rest = round(3.0 * fps)
+    xs = np.concatenate([np.zeros(rest), x, np.full(rest, x[-1])])
+    ys = np.concatenate([np.zeros(rest), y, np.full(rest, y[-1])])
+    hs = np.concatenate([np.zeros(rest), h, np.full(rest, h[-1])])
+    noise = np.random.default_rng(1).normal(0, 0.05, (2, xs.size))
+    t = np.arange(xs.size) / fps
+    return Track(t, xs + noise[0], ys + noise[1], hs, np.zeros(xs.size))
+
+
+@pytest.mark.parametrize(("turn_deg", "run"), [(8.0, True), (33.0, False), (-40.0, False)])
+def test_a_path_that_turned_past_any_straight_run_is_not_measured_as_one(turn_deg: float, run: bool) -> None:
+    """A path turned 30-45 deg is no shape the station tells (not a straight run, not yet an
+    arc), and the config used to decide: a marker moved along a bend by hand was then measured as a
+    straight run 33 deg off. Under a straight protocol it is not a run, and says why."""
+    cfg = load_config(Path(__file__).parents[2] / "sample_videos" / "before" / "station.toml")
+    assert cfg.protocol.kind is RunKind.STRAIGHT
+    (motion,) = extract_motions(_arc(turn_deg), cfg.analysis, wheel_separation_mm=cfg.robot.span_mm)
+    assert motion.is_run and motion.shape is not None
+    judged = judged_by_protocol(motion, cfg)
+    assert judged.is_run == run
+    if not run:
+        assert judged.reason == (f"not a straight run: it turned {turn_deg:+.0f} deg (a straight run turns "
+                                 "under 30; moved by hand, or steered?)")
+    squares = replace(cfg, protocol=replace(cfg.protocol, kind=RunKind.SQUARE_CW))
+    assert judged_by_protocol(motion, squares).is_run   # for squares the config still decides
