@@ -101,6 +101,11 @@ def test_the_live_page_shows_the_overlay_and_each_run_within_a_second(scene: Ren
             assert tab.evaluate("document.documentElement.scrollWidth <= window.innerWidth")   # fits
             rows = tab.evaluate("[...document.querySelectorAll('#runs tbody tr')].map(tr => "
                                 "[tr.dataset.key, +tr.dataset.reported, +tr.dataset.seen])")
+            # The station has stopped listening: the page keeps its last image, runs and state.
+            time.sleep(1.5)
+            assert tab.evaluate("document.getElementById('view').naturalWidth") > 0
+            assert tab.evaluate("document.querySelectorAll('#runs tbody tr').length") == 2
+            assert "session ended" in tab.evaluate("document.getElementById('status').textContent")
         finally:
             if proc.poll() is None:
                 proc.kill()

@@ -2,22 +2,38 @@
 // state polled four times a second. (Not the MJPEG stream: a browser keeps six connections to
 // one server, and a stream holds one for good in every tab.) Each run's row records when it
 // first appeared (data-seen, ms) beside when the station reported it (data-reported), so the
-// delay can be read off the page.
+// delay can be read off the page. When the session ends the page keeps what it showed last (the
+// image, the runs, the status): a frame is put on screen only once it has arrived whole, and
+// nothing is cleared when the station stops answering.
 const token = document.body.dataset.token;
 const q = token ? "?token=" + encodeURIComponent(token) : "";
 const view = document.getElementById("view");
 let asked = 0;
+let ended = false;         // the station said the session ended: nothing more to fetch
+let onScreen = null;       // the object URL of the frame shown
 const drawn = {frames: 0, width: 0};   // what this page has shown (the tests read it)
-function nextFrame() {
-  asked += 1;
-  view.src = "frame.jpg?n=" + asked + (token ? "&token=" + encodeURIComponent(token) : "");
-}
 view.onload = () => {
   drawn.frames += 1;
   drawn.width = view.naturalWidth;
   setTimeout(nextFrame, 50);
 };
-view.onerror = () => setTimeout(nextFrame, 500);   // no frame yet, or the station is busy
+view.onerror = () => setTimeout(nextFrame, 500);
+async function nextFrame() {
+  if (ended) return;
+  asked += 1;
+  try {
+    const r = await fetch("frame.jpg?n=" + asked + (token ? "&token=" + encodeURIComponent(token) : ""),
+                          {cache: "no-store"});
+    if (!r.ok) throw new Error("no frame yet");
+    const url = URL.createObjectURL(await r.blob());
+    const old = onScreen;
+    onScreen = url;
+    view.src = url;
+    if (old) URL.revokeObjectURL(old);
+  } catch (e) {
+    setTimeout(nextFrame, 500);   // no frame yet, the station is busy, or it has gone
+  }
+}
 nextFrame();
 const shown = new Map();   // "video#run" -> reported time of the row on the page
 
@@ -45,9 +61,12 @@ function status(s) {
     `${s.reconnects} reconnects` + (s.finished ? " | session ended" : "");
 }
 
+let last = null;   // the last state the station sent
 async function poll() {
   try {
     const s = await (await fetch("state.json" + q, {cache: "no-store"})).json();
+    last = s;
+    ended = ended || s.finished;
     document.getElementById("status").textContent = status(s);
     const body = document.querySelector("#runs tbody");
     const now = new Set();
@@ -70,8 +89,10 @@ async function poll() {
       return p;
     }));
   } catch (e) {
-    document.getElementById("status").textContent = "the station is not answering (the session may have ended)";
+    if (ended) return;   // the final state is on the page: it stays
+    document.getElementById("status").textContent = (last ? status(last) + " | " : "") +
+      "the station is not answering (the session may have ended)";
   }
-  setTimeout(poll, 250);
+  if (!ended) setTimeout(poll, 250);
 }
 poll();
