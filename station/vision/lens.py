@@ -28,6 +28,7 @@ from station.core.camera import Intrinsics, folds_within_image
 from station.core.targets import CharucoSpec
 from station.errors import CalibrationError
 from station.vision.boardcorners import refine_board_corners, square_layout
+from station.vision.detect import family_of, markers_in_view
 from station.vision.targets import charuco_board
 
 log = logging.getLogger(__name__)
@@ -151,6 +152,55 @@ def _median_motion(prev: BoardView | None, view: BoardView) -> float:
     if common.size < 4:
         return np.inf
     return float(np.median(np.linalg.norm(prev.corners_px[ia] - view.corners_px[ib], axis=1)))
+
+
+SEEN_SAMPLE = 12   # frames looked through for what a board that was not found was seen as
+
+
+def seen_instead(spec: CharucoSpec, frames: Iterable[tuple[str, NDArray[np.uint8]]]) -> str:
+    """What the frames show where the board was not found: every dictionary's markers in a few
+    frames spread over them, so that a board file naming another dictionary or layout than the
+    printed board's shows what it should be."""
+    sample: list[NDArray[np.uint8]] = []
+    stride = 1   # every stride-th frame is kept; doubled (every other one let go) as the sample fills
+    for i, (_, gray) in enumerate(frames):
+        if i % stride == 0:
+            sample.append(gray)
+            if len(sample) == 2 * SEEN_SAMPLE:
+                sample, stride = sample[::2], 2 * stride
+    sample = sample[::max(1, len(sample) // SEEN_SAMPLE)][:SEEN_SAMPLE]
+    found = markers_in_view(sample, min_frames=min(2, len(sample)))
+    if not found:
+        return (f"no marker of any dictionary is in {len(sample)} frames spread over them: is the board in "
+                "view, lit evenly and in focus?")
+    listed = "; ".join(f"{family} ids {_ranges(sorted(ids))}" for family, ids in found.items())
+    # A ChArUco board's markers are ids 0 to n - 1 of its dictionary: a family holding most of
+    # those is a board (other markers in view, the floor's, are not).
+    n = spec.squares_x * spec.squares_y // 2
+    boards = [family for family, ids in found.items() if 2 * sum(k < n for k in ids) >= n]
+    own = family_of(spec.dictionary)
+    if own in boards:
+        hint = (f"its dictionary's markers are there, but never as a {spec.squares_x}x{spec.squares_y} "
+                "board: check squares_x, squares_y and legacy_pattern in the board file")
+    elif boards:
+        hint = f"a board of {boards[0]} markers is in view, where the board file names {spec.dictionary}"
+    else:
+        hint = "no board of this size is among them: is it the board the file describes?"
+    return f"seen instead in {len(sample)} frames spread over them: {listed} ({hint})"
+
+
+def _ranges(ids: list[int]) -> str:
+    """``0-16, 20``: consecutive ids as ranges."""
+    out: list[str] = []
+    start = prev = ids[0]
+    for k in [*ids[1:], None]:
+        if k is not None and k == prev + 1:
+            prev = k
+            continue
+        out.append(f"{start}" if start == prev else f"{start}-{prev}")
+        if k is not None:
+            start = prev = k
+    return ", ".join(out)
 
 
 def views_from_frames(finder: CharucoFinder, frames: Iterable[tuple[str, NDArray[np.uint8]]],
@@ -355,7 +405,8 @@ def calibrate_from_frames(
     if not views:
         raise CalibrationError(
             f"{source}: the board ({spec.squares_x}x{spec.squares_y} squares of {spec.square_mm:g} mm, "
-            f"{spec.marker_mm:g} mm markers, {spec.dictionary}) was not found in any image")
+            f"{spec.marker_mm:g} mm markers, {spec.dictionary}) was not found in any image; "
+            + seen_instead(spec, frames()))
     width_px, height_px = shape
     chosen = select_views(views, width_px, height_px, spec, max_views=max_views,
                           max_motion_px=max_motion_px if consecutive else None)

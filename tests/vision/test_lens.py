@@ -76,6 +76,22 @@ def test_too_few_views_is_refused(real_data: Path) -> None:
         calibrate_from_frames(lambda: images, TUTORIAL_BOARD, consecutive=False, source="two.jpg")
 
 
+@pytest.mark.parametrize(("spec", "said"), [
+    (CharucoSpec(5, 7, 40.0, 20.0, "DICT_4X4_250"),
+     "a board of DICT_6X6_1000 markers is in view, where the board file names DICT_4X4_250"),
+    (CharucoSpec(6, 8, 40.0, 20.0, "DICT_6X6_250"),
+     "its dictionary's markers are there, but never as a 6x8 board: check squares_x, squares_y"),
+])
+def test_a_board_file_that_is_not_the_printed_board_says_what_was_seen(real_data: Path, spec: CharucoSpec,
+                                                                       said: str) -> None:
+    """OpenCV's own photos of its 5x7 DICT_6X6 board, described wrongly: what is seen instead."""
+    images = _tutorial_images(real_data, ["img_00.jpg", "img_01.jpg"])
+    with pytest.raises(CalibrationError) as err:
+        calibrate_from_frames(lambda: images, spec, consecutive=False, source="tutorial")
+    assert "was not found in any image; seen instead in 2 frames" in str(err.value)
+    assert "DICT_6X6_1000 ids 0-16" in str(err.value) and said in str(err.value)
+
+
 def test_poor_coverage_is_a_warning_the_session_can_answer(real_data: Path) -> None:
     # Coverage alone does not refuse: a session's floor markers and rests may make up for it.
     images = _tutorial_images(real_data, [f"img_0{i}.jpg" for i in range(4)])
