@@ -28,7 +28,7 @@ from station.core.observation import Observation
 from station.core.odometry import EncoderLog, odometry_run
 from station.core.protocol import STRAIGHT_MAX_DEG, Shape
 from station.core.segment import Motion, RestPose, Track, extract_motions
-from station.errors import InputFileError, SurveyError
+from station.errors import ConfigError, InputFileError, SurveyError
 from station.io import detcache
 from station.io.config import StationConfig
 from station.io.encoders import read_encoder_log
@@ -119,8 +119,18 @@ def solve_floor(cfg: StationConfig, intrinsics: Intrinsics,
 
 
 def tracker_for(cfg: StationConfig, camera: Camera) -> TargetTracker:
-    """The tracker of the robot's target for this config, mapping with ``camera``."""
+    """The tracker of the robot's target for this config, mapping with ``camera``.
+
+    Raises :class:`ConfigError` when a marker's height puts it at or above the camera (a height
+    typed in the wrong unit, or from the ceiling): only the survey knows how high the camera is."""
     rm = cfg.robot_marker
+    camera_mm = float(camera.pose.center_mm[2]) - cfg.floor.z_mm
+    for k in rm.markers:
+        if k.height_mm >= camera_mm:
+            raise ConfigError(cfg.path, f"[robot_marker] height_mm = {k.height_mm:g} (marker {k.id}) puts "
+                                        "the marker at or above the camera, which the survey finds "
+                                        f"{camera_mm:.0f} mm over the floor: height_mm is the marker's "
+                                        "height above the floor, mm")
     return TargetTracker(camera, rm, MarkerDetector(rm.dictionary, cfg.detector.corner_refinement),
                          max_speed_mm_s=cfg.analysis.max_drive_speed_mm_s)
 

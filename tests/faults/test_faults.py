@@ -744,6 +744,26 @@ def test_a_marker_size_typed_wrong_still_gives_the_runs_and_is_said(
     assert re.search(r"or size_mm = (99\.9\d|100\.0\d)\)", err), err   # the side that would fit: the true one
 
 
+@pytest.mark.parametrize("command", ["analyze", "doctor"])
+def test_a_marker_height_above_the_camera_is_named_not_a_traceback(
+        scene: RenderedScene, tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str) -> None:
+    """Only the survey knows how high the camera is: a height typed in cm or from the ceiling
+    (3000 mm under a camera about 2.4 m up) used to fail deep in the detector."""
+    text = (scene.out_dir / "station.toml").read_text(encoding="utf-8")
+    config = tmp_path / "station.toml"
+    assert "height_mm = 225.0" in text
+    config.write_text(text.replace("height_mm = 225.0", "height_mm = 3000.0", 1), encoding="utf-8")
+    args = [command, str(scene.video), "--config", str(config), "--camera",
+            str(scene.out_dir / "truth" / "camera_true.toml")]
+    code = main([*args, "--db", str(tmp_path / "l.db")] if command == "analyze" else args)
+    if command == "analyze":
+        _refused(capsys, code, str(config), "height_mm = 3000 (marker 0)", "at or above the camera")
+    else:
+        out, err = capsys.readouterr()
+        assert code == EXIT_BAD_INPUT and "Traceback" not in out + err
+        assert "PROBLEM analysis" in out and "height_mm = 3000 (marker 0)" in out and "at or above" in out
+
+
 @pytest.mark.parametrize("start_s", [1.7e9, 1e8])
 def test_a_clock_that_starts_far_from_zero_gives_the_same_runs(scene: RenderedScene, tmp_path: Path,
                                                                capsys: pytest.CaptureFixture[str],
