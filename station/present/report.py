@@ -153,6 +153,14 @@ def _zoom(ax: Any, before: Any, after: Any) -> None:
 
 
 def _radial(sets: list[tuple[str, Any]], path: Path) -> Path:
+    fig = radial_figure(sets)
+    with replacing(path) as tmp:
+        fig.savefig(tmp)
+    return path
+
+
+def radial_figure(sets: list[tuple[str, Any]]) -> Figure:
+    """Each run's radial error as a bar, set beside set, with each set's mean."""
     fig = Figure(figsize=(7.5, 3.6), dpi=120)
     ax = fig.subplots()
     width = 0.8 / len(sets)
@@ -161,22 +169,20 @@ def _radial(sets: list[tuple[str, Any]], path: Path) -> Path:
         colour = COLOURS["before" if tag == "BF" else "after"]
         # Runs numbered from 0, as the tables, the run log and analyze's output number them.
         x = np.arange(len(r)) + (j - (len(sets) - 1) / 2) * width
-        ax.bar(x, r, width=width * 0.95, color=colour, alpha=0.85, label=f"{tag} ({sr.label})")
+        # The mean in the legend, not written on the plot, where it lay over a bar.
+        ax.bar(x, r, width=width * 0.95, color=colour, alpha=0.85,
+               label=f"{tag} ({sr.label}): mean {r.mean():.1f} mm (dashed)")
         ax.axhline(r.mean(), color=colour, lw=1.2, ls="--")
-        ax.annotate(f"mean {r.mean():.1f} mm", (len(r) - 0.5, r.mean()), color=colour, fontsize=9,
-                    va="bottom", ha="right")
     longest = max((len(sr.runs) for _, sr in sets), default=0)
     if longest <= 30:   # one tick a run: a run is not 1.4
         ax.set_xticks(np.arange(longest))
     ax.set_xlabel("run")
     ax.set_ylabel("radial error dr (mm)")
     ax.set_title("Radial end-point error per run, eq. (6)")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=len(sets), frameon=False)
     ax.grid(True, axis="y", color="0.92")
     fig.tight_layout()
-    with replacing(path) as tmp:
-        fig.savefig(tmp)
-    return path
+    return fig
 
 
 def _floor_map(sets: list[tuple[str, Any]], path: Path) -> Path:

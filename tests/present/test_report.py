@@ -51,6 +51,31 @@ def test_the_report_writes_its_figures_and_tables(report: Path) -> None:
     assert page.count("<details><summary>set <b>") == 2          # folded, one a set
 
 
+def test_no_label_of_the_radial_figure_lies_over_a_bar(report: Path) -> None:
+    """Each set's mean was written at the last run's bar, over it."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.text import Text
+
+    from station.app.calibrate import calibrate_set
+    from station.app.comparison import compare_sets
+    from station.present.report import radial_figure
+
+    db = report.parent / "log.db"
+    cal = calibrate_set(db, "before", store=False, wheels=False, partial=True)
+    cmp = compare_sets(db, "before", "after", store=False)
+    fig = radial_figure([("BF", cal.set_runs), ("AF", cmp.after)])
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    bars = [b.get_window_extent(renderer) for b in fig.axes[0].patches]
+    assert len(bars) == len(BEFORE) + len(AFTER)
+    texts = [t for t in fig.findobj(Text) if t.get_text() and t.get_visible()]
+    assert any("mean" in t.get_text() for t in texts)   # the means are still said
+    for t in texts:
+        box = t.get_window_extent(renderer)
+        assert not any(box.overlaps(b) for b in bars), t.get_text()
+
+
 def test_a_single_set_has_a_report_too(tmp_path: Path) -> None:
     db = tmp_path / "log.db"
     store_set(db, "before", BEFORE)
