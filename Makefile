@@ -41,16 +41,11 @@ bench: $(STAMP)
 	$(BIN)/python bench/run.py
 
 # The bundled sample videos, rendered in a closed loop: the before set, its lens clip, the
-# station's calibration of it, then the after set with the robot running on those factors.
+# station's calibration of it, then the after set with the robot running on those factors
+# (station demo --render, as an installed wheel renders them; then the demo runs on them).
 SAMPLES := sample_videos
 samples: $(STAMP)
-	rm -rf out/samples && mkdir -p out/samples
-	$(BIN)/station synth $(SAMPLES)/before/scene.toml $(SAMPLES)/before --quiet
-	$(BIN)/station calibrate-camera $(SAMPLES)/calibration/charuco.mp4 \
-		--board $(SAMPLES)/calibration/board.toml --out $(SAMPLES)/camera.toml
-	$(BIN)/station analyze $(SAMPLES)/before --db out/samples/station.db
-	$(BIN)/station calibrate before --db out/samples/station.db --toml out/samples/applied.toml
-	$(BIN)/station synth $(SAMPLES)/after/scene.toml $(SAMPLES)/after --quiet --apply out/samples/applied.toml
+	$(BIN)/station demo $(SAMPLES) --render --out out/samples
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

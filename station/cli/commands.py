@@ -449,7 +449,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from station.cli.demo import run_demo
 
-    return run_demo(args.folder, args.out)
+    return run_demo(args.folder, args.out, render=args.render)
 
 
 def cmd_serve(args: argparse.Namespace) -> int:

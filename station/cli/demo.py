@@ -10,6 +10,9 @@ videos are rendered, it also says how far each result is from the truth. Writes 
 from __future__ import annotations
 
 import json
+import shutil
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +31,7 @@ from station.app.store import SessionWriter
 from station.app.survey import survey
 from station.cli.text import calibration_lines, comparison_lines, input_lines, measured_lens_lines, runs_lines
 from station.core.camera import Intrinsics, plane_mapping_error
-from station.errors import InputFileError
+from station.errors import InputFileError, StationError
 from station.io.config import StationConfig, load_config, snapshot
 from station.io.targetfile import load_board
 from station.present.report import write_report
@@ -40,17 +43,65 @@ def _pct(a: float, b: float) -> str:
     return f"{(a / b - 1) * 100:+.2f} %"
 
 
-def run_demo(folder: Path, out: Path | None = None) -> int:
-    """Run the main job on the sample folder, printing each step; results go to ``out``."""
+# The sample sets, rendered in this order: the after set's robot runs with the before set's factors.
+SAMPLE_SETS = ("before", "after")
+
+
+def sample_scenes(folder: Path) -> Path:
+    """Where the sample scenes are defined: ``folder``'s own ``before/scene.toml`` and
+    ``after/scene.toml`` (a checkout's sample_videos/), or the copy an installed wheel carries in
+    ``<prefix>/share/station/sample_scenes`` (the videos themselves are not in a wheel)."""
+    installed = Path(sys.prefix) / "share" / "station" / "sample_scenes"
+    for where in (folder, installed):
+        if all((where / name / "scene.toml").is_file() for name in SAMPLE_SETS):
+            return where
+    raise InputFileError(installed, f"the sample scenes are missing (nor in {folder}): reinstall station")
+
+
+def render_samples(folder: Path, work: Path) -> None:
+    """Render the sample videos into ``folder`` as the checkout's are made, in a closed loop: the
+    before set and its lens clip, the station's lens calibration and odometry calibration of it,
+    then the after set with the robot running on those factors. ``work``: for the run log and
+    the factors of that loop."""
+    from station.cli import main
+
+    specs = sample_scenes(folder)
+    for name in SAMPLE_SETS:
+        (folder / name).mkdir(parents=True, exist_ok=True)
+        if specs != folder:
+            shutil.copyfile(specs / name / "scene.toml", folder / name / "scene.toml")
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    db, applied = work / "station.db", work / "applied.toml"
+    before, after = folder / "before", folder / "after"
+    steps = [["synth", str(before / "scene.toml"), str(before)],
+             ["calibrate-camera", str(folder / "calibration" / "charuco.mp4"), "--board",
+              str(folder / "calibration" / "board.toml"), "--out", str(folder / "camera.toml")],
+             ["analyze", str(before), "--db", str(db)],
+             ["calibrate", "before", "--db", str(db), "--toml", str(applied)],
+             ["synth", str(after / "scene.toml"), str(after), "--apply", str(applied)]]
+    for step in steps:
+        print(f"== station {' '.join(step)}", flush=True)
+        if main(step) != 0:
+            raise StationError(f"rendering the sample videos into {folder} stopped at `station {step[0]}`")
+
+
+def run_demo(folder: Path, out: Path | None = None, *, render: bool = False) -> int:
+    """Run the main job on the sample folder, printing each step; results go to ``out``.
+    ``render``: render the sample videos into ``folder`` first (:func:`render_samples`)."""
     out = out or Path("out") / "demo"
     out.mkdir(parents=True, exist_ok=True)
+    if render:
+        started = time.monotonic()
+        render_samples(folder, out / "samples")
+        print(f"rendered the sample videos into {folder} in {(time.monotonic() - started) / 60:.1f} min")
     clip = folder / "calibration" / "charuco.mp4"
     before, after = folder / "before", folder / "after"
     for p in (clip, before / "station.toml", before / "session.mp4"):
         if not p.exists():
-            raise InputFileError(p, "missing: station demo FOLDER runs on the sample videos of the "
-                                    "source repository (its sample_videos/ folder; an installed wheel "
-                                    "carries none); in a checkout, `make samples` renders them again")
+            raise InputFileError(p, f"missing: station demo runs on the sample videos, which an installed "
+                                    f"wheel does not carry: `station demo {folder} --render` renders them "
+                                    "there first (some 6 minutes on two cores, once), then runs the demo")
     cfg = load_config(before / "station.toml")
     board = load_board(folder / "calibration" / "board.toml")
     db = out / "station.db"
@@ -97,7 +148,7 @@ def run_demo(folder: Path, out: Path | None = None) -> int:
         print(f"   against truth: F_lat {factors.straight.f_lat.value:.5f}, the rendered robot's "
               f"D_R/D_L {ratio:.5f}")
     if not (after / "station.toml").exists():
-        print(f"   (no after set in {after}: in a checkout, `make samples` renders one)")
+        print(f"   (no after set in {after}: `station demo {folder} --render` renders one)")
         return 0
 
     cfg_after = load_config(after / "station.toml")

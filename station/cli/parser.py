@@ -217,6 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("demo", help="the main job on the bundled sample videos")
     s.add_argument("folder", type=Path, nargs="?", default=Path("sample_videos"))
     s.add_argument("--out", type=Path, default=Path("out/demo"), help="where results go (default out/demo)")
+    s.add_argument("--render", action="store_true",
+                   help="render the sample videos into the folder first, as a checkout's are made (an "
+                        "installed wheel carries their scenes, not the videos; some 6 minutes on two cores)")
     s.set_defaults(func=cmd_demo)
     return p
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from station.cli import main
+from station.errors import InputFileError
 from station.synth.render import RenderedScene
 
 TARGETS = Path(__file__).resolve().parents[2] / "calibration_targets"
@@ -114,7 +115,26 @@ def test_demo_names_what_is_missing(tmp_path: Path, capsys: pytest.CaptureFixtur
     shutil.rmtree(tmp_path, ignore_errors=True)
     tmp_path.mkdir()
     _bad(capsys, ["demo", str(tmp_path), "--out", str(tmp_path / "o")], "calibration/charuco.mp4", "missing",
-         "sample videos of the source repository", "wheel carries none")
+         "wheel does not carry", f"`station demo {tmp_path} --render` renders them")
+    assert "make samples" not in capsys.readouterr().err   # a wheel has no Makefile
+
+
+def test_an_installed_station_renders_its_samples_from_the_scenes_it_carries(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    from station.cli.demo import SAMPLE_SETS, sample_scenes
+
+    samples = Path(__file__).resolve().parents[2] / "sample_videos"
+    assert sample_scenes(samples) == samples   # a checkout: its own
+    installed = tmp_path / "prefix" / "share" / "station" / "sample_scenes"
+    monkeypatch.setattr(sys, "prefix", str(tmp_path / "prefix"))
+    with pytest.raises(InputFileError, match="sample scenes are missing"):
+        sample_scenes(tmp_path / "empty")
+    for name in SAMPLE_SETS:
+        (installed / name).mkdir(parents=True)
+        shutil.copy(samples / name / "scene.toml", installed / name)
+    assert sample_scenes(tmp_path / "empty") == installed   # a wheel: the copy under its prefix
 
 
 def test_targets_without_defs_are_the_bundled_ones() -> None:
@@ -142,6 +162,8 @@ def test_a_wheel_carries_the_target_definitions(tmp_path: Path) -> None:
     names = zipfile.ZipFile(wheel).namelist()
     for target in TARGETS.glob("*.toml"):
         assert any(n.endswith(f".data/data/share/station/calibration_targets/{target.name}") for n in names)
+    for name in ("before", "after"):   # what station demo --render renders from
+        assert any(n.endswith(f".data/data/share/station/sample_scenes/{name}/scene.toml") for n in names)
 
 
 def test_the_run_log_records_the_command_it_was_given(tmp_path: Path) -> None:
