@@ -180,6 +180,11 @@ def _station(*args: str, cwd: Path) -> subprocess.Popen[str]:
                             cwd=cwd, env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[2])})
 
 
+def _truth_runs(scene: RenderedScene) -> list[dict[str, float]]:
+    runs: list[dict[str, float]] = json.loads((scene.out_dir / "truth" / "truth.json").read_text())["runs"]
+    return runs
+
+
 def _frames(recording: Path) -> list[float]:
     from station.io.video import VideoReader
 
@@ -194,15 +199,16 @@ def test_a_stream_that_drops_goes_on_in_one_recording_with_every_run(
     log gives the same two runs (each connection in a file of its own lost the second)."""
     imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
     cfg = config_with_true_lens(scene, tmp_path)
-    analysed = _analyze(scene, cfg, tmp_path, capsys)
-    cut_s = (analysed[0]["t_stop_s"] + analysed[1]["t_start_s"]) / 2
+    truth = _truth_runs(scene)
+    cut_s = (truth[0]["t_stop_s"] + truth[1]["t_start_s"]) / 2
     halves = [_clip(scene.video, tmp_path / "a.mp4", 0.0, cut_s),
               _clip(scene.video, tmp_path / "b.mp4", cut_s, 1e9)]
     port = free_port()
 
-    def send(clip: Path) -> subprocess.Popen[bytes]:
-        return subprocess.Popen([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error", "-re",
-                                 "-i", str(clip), "-c", "copy", "-f", "mpegts", f"tcp://127.0.0.1:{port}?listen=1"])
+    def send(clip: Path) -> subprocess.Popen[bytes]:   # at twice its rate: the clock is the stream's
+        return subprocess.Popen([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-loglevel", "error",
+                                 "-readrate", "2", "-i", str(clip), "-c", "copy", "-f", "mpegts",
+                                 f"tcp://127.0.0.1:{port}?listen=1"])
 
     first = send(halves[0])
     time.sleep(0.5)
@@ -239,7 +245,6 @@ def test_a_killed_session_keeps_its_runs_and_its_seconds(scene: RenderedScene, t
     kill (FFmpeg's default clusters lost up to 5 s), and an analysis of the recording takes the
     place of the dead session's runs rather than adding to them."""
     cfg = config_with_true_lens(scene, tmp_path)
-    analysed = _analyze(scene, cfg, tmp_path, capsys)
     db = tmp_path / "live.db"
     live = _station("live", "--source", str(scene.video), "--realtime", "--config", str(cfg), "--db", str(db),
                     "--record", str(tmp_path / "rec"), cwd=tmp_path)
@@ -260,7 +265,7 @@ def test_a_killed_session_keeps_its_runs_and_its_seconds(scene: RenderedScene, t
     assert main(["analyze", str(recording), "--config", str(cfg), "--db", str(db)]) == 0
     capsys.readouterr()
     # One source: the recording's analysis took the dead session's place.
-    assert len(_live_runs(db)) == 1 + (kept_s > analysed[1]["t_stop_s"] + 1.0)
+    assert len(_live_runs(db)) == 1 + (kept_s > _truth_runs(scene)[1]["t_stop_s"] + 1.0)
 
 
 def test_sessions_started_in_the_same_second_record_to_files_of_their_own(tmp_path: Path) -> None:
