@@ -1,8 +1,9 @@
 """Reading frozen dataclasses from TOML tables, field by field, with typed errors.
 
 A field's type hint decides how its value is checked: ``float``, ``int``, ``str``, ``bool``,
-an Enum (by value), a fixed-length ``tuple[float, ...]`` (length from the default), a nested
-dataclass (a sub-table) or ``tuple[SomeDataclass, ...]`` (an array of tables).
+an Enum (by value), a fixed-length ``tuple[float, ...]`` (length from the default), a
+``tuple[str, ...]`` of names, a nested dataclass (a sub-table) or ``tuple[SomeDataclass, ...]``
+(an array of tables).
 """
 
 from __future__ import annotations
@@ -84,6 +85,11 @@ def _read_field(table: Table, f: dataclasses.Field[Any], hint: Any) -> Any:
             if not isinstance(raw, list) or not all(isinstance(v, str) and v in names for v in raw):
                 raise table.error(f.name, f"expected a list of {', '.join(sorted(names))}, got {raw!r}")
             return tuple(item(v) for v in raw)
+        if item is str:
+            raw = table.raw(f.name)
+            if not isinstance(raw, list) or not all(isinstance(v, str) for v in raw):
+                raise table.error(f.name, f"expected a list of names (strings), got {raw!r}")
+            return tuple(raw)
         if item is int:
             raw = table.raw(f.name)
             if not isinstance(raw, list) or not all(
