@@ -42,6 +42,7 @@ from station.app.steps import (
     floor_detections,
     motions_of,
     solve_floor,
+    synchronised,
     tracker_for,
 )
 from station.app.store import SessionWriter
@@ -273,9 +274,13 @@ def _measured(path: Path, member: FleetMember, session_set: str, result: SurveyR
     """One robot's runs in one video, measured with the lens the session refines (``lens``:
     refined already, from every robot's rests)."""
     cfg = member.cfg
+    clock_notes = []
+    if encoders is not None and cfg.encoders is not None and cfg.encoders.finds_offset:
+        encoders, clock = synchronised(encoders, cfg, obs, result, motions, path)
+        clock_notes.append(clock)
     m = measure_with_session_lens(cfg, result, floor, obs, motions, lens_source or LensSource(), encoders,
                                   lens=lens)
-    notes = m.notes + video_notes + lens_notes(m) + silent_problems(cfg, m, obs)
+    notes = clock_notes + m.notes + video_notes + lens_notes(m) + silent_problems(cfg, m, obs)
     over = over_lens_limit(cfg, m)
     refused = None if over is None else f"{path}: {over}"
     return VideoAnalysis(path, member.set_in(session_set), m.survey, m.observations, m.motions, m.runs, error,

@@ -21,6 +21,8 @@ from numpy.typing import NDArray
 from station import __version__
 from station.core.bundle import CORNER_FLOOR_PX
 from station.core.camera import Camera, Intrinsics
+from station.core.clocksync import find_offset, log_twists, track_twists
+from station.core.errors import IllPosedError, NotEnoughDataError
 from station.core.floor import survey_scale_sigma
 from station.core.marker import marker_corners_xy
 from station.core.measure import RunKind, RunResult, in_run_frame, measure_run, with_shared_corner_error
@@ -30,8 +32,9 @@ from station.core.protocol import STRAIGHT_MAX_DEG, Shape
 from station.core.segment import Motion, RestPose, Track, extract_motions
 from station.errors import ConfigError, InputFileError, SurveyError
 from station.io import detcache
-from station.io.config import StationConfig
+from station.io.config import EncoderSource, StationConfig
 from station.io.encoders import read_encoder_log
+from station.io.rosbag import read_joint_log
 from station.vision import refine
 from station.vision.detect import MarkerDetector, window_round
 from station.vision.refine import refine_marker_corners
@@ -319,11 +322,52 @@ def encoder_log(video: Path, cfg: StationConfig) -> EncoderLog | None:
         return None
     file = enc.log_for(video)
     if not file.exists():
-        raise InputFileError(file, f"no encoder log for {video.name} ([encoders] in {cfg.path.name} asks for "
-                             f"<video stem>{enc.suffix} beside each video)")
+        what = "bag" if enc.source is EncoderSource.BAG else "encoder log"
+        raise InputFileError(file, f"no {what} for {video.name} ([encoders] in {cfg.path.name} asks for "
+                             f"<video stem>{enc.file_suffix} beside each video)")
+    # A log whose offset is to be found stays on its own clock until the track is known.
+    offset_s = 0.0 if enc.finds_offset else enc.time_offset_s
+    if enc.source is EncoderSource.BAG:
+        log = read_joint_log(file, topic=enc.topic, joints=enc.joints, max_gap_s=enc.max_gap_s)
+        return EncoderLog(log.t_s + offset_s, log.wheels_rad)
     return read_encoder_log(file, unit=enc.unit, ticks_per_rev=enc.ticks_per_rev,
-                            time_offset_s=enc.time_offset_s, max_gap_s=enc.max_gap_s,
+                            time_offset_s=offset_s, max_gap_s=enc.max_gap_s,
                             wheels=cfg.robot.model().wheels)
+
+
+def synchronised(log: EncoderLog, cfg: StationConfig, observations: list[Observation], survey: SurveyResult,
+                 motions: list[Motion], video: Path) -> tuple[EncoderLog, str]:
+    """The robot's log on the video's clock, its offset found from the motion both recorded
+    (core.clocksync): the track's twist against the wheels' through the nominal geometry, the
+    carry-backs left out (the wheels stand still while a hand moves the robot). With the offset
+    found, a note that says it and its sigma.
+
+    Raises :class:`InputFileError` naming the log when the motion does not pin the offset down."""
+    enc = cfg.encoders
+    assert enc is not None
+    model = cfg.robot.model()
+    radius = model.turn_radius_mm
+    track = track_of(observations, survey, cfg)
+    x, y, h = track.x_mm.copy(), track.y_mm.copy(), track.heading_rad.copy()
+    for m in motions:
+        if not m.is_run:
+            carried = (track.t_s >= m.t_start_s) & (track.t_s <= m.t_stop_s)
+            x[carried] = y[carried] = h[carried] = np.nan
+    seen = track_twists(track.t_s, x, y, h, radius)
+    steps = model.body_motion(np.diff(log.wheels_rad, axis=0))
+    body = np.vstack([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
+    wheels = log_twists(log.t_s, body, radius)
+    window = enc.offset_window_s
+    try:
+        found = find_offset(seen, wheels, guess_s=enc.time_offset_s if window is not None else None,
+                            window_s=window)
+    except (NotEnoughDataError, IllPosedError) as err:
+        raise InputFileError(enc.log_for(video), f"cannot find its clock's offset to {video.name}'s: {err}") \
+            from err
+    note = (f"the robot's log is {found.offset_s:+.4f} s from the video's clock (sigma "
+            f"{found.sigma_s * 1e3:.1f} ms), found from the motion over {found.overlap_s:.0f} s (speed and "
+            f"turn rate agree to {found.rms_mm_s:.1f} mm/s RMS)")
+    return EncoderLog(log.t_s + found.offset_s, log.wheels_rad), note
 
 
 def cache_file(cache_dir: Path, video_sha256: str, cfg: StationConfig) -> Path:

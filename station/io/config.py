@@ -33,7 +33,8 @@ Every result the station produces carries a snapshot of the config that produced
                     bootstrap (resampled refits that check the stated uncertainty: 0 or >= 10)
     [analysis]      window_s, rest_speed_mm_s, min_rest_s, max_gap_s, lift_mm, ... (station.core.segment)
     [encoders]      optional: the robot's wheel log beside each video, <video stem><suffix>;
-                    suffix, unit = "rad" | "deg" | "ticks", ticks_per_rev, time_offset_s, max_gap_s
+                    source = "csv" | "bag", suffix, unit = "rad" | "deg" | "ticks", ticks_per_rev,
+                    time_offset_s, max_gap_s; a bag's topic, joints, find_offset, offset_window_s
     [applied_calibration]  an after set: the calibration the robot ran with (station calibrate
                     --toml writes it): from_set, date, method, c_left, c_right, f_lat, f_lon
 """
@@ -287,19 +288,48 @@ class LensConfig:
                                   # 30 is a fair check, about a second each)
 
 
+class EncoderSource(enum.Enum):
+    """Where the robot's wheel log is: a CSV, or a ROS bag's joint states."""
+
+    CSV = "csv"
+    BAG = "bag"
+
+
 @dataclass(frozen=True)
 class EncoderConfig:
-    """``[encoders]``: the robot's wheel log beside each video, and how to read it."""
+    """``[encoders]``: the robot's wheel log beside each video, and how to read it.
 
-    suffix: str = ".encoders.csv"
+    A CSV (``source = "csv"``, ``<video stem>.encoders.csv``) is on the video's clock once
+    ``time_offset_s`` is added. A ROS bag (``source = "bag"``, ``<video stem>.bag``: a ROS 1 file,
+    a ROS 2 folder, ``.mcap`` or ``.db3``) gives the wheels as ``topic``'s JointState ``joints``
+    (left, right) on the robot's clock, whose offset to the video's is found from the motion
+    (``find_offset``, the default for a bag): searched everywhere, or with ``offset_window_s``
+    within that much of ``time_offset_s``."""
+
+    source: EncoderSource = EncoderSource.CSV
+    suffix: str | None = None        # None: ".encoders.csv" for a CSV, ".bag" for a bag
     unit: AngleUnit = AngleUnit.RAD
     ticks_per_rev: float | None = None
     time_offset_s: float = 0.0      # video time = log time + offset
     max_gap_s: float = 0.25
+    topic: str = "/joint_states"
+    joints: tuple[str, ...] = ("left_wheel_joint", "right_wheel_joint")
+    find_offset: bool | None = None      # None: for a bag, not for a CSV
+    offset_window_s: float | None = None
+
+    @property
+    def file_suffix(self) -> str:
+        if self.suffix is not None:
+            return self.suffix
+        return ".bag" if self.source is EncoderSource.BAG else ".encoders.csv"
+
+    @property
+    def finds_offset(self) -> bool:
+        return self.source is EncoderSource.BAG if self.find_offset is None else self.find_offset
 
     def log_for(self, video: Path) -> Path:
         """The encoder log of ``video``: ``<video stem><suffix>`` beside it."""
-        return video.with_name(video.stem + self.suffix)
+        return video.with_name(video.stem + self.file_suffix)
 
 
 @dataclass(frozen=True)
@@ -348,7 +378,7 @@ class StationConfig:
         out = []
         for name, marker, robot, set_name, applied in members:
             enc = None if self.encoders is None else \
-                replace(self.encoders, suffix=f".{name}{self.encoders.suffix}")
+                replace(self.encoders, suffix=f".{name}{self.encoders.file_suffix}")
             own = replace(first, robot_marker=marker, robot=robot, encoders=enc, applied_calibration=applied)
             out.append(FleetMember(name, own, set_name))
         return out
@@ -557,6 +587,18 @@ def _check(cfg: StationConfig, path: Path) -> None:
     if enc is not None and not enc.max_gap_s >= 0:
         raise ConfigError(path, f"[encoders.max_gap_s] = {enc.max_gap_s:g}: the longest stretch without a "
                                 "reading that is bridged, s, zero or more")
+    if enc is not None and enc.offset_window_s is not None and not enc.offset_window_s > 0:
+        raise ConfigError(path, f"[encoders.offset_window_s] = {enc.offset_window_s:g}: how far from "
+                                "time_offset_s the clocks' offset is searched, s, positive")
+    if enc is not None and enc.source is EncoderSource.BAG:
+        wheels = cfg.robot.model().wheels
+        named = [j for j in enc.joints if j.strip()]
+        if len(named) != wheels or len(set(named)) != wheels:
+            raise ConfigError(path, f"[encoders.joints] = {list(enc.joints)}: the {wheels} wheels' joint "
+                                    "names in the bag's JointState messages, each once, in the robot's order")
+        if not enc.topic.startswith("/") or len(enc.topic) < 2:
+            raise ConfigError(path, f"[encoders.topic] = {enc.topic!r}: a ROS topic name, such as "
+                                    "\"/joint_states\"")
 
 
 def load_config(path: Path) -> StationConfig:

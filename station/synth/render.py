@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -24,16 +25,18 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from numpy.typing import NDArray
 
 from station import __version__
 from station.core.camera import Camera, Intrinsics, Pose, rodrigues
-from station.core.kinematics import Drive
+from station.core.kinematics import Drive, dead_reckon
 from station.core.marker import OtherMarker, RobotMarker
 from station.core.targets import CharucoSpec
 from station.errors import InputFileError
 from station.io.camerafile import intrinsics_to_dict, pose_to_dict, read_intrinsics, save_camera
 from station.io.config import (
     EncoderConfig,
+    EncoderSource,
     FloorConfig,
     FloorHeightConfig,
     FloorMarkerConfig,
@@ -45,12 +48,13 @@ from station.io.config import (
 )
 from station.io.encoders import AngleUnit
 from station.io.records import to_plain
+from station.io.rosbag import write_robot_bag
 from station.io.targetfile import load_board, targets_dir
 from station.io.tomlio import Table, dump_toml, load_toml
 from station.io.video import VideoWriter
 from station.synth.imaging import Sensor
 from station.synth.raycast import Background, BoardPainter, RayGrid, RobotPainter, background, ray_grid
-from station.synth.scene import LabInputsSpec, RobotSpec, SceneSpec
+from station.synth.scene import BagSpec, LabInputsSpec, RobotSpec, SceneSpec
 from station.synth.timeline import Phase, SessionTrack, build_session
 
 log = logging.getLogger(__name__)
@@ -163,6 +167,9 @@ def _render_session(spec: SceneSpec, camera: Camera, grid: RayGrid, background: 
     several = len(sessions) > 1
     for robot, track in zip(robots, sessions, strict=True):
         _write_wheels(robot, track, truth_dir, video, named=several)
+        if spec.bag.format and not several:
+            bag = video.with_name(video.stem + spec.bag.suffix)
+            write_bag(spec.bag, robot, track.t_s, track.wheels_rad, bag, seed=spec.imaging.seed)
     return len(times)
 
 
@@ -279,6 +286,27 @@ def _write_wheels(robot: RobotSpec, session: SessionTrack, truth_dir: Path, vide
         log.to_csv(video.with_name(f"{video.stem}{infix}.encoders.csv"), index=False)
 
 
+def write_bag(bag: BagSpec, robot: RobotSpec, t_s: NDArray[np.float64], wheels_rad: NDArray[np.float64],
+              path: Path, *, seed: int) -> Path:
+    """The robot's own bag of a session whose true wheel angles are ``wheels_rad`` at ``t_s``
+    (video clock): its wheels sampled at jittered instants (in whole ticks when it counts them)
+    and its odometry dead-reckoned from them with its nominal geometry, stamped on its clock
+    (:class:`BagSpec`)."""
+    rng = np.random.default_rng(seed + 31)
+    t = np.arange(t_s[0], t_s[-1], 1.0 / bag.rate_hz)
+    t = np.sort(np.clip(t + rng.normal(0.0, bag.jitter_s, t.size), t_s[0], t_s[-1]))
+    wheels = np.stack([np.interp(t, t_s, w) for w in wheels_rad.T], axis=1)
+    if robot.encoder_ticks_per_rev > 0:
+        per_tick = 2.0 * math.pi / robot.encoder_ticks_per_rev
+        wheels = np.floor(wheels / per_tick) * per_tick
+    x, y, h = dead_reckon(robot.nominal_model(), wheels)
+    if path.is_dir():   # rendered again into the same folder (a bag writer never overwrites)
+        shutil.rmtree(path)
+    path.unlink(missing_ok=True)
+    return write_robot_bag(path, bag.format, t + bag.epoch_s + bag.clock_offset_s, wheels,
+                           joints=bag.joints, odometry=np.stack([x, y, h], axis=1))
+
+
 def _runs_truth(session: SessionTrack) -> list[dict[str, Any]]:
     def pose(p: Any) -> dict[str, float]:
         return {"x_mm": p.x_mm, "y_mm": p.y_mm, "heading_rad": p.heading_rad}
@@ -372,7 +400,9 @@ def _write_station_toml(spec: SceneSpec, path: Path) -> None:
         camera_file=spec.camera_file, set=spec.name, robot_marker=_typed_marker(_robot_marker(r), lab),
         floor=floor,
         robot=_robot_config(r), protocol=protocol,
-        encoders=(EncoderConfig(unit=AngleUnit.TICKS, ticks_per_rev=r.encoder_ticks_per_rev)
+        encoders=(EncoderConfig(EncoderSource.BAG, suffix=spec.bag.suffix, joints=spec.bag.joints)
+                  if spec.bag.format else
+                  EncoderConfig(unit=AngleUnit.TICKS, ticks_per_rev=r.encoder_ticks_per_rev)
                   if r.encoder_ticks_per_rev > 0 else None),
         applied_calibration=spec.applied_calibration,
         robots=tuple(OtherRobot(m.robot.name, _robot_marker(m.robot), _robot_config(m.robot))

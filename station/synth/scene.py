@@ -250,6 +250,33 @@ class LabInputsSpec:
 
 
 @dataclass(frozen=True)
+class BagSpec:
+    """``[bag]``: the ROS bag the robot records beside the session (``format`` "" for none,
+    "ros1", "ros2" or "mcap"): its wheels' JointState at ``rate_hz`` with its sampling instants
+    jittered by ``jitter_s``, and its own odometry from them, stamped on the robot's clock, which
+    is ``epoch_s + clock_offset_s`` ahead of the video's."""
+
+    format: str = ""
+    rate_hz: float = 50.0
+    jitter_s: float = 0.002
+    epoch_s: float = 1_766_400_000.0   # 2025-12-22: ROS stamps count from the Unix epoch
+    clock_offset_s: float = 3.217
+    joints: tuple[str, ...] = ("left_wheel_joint", "right_wheel_joint")
+
+    def __post_init__(self) -> None:
+        if self.format not in ("", "ros1", "ros2", "mcap"):
+            raise ValueError(f"bag format {self.format!r}: expected \"\" (none), ros1, ros2 or mcap")
+        if not self.rate_hz > 0 or not self.jitter_s >= 0:
+            raise ValueError("a bag's rate_hz must be positive and its jitter_s zero or more")
+
+    @property
+    def suffix(self) -> str:
+        """What the bag beside ``session.mp4`` is called after the stem: a ROS 1 file, or a ROS 2
+        recording folder."""
+        return {"ros1": ".bag", "ros2": "_bag", "mcap": "_mcap"}.get(self.format, "")
+
+
+@dataclass(frozen=True)
 class CalibrationClipSpec:
     enabled: bool = True
     folder: str = "calibration"   # where the clip and its board.toml go, relative to the output folder
@@ -286,6 +313,7 @@ class SceneSpec:
     floor: FloorSpec = field(default_factory=FloorSpec)
     lab: LabInputsSpec = field(default_factory=LabInputsSpec)
     calibration_clip: CalibrationClipSpec = field(default_factory=CalibrationClipSpec)
+    bag: BagSpec = field(default_factory=BagSpec)
     applied_calibration: AppliedCalibration | None = None   # an after set: what the robot runs with
     more_robots: tuple[FleetRobotSpec, ...] = ()             # robots driving beside the first
 

@@ -85,6 +85,7 @@ WRONG: dict[tuple[str, str], tuple[str, ...]] = {
     ("lens", "bootstrap"): ("5", "-10", "5000"),
     ("encoders", "ticks_per_rev"): ("0", "-2048"),
     ("encoders", "max_gap_s"): ("-0.25",),
+    ("encoders", "offset_window_s"): ("0", "-5"),
 }
 # Numbers whose every finite value is a value (an offset, a position in the robot's frame) or that
 # only another key's choice reads (an omni robot's geometry on a differential drive, the frame of

@@ -189,6 +189,14 @@ def test_a_marker_lying_on_the_floor_has_height_zero(tmp_path: Path) -> None:
     (("size_mm = 100\n", "size_mm = 100\nsize_sigma_mm = 0\n"),
      r"\[robot_marker.size_sigma_mm\] = 0: how well"),
     (("height_mm = 225", "height_mm = -5"), r"\[robot_marker.height_mm\] = -5: .* zero or more"),
+    (("[detector]", '[encoders]\nsource = "bag"\njoints = ["left_wheel_joint"]\n\n[detector]'),
+     r"\[encoders.joints\] = \['left_wheel_joint'\]: the 2 wheels' joint names"),
+    (("[detector]", '[encoders]\nsource = "bag"\njoints = ["a", "a"]\n\n[detector]'),
+     r"\[encoders.joints\] = \['a', 'a'\]: .* each once"),
+    (("[detector]", '[encoders]\nsource = "bag"\ntopic = "joint_states"\n\n[detector]'),
+     r"\[encoders.topic\] = 'joint_states': a ROS topic name"),
+    (("[detector]", '[encoders]\nsource = "rosbag"\n\n[detector]'),
+     r"\[encoders.source\] expected one of csv, bag"),
 ])
 def test_bad_config_names_the_file_and_key(tmp_path: Path, change: tuple[str, str], message: str) -> None:
     path = _write(tmp_path, GOOD.replace(*change, 1))

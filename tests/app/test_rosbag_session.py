@@ -1,0 +1,89 @@
+"""A session whose wheels come in the robot's own ROS bag, on the robot's clock: the station
+finds the clock's offset from the motion, and measures as with the same samples in a CSV."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from helpers import config_with_true_lens
+
+from station.cli import main
+from station.io.rosbag import read_joint_log
+from station.synth.render import RenderedScene, write_bag
+from station.synth.scene import BagSpec, RobotSpec
+
+pytest.importorskip("rosbags")
+
+
+def _session(scene: RenderedScene, folder: Path, fmt: str) -> tuple[Path, BagSpec]:
+    """The scene's video with the bag its robot would have recorded beside it (from the true
+    wheel angles), and a config that reads it."""
+    folder.mkdir()
+    video = folder / "session.mp4"
+    shutil.copy(scene.video, video)   # a link is followed to the scene's folder, where no bag is
+    truth = pd.read_csv(scene.out_dir / "truth" / "encoders.csv")
+    bag = BagSpec(format=fmt)
+    write_bag(bag, RobotSpec(), truth["t_s"].to_numpy(), truth[["left_rad", "right_rad"]].to_numpy(),
+              folder / f"session{bag.suffix}", seed=7)
+    cfg = config_with_true_lens(scene, folder)
+    cfg.write_text(cfg.read_text() + f'\n[encoders]\nsource = "bag"\nsuffix = "{bag.suffix}"\n')
+    return video, bag
+
+
+def _fit(db: Path, capsys: pytest.CaptureFixture[str]) -> dict[str, object]:
+    assert main(["calibrate", "test", "--db", str(db), "--json"]) == 0
+    fit: dict[str, object] = json.loads(capsys.readouterr().out)["whole_trajectory"]
+    return fit
+
+
+def test_the_clock_offset_is_found_and_the_bag_measures_as_its_csv(
+        scene: RenderedScene, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    video, bag = _session(scene, tmp_path / "bag", "ros1")
+    db = tmp_path / "bag.db"
+    assert main(["analyze", str(video), "--config", str(tmp_path / "bag" / "station.toml"), "--db",
+                 str(db)]) == 0
+    err = capsys.readouterr().err
+    found = re.search(r"the robot's log is ([-+0-9.]+) s from the video's clock \(sigma ([0-9.]+) ms\)", err)
+    assert found is not None, err
+    true = -(bag.epoch_s + bag.clock_offset_s)
+    error_ms = (float(found.group(1)) - true) * 1e3
+    with capsys.disabled():
+        print(f"clock offset found {error_ms:+.2f} ms from the true one, stated sigma {found.group(2)} ms")
+    assert abs(error_ms) < 5.0 and abs(error_ms) < 3 * max(float(found.group(2)), 0.1)
+    # The same samples as a CSV on the video's clock: the same runs and the same fit.
+    csv_dir = tmp_path / "csv"
+    csv_dir.mkdir()
+    shutil.copy(scene.video, csv_dir / "session.mp4")
+    log = read_joint_log(tmp_path / "bag" / "session.bag", topic="/joint_states", joints=bag.joints)
+    pd.DataFrame({"t_s": log.t_s + true, "left": log.left_rad, "right": log.right_rad}).to_csv(
+        csv_dir / "session.encoders.csv", index=False, float_format="%.9f")
+    cfg = config_with_true_lens(scene, csv_dir)
+    cfg.write_text(cfg.read_text() + "\n[encoders]\n")
+    assert main(["analyze", str(csv_dir / "session.mp4"), "--config", str(cfg), "--db",
+                 str(tmp_path / "c.db")]) == 0
+    capsys.readouterr()
+    from_bag, from_csv = _fit(db, capsys), _fit(tmp_path / "c.db", capsys)
+    with capsys.disabled():
+        print(f"whole-trajectory fit from the bag {from_bag['wheel_diameters_mm']}, from the CSV "
+              f"{from_csv['wheel_diameters_mm']} mm")
+    for a, b in zip(np.ravel(from_bag["wheel_diameters_mm"]), np.ravel(from_csv["wheel_diameters_mm"]),
+                    strict=True):
+        assert a == pytest.approx(b, abs=1e-3)
+
+
+@pytest.mark.parametrize("fmt", ["ros2", "mcap"])
+def test_ros2_bags_give_the_offset_too(scene: RenderedScene, tmp_path: Path,
+                                       capsys: pytest.CaptureFixture[str], fmt: str) -> None:
+    video, bag = _session(scene, tmp_path / fmt, fmt)
+    assert main(["analyze", str(video), "--config", str(tmp_path / fmt / "station.toml"), "--db",
+                 str(tmp_path / "s.db"), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert len(json.loads(out)["runs"]) == 2
+    found = re.search(r"the robot's log is ([-+0-9.]+) s", err)
+    assert found is not None and abs(float(found.group(1)) + bag.epoch_s + bag.clock_offset_s) < 0.005
