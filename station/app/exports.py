@@ -7,16 +7,21 @@ where to and prints. The lens maps are drawn by :mod:`station.present.lensmap`.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from station.app.budget import input_budget
 from station.app.results import SessionAnalysis, VideoAnalysis
 from station.app.rows import RejectedJson, RunJson, flat_run, rejected_rows, run_rows
 from station.app.selfcal import session_changes_mm
+from station.app.store import Timeline
+from station.core.kinematics import dead_reckon
 from station.io.atomic import replacing
 from station.io.config import StationConfig
-from station.io.tum import write_tum
+from station.io.tum import write_poses, write_tum
 
 
 def marker_height_mm(cfg: StationConfig | None, robot: str) -> float | None:
@@ -92,9 +97,51 @@ def output_stems(videos: Sequence[Path]) -> dict[Path, str]:
     return out
 
 
-def write_tracks(result: SessionAnalysis, folder: Path) -> list[Path]:
+@dataclass(frozen=True)
+class RunTracks:
+    """One run's two TUM files, the truth and the robot's own odometry from the same start, and
+    how far the odometry strays from the truth over the run (what ``evo_ape tum`` computes)."""
+
+    video: Path
+    index: int
+    truth: Path
+    odometry: Path
+    ape_rms_mm: float
+    ape_max_mm: float
+
+
+def write_tracks(result: SessionAnalysis, folder: Path,
+                 configs: Mapping[Path, StationConfig] | None = None) -> tuple[list[Path], list[RunTracks]]:
     """Each video's axle-midpoint track as a TUM file in ``folder``, named after the video (and
-    its folder, where two videos share a name: one never overwrites another)."""
+    its folder, where two videos share a name: one never overwrites another). With the robot's
+    wheel log and its config, each run's truth and the robot's own odometry too
+    (``<stem>.run<i>.truth.tum``, ``<stem>.run<i>.odometry.tum``): dead reckoning from the
+    wheels with the nominal geometry, from the run's start pose, at the truth's frames."""
     stems = output_stems([a.path for a in result.analyses])
-    return [write_tum(a.observations, folder / f"{stems[a.path]}.tum", source=str(a.path))
-            for a in result.analyses]
+    whole = [write_tum(a.observations, folder / f"{stems[a.path]}.tum", source=str(a.path))
+             for a in result.analyses]
+    runs: list[RunTracks] = []
+    for a in result.analyses:
+        cfg = (configs or {}).get(a.path)
+        if a.encoders is None or cfg is None:
+            continue
+        member = next((m for m in cfg.fleet() if m.name == a.robot), None)
+        model = (cfg if member is None else member.cfg).robot.model()
+        frames = Timeline(a.observations)
+        for i, r in enumerate(a.runs):
+            seen = [o for o in frames.between(r.start.t_from_s, r.stop.t_to_s) if o.seen]
+            if len(seen) < 2 or not a.encoders.covers(seen[0].t_s, seen[-1].t_s):
+                continue
+            t = np.array([o.t_s for o in seen])
+            x, y, h = (np.array([getattr(o, k) for o in seen]) for k in ("x_mm", "y_mm", "heading_rad"))
+            wheels = np.column_stack([np.interp(t, a.encoders.t_s, w) for w in a.encoders.wheels_rad.T])
+            ox, oy, oh = dead_reckon(model, wheels, (r.start.x_mm, r.start.y_mm, r.start.heading_rad))
+            stem = f"{stems[a.path]}.run{i}"
+            truth = write_poses(t, x, y, h, folder / f"{stem}.truth.tum",
+                                comment=f"station: run {i} of {a.path}, the tracked axle midpoint, metres")
+            odo = write_poses(t, ox, oy, oh, folder / f"{stem}.odometry.tum",
+                              comment=f"station: run {i} of {a.path}, the robot's dead reckoning from its "
+                                      "wheels with the nominal geometry, from the run's start pose, metres")
+            d = np.hypot(ox - x, oy - y)
+            runs.append(RunTracks(a.path, i, truth, odo, float(np.sqrt(np.mean(d**2))), float(d.max())))
+    return whole, runs

@@ -231,7 +231,12 @@ def cmd_analyze(args: argparse.Namespace) -> int:
                               progress_for=lambda label: _progress(label, args.json), saved_survey=saved,
                               view=view)
     if args.tum:
-        write_tracks(result, args.tum)
+        _, tracks = write_tracks(result, args.tum, {v.video: plan.config_of(v) for v in plan.videos})
+        said = sys.stderr if args.json else sys.stdout
+        for t in tracks:
+            print(f"  {t.video.name} run {t.index}: the robot's nominal odometry strays {t.ape_rms_mm:.2f} "
+                  f"mm RMS (at most {t.ape_max_mm:.2f}) from the truth ({t.odometry.name} against "
+                  f"{t.truth.name}; evo_ape tum gives the same)", file=said)
     if args.csv:
         write_runs_csv(result, args.csv)
     configs = {v.video: plan.config_of(v) for v in plan.videos}

@@ -4,8 +4,11 @@ finds the clock's offset from the motion, and measures as with the same samples 
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +39,26 @@ def _session(scene: RenderedScene, folder: Path, fmt: str) -> tuple[Path, BagSpe
     return video, bag
 
 
+def _evo_agrees(out: str, folder: Path) -> None:
+    """evo, as a ROS lab runs it, on the TUM files the station wrote of each run: its APE of the
+    robot's nominal odometry against the truth is the station's."""
+    pattern = r"run (\d+): the robot's nominal odometry strays ([0-9.]+) mm RMS \(at most ([0-9.]+)\)"
+    said = re.findall(pattern, out)
+    assert len(said) == 2, out
+    evo = Path(sys.executable).with_name("evo_ape")
+    if not evo.exists():
+        if os.environ.get("CI") == "true":
+            pytest.fail("evo is in the dev dependencies: under CI it must be here")
+        pytest.skip("evo is not installed (pip install evo)")
+    for index, rms_mm, max_mm in said:
+        files = [str(folder / f"session.run{index}.{kind}.tum") for kind in ("truth", "odometry")]
+        run = subprocess.run([str(evo), "tum", *files], capture_output=True, text=True, check=True,
+                             env={**os.environ, "MPLBACKEND": "Agg"}, timeout=120)
+        stats = dict(re.findall(r"^\s*(\w+)\s+([0-9.]+)\s*$", run.stdout, re.MULTILINE))
+        assert float(stats["rmse"]) * 1000 == pytest.approx(float(rms_mm), abs=0.006), run.stdout
+        assert float(stats["max"]) * 1000 == pytest.approx(float(max_mm), abs=0.006), run.stdout
+
+
 def _fit(db: Path, capsys: pytest.CaptureFixture[str]) -> dict[str, object]:
     assert main(["calibrate", "test", "--db", str(db), "--json"]) == 0
     fit: dict[str, object] = json.loads(capsys.readouterr().out)["whole_trajectory"]
@@ -47,8 +70,9 @@ def test_the_clock_offset_is_found_and_the_bag_measures_as_its_csv(
     video, bag = _session(scene, tmp_path / "bag", "ros1")
     db = tmp_path / "bag.db"
     assert main(["analyze", str(video), "--config", str(tmp_path / "bag" / "station.toml"), "--db",
-                 str(db)]) == 0
-    err = capsys.readouterr().err
+                 str(db), "--tum", str(tmp_path / "tum")]) == 0
+    out, err = capsys.readouterr()
+    _evo_agrees(out, tmp_path / "tum")
     found = re.search(r"the robot's log is ([-+0-9.]+) s from the video's clock \(sigma ([0-9.]+) ms\)", err)
     assert found is not None, err
     true = -(bag.epoch_s + bag.clock_offset_s)
