@@ -275,8 +275,9 @@ def _measured(path: Path, member: FleetMember, session_set: str, result: SurveyR
     refined already, from every robot's rests)."""
     cfg = member.cfg
     clock_notes = []
+    offset_s = None
     if encoders is not None and cfg.encoders is not None and cfg.encoders.finds_offset:
-        encoders, clock = synchronised(encoders, cfg, obs, result, motions, path)
+        encoders, offset_s, clock = synchronised(encoders, cfg, obs, result, motions, path)
         clock_notes.append(clock)
     m = measure_with_session_lens(cfg, result, floor, obs, motions, lens_source or LensSource(), encoders,
                                   lens=lens)
@@ -285,7 +286,7 @@ def _measured(path: Path, member: FleetMember, session_set: str, result: SurveyR
     refused = None if over is None else f"{path}: {over}"
     return VideoAnalysis(path, member.set_in(session_set), m.survey, m.observations, m.motions, m.runs, error,
                          tuple(notes), m.lens, steps, snapshots, encoders, member.name, refused,
-                         tuple(m.camera_file_runs))
+                         tuple(m.camera_file_runs), offset_s)
 
 
 def _solve_floor(cfg: StationConfig, intrinsics: Intrinsics, floor: list[dict[int, NDArray[np.float64]]],

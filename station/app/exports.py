@@ -6,6 +6,8 @@ where to and prints. The lens maps are drawn by :mod:`station.present.lensmap`.
 
 from __future__ import annotations
 
+import math
+import shutil
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,8 +21,9 @@ from station.app.rows import RejectedJson, RunJson, flat_run, rejected_rows, run
 from station.app.selfcal import session_changes_mm
 from station.app.store import Timeline
 from station.core.kinematics import dead_reckon
-from station.io.atomic import replacing
-from station.io.config import StationConfig
+from station.io.atomic import output_folder, replacing
+from station.io.config import EncoderSource, StationConfig
+from station.io.rosbag import bag_format, read_odometry, write_truth_bag
 from station.io.tum import write_poses, write_tum
 
 
@@ -145,3 +148,66 @@ def write_tracks(result: SessionAnalysis, folder: Path,
             d = np.hypot(ox - x, oy - y)
             runs.append(RunTracks(a.path, i, truth, odo, float(np.sqrt(np.mean(d**2))), float(d.max())))
     return whole, runs
+
+
+def frame_noise(a: VideoAnalysis) -> tuple[float, float]:
+    """How much one frame's pose scatters about its rest's (mm, rad, 1 sigma): pooled over the
+    start and stop rests of every run, each axis's deviation from the rest's mean."""
+    frames = Timeline(a.observations)
+    dx: list[float] = []
+    dh: list[float] = []
+    for r in a.runs:
+        for rest in (r.start, r.stop):
+            seen = [o for o in frames.between(rest.t_from_s, rest.t_to_s) if o.seen]
+            if len(seen) < 3:
+                continue
+            x, y, h = (np.array([getattr(o, k) for o in seen]) for k in ("x_mm", "y_mm", "heading_rad"))
+            dx += [*(x - x.mean()), *(y - y.mean())]
+            dh += list(np.angle(np.exp(1j * (h - h.mean()))))
+    if not dx:
+        return math.nan, math.nan
+    return float(np.sqrt(np.mean(np.square(dx)))), float(np.sqrt(np.mean(np.square(dh))))
+
+
+def write_truth_bags(result: SessionAnalysis, folder: Path,
+                     configs: Mapping[Path, StationConfig]) -> list[Path]:
+    """Each video's ground truth as a bag in ``folder`` (``<stem>.ground_truth.bag``, or a ROS 2
+    folder ``<stem>.ground_truth``, in the robot's bag's format, MCAP without one): every frame's
+    pose with its stated sigma (one frame's scatter, and what the video's poses share: the
+    lens and survey, the marker's height, the floor), on the robot's clock when the station found
+    its offset, the robot's own odometry beside it when its bag has some ([ros] names the topics
+    and the frame)."""
+    stems = output_stems([a.path for a in result.analyses])
+    written = []
+    output_folder(folder)
+    for a in result.analyses:
+        cfg = configs.get(a.path)
+        if cfg is None:
+            continue
+        enc = cfg.encoders
+        robot_bag = enc.log_for(a.path) if enc is not None and enc.source is EncoderSource.BAG else None
+        fmt = bag_format(robot_bag) if robot_bag is not None and robot_bag.exists() else "mcap"
+        path = folder / f"{stems[a.path]}.ground_truth{'.bag' if fmt == 'ros1' else ''}"
+        if path.is_dir():   # this video's own output from before (a bag writer never overwrites)
+            shutil.rmtree(path)
+        path.unlink(missing_ok=True)
+        # The robot's clock: video time = log time + offset.
+        offset = a.clock_offset_s if a.clock_offset_s is not None else (enc.time_offset_s if enc else 0.0)
+        seen = [o for o in a.observations if o.seen]
+        t = np.array([o.t_s for o in seen]) - offset
+        poses = np.array([[o.x_mm, o.y_mm, o.heading_rad] for o in seen]).reshape(-1, 3)
+        noise_mm, noise_rad = frame_noise(a)
+        # What every pose shares (lens and survey, marker height, floor: what a run's end point
+        # shares, app.budget), and one frame's own scatter.
+        budget = input_budget(cfg, a)
+        shared = budget.total_mm if budget is not None else math.nan
+        parts = [v for v in (noise_mm, shared) if math.isfinite(v)]
+        sigma = np.full(t.size, math.hypot(*parts) if parts else math.nan)
+        sigma_h = np.full(t.size, 0.0 if math.isnan(noise_rad) else noise_rad)
+        odometry = None
+        if robot_bag is not None and robot_bag.exists():
+            own = read_odometry(robot_bag, cfg.ros.odometry_topic)
+            odometry = None if own is None else (cfg.ros.odometry_topic, own[0], own[1])
+        written.append(write_truth_bag(path, fmt, t, poses, sigma, sigma_h, frame_id=cfg.ros.frame_id,
+                                       topic=cfg.ros.truth_topic, odometry=odometry))
+    return written

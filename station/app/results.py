@@ -46,6 +46,9 @@ class VideoAnalysis:
     refused: str | None = None
     # Its runs as the camera file's lens alone measured them, when the session refined the lens.
     camera_file_runs: tuple[RunResult, ...] = ()
+    # Video time minus the robot's log time, when the station found it from the motion (a bag's
+    # clock): what puts the ground truth back on the robot's clock.
+    clock_offset_s: float | None = None
 
     @property
     def frames(self) -> int:

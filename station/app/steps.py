@@ -336,11 +336,11 @@ def encoder_log(video: Path, cfg: StationConfig) -> EncoderLog | None:
 
 
 def synchronised(log: EncoderLog, cfg: StationConfig, observations: list[Observation], survey: SurveyResult,
-                 motions: list[Motion], video: Path) -> tuple[EncoderLog, str]:
+                 motions: list[Motion], video: Path) -> tuple[EncoderLog, float, str]:
     """The robot's log on the video's clock, its offset found from the motion both recorded
     (core.clocksync): the track's twist against the wheels' through the nominal geometry, the
-    carry-backs left out (the wheels stand still while a hand moves the robot). With the offset
-    found, a note that says it and its sigma.
+    carry-backs left out (the wheels stand still while a hand moves the robot); with the offset
+    found (video time minus log time, s) and a note that says it and its sigma.
 
     Raises :class:`InputFileError` naming the log when the motion does not pin the offset down."""
     enc = cfg.encoders
@@ -367,7 +367,7 @@ def synchronised(log: EncoderLog, cfg: StationConfig, observations: list[Observa
     note = (f"the robot's log is {found.offset_s:+.4f} s from the video's clock (sigma "
             f"{found.sigma_s * 1e3:.1f} ms), found from the motion over {found.overlap_s:.0f} s (speed and "
             f"turn rate agree to {found.rms_mm_s:.1f} mm/s RMS)")
-    return EncoderLog(log.t_s + found.offset_s, log.wheels_rad), note
+    return EncoderLog(log.t_s + found.offset_s, log.wheels_rad), found.offset_s, note
 
 
 def cache_file(cache_dir: Path, video_sha256: str, cfg: StationConfig) -> Path:

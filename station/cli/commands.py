@@ -216,13 +216,14 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         runs_of,
         write_runs_csv,
         write_tracks,
+        write_truth_bags,
     )
     from station.app.session import plan_folder
     from station.cli.text import input_lines, measured_lens_lines, runs_lines
     from station.io.surveyfile import read_survey_file
     from station.present.lensmap import video_lens_map
 
-    _targets(args.csv, folders=(args.tum, args.lens_map))
+    _targets(args.csv, folders=(args.tum, args.lens_map, args.bag))
     plan = plan_folder(args.path, config=args.config, camera=args.camera, set_name=args.set)
     saved = read_survey_file(args.survey) if args.survey else None
     db_path = args.db or (args.path if args.path.is_dir() else args.path.parent) / "station.db"
@@ -237,6 +238,9 @@ def cmd_analyze(args: argparse.Namespace) -> int:
             print(f"  {t.video.name} run {t.index}: the robot's nominal odometry strays {t.ape_rms_mm:.2f} "
                   f"mm RMS (at most {t.ape_max_mm:.2f}) from the truth ({t.odometry.name} against "
                   f"{t.truth.name}; evo_ape tum gives the same)", file=said)
+    if args.bag:
+        for path in write_truth_bags(result, args.bag, {v.video: plan.config_of(v) for v in plan.videos}):
+            print(f"  ground truth: {path}", file=sys.stderr if args.json else sys.stdout)
     if args.csv:
         write_runs_csv(result, args.csv)
     configs = {v.video: plan.config_of(v) for v in plan.videos}

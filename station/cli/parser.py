@@ -111,7 +111,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", type=Path, help="run log (default: station.db beside PATH)")
     s.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     s.add_argument("--csv", type=Path, help="write the runs table as CSV")
-    s.add_argument("--tum", type=Path, help="write each video's track in the TUM format into this folder")
+    s.add_argument("--tum", type=Path, help="write each video's track in the TUM format into this folder "
+                   "(with the robot's wheel log, each run's truth and its nominal odometry too)")
+    s.add_argument("--bag", type=Path, metavar="DIR",
+                   help="write each video's ground truth as a ROS bag into this folder (on the robot's "
+                        "clock, its odometry beside it; pip install 'station[ros]')")
     s.add_argument("--lens-map", type=Path, metavar="DIR",
                    help="draw each video's expected mapping error over the image (PNG) into this folder")
     _serve_args(s, "watch the tracking in a browser while the videos are analysed")

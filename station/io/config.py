@@ -35,6 +35,7 @@ Every result the station produces carries a snapshot of the config that produced
     [encoders]      optional: the robot's wheel log beside each video, <video stem><suffix>;
                     source = "csv" | "bag", suffix, unit = "rad" | "deg" | "ticks", ticks_per_rev,
                     time_offset_s, max_gap_s; a bag's topic, joints, find_offset, offset_window_s
+    [ros]           optional: frame_id, truth_topic, odometry_topic (analyze --bag writes the truth)
     [applied_calibration]  an after set: the calibration the robot ran with (station calibrate
                     --toml writes it): from_set, date, method, c_left, c_right, f_lat, f_lon
 """
@@ -278,6 +279,17 @@ class LensRefinement(enum.Enum):
 
 
 @dataclass(frozen=True)
+class RosConfig:
+    """``[ros]``: how the ground truth is written for ROS tools (``analyze --bag``): the frame
+    its poses are in (the floor's), its topic, and the robot's own odometry topic copied beside
+    it from the robot's bag."""
+
+    frame_id: str = "floor"
+    truth_topic: str = "/ground_truth"
+    odometry_topic: str = "/odom"
+
+
+@dataclass(frozen=True)
 class LensConfig:
     """``[lens]``: the session's self-calibration, and the mapping uncertainty it must reach."""
 
@@ -361,6 +373,7 @@ class StationConfig:
     lens: LensConfig = field(default_factory=LensConfig)
     analysis: SegmentParams = field(default_factory=SegmentParams)
     encoders: EncoderConfig | None = None
+    ros: RosConfig = field(default_factory=RosConfig)
     applied_calibration: AppliedCalibration | None = None
     set: str = ""
     robots: tuple[OtherRobot, ...] = ()
@@ -587,6 +600,12 @@ def _check(cfg: StationConfig, path: Path) -> None:
     if enc is not None and not enc.max_gap_s >= 0:
         raise ConfigError(path, f"[encoders.max_gap_s] = {enc.max_gap_s:g}: the longest stretch without a "
                                 "reading that is bridged, s, zero or more")
+    for key in ("truth_topic", "odometry_topic"):
+        if not _topic(getattr(cfg.ros, key)):
+            raise ConfigError(path, f"[ros.{key}] = {getattr(cfg.ros, key)!r}: a ROS topic name, such as "
+                                    "\"/ground_truth\"")
+    if not cfg.ros.frame_id.strip() or cfg.ros.frame_id.startswith("/"):
+        raise ConfigError(path, f"[ros.frame_id] = {cfg.ros.frame_id!r}: a TF frame name, such as \"floor\"")
     if enc is not None and enc.offset_window_s is not None and not enc.offset_window_s > 0:
         raise ConfigError(path, f"[encoders.offset_window_s] = {enc.offset_window_s:g}: how far from "
                                 "time_offset_s the clocks' offset is searched, s, positive")
@@ -596,9 +615,14 @@ def _check(cfg: StationConfig, path: Path) -> None:
         if len(named) != wheels or len(set(named)) != wheels:
             raise ConfigError(path, f"[encoders.joints] = {list(enc.joints)}: the {wheels} wheels' joint "
                                     "names in the bag's JointState messages, each once, in the robot's order")
-        if not enc.topic.startswith("/") or len(enc.topic) < 2:
+        if not _topic(enc.topic):
             raise ConfigError(path, f"[encoders.topic] = {enc.topic!r}: a ROS topic name, such as "
                                     "\"/joint_states\"")
+
+
+def _topic(name: str) -> bool:
+    """Whether ``name`` is a ROS topic name: a slash, then letters, digits, _ and /."""
+    return len(name) > 1 and name[0] == "/" and all(c.isalnum() or c in "_/" for c in name)
 
 
 def load_config(path: Path) -> StationConfig:

@@ -180,4 +180,82 @@ def _odometry(types: Any, header: Any, pose: NDArray[np.float64]) -> Any:
                                                covariance=np.zeros(36)))
 
 
-__all__ = ["FORMATS", "read_joint_log", "write_robot_bag"]
+
+
+
+def bag_format(path: Path) -> str:
+    """The format of a bag as :data:`FORMATS` names it: a ROS 1 file, or ROS 2 sqlite3 or MCAP."""
+    if path.is_file():
+        return {".bag": "ros1", ".db3": "ros2", ".mcap": "mcap"}.get(path.suffix, "ros1")
+    return "mcap" if any(path.glob("*.mcap")) else "ros2"
+
+
+def read_odometry(path: Path, topic: str) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """The robot's own odometry poses on ``topic`` (its clock s; x, y mm and heading rad), or None
+    when the bag has no such topic of Odometry messages."""
+    times, poses = [], []
+    with _reader(path) as reader:
+        connections = [c for c in reader.connections if c.topic == topic and c.msgtype == ODOMETRY]
+        if not connections:
+            return None
+        for connection, stamp_ns, raw in reader.messages(connections=connections):
+            msg = reader.deserialize(raw, connection.msgtype)
+            stamp = msg.header.stamp
+            stamped = stamp.sec or stamp.nanosec
+            times.append(stamp.sec + stamp.nanosec * 1e-9 if stamped else stamp_ns * 1e-9)
+            p, q = msg.pose.pose.position, msg.pose.pose.orientation
+            poses.append([p.x * 1000.0, p.y * 1000.0, 2.0 * math.atan2(q.z, q.w)])
+    return np.asarray(times), np.asarray(poses, dtype=np.float64)
+
+
+def write_truth_bag(path: Path, fmt: str, t_s: NDArray[np.float64], poses: NDArray[np.float64],
+                    sigma_mm: NDArray[np.float64], sigma_heading_rad: NDArray[np.float64], *, frame_id: str,
+                    topic: str = "/ground_truth",
+                    odometry: tuple[str, NDArray[np.float64], NDArray[np.float64]] | None = None) -> Path:
+    """The station's ground truth as a bag: each pose (x, y mm, heading rad) at ``t_s`` (the
+    clock the bag is to be read on) as a PoseWithCovarianceStamped on ``topic`` in ``frame_id``,
+    its covariance the stated sigmas (position, heading; z and the tilts held exact); with
+    ``odometry`` (topic, its times, its poses) the robot's own odometry beside it, so that
+    ``evo_ape bag BAG /odom /ground_truth`` reads both from one file."""
+    rb = _rosbags(path)
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+
+    ros1 = fmt == "ros1"
+    store = rb.typesys.get_typestore(rb.typesys.Stores.ROS1_NOETIC if ros1 else rb.typesys.Stores.ROS2_HUMBLE)
+    types = store.types
+    writer: Any = Writer1(path) if ros1 else Writer2(
+        path, version=9, storage_plugin=StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3)
+    serialize = store.serialize_ros1 if ros1 else store.serialize_cdr
+    g = "geometry_msgs/msg/"
+    kind = g + "PoseWithCovarianceStamped"
+
+    def header(t: float, frame: str) -> Any:
+        sec = math.floor(t)
+        stamp = types["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t - sec) * 1e9) % 1_000_000_000)
+        return types["std_msgs/msg/Header"](**({"seq": 0} if ros1 else {}), stamp=stamp, frame_id=frame)
+
+    with writer:
+        truth = writer.add_connection(topic, kind, typestore=store)
+        for t, (x, y, h), s, sh in zip(t_s, poses, sigma_mm, sigma_heading_rad, strict=True):
+            if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(h)):
+                continue
+            cov = np.zeros(36)
+            # Unknown (NaN) stays unknown: ROS reads -1 on the diagonal's first entry as that.
+            cov[0] = cov[7] = (s / 1000.0) ** 2 if math.isfinite(s) else -1.0
+            cov[35] = sh**2 if math.isfinite(sh) else -1.0
+            pose = types[g + "Pose"](position=types[g + "Point"](x=x / 1000.0, y=y / 1000.0, z=0.0),
+                                     orientation=types[g + "Quaternion"](x=0.0, y=0.0, z=math.sin(h / 2),
+                                                                         w=math.cos(h / 2)))
+            msg = types[kind](header=header(float(t), frame_id),
+                              pose=types[g + "PoseWithCovariance"](pose=pose, covariance=cov))
+            writer.write(truth, round(float(t) * 1e9), serialize(msg, kind))
+        if odometry is not None:
+            name, times, odo = odometry
+            od = writer.add_connection(name, ODOMETRY, typestore=store)
+            for t, pose in zip(times, odo, strict=True):
+                msg = _odometry(types, header(float(t), frame_id), pose)
+                writer.write(od, round(float(t) * 1e9), serialize(msg, ODOMETRY))
+    return path
+__all__ = ["FORMATS", "bag_format", "read_joint_log", "read_odometry", "write_robot_bag", "write_truth_bag"]

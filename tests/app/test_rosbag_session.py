@@ -101,13 +101,49 @@ def test_the_clock_offset_is_found_and_the_bag_measures_as_its_csv(
         assert a == pytest.approx(b, abs=1e-3)
 
 
-@pytest.mark.parametrize("fmt", ["ros2", "mcap"])
-def test_ros2_bags_give_the_offset_too(scene: RenderedScene, tmp_path: Path,
-                                       capsys: pytest.CaptureFixture[str], fmt: str) -> None:
+@pytest.mark.parametrize("fmt", ["ros1", "ros2", "mcap"])
+def test_the_ground_truth_bag_is_on_the_robots_clock_and_evo_reads_it(
+        scene: RenderedScene, tmp_path: Path, capsys: pytest.CaptureFixture[str], fmt: str) -> None:
+    """ROS 2 bags give the offset as ROS 1 bags do; --bag writes the truth in the robot's bag's
+    format, on its clock, with the robot's own odometry beside it, and evo_ape bag reads it."""
+    from station.io.rosbag import read_odometry
+
     video, bag = _session(scene, tmp_path / fmt, fmt)
     assert main(["analyze", str(video), "--config", str(tmp_path / fmt / "station.toml"), "--db",
-                 str(tmp_path / "s.db"), "--json"]) == 0
+                 str(tmp_path / "s.db"), "--json", "--bag", str(tmp_path / "gt")]) == 0
     out, err = capsys.readouterr()
-    assert len(json.loads(out)["runs"]) == 2
+    runs = json.loads(out)["runs"]
+    assert len(runs) == 2
     found = re.search(r"the robot's log is ([-+0-9.]+) s", err)
     assert found is not None and abs(float(found.group(1)) + bag.epoch_s + bag.clock_offset_s) < 0.005
+    (written,) = (tmp_path / "gt").iterdir()
+    assert written.name == "session.ground_truth" + (".bag" if fmt == "ros1" else "")
+    truth = _poses(written, "/ground_truth")
+    start = runs[0]["start"]
+    at = int(np.argmin(np.abs(truth[0] - (runs[0]["t_start_s"] + bag.epoch_s + bag.clock_offset_s))))
+    assert truth[1][at, 0] == pytest.approx(start["x_mm"], abs=2.0)   # the robot's clock puts it there
+    assert read_odometry(written, "/odom") is not None
+    if fmt == "ros1":
+        evo = Path(sys.executable).with_name("evo_ape")
+        if evo.exists():
+            run = subprocess.run([str(evo), "bag", str(written), "/odom", "/ground_truth"], check=False,
+                                 capture_output=True, text=True, env={**os.environ, "MPLBACKEND": "Agg"},
+                                 timeout=120)
+            assert run.returncode == 0 and "rmse" in run.stdout, run.stdout + run.stderr
+
+
+def _poses(bag: Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
+    """A PoseWithCovarianceStamped topic's stamps (s) and poses (x, y mm, heading rad)."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    times, poses = [], []
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        connections = [c for c in reader.connections if c.topic == topic]
+        for connection, _, raw in reader.messages(connections=connections):
+            msg = reader.deserialize(raw, connection.msgtype)
+            p, q = msg.pose.pose.position, msg.pose.pose.orientation
+            times.append(msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9)
+            poses.append([p.x * 1000, p.y * 1000, 2 * np.arctan2(q.z, q.w)])
+            assert msg.pose.covariance[0] > 0 and msg.header.frame_id == "floor"
+    return np.array(times), np.array(poses)
