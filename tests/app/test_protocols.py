@@ -3,7 +3,9 @@ calibrated without cutting it in two."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import shutil
 from dataclasses import replace
 from pathlib import Path
 
@@ -14,13 +16,15 @@ from conftest import TEST_PRESET, Render, brisk
 from station.app.analyze import analyze_plan
 from station.app.calibrate import applied_calibration, calibrate_set
 from station.app.session import plan_folder
+from station.app.sets import SetCalibration
 from station.app.steps import judged_by_protocol
 from station.core.calibrator import Method, umbmark
 from station.core.measure import RunKind
 from station.core.segment import Track, extract_motions
 from station.errors import StationError
 from station.io.config import load_config
-from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, SceneSpec
+from station.synth.render import RenderedScene
+from station.synth.scene import CalibrationClipSpec, ImagingSpec, ProtocolSpec, RobotSpec, SceneSpec
 
 
 @pytest.mark.slow(70)
@@ -78,6 +82,49 @@ def test_one_video_of_squares_both_ways_gives_umbmark(rendered: Render, tmp_path
     assert applied.c_left == pytest.approx(w.d_left_mm / cfg.robot.wheel_diameter_left_mm, abs=1e-6)
     with pytest.raises(StationError, match="gives a umbmark calibration, not seed"):
         applied_calibration(cal, method=Method.SEED)
+    if importlib.util.find_spec("rosbags") is not None:
+        _the_robots_bag_gives_the_same(scene, spec.robot, tmp_path, cal)
+
+
+def _the_robots_bag_gives_the_same(scene: RenderedScene, robot: RobotSpec, tmp_path: Path,
+                                   cal: SetCalibration) -> None:
+    """The same session with the robot's wheels in its ROS bag (50 Hz, jittered, on its own clock
+    3.217 s and 56 years ahead) instead of the CSV: the offset is found and UMBmark and the
+    whole-trajectory fit are the CSV's."""
+    import pandas as pd
+
+    from station.synth.render import write_bag
+    from station.synth.scene import BagSpec
+
+    folder = tmp_path / "bag"
+    folder.mkdir()
+    shutil.copy(scene.video, folder / "session.mp4")
+    truth = pd.read_csv(scene.out_dir / "truth" / "encoders.csv")
+    bag = BagSpec(format="mcap")
+    write_bag(bag, robot, truth["t_s"].to_numpy(),
+              truth[["left_rad", "right_rad"]].to_numpy(), folder / f"session{bag.suffix}", seed=3)
+    text = (scene.out_dir / "station.toml").read_text()
+    text = text[:text.index("[encoders]")] + f'[encoders]\nsource = "bag"\nsuffix = "{bag.suffix}"\n'
+    (folder / "station.toml").write_text(text.replace('camera_file = "camera.toml"',
+                                                      f'camera_file = "{scene.out_dir / "camera.toml"}"'))
+    plan = plan_folder(folder / "session.mp4", config=None,
+                       camera=scene.out_dir / "truth" / "camera_true.toml", set_name="squares")
+    (a,) = analyze_plan(plan, tmp_path / "bag.db", command="test").analyses
+    assert a.clock_offset_s == pytest.approx(-(bag.epoch_s + bag.clock_offset_s), abs=0.005)
+    again = calibrate_set(tmp_path / "bag.db", "squares", store=False)
+    assert again.umbmark is not None and cal.umbmark is not None and again.wheels is not None
+    assert cal.wheels is not None
+    print(f"from the bag: E_d {again.umbmark.e_d:.7f} ({cal.umbmark.e_d:.7f} from the CSV), E_b "
+          f"{again.umbmark.e_b:.7f} ({cal.umbmark.e_b:.7f}); fit D_L {again.wheels.d_left_mm:.4f} "
+          f"({cal.wheels.d_left_mm:.4f}), b {again.wheels.separation_mm:.3f} "
+          f"({cal.wheels.separation_mm:.3f})")
+    # The bag samples the wheels at 50 Hz where the CSV has 100: the odometry's dead reckoning
+    # through each square's turns differs by that much (measured 3e-6 in E_d), well within the
+    # 2e-5 UMBmark is asked to hold against the truth.
+    assert again.umbmark.e_d == pytest.approx(cal.umbmark.e_d, abs=1e-5)
+    assert again.umbmark.e_b == pytest.approx(cal.umbmark.e_b, abs=1e-5)
+    assert again.wheels.d_left_mm == pytest.approx(cal.wheels.d_left_mm, abs=0.01)
+    assert again.wheels.separation_mm == pytest.approx(cal.wheels.separation_mm, abs=0.05)
 
 
 def _arc(turn_deg: float, *, length_mm: float = 1000.0, fps: float = 30.0, speed_mm_s: float = 200.0,
