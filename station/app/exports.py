@@ -150,26 +150,45 @@ def write_tracks(result: SessionAnalysis, folder: Path,
     return whole, runs
 
 
-def frame_noise(a: VideoAnalysis) -> tuple[float, float]:
-    """How much one frame's pose scatters about its rest's (mm, rad, 1 sigma): pooled over the
-    start and stop rests of every run, each axis's deviation from the rest's mean."""
+@dataclass(frozen=True)
+class PoseSigma:
+    """What the station states of one tracked pose (1 sigma): one frame's own scatter (mm, rad),
+    measured about the rests, and what every pose of the video shares (mm: the lens and the
+    survey, and with runs the marker's height and the floor too, app.budget)."""
+
+    frame_mm: float
+    heading_rad: float
+    shared_mm: float
+
+    @property
+    def position_mm(self) -> float:
+        parts = [v for v in (self.frame_mm, self.shared_mm) if math.isfinite(v)]
+        return math.hypot(*parts) if parts else math.nan
+
+
+def pose_sigma(a: VideoAnalysis, cfg: StationConfig) -> PoseSigma:
+    """:class:`PoseSigma` of a video: the frames' scatter pooled over every rest of every motion
+    (each axis's deviation from its rest's mean); NaN where the video has no rest to tell by."""
     frames = Timeline(a.observations)
     dx: list[float] = []
     dh: list[float] = []
-    for r in a.runs:
-        for rest in (r.start, r.stop):
-            seen = [o for o in frames.between(rest.t_from_s, rest.t_to_s) if o.seen]
-            if len(seen) < 3:
-                continue
-            x, y, h = (np.array([getattr(o, k) for o in seen]) for k in ("x_mm", "y_mm", "heading_rad"))
-            dx += [*(x - x.mean()), *(y - y.mean())]
-            dh += list(np.angle(np.exp(1j * (h - h.mean()))))
+    rests = [rest for m in a.motions for rest in (m.start, m.stop) if rest is not None]
+    for rest in {(r.t_from_s, r.t_to_s): r for r in rests}.values():
+        seen = [o for o in frames.between(rest.t_from_s, rest.t_to_s) if o.seen]
+        if len(seen) < 3:
+            continue
+        x, y, h = (np.array([getattr(o, k) for o in seen]) for k in ("x_mm", "y_mm", "heading_rad"))
+        dx += [*(x - x.mean()), *(y - y.mean())]
+        dh += list(np.angle(np.exp(1j * (h - h.mean()))))
+    budget = input_budget(cfg, a)
+    lens = a.lens.working_sigma_mm if a.lens is not None else math.nan
+    shared = budget.total_mm if budget is not None else lens
     if not dx:
-        return math.nan, math.nan
-    return float(np.sqrt(np.mean(np.square(dx)))), float(np.sqrt(np.mean(np.square(dh))))
+        return PoseSigma(math.nan, math.nan, shared)
+    return PoseSigma(float(np.sqrt(np.mean(np.square(dx)))), float(np.sqrt(np.mean(np.square(dh)))), shared)
 
 
-def write_truth_bags(result: SessionAnalysis, folder: Path,
+def write_truth_bags(analyses: Sequence[VideoAnalysis], folder: Path,
                      configs: Mapping[Path, StationConfig]) -> list[Path]:
     """Each video's ground truth as a bag in ``folder`` (``<stem>.ground_truth.bag``, or a ROS 2
     folder ``<stem>.ground_truth``, in the robot's bag's format, MCAP without one): every frame's
@@ -177,10 +196,10 @@ def write_truth_bags(result: SessionAnalysis, folder: Path,
     lens and survey, the marker's height, the floor), on the robot's clock when the station found
     its offset, the robot's own odometry beside it when its bag has some ([ros] names the topics
     and the frame)."""
-    stems = output_stems([a.path for a in result.analyses])
+    stems = output_stems([a.path for a in analyses])
     written = []
     output_folder(folder)
-    for a in result.analyses:
+    for a in analyses:
         cfg = configs.get(a.path)
         if cfg is None:
             continue
@@ -196,14 +215,9 @@ def write_truth_bags(result: SessionAnalysis, folder: Path,
         seen = [o for o in a.observations if o.seen]
         t = np.array([o.t_s for o in seen]) - offset
         poses = np.array([[o.x_mm, o.y_mm, o.heading_rad] for o in seen]).reshape(-1, 3)
-        noise_mm, noise_rad = frame_noise(a)
-        # What every pose shares (lens and survey, marker height, floor: what a run's end point
-        # shares, app.budget), and one frame's own scatter.
-        budget = input_budget(cfg, a)
-        shared = budget.total_mm if budget is not None else math.nan
-        parts = [v for v in (noise_mm, shared) if math.isfinite(v)]
-        sigma = np.full(t.size, math.hypot(*parts) if parts else math.nan)
-        sigma_h = np.full(t.size, 0.0 if math.isnan(noise_rad) else noise_rad)
+        stated = pose_sigma(a, cfg)
+        sigma = np.full(t.size, stated.position_mm)
+        sigma_h = np.full(t.size, stated.heading_rad)
         odometry = None
         if robot_bag is not None and robot_bag.exists():
             own = read_odometry(robot_bag, cfg.ros.odometry_topic)

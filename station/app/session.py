@@ -90,10 +90,11 @@ def set_name_for(video: Path, root: Path, cfg: StationConfig) -> str:
 
 
 def plan_folder(path: Path, *, config: Path | None = None, camera: Path | None = None,
-                set_name: str | None = None) -> SessionPlan:
-    """The videos of a video file or a folder, each with the station.toml nearest to it."""
+                set_name: str | None = None, tracking: bool = False) -> SessionPlan:
+    """The videos of a video file or a folder, each with the station.toml nearest to it;
+    ``tracking``: for ``station track`` (configs need no ``[robot]``)."""
     videos = find_videos(path)
-    return _plan([(v, set_name or "") for v in videos], path, config=config, camera=camera)
+    return _plan([(v, set_name or "") for v in videos], path, config=config, camera=camera, tracking=tracking)
 
 
 def plan_archive(db: Path, *, config: Path | None = None, camera: Path | None = None) -> SessionPlan:
@@ -123,7 +124,7 @@ def plan_archive(db: Path, *, config: Path | None = None, camera: Path | None = 
 
 
 def _plan(videos: list[tuple[Path, str]], root: Path | None, *, config: Path | None,
-          camera: Path | None) -> SessionPlan:
+          camera: Path | None, tracking: bool = False) -> SessionPlan:
     configs: dict[Path, StationConfig] = {}
     items: list[VideoPlan] = []
     problems: list[tuple[str, str]] = []
@@ -136,7 +137,7 @@ def _plan(videos: list[tuple[Path, str]], root: Path | None, *, config: Path | N
         first[sha] = video
         cfg_path = find_config(video, config).resolve()
         if cfg_path not in configs:
-            configs[cfg_path] = load_config(cfg_path)
+            configs[cfg_path] = load_config(cfg_path, tracking=tracking)
         cfg = configs[cfg_path]
         name = named_set or set_name_for(video, root if root is not None else video.parent, cfg)
         items.append(VideoPlan(video.resolve(), sha, cfg_path, name))

@@ -231,19 +231,19 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         result = analyze_plan(plan, db_path, command=_command(args),
                               progress_for=lambda label: _progress(label, args.json), saved_survey=saved,
                               view=view)
+    configs = {v.video: plan.config_of(v) for v in plan.videos}
     if args.tum:
-        _, tracks = write_tracks(result, args.tum, {v.video: plan.config_of(v) for v in plan.videos})
+        _, tracks = write_tracks(result, args.tum, configs)
         said = sys.stderr if args.json else sys.stdout
         for t in tracks:
             print(f"  {t.video.name} run {t.index}: the robot's nominal odometry strays {t.ape_rms_mm:.2f} "
                   f"mm RMS (at most {t.ape_max_mm:.2f}) from the truth ({t.odometry.name} against "
                   f"{t.truth.name}; evo_ape tum gives the same)", file=said)
     if args.bag:
-        for path in write_truth_bags(result, args.bag, {v.video: plan.config_of(v) for v in plan.videos}):
+        for path in write_truth_bags(result.analyses, args.bag, configs):
             print(f"  ground truth: {path}", file=sys.stderr if args.json else sys.stdout)
     if args.csv:
         write_runs_csv(result, args.csv)
-    configs = {v.video: plan.config_of(v) for v in plan.videos}
     # The maps are for the text's advice and for --lens-map: not drawn for --json alone.
     maps = {a.path: video_lens_map(a.lens, configs[a.path], [e for r in a.runs for e in (r.start, r.stop)])
             for a in result.analyses if a.path in configs and (args.lens_map or not args.json)}
@@ -377,6 +377,48 @@ def cmd_batch(args: argparse.Namespace) -> int:
     for video, error in report.failed:
         print(f"WARNING: {video}: {error}", file=sys.stderr)
     return 0 if not report.failed else EXIT_BAD_INPUT
+
+
+def cmd_track(args: argparse.Namespace) -> int:
+    from station.app.exports import output_stems, write_truth_bags
+    from station.app.session import plan_folder
+    from station.app.track import track_plan, tracked_json, write_frames_csv
+    from station.io.surveyfile import read_survey_file
+    from station.io.tum import write_tum
+
+    _targets(args.csv, folders=(args.tum, args.bag))
+    plan = plan_folder(args.path, config=args.config, camera=args.camera, tracking=True)
+    saved = read_survey_file(args.survey) if args.survey else None
+    tracked, problems = track_plan(plan, progress_for=lambda label: _progress(label, args.json),
+                                   saved_survey=saved)
+    said = sys.stderr if args.json else sys.stdout
+    stems = output_stems([t.analysis.path for t in tracked])
+    for t in tracked:
+        if args.tum:
+            path = write_tum(t.analysis.observations, args.tum / f"{stems[t.analysis.path]}.tum",
+                             source=str(t.analysis.path))
+            print(f"wrote {path}", file=said)
+    if args.csv:
+        print(f"wrote {write_frames_csv(tracked, args.csv)}", file=said)
+    if args.bag:
+        configs = {v.video: plan.config_of(v) for v in plan.videos}
+        for path in write_truth_bags([t.analysis for t in tracked], args.bag, configs):
+            print(f"wrote {path}", file=said)
+    if args.json:
+        _print_json({"videos": [tracked_json(t) for t in tracked], "problems": problems})
+    else:
+        for t in tracked:
+            a, s = t.analysis, t.sigma
+            print(f"{a.path.name}: marker seen in {a.frames_with_marker} of {a.frames} frames over "
+                  f"{t.seconds:.1f} s; path {t.length_mm / 1000:.2f} m")
+            print(f"  each pose to {s.position_mm:.2f} mm (1 sigma: one frame's scatter {s.frame_mm:.2f} mm, "
+                  f"what the video's poses share {s.shared_mm:.2f} mm), heading to "
+                  f"{math.degrees(s.heading_rad):.3f} deg")
+            for note in a.notes:
+                print(f"  note: {note}")
+    for p in problems:
+        print(f"WARNING: {p}", file=sys.stderr)
+    return 0 if not problems else EXIT_BAD_INPUT
 
 
 def cmd_live(args: argparse.Namespace) -> int:

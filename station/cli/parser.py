@@ -23,6 +23,7 @@ from station.cli.commands import (
     cmd_survey,
     cmd_synth,
     cmd_targets,
+    cmd_track,
 )
 
 
@@ -99,6 +100,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--lens-map", type=Path, metavar="PNG",
                    help="draw the lens's expected error over the image (needs the camera file's board views)")
     s.set_defaults(func=cmd_survey)
+
+    s = sub.add_parser("track", help="the robot's trajectory through any motion, each pose with its sigma "
+                       "(ground truth for a planner or SLAM: no protocol, no runs, no run log)")
+    s.add_argument("path", type=Path, help="a video, or a folder of them (searched recursively)")
+    s.add_argument("--config", type=Path, help="station.toml (default: found in PATH or above); [robot] and "
+                   "[protocol] may be left out")
+    s.add_argument("--camera", type=Path, help="camera file (default: the config's camera_file)")
+    s.add_argument("--survey", type=Path, metavar="SURVEY_TOML", help="a survey made earlier (as analyze)")
+    s.add_argument("--tum", type=Path, metavar="DIR", help="write each video's trajectory as TUM into this "
+                   "folder")
+    s.add_argument("--csv", type=Path, help="write every frame's pose and sigma as CSV")
+    s.add_argument("--bag", type=Path, metavar="DIR", help="write each video's trajectory as a ROS bag")
+    s.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    s.set_defaults(func=cmd_track)
 
     s = sub.add_parser("analyze", help="track the robot marker and measure every run in videos")
     s.add_argument("path", type=Path, help="a video, or a folder of them (searched recursively)")

@@ -625,9 +625,20 @@ def _topic(name: str) -> bool:
     return len(name) > 1 and name[0] == "/" and all(c.isalnum() or c in "_/" for c in name)
 
 
-def load_config(path: Path) -> StationConfig:
-    """Read and validate ``station.toml``; every problem names the file and the key."""
-    root = Table(load_toml(path), path)
+# What ``station track`` takes for a robot the config does not describe: tracking a marker
+# needs none, and this geometry only shapes how the motions are told apart, which it does not
+# report.
+TRACKING_ROBOT = {"wheel_diameter_left_mm": 100.0, "wheel_diameter_right_mm": 100.0,
+                  "wheel_separation_mm": 300.0}
+
+
+def load_config(path: Path, *, tracking: bool = False) -> StationConfig:
+    """Read and validate ``station.toml``; every problem names the file and the key.
+    ``tracking``: for ``station track``, which needs no ``[robot]``."""
+    data = load_toml(path)
+    if tracking and "robot" not in data:
+        data = {**data, "robot": dict(TRACKING_ROBOT)}
+    root = Table(data, path)
     if "floor" not in root:   # the first thing footage from another lab lacks: say what will do
         raise ConfigError(path, "missing required table [floor]: the floor markers as the lab measured "
                                 "them ([[floor.markers]] id, x_mm, y_mm), or, for footage without floor "
