@@ -16,7 +16,7 @@ two steps:
 The motion must pin the offset down. A robot that did not move, or a log that overlaps the
 video too briefly, tells nothing; runs repeated at a steady rhythm with the log covering part
 of them may fit as well one run later. The search then refuses, naming the lags that fit about
-equally (``AMBIGUITY_RATIO``), and a typed first guess (its window narrower than the rhythm)
+equally (``AMBIGUITY_MARGIN``), and a typed first guess (its window narrower than the rhythm)
 decides. Video time = log time + offset.
 """
 
@@ -35,8 +35,9 @@ Array = NDArray[np.float64]
 
 GRID_S = 0.02               # the grid both twists are resampled onto (50 Hz)
 DIFF_S = 0.1                # half the span a speed is differenced over: smooths frame noise
-SECOND_BEST_S = 1.0         # a lag this far from the best is another answer, not the same one
-AMBIGUITY_RATIO = 4.0       # another lag fitting within this factor of the best's error: ambiguous
+SECOND_BEST_S = 1.0         # another answer is at least this far from the best, beyond its valley
+AMBIGUITY_MARGIN = 0.05     # another lag explaining the motion within this share of the best: ambiguous
+MAX_UNEXPLAINED = 0.25      # the best lag leaving more of the motion unexplained: not the same motion
 MIN_MOTION_MM_S = 10.0      # below this RMS twist over the overlap the robot hardly moved
 MIN_OVERLAP_S = 5.0         # less overlap than this tells nothing reliable
 OVERLAP_SHARE = 0.5         # of the shorter record, at least, must meet the other at an offset
@@ -107,6 +108,7 @@ class ClockOffset:
     sigma_s: float
     rms_mm_s: float
     overlap_s: float
+    unexplained: float            # the share of the motion the best lag leaves unexplained
     runner_up_s: float | None     # the best lag at least SECOND_BEST_S away (None: none overlapped)
     runner_up_unexplained: float | None   # the share of the motion that lag leaves unexplained
 
@@ -154,17 +156,30 @@ def find_offset(video: Twists, log: Twists, *, guess_s: float | None = None,
     if motion < MIN_MOTION_MM_S:
         raise NotEnoughDataError(f"the robot hardly moved while both recorded (its twist {motion:.1f} mm/s "
                                  f"RMS over {span_s:.0f} s): nothing to tell the clocks' offset by")
+    if unexplained[k] > MAX_UNEXPLAINED:
+        raise IllPosedError(f"the robot's log matches the video's motion at no offset (the best, "
+                            f"{offset_s:+.3f} s, leaves {unexplained[k]:.0%} of it unexplained): a log of "
+                            "another session, or of another robot?")
+    # Another answer is another valley of the curve, not a lag on the best one's slopes.
+    lo, hi = k, k
+    while lo > 0 and unexplained[lo - 1] >= unexplained[lo]:
+        lo -= 1
+    while hi < unexplained.size - 1 and unexplained[hi + 1] >= unexplained[hi]:
+        hi += 1
     far = enough & (np.abs(offsets - offset_s) > SECOND_BEST_S)
+    far[lo:hi + 1] = False
     runner_up = int(np.argmin(np.where(far, unexplained, np.inf))) if far.any() else None
     runner_s = None if runner_up is None else float(offsets[runner_up])
+    # Noise leaves a share unexplained at every lag alike: another answer is as good when it
+    # leaves hardly more than that share (and than AMBIGUITY_MARGIN) on top of the best's.
     if runner_up is not None and runner_s is not None and \
-            unexplained[runner_up] < AMBIGUITY_RATIO * max(float(unexplained[k]), 1e-6):
+            unexplained[runner_up] - unexplained[k] < max(AMBIGUITY_MARGIN, float(unexplained[k])):
         raise IllPosedError(f"the motion fits the robot's log about as well at an offset of {offset_s:+.3f} "
                             f"s as at {runner_s:+.3f} s (leaving {unexplained[k]:.1%} and "
                             f"{unexplained[runner_up]:.1%} of it unexplained): runs repeated at one rhythm, "
                             "or a log covering only part of them; type the offset to within half their "
                             "spacing as a first guess")
-    return ClockOffset(offset_s, sigma_s, rms, span_s, runner_s,
+    return ClockOffset(offset_s, sigma_s, rms, span_s, float(unexplained[k]), runner_s,
                        None if runner_up is None else float(unexplained[runner_up]))
 
 

@@ -147,3 +147,27 @@ def _poses(bag: Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
             poses.append([p.x * 1000, p.y * 1000, 2 * np.arctan2(q.z, q.w)])
             assert msg.pose.covariance[0] > 0 and msg.header.frame_id == "floor"
     return np.array(times), np.array(poses)
+
+
+def test_a_bag_of_another_session_is_named_not_measured(scene: RenderedScene, tmp_path: Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """The before sample's bag (five 1.5 m runs over 71 s) beside the test scene's video (two
+    400 mm runs): no offset makes the two motions one, and the analysis says so, naming the bag."""
+    folder = tmp_path / "mixed"
+    folder.mkdir()
+    shutil.copy(scene.video, folder / "session.mp4")
+    other = Path(__file__).parents[2] / "sample_videos" / "before" / "truth" / "encoders.csv"
+    truth = pd.read_csv(other)
+    write_bag(BagSpec(format="ros1"), RobotSpec(), truth["t_s"].to_numpy(),
+              truth[["left_rad", "right_rad"]].to_numpy(), folder / "session.bag", seed=5)
+    cfg = config_with_true_lens(scene, folder)
+    cfg.write_text(cfg.read_text() + '\n[encoders]\nsource = "bag"\n')
+    code = main(["analyze", str(folder / "session.mp4"), "--config", str(cfg), "--db",
+                 str(tmp_path / "m.db")])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    (line,) = [x for x in err.splitlines() if x.startswith("ERROR:")]
+    assert line.startswith(f"ERROR: {folder / 'session.bag'}: cannot find its clock's offset to "
+                           "session.mp4's"), line
+    assert "at no offset" in line or "about as well" in line, line
+    print(line)
