@@ -35,6 +35,7 @@ from station.io import detcache
 from station.io.config import EncoderSource, StationConfig
 from station.io.encoders import read_encoder_log
 from station.io.rosbag import read_joint_log
+from station.io.video import creation_time_s
 from station.vision import refine
 from station.vision.detect import MarkerDetector, window_round
 from station.vision.refine import refine_marker_corners
@@ -335,6 +336,12 @@ def encoder_log(video: Path, cfg: StationConfig) -> EncoderLog | None:
                             wheels=cfg.robot.model().wheels)
 
 
+# How far the video's creation time may be off the robot's clock and still break a tie between
+# offsets: 5 s either way (a camera and a robot whose clocks NTP keeps); less than half the rhythm
+# of the runs, or the creation time cannot tell their offsets apart.
+CREATION_WINDOW_S = 5.0
+
+
 def synchronised(log: EncoderLog, cfg: StationConfig, observations: list[Observation], survey: SurveyResult,
                  motions: list[Motion], video: Path) -> tuple[EncoderLog, float, str]:
     """The robot's log on the video's clock, its offset found from the motion both recorded
@@ -358,15 +365,25 @@ def synchronised(log: EncoderLog, cfg: StationConfig, observations: list[Observa
     body = np.vstack([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
     wheels = log_twists(log.t_s, body, radius)
     window = enc.offset_window_s
+    guessed = ""
     try:
-        found = find_offset(seen, wheels, guess_s=enc.time_offset_s if window is not None else None,
-                            window_s=window)
+        try:
+            found = find_offset(seen, wheels, guess_s=enc.time_offset_s if window is not None else None,
+                                window_s=window)
+        except IllPosedError:
+            # Runs at one rhythm: the video's own creation time, where its container holds it, may
+            # say which of the fitting offsets is the one (the robot's clock set by NTP, as ROS's is).
+            created = creation_time_s(video) if window is None else None
+            if created is None:
+                raise
+            found = find_offset(seen, wheels, guess_s=-created, window_s=CREATION_WINDOW_S)
+            guessed = f"; first guess the video's creation time, within {CREATION_WINDOW_S:g} s"
     except (NotEnoughDataError, IllPosedError) as err:
         raise InputFileError(enc.log_for(video), f"cannot find its clock's offset to {video.name}'s: {err}") \
             from err
     note = (f"the robot's log is {found.offset_s:+.4f} s from the video's clock (sigma "
             f"{found.sigma_s * 1e3:.1f} ms), found from the motion over {found.overlap_s:.0f} s (speed and "
-            f"turn rate agree to {found.rms_mm_s:.1f} mm/s RMS)")
+            f"turn rate agree to {found.rms_mm_s:.1f} mm/s RMS{guessed})")
     return EncoderLog(log.t_s + found.offset_s, log.wheels_rad), found.offset_s, note
 
 

@@ -80,6 +80,25 @@ def probe(path: Path) -> VideoInfo:
                          float(rate), stream.frames or None, _duration_s(container, stream))
 
 
+def creation_time_s(path: Path) -> float | None:
+    """When the recording was made, as its container says (``creation_time``; Unix s), or None:
+    many cameras and recorders write it, on their own clock, often in local time taken as UTC."""
+    from datetime import datetime
+
+    try:
+        with av.open(str(path)) as container:
+            tags = {**dict(container.metadata), **dict(container.streams.video[0].metadata)}
+    except (av.FFmpegError, OSError, IndexError):
+        return None
+    text = next((v for k, v in tags.items() if k.lower() == "creation_time"), None)
+    if not text:
+        return None
+    try:
+        return datetime.fromisoformat(text.replace("Z", "+00:00")).timestamp()
+    except ValueError:
+        return None
+
+
 def absent(path: Path) -> str:
     """Why a path the user named is not there: gone, or a link to nowhere (which exists() hides)."""
     if path.is_symlink():

@@ -171,3 +171,41 @@ def test_a_bag_of_another_session_is_named_not_measured(scene: RenderedScene, tm
                            "session.mp4's"), line
     assert "at no offset" in line or "about as well" in line, line
     print(line)
+
+
+def test_runs_at_one_rhythm_are_told_apart_by_the_videos_creation_time(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The before sample (five runs every 15.2 s) with a bag of its last three runs only: one run
+    earlier fits as well. The video's container says when it was made (the camera's clock 1 s
+    ahead of the robot's): that decides, and the offset is found as without the ambiguity."""
+    from datetime import UTC, datetime
+
+    import av
+
+    samples = Path(__file__).parents[2] / "sample_videos"
+    folder = tmp_path / "rhythm"
+    folder.mkdir()
+    bag = BagSpec(format="ros1")
+    created = bag.epoch_s + bag.clock_offset_s + 1.0
+    with av.open(str(samples / "before" / "session.mp4")) as src, \
+            av.open(str(folder / "session.mp4"), "w") as out:
+        out.metadata["creation_time"] = datetime.fromtimestamp(created, UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+        stream = out.add_stream_from_template(src.streams.video[0])
+        for packet in src.demux(src.streams.video[0]):
+            if packet.dts is not None:
+                packet.stream = stream
+                out.mux(packet)
+    truth = pd.read_csv(samples / "before" / "truth" / "encoders.csv")
+    truth = truth[truth["t_s"] >= 30.0]   # the bag started late: runs 2, 3 and 4
+    write_bag(bag, RobotSpec(), truth["t_s"].to_numpy(), truth[["left_rad", "right_rad"]].to_numpy(),
+              folder / "session.bag", seed=9)
+    text = (samples / "before" / "station.toml").read_text()
+    text = text[:text.index("[encoders]")] + '[encoders]\nsource = "bag"\n'
+    (folder / "station.toml").write_text(text.replace('camera_file = "../camera.toml"',
+                                                      f'camera_file = "{samples / "camera.toml"}"'))
+    assert main(["analyze", str(folder / "session.mp4"), "--db", str(tmp_path / "r.db")]) == 0
+    err = capsys.readouterr().err
+    found = re.search(r"the robot's log is ([-+0-9.]+) s from the video's clock.*first guess the video's "
+                      r"creation time", err)
+    assert found is not None, err
+    assert abs(float(found.group(1)) + bag.epoch_s + bag.clock_offset_s) < 0.005
