@@ -11,7 +11,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -37,9 +37,9 @@ from station.core.calibrator import (
 )
 from station.core.endfit import EndFit, EndRun, fit_end_points, program_of
 from station.core.errors import CoreError, NotEnoughDataError
-from station.core.kinematics import Rotate, Step
+from station.core.kinematics import Rotate, Step, WheelModel
 from station.core.measure import RunKind
-from station.core.wheelfit import RunTrack, WheelFit, fit_wheels
+from station.core.wheelfit import RunTrack, WheelFit, dead_reckoned, fit_wheels
 from station.errors import StationError
 from station.io.records import to_plain
 from station.io.runlog import StoredRun
@@ -83,8 +83,9 @@ def calibrate_set(db: Path, names: str | tuple[str, ...], *, store: bool = True,
     return result if kept is None else replace(result, warnings=(*result.warnings, kept))
 
 
-def _wheels(sr: SetRuns, warnings: list[str]) -> WheelFit | None:
-    """The whole-trajectory fit over the set's runs, when each kept its track and wheel angles."""
+def run_tracks(sr: SetRuns) -> list[RunTrack] | None:
+    """Each run's stored track and wheel angles (app.store.run_trajectory), or None when a run
+    has none (no encoder log)."""
     tracks = [r.get("trajectory") for r in sr.runs]
     if not all(tracks):
         return None
@@ -98,6 +99,14 @@ def _wheels(sr: SetRuns, warnings: list[str]) -> WheelFit | None:
         x0, y0, h0 = (float(v) for v in d["start"])
         runs.append(RunTrack(**arrays, log_wheels_rad=np.array(wheels, dtype=np.float64).T,
                              start=(x0, y0, h0)))
+    return runs
+
+
+def _wheels(sr: SetRuns, warnings: list[str]) -> WheelFit | None:
+    """The whole-trajectory fit over the set's runs, when each kept its track and wheel angles."""
+    runs = run_tracks(sr)
+    if runs is None:
+        return None
     assert sr.model is not None
     try:
         fit = fit_wheels(runs, sr.model)
@@ -211,6 +220,73 @@ def _umbmark(sr: SetRuns, warnings: list[str]) -> UMBmark:
                         "the stop minus the start, right for a robot that closed the square on its own "
                         "odometry")
     return umbmark(eps["square_cw"], eps["square_ccw"], side_mm=sr.length_mm, separation_mm=sr.separation_mm)
+
+
+def calibrated_model(sc: SetCalibration, method: Method | None = None) -> WheelModel | None:
+    """The robot's geometry as ``method`` (default: the set's own) corrects it: the seed's
+    corrected diameters, UMBmark's diameter factors and wheelbase, or the whole-trajectory fit's
+    wheels; None for a method that gives none (an omni or mecanum robot's end-point fit gives
+    its own model too)."""
+    nominal = sc.set_runs.model
+    if nominal is None:
+        return None
+    method = method or sc.method
+    if method is Method.TRAJECTORY and sc.wheels is not None:
+        return sc.wheels.model
+    if sc.end_fit is not None:
+        return sc.end_fit.model
+    if method is Method.SEED and sc.straight is not None:
+        c = sc.straight
+        return nominal.scaled([c.wheel_diameter_left_mm / nominal.diameters_mm[0],
+                               c.wheel_diameter_right_mm / nominal.diameters_mm[1]])
+    if method is Method.UMBMARK and sc.umbmark is not None:
+        u = sc.umbmark
+        return nominal.scaled([u.c_left, u.c_right], u.wheel_separation_mm)
+    return None
+
+
+@dataclass(frozen=True)
+class OdometryTracks:
+    """One run's truth and the robot's dead reckoning with the nominal and the calibrated
+    geometry, from the run's start pose, as TUM files, and how far each strays from the truth."""
+
+    video: str
+    index: int
+    files: dict[str, Path]              # truth, nominal, calibrated
+    nominal_rms_mm: float
+    calibrated_rms_mm: float
+
+
+def write_odometry_tracks(sc: SetCalibration, folder: Path,
+                          method: Method | None = None) -> list[OdometryTracks]:
+    """Each run's truth, nominal and calibrated odometry (``<set>_<video>.run<i>.<which>.tum``)
+    into ``folder``, for evo to show what the calibration changed. Raises :class:`StationError`
+    when the runs kept no wheel angles or the method gives no geometry."""
+    from station.app.exports import output_stems
+    from station.io.tum import write_poses
+
+    runs = run_tracks(sc.set_runs)
+    model = calibrated_model(sc, method)
+    if runs is None or model is None or sc.set_runs.model is None:
+        raise StationError(f"set {sc.set_runs.label!r}: no run kept the robot's wheel angles ([encoders] in "
+                           "station.toml), so there is no odometry to write")
+    stems = output_stems([Path(r["video"]) for r in sc.set_runs.runs])
+    out = []
+    for stored, run in zip(sc.set_runs.runs, runs, strict=True):
+        stem = f"{sc.set_runs.label}_{stems[Path(stored['video'])]}.run{stored['idx']}"
+        tracks = {"nominal": dead_reckoned(run, sc.set_runs.model), "calibrated": dead_reckoned(run, model)}
+        where = f"run {stored['idx']} of {stored['video']}"
+        files = {"truth": write_poses(run.t_s, run.x_mm, run.y_mm, run.heading_rad,
+                                      folder / f"{stem}.truth.tum", comment=f"station: {where}, tracked")}
+        rms = {}
+        for which, (x, y, h) in tracks.items():
+            files[which] = write_poses(run.t_s, x, y, h, folder / f"{stem}.{which}.tum",
+                                       comment=f"station: {where}, dead-reckoned with the {which} geometry")
+            d = np.hypot(x - run.x_mm, y - run.y_mm)
+            rms[which] = float(np.sqrt(np.nanmean(d**2)))
+        out.append(OdometryTracks(str(stored["video"]), int(stored["idx"]), files, rms["nominal"],
+                                  rms["calibrated"]))
+    return out
 
 
 def require_method(sc: SetCalibration, method: Method | None) -> None:

@@ -283,12 +283,17 @@ def _of_robot(set_name: str, robot: str | None) -> str:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    from station.app.calibrate import calibrate_set, require_method, write_applied_calibration
+    from station.app.calibrate import (
+        calibrate_set,
+        require_method,
+        write_applied_calibration,
+        write_odometry_tracks,
+    )
     from station.app.setjson import calibration_json
     from station.cli.text import calibration_lines
     from station.core.calibrator import Method
 
-    _targets(args.toml)
+    _targets(args.toml, folders=(args.tum,))
     result = calibrate_set(args.db, tuple(_of_robot(name, args.robot) for name in args.set),
                            flagged=args.include_flagged)
     chosen = None if args.method is None else Method(args.method)
@@ -301,6 +306,12 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         write_applied_calibration(result, args.toml, method=chosen)
         if not args.json:
             print(f"wrote {args.toml} (append it to the after set's station.toml)")
+    if args.tum:
+        said = sys.stderr if args.json else sys.stdout
+        for t in write_odometry_tracks(result, args.tum, chosen):
+            print(f"  {Path(t.video).name} run {t.index}: the robot's odometry strays {t.nominal_rms_mm:.2f} "
+                  f"mm RMS from the truth with the nominal geometry, {t.calibrated_rms_mm:.2f} mm with the "
+                  f"calibrated ({t.files['calibrated'].name}; evo_ape tum gives the same)", file=said)
     return 0
 
 

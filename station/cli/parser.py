@@ -152,6 +152,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--db", type=Path, default=Path("station.db"), help="run log (default station.db)")
     s.add_argument("--json", action="store_true", help="print the result as JSON")
     s.add_argument("--toml", type=Path, help="write the [applied_calibration] table for the after set")
+    s.add_argument("--tum", type=Path, metavar="DIR",
+                   help="write each run's truth and the robot's odometry with the nominal and the calibrated "
+                        "geometry as TUM files into this folder (runs with the robot's wheel log)")
     _flagged_arg(s)
     _robot_arg(s)
     s.add_argument("--method", choices=["seed", "umbmark", "wheels", "trajectory"],

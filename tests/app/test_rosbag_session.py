@@ -93,6 +93,18 @@ def test_the_clock_offset_is_found_and_the_bag_measures_as_its_csv(
                  str(tmp_path / "c.db")]) == 0
     capsys.readouterr()
     from_bag, from_csv = _fit(db, capsys), _fit(tmp_path / "c.db", capsys)
+    # What the calibration changed, as evo shows it: each run's odometry with both geometries.
+    assert main(["calibrate", "test", "--db", str(db), "--tum", str(tmp_path / "cal")]) == 0
+    said = re.findall(r"run (\d+): the robot's odometry strays ([0-9.]+) mm RMS from the truth with the "
+                      r"nominal geometry, ([0-9.]+) mm with the calibrated", capsys.readouterr().out)
+    assert len(said) == 2 and all(float(c) < float(n) for _, n, c in said), said
+    evo = Path(sys.executable).with_name("evo_ape")
+    if evo.exists():
+        files = [str(tmp_path / "cal" / f"test_session.run0.{kind}.tum") for kind in ("truth", "calibrated")]
+        run = subprocess.run([str(evo), "tum", *files], capture_output=True, text=True, check=True,
+                             env={**os.environ, "MPLBACKEND": "Agg"}, timeout=120)
+        rmse = float(re.search(r"rmse\s+([0-9.]+)", run.stdout).group(1))   # type: ignore[union-attr]
+        assert rmse * 1000 == pytest.approx(float(said[0][2]), abs=0.006)
     with capsys.disabled():
         print(f"whole-trajectory fit from the bag {from_bag['wheel_diameters_mm']}, from the CSV "
               f"{from_csv['wheel_diameters_mm']} mm")
