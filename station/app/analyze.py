@@ -274,19 +274,17 @@ def _measured(path: Path, member: FleetMember, session_set: str, result: SurveyR
     """One robot's runs in one video, measured with the lens the session refines (``lens``:
     refined already, from every robot's rests)."""
     cfg = member.cfg
-    clock_notes = []
-    offset_s = None
+    offset_s, clock = None, ""
     if encoders is not None and cfg.encoders is not None and cfg.encoders.finds_offset:
         encoders, offset_s, clock = synchronised(encoders, cfg, obs, result, motions, path)
-        clock_notes.append(clock)
     m = measure_with_session_lens(cfg, result, floor, obs, motions, lens_source or LensSource(), encoders,
                                   lens=lens)
-    notes = clock_notes + m.notes + video_notes + lens_notes(m) + silent_problems(cfg, m, obs)
+    notes = m.notes + video_notes + lens_notes(m) + silent_problems(cfg, m, obs)
     over = over_lens_limit(cfg, m)
     refused = None if over is None else f"{path}: {over}"
     return VideoAnalysis(path, member.set_in(session_set), m.survey, m.observations, m.motions, m.runs, error,
                          tuple(notes), m.lens, steps, snapshots, encoders, member.name, refused,
-                         tuple(m.camera_file_runs), offset_s)
+                         tuple(m.camera_file_runs), offset_s, clock)
 
 
 def _solve_floor(cfg: StationConfig, intrinsics: Intrinsics, floor: list[dict[int, NDArray[np.float64]]],

@@ -60,7 +60,9 @@ def analysis_json(result: SessionAnalysis, configs: Mapping[Path, StationConfig]
             "frames_with_marker": result.frames_with_marker,
             "lenses": [_lens_json(a, configs.get(a.path)) for a in result.analyses if a.lens is not None],
             "inputs": [_inputs_json(a, cfg) for a in result.analyses
-                       if (cfg := configs.get(a.path)) is not None and a.runs]}
+                       if (cfg := configs.get(a.path)) is not None and a.runs],
+            "clocks": [{"video": str(a.path), "robot": a.robot, "offset_s": a.clock_offset_s, "said": a.clock}
+                       for a in result.analyses if a.clock_offset_s is not None]}
 
 
 def _inputs_json(a: VideoAnalysis, cfg: StationConfig) -> dict[str, Any]:

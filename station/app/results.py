@@ -49,6 +49,7 @@ class VideoAnalysis:
     # Video time minus the robot's log time, when the station found it from the motion (a bag's
     # clock): what puts the ground truth back on the robot's clock.
     clock_offset_s: float | None = None
+    clock: str = ""               # what was found of the robot's clock, said beside the runs
 
     @property
     def frames(self) -> int:

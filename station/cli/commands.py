@@ -260,6 +260,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
                                        a.path.name, a.camera_file_runs))
             cfg = configs.get(a.path)
             _print(input_lines(None if cfg is None else input_budget(cfg, a)))
+            if a.clock:
+                print(f"    clock: {a.clock}")
             m = maps.get(a.path)
             if m is not None:
                 print(f"    {m.advice}")

@@ -70,11 +70,13 @@ def test_the_clock_offset_is_found_and_the_bag_measures_as_its_csv(
     video, bag = _session(scene, tmp_path / "bag", "ros1")
     db = tmp_path / "bag.db"
     assert main(["analyze", str(video), "--config", str(tmp_path / "bag" / "station.toml"), "--db",
-                 str(db), "--tum", str(tmp_path / "tum")]) == 0
+                 str(db), "--tum", str(tmp_path / "tum"), "--bag", str(tmp_path / "gt")]) == 0
     out, err = capsys.readouterr()
     _evo_agrees(out, tmp_path / "tum")
-    found = re.search(r"the robot's log is ([-+0-9.]+) s from the video's clock \(sigma ([0-9.]+) ms\)", err)
-    assert found is not None, err
+    _evo_reads_the_bag(tmp_path / "gt" / "session.ground_truth.bag")
+    pattern = r"clock: the robot's log is ([-+0-9.]+) s from the video's clock \(sigma ([0-9.]+) ms\)"
+    found = re.search(pattern, out)
+    assert found is not None and "WARNING" not in err, out + err   # a finding, not a warning
     true = -(bag.epoch_s + bag.clock_offset_s)
     error_ms = (float(found.group(1)) - true) * 1e3
     with capsys.disabled():
@@ -113,7 +115,7 @@ def test_the_clock_offset_is_found_and_the_bag_measures_as_its_csv(
         assert a == pytest.approx(b, abs=1e-3)
 
 
-@pytest.mark.parametrize("fmt", ["ros1", "ros2", "mcap"])
+@pytest.mark.parametrize("fmt", ["ros2", "mcap"])   # ROS 1: the test above
 def test_the_ground_truth_bag_is_on_the_robots_clock_and_evo_reads_it(
         scene: RenderedScene, tmp_path: Path, capsys: pytest.CaptureFixture[str], fmt: str) -> None:
     """ROS 2 bags give the offset as ROS 1 bags do; --bag writes the truth in the robot's bag's
@@ -123,11 +125,11 @@ def test_the_ground_truth_bag_is_on_the_robots_clock_and_evo_reads_it(
     video, bag = _session(scene, tmp_path / fmt, fmt)
     assert main(["analyze", str(video), "--config", str(tmp_path / fmt / "station.toml"), "--db",
                  str(tmp_path / "s.db"), "--json", "--bag", str(tmp_path / "gt")]) == 0
-    out, err = capsys.readouterr()
+    out = capsys.readouterr().out
     runs = json.loads(out)["runs"]
     assert len(runs) == 2
-    found = re.search(r"the robot's log is ([-+0-9.]+) s", err)
-    assert found is not None and abs(float(found.group(1)) + bag.epoch_s + bag.clock_offset_s) < 0.005
+    (clock,) = json.loads(out)["clocks"]
+    assert abs(clock["offset_s"] + bag.epoch_s + bag.clock_offset_s) < 0.005 and "sigma" in clock["said"]
     (written,) = (tmp_path / "gt").iterdir()
     assert written.name == "session.ground_truth" + (".bag" if fmt == "ros1" else "")
     truth = _poses(written, "/ground_truth")
@@ -135,13 +137,16 @@ def test_the_ground_truth_bag_is_on_the_robots_clock_and_evo_reads_it(
     at = int(np.argmin(np.abs(truth[0] - (runs[0]["t_start_s"] + bag.epoch_s + bag.clock_offset_s))))
     assert truth[1][at, 0] == pytest.approx(start["x_mm"], abs=2.0)   # the robot's clock puts it there
     assert read_odometry(written, "/odom") is not None
-    if fmt == "ros1":
-        evo = Path(sys.executable).with_name("evo_ape")
-        if evo.exists():
-            run = subprocess.run([str(evo), "bag", str(written), "/odom", "/ground_truth"], check=False,
-                                 capture_output=True, text=True, env={**os.environ, "MPLBACKEND": "Agg"},
-                                 timeout=120)
-            assert run.returncode == 0 and "rmse" in run.stdout, run.stdout + run.stderr
+
+
+def _evo_reads_the_bag(written: Path) -> None:
+    """``evo_ape bag BAG /odom /ground_truth``, as the issue's lab runs it, on the station's bag."""
+    evo = Path(sys.executable).with_name("evo_ape")
+    if not evo.exists():
+        return   # _evo_agrees has said why
+    run = subprocess.run([str(evo), "bag", str(written), "/odom", "/ground_truth"], check=False,
+                         capture_output=True, text=True, env={**os.environ, "MPLBACKEND": "Agg"}, timeout=120)
+    assert run.returncode == 0 and "rmse" in run.stdout, run.stdout + run.stderr
 
 
 def _poses(bag: Path, topic: str) -> tuple[np.ndarray, np.ndarray]:
@@ -216,8 +221,8 @@ def test_runs_at_one_rhythm_are_told_apart_by_the_videos_creation_time(
     (folder / "station.toml").write_text(text.replace('camera_file = "../camera.toml"',
                                                       f'camera_file = "{samples / "camera.toml"}"'))
     assert main(["analyze", str(folder / "session.mp4"), "--db", str(tmp_path / "r.db")]) == 0
-    err = capsys.readouterr().err
+    out = capsys.readouterr().out
     found = re.search(r"the robot's log is ([-+0-9.]+) s from the video's clock.*first guess the video's "
-                      r"creation time", err)
-    assert found is not None, err
+                      r"creation time", out)
+    assert found is not None, out
     assert abs(float(found.group(1)) + bag.epoch_s + bag.clock_offset_s) < 0.005
