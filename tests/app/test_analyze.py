@@ -49,7 +49,8 @@ def test_analyze_json_csv_tum_and_run_log(scene: RenderedScene, tmp_path: Path,
             "--csv", str(csv), "--tum", str(tum)]
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
-    assert set(out) == {"runs", "rejected", "frames", "frames_with_marker", "lenses", "inputs"}
+    assert set(out) == {"runs", "rejected", "frames", "frames_with_marker", "lenses", "inputs", "clocks"}
+    assert out["clocks"] == []   # no robot log: no clock to find
     (inputs,) = out["inputs"]
     assert inputs["floor_assumed"] and set(inputs["shares_mm"]) >= {"marker height", "floor"}
     (lens,) = out["lenses"]   # the true lens states no uncertainty: used as it is, and said so
