@@ -124,45 +124,59 @@ def _checked(path: Path, topic: str, t: NDArray[np.float64], data: NDArray[np.fl
     return EncoderLog(t, data)
 
 
+class _BagOut:
+    """A new bag of one of :data:`FORMATS` being written: its writer, message types, the
+    serializer of its format, and headers stamped on the clock it is to be read on."""
+
+    def __init__(self, path: Path, fmt: str) -> None:
+        rb = _rosbags(path)
+        from rosbags.rosbag1 import Writer as Writer1
+        from rosbags.rosbag2 import StoragePlugin
+        from rosbags.rosbag2 import Writer as Writer2
+
+        if fmt not in FORMATS:
+            raise ValueError(f"bag format {fmt!r}: expected one of {', '.join(FORMATS)}")
+        self.ros1 = fmt == "ros1"
+        stores = rb.typesys.Stores
+        self.store = rb.typesys.get_typestore(stores.ROS1_NOETIC if self.ros1 else stores.ROS2_HUMBLE)
+        self.types = self.store.types
+        self.writer: Any = Writer1(path) if self.ros1 else Writer2(
+            path, version=9, storage_plugin=StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3)
+        self.serialize = self.store.serialize_ros1 if self.ros1 else self.store.serialize_cdr
+
+    def header(self, t: float, frame: str) -> Any:
+        sec = math.floor(t)
+        nanosec = round((t - sec) * 1e9) % 1_000_000_000
+        stamp = self.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec)
+        fields = {"seq": 0} if self.ros1 else {}
+        return self.types["std_msgs/msg/Header"](**fields, stamp=stamp, frame_id=frame)
+
+    def connection(self, topic: str, kind: str) -> Any:
+        return self.writer.add_connection(topic, kind, typestore=self.store)
+
+    def write(self, connection: Any, t: float, msg: Any, kind: str) -> None:
+        self.writer.write(connection, round(t * 1e9), self.serialize(msg, kind))
+
+
 def write_robot_bag(path: Path, fmt: str, t_s: NDArray[np.float64], wheels_rad: NDArray[np.float64], *,
                     joints: Sequence[str], odometry: NDArray[np.float64] | None = None,
                     joint_topic: str = "/joint_states", odom_topic: str = "/odom") -> Path:
     """The bag a robot records: JointState of ``joints`` at times ``t_s`` (its clock, s since the
     epoch) and, given (x, y, heading in mm, mm, rad per sample), its Odometry (m) at the same
     times. ``fmt``: one of :data:`FORMATS`."""
-    rb = _rosbags(path)
-    from rosbags.rosbag1 import Writer as Writer1
-    from rosbags.rosbag2 import StoragePlugin
-    from rosbags.rosbag2 import Writer as Writer2
-
-    if fmt not in FORMATS:
-        raise ValueError(f"bag format {fmt!r}: expected one of {', '.join(FORMATS)}")
-    ros1 = fmt == "ros1"
-    store = rb.typesys.get_typestore(rb.typesys.Stores.ROS1_NOETIC if ros1 else rb.typesys.Stores.ROS2_HUMBLE)
-    types = store.types
-    writer: Any = Writer1(path) if ros1 else Writer2(
-        path, version=9, storage_plugin=StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3)
-    serialize = store.serialize_ros1 if ros1 else store.serialize_cdr
-
-    def header(t: float, frame: str) -> Any:
-        sec = math.floor(t)
-        stamp = types["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t - sec) * 1e9) % 1_000_000_000)
-        fields = {"seq": 0} if ros1 else {}
-        return types["std_msgs/msg/Header"](**fields, stamp=stamp, frame_id=frame)
-
-    with writer:
-        js = writer.add_connection(joint_topic, JOINT_STATE, typestore=store)
-        od = writer.add_connection(odom_topic, ODOMETRY, typestore=store) if odometry is not None else None
+    out = _BagOut(path, fmt)
+    with out.writer:
+        js = out.connection(joint_topic, JOINT_STATE)
+        od = out.connection(odom_topic, ODOMETRY) if odometry is not None else None
         zeros = np.zeros(len(joints))
         for k, t in enumerate(t_s):
-            ns = round(float(t) * 1e9)
-            msg = types[JOINT_STATE](header=header(float(t), ""), name=list(joints),
-                                     position=np.asarray(wheels_rad[k], dtype=np.float64), velocity=zeros,
-                                     effort=zeros)
-            writer.write(js, ns, serialize(msg, JOINT_STATE))
+            msg = out.types[JOINT_STATE](header=out.header(float(t), ""), name=list(joints),
+                                         position=np.asarray(wheels_rad[k], dtype=np.float64), velocity=zeros,
+                                         effort=zeros)
+            out.write(js, float(t), msg, JOINT_STATE)
             if od is not None and odometry is not None:
-                odo = _odometry(types, header(float(t), "odom"), odometry[k])
-                writer.write(od, ns, serialize(odo, ODOMETRY))
+                odo = _odometry(out.types, out.header(float(t), "odom"), odometry[k])
+                out.write(od, float(t), odo, ODOMETRY)
     return path
 
 
@@ -217,27 +231,11 @@ def write_truth_bag(path: Path, fmt: str, t_s: NDArray[np.float64], poses: NDArr
     its covariance the stated sigmas (position, heading; z and the tilts held exact); with
     ``odometry`` (topic, its times, its poses) the robot's own odometry beside it, so that
     ``evo_ape bag BAG /odom /ground_truth`` reads both from one file."""
-    rb = _rosbags(path)
-    from rosbags.rosbag1 import Writer as Writer1
-    from rosbags.rosbag2 import StoragePlugin
-    from rosbags.rosbag2 import Writer as Writer2
-
-    ros1 = fmt == "ros1"
-    store = rb.typesys.get_typestore(rb.typesys.Stores.ROS1_NOETIC if ros1 else rb.typesys.Stores.ROS2_HUMBLE)
-    types = store.types
-    writer: Any = Writer1(path) if ros1 else Writer2(
-        path, version=9, storage_plugin=StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3)
-    serialize = store.serialize_ros1 if ros1 else store.serialize_cdr
-    g = "geometry_msgs/msg/"
+    out = _BagOut(path, fmt)
+    types, g = out.types, "geometry_msgs/msg/"
     kind = g + "PoseWithCovarianceStamped"
-
-    def header(t: float, frame: str) -> Any:
-        sec = math.floor(t)
-        stamp = types["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t - sec) * 1e9) % 1_000_000_000)
-        return types["std_msgs/msg/Header"](**({"seq": 0} if ros1 else {}), stamp=stamp, frame_id=frame)
-
-    with writer:
-        truth = writer.add_connection(topic, kind, typestore=store)
+    with out.writer:
+        truth = out.connection(topic, kind)
         for t, (x, y, h), s, sh in zip(t_s, poses, sigma_mm, sigma_heading_rad, strict=True):
             if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(h)):
                 continue
@@ -248,14 +246,13 @@ def write_truth_bag(path: Path, fmt: str, t_s: NDArray[np.float64], poses: NDArr
             pose = types[g + "Pose"](position=types[g + "Point"](x=x / 1000.0, y=y / 1000.0, z=0.0),
                                      orientation=types[g + "Quaternion"](x=0.0, y=0.0, z=math.sin(h / 2),
                                                                          w=math.cos(h / 2)))
-            msg = types[kind](header=header(float(t), frame_id),
+            msg = types[kind](header=out.header(float(t), frame_id),
                               pose=types[g + "PoseWithCovariance"](pose=pose, covariance=cov))
-            writer.write(truth, round(float(t) * 1e9), serialize(msg, kind))
+            out.write(truth, float(t), msg, kind)
         if odometry is not None:
             name, times, odo = odometry
-            od = writer.add_connection(name, ODOMETRY, typestore=store)
-            for t, pose in zip(times, odo, strict=True):
-                msg = _odometry(types, header(float(t), frame_id), pose)
-                writer.write(od, round(float(t) * 1e9), serialize(msg, ODOMETRY))
+            od = out.connection(name, ODOMETRY)
+            for t, pose_mm in zip(times, odo, strict=True):
+                out.write(od, float(t), _odometry(types, out.header(float(t), frame_id), pose_mm), ODOMETRY)
     return path
 __all__ = ["FORMATS", "bag_format", "read_joint_log", "read_odometry", "write_robot_bag", "write_truth_bag"]
