@@ -128,7 +128,7 @@ def tracker_for(cfg: StationConfig, camera: Camera) -> TargetTracker:
     Raises :class:`ConfigError` when a marker's height puts it at or above the camera (a height
     typed in the wrong unit, or from the ceiling): only the survey knows how high the camera is."""
     rm = cfg.robot_marker
-    camera_mm = float(camera.pose.center_mm[2]) - cfg.floor.z_mm
+    camera_mm = float(camera.pose.center_mm[2])   # in the frame the heights are in (track_of)
     for k in rm.markers:
         if k.height_mm >= camera_mm:
             raise ConfigError(cfg.path, f"[robot_marker] height_mm = {k.height_mm:g} (marker {k.id}) puts "
