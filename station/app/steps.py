@@ -34,7 +34,7 @@ from station.errors import ConfigError, InputFileError, SurveyError
 from station.io import detcache
 from station.io.config import EncoderSource, StationConfig
 from station.io.encoders import read_encoder_log
-from station.io.rosbag import read_joint_log
+from station.io.rosbag import read_joint_log, read_odometry
 from station.io.video import creation_time_s
 from station.vision import refine
 from station.vision.detect import MarkerDetector, window_round
@@ -329,11 +329,39 @@ def encoder_log(video: Path, cfg: StationConfig) -> EncoderLog | None:
     # A log whose offset is to be found stays on its own clock until the track is known.
     offset_s = 0.0 if enc.finds_offset else enc.time_offset_s
     if enc.source is EncoderSource.BAG:
-        log = read_joint_log(file, topic=enc.topic, joints=enc.joints, max_gap_s=enc.max_gap_s)
+        if not enc.joints:
+            log = odometry_as_wheels(file, cfg)
+        else:
+            log = read_joint_log(file, topic=enc.topic, joints=enc.joints, max_gap_s=enc.max_gap_s)
         return EncoderLog(log.t_s + offset_s, log.wheels_rad)
     return read_encoder_log(file, unit=enc.unit, ticks_per_rev=enc.ticks_per_rev,
                             time_offset_s=offset_s, max_gap_s=enc.max_gap_s,
                             wheels=cfg.robot.model().wheels)
+
+
+def odometry_as_wheels(bag: Path, cfg: StationConfig) -> EncoderLog:
+    """The robot's own odometry (``[ros] odometry_topic``) as the wheel rotations that give it
+    through the robot's nominal geometry: exactly its wheels' log when its odometry is their dead
+    reckoning with that geometry, as a ROS drive controller's is. Each step's displacement is
+    taken into the body frame at the step's mid heading (the midpoint rule dead_reckon uses)."""
+    topic = cfg.ros.odometry_topic
+    track = read_odometry(bag, topic)
+    if track is None:
+        raise InputFileError(bag, f"no nav_msgs/Odometry topic {topic} in the bag ([encoders] joints = [] "
+                                  "reads the robot's odometry; [ros] odometry_topic names it)")
+    t, poses = track
+    if t.size < 2 or (np.diff(t) <= 0).any():
+        raise InputFileError(bag, f"topic {topic}: its times do not increase, or it has fewer than two "
+                                  "messages")
+    h = np.unwrap(poses[:, 2])
+    dh = np.diff(h)
+    mid = h[:-1] + dh / 2.0
+    dx, dy = np.diff(poses[:, 0]), np.diff(poses[:, 1])
+    c, s = np.cos(mid), np.sin(mid)
+    twist = np.column_stack([c * dx + s * dy, -s * dx + c * dy, dh])
+    wheels = np.vstack([np.zeros((1, cfg.robot.model().wheels)),
+                        np.cumsum(cfg.robot.model().wheel_angles(twist), axis=0)])
+    return EncoderLog(t, wheels)
 
 
 # How far the video's creation time may be off the robot's clock and still break a tie between

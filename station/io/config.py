@@ -315,6 +315,7 @@ class EncoderConfig:
     ``time_offset_s`` is added. A ROS bag (``source = "bag"``, ``<video stem>.bag``: a ROS 1 file,
     a ROS 2 folder, ``.mcap`` or ``.db3``) gives the wheels as ``topic``'s JointState ``joints``
     (left, right) on the robot's clock, whose offset to the video's is found from the motion
+    (``joints = []``: the robot's own odometry, ``[ros] odometry_topic``, instead of its joints)
     (``find_offset``, the default for a bag): searched everywhere, or with ``offset_window_s``
     within that much of ``time_offset_s``."""
 
@@ -612,9 +613,10 @@ def _check(cfg: StationConfig, path: Path) -> None:
     if enc is not None and enc.source is EncoderSource.BAG:
         wheels = cfg.robot.model().wheels
         named = [j for j in enc.joints if j.strip()]
-        if len(named) != wheels or len(set(named)) != wheels:
+        if enc.joints and (len(named) != wheels or len(set(named)) != wheels):
             raise ConfigError(path, f"[encoders.joints] = {list(enc.joints)}: the {wheels} wheels' joint "
-                                    "names in the bag's JointState messages, each once, in the robot's order")
+                                    "names in the bag's JointState messages, each once, in the robot's order "
+                                    "(or [] for the robot's own odometry, [ros] odometry_topic, instead)")
         if not _topic(enc.topic):
             raise ConfigError(path, f"[encoders.topic] = {enc.topic!r}: a ROS topic name, such as "
                                     "\"/joint_states\"")

@@ -226,3 +226,24 @@ def test_runs_at_one_rhythm_are_told_apart_by_the_videos_creation_time(
                       r"creation time", out)
     assert found is not None, out
     assert abs(float(found.group(1)) + bag.epoch_s + bag.clock_offset_s) < 0.005
+
+
+def test_a_bag_of_the_robots_odometry_alone_gives_what_its_joints_give(
+        scene: RenderedScene, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """joints = []: the robot's own /odom, turned back into wheel rotations through its nominal
+    geometry, in place of its joint states. The renderer's odometry is its wheels' dead
+    reckoning, so the offset and the whole-trajectory fit come out as from the joints."""
+    video, bag = _session(scene, tmp_path / "odom", "mcap")
+    cfg = tmp_path / "odom" / "station.toml"
+    assert main(["analyze", str(video), "--config", str(cfg), "--db", str(tmp_path / "j.db"), "--json"]) == 0
+    joints = json.loads(capsys.readouterr().out)["clocks"][0]["offset_s"]
+    cfg.write_text(cfg.read_text() + "joints = []\n")
+    assert main(["analyze", str(video), "--config", str(cfg), "--db", str(tmp_path / "o.db"), "--json"]) == 0
+    odom = json.loads(capsys.readouterr().out)["clocks"][0]["offset_s"]
+    assert odom == pytest.approx(joints, abs=1e-4)
+    assert abs(odom + bag.epoch_s + bag.clock_offset_s) < 0.005
+    a, b = _fit(tmp_path / "j.db", capsys), _fit(tmp_path / "o.db", capsys)
+    assert np.ravel(b["wheel_diameters_mm"]) == pytest.approx(np.ravel(a["wheel_diameters_mm"]), abs=1e-3)
+    cfg.write_text(cfg.read_text() + "\n[ros]\nodometry_topic = \"/wheel_odom\"\n")
+    assert main(["analyze", str(video), "--config", str(cfg), "--db", str(tmp_path / "x.db")]) == 2
+    assert "no nav_msgs/Odometry topic /wheel_odom in the bag" in capsys.readouterr().err
