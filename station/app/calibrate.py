@@ -289,6 +289,34 @@ def write_odometry_tracks(sc: SetCalibration, folder: Path,
     return out
 
 
+def write_odometry_bag(sc: SetCalibration, folder: Path, method: Method | None = None) -> Path:
+    """One bag of the set's runs (``<set>.odometry``, MCAP): ``/ground_truth`` (every tracked
+    pose of every run), ``/odom_nominal`` and ``/odom_calibrated`` (each run's dead reckoning from
+    its start pose with either geometry), on the video's clock, the runs one after another; for
+    ``evo_ape bag BAG /odom_calibrated /ground_truth`` over all of them at once."""
+    import shutil
+
+    from station.io.atomic import output_folder
+    from station.io.rosbag import write_poses_bag
+
+    runs = run_tracks(sc.set_runs)
+    model = calibrated_model(sc, method)
+    if runs is None or model is None or sc.set_runs.model is None:
+        raise StationError(f"set {sc.set_runs.label!r}: no run kept the robot's wheel angles ([encoders] in "
+                           "station.toml), so there is no odometry to write")
+    output_folder(folder)
+    path = folder / f"{sc.set_runs.label}.odometry"
+    if path.is_dir():   # this set's own bag from before (a bag writer never overwrites)
+        shutil.rmtree(path)
+    topics: dict[str, list[np.ndarray]] = {"/ground_truth": [], "/odom_nominal": [], "/odom_calibrated": []}
+    for run in runs:
+        for topic, geometry in (("/odom_nominal", sc.set_runs.model), ("/odom_calibrated", model)):
+            x, y, h = dead_reckoned(run, geometry)
+            topics[topic].append(np.column_stack([run.t_s, x, y, h]))
+        topics["/ground_truth"].append(np.column_stack([run.t_s, run.x_mm, run.y_mm, run.heading_rad]))
+    return write_poses_bag(path, {k: np.concatenate(v) for k, v in topics.items()}, frame_id="floor")
+
+
 def require_method(sc: SetCalibration, method: Method | None) -> None:
     """Refuse a calibration ``method`` the set cannot give (UMBmark asked of straight runs, the
     whole-trajectory fit without encoder logs), so that no figure of another method passes for

@@ -289,13 +289,14 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         calibrate_set,
         require_method,
         write_applied_calibration,
+        write_odometry_bag,
         write_odometry_tracks,
     )
     from station.app.setjson import calibration_json
     from station.cli.text import calibration_lines
     from station.core.calibrator import Method
 
-    _targets(args.toml, folders=(args.tum,))
+    _targets(args.toml, folders=(args.tum, args.bag))
     result = calibrate_set(args.db, tuple(_of_robot(name, args.robot) for name in args.set),
                            flagged=args.include_flagged)
     chosen = None if args.method is None else Method(args.method)
@@ -314,6 +315,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
             print(f"  {Path(t.video).name} run {t.index}: the robot's odometry strays {t.nominal_rms_mm:.2f} "
                   f"mm RMS from the truth with the nominal geometry, {t.calibrated_rms_mm:.2f} mm with the "
                   f"calibrated ({t.files['calibrated'].name}; evo_ape tum gives the same)", file=said)
+    if args.bag:
+        bag = write_odometry_bag(result, args.bag, chosen)
+        print(f"wrote {bag} (evo_ape bag2 {bag} /odom_calibrated /ground_truth)",
+              file=sys.stderr if args.json else sys.stdout)
     return 0
 
 

@@ -155,6 +155,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--tum", type=Path, metavar="DIR",
                    help="write each run's truth and the robot's odometry with the nominal and the calibrated "
                         "geometry as TUM files into this folder (runs with the robot's wheel log)")
+    s.add_argument("--bag", type=Path, metavar="DIR",
+                   help="the same as one ROS bag of the set (/ground_truth, /odom_nominal, /odom_calibrated)")
     _flagged_arg(s)
     _robot_arg(s)
     s.add_argument("--method", choices=["seed", "umbmark", "wheels", "trajectory"],

@@ -255,4 +255,19 @@ def write_truth_bag(path: Path, fmt: str, t_s: NDArray[np.float64], poses: NDArr
             for t, pose_mm in zip(times, odo, strict=True):
                 out.write(od, float(t), _odometry(types, out.header(float(t), frame_id), pose_mm), ODOMETRY)
     return path
-__all__ = ["FORMATS", "bag_format", "read_joint_log", "read_odometry", "write_robot_bag", "write_truth_bag"]
+def write_poses_bag(path: Path, topics: dict[str, NDArray[np.float64]], *, frame_id: str) -> Path:
+    """Planar tracks as Odometry topics of one MCAP bag: each (samples, 4) of time (s), x, y (mm)
+    and heading (rad); samples with a NaN are left out."""
+    out = _BagOut(path, "mcap")
+    with out.writer:
+        for topic, track in topics.items():
+            connection = out.connection(topic, ODOMETRY)
+            for t, x, y, h in track:
+                if math.isfinite(x) and math.isfinite(y) and math.isfinite(h):
+                    msg = _odometry(out.types, out.header(float(t), frame_id), np.array([x, y, h]))
+                    out.write(connection, float(t), msg, ODOMETRY)
+    return path
+
+
+__all__ = ["FORMATS", "bag_format", "read_joint_log", "read_odometry", "write_poses_bag", "write_robot_bag",
+           "write_truth_bag"]

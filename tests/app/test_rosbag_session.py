@@ -107,6 +107,16 @@ def test_the_clock_offset_is_found_and_the_bag_measures_as_its_csv(
                              env={**os.environ, "MPLBACKEND": "Agg"}, timeout=120)
         rmse = float(re.search(r"rmse\s+([0-9.]+)", run.stdout).group(1))   # type: ignore[union-attr]
         assert rmse * 1000 == pytest.approx(float(said[0][2]), abs=0.006)
+        # All the set's runs in one bag, both geometries beside the truth, as evo reads ROS 2 bags.
+        assert main(["calibrate", "test", "--db", str(db), "--bag", str(tmp_path / "cal")]) == 0
+        capsys.readouterr()
+        rms = {}
+        for which in ("nominal", "calibrated"):
+            run = subprocess.run([str(evo), "bag2", str(tmp_path / "cal" / "test.odometry"), f"/odom_{which}",
+                                  "/ground_truth"], capture_output=True, text=True, check=True,
+                                 env={**os.environ, "MPLBACKEND": "Agg"}, timeout=120)
+            rms[which] = float(re.search(r"rmse\s+([0-9.]+)", run.stdout).group(1))   # type: ignore[union-attr]
+        assert rms["calibrated"] < rms["nominal"], rms
     with capsys.disabled():
         print(f"whole-trajectory fit from the bag {from_bag['wheel_diameters_mm']}, from the CSV "
               f"{from_csv['wheel_diameters_mm']} mm")
