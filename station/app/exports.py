@@ -20,7 +20,7 @@ from station.app.results import SessionAnalysis, VideoAnalysis
 from station.app.rows import RejectedJson, RunJson, flat_run, rejected_rows, run_rows
 from station.app.selfcal import session_changes_mm
 from station.app.store import Timeline
-from station.core.kinematics import dead_reckon
+from station.core.kinematics import WheelModel, dead_reckon
 from station.io.atomic import output_folder, replacing
 from station.io.config import EncoderSource, StationConfig
 from station.io.rosbag import bag_format, read_odometry, write_truth_bag
@@ -115,13 +115,33 @@ class RunTracks:
     ape_max_mm: float
 
 
+def _session_odometry(a: VideoAnalysis, model: WheelModel, path: Path) -> Path | None:
+    """The robot's dead reckoning over the whole video with the nominal geometry, from the first
+    pose the station saw, at the frames the log covers: what its odometry believed all along
+    (it knows nothing of the carry-backs, where a hand moved it: compare runs, not sessions)."""
+    assert a.encoders is not None
+    seen = [o for o in a.observations if o.seen]
+    if not seen:
+        return None
+    log = a.encoders
+    t = np.array([o.t_s for o in a.observations])
+    t = t[(t >= max(log.t_s[0], seen[0].t_s)) & (t <= log.t_s[-1])]
+    if t.size < 2:
+        return None
+    wheels = np.column_stack([np.interp(t, log.t_s, w) for w in log.wheels_rad.T])
+    x, y, h = dead_reckon(model, wheels, (seen[0].x_mm, seen[0].y_mm, seen[0].heading_rad))
+    return write_poses(t, x, y, h, path, comment=f"station: the robot's dead reckoning over {a.path} with "
+                                                 "the nominal geometry, from the first pose seen, metres")
+
+
 def write_tracks(result: SessionAnalysis, folder: Path,
                  configs: Mapping[Path, StationConfig] | None = None) -> tuple[list[Path], list[RunTracks]]:
     """Each video's axle-midpoint track as a TUM file in ``folder``, named after the video (and
     its folder, where two videos share a name: one never overwrites another). With the robot's
-    wheel log and its config, each run's truth and the robot's own odometry too
-    (``<stem>.run<i>.truth.tum``, ``<stem>.run<i>.odometry.tum``): dead reckoning from the
-    wheels with the nominal geometry, from the run's start pose, at the truth's frames."""
+    wheel log and its config, the robot's own odometry too: over the whole video
+    (``<stem>.odometry.tum``) and each run's beside its truth (``<stem>.run<i>.truth.tum``,
+    ``<stem>.run<i>.odometry.tum``): dead reckoning from the wheels with the nominal geometry,
+    from the run's start pose, at the truth's frames."""
     stems = output_stems([a.path for a in result.analyses])
     whole = [write_tum(a.observations, folder / f"{stems[a.path]}.tum", source=str(a.path))
              for a in result.analyses]
@@ -132,6 +152,8 @@ def write_tracks(result: SessionAnalysis, folder: Path,
             continue
         member = next((m for m in cfg.fleet() if m.name == a.robot), None)
         model = (cfg if member is None else member.cfg).robot.model()
+        session = _session_odometry(a, model, folder / f"{stems[a.path]}.odometry.tum")
+        whole += [session] if session is not None else []
         frames = Timeline(a.observations)
         for i, r in enumerate(a.runs):
             seen = [o for o in frames.between(r.start.t_from_s, r.stop.t_to_s) if o.seen]

@@ -16,7 +16,7 @@ two steps:
 The motion must pin the offset down. A robot that did not move, or a log that overlaps the
 video too briefly, tells nothing; runs repeated at a steady rhythm with the log covering part
 of them may fit as well one run later. The search then refuses, naming the lags that fit about
-equally (``AMBIGUITY_MARGIN``), and a typed first guess (its window narrower than the rhythm)
+equally (``AMBIGUITY_RATIO``), and a typed first guess (its window narrower than the rhythm)
 decides. Video time = log time + offset.
 """
 
@@ -36,7 +36,7 @@ Array = NDArray[np.float64]
 GRID_S = 0.02               # the grid both twists are resampled onto (50 Hz)
 DIFF_S = 0.1                # half the span a speed is differenced over: smooths frame noise
 SECOND_BEST_S = 1.0         # another answer is at least this far from the best, beyond its valley
-AMBIGUITY_MARGIN = 0.05     # another lag explaining the motion within this share of the best: ambiguous
+AMBIGUITY_RATIO = 2.0       # another lag leaving at most this times the best's unexplained: ambiguous
 MAX_UNEXPLAINED = 0.25      # the best lag leaving more of the motion unexplained: not the same motion
 MIN_MOTION_MM_S = 10.0      # below this RMS twist over the overlap the robot hardly moved
 MIN_OVERLAP_S = 5.0         # less overlap than this tells nothing reliable
@@ -149,17 +149,25 @@ def find_offset(video: Twists, log: Twists, *, guess_s: float | None = None,
                                                  f" within {window_s:g} s of {guess_s:+.3f} s"))
     # The share of the motion's energy the difference leaves: 0 where the two agree, about 1
     # where they are unrelated; two rests agree at any lag, and say nothing (0/0 is 1 here).
-    ratio = np.maximum(sq, 0.0) / np.where(energy > 0, energy, 1.0)
-    unexplained = np.where(enough & (energy > 0), ratio, np.inf)
+    fit = np.where(enough & (energy > 0), np.maximum(sq, 0.0) / np.where(energy > 0, energy, 1.0), np.inf)
+    # A lag is scored by what it leaves unexplained of the video's motion too: where the log does
+    # not reach, the video's runs are not matched by anything. Without that, runs at one rhythm
+    # with the log covering them all fit as well one run later (the run left over falls outside).
+    video_energy = float((a0**2).sum())
+    covered = correlate((a0**2).sum(axis=1), fb, mode="full", method="fft")
+    missed = np.maximum(video_energy - covered, 0.0)
+    error = np.maximum(sq, 0.0) + missed
+    total = energy + missed
+    unexplained = np.where(enough & (total > 0), error / np.where(total > 0, total, 1.0), np.inf)
     k = int(np.argmin(unexplained))
     offset_s, sigma_s, rms, motion, span_s = _refine(video, log, float(offsets[k]), t0_v, n_v)
     if motion < MIN_MOTION_MM_S:
         raise NotEnoughDataError(f"the robot hardly moved while both recorded (its twist {motion:.1f} mm/s "
                                  f"RMS over {span_s:.0f} s): nothing to tell the clocks' offset by")
-    if unexplained[k] > MAX_UNEXPLAINED:
+    if fit[k] > MAX_UNEXPLAINED:
         raise IllPosedError(f"the robot's log matches the video's motion at no offset (the best, "
-                            f"{offset_s:+.3f} s, leaves {unexplained[k]:.0%} of it unexplained): a log of "
-                            "another session, or of another robot?")
+                            f"{offset_s:+.3f} s, leaves {fit[k]:.0%} of it unexplained where both "
+                            "recorded): a log of another session, or of another robot?")
     # Another answer is another valley of the curve, not a lag on the best one's slopes.
     lo, hi = k, k
     while lo > 0 and unexplained[lo - 1] >= unexplained[lo]:
@@ -170,10 +178,11 @@ def find_offset(video: Twists, log: Twists, *, guess_s: float | None = None,
     far[lo:hi + 1] = False
     runner_up = int(np.argmin(np.where(far, unexplained, np.inf))) if far.any() else None
     runner_s = None if runner_up is None else float(offsets[runner_up])
-    # Noise leaves a share unexplained at every lag alike: another answer is as good when it
-    # leaves hardly more than that share (and than AMBIGUITY_MARGIN) on top of the best's.
+    # As good: another lag whose motion left unexplained (in energy, the noise's and the runs
+    # unmatched) is within AMBIGUITY_RATIO of the best's. A whole run unmatched is far more than
+    # noise; runs at one rhythm with the log covering part of them leave the same at both.
     if runner_up is not None and runner_s is not None and \
-            unexplained[runner_up] - unexplained[k] < max(AMBIGUITY_MARGIN, float(unexplained[k])):
+            error[runner_up] <= AMBIGUITY_RATIO * error[k] + 1e-9 * max(video_energy, 1.0):
         raise IllPosedError(f"the motion fits the robot's log about as well at an offset of {offset_s:+.3f} "
                             f"s as at {runner_s:+.3f} s (leaving {unexplained[k]:.1%} and "
                             f"{unexplained[runner_up]:.1%} of it unexplained): runs repeated at one rhythm, "

@@ -76,6 +76,19 @@ def test_runs_at_one_rhythm_with_part_of_them_logged_need_a_first_guess() -> Non
     assert abs(found.offset_s - true) < 0.005
 
 
+@pytest.mark.parametrize("runs", [5, 12])
+def test_runs_at_one_rhythm_with_the_log_covering_them_all_are_no_tie(runs: int) -> None:
+    """Identical runs every 12 s, the log covering the whole video: one run later the run left
+    over is matched by nothing, a whole run of motion unexplained, far more than noise leaves.
+    (Scored on the overlap alone, the two fitted equally and the before sample was refused.)"""
+    rhythm = [(2.0 + 12.0 * k, 5.0, 0.1) for k in range(runs)]
+    end_s = 12.0 * runs + 2.0
+    video, log = _records(rhythm, -3.217, noise_mm=0.5, seed=4, video_s=(0.0, end_s),
+                          log_s=(-1.0, end_s + 1.0))
+    found = find_offset(video, log)   # type: ignore[arg-type]
+    assert abs(found.offset_s + 3.217) < 0.005
+
+
 def test_logs_that_hardly_overlap_the_video_are_refused() -> None:
     video, log = _records(RUNS, 200.0, noise_mm=0.3, seed=3)
     with pytest.raises(NotEnoughDataError, match="overlap"):
