@@ -74,6 +74,12 @@ def test_the_clock_offset_is_found_and_the_bag_measures_as_its_csv(
     out, err = capsys.readouterr()
     _evo_agrees(out, tmp_path / "tum")
     _evo_reads_the_bag(tmp_path / "gt" / "session.ground_truth.bag")
+    # The whole session's dead reckoning, from the first pose seen: on the truth at its start.
+    session = [line.split() for line in (tmp_path / "tum" / "session.odometry.tum").read_text().splitlines()
+               if not line.startswith("#")]
+    track = [line.split() for line in (tmp_path / "tum" / "session.tum").read_text().splitlines()
+             if not line.startswith("#")]
+    assert len(session) > 0.9 * len(track) and session[0][1:3] == track[0][1:3]
     pattern = r"clock: the robot's log is ([-+0-9.]+) s from the video's clock \(sigma ([0-9.]+) ms\)"
     found = re.search(pattern, out)
     assert found is not None and "WARNING" not in err, out + err   # a finding, not a warning
