@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import uuid
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -53,6 +54,7 @@ from station.core.observation import Observation
 from station.core.segment import Motion
 from station.errors import StationError
 from station.io.config import LensRefinement, StationConfig, config_snapshots
+from station.io.posestream import UdpPoses, pose_message
 from station.io.runlog import file_sha256
 from station.io.stream import Capture, CaptureStats, Frame, Source
 from station.vision.snapshots import RestSnapshots
@@ -261,7 +263,8 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
              record_dir: Path | None, realtime: bool, reconnects: int, command: str,
              on_run: Callable[[str, int, RunResult], None], on_message: Callable[[str], None],
              on_status: Callable[[LiveState, CaptureStats], None] | None = None,
-             lens_source: LensSource | None = None, view: View | None = None) -> LiveOutcome:
+             lens_source: LensSource | None = None, view: View | None = None,
+             poses: UdpPoses | None = None) -> LiveOutcome:
     """One live session into the run log ``db``: every run is stored the moment it is reported,
     under a provisional key, and at the end the whole session under the recording's hash.
 
@@ -305,6 +308,8 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
         while (frame := capture.frames.get()) is not None:
             for a in analyses:
                 a.add(frame)
+            if poses is not None:
+                _send_pose(poses, analysis, frame)
             if view is not None:
                 _show(view, analysis, frame)
             if frame.t_s - last_status >= 0.5:
@@ -337,6 +342,34 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
                 view.note(note)
         view.finished = True
     return LiveOutcome(first, capture.stats, interrupted, tuple(finals))
+
+
+def _send_pose(poses: UdpPoses, analysis: LiveAnalysis, frame: Frame) -> None:
+    """The frame's pose to the stream as soon as it is tracked. The frames the survey is solved
+    from (the first second or two) are tracked all at once after it: of those only the last is
+    sent, since a controller wants the pose now, not a backlog."""
+    o = analysis.last
+    if o is None or o.t_s != frame.t_s:
+        return
+    state = "lost" if not o.seen else "moving" if _moving(analysis) else "rest"
+    poses.send(pose_message(o.frame, o.t_s, frame.captured_unix_s, seen=o.seen, x_mm=o.x_mm, y_mm=o.y_mm,
+                            heading_rad=o.heading_rad, state=state, runs=len(analysis.state.runs)))
+
+
+def _moving(analysis: LiveAnalysis) -> bool:
+    """Whether the marker moved faster than a rest allows ([analysis] rest_speed_mm_s) over the
+    last [analysis] window_s of frames: the stream's word, at once; the runs are the
+    segmentation's."""
+    a = analysis.cfg.analysis
+    last = analysis.observations[-1]
+    back = last
+    for o in reversed(analysis.observations):
+        if last.t_s - o.t_s > a.window_s:
+            break
+        if o.seen:
+            back = o
+    dt = last.t_s - back.t_s
+    return dt > 0 and math.hypot(last.x_mm - back.x_mm, last.y_mm - back.y_mm) / dt > a.rest_speed_mm_s
 
 
 def _show(view: View, analysis: LiveAnalysis, frame: Frame) -> None:

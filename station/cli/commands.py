@@ -449,6 +449,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     from station.core.measure import RunResult
     from station.io.camerafile import load_camera
     from station.io.config import find_config, load_config
+    from station.io.posestream import UdpPoses, UdpTarget
     from station.io.stream import CaptureStats, Source
 
     source = Source.parse(args.source)
@@ -476,12 +477,22 @@ def cmd_live(args: argparse.Namespace) -> int:
           f"run log {args.db}; Ctrl-C ends the session", flush=True)
     if cfg.encoders is not None:
         print("  (encoder logs are not read live: station analyze the recording with its log beside it)")
-    with _served(args, cfg, source.url) as view:
-        out = run_live(source, cfg, intrinsics, db=args.db, set_name=args.set or cfg.set or "live",
-                       record_dir=record_dir, realtime=args.realtime, reconnects=args.reconnects,
-                       command=_command(args), on_run=announce, on_message=say,
-                       on_status=status if tty else None, lens_source=LensSource.read(camera_file, report),
-                       view=view)
+    poses = UdpPoses(UdpTarget.parse(args.udp)) if args.udp else None
+    if poses is not None:
+        target = f"udp://{poses.target.host}:{poses.target.port}"
+        print(f"  poses to {target}, a JSON datagram a frame", flush=True)
+    try:
+        with _served(args, cfg, source.url) as view:
+            out = run_live(source, cfg, intrinsics, db=args.db, set_name=args.set or cfg.set or "live",
+                           record_dir=record_dir, realtime=args.realtime, reconnects=args.reconnects,
+                           command=_command(args), on_run=announce, on_message=say,
+                           on_status=status if tty else None,
+                           lens_source=LensSource.read(camera_file, report), view=view, poses=poses)
+    finally:
+        if poses is not None:
+            poses.close()
+            print(f"  poses sent: {poses.sent}" + (f" ({poses.failed} not delivered: nobody listening?)"
+                                                   if poses.failed else ""), flush=True)
     stats, final = out.stats, out.analysis
     finals = out.analyses or ((final,) if final is not None else ())
     print(("\n" if tty else "") + f"{'interrupted' if out.interrupted else 'ended'}: {stats.frames} frames "

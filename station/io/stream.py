@@ -66,6 +66,7 @@ class Frame:
 
     t_s: float
     gray: NDArray[np.uint8]
+    captured_unix_s: float = 0.0   # when it left the decoder (the pose stream's latency starts here)
 
 
 @dataclass
@@ -275,10 +276,10 @@ class Capture(threading.Thread):
                     self._last_wall = time.monotonic()
                     self.stats.frames += 1
                     if self.source.kind is SourceKind.FILE and not self.realtime:
-                        self._put_waiting(Frame(last, luma(f)))   # a file as fast as it goes: no drops
+                        self._put_waiting(Frame(last, luma(f), time.time()))   # a file as fast as it goes
                         continue
                     try:
-                        self.frames.put_nowait(Frame(last, luma(f)))
+                        self.frames.put_nowait(Frame(last, luma(f), time.time()))
                     except queue.Full:
                         self.stats.dropped += 1
         except (av.FFmpegError, OSError) as err:

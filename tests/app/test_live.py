@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -10,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from helpers import config_with_true_lens, free_port
 
@@ -286,3 +288,46 @@ def test_a_recording_folder_that_is_a_file_is_refused_before_the_session(
     err = capfd.readouterr().err
     assert "Traceback" not in err and f"ERROR: {tmp_path / 'rec'}: is a file, not a folder" in err
     assert (tmp_path / "rec").read_text() == "a file\n" and not (tmp_path / "live.db").exists()
+
+
+def test_every_frames_pose_is_sent_to_a_udp_listener(scene: RenderedScene, tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """A controller's socket on this machine receives one JSON datagram per tracked frame, in
+    order, with the pose analyze measures and the station's latency."""
+    import socket
+
+    cfg = config_with_true_lens(scene, tmp_path)
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 2**20)
+    listener.bind(("127.0.0.1", 0))
+    port = listener.getsockname()[1]
+    try:
+        assert main(["live", "--source", str(scene.video), "--config", str(cfg), "--db",
+                     str(tmp_path / "l.db"), "--no-record", "--udp", str(port)]) == 0
+        listener.settimeout(0.5)
+        messages = []
+        with contextlib.suppress(TimeoutError):
+            while True:
+                messages.append(json.loads(listener.recv(65536)))
+    finally:
+        listener.close()
+    out = capsys.readouterr().out
+    assert f"poses sent: {len(messages)}" in out, out
+    frames = [m["frame"] for m in messages]
+    assert frames == sorted(frames) and len(set(frames)) == len(frames)
+    seen = [m for m in messages if m["seen"]]
+    assert len(seen) > 0.7 * len(messages) > 50
+    assert all(m["v"] == 1 and m["state"] in ("rest", "moving", "lost") for m in messages)
+    assert all(m["sent_unix_s"] >= m["captured_unix_s"] for m in messages)
+    assert {m["state"] for m in messages} >= {"rest", "moving"}
+    # Runs counted as they are reported (the last one after the last frame, once its stop rest is
+    # long enough to say so: not in these datagrams).
+    runs = [m["runs"] for m in messages]
+    assert runs == sorted(runs) and runs[-1] >= 1
+    import pandas as pd
+
+    truth = pd.read_csv(scene.out_dir / "truth" / "frames.csv").set_index("frame")
+    on_floor = [m for m in seen if truth.loc[m["frame"], "lift_mm"] == 0]
+    err = [float(np.hypot(m["x_mm"] - truth.loc[m["frame"], "x_mm"],
+                          m["y_mm"] - truth.loc[m["frame"], "y_mm"])) for m in on_floor]
+    assert len(on_floor) > 50 and float(np.sqrt(np.mean(np.square(err)))) < 1.0   # the poses, as analyze's
