@@ -128,8 +128,7 @@ def _session_odometry(a: VideoAnalysis, model: WheelModel, path: Path) -> Path |
     t = t[(t >= max(log.t_s[0], seen[0].t_s)) & (t <= log.t_s[-1])]
     if t.size < 2:
         return None
-    wheels = np.column_stack([np.interp(t, log.t_s, w) for w in log.wheels_rad.T])
-    x, y, h = dead_reckon(model, wheels, (seen[0].x_mm, seen[0].y_mm, seen[0].heading_rad))
+    x, y, h = dead_reckon(model, log.at(t), (seen[0].x_mm, seen[0].y_mm, seen[0].heading_rad))
     return write_poses(t, x, y, h, path, comment=f"station: the robot's dead reckoning over {a.path} with "
                                                  "the nominal geometry, from the first pose seen, metres")
 
@@ -161,8 +160,8 @@ def write_tracks(result: SessionAnalysis, folder: Path,
                 continue
             t = np.array([o.t_s for o in seen])
             x, y, h = (np.array([getattr(o, k) for o in seen]) for k in ("x_mm", "y_mm", "heading_rad"))
-            wheels = np.column_stack([np.interp(t, a.encoders.t_s, w) for w in a.encoders.wheels_rad.T])
-            ox, oy, oh = dead_reckon(model, wheels, (r.start.x_mm, r.start.y_mm, r.start.heading_rad))
+            start = (r.start.x_mm, r.start.y_mm, r.start.heading_rad)
+            ox, oy, oh = dead_reckon(model, a.encoders.at(t), start)
             stem = f"{stems[a.path]}.run{i}"
             truth = write_poses(t, x, y, h, folder / f"{stem}.truth.tum",
                                 comment=f"station: run {i} of {a.path}, the tracked axle midpoint, metres")

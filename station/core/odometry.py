@@ -40,6 +40,10 @@ class EncoderLog:
     def covers(self, t0_s: float, t1_s: float) -> bool:
         return bool(self.t_s[0] <= t0_s and t1_s <= self.t_s[-1])
 
+    def at(self, t_s: Array) -> Array:
+        """Each wheel's angle at times ``t_s`` (samples, wheels), interpolated between samples."""
+        return np.column_stack([np.interp(t_s, self.t_s, w) for w in self.wheels_rad.T])
+
     def angles_over(self, t0_s: float, t1_s: float) -> tuple[float, ...]:
         """Each wheel's median angle over [t0, t1]; interpolated when no sample falls inside."""
         inside = (self.t_s >= t0_s) & (self.t_s <= t1_s)
