@@ -7,7 +7,6 @@ where to and prints. The lens maps are drawn by :mod:`station.present.lensmap`.
 from __future__ import annotations
 
 import math
-import shutil
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -230,9 +229,6 @@ def write_truth_bags(analyses: Sequence[VideoAnalysis], folder: Path,
         robot_bag = enc.log_for(a.path) if enc is not None and enc.source is EncoderSource.BAG else None
         fmt = bag_format(robot_bag) if robot_bag is not None and robot_bag.exists() else "mcap"
         path = folder / f"{stems[a.path]}.ground_truth{'.bag' if fmt == 'ros1' else ''}"
-        if path.is_dir():   # this video's own output from before (a bag writer never overwrites)
-            shutil.rmtree(path)
-        path.unlink(missing_ok=True)
         # The robot's clock: video time = log time + offset.
         offset = a.clock_offset_s if a.clock_offset_s is not None else (enc.time_offset_s if enc else 0.0)
         seen = [o for o in a.observations if o.seen]

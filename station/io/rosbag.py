@@ -13,6 +13,7 @@ ROS counts them: the analysis finds the offset to the video's (:mod:`station.cor
 from __future__ import annotations
 
 import math
+import shutil
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -126,10 +127,15 @@ def _checked(path: Path, topic: str, t: NDArray[np.float64], data: NDArray[np.fl
 
 class _BagOut:
     """A new bag of one of :data:`FORMATS` being written: its writer, message types, the
-    serializer of its format, and headers stamped on the clock it is to be read on."""
+    serializer of its format, and headers stamped on the clock it is to be read on. A bag the
+    station wrote at ``path`` before (its own output, written again) is replaced: rosbags'
+    writers refuse to write over anything."""
 
     def __init__(self, path: Path, fmt: str) -> None:
         rb = _rosbags(path)
+        if path.is_dir():   # a ROS 2 bag is a folder
+            shutil.rmtree(path)
+        path.unlink(missing_ok=True)
         from rosbags.rosbag1 import Writer as Writer1
         from rosbags.rosbag2 import StoragePlugin
         from rosbags.rosbag2 import Writer as Writer2

@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -300,9 +299,6 @@ def write_bag(bag: BagSpec, robot: RobotSpec, t_s: NDArray[np.float64], wheels_r
         per_tick = 2.0 * math.pi / robot.encoder_ticks_per_rev
         wheels = np.floor(wheels / per_tick) * per_tick
     x, y, h = dead_reckon(robot.nominal_model(), wheels)
-    if path.is_dir():   # rendered again into the same folder (a bag writer never overwrites)
-        shutil.rmtree(path)
-    path.unlink(missing_ok=True)
     return write_robot_bag(path, bag.format, t + bag.epoch_s + bag.clock_offset_s, wheels,
                            joints=bag.joints, odometry=np.stack([x, y, h], axis=1))
 

@@ -35,6 +35,9 @@ def test_every_kind_of_bag_gives_the_wheels_it_holds(tmp_path: Path, fmt: str) -
     assert np.array_equal(log.wheels_rad, wheels)
     swapped = read_joint_log(path, topic="/joint_states", joints=JOINTS[::-1])   # by name, not position
     assert np.array_equal(swapped.wheels_rad, wheels[:, ::-1])
+    again, _, fewer = _bag(tmp_path, fmt, t_s=t[:100])   # written again: the new bag, whole
+    assert again == path and read_joint_log(path, topic="/joint_states", joints=JOINTS).t_s.size == 100
+    assert np.array_equal(read_joint_log(path, topic="/joint_states", joints=JOINTS).wheels_rad, fewer)
 
 
 def _one_error(path: Path, said: tuple[str, ...], **kwargs: object) -> None:
