@@ -257,6 +257,23 @@ class OdometryTracks:
     calibrated_rms_mm: float
 
 
+Pose = tuple[np.ndarray, np.ndarray, np.ndarray]   # x mm, y mm, heading rad at a run's frames
+
+
+def _odometries(sc: SetCalibration, method: Method | None) -> list[tuple[StoredRun, RunTrack, Pose, Pose]]:
+    """Each run with its stored track and the robot's dead reckoning from the run's start pose
+    with the nominal and with the calibrated geometry. Raises :class:`StationError` when the
+    runs kept no wheel angles or the method gives no geometry."""
+    runs = run_tracks(sc.set_runs)
+    model = calibrated_model(sc, method)
+    nominal = sc.set_runs.model
+    if runs is None or model is None or nominal is None:
+        raise StationError(f"set {sc.set_runs.label!r}: no run kept the robot's wheel angles ([encoders] in "
+                           "station.toml), so there is no odometry to write")
+    return [(stored, run, dead_reckoned(run, nominal), dead_reckoned(run, model))
+            for stored, run in zip(sc.set_runs.runs, runs, strict=True)]
+
+
 def write_odometry_tracks(sc: SetCalibration, folder: Path,
                           method: Method | None = None) -> list[OdometryTracks]:
     """Each run's truth, nominal and calibrated odometry (``<set>_<video>.run<i>.<which>.tum``)
@@ -265,21 +282,16 @@ def write_odometry_tracks(sc: SetCalibration, folder: Path,
     from station.app.exports import output_stems
     from station.io.tum import write_poses
 
-    runs = run_tracks(sc.set_runs)
-    model = calibrated_model(sc, method)
-    if runs is None or model is None or sc.set_runs.model is None:
-        raise StationError(f"set {sc.set_runs.label!r}: no run kept the robot's wheel angles ([encoders] in "
-                           "station.toml), so there is no odometry to write")
+    odometries = _odometries(sc, method)
     stems = output_stems([Path(r["video"]) for r in sc.set_runs.runs])
     out = []
-    for stored, run in zip(sc.set_runs.runs, runs, strict=True):
+    for stored, run, nominal, calibrated in odometries:
         stem = f"{sc.set_runs.label}_{stems[Path(stored['video'])]}.run{stored['idx']}"
-        tracks = {"nominal": dead_reckoned(run, sc.set_runs.model), "calibrated": dead_reckoned(run, model)}
         where = f"run {stored['idx']} of {stored['video']}"
         files = {"truth": write_poses(run.t_s, run.x_mm, run.y_mm, run.heading_rad,
                                       folder / f"{stem}.truth.tum", comment=f"station: {where}, tracked")}
         rms = {}
-        for which, (x, y, h) in tracks.items():
+        for which, (x, y, h) in (("nominal", nominal), ("calibrated", calibrated)):
             files[which] = write_poses(run.t_s, x, y, h, folder / f"{stem}.{which}.tum",
                                        comment=f"station: {where}, dead-reckoned with the {which} geometry")
             d = np.hypot(x - run.x_mm, y - run.y_mm)
@@ -294,27 +306,18 @@ def write_odometry_bag(sc: SetCalibration, folder: Path, method: Method | None =
     pose of every run), ``/odom_nominal`` and ``/odom_calibrated`` (each run's dead reckoning from
     its start pose with either geometry), on the video's clock, the runs one after another; for
     ``evo_ape bag BAG /odom_calibrated /ground_truth`` over all of them at once."""
-    import shutil
-
     from station.io.atomic import output_folder
     from station.io.rosbag import write_poses_bag
 
-    runs = run_tracks(sc.set_runs)
-    model = calibrated_model(sc, method)
-    if runs is None or model is None or sc.set_runs.model is None:
-        raise StationError(f"set {sc.set_runs.label!r}: no run kept the robot's wheel angles ([encoders] in "
-                           "station.toml), so there is no odometry to write")
+    odometries = _odometries(sc, method)
     output_folder(folder)
-    path = folder / f"{sc.set_runs.label}.odometry"
-    if path.is_dir():   # this set's own bag from before (a bag writer never overwrites)
-        shutil.rmtree(path)
     topics: dict[str, list[np.ndarray]] = {"/ground_truth": [], "/odom_nominal": [], "/odom_calibrated": []}
-    for run in runs:
-        for topic, geometry in (("/odom_nominal", sc.set_runs.model), ("/odom_calibrated", model)):
-            x, y, h = dead_reckoned(run, geometry)
+    for _, run, nominal, calibrated in odometries:
+        for topic, (x, y, h) in (("/ground_truth", (run.x_mm, run.y_mm, run.heading_rad)),
+                                 ("/odom_nominal", nominal), ("/odom_calibrated", calibrated)):
             topics[topic].append(np.column_stack([run.t_s, x, y, h]))
-        topics["/ground_truth"].append(np.column_stack([run.t_s, run.x_mm, run.y_mm, run.heading_rad]))
-    return write_poses_bag(path, {k: np.concatenate(v) for k, v in topics.items()}, frame_id="floor")
+    return write_poses_bag(folder / f"{sc.set_runs.label}.odometry",
+                           {k: np.concatenate(v) for k, v in topics.items()}, frame_id="floor")
 
 
 def require_method(sc: SetCalibration, method: Method | None) -> None:
