@@ -24,6 +24,7 @@ from station.core.camera import Camera, Intrinsics
 from station.core.clocksync import find_offset, log_twists, track_twists
 from station.core.errors import IllPosedError, NotEnoughDataError
 from station.core.floor import survey_scale_sigma
+from station.core.kinematics import body_steps
 from station.core.marker import marker_corners_xy
 from station.core.measure import RunKind, RunResult, in_run_frame, measure_run, with_shared_corner_error
 from station.core.observation import Observation
@@ -342,8 +343,7 @@ def encoder_log(video: Path, cfg: StationConfig) -> EncoderLog | None:
 def odometry_as_wheels(bag: Path, cfg: StationConfig) -> EncoderLog:
     """The robot's own odometry (``[ros] odometry_topic``) as the wheel rotations that give it
     through the robot's nominal geometry: exactly its wheels' log when its odometry is their dead
-    reckoning with that geometry, as a ROS drive controller's is. Each step's displacement is
-    taken into the body frame at the step's mid heading (the midpoint rule dead_reckon uses)."""
+    reckoning with that geometry, as a ROS drive controller's is (core.kinematics.body_steps)."""
     topic = cfg.ros.odometry_topic
     track = read_odometry(bag, topic)
     if track is None:
@@ -353,15 +353,9 @@ def odometry_as_wheels(bag: Path, cfg: StationConfig) -> EncoderLog:
     if t.size < 2 or (np.diff(t) <= 0).any():
         raise InputFileError(bag, f"topic {topic}: its times do not increase, or it has fewer than two "
                                   "messages")
-    h = np.unwrap(poses[:, 2])
-    dh = np.diff(h)
-    mid = h[:-1] + dh / 2.0
-    dx, dy = np.diff(poses[:, 0]), np.diff(poses[:, 1])
-    c, s = np.cos(mid), np.sin(mid)
-    twist = np.column_stack([c * dx + s * dy, -s * dx + c * dy, dh])
-    wheels = np.vstack([np.zeros((1, cfg.robot.model().wheels)),
-                        np.cumsum(cfg.robot.model().wheel_angles(twist), axis=0)])
-    return EncoderLog(t, wheels)
+    model = cfg.robot.model()
+    steps = model.wheel_angles(body_steps(poses[:, 0], poses[:, 1], poses[:, 2]))
+    return EncoderLog(t, np.vstack([np.zeros((1, model.wheels)), np.cumsum(steps, axis=0)]))
 
 
 # How far the video's creation time may be off the robot's clock and still break a tie between

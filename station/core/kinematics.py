@@ -163,6 +163,18 @@ def dead_reckon(model: WheelModel, wheel_rad: Array, start: tuple[float, float, 
     return x, y, heading
 
 
+def body_steps(x_mm: Array, y_mm: Array, heading_rad: Array) -> Array:
+    """The body twists (m - 1, 3) that :func:`dead_reckon` integrates into these poses: each
+    step's displacement in the body frame at the step's mid heading, and its turn (its inverse,
+    for a robot's own odometry turned back into wheel rotations by ``wheel_angles``)."""
+    h = np.unwrap(np.asarray(heading_rad, dtype=np.float64))
+    dh = np.diff(h)
+    mid = h[:-1] + dh / 2.0
+    dx, dy = np.diff(x_mm), np.diff(y_mm)
+    c, s = np.cos(mid), np.sin(mid)
+    return np.column_stack([c * dx + s * dy, -s * dx + c * dy, dh])
+
+
 @dataclass(frozen=True)
 class Translate:
     """Drive ``length_mm`` in a straight line at ``direction_deg`` in the robot's frame (0: forward,

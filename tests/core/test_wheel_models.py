@@ -79,3 +79,16 @@ def test_a_turn_on_the_spot_rolls_each_wheel_over_the_drives_turn_radius() -> No
     assert WheelModel(Drive.DIFFERENTIAL, (100.0, 100.0), 300.0).turn_radius_mm == 150.0
     assert WheelModel(Drive.OMNI3, (60.0,) * 3, 140.0).turn_radius_mm == pytest.approx(140.0)
     assert WheelModel(Drive.MECANUM, (80.0,) * 4, 310.0).turn_radius_mm == 310.0
+
+
+def test_body_steps_undo_dead_reckoning() -> None:
+    """A robot's odometry turned back into wheel rotations (a bag with /odom but no joints):
+    the wheels that dead_reckon integrates into the poses are the ones it was given."""
+    from station.core.kinematics import body_steps
+
+    model = WheelModel(Drive.DIFFERENTIAL, (99.4, 100.5), 302.0)
+    rng = np.random.default_rng(3)
+    wheels = np.cumsum(rng.uniform(0.0, 0.2, (400, 2)), axis=0)   # forward, turning both ways
+    x, y, h = dead_reckon(model, wheels)
+    again = np.vstack([np.zeros((1, 2)), np.cumsum(model.wheel_angles(body_steps(x, y, h)), axis=0)])
+    assert np.abs(again - (wheels - wheels[0])).max() < 1e-9
