@@ -227,7 +227,8 @@ def write_truth_bags(analyses: Sequence[VideoAnalysis], folder: Path,
             continue
         enc = cfg.encoders
         robot_bag = enc.log_for(a.path) if enc is not None and enc.source is EncoderSource.BAG else None
-        fmt = bag_format(robot_bag) if robot_bag is not None and robot_bag.exists() else "mcap"
+        robot_bag = robot_bag if robot_bag is not None and robot_bag.exists() else None
+        fmt = bag_format(robot_bag) if robot_bag is not None else "mcap"
         path = folder / f"{stems[a.path]}.ground_truth{'.bag' if fmt == 'ros1' else ''}"
         # The robot's clock: video time = log time + offset.
         offset = a.clock_offset_s if a.clock_offset_s is not None else (enc.time_offset_s if enc else 0.0)
@@ -238,7 +239,7 @@ def write_truth_bags(analyses: Sequence[VideoAnalysis], folder: Path,
         sigma = np.full(t.size, stated.position_mm)
         sigma_h = np.full(t.size, stated.heading_rad)
         odometry = None
-        if robot_bag is not None and robot_bag.exists():
+        if robot_bag is not None:
             own = read_odometry(robot_bag, cfg.ros.odometry_topic)
             odometry = None if own is None else (cfg.ros.odometry_topic, own[0], own[1])
         written.append(write_truth_bag(path, fmt, t, poses, sigma, sigma_h, frame_id=cfg.ros.frame_id,

@@ -160,7 +160,7 @@ def find_offset(video: Twists, log: Twists, *, guess_s: float | None = None,
     total = energy + missed
     unexplained = np.where(enough & (total > 0), error / np.where(total > 0, total, 1.0), np.inf)
     k = int(np.argmin(unexplained))
-    offset_s, sigma_s, rms, motion, span_s = _refine(video, log, float(offsets[k]), t0_v, n_v)
+    offset_s, sigma_s, rms, motion, span_s = _refine(a, log, float(offsets[k]), t0_v)
     if motion < MIN_MOTION_MM_S:
         raise NotEnoughDataError(f"the robot hardly moved while both recorded (its twist {motion:.1f} mm/s "
                                  f"RMS over {span_s:.0f} s): nothing to tell the clocks' offset by")
@@ -192,11 +192,10 @@ def find_offset(video: Twists, log: Twists, *, guess_s: float | None = None,
                        None if runner_up is None else float(unexplained[runner_up]))
 
 
-def _refine(video: Twists, log: Twists, offset_s: float, t0_v: float, n_v: int,
-            ) -> tuple[float, float, float, float, float]:
-    """Gauss-Newton on the offset from ``offset_s``: (offset, sigma, RMS difference, RMS twist of
-    the video over the overlap, overlap s)."""
-    a = video.on_grid(t0_v, n_v)
+def _refine(a: Array, log: Twists, offset_s: float, t0_v: float) -> tuple[float, float, float, float, float]:
+    """Gauss-Newton on the offset from ``offset_s``, the video's twists ``a`` on the grid from
+    ``t0_v``: (offset, sigma, RMS difference, RMS twist of the video over the overlap, overlap s)."""
+    n_v = a.shape[0]
     for _ in range(8):
         b = log.on_grid(t0_v - offset_s, n_v)
         ahead, behind = (log.on_grid(t0_v - offset_s + d, n_v) for d in (GRID_S / 2, -GRID_S / 2))
