@@ -28,7 +28,7 @@ from station.core.kinematics import body_steps
 from station.core.marker import marker_corners_xy
 from station.core.measure import RunKind, RunResult, in_run_frame, measure_run, with_shared_corner_error
 from station.core.observation import Observation
-from station.core.odometry import EncoderLog, odometry_run
+from station.core.odometry import EncoderLog, odometry_run, time_fault
 from station.core.protocol import STRAIGHT_MAX_DEG, Shape
 from station.core.segment import Motion, RestPose, Track, extract_motions
 from station.errors import ConfigError, InputFileError, SurveyError
@@ -350,7 +350,7 @@ def odometry_as_wheels(bag: Path, cfg: StationConfig) -> EncoderLog:
         raise InputFileError(bag, f"no nav_msgs/Odometry topic {topic} in the bag ([encoders] joints = [] "
                                   "reads the robot's odometry; [ros] odometry_topic names it)")
     t, poses = track
-    if t.size < 2 or (np.diff(t) <= 0).any():
+    if t.size < 2 or time_fault(t) is not None:
         raise InputFileError(bag, f"topic {topic}: its times do not increase, or it has fewer than two "
                                   "messages")
     model = cfg.robot.model()

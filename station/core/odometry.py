@@ -20,6 +20,18 @@ from station.core.segment import RestPose
 Array = NDArray[np.float64]
 
 
+def time_fault(t_s: Array, max_gap_s: float = math.inf) -> tuple[str, int] | None:
+    """The first fault of a log's times, or None: ("back", i) where sample i + 1 is not later
+    than sample i (which is checked first), else ("gap", i) where more than ``max_gap_s`` passes
+    between them. A wheel log must be in time order, and its motion in a gap is unknown."""
+    dt = np.diff(t_s)
+    if (dt <= 0).any():
+        return "back", int(np.argmax(dt <= 0))
+    if (dt > max_gap_s).any():
+        return "gap", int(np.argmax(dt > max_gap_s))
+    return None
+
+
 @dataclass(frozen=True)
 class EncoderLog:
     """Wheel angles (rad, increasing forward) against time on the video's clock (s): one column

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from station.core.odometry import EncoderLog
+from station.core.odometry import EncoderLog, time_fault
 from station.errors import InputFileError
 
 
@@ -64,15 +64,15 @@ def read_encoder_log(path: Path, *, unit: AngleUnit = AngleUnit.RAD, ticks_per_r
             raise InputFileError(path, f"line {line}: expected {columns} finite numbers ({what}), got {row}")
     data = np.asarray(values, dtype=np.float64)
     t = data[:, 0]
-    dt = np.diff(t)
-    if (dt <= 0).any():
-        i = int(np.argmax(dt <= 0))
-        raise InputFileError(path, f"time does not increase at line {lines[i + 1]} ({t[i]:.4f} s then "
-                             f"{t[i + 1]:.4f} s); the log must be in time order without repeats")
-    if (dt > max_gap_s).any():
-        i = int(np.argmax(dt > max_gap_s))
-        raise InputFileError(path, f"gap of {dt[i]:.3f} s after {t[i]:.3f} s (line {lines[i + 1]}); "
-                             f"at most {max_gap_s:g} s allowed, the wheels' motion in a gap is unknown")
+    fault = time_fault(t, max_gap_s)
+    if fault is not None:
+        kind, i = fault
+        if kind == "back":
+            raise InputFileError(path, f"time does not increase at line {lines[i + 1]} ({t[i]:.4f} s then "
+                                 f"{t[i + 1]:.4f} s); the log must be in time order without repeats")
+        raise InputFileError(path, f"gap of {t[i + 1] - t[i]:.3f} s after {t[i]:.3f} s (line "
+                             f"{lines[i + 1]}); at most {max_gap_s:g} s allowed, the wheels' motion in a "
+                             "gap is unknown")
     scale = {AngleUnit.RAD: 1.0, AngleUnit.DEG: math.pi / 180.0,
              AngleUnit.TICKS: 2.0 * math.pi / (ticks_per_rev or 1.0)}[unit]
     return EncoderLog(t + time_offset_s, data[:, 1:columns] * scale)

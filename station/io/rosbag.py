@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from station.core.odometry import EncoderLog
+from station.core.odometry import EncoderLog, time_fault
 from station.errors import InputFileError
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -112,16 +112,16 @@ def read_joint_log(path: Path, *, topic: str, joints: Sequence[str], max_gap_s: 
 
 def _checked(path: Path, topic: str, t: NDArray[np.float64], data: NDArray[np.float64],
              max_gap_s: float) -> EncoderLog:
-    dt = np.diff(t)
-    if (dt <= 0).any():
-        i = int(np.argmax(dt <= 0))
-        raise InputFileError(path, f"topic {topic}: time goes back at message {i + 2} ({t[i]:.4f} s then "
-                                   f"{t[i + 1]:.4f} s on the robot's clock); the wheels need time in order")
-    if (dt > max_gap_s).any():
-        i = int(np.argmax(dt > max_gap_s))
-        raise InputFileError(path, f"topic {topic}: no message for {dt[i]:.3f} s after message {i + 1}; at "
-                                   f"most {max_gap_s:g} s ([encoders] max_gap_s), the wheels' motion in a "
-                                   "gap is unknown")
+    fault = time_fault(t, max_gap_s)
+    if fault is not None:
+        kind, i = fault
+        if kind == "back":
+            raise InputFileError(path, f"topic {topic}: time goes back at message {i + 2} ({t[i]:.4f} s "
+                                       f"then {t[i + 1]:.4f} s on the robot's clock); the wheels need time "
+                                       "in order")
+        raise InputFileError(path, f"topic {topic}: no message for {t[i + 1] - t[i]:.3f} s after message "
+                                   f"{i + 1}; at most {max_gap_s:g} s ([encoders] max_gap_s), the wheels' "
+                                   "motion in a gap is unknown")
     return EncoderLog(t, data)
 
 
