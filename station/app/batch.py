@@ -25,11 +25,11 @@ from station.app.results import VideoAnalysis
 from station.app.selfcal import LensSource
 from station.app.session import SessionPlan, VideoPlan, plan_archive, plan_folder
 from station.app.steps import cache_file
-from station.app.store import SessionWriter, record_key, robot_of_key
+from station.app.store import SessionWriter
 from station.core.camera import Intrinsics
 from station.errors import InputFileError, StationError
 from station.io.config import StationConfig, snapshot
-from station.io.runlog import RunLog
+from station.io.runlog import RunLog, record_key, robot_of_key
 
 Progress = Callable[[int, int], None]
 

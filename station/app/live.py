@@ -46,7 +46,7 @@ from station.app.steps import (
     solve_floor,
     tracker_for,
 )
-from station.app.store import PROVISIONAL, SessionWriter
+from station.app.store import SessionWriter
 from station.app.view import View, ViewStatus
 from station.core.camera import Intrinsics
 from station.core.measure import RunResult
@@ -55,7 +55,7 @@ from station.core.segment import Motion
 from station.errors import StationError
 from station.io.config import LensRefinement, StationConfig, config_snapshots
 from station.io.posestream import UdpPoses, pose_message
-from station.io.runlog import file_sha256
+from station.io.runlog import PROVISIONAL, file_sha256
 from station.io.stream import Capture, CaptureStats, Frame, Source
 from station.vision.snapshots import RestSnapshots
 from station.vision.survey import SurveyResult

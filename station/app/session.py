@@ -14,12 +14,11 @@ from pathlib import Path
 from typing import Any
 
 from station.app.selfcal import LensSource
-from station.app.store import robot_of_key
 from station.core.camera import Intrinsics
 from station.errors import InputFileError
 from station.io.camerafile import load_camera
 from station.io.config import StationConfig, config_snapshots, find_config, load_config
-from station.io.runlog import RunLog, file_sha256
+from station.io.runlog import RunLog, file_sha256, robot_of_key
 from station.io.video import VIDEO_SUFFIXES, absent
 
 

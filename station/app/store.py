@@ -22,22 +22,17 @@ from station.core.measure import RunKind, RunResult
 from station.core.observation import Observation
 from station.core.odometry import EncoderLog
 from station.io.config import member_key
-from station.io.runlog import Picture, RunLog, RunRow, VideoRecord, file_sha256
+from station.io.runlog import (
+    PROVISIONAL,
+    Picture,
+    RunLog,
+    RunRow,
+    VideoRecord,
+    file_sha256,
+    record_key,
+    robot_of_key,
+)
 from station.vision.snapshots import Snapshot, in_rest
-
-# The key a live session stores its runs under until it has its recording (app.live).
-PROVISIONAL = "live:"
-
-
-def record_key(key: str, robot: str | None) -> str:
-    """The run log's key of a source's runs: the source's own, or with several robots in the
-    arena (``robot`` given) the source's and the robot's name."""
-    return key if robot is None else f"{key}#{robot}"
-
-
-def robot_of_key(key: str) -> str:
-    """The robot a run log key names (:func:`record_key`); empty for a robot alone."""
-    return key.partition("#")[2]
 
 
 class SessionWriter:

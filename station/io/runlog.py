@@ -265,6 +265,21 @@ class Picture:
     jpeg: bytes = field(repr=False)
 
 
+# The key a live session stores its runs under until it has its recording (app.live).
+PROVISIONAL = "live:"
+
+
+def record_key(key: str, robot: str | None) -> str:
+    """The run log's key of a source's runs: the source's own, or with several robots in the
+    arena (``robot`` given) the source's and the robot's name."""
+    return key if robot is None else f"{key}#{robot}"
+
+
+def robot_of_key(key: str) -> str:
+    """The robot a run log key names (:func:`record_key`); empty for a robot alone."""
+    return key.partition("#")[2]
+
+
 class RunLog:
     """An open run log. Use as a context manager; every write is one transaction."""
 
@@ -439,10 +454,11 @@ class RunLog:
         return {(int(i), str(at)): Picture(int(i), str(at), float(t), bytes(j)) for i, at, t, j in cur}
 
     def provisional_keys(self, path: str, robot: str) -> list[str]:
-        """The keys a live session gave ``path``'s runs before it had the file's hash (``live:``
-        and a uuid, then ``#robot`` with several robots): its own, not another robot's."""
-        rows = self._db.execute("SELECT sha256 FROM videos WHERE sha256 LIKE 'live:%' AND path = ?", (path,))
-        return [str(k) for (k,) in rows if str(k).partition("#")[2] == robot]
+        """The keys a live session gave ``path``'s runs before it had the file's hash
+        (:data:`PROVISIONAL` and a uuid, :func:`record_key`): ``robot``'s, not another's."""
+        rows = self._db.execute("SELECT sha256 FROM videos WHERE sha256 LIKE ? AND path = ?",
+                                (f"{PROVISIONAL}%", path))
+        return [str(k) for (k,) in rows if robot_of_key(str(k)) == robot]
 
     def delete_video(self, sha256: str) -> None:
         """Forget a source and its runs (a live session's provisional record, once it has its file)."""
