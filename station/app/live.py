@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.app.checks import over_lens_limit
+from station.app.exports import PoseSigma, pose_sigma
 from station.app.results import VideoAnalysis
 from station.app.selfcal import (
     LensSource,
@@ -54,7 +55,7 @@ from station.core.observation import Observation
 from station.core.segment import Motion
 from station.errors import StationError
 from station.io.config import LensRefinement, StationConfig, config_snapshots
-from station.io.posestream import UdpPoses, pose_message
+from station.io.posestream import PoseFeed, pose_message
 from station.io.runlog import PROVISIONAL, file_sha256
 from station.io.stream import Capture, CaptureStats, Frame, Source
 from station.vision.snapshots import RestSnapshots
@@ -102,6 +103,8 @@ class LiveAnalysis:
         self._last_segment_t = -1e9
         self._announced = 0
         self._motions: list[Motion] = []
+        self._sigma_evidence = (-1, -1)
+        self.pose_sigma = PoseSigma(math.nan, math.nan, math.nan)   # what one pose is worth, so far
         self.snapshots = RestSnapshots()
 
     def add(self, frame: Frame) -> None:
@@ -161,6 +164,13 @@ class LiveAnalysis:
             self.on_run(self._announced, runs[self._announced])
             self._announced += 1
         self._motions = motions
+        # A new rest to measure a frame's scatter by, or a new run to measure the inputs' share by.
+        evidence = (sum((m.start is not None) + (m.stop is not None) for m in motions), len(runs))
+        if evidence != self._sigma_evidence:
+            self._sigma_evidence = evidence
+            partial = self.so_far(Path("live"), "live")
+            if partial is not None:
+                self.pose_sigma = pose_sigma(replace(partial, lens=lens), self.cfg)
         if not final and self._announced > self._refined_runs:
             self._refine_in_background()
         return runs
@@ -264,14 +274,15 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
              on_run: Callable[[str, int, RunResult], None], on_message: Callable[[str], None],
              on_status: Callable[[LiveState, CaptureStats], None] | None = None,
              lens_source: LensSource | None = None, view: View | None = None,
-             poses: UdpPoses | None = None) -> LiveOutcome:
+             poses: PoseFeed | None = None) -> LiveOutcome:
     """One live session into the run log ``db``: every run is stored the moment it is reported,
     under a provisional key, and at the end the whole session under the recording's hash.
 
     Every robot of the arena (``cfg.fleet()``) has an analysis of its own, fed every frame: its
     runs go to its set and are stored under the key and its name; ``on_run`` is told the
     robot's name ("" for a robot alone). ``view``: a live view (:mod:`station.present.liveview`)
-    handed every frame, and the first robot's runs and status.
+    handed every frame, and the first robot's runs and status. ``poses``: the feed each frame's
+    pose of the first robot is published to as soon as it is tracked, and the session's end.
     """
     session = f"{PROVISIONAL}{uuid.uuid4()}"
     writer = SessionWriter(db, config_snapshots(cfg.path, cfg), command)
@@ -323,6 +334,8 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
     finally:
         capture.stop()
         capture.join(timeout=10.0)
+        if poses is not None:
+            poses.end(len(analysis.state.runs))
     recording = capture.stats.segments[0] if capture.stats.segments else None
     finals = []
     for member, a in zip(members, analyses, strict=True):
@@ -344,7 +357,7 @@ def run_live(source: Source, cfg: StationConfig, intrinsics: Intrinsics, *, db: 
     return LiveOutcome(first, capture.stats, interrupted, tuple(finals))
 
 
-def _send_pose(poses: UdpPoses, analysis: LiveAnalysis, frame: Frame) -> None:
+def _send_pose(poses: PoseFeed, analysis: LiveAnalysis, frame: Frame) -> None:
     """The frame's pose to the stream as soon as it is tracked. The frames the survey is solved
     from (the first second or two) are tracked all at once after it: of those only the last is
     sent, since a controller wants the pose now, not a backlog."""
@@ -352,8 +365,11 @@ def _send_pose(poses: UdpPoses, analysis: LiveAnalysis, frame: Frame) -> None:
     if o is None or o.t_s != frame.t_s:
         return
     state = "lost" if not o.seen else "moving" if _moving(analysis) else "rest"
-    poses.send(pose_message(o.frame, o.t_s, frame.captured_unix_s, seen=o.seen, x_mm=o.x_mm, y_mm=o.y_mm,
-                            heading_rad=o.heading_rad, state=state, runs=len(analysis.state.runs)))
+    sigma = analysis.pose_sigma
+    poses.publish(pose_message(o.frame, o.t_s, frame.captured_unix_s, seen=o.seen, x_mm=o.x_mm, y_mm=o.y_mm,
+                               heading_rad=o.heading_rad, sigma_mm=sigma.position_mm,
+                               sigma_heading_rad=sigma.heading_rad, state=state,
+                               runs=len(analysis.state.runs)))
 
 
 def _moving(analysis: LiveAnalysis) -> bool:

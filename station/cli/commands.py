@@ -96,8 +96,9 @@ def cmd_targets(args: argparse.Namespace) -> int:
 
 
 @contextlib.contextmanager
-def _served(args: argparse.Namespace, cfg: Any, title: str) -> Iterator[Any]:
-    """With ``--serve``: a live view, served for the length of the block; else None."""
+def _served(args: argparse.Namespace, cfg: Any, title: str, feed: Any = None) -> Iterator[Any]:
+    """With ``--serve``: a live view, served for the length of the block (with ``feed``, a
+    :class:`station.io.posestream.PoseFeed`, its WebSocket of poses too); else None."""
     if not getattr(args, "serve", False):
         yield None
         return
@@ -105,9 +106,11 @@ def _served(args: argparse.Namespace, cfg: Any, title: str) -> Iterator[Any]:
     from station.present.web import FINAL_VIEW_S, access_for, serve_live
 
     view = LiveView(cfg, title=title)
-    server = serve_live(view, access_for(args.host, args.port, args.token))
+    server = serve_live(view, access_for(args.host, args.port, args.token), feed)
     print(f"live view: {server.url}" + ("  (open to the network: the token is in the address)"
                                        if server.access.open_to_network else ""), flush=True)
+    if feed is not None:
+        print(f"  poses: {server.address('ws', '/poses')}, a JSON message a frame", flush=True)
     try:
         yield view
     finally:
@@ -449,7 +452,7 @@ def cmd_live(args: argparse.Namespace) -> int:
     from station.core.measure import RunResult
     from station.io.camerafile import load_camera
     from station.io.config import find_config, load_config
-    from station.io.posestream import UdpPoses, UdpTarget
+    from station.io.posestream import PoseFeed, UdpPoses, UdpTarget
     from station.io.stream import CaptureStats, Source
 
     source = Source.parse(args.source)
@@ -477,12 +480,13 @@ def cmd_live(args: argparse.Namespace) -> int:
           f"run log {args.db}; Ctrl-C ends the session", flush=True)
     if cfg.encoders is not None:
         print("  (encoder logs are not read live: station analyze the recording with its log beside it)")
-    poses = UdpPoses(UdpTarget.parse(args.udp)) if args.udp else None
-    if poses is not None:
-        target = f"udp://{poses.target.host}:{poses.target.port}"
-        print(f"  poses to {target}, a JSON datagram a frame", flush=True)
+    udp = UdpPoses(UdpTarget.parse(args.udp)) if args.udp else None
+    if udp is not None:
+        print(f"  poses to udp://{udp.target.host}:{udp.target.port}, a JSON datagram a frame", flush=True)
+    # The poses go to the UDP target and to the web view's WebSocket clients (--serve).
+    poses = PoseFeed(udp) if udp is not None or args.serve else None
     try:
-        with _served(args, cfg, source.url) as view:
+        with _served(args, cfg, source.url, poses) as view:
             out = run_live(source, cfg, intrinsics, db=args.db, set_name=args.set or cfg.set or "live",
                            record_dir=record_dir, realtime=args.realtime, reconnects=args.reconnects,
                            command=_command(args), on_run=announce, on_message=say,
@@ -491,8 +495,9 @@ def cmd_live(args: argparse.Namespace) -> int:
     finally:
         if poses is not None:
             poses.close()
-            print(f"  poses sent: {poses.sent}" + (f" ({poses.failed} not delivered: nobody listening?)"
-                                                   if poses.failed else ""), flush=True)
+        if udp is not None:
+            print(f"  poses sent: {udp.sent}" + (f" ({udp.failed} not delivered: nobody listening?)"
+                                                 if udp.failed else ""), flush=True)
     stats, final = out.stats, out.analysis
     finals = out.analyses or ((final,) if final is not None else ())
     print(("\n" if tty else "") + f"{'interrupted' if out.interrupted else 'ended'}: {stats.frames} frames "

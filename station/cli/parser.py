@@ -196,7 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-record", action="store_true", help="do not record the stream")
     s.add_argument("--udp", metavar="[HOST:]PORT",
                    help="send every frame's pose as a JSON datagram to this UDP port (this machine unless "
-                        "a host is given; the format is in station/io/posestream.py and the README)")
+                        "a host is given; the format is in station/io/posestream.py and the README; "
+                        "--serve streams the same poses as a WebSocket, /poses)")
     s.add_argument("--config", type=Path, help="station.toml (default: in this folder or above)")
     s.add_argument("--camera", type=Path, help="camera file (default: the config's camera_file)")
     s.add_argument("--set", help="the set these runs belong to (default: the config's, else 'live')")

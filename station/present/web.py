@@ -19,7 +19,7 @@ import ipaddress
 import secrets
 import socket
 import threading
-from collections.abc import AsyncIterator, Awaitable, Callable, MutableMapping
+from collections.abc import AsyncIterator, Awaitable, Callable, Mapping, MutableMapping
 from dataclasses import dataclass
 from importlib import resources
 from typing import Any
@@ -27,11 +27,13 @@ from typing import Any
 import anyio.to_thread
 import uvicorn
 from starlette.applications import Starlette
-from starlette.requests import Request
+from starlette.requests import HTTPConnection, Request
 from starlette.responses import HTMLResponse, JSONResponse, PlainTextResponse, Response, StreamingResponse
-from starlette.routing import Route
+from starlette.routing import Route, WebSocketRoute
+from starlette.websockets import WebSocket, WebSocketDisconnect
 
 from station.errors import ServeError
+from station.io.posestream import PoseFeed, stamped
 from station.present.liveview import LiveView
 
 Scope = MutableMapping[str, Any]
@@ -85,14 +87,17 @@ class TokenGuard:
         self.app, self.token = app, token
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
+        if scope["type"] not in ("http", "websocket"):
             await self.app(scope, receive, send)
             return
-        request = Request(scope)
+        request = HTTPConnection(scope)
         given = request.query_params.get("token") or \
             request.headers.get("authorization", "").removeprefix("Bearer ").strip() or \
             request.cookies.get(self.COOKIE, "")
         if not secrets.compare_digest(given.encode(), self.token.encode()):
+            if scope["type"] == "websocket":   # refused before the handshake: the client sees 403
+                await send({"type": "websocket.close", "code": 1008})
+                return
             response = PlainTextResponse(
                 "403: this station page is open to the network and needs its access token "
                 "(?token=... in the address, as the station printed it)", status_code=403)
@@ -133,12 +138,27 @@ class LoopbackHostGuard:
             return False
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] == "http" and not self.allowed(Request(scope).headers.get("host", "")):
+        if scope["type"] == "http" and not self.allowed(HTTPConnection(scope).headers.get("host", "")):
             response = PlainTextResponse("403: this station page answers to this machine's own names only "
                                          "(localhost, 127.0.0.1, [::1])", status_code=403)
             await response(scope, receive, send)
             return
+        if scope["type"] == "websocket" and not self.allowed_socket(HTTPConnection(scope).headers):
+            await send({"type": "websocket.close", "code": 1008})   # the client sees 403
+            return
         await self.app(scope, receive, send)
+
+    @classmethod
+    def allowed_socket(cls, headers: Mapping[str, str]) -> bool:
+        """A WebSocket's Host must be this machine's, and so must the page that opened it: a
+        browser lets any site's page open a socket to loopback (no same-origin rule for
+        WebSockets) and says which site in Origin. Programs send no Origin, or their own."""
+        origin = headers.get("origin", "")
+        if origin and origin != "null":
+            origin = origin.split("://", 1)[-1]
+            if not cls.allowed(origin):
+                return False
+        return cls.allowed(headers.get("host", ""))
 
 
 def guarded(app: Starlette, access: Access) -> ASGIApp:
@@ -169,9 +189,14 @@ class WebServer:
 
     @property
     def url(self) -> str:
+        """The page's address, with its token."""
+        return self.address("http", "/")
+
+    def address(self, scheme: str, path: str) -> str:
+        """``path`` on this server (``scheme`` http or ws), with its token."""
         host = self.access.host if ":" not in self.access.host else f"[{self.access.host}]"
         query = "" if self.access.token is None else f"?token={self.access.token}"
-        return f"http://{host}:{self.port}/{query}"
+        return f"{scheme}://{host}:{self.port}{path}{query}"
 
     def start(self, timeout_s: float = 10.0) -> WebServer:
         self._thread.start()
@@ -231,8 +256,10 @@ def asset(name: str, media_type: str) -> Route:
 ASSETS = [asset("style.css", "text/css"), asset("live.js", "text/javascript")]
 
 
-def live_app(view: LiveView, access: Access, closing: threading.Event) -> ASGIApp:
-    """The live view's routes: the page, the MJPEG stream, one frame, and the state as JSON."""
+def live_app(view: LiveView, access: Access, closing: threading.Event,
+             feed: PoseFeed | None = None) -> ASGIApp:
+    """The live view's routes: the page, the MJPEG stream, one frame, the state as JSON, and with
+    a ``feed`` the WebSocket of every frame's pose (``/poses``, :mod:`station.io.posestream`)."""
 
     async def page(request: Request) -> Response:
         return HTMLResponse(filled("live.html", title=html.escape(view.title), banner=open_banner(access),
@@ -261,12 +288,28 @@ def live_app(view: LiveView, access: Access, closing: threading.Event) -> ASGIAp
     async def state(request: Request) -> Response:
         return JSONResponse(view.state_json(), headers={"Cache-Control": "no-store"})
 
+    async def poses(socket: WebSocket) -> None:
+        assert feed is not None
+        await socket.accept()
+        sub = feed.subscribe(asyncio.get_running_loop())
+        try:
+            while not closing.is_set() and not (sub.ended and sub.empty):
+                data = await sub.get(timeout_s=0.25)
+                if data is not None:
+                    await socket.send_text(stamped(data))
+            await socket.close()
+        except (WebSocketDisconnect, OSError, RuntimeError):   # the client went away first
+            pass
+        finally:
+            feed.unsubscribe(sub)
+
+    sockets = [] if feed is None else [WebSocketRoute("/poses", poses)]
     app = Starlette(routes=[Route("/", page), Route("/frame.jpg", frame), Route("/stream.mjpg", stream),
-                            Route("/state.json", state), *ASSETS])
+                            Route("/state.json", state), *ASSETS, *sockets])
     return guarded(app, access)
 
 
-def serve_live(view: LiveView, access: Access) -> WebServer:
-    """The live view of ``view``, listening (started) on ``access``."""
+def serve_live(view: LiveView, access: Access, feed: PoseFeed | None = None) -> WebServer:
+    """The live view of ``view``, listening (started) on ``access``; with ``feed``, its poses too."""
     closing = threading.Event()
-    return WebServer(live_app(view, access, closing), access, closing).start()
+    return WebServer(live_app(view, access, closing, feed), access, closing).start()

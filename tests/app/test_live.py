@@ -10,6 +10,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
+from unittest.mock import ANY
 
 import numpy as np
 import pytest
@@ -290,20 +292,41 @@ def test_a_recording_folder_that_is_a_file_is_refused_before_the_session(
     assert (tmp_path / "rec").read_text() == "a file\n" and not (tmp_path / "live.db").exists()
 
 
-def test_every_frames_pose_is_sent_to_a_udp_listener(scene: RenderedScene, tmp_path: Path,
-                                                     capsys: pytest.CaptureFixture[str]) -> None:
+def test_every_frames_pose_goes_to_a_udp_listener_and_a_websocket(scene: RenderedScene, tmp_path: Path,
+                                                                capsys: pytest.CaptureFixture[str]) -> None:
     """A controller's socket on this machine receives one JSON datagram per tracked frame, in
-    order, with the pose analyze measures and the station's latency."""
+    order, with the pose analyze measures, its sigma and the station's latency; a WebSocket
+    client of the web view, connected from the start, receives the same messages and the end."""
     import socket
+    import threading
+
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
 
     cfg = config_with_true_lens(scene, tmp_path)
     listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     listener.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 2**20)
     listener.bind(("127.0.0.1", 0))
-    port = listener.getsockname()[1]
+    port, web = listener.getsockname()[1], free_port()
+    streamed: list[dict[str, Any]] = []
+
+    def subscriber() -> None:   # connects as soon as the web view listens, reads to the end
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                with connect(f"ws://127.0.0.1:{web}/poses", open_timeout=1) as ws:
+                    with contextlib.suppress(ConnectionClosed):
+                        streamed.extend(json.loads(m) for m in ws)
+                    return
+            except OSError:
+                time.sleep(0.02)
+
+    client = threading.Thread(target=subscriber)
+    client.start()
     try:
         assert main(["live", "--source", str(scene.video), "--config", str(cfg), "--db",
-                     str(tmp_path / "l.db"), "--no-record", "--udp", str(port)]) == 0
+                     str(tmp_path / "l.db"), "--no-record", "--udp", str(port), "--serve", "--port",
+                     str(web)]) == 0
         listener.settimeout(0.5)
         messages = []
         with contextlib.suppress(TimeoutError):
@@ -311,19 +334,36 @@ def test_every_frames_pose_is_sent_to_a_udp_listener(scene: RenderedScene, tmp_p
                 messages.append(json.loads(listener.recv(65536)))
     finally:
         listener.close()
+        client.join(timeout=30)
+    assert messages[-1]["end"] is True and streamed and streamed[-1] == {**messages[-1], "sent_unix_s": ANY}
+    end, messages = messages[-1], messages[:-1]
+    # The socket's messages are the datagrams' (it may have connected after the first few).
+    unstamped = [{k: v for k, v in m.items() if k != "sent_unix_s"} for m in messages]
+    tail = [{k: v for k, v in m.items() if k != "sent_unix_s"} for m in streamed[:-1]]
+    assert len(tail) > 0.5 * len(unstamped) and unstamped[-len(tail):] == tail
+    assert all(m["sent_unix_s"] >= m["captured_unix_s"] for m in streamed[:-1])
     out = capsys.readouterr().out
-    assert f"poses sent: {len(messages)}" in out, out
+    assert f"poses sent: {len(messages) + 1}" in out, out   # and the end
     frames = [m["frame"] for m in messages]
     assert frames == sorted(frames) and len(set(frames)) == len(frames)
     seen = [m for m in messages if m["seen"]]
     assert len(seen) > 0.7 * len(messages) > 50
     assert all(m["v"] == 1 and m["state"] in ("rest", "moving", "lost") for m in messages)
     assert all(m["sent_unix_s"] >= m["captured_unix_s"] for m in messages)
+    # Each pose's sigma: from the first rest on (a frame's scatter about it), with what every pose
+    # shares once the first run is measured (the lens, the survey, the marker's height, the floor).
+    sigmas = [m["sigma_mm"] for m in seen]
+    first = next(i for i, s in enumerate(sigmas) if s is not None)
+    assert first < 0.3 * len(sigmas), sigmas
+    assert all(s is not None and 0.005 < s < 3.0 for s in sigmas[first:]), sigmas
+    ran = [m["sigma_mm"] for m in seen if m["runs"] >= 1]
+    assert ran and all(0.1 < s < 3.0 for s in ran), ran
+    assert seen[-1]["sigma_heading_rad"] is not None and seen[-1]["sigma_heading_rad"] < 0.01
     assert {m["state"] for m in messages} >= {"rest", "moving"}
     # Runs counted as they are reported (the last one after the last frame, once its stop rest is
     # long enough to say so: not in these datagrams).
     runs = [m["runs"] for m in messages]
-    assert runs == sorted(runs) and runs[-1] >= 1
+    assert runs == sorted(runs) and runs[-1] >= 1 and end["runs"] >= runs[-1]
     import pandas as pd
 
     truth = pd.read_csv(scene.out_dir / "truth" / "frames.csv").set_index("frame")
