@@ -6,15 +6,16 @@ every frame it gets, re-segments the track twice a second and reports each run o
 rest is long enough to average; the run log always holds the runs so far, and at the end the
 whole track is segmented once more, exactly as ``station analyze`` would.
 
-The lens is refined once the survey frames are in, with the camera file's board views and the
-floor markers; again after each run, with the rests so far, on a thread of its own so that no
-frame waits for it (the runs reported after it are measured with that lens and carry its
-uncertainty; the table of runs so far is measured again with it); and at the end with every
-rest, as analyze does.
+The lens is refined on a thread of its own, so that no frame waits for it: once the survey
+frames are in, with the camera file's board views and the floor markers (the tracking begins
+meanwhile with the camera file's lens); again after each run, with the rests so far (the runs
+reported after a refinement are measured with its lens and carry its uncertainty; the table of
+runs so far is measured again with it); and at the end with every rest, as analyze does.
 """
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import logging
 import math
@@ -94,7 +95,7 @@ class LiveAnalysis:
         self._start_lens: SessionLens | None = None
         self._lens: SessionLens | None = None           # the start's, then each run's refinement
         self._refiner: ThreadPoolExecutor | None = None
-        self._refining: Future[SessionLens] | None = None
+        self._refining: Future[_Refinement] | None = None
         self._refined_runs = 0                          # runs whose rests the current lens has seen
         self.tracker: TargetTracker | None = None
         self.observations: list[Observation] = []
@@ -103,6 +104,9 @@ class LiveAnalysis:
         self._last_segment_t = -1e9
         self._announced = 0
         self._motions: list[Motion] = []
+        self._frozen: list[Motion] = []                 # complete motions, not segmented again
+        self._kept = 0                                  # of the last window's, how many were kept
+        self._anchor = 0                                # the frame the next segmentation starts at
         self._sigma_evidence = (-1, -1)
         self.pose_sigma = PoseSigma(math.nan, math.nan, math.nan)   # what one pose is worth, so far
         self.snapshots = RestSnapshots()
@@ -124,17 +128,25 @@ class LiveAnalysis:
         self._observe(frame)
 
     def _start(self) -> None:
+        """The floor surveyed with the camera file's lens, and tracking begun with it; the start's
+        lens (the board views and the floor markers, no rest yet) is refined on the refiner's
+        thread meanwhile and taken in as every later refinement is, so that no frame waits for
+        it (a bundle adjustment of a lens clip's views takes seconds on a small machine)."""
         frames = [(f"live frame at {f.t_s:.2f} s", f.gray) for f in self._pending]
         self._floor = list(floor_detections(iter(frames), self.cfg, self.intrinsics))
         self._file_survey = solve_floor(self.cfg, self.intrinsics, self._floor, Path("live"))
-        # No rest yet: the board views and the floor markers refine the lens for the runs to come.
-        self._start_lens = self_calibrate(self.cfg, self._file_survey, self._floor, [], [], self.lens_source)
-        self._lens = self._start_lens
-        self.survey = refined_survey(self._file_survey, self._start_lens)
-        self.tracker = tracker_for(self.cfg, self.survey.camera)
+        self.survey = self._file_survey
+        self.tracker = tracker_for(self.cfg, self._file_survey.camera)
+        self._refining = self._worker().submit(_refined, self.cfg, self._file_survey, self._floor, [], [],
+                                               self.lens_source)
         pending, self._pending = self._pending, []
         for f in pending:
             self._observe(f)
+
+    def _worker(self) -> ThreadPoolExecutor:
+        if self._refiner is None:
+            self._refiner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="live lens")
+        return self._refiner
 
     def _observe(self, frame: Frame) -> None:
         assert self.tracker is not None
@@ -151,7 +163,7 @@ class LiveAnalysis:
     def _segment(self, *, final: bool) -> list[RunResult]:
         if self.survey is None or len(self.observations) < 3:
             return []
-        motions = motions_of(self.observations, self.survey, self.cfg)
+        motions = motions_of(self.observations, self.survey, self.cfg) if final else self._motions_so_far()
         # A run is reported once its stop pose has been averaged over long enough.
         settled = None if final else self.observations[-1].t_s - self.announce_rest_s
         lens, h = self._lens, self.cfg.robot_marker.height_mm
@@ -175,44 +187,87 @@ class LiveAnalysis:
             self._refine_in_background()
         return runs
 
+    def _motions_so_far(self) -> list[Motion]:
+        """The motions of the track: the complete ones kept from before, the rest segmented anew
+        from a little before the rest they started from. Segmenting the whole track twice a
+        second would grow with the session (0.13 s a time after 5 minutes of 1080p, on this
+        2-core machine) until it cost frames; the end segments the whole track once, as analyze."""
+        assert self.survey is not None
+        window = self.observations[self._anchor:]
+        fresh = motions_of(window, self.survey, self.cfg) if len(window) >= 3 else []
+        if self._frozen:   # the window reaches back into the last kept motion: not twice
+            fresh = [m for m in fresh if m.t_start_s > self._frozen[-1].t_stop_s]
+        self._freeze(fresh)
+        return self._frozen + fresh[self._kept:]
+
+    def _freeze(self, motions: list[Motion], *, again: bool = False) -> None:
+        """Keep every motion of ``motions`` whose stop rest has ended: another motion began after
+        it longer ago than a gap or a flicker could still join the two rests into one. The window
+        of the next segmentation starts a rest detection window before that rest. With
+        ``again``, what was kept is replaced (a new lens has mapped the track anew)."""
+        if again:
+            self._frozen, self._anchor = [], 0
+        self._kept = 0
+        a = self.cfg.analysis
+        horizon = self.observations[-1].t_s - (a.max_gap_s + a.window_s + a.settle_s)
+        done = [i for i in range(len(motions) - 1)
+                if motions[i].stop is not None and motions[i + 1].t_start_s < horizon]
+        if not done:
+            return
+        j = done[-1]
+        self._frozen = self._frozen + motions[:j + 1]
+        self._kept = j + 1
+        stop = motions[j].stop
+        assert stop is not None
+        since = stop.t_from_s - a.window_s - a.settle_s
+        self._anchor = bisect.bisect_left(self.observations, since, key=lambda o: o.t_s)
+
     def _refine_in_background(self) -> None:
         """Refine the lens with the rests so far on the refiner's thread, one refinement at a time
         (a run that ends meanwhile is taken in by the next)."""
         if self._refining is not None or self._file_survey is None or not self.lens_source.usable \
                 or self.cfg.lens.refine is not LensRefinement.SESSION:
             return
-        if self._refiner is None:
-            self._refiner = ThreadPoolExecutor(max_workers=1, thread_name_prefix="live lens")
         self._refined_runs = self._announced
-        self._refining = self._refiner.submit(self_calibrate, self.cfg, self._file_survey, self._floor,
-                                              list(self.observations), list(self._motions), self.lens_source)
+        self._refining = self._worker().submit(_refined, self.cfg, self._file_survey, self._floor,
+                                               list(self.observations), list(self._motions), self.lens_source)
 
-    def _adopt(self, done: Future[SessionLens]) -> None:
-        """The lens a background refinement gave: the frames so far mapped again with it, the
-        frames to come mapped with it (their corners are still refined with the start's lens, as
-        analyze refines with the camera file's and maps with the session's)."""
+    def _adopt(self, done: Future[_Refinement]) -> None:
+        """The lens a background refinement gave (the start's first): the frames so far mapped
+        again with it, the frames to come mapped with it (their corners are still refined with
+        the lens the tracking started with, as analyze refines with the camera file's and maps
+        with the session's)."""
         self._refining = None
+        starting = self._start_lens is None
         try:
-            lens = done.result()
+            refinement = done.result()
         except Exception as err:   # a refinement that fails must not end a live session: the lens stays
-            log.warning("live: the lens refinement after run %d failed (%s); the runs go on with the "
-                        "lens before it", self._refined_runs - 1, err)
+            log.warning("live: the lens refinement %s failed (%s); the runs go on with the lens before it",
+                        "at the start" if starting else f"after run {self._refined_runs - 1}", err)
             return
+        lens = refinement.lens
+        if starting:
+            self._start_lens = self._lens = lens
         if not lens.refined or self._file_survey is None or self.tracker is None:
             return
         self._lens = lens
         self.survey = refined_survey(self._file_survey, lens)
         self.tracker.camera = lens.camera
-        self.observations = remap(self.observations, lens.camera, self.cfg)
+        # The refiner mapped the frames it was given and segmented them; the frames since are few.
+        n = len(refinement.observations)
+        self.observations = refinement.observations + remap(self.observations[n:], lens.camera, self.cfg)
+        self._freeze(refinement.motions, again=True)
 
     def settle(self) -> None:
-        """Wait for a lens refinement under way and take its lens (the next frame would)."""
+        """Wait for a lens refinement under way (the start's too) and take its lens (the next
+        frame would)."""
         if self._refining is not None:
             self._adopt(self._refining)
 
     @property
     def start_lens(self) -> SessionLens | None:
-        """The lens refined from the start's evidence (the board views and the floor markers)."""
+        """The lens refined from the start's evidence (the board views and the floor markers);
+        None until that refinement is in."""
         return self._start_lens
 
     @property
@@ -238,6 +293,8 @@ class LiveAnalysis:
         seen."""
         if self.tracker is None and self._pending:
             self._start()
+        if self._start_lens is None:   # the start's lens, for what the session reports of it
+            self.settle()
         if self._refiner is not None:   # the final refinement below takes in every rest
             self._refiner.shutdown(wait=True, cancel_futures=True)
             self._refiner, self._refining = None, None
@@ -254,6 +311,25 @@ class LiveAnalysis:
         return VideoAnalysis(path, set_name, m.survey, m.observations, m.motions, m.runs, error, tuple(notes),
                              m.lens, snapshots=self.snapshots, camera_file_runs=tuple(m.camera_file_runs),
                              refused=None if over is None else f"{path}: {over}")
+
+
+@dataclass(frozen=True)
+class _Refinement:
+    """A refinement's lens, and the frames it was given mapped with it and segmented (on the
+    refiner's thread: at the end of a long session the track is long)."""
+
+    lens: SessionLens
+    observations: list[Observation]
+    motions: list[Motion]
+
+
+def _refined(cfg: StationConfig, survey: SurveyResult, floor: list[dict[int, NDArray[np.float64]]],
+             observations: list[Observation], motions: list[Motion], source: LensSource) -> _Refinement:
+    lens = self_calibrate(cfg, survey, floor, observations, motions, source)
+    if not lens.refined or not observations:
+        return _Refinement(lens, [], [])
+    mapped = remap(observations, lens.camera, cfg)
+    return _Refinement(lens, mapped, motions_of(mapped, refined_survey(survey, lens), cfg))
 
 
 @dataclass(frozen=True)
@@ -390,7 +466,7 @@ def _moving(analysis: LiveAnalysis) -> bool:
 
 def _show(view: View, analysis: LiveAnalysis, frame: Frame) -> None:
     """Hand the view the frame; the survey once, when the analysis has solved it."""
-    if analysis.survey is not None and not view.has_survey:
+    if analysis.survey is not None and analysis.start_lens is not None and not view.has_survey:
         view.set_survey(analysis.survey, analysis.start_lens)
     view.show(frame.t_s, frame.gray, analysis.last)
 

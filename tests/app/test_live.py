@@ -371,3 +371,40 @@ def test_every_frames_pose_goes_to_a_udp_listener_and_a_websocket(scene: Rendere
     err = [float(np.hypot(m["x_mm"] - truth.loc[m["frame"], "x_mm"],
                           m["y_mm"] - truth.loc[m["frame"], "y_mm"])) for m in on_floor]
     assert len(on_floor) > 50 and float(np.sqrt(np.mean(np.square(err)))) < 1.0   # the poses, as analyze's
+
+
+def test_live_segments_only_the_tracks_tail_and_finds_what_the_whole_track_gives(
+        scene: RenderedScene, tmp_path: Path) -> None:
+    """Twice a second the live analysis segments the track from a little before the last rest
+    it has not kept: the motions are those of the whole track segmented, at every step (to the
+    hundredths of a millimetre that one frame more or less in a rest makes: the whole track's
+    frame jitter, which grows a rest, changes as the track grows)."""
+    from station.app.live import LiveAnalysis
+    from station.app.steps import motions_of
+    from station.io.camerafile import load_camera
+    from station.io.config import load_config
+    from station.io.stream import Frame
+    from station.io.video import VideoReader
+
+    cfg = load_config(config_with_true_lens(scene, tmp_path))
+    k, _ = load_camera(cfg.camera_path)
+    live = LiveAnalysis(cfg, k)
+    compared, kept = 0, 0
+    with VideoReader(scene.video) as reader:
+        for f in reader:
+            before = live._last_segment_t
+            live.add(Frame(f.t_s, f.gray))
+            if live._last_segment_t != before and live.survey is not None:
+                whole = motions_of(live.observations, live.survey, cfg)
+                assert [(m.reason, m.start is None, m.stop is None) for m in live._motions] == \
+                    [(m.reason, m.start is None, m.stop is None) for m in whole], f.t_s
+                for a, b in zip(live._motions, whole, strict=True):
+                    assert (a.t_start_s, a.t_stop_s) == pytest.approx((b.t_start_s, b.t_stop_s), abs=0.04)
+                    for p, q in ((a.start, b.start), (a.stop, b.stop)):
+                        if p is not None and q is not None:
+                            assert (p.x_mm, p.y_mm) == pytest.approx((q.x_mm, q.y_mm), abs=0.02), f.t_s
+                            assert p.heading_rad == pytest.approx(q.heading_rad, abs=2e-4), f.t_s
+                compared += 1
+                kept = max(kept, len(live._frozen))
+    assert compared > 20 and kept >= 2   # a run and the carry after it were kept, not segmented again
+    assert live._anchor > 0.3 * len(live.observations)

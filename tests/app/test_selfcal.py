@@ -176,6 +176,8 @@ def test_a_live_session_ends_measured_with_the_refined_lens(
     with VideoReader(scene.video) as reader:
         for f in reader:
             live.add(Frame(f.t_s, f.gray))
+            if live.tracker is not None and live.start_lens is None:
+                live.settle()   # as if frames came at the camera's rate while the start's lens was refined
             if reported and live.lens is reported[0][1]:
                 live.settle()   # as if the refinement after the first run had taken its time
     # The first run was reported with the lens the board views and the floor markers refined at
