@@ -27,7 +27,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import correlate
 
 from station.core.errors import IllPosedError, NotEnoughDataError
 
@@ -120,6 +119,8 @@ def find_offset(video: Twists, log: Twists, *, guess_s: float | None = None,
 
     Raises :class:`NotEnoughDataError` when the two do not overlap long enough or the robot did
     not move, :class:`IllPosedError` when another lag fits about as well."""
+    from scipy.signal import correlate  # half a second to load: only when clocks are compared
+
     t0_v = float(video.t_s[0])
     t0_l = float(log.t_s[0])
     n_v = int((video.t_s[-1] - t0_v) / GRID_S) + 1
@@ -224,6 +225,8 @@ def _refine(a: Array, log: Twists, offset_s: float, t0_v: float) -> tuple[float,
 def _correlated(r: Array) -> float:
     """How many grid samples one independent residual spans: 1 + 2 sum of the residuals'
     autocorrelation up to its first zero (each channel's, the largest)."""
+    from scipy.signal import correlate  # half a second to load: only when clocks are compared
+
     worst = 1.0
     for c in range(r.shape[1]):
         x = r[:, c] - r[:, c].mean()

@@ -355,3 +355,17 @@ def test_one_progress_display_counts_the_whole_folder(scene: RenderedScene, tmp_
     done = [d for d, _ in shown]
     assert done == sorted(done) and done[-1] > scene.frames      # the second video follows the first
     assert all(abs(total - (scene.frames + 90)) <= 2 for _, total in shown), shown
+
+
+def test_the_analysis_loads_no_heavy_library_before_its_first_frame() -> None:
+    """What analyze imports before it decodes is a fixed cost of every video (bench/throughput.py):
+    SciPy's signal, stats and optimize (half a second and more on a small machine), plots and
+    tables load only where a clock is compared, a set fitted or a report drawn."""
+    code = ("import sys, station.cli.commands, station.app.analyze, station.app.live\n"
+            "heavy = ('scipy.signal', 'scipy.stats', 'scipy.optimize', 'matplotlib', 'pandas', 'rosbags')\n"
+            "print(sorted(m for m in sys.modules if m in heavy))")
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
