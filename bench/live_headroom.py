@@ -23,6 +23,7 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,11 @@ from browser import Browser
 from throughput import looped, without_encoders
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
+
+from station.io.targetfile import load_board
+from station.synth.raycast import background, ray_grid
+from station.synth.render import render_calibration_clip, resolve_board, true_camera
+from station.synth.scene import SceneSpec
 
 
 def _free_port(kind: int = socket.SOCK_STREAM) -> int:
@@ -102,13 +108,35 @@ def _latency(label: str, got: list[tuple[dict[str, object], float]]) -> None:
           f"{np.median(arrived):.1f} ms, p99 {np.percentile(arrived, 99):.1f} ms, max {arrived.max():.0f} ms")
 
 
+def own_lens(spec: SceneSpec, scene_dir: Path) -> Path:
+    """The 1080p camera's lens as a lab has it: its ChArUco clip rendered and calibrated by the
+    station (once), so the camera file has the board views every live refinement weighs."""
+    out = analysis.CACHE / "1080p-3-lens"
+    camera = out / "camera.toml"
+    if camera.exists():
+        return camera
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"  rendering the 1080p camera's lens clip and calibrating it into {out} (once) ...", flush=True)
+    spec = replace(spec, calibration_clip=replace(SceneSpec().calibration_clip, enabled=True))
+    true = true_camera(spec)
+    grid = ray_grid(true, spec.imaging.clip_supersample, seed=1)
+    board_file = resolve_board(spec.calibration_clip.board, scene_dir)
+    clip = out / "charuco.mp4"
+    render_calibration_clip(spec, true, grid, background(grid, spec.floor), load_board(board_file), clip)
+    subprocess.run([sys.executable, "-m", "station.cli", "calibrate-camera", str(clip), "--board", str(board_file),
+                    "--out", str(camera)], check=True, stdout=subprocess.DEVNULL)
+    return camera
+
+
 def run(minutes: float = 5.0) -> None:
-    hd = analysis.rendered("1080p-3", analysis.scenes()["1080p-3"])
+    spec = analysis.scenes()["1080p-3"]
+    hd = analysis.rendered("1080p-3", spec)
     video = looped(hd / "session.mp4", analysis.CACHE / f"1080p-3-{minutes:g}min.mp4", minutes)
     config = without_encoders(hd / "station.toml", analysis.CACHE / "1080p-3-live.toml")
-    camera = hd / "truth" / "camera_true.toml"
+    camera = own_lens(spec, hd)
     print(f"\n== live headroom: {video.name} ({minutes:g} min of 1080p 30 fps) at real time, a Chromium page "
-          f"watching, a WebSocket and a UDP subscriber, on {os.cpu_count()} cores")
+          f"watching, a WebSocket and a UDP subscriber, on {os.cpu_count()} cores; the station's own lens "
+          f"({camera}: its board views refine the lens at the start and after every run)")
     web = _free_port()
     subs = Subscribers(web)
     with tempfile.TemporaryDirectory() as tmp, Browser() as browser:
@@ -134,8 +162,11 @@ def run(minutes: float = 5.0) -> None:
     m = re.search(r"(\d+) frames received, (\d+) dropped by a busy analysis", out)
     runs = re.findall(r"run \d+ ended at", out)
     received, dropped = (int(m.group(1)), int(m.group(2))) if m else (-1, -1)
+    refined = re.search(r"  lens: .*", out)
     print(f"  {received} frames received in {wall:.0f} s, {dropped} dropped by a busy analysis (target 0); "
           f"{len(runs)} runs reported live; the page drew {drawn} frames")
+    if refined:
+        print(f"  {refined.group(0)}")
     _latency("WebSocket", subs.ws)
     _latency("UDP", subs.dgrams)
 

@@ -29,6 +29,7 @@ import batch
 import closed_loop
 import holonomic
 import lab_inputs
+import live_headroom
 import liveview
 import robot_targets
 import selfcal
@@ -248,6 +249,7 @@ def main() -> None:
     robot_targets.run()
     robot_targets.fleet_run()
     liveview.run(scene_dir / "session.mp4")
+    live_headroom.run()
 
 
 if __name__ == "__main__":

@@ -119,10 +119,13 @@ def pairs(label: str, video: Path, config: Path, camera: Path, n: int) -> None:
     print(f"  {label:34s} {frames:6d} frames: decode-only {np.median(dec):6.2f} s, analyze {np.median(ana):6.2f} s; "
           f"speed ratio median {np.median(ratios):.2f} (pairs: {', '.join(f'{r:.2f}' for r in ratios)}; "
           f"target 0.9); analyze peak {max(peaks):.0f} MB")
-    # On a machine whose cores decoding alone keeps busy, the CPU the analysis adds is what slows it.
+    # On a machine whose cores decoding alone keeps busy, the CPU the analysis adds is what slows it:
+    # even with every core busy all the time, analyze could not be faster than its CPU over the cores.
+    cores = os.cpu_count() or 1
+    ceiling = np.median(dec) / max(np.median(dec), a_cpu / cores)
     print(f"  {'':34s} CPU: decode-only {d_cpu:.1f} s ({d_cpu / np.median(dec):.1f} cores busy), analyze "
           f"{a_cpu:.1f} s: {(a_cpu - d_cpu) / frames * 1e3:.2f} ms a frame beyond decoding, on "
-          f"{os.cpu_count()} cores")
+          f"{cores} cores; with every core busy from start to end the ratio would be {ceiling:.2f}")
 
 
 def stages(label: str, video: Path, config: Path, camera: Path, n: int) -> None:
@@ -186,6 +189,9 @@ def run(sample_dir: Path, *, n_pairs: int = 5, long_minutes: float = 30.0, stage
           n_pairs)
     pairs("720p sample repeated to 5 min", five, five_config, sample_camera, max(3, n_pairs // 2))
     pairs("1080p, 3 runs, true lens", hd / "session.mp4", hd / "station.toml", hd_camera, n_pairs)
+    hd3 = looped(hd / "session.mp4", analysis.CACHE / "1080p-3-3min.mp4", 3.0)
+    hd3_config = without_encoders(hd / "station.toml", analysis.CACHE / "1080p-3-3min.toml")
+    pairs("1080p repeated to 3 min", hd3, hd3_config, hd_camera, max(3, n_pairs // 2))
     pipeline(sample_dir, five, five_config, n_pairs)
     print(f"\n== a long session: memory and time left ({long_minutes:g} minutes of 1080p)")
     long_config = without_encoders(hd / "station.toml", analysis.CACHE / "1080p-3-long.toml")

@@ -113,3 +113,32 @@ def test_without_the_kernel_the_numpy_version_answers(monkeypatch: pytest.Monkey
     got = refine.refine_marker_corners_ideal(img, c, k)
     _agree(got, want)
     assert got is not None
+
+
+@needs_kernel
+def test_kernel_and_numpy_give_the_samples_the_same_runs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The bundled sample session analysed with the C kernel and with the numpy fallback: the
+    same frames tracked, the same runs, the same millimetres (to rounding)."""
+    from pathlib import Path
+
+    from station.app.analyze import analyze_video
+    from station.app.selfcal import LensSource
+    from station.io.camerafile import load_camera
+    from station.io.config import load_config
+
+    samples = Path(__file__).resolve().parents[2] / "sample_videos"
+    cfg = load_config(samples / "before" / "station.toml")
+    k, report = load_camera(samples / "camera.toml")
+
+    def analysed() -> tuple[list[tuple[float, ...]], list[tuple[float, ...]]]:
+        a = analyze_video(samples / "before" / "session.mp4", cfg, k, set_name="before",
+                          lens_source=LensSource.read(samples / "camera.toml", report))
+        return ([(o.frame, o.x_mm, o.y_mm, o.heading_rad) for o in a.observations if o.seen],
+                [(r.x_e_mm, r.y_e_mm, r.dtheta_rad, r.sigma_mm) for r in a.runs])
+
+    frames_c, runs_c = analysed()
+    monkeypatch.setattr(refine, "_edges", None)
+    frames_numpy, runs_numpy = analysed()
+    assert len(runs_c) == 5 and [f[0] for f in frames_c] == [f[0] for f in frames_numpy]
+    np.testing.assert_allclose(np.array(frames_c), np.array(frames_numpy), rtol=0, atol=1e-6)
+    np.testing.assert_allclose(np.array(runs_c), np.array(runs_numpy), rtol=0, atol=1e-6)
