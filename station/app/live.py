@@ -271,6 +271,11 @@ class LiveAnalysis:
         return self._start_lens
 
     @property
+    def starting(self) -> bool:
+        """Whether the start's lens is still being refined (the floor is surveyed already)."""
+        return self._start_lens is None and self._refining is not None
+
+    @property
     def lens(self) -> SessionLens | None:
         """The lens the runs reported now are measured with: the start's, refined after each run."""
         return self._lens
@@ -466,8 +471,8 @@ def _moving(analysis: LiveAnalysis) -> bool:
 
 def _show(view: View, analysis: LiveAnalysis, frame: Frame) -> None:
     """Hand the view the frame; the survey once, when the analysis has solved it."""
-    if analysis.survey is not None and analysis.start_lens is not None and not view.has_survey:
-        view.set_survey(analysis.survey, analysis.start_lens)
+    if analysis.survey is not None and not analysis.starting and not view.has_survey:
+        view.set_survey(analysis.survey, analysis.start_lens)   # None when its refinement failed
     view.show(frame.t_s, frame.gray, analysis.last)
 
 

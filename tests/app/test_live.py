@@ -408,3 +408,33 @@ def test_live_segments_only_the_tracks_tail_and_finds_what_the_whole_track_gives
                 kept = max(kept, len(live._frozen))
     assert compared > 20 and kept >= 2   # a run and the carry after it were kept, not segmented again
     assert live._anchor > 0.3 * len(live.observations)
+
+
+def test_a_start_lens_refinement_that_fails_leaves_the_session_measuring(
+        scene: RenderedScene, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        caplog: pytest.LogCaptureFixture) -> None:
+    """The start's lens is refined on a thread while tracking begins with the camera file's: a
+    refinement that raises is said, and the session goes on with the camera file's lens."""
+    import station.app.live as live_module
+    from station.app.live import LiveAnalysis
+    from station.io.camerafile import load_camera
+    from station.io.config import load_config
+    from station.io.stream import Frame
+    from station.io.video import VideoReader
+
+    def broken(*args: object, **kwargs: object) -> object:
+        raise RuntimeError("singular normal equations")
+
+    monkeypatch.setattr(live_module, "self_calibrate", broken)
+    cfg = load_config(config_with_true_lens(scene, tmp_path))
+    k, _ = load_camera(cfg.camera_path)
+    reported: list[object] = []
+    live = LiveAnalysis(cfg, k, on_run=lambda i, r: reported.append(r))
+    with VideoReader(scene.video) as reader:
+        for f in reader:
+            live.add(Frame(f.t_s, f.gray))
+            if live.tracker is not None:
+                live.settle()
+    assert live.start_lens is None and not live.starting and live.survey is not None
+    assert len(reported) >= 1 and "the lens refinement at the start failed (singular normal equations)" \
+        in caplog.text
