@@ -197,19 +197,20 @@ class LiveAnalysis:
         fresh = motions_of(window, self.survey, self.cfg) if len(window) >= 3 else []
         if self._frozen:   # the window reaches back into the last kept motion: not twice
             fresh = [m for m in fresh if m.t_start_s > self._frozen[-1].t_stop_s]
-        self._freeze(fresh)
+        self._freeze(fresh, until_s=self.observations[-1].t_s)
         return self._frozen + fresh[self._kept:]
 
-    def _freeze(self, motions: list[Motion], *, again: bool = False) -> None:
-        """Keep every motion of ``motions`` whose stop rest has ended: another motion began after
-        it longer ago than a gap or a flicker could still join the two rests into one. The window
-        of the next segmentation starts a rest detection window before that rest. With
-        ``again``, what was kept is replaced (a new lens has mapped the track anew)."""
+    def _freeze(self, motions: list[Motion], *, until_s: float, again: bool = False) -> None:
+        """Keep every motion of ``motions`` (segmented from frames up to ``until_s``) whose stop
+        rest has ended: another motion began after it longer ago than a gap or a flicker could
+        still join the two rests into one. The window of the next segmentation starts a rest
+        detection window before that rest. With ``again``, what was kept is replaced (a new lens
+        has mapped the track anew)."""
         if again:
             self._frozen, self._anchor = [], 0
         self._kept = 0
         a = self.cfg.analysis
-        horizon = self.observations[-1].t_s - (a.max_gap_s + a.window_s + a.settle_s)
+        horizon = until_s - (a.max_gap_s + a.window_s + a.settle_s)
         done = [i for i in range(len(motions) - 1)
                 if motions[i].stop is not None and motions[i + 1].t_start_s < horizon]
         if not done:
@@ -256,7 +257,8 @@ class LiveAnalysis:
         # The refiner mapped the frames it was given and segmented them; the frames since are few.
         n = len(refinement.observations)
         self.observations = refinement.observations + remap(self.observations[n:], lens.camera, self.cfg)
-        self._freeze(refinement.motions, again=True)
+        until = refinement.observations[-1].t_s if refinement.observations else -math.inf
+        self._freeze(refinement.motions, until_s=until, again=True)
 
     def settle(self) -> None:
         """Wait for a lens refinement under way (the start's too) and take its lens (the next

@@ -193,6 +193,15 @@ def test_a_live_session_ends_measured_with_the_refined_lens(
     assert isinstance(first, RunResult) and again.t_start_s == first.t_start_s
     assert again.common_sigma_mm != first.common_sigma_mm
     assert all(r.common_sigma_mm > live.survey.rms_mm for r in live.state.runs)
+    # The motions kept since the last refinement are the whole track's, segmented with its lens.
+    from station.app.steps import motions_of
+
+    whole = motions_of(live.observations, live.survey, cfg)
+    kept = live._motions_so_far()
+    assert live._frozen and [m.reason for m in kept] == [m.reason for m in whole]
+    for a, b in zip(kept, whole, strict=True):
+        if a.stop is not None and b.stop is not None:
+            assert (a.stop.x_mm, a.stop.y_mm) == pytest.approx((b.stop.x_mm, b.stop.y_mm), abs=0.02)
     final = live.finish(scene.video, "t", None)
     offline = analyze_video(scene.video, cfg, k, set_name="t", lens_source=LensSource.read(camera_file))
     assert final is not None and final.lens is not None and final.lens.refined
