@@ -10,6 +10,10 @@ Layout of ``OUTDIR``::
     truth/encoders.csv     cumulative wheel angles at 100 Hz (what the robot's encoders logged)
     session.encoders.csv   the same in whole ticks, when the scene's robot logs its encoders
     truth/camera_true.toml the true lens, in the format of station calibrate-camera
+    cameras/NAME/          each further camera of the scene ([[more_cameras]]): its session.mp4
+                           (its own clock, from 0 at its first frame), truth/frames.csv (the
+                           poses at its frames, with the session's time of each: session_t_s)
+                           and truth/camera_true.toml (its lens); truth.json lists them all
 """
 
 from __future__ import annotations
@@ -53,7 +57,7 @@ from station.io.tomlio import Table, dump_toml, load_toml
 from station.io.video import VideoWriter
 from station.synth.imaging import Sensor
 from station.synth.raycast import Background, BoardPainter, RayGrid, RobotPainter, background, ray_grid
-from station.synth.scene import BagSpec, LabInputsSpec, RobotSpec, SceneSpec
+from station.synth.scene import BagSpec, CameraSpec, LabInputsSpec, RobotSpec, SceneSpec, ViewSpec
 from station.synth.timeline import Phase, SessionTrack, build_session
 
 log = logging.getLogger(__name__)
@@ -88,7 +92,11 @@ def load_rendered(out_dir: Path) -> RenderedScene:
 
 
 def true_camera(spec: SceneSpec) -> Camera:
-    c = spec.camera
+    return camera_of(spec.camera)
+
+
+def camera_of(c: CameraSpec) -> Camera:
+    """The true camera of a camera's spec: its lens, and its pose looking at ``look_at_mm``."""
     k = Intrinsics(c.width_px, c.height_px, c.fx, c.fy, c.cx, c.cy, c.dist)
     return Camera(k, Pose.look_at(np.array(c.position_mm), np.array(c.look_at_mm)))
 
@@ -111,6 +119,8 @@ def render_scene(spec: SceneSpec, out_dir: Path, *, scene_dir: Path | None = Non
                 for i, (robot, protocol) in enumerate(spec.fleet())]
     video = out_dir / "session.mp4"
     n = _render_session(spec, camera, grid, floor, sessions, video, out_dir / "truth", progress)
+    for i, view in enumerate(spec.more_cameras):
+        _render_view(spec, view, sessions, out_dir / "cameras" / view.name, seed=spec.imaging.seed + 1 + i)
     clip = None
     if spec.calibration_clip.enabled:
         board_path = resolve_board(spec.calibration_clip.board, scene_dir)
@@ -134,15 +144,44 @@ def frame_times(duration_s: float, fps: float, drop: tuple[int, ...]) -> list[tu
     return [(k, k / fps) for k in range(n) if k not in dropped]
 
 
+def _render_view(spec: SceneSpec, view: ViewSpec, sessions: list[SessionTrack], folder: Path, *,
+                 seed: int) -> None:
+    """A further camera's video of the same sessions, from ``view.start_s`` of the session on, at
+    its own rate; its truth beside it (no wheel log: the robot logs once, for every camera)."""
+    (folder / "truth").mkdir(parents=True, exist_ok=True)
+    camera = camera_of(view.camera)
+    grid = ray_grid(camera, spec.imaging.supersample)
+    im = replace(spec.imaging, fps=view.fps, drop_frames=(), seed=seed)   # its own sensor's noise
+    _render_frames(replace(spec, imaging=im), camera, grid, background(grid, spec.floor), sessions,
+                   folder / "session.mp4", folder / "truth", None, start_s=view.start_s)
+    save_camera(folder / "truth" / "camera_true.toml", camera.intrinsics,
+                {"source": f"true lens of camera {view.name} of the rendered scene"})
+
+
 def _render_session(spec: SceneSpec, camera: Camera, grid: RayGrid, background: Background,
                     sessions: list[SessionTrack], video: Path, truth_dir: Path,
                     progress: Progress | None) -> int:
+    n = _render_frames(spec, camera, grid, background, sessions, video, truth_dir, progress)
+    several = len(sessions) > 1
+    for (robot, _), track in zip(spec.fleet(), sessions, strict=True):
+        _write_wheels(robot, track, truth_dir, video, named=several)
+        if spec.bag.format and not several:
+            bag = video.with_name(video.stem + spec.bag.suffix)
+            write_bag(spec.bag, robot, track.t_s, track.wheels_rad, bag, seed=spec.imaging.seed)
+    return n
+
+
+def _render_frames(spec: SceneSpec, camera: Camera, grid: RayGrid, background: Background,
+                   sessions: list[SessionTrack], video: Path, truth_dir: Path,
+                   progress: Progress | None, *, start_s: float = 0.0) -> int:
+    """One camera's video of the sessions, its frames at the session's times ``start_s + t``
+    (``t`` its own clock, from 0), and its truth/frames.csv; the frames written."""
     im = spec.imaging
     robots = [robot for robot, _ in spec.fleet()]
     painter = RobotPainter(grid, background, robots, grip_forward_mm=20.0)
     sensor = Sensor(im, grid.shape, seed=im.seed)
     session = sessions[0]
-    times = frame_times(max(s.duration_s for s in sessions), im.fps, im.drop_frames)
+    times = frame_times(max(s.duration_s for s in sessions) - start_s, im.fps, im.drop_frames)
     offsets = (np.arange(im.blur_subframes) + 0.5) / im.blur_subframes - 0.5
     rows: list[dict[str, Any]] = []
     run_of = np.full(session.t_s.size, -1)
@@ -150,25 +189,21 @@ def _render_session(spec: SceneSpec, camera: Camera, grid: RayGrid, background: 
         run_of[round(r.t_start_s * 1000): round(r.t_stop_s * 1000) + 1] = r.index
     with VideoWriter(video, camera.intrinsics.width_px, camera.intrinsics.height_px, im.fps,
                      crf=im.crf, preset=im.preset) as writer:
-        for i, (k, t) in enumerate(times):
+        for i, (k, t_video) in enumerate(times):
+            t = start_s + t_video
             states = [[s.state_at(t + o * im.exposure_s) for o in offsets] for s in sessions]
             lum = background.mean.copy()
             painter.paint(lum, states)
-            writer.write(sensor.expose(lum, t), t)
+            writer.write(sensor.expose(lum, t), t_video)
             st = session.state_at(t)
-            rows.append({"frame": i, "source_frame": k, "t_s": t, "x_mm": st.x_mm, "y_mm": st.y_mm,
+            rows.append({"frame": i, "source_frame": k, "t_s": t_video, "x_mm": st.x_mm, "y_mm": st.y_mm,
                          "heading_rad": st.heading_rad, "lift_mm": st.lift_mm, "hand": st.hand,
                          "cover": st.cover, "phase": Phase(st.phase).name.lower(),
-                         "run": int(run_of[min(round(t * 1000), run_of.size - 1)])})
+                         "run": int(run_of[min(round(t * 1000), run_of.size - 1)]),
+                         **({"session_t_s": t} if start_s else {})})
             if progress:
                 progress(i + 1, len(times))
     pd.DataFrame(rows).to_csv(truth_dir / "frames.csv", index=False, float_format="%.6f")
-    several = len(sessions) > 1
-    for robot, track in zip(robots, sessions, strict=True):
-        _write_wheels(robot, track, truth_dir, video, named=several)
-        if spec.bag.format and not several:
-            bag = video.with_name(video.stem + spec.bag.suffix)
-            write_bag(spec.bag, robot, track.t_s, track.wheels_rad, bag, seed=spec.imaging.seed)
     return len(times)
 
 
@@ -325,6 +360,10 @@ def _write_truth(spec: SceneSpec, camera: Camera, sessions: list[SessionTrack], 
         {robot.name: {"robot": to_plain(robot), "runs": _runs_truth(track)}
          for (robot, _), track in zip(spec.fleet(), sessions, strict=True)},
         "scene": to_plain(spec),
+        # Every further camera: where its files are and the session's time of its first frame.
+        "cameras": {v.name: {"folder": f"cameras/{v.name}", "start_s": v.start_s, "fps": v.fps,
+                             "intrinsics": intrinsics_to_dict(c.intrinsics), "pose": pose_to_dict(c.pose)}
+                    for v in spec.more_cameras for c in (camera_of(v.camera),)},
     }
     (out_dir / "truth" / "truth.json").write_text(json.dumps(truth, indent=2), encoding="utf-8")
     save_camera(out_dir / "truth" / "camera_true.toml", camera.intrinsics,

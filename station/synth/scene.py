@@ -303,6 +303,24 @@ class FleetRobotSpec:
 
 
 @dataclass(frozen=True)
+class ViewSpec:
+    """Another overhead camera filming the same arena on the same timeline: its own lens and
+    pose, its own frame rate, and the moment of the session its recording starts (by hand, so
+    not with the first camera's). Its video's clock starts at 0 with its first frame."""
+
+    name: str
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    fps: float = 30.0
+    start_s: float = 0.0          # the session's time (the first camera's clock) of its first frame
+
+    def __post_init__(self) -> None:
+        if not self.name or "/" in self.name:
+            raise ValueError(f"a camera's name names its folder: {self.name!r}")
+        if not self.fps > 0:
+            raise ValueError(f"camera {self.name!r}: fps must be positive")
+
+
+@dataclass(frozen=True)
 class SceneSpec:
     name: str = "session"
     camera_file: str = "camera.toml"   # what the lab's station.toml names as its lens file
@@ -316,6 +334,7 @@ class SceneSpec:
     bag: BagSpec = field(default_factory=BagSpec)
     applied_calibration: AppliedCalibration | None = None   # an after set: what the robot runs with
     more_robots: tuple[FleetRobotSpec, ...] = ()             # robots driving beside the first
+    more_cameras: tuple[ViewSpec, ...] = ()                  # cameras filming beside the first
 
     def __post_init__(self) -> None:
         commands = (self.robot.command_left, self.robot.command_right)
@@ -324,6 +343,9 @@ class SceneSpec:
         names = [self.robot.name, *(r.robot.name for r in self.more_robots)]
         if self.more_robots and (not all(names) or len(set(names)) != len(names)):
             raise ValueError(f"every robot of a scene with several needs a name of its own: {names}")
+        views = [v.name for v in self.more_cameras]
+        if len(set(views)) != len(views):
+            raise ValueError(f"every further camera needs a name of its own: {views}")
 
     def fleet(self) -> list[tuple[RobotSpec, ProtocolSpec]]:
         """Every robot with what it drives, the first robot first."""

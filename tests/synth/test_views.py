@@ -1,0 +1,102 @@
+"""Several cameras of one scene on one timeline: each camera's video is rendered with its own
+lens, pose, frame rate and start, and with its TRUE camera its detections map back to the true
+poses at the session's times, as the first camera's do (tests/synth/test_render.py)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from conftest import TEST_PRESET, Render
+from helpers import measured_poses
+
+from station.errors import StationError
+from station.io.video import VideoReader
+from station.synth.render import RenderedScene, camera_of
+from station.synth.scene import (
+    CalibrationClipSpec,
+    CameraSpec,
+    ImagingSpec,
+    ProtocolSpec,
+    SceneSpec,
+    ViewSpec,
+)
+
+# A second camera 0.6 m along and lower, tilted about 15 deg, with another lens, recording at
+# 12 fps from 0.7 s into the first camera's recording.
+SIDE = ViewSpec(name="side", fps=12.0, start_s=0.7,
+                camera=replace(CameraSpec(), fx=1000.0, fy=1000.0, cx=652.1, cy=351.8,
+                               dist=(-0.18, 0.05, -0.0003, 0.0005, -0.004),
+                               position_mm=(1350.0, -150.0, 2300.0), look_at_mm=(700.0, 60.0, 0.0)))
+
+
+@pytest.fixture(scope="module")
+def two_cameras(rendered: Render) -> RenderedScene:
+    base = SceneSpec(name="two-cameras")
+    return rendered(replace(base, imaging=replace(ImagingSpec(), fps=10.0, preset=TEST_PRESET),
+                            protocol=replace(ProtocolSpec(), runs=1, length_mm=400.0, rest_before_s=1.2,
+                                             rest_after_s=1.2, hand_reach_s=0.5),
+                            calibration_clip=replace(CalibrationClipSpec(), enabled=False),
+                            more_cameras=(SIDE,)))
+
+
+def test_each_camera_films_the_same_session_at_its_own_rate_from_its_own_start(
+        two_cameras: RenderedScene) -> None:
+    out = two_cameras.out_dir
+    first = pd.read_csv(out / "truth" / "frames.csv")
+    side = pd.read_csv(out / "cameras" / "side" / "truth" / "frames.csv")
+    assert "session_t_s" not in first.columns   # the first camera's clock is the session's
+    # To the session's end, as the first camera (which ends on its last whole frame).
+    assert float(first.t_s.iloc[-1]) - 1 / SIDE.fps < float(side.session_t_s.iloc[-1]) \
+        < float(first.t_s.iloc[-1]) + 1 / first.t_s.diff().min()
+    np.testing.assert_allclose(side.t_s, np.arange(len(side)) / SIDE.fps, atol=1e-6)
+    np.testing.assert_allclose(side.session_t_s, side.t_s + SIDE.start_s, atol=1e-6)
+    # The same robot at the same session time, whichever camera's frame it is (0.7 s + 6/12 s is
+    # the first camera's frame 12, and so on every half second).
+    both = side.merge(first, left_on=side.session_t_s.round(6), right_on=first.t_s.round(6),
+                      suffixes=("", "_first"))
+    assert len(both) >= 8
+    np.testing.assert_allclose(both[["x_mm", "y_mm", "heading_rad"]].to_numpy(),
+                               both[["x_mm_first", "y_mm_first", "heading_rad_first"]].to_numpy(), atol=1e-6)
+    with VideoReader(out / "cameras" / "side" / "session.mp4") as reader:
+        times = [f.t_s for f in reader]
+        assert (reader.width_px, reader.height_px) == (SIDE.camera.width_px, SIDE.camera.height_px)
+    np.testing.assert_allclose(times, side.t_s, atol=1e-3)
+    truth = json.loads((out / "truth" / "truth.json").read_text())["cameras"]["side"]
+    assert truth["folder"] == "cameras/side" and truth["start_s"] == SIDE.start_s and truth["fps"] == SIDE.fps
+    assert (out / "cameras" / "side" / "truth" / "camera_true.toml").is_file()
+
+
+def test_with_its_true_camera_each_view_maps_the_resting_marker_to_the_true_pose(
+        two_cameras: RenderedScene) -> None:
+    robot = SceneSpec().robot
+    for folder, camera in ((two_cameras.out_dir, two_cameras.camera),
+                           (two_cameras.out_dir / "cameras" / "side", camera_of(SIDE.camera))):
+        poses = measured_poses(folder, camera, robot)
+        rest = poses[(poses.phase == "rest") & (poses.hand == 0)]
+        per_rest = rest.groupby("x_true")[["dx", "dy"]].median()
+        assert len(rest) > 20 and len(per_rest) >= 2, folder
+        assert np.abs(per_rest.to_numpy()).max() < 0.3, (folder, per_rest)
+        assert np.hypot(rest.dx, rest.dy).max() < 0.5, folder
+
+
+def test_a_scene_file_names_its_further_cameras(tmp_path: Path) -> None:
+    from station.synth.scene import load_scene
+
+    path = tmp_path / "scene.toml"
+    path.write_text('[[more_cameras]]\nname = "east"\nfps = 25.0\nstart_s = 3.2\n'
+                    '[more_cameras.camera]\nposition_mm = [3500.0, 0.0, 2600.0]\n'
+                    'look_at_mm = [3500.0, 0.0, 0.0]\n'
+                    '[[more_cameras]]\nname = "west"\n')
+    scene = load_scene(path)
+    east, west = scene.more_cameras
+    assert (east.name, east.fps, east.start_s) == ("east", 25.0, 3.2)
+    assert east.camera.position_mm == (3500.0, 0.0, 2600.0)
+    assert west.fps == 30.0 and west.camera == CameraSpec()
+    path.write_text('[[more_cameras]]\nname = "east"\n[[more_cameras]]\nname = "east"\n')
+    with pytest.raises(StationError, match="a name of its own"):
+        load_scene(path)
