@@ -5,6 +5,7 @@ poses at the session's times, as the first camera's do (tests/synth/test_render.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -38,7 +39,7 @@ SIDE = ViewSpec(name="side", fps=12.0, start_s=0.7,
 def two_cameras(rendered: Render) -> RenderedScene:
     base = SceneSpec(name="two-cameras")
     return rendered(replace(base, imaging=replace(ImagingSpec(), fps=10.0, preset=TEST_PRESET),
-                            protocol=replace(ProtocolSpec(), runs=1, length_mm=400.0, rest_before_s=1.2,
+                            protocol=replace(ProtocolSpec(), runs=2, length_mm=400.0, rest_before_s=1.2,
                                              rest_after_s=1.2, hand_reach_s=0.5),
                             calibration_clip=replace(CalibrationClipSpec(), enabled=False),
                             more_cameras=(SIDE,)))
@@ -100,3 +101,40 @@ def test_a_scene_file_names_its_further_cameras(tmp_path: Path) -> None:
     path.write_text('[[more_cameras]]\nname = "east"\n[[more_cameras]]\nname = "east"\n')
     with pytest.raises(StationError, match="a name of its own"):
         load_scene(path)
+
+
+def test_the_clocks_offset_between_two_cameras_is_found_from_the_robots_motion(
+        two_cameras: RenderedScene, tmp_path: Path) -> None:
+    """Each camera surveyed from the floor markers it sees (true lenses), each tracking the robot
+    on its own clock: the second camera's start is found from the motion both saw, within a
+    third of its frame and inside its stated sigma's reach."""
+    from station.app.analyze import analyze_video
+    from station.app.views import views_offset
+    from station.io.camerafile import load_camera
+    from station.io.config import load_config
+
+    out = two_cameras.out_dir
+    analyses = []
+    for folder, lens in ((out, out / "truth" / "camera_true.toml"),
+                         (out / "cameras" / "side", out / "cameras" / "side" / "truth" / "camera_true.toml")):
+        text = (out / "station.toml").read_text()
+        text = text.replace('camera_file = "camera.toml"', f'camera_file = "{lens}"')
+        config = tmp_path / f"{folder.name}.toml"
+        config.write_text(text)
+        cfg = load_config(config)
+        k, _ = load_camera(lens)
+        analyses.append(analyze_video(folder / "session.mp4", cfg, k, set_name="views"))
+    first, side = analyses
+    # The second camera started recording as the first run began: it saw the second run only.
+    assert len(first.runs) == 2 and len(side.runs) == 1
+    assert side.runs[0].t_start_s + SIDE.start_s == pytest.approx(first.runs[1].t_start_s, abs=0.15)
+    a, b = first.runs[1], side.runs[0]
+    print(f"the run both saw: x_e {a.x_e_mm:+.3f} / {b.x_e_mm:+.3f} mm, y_e {a.y_e_mm:+.3f} / "
+          f"{b.y_e_mm:+.3f} mm (sigma {a.sigma_mm:.3f} / {b.sigma_mm:.3f})")
+    # Two cameras, each surveyed on its own from the taped floor markers, measure it alike.
+    assert math.hypot(a.x_e_mm - b.x_e_mm, a.y_e_mm - b.y_e_mm) < 2 * math.hypot(a.sigma_mm, b.sigma_mm)
+    found = views_offset(first, side, cfg)
+    print(f"offset {found.offset_s:+.4f} s (sigma {found.sigma_s * 1e3:.1f} ms, truth {SIDE.start_s:+.4f}), "
+          f"over {found.overlap_s:.1f} s")
+    assert abs(found.offset_s - SIDE.start_s) < 1 / (3 * SIDE.fps)
+    assert abs(found.offset_s - SIDE.start_s) < 3 * found.sigma_s + 1e-3
