@@ -5,14 +5,20 @@ them in, and tracks the robot on its own clock. Two recordings started by hand d
 together: the offset between two cameras' clocks is found from the robot's motion where both
 saw it (its speed and turn rate, in the floor frame, against time: :mod:`station.core.clocksync`,
 as a robot's log is set on the camera's clock), carry-backs included, since both cameras see
-the hand's motion alike.
+the hand's motion alike. With the clocks put together, the rests both cameras saw say how well
+the two agree on the floor (:func:`shared_rests`).
 """
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass, replace
+
 from station.app.results import VideoAnalysis
 from station.app.steps import track_of
+from station.core.camera import wrap_angle
 from station.core.clocksync import ClockOffset, Twists, find_offset, track_twists
+from station.core.segment import RestPose
 from station.io.config import StationConfig
 
 
@@ -31,3 +37,53 @@ def _twists(a: VideoAnalysis, cfg: StationConfig) -> Twists:
     track = track_of(a.observations, a.survey, cfg)
     radius = cfg.robot.model().turn_radius_mm
     return track_twists(track.t_s, track.x_mm, track.y_mm, track.heading_rad, radius)
+
+
+@dataclass(frozen=True)
+class SharedRest:
+    """A rest both cameras saw: its time span on the first camera's clock, and how far the
+    second camera's pose of it is from the first's (mm, floor frame; rad), with the two poses'
+    sigmas (of their means: each rest's frames' scatter)."""
+
+    t_from_s: float
+    t_to_s: float
+    dx_mm: float
+    dy_mm: float
+    dheading_rad: float
+    sigma_mm: float
+
+    @property
+    def apart_mm(self) -> float:
+        return math.hypot(self.dx_mm, self.dy_mm)
+
+
+def shared_rests(first: VideoAnalysis, other: VideoAnalysis, offset_s: float, *,
+                 min_overlap_s: float = 0.25) -> list[SharedRest]:
+    """The rests of ``first`` and ``other`` that overlap in time by ``min_overlap_s`` at least (a
+    few frames of each camera),
+    with ``other``'s clock put on ``first``'s (``offset_s``, :func:`views_offset`): where the two
+    cameras see the same standing robot, the best evidence of how well they agree."""
+    mine = _rests(first, 0.0)
+    theirs = _rests(other, offset_s)
+    out = []
+    for a in mine:
+        for b in theirs:
+            t0, t1 = max(a.t_from_s, b.t_from_s), min(a.t_to_s, b.t_to_s)
+            if t1 - t0 < min_overlap_s:
+                continue
+            out.append(SharedRest(t0, t1, b.x_mm - a.x_mm, b.y_mm - a.y_mm,
+                                  float(wrap_angle(b.heading_rad - a.heading_rad)),
+                                  math.hypot(a.sigma_mm, b.sigma_mm)))
+    return out
+
+
+def _rests(a: VideoAnalysis, offset_s: float) -> list[RestPose]:
+    """Every rest of a video once (a motion's stop is the next one's start), on the first
+    camera's clock."""
+    seen: dict[tuple[float, float], RestPose] = {}
+    for m in a.motions:
+        for r in (m.start, m.stop):
+            if r is not None:
+                seen[(r.t_from_s, r.t_to_s)] = replace(r, t_from_s=r.t_from_s + offset_s,
+                                                       t_to_s=r.t_to_s + offset_s)
+    return sorted(seen.values(), key=lambda r: r.t_from_s)

@@ -109,7 +109,7 @@ def test_the_clocks_offset_between_two_cameras_is_found_from_the_robots_motion(
     on its own clock: the second camera's start is found from the motion both saw, within a
     third of its frame and inside its stated sigma's reach."""
     from station.app.analyze import analyze_video
-    from station.app.views import views_offset
+    from station.app.views import shared_rests, views_offset
     from station.io.camerafile import load_camera
     from station.io.config import load_config
 
@@ -138,3 +138,9 @@ def test_the_clocks_offset_between_two_cameras_is_found_from_the_robots_motion(
           f"over {found.overlap_s:.1f} s")
     assert abs(found.offset_s - SIDE.start_s) < 1 / (3 * SIDE.fps)
     assert abs(found.offset_s - SIDE.start_s) < 3 * found.sigma_s + 1e-3
+    # The rests both saw (the first camera's first rest began before the second camera started):
+    # where the two views agree, to a few tenths of a millimetre with true lenses.
+    both = shared_rests(first, side, found.offset_s)
+    print("shared rests:", ", ".join(f"{r.t_from_s:.1f}-{r.t_to_s:.1f} s {r.apart_mm:.3f} mm" for r in both))
+    assert len(both) == 3 and all(r.apart_mm < 0.3 and abs(r.dheading_rad) < 1e-3 for r in both)
+    assert shared_rests(first, side, found.offset_s + 30.0) == []   # clocks 30 s apart: none
