@@ -34,6 +34,7 @@ Array = NDArray[np.float64]
 
 GRID_S = 0.02               # the grid both twists are resampled onto (50 Hz)
 DIFF_S = 0.1                # half the span a speed is differenced over: smooths frame noise
+MAX_DIFF_S = 0.5            # a slow camera's frames further apart than this tell no speed
 SECOND_BEST_S = 1.0         # another answer is at least this far from the best, beyond its valley
 AMBIGUITY_RATIO = 2.0       # another lag leaving at most this times the best's unexplained: ambiguous
 MAX_UNEXPLAINED = 0.25      # the best lag leaving more of the motion unexplained: not the same motion
@@ -67,13 +68,19 @@ class Twists:
 
 
 def track_twists(t_s: Array, x_mm: Array, y_mm: Array, heading_rad: Array, radius_mm: float) -> Twists:
-    """The body-frame twist of a tracked pose (NaN where unseen), differenced over ``2 DIFF_S``."""
+    """The body-frame twist of a tracked pose (NaN where unseen), differenced over ``2 DIFF_S``,
+    or over the frames either side where a slow camera's are further apart (up to
+    ``MAX_DIFF_S``: beyond, across a gap in the recording, the twist is unknown)."""
     h = heading_rad.copy()
     ok = np.isfinite(h)
     h[ok] = np.unwrap(h[ok])
     twist = np.full((t_s.size, 3), np.nan)
+    i = np.arange(t_s.size)
     lo = np.searchsorted(t_s, t_s - DIFF_S)
     hi = np.minimum(np.searchsorted(t_s, t_s + DIFF_S, side="right") - 1, t_s.size - 1)
+    before, after = np.maximum(i - 1, 0), np.minimum(i + 1, t_s.size - 1)
+    lo = np.where((lo == i) & (t_s - t_s[before] <= MAX_DIFF_S), before, lo)
+    hi = np.where((hi == i) & (t_s[after] - t_s <= MAX_DIFF_S), after, hi)
     dt = t_s[hi] - t_s[lo]
     good = (dt > 0.5 * DIFF_S) & ok[lo] & ok[hi]
     vx = np.where(good, (x_mm[hi] - x_mm[lo]) / np.where(good, dt, 1.0), np.nan)

@@ -30,10 +30,10 @@ def _motion(runs: list[tuple[float, float, float]], end_s: float) -> tuple[np.nd
 
 def _records(runs: list[tuple[float, float, float]], offset_s: float, *, noise_mm: float, seed: int,
              video_s: tuple[float, float] = (0.0, 60.0), log_s: tuple[float, float] = (-2.0, 62.0),
-             ) -> tuple[object, object]:
+             fps: float = 15.0) -> tuple[object, object]:
     rng = np.random.default_rng(seed)
     t, x, y, h, along = _motion(runs, max(video_s[1], log_s[1]))
-    tv = np.arange(*video_s, 1 / 15)
+    tv = np.arange(*video_s, 1 / fps)
     xs, ys, hs = (np.interp(tv, t, v) for v in (x, y, h))
     video = track_twists(tv, xs + rng.normal(0, noise_mm, tv.size), ys + rng.normal(0, noise_mm, tv.size),
                          hs + rng.normal(0, noise_mm / 100, tv.size), RADIUS_MM)
@@ -93,3 +93,14 @@ def test_logs_that_hardly_overlap_the_video_are_refused() -> None:
     video, log = _records(RUNS, 200.0, noise_mm=0.3, seed=3)
     with pytest.raises(NotEnoughDataError, match="overlap"):
         find_offset(video, log, guess_s=0.0, window_s=10.0)   # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("fps", [8.0, 5.0, 3.0])
+def test_a_slow_camera_whose_frames_are_further_apart_than_the_differencing_span(fps: float) -> None:
+    """At 8, 5 or 3 fps the frames are further apart than the speed's differencing span: the
+    frames either side are differenced instead, and the offset is found as at 15 fps."""
+    true = -(EPOCH_S + 3.217)
+    video, log = _records(RUNS, true, noise_mm=0.3, seed=4, fps=fps)
+    found = find_offset(video, log)   # type: ignore[arg-type]
+    error = abs(found.offset_s - true)
+    assert error < 0.005 and error < 3 * found.sigma_s, (error, found.sigma_s)
