@@ -28,8 +28,8 @@ from station.synth.scene import (
 )
 
 # A second camera 0.6 m along and lower, tilted about 15 deg, with another lens, recording at
-# 12 fps from 0.7 s into the first camera's recording.
-SIDE = ViewSpec(name="side", fps=12.0, start_s=0.7,
+# 10 fps from 0.7 s into the first camera's recording (the first films at 8).
+SIDE = ViewSpec(name="side", fps=10.0, start_s=0.7,
                 camera=replace(CameraSpec(), fx=1000.0, fy=1000.0, cx=652.1, cy=351.8,
                                dist=(-0.18, 0.05, -0.0003, 0.0005, -0.004),
                                position_mm=(1350.0, -150.0, 2300.0), look_at_mm=(700.0, 60.0, 0.0)))
@@ -38,7 +38,7 @@ SIDE = ViewSpec(name="side", fps=12.0, start_s=0.7,
 @pytest.fixture(scope="module")
 def two_cameras(rendered: Render) -> RenderedScene:
     base = SceneSpec(name="two-cameras")
-    return rendered(replace(base, imaging=replace(ImagingSpec(), fps=10.0, preset=TEST_PRESET),
+    return rendered(replace(base, imaging=replace(ImagingSpec(), fps=8.0, preset=TEST_PRESET),
                             protocol=replace(ProtocolSpec(), runs=2, length_mm=400.0, rest_before_s=1.2,
                                              rest_after_s=1.2, hand_reach_s=0.5),
                             calibration_clip=replace(CalibrationClipSpec(), enabled=False),
@@ -56,8 +56,8 @@ def test_each_camera_films_the_same_session_at_its_own_rate_from_its_own_start(
         < float(first.t_s.iloc[-1]) + 1 / first.t_s.diff().min()
     np.testing.assert_allclose(side.t_s, np.arange(len(side)) / SIDE.fps, atol=1e-6)
     np.testing.assert_allclose(side.session_t_s, side.t_s + SIDE.start_s, atol=1e-6)
-    # The same robot at the same session time, whichever camera's frame it is (0.7 s + 6/12 s is
-    # the first camera's frame 12, and so on every half second).
+    # The same robot at the same session time, whichever camera's frame it is (0.7 s + 3/10 s is
+    # the first camera's frame 8, and so on every half second).
     both = side.merge(first, left_on=side.session_t_s.round(6), right_on=first.t_s.round(6),
                       suffixes=("", "_first"))
     assert len(both) >= 8
