@@ -7,7 +7,9 @@ token: every request must carry it (``?token=`` or ``Authorization: Bearer``), a
 that it is open to the network. The server is Starlette on uvicorn. The page fetches the camera
 image afresh as soon as it has drawn the last one (``/stream.mjpg`` streams it as MJPEG for other
 players), so a slow viewer sees fewer frames and the measurement none the slower
-(:class:`station.present.liveview.LiveView`).
+(:class:`station.present.liveview.LiveView`). ``/poses`` is the WebSocket of every frame's pose
+for other programs (:mod:`station.io.posestream`), under the same rule: beyond loopback the
+token, on loopback no page of another site (its Origin).
 """
 
 from __future__ import annotations
