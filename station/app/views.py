@@ -6,13 +6,18 @@ together: the offset between two cameras' clocks is found from the robot's motio
 saw it (its speed and turn rate, in the floor frame, against time: :mod:`station.core.clocksync`,
 as a robot's log is set on the camera's clock), carry-backs included, since both cameras see
 the hand's motion alike. With the clocks put together, the rests both cameras saw say how well
-the two agree on the floor (:func:`shared_rests`).
+the two agree on the floor (:func:`shared_rests`); the floor markers both saw say it of their
+surveys (:func:`shared_markers`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
 
 from station.app.results import VideoAnalysis
 from station.app.steps import track_of
@@ -20,6 +25,7 @@ from station.core.camera import wrap_angle
 from station.core.clocksync import ClockOffset, Twists, find_offset, track_twists
 from station.core.segment import RestPose
 from station.io.config import StationConfig
+from station.vision.survey import SurveyResult, median_corners
 
 
 def views_offset(first: VideoAnalysis, other: VideoAnalysis, cfg: StationConfig, *,
@@ -87,3 +93,36 @@ def _rests(a: VideoAnalysis, offset_s: float) -> list[RestPose]:
                 seen[(r.t_from_s, r.t_to_s)] = replace(r, t_from_s=r.t_from_s + offset_s,
                                                        t_to_s=r.t_to_s + offset_s)
     return sorted(seen.values(), key=lambda r: r.t_from_s)
+
+
+@dataclass(frozen=True)
+class SharedMarker:
+    """A floor marker both cameras saw: how far apart the two cameras' surveys put its detected
+    corners on its plane (mm, the mean over its four corners; and the largest), and each
+    camera's own residual against the position the lab measured."""
+
+    id: int
+    apart_mm: float
+    apart_max_mm: float
+    first_residual_mm: float
+    other_residual_mm: float
+
+
+def shared_markers(first: SurveyResult, first_floor: Sequence[Mapping[int, NDArray[np.float64]]],
+                   other: SurveyResult, other_floor: Sequence[Mapping[int, NDArray[np.float64]]],
+                   cfg: StationConfig) -> list[SharedMarker]:
+    """The floor markers both cameras saw (``*_floor``: each camera's floor detections, per
+    frame), each mapped to the floor by each camera's survey: where the two views overlap, how
+    well their surveys agree, marker by marker, independently of the taped positions."""
+    corners = cfg.floor_corners_mm()
+    a, _, _ = median_corners(first_floor, corners)
+    b, _, _ = median_corners(other_floor, corners)
+    residual = {s: {m.id: m.residual_mm for m in s.markers} for s in (first, other)}
+    out = []
+    for mid in sorted(set(a) & set(b)):
+        z = float(np.mean(corners[mid][:, 2]))
+        d = np.linalg.norm(first.camera.pixels_to_plane(a[mid], z) - other.camera.pixels_to_plane(b[mid], z),
+                           axis=1)
+        out.append(SharedMarker(mid, float(d.mean()), float(d.max()), residual[first].get(mid, math.nan),
+                                residual[other].get(mid, math.nan)))
+    return out

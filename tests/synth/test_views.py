@@ -109,12 +109,14 @@ def test_the_clocks_offset_between_two_cameras_is_found_from_the_robots_motion(
     on its own clock: the second camera's start is found from the motion both saw, within a
     third of its frame and inside its stated sigma's reach."""
     from station.app.analyze import analyze_video
-    from station.app.views import shared_rests, views_offset
+    from station.app.steps import SURVEY_FRAMES, floor_detections
+    from station.app.views import shared_markers, shared_rests, views_offset
     from station.io.camerafile import load_camera
     from station.io.config import load_config
+    from station.io.frames import iter_source
 
     out = two_cameras.out_dir
-    analyses = []
+    analyses, floors = [], []
     for folder, lens in ((out, out / "truth" / "camera_true.toml"),
                          (out / "cameras" / "side", out / "cameras" / "side" / "truth" / "camera_true.toml")):
         text = (out / "station.toml").read_text()
@@ -124,7 +126,13 @@ def test_the_clocks_offset_between_two_cameras_is_found_from_the_robots_motion(
         cfg = load_config(config)
         k, _ = load_camera(lens)
         analyses.append(analyze_video(folder / "session.mp4", cfg, k, set_name="views"))
+        floors.append(list(floor_detections(iter_source(folder / "session.mp4", max_frames=SURVEY_FRAMES),
+                                            cfg, k)))
     first, side = analyses
+    # The floor markers both cameras saw: where their surveys put them, a tenth of a millimetre apart.
+    markers = shared_markers(first.survey, floors[0], side.survey, floors[1], cfg)
+    print("shared markers:", ", ".join(f"{m.id} {m.apart_mm:.3f} mm" for m in markers))
+    assert len(markers) >= 2 and all(m.apart_mm < 0.3 and m.apart_max_mm < 0.5 for m in markers)
     # The second camera started recording as the first run began: it saw the second run only.
     assert len(first.runs) == 2 and len(side.runs) == 1
     assert side.runs[0].t_start_s + SIDE.start_s == pytest.approx(first.runs[1].t_start_s, abs=0.15)
