@@ -268,7 +268,7 @@ def run(only: list[str] | None = None, *, bootstrap: int = 30, size_sigma_mm: fl
     pooled = {"analytic": Score(), "stated": Score()}
     factor_cover: dict[str, list[FactorCheck]] = {"analytic": [], "stated": []}
     worst: dict[str, float] = {"pose": 0.0, "x_e": 0.0, "y_e": 0.0, "f": 0.0}
-    measured = 0
+    scenes_measured = 0
     per_scene: list[tuple[FactorCheck, float]] = []   # F_lon; its lens sd with the floor surveyed exactly
     names = [n for n in scenes() if not only or n in only]
     for name in names:
@@ -318,7 +318,7 @@ def run(only: list[str] | None = None, *, bootstrap: int = 30, size_sigma_mm: fl
                   f"{np.mean(sc.x_sigma):5.2f} {np.mean(sc.y_sigma):5.2f} {inside[0]:7.0%} {inside[1]:4.0%} "
                   f"{inside[2]:4.0%} {flags['f_lat']:>12s} {flags['f_lon']:>12s}  {note}")
             if label == "clip + session":
-                measured += 1
+                scenes_measured += 1
                 pooled["stated"].extend(sc)
                 factor_cover["stated"] += list(sc.factors.values())
                 per_scene.append((sc.factors["f_lon"], budget.get("survey", math.nan) / c.protocol.length_mm
@@ -330,9 +330,9 @@ def run(only: list[str] | None = None, *, bootstrap: int = 30, size_sigma_mm: fl
                 worst = {"pose": max(worst["pose"], sc.rms(sc.pose_err)), "x_e": max(worst["x_e"], sc.rms(sc.x_err)),
                          "y_e": max(worst["y_e"], sc.rms(sc.y_err)),
                          "f": max(worst["f"], *(abs(f.diff) for f in sc.factors.values()))}
-    if not measured:
+    if not scenes_measured:
         return
-    print(f"  clip + session over {measured} of {len(names)} scenes: worst RMS pose {worst['pose']:.2f} mm "
+    print(f"  clip + session over {scenes_measured} of {len(names)} scenes: worst RMS pose {worst['pose']:.2f} mm "
           f"(target 0.5), x_e {worst['x_e']:.2f}, y_e {worst['y_e']:.2f} mm (target 1.0); worst |dF| "
           f"{worst['f'] * 1e4:.2f}e-4 (target 2e-4)")
     for kind, sc in pooled.items():
