@@ -34,6 +34,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 import analysis
 from browser import Browser
+from helpers import free_port
 from throughput import looped, without_encoders
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
@@ -42,12 +43,6 @@ from station.io.targetfile import load_board
 from station.synth.raycast import background, ray_grid
 from station.synth.render import render_calibration_clip, resolve_board, true_camera
 from station.synth.scene import SceneSpec
-
-
-def _free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Subscribers:
@@ -137,7 +132,7 @@ def run(minutes: float = 5.0) -> None:
     print(f"\n== live headroom: {video.name} ({minutes:g} min of 1080p 30 fps) at real time, a Chromium page "
           f"watching, a WebSocket and a UDP subscriber, on {os.cpu_count()} cores; the station's own lens "
           f"({camera}: its board views refine the lens at the start and after every run)")
-    web = _free_port()
+    web = free_port()
     subs = Subscribers(web)
     with tempfile.TemporaryDirectory() as tmp, Browser() as browser:
         cmd = [sys.executable, "-m", "station.cli", "live", "--source", str(video), "--realtime", "--config",

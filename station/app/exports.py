@@ -17,7 +17,7 @@ import numpy as np
 from station.app.budget import input_budget
 from station.app.results import SessionAnalysis, VideoAnalysis
 from station.app.rows import RejectedJson, RunJson, flat_run, rejected_rows, run_rows
-from station.app.selfcal import session_changes_mm
+from station.app.selfcal import rests_of, session_changes_mm
 from station.app.store import Timeline
 from station.core.kinematics import WheelModel, dead_reckon
 from station.io.atomic import output_folder, replacing
@@ -194,8 +194,7 @@ def pose_sigma(a: VideoAnalysis, cfg: StationConfig) -> PoseSigma:
     frames = Timeline(a.observations)
     dx: list[float] = []
     dh: list[float] = []
-    rests = [rest for m in a.motions for rest in (m.start, m.stop) if rest is not None]
-    for rest in {(r.t_from_s, r.t_to_s): r for r in rests}.values():
+    for rest in rests_of(a.motions):
         seen = [o for o in frames.between(rest.t_from_s, rest.t_to_s) if o.seen]
         if len(seen) < 3:
             continue

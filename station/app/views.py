@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from station.app.results import VideoAnalysis
+from station.app.selfcal import rests_of
 from station.app.steps import track_of
 from station.core.camera import wrap_angle
 from station.core.clocksync import ClockOffset, Twists, find_offset, track_twists
@@ -84,15 +85,9 @@ def shared_rests(first: VideoAnalysis, other: VideoAnalysis, offset_s: float, *,
 
 
 def _rests(a: VideoAnalysis, offset_s: float) -> list[RestPose]:
-    """Every rest of a video once (a motion's stop is the next one's start), on the first
-    camera's clock."""
-    seen: dict[tuple[float, float], RestPose] = {}
-    for m in a.motions:
-        for r in (m.start, m.stop):
-            if r is not None:
-                seen[(r.t_from_s, r.t_to_s)] = replace(r, t_from_s=r.t_from_s + offset_s,
-                                                       t_to_s=r.t_to_s + offset_s)
-    return sorted(seen.values(), key=lambda r: r.t_from_s)
+    """Every rest of a video once, on the first camera's clock."""
+    return [replace(r, t_from_s=r.t_from_s + offset_s, t_to_s=r.t_to_s + offset_s)
+            for r in rests_of(a.motions)]
 
 
 @dataclass(frozen=True)

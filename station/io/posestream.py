@@ -103,7 +103,6 @@ class Subscription:
         self._queue: deque[str] = deque()
         self._ready = asyncio.Event()
         self.skipped = 0          # messages let go since the last one taken
-        self.skipped_total = 0
         self.ended = False        # the session's last message is in
 
     def offer(self, data: str, *, last: bool = False) -> None:
@@ -115,7 +114,6 @@ class Subscription:
         if len(self._queue) >= BACKLOG:
             self._queue.popleft()
             self.skipped += 1
-            self.skipped_total += 1
         self._queue.append(data)
         self._ready.set()
 
@@ -148,7 +146,6 @@ class PoseFeed:
         self.udp = udp
         self._lock = threading.Lock()
         self._subscribers: list[Subscription] = []
-        self.published = 0
         self._end: str | None = None   # the last message, once sent
 
     def subscribe(self, loop: asyncio.AbstractEventLoop) -> Subscription:
@@ -172,7 +169,6 @@ class PoseFeed:
 
     def publish(self, message: dict[str, Any], *, last: bool = False) -> None:
         data = json.dumps(message, separators=(",", ":"), allow_nan=False)
-        self.published += 1
         if self.udp is not None:
             self.udp.send(data)
         with self._lock:
